@@ -1,0 +1,122 @@
+"""Small helpers that turn user input into checked float arrays (internal)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from .errors import ConfigurationError
+
+
+def as_matrix(name: str, value, shape: tuple[int | None, int | None] = (None, None)) -> np.ndarray:
+    """Return ``value`` as a finite 2-D float array, checking its shape.
+
+    ``None`` in ``shape`` means "any size".  Scalars and 1-D input are *not* promoted, so a
+    wrong shape is reported instead of silently reinterpreted.
+    """
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ConfigurationError(f"{name}: not a numeric matrix ({exc})") from None
+    if arr.ndim != 2:
+        raise ConfigurationError(
+            f"{name}: expected a 2-D matrix, got an array of shape {arr.shape}"
+        )
+    _check_shape(name, arr.shape, shape)
+    _check_finite(name, arr)
+    return arr
+
+
+def as_vector(
+    name: str, value, length: int | None = None, *, allow_inf: bool = False
+) -> np.ndarray:
+    """Return ``value`` as a 1-D float array of the given length (scalars are length 1)."""
+    try:
+        arr = np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ConfigurationError(f"{name}: not a numeric vector ({exc})") from None
+    if arr.ndim == 0:
+        arr = arr.reshape(1)
+    if arr.ndim != 1:
+        raise ConfigurationError(f"{name}: expected a vector, got an array of shape {arr.shape}")
+    if length is not None and arr.shape[0] != length:
+        raise ConfigurationError(f"{name}: expected length {length}, got length {arr.shape[0]}")
+    if allow_inf:
+        if np.isnan(arr).any():
+            raise ConfigurationError(f"{name}: contains NaN")
+    else:
+        _check_finite(name, arr)
+    return arr
+
+
+def as_scalar(name: str, value) -> float:
+    """Return ``value`` as a finite float."""
+    if isinstance(value, bool):
+        raise ConfigurationError(f"{name}: expected a number, got a boolean")
+    try:
+        out = float(value)
+    except (TypeError, ValueError):
+        raise ConfigurationError(f"{name}: expected a number, got {value!r}") from None
+    if not np.isfinite(out):
+        raise ConfigurationError(f"{name}: must be finite, got {out}")
+    return out
+
+
+def as_int(name: str, value, minimum: int | None = None) -> int:
+    """Return ``value`` as an int (rejecting floats with a fractional part and booleans)."""
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
+        if isinstance(value, float) and value.is_integer():
+            value = int(value)
+        else:
+            raise ConfigurationError(f"{name}: expected an integer, got {value!r}")
+    value = int(value)
+    if minimum is not None and value < minimum:
+        raise ConfigurationError(f"{name}: must be >= {minimum}, got {value}")
+    return value
+
+
+def check_psd(name: str, mat: np.ndarray, *, definite: bool) -> np.ndarray:
+    """Check that ``mat`` is square, symmetric and positive (semi)definite; return it symmetrised."""
+    if mat.shape[0] != mat.shape[1]:
+        raise ConfigurationError(f"{name}: must be square, got shape {mat.shape}")
+    scale = max(1.0, float(np.abs(mat).max(initial=0.0)))
+    if not np.allclose(mat, mat.T, rtol=1e-10, atol=1e-12 * scale):
+        raise ConfigurationError(f"{name}: must be symmetric")
+    sym = 0.5 * (mat + mat.T)
+    eig = np.linalg.eigvalsh(sym) if sym.size else np.zeros(0)
+    tol = 1e-12 * scale * max(1, sym.shape[0])
+    if definite and (eig.size == 0 or eig.min() <= tol):
+        raise ConfigurationError(
+            f"{name}: must be positive definite (smallest eigenvalue {eig.min():.3g})"
+        )
+    if not definite and eig.size and eig.min() < -tol:
+        raise ConfigurationError(
+            f"{name}: must be positive semidefinite (smallest eigenvalue {eig.min():.3g})"
+        )
+    return sym
+
+
+def weight_matrix(name: str, value, size: int) -> np.ndarray:
+    """Accept a flat list as a diagonal or a nested list as a full weight matrix."""
+    arr = np.array(value, dtype=float) if not isinstance(value, np.ndarray) else value
+    if np.ndim(arr) == 0:
+        arr = np.full(size, float(arr))
+    if np.ndim(arr) == 1:
+        return np.diag(as_vector(name, arr, size))
+    return as_matrix(name, arr, (size, size))
+
+
+def _check_shape(name: str, actual: Sequence[int], expected: Sequence[int | None]) -> None:
+    for axis, (a, e) in enumerate(zip(actual, expected, strict=True)):
+        if e is not None and a != e:
+            want = "x".join("?" if s is None else str(s) for s in expected)
+            got = "x".join(str(s) for s in actual)
+            raise ConfigurationError(f"{name}: expected shape {want}, got {got} (axis {axis})")
+
+
+def _check_finite(name: str, arr: np.ndarray) -> None:
+    if np.isnan(arr).any():
+        raise ConfigurationError(f"{name}: contains NaN")
+    if not np.isfinite(arr).all():
+        raise ConfigurationError(f"{name}: contains inf")

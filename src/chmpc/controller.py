@@ -1,0 +1,240 @@
+"""The constraint-horizon MPC controller ``mu_N`` (paper, eqs. 2 and 9)."""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from .constraints import Constraints
+from .cost import QuadraticCost
+from .errors import ConfigurationError, InfeasibleError
+from .problem import MPCProblem
+from .qp import CondensedQP
+from .solvers import DEFAULT_SOLVER, SOLVERS, BackendResult, SolveStatus, make_backend
+from .systems import LinearSystem
+
+__all__ = ["ConstraintHorizonMPC", "Solution"]
+
+
+@dataclass(frozen=True)
+class Solution:
+    """Result of one MPC solve at a measured state.
+
+    Attributes
+    ----------
+    status : SolveStatus
+        ``OPTIMAL`` or why not.  When it is not optimal, ``u``, ``inputs``, ``states`` and
+        ``value`` are ``None``: there is never a NaN or empty input to apply by mistake.
+    u : ndarray (m,) or None
+        First input ``mu_N(x) = u*(0)``.
+    inputs : ndarray (N, m) or None
+        Optimal input sequence ``u*(0) .. u*(N-1)``.
+    states : ndarray (N+1, n) or None
+        Predicted states ``x(0) .. x(N)``.
+    value : float or None
+        ``V_N(x)``: the true optimal cost, constant term included.
+    iterations : int
+        Solver iterations.
+    solve_time : float
+        Wall time of the solve in seconds (right-hand-side update, solve, reading the result).
+    solver : str
+        Backend name.
+    raw_status : str
+        The backend's own status text.
+    """
+
+    status: SolveStatus
+    u: np.ndarray | None
+    inputs: np.ndarray | None
+    states: np.ndarray | None
+    value: float | None
+    iterations: int
+    solve_time: float
+    solver: str
+    raw_status: str
+
+    @property
+    def ok(self) -> bool:
+        """Whether the solve was optimal."""
+        return self.status is SolveStatus.OPTIMAL
+
+
+class ConstraintHorizonMPC:
+    """MPC with prediction horizon ``N`` and constraint horizon ``M``.
+
+    The condensed QP is built once; each call to :meth:`solve` forms only the state-dependent
+    vectors and warm-starts the solver from the previous solve.
+
+    Parameters
+    ----------
+    system : LinearSystem
+    cost : QuadraticCost
+    constraints : Constraints, optional
+        Input box / polytopes (all steps), state polytopes and CBFs (on the constraint horizon).
+    N : int
+        Prediction horizon, ``N >= 1``.
+    M : int, optional
+        Constraint horizon, ``0 <= M <= N`` (default ``N``).  The paper's ``Ñ`` is ``N - M``.
+    solver : str
+        Backend name: ``"daqp"`` (default), ``"qpmad"`` or ``"osqp"``.
+    solver_options : dict, optional
+        Backend settings (unknown names raise).
+
+    Examples
+    --------
+    >>> from chmpc import ConstraintHorizonMPC, QuadraticCost, double_integrator
+    >>> sys = double_integrator(2, dt=0.2)
+    >>> mpc = ConstraintHorizonMPC(sys, QuadraticCost([1, 1, 1, 1], [1, 1]), N=10)
+    >>> sol = mpc.solve([1.0, 0.0, 0.0, 0.0])
+    >>> sol.ok
+    True
+    """
+
+    def __init__(
+        self,
+        system: LinearSystem,
+        cost: QuadraticCost,
+        constraints: Constraints | None = None,
+        N: int = 10,
+        M: int | None = None,
+        solver: str = DEFAULT_SOLVER,
+        solver_options: dict[str, Any] | None = None,
+    ):
+        problem = MPCProblem(system, cost, constraints, N, M)
+        self._init(problem, solver, solver_options)
+
+    @classmethod
+    def from_problem(
+        cls, problem: MPCProblem, solver: str = DEFAULT_SOLVER, solver_options: dict | None = None
+    ) -> ConstraintHorizonMPC:
+        """Build a controller for an existing :class:`MPCProblem`."""
+        if not isinstance(problem, MPCProblem):
+            raise ConfigurationError(f"problem: expected MPCProblem, got {type(problem).__name__}")
+        self = cls.__new__(cls)
+        self._init(problem, solver, solver_options)
+        return self
+
+    def _init(self, problem: MPCProblem, solver: str, solver_options) -> None:
+        if solver not in SOLVERS:
+            raise ConfigurationError(
+                f"solver: unknown solver {solver!r} (choose from {', '.join(sorted(SOLVERS))})"
+            )
+        self.problem = problem
+        self.solver = solver
+        self.solver_options = dict(solver_options or {})
+        self.qp = CondensedQP(problem)
+        cls = SOLVERS[solver]
+        if solver in ("daqp", "qpmad"):
+            self._backend = cls(problem, self.solver_options, qp=self.qp)
+        else:
+            self._backend = make_backend(solver, problem, self.solver_options)
+        self._shape = (problem.N, problem.n_u)
+
+    # convenience accessors
+    @property
+    def system(self) -> LinearSystem:
+        """The controlled system."""
+        return self.problem.system
+
+    @property
+    def cost(self) -> QuadraticCost:
+        """The stage cost."""
+        return self.problem.cost
+
+    @property
+    def constraints(self) -> Constraints:
+        """The constraints."""
+        return self.problem.constraints
+
+    @property
+    def N(self) -> int:
+        """Prediction horizon."""
+        return self.problem.N
+
+    @property
+    def M(self) -> int:
+        """Constraint horizon."""
+        return self.problem.M
+
+    @property
+    def name(self) -> str:
+        """Short label, e.g. ``"MPC-CBF N=20 M=5"``."""
+        return f"MPC-CBF N={self.N} M={self.M}"
+
+    def solve(self, x) -> Solution:
+        """Solve the MPC problem at state ``x``.
+
+        Parameters
+        ----------
+        x : array_like, shape (n,)
+            Measured state (finite).
+
+        Returns
+        -------
+        Solution
+            With ``status`` and, when optimal, the first input, the input sequence, the
+            predicted states and ``V_N(x)``.
+        """
+        x = self.system.check_state(x, "x")
+        t0 = time.perf_counter()
+        res: BackendResult = self._backend.solve(x)
+        elapsed = time.perf_counter() - t0
+        return self._solution(x, res, elapsed)
+
+    def _solution(self, x: np.ndarray, res: BackendResult, elapsed: float) -> Solution:
+        if res.status is not SolveStatus.OPTIMAL or res.U is None:
+            status = (
+                res.status if res.status is not SolveStatus.OPTIMAL else SolveStatus.NUMERICAL_ERROR
+            )
+            return Solution(
+                status, None, None, None, None, res.iterations, elapsed, self.solver, res.raw_status
+            )
+        U = res.U
+        if not np.isfinite(U).all():
+            return Solution(
+                SolveStatus.NUMERICAL_ERROR,
+                None,
+                None,
+                None,
+                None,
+                res.iterations,
+                elapsed,
+                self.solver,
+                res.raw_status + " (non-finite solution)",
+            )
+        inputs = U.reshape(self._shape)
+        return Solution(
+            SolveStatus.OPTIMAL,
+            inputs[0].copy(),
+            inputs,
+            self.qp.predict(x, U),
+            self.qp.value(x, U),
+            res.iterations,
+            elapsed,
+            self.solver,
+            res.raw_status,
+        )
+
+    def __call__(self, x) -> np.ndarray:
+        """Return the first input ``mu_N(x)``; raise :class:`InfeasibleError` if there is none."""
+        sol = self.solve(x)
+        if not sol.ok:
+            raise InfeasibleError(
+                f"MPC problem not solved at x = {np.array2string(np.asarray(x, float), precision=4)}:"
+                f" {sol.status} ({sol.raw_status})",
+                state=np.asarray(x, float),
+                status=str(sol.status),
+            )
+        return sol.u
+
+    def reset(self) -> None:
+        """Forget warm-start information (the next solve starts cold)."""
+        self._backend.reset()
+
+    def __repr__(self) -> str:
+        return (
+            f"ConstraintHorizonMPC(N={self.N}, M={self.M}, solver={self.solver!r}, {self.system!r})"
+        )

@@ -1,0 +1,143 @@
+"""The partially constrained MPC problem (paper, eq. 2) and its tail problems (eqs. 4-5).
+
+An :class:`MPCProblem` fixes the system, cost, constraints, prediction horizon ``N`` and
+constraint horizon ``M``, and resolves the horizon of every state group.  Its
+:meth:`~MPCProblem.tail` gives the ``n``-step problem whose value is ``V_n`` in the
+conventions note: input constraints at all ``n`` steps, and each state group on its first
+``max(0, n - (N - M_g))`` successor states.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+from ._validation import as_int
+from .constraints import Constraints
+from .cost import QuadraticCost
+from .errors import ConfigurationError
+from .systems import LinearSystem
+
+__all__ = ["MPCProblem"]
+
+
+@dataclass(frozen=True, eq=False)
+class MPCProblem:
+    """A constraint-horizon MPC problem.
+
+    Parameters
+    ----------
+    system : LinearSystem
+    cost : QuadraticCost
+    constraints : Constraints, optional
+    N : int
+        Prediction horizon (>= 1).
+    M : int, optional
+        Constraint horizon, ``0 <= M <= N`` (the paper's ``N - Ñ``); defaults to ``N``.
+
+    Attributes
+    ----------
+    horizons : tuple of int
+        The resolved constraint horizon of each state group, in the order of
+        :attr:`Constraints.state_groups` (polytopes first, then barriers).
+    """
+
+    system: LinearSystem
+    cost: QuadraticCost
+    constraints: Constraints = field(default_factory=Constraints)
+    N: int = 10
+    M: int | None = None
+    horizons: tuple[int, ...] = field(init=False)
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.system, LinearSystem):
+            raise ConfigurationError(
+                f"system: expected LinearSystem, got {type(self.system).__name__}"
+            )
+        if not isinstance(self.cost, QuadraticCost):
+            raise ConfigurationError(
+                f"cost: expected QuadraticCost, got {type(self.cost).__name__}"
+            )
+        constraints = Constraints() if self.constraints is None else self.constraints
+        if not isinstance(constraints, Constraints):
+            raise ConfigurationError(
+                f"constraints: expected Constraints, got {type(constraints).__name__}"
+            )
+        n_x, n_u = self.system.n_x, self.system.n_u
+        if self.cost.n_x != n_x:
+            raise ConfigurationError(
+                f"Q: is {self.cost.n_x}x{self.cost.n_x}, the system has {n_x} states"
+            )
+        if self.cost.n_u != n_u:
+            raise ConfigurationError(
+                f"R: is {self.cost.n_u}x{self.cost.n_u}, the system has {n_u} inputs"
+            )
+        constraints.check_dimensions(n_x, n_u)
+        N = as_int("N", self.N, 1)
+        M = N if self.M is None else as_int("M", self.M)
+        if not 0 <= M <= N:
+            raise ConfigurationError(
+                f"M: the constraint horizon must satisfy 0 <= M <= N = {N}, got {M}"
+            )
+        horizons = []
+        for g in constraints.state_groups:
+            h = M if g.horizon is None else g.horizon
+            if not 0 <= h <= N:
+                raise ConfigurationError(
+                    f"{g.name}.horizon: must satisfy 0 <= horizon <= N = {N}, got {h}"
+                )
+            horizons.append(h)
+        object.__setattr__(self, "constraints", constraints)
+        object.__setattr__(self, "N", N)
+        object.__setattr__(self, "M", M)
+        object.__setattr__(self, "horizons", tuple(horizons))
+
+    @property
+    def n_x(self) -> int:
+        """State dimension."""
+        return self.system.n_x
+
+    @property
+    def n_u(self) -> int:
+        """Input dimension."""
+        return self.system.n_u
+
+    @property
+    def N_tilde(self) -> int:
+        """The paper's ``Ñ = N - M``: the number of unconstrained final steps."""
+        return self.N - self.M
+
+    def with_horizons(self, N: int | None = None, M: int | None = None) -> MPCProblem:
+        """Return the same problem with another ``N`` and/or ``M`` (group horizons kept)."""
+        N = self.N if N is None else N
+        M = (self.M if N == self.N else min(self.M, N)) if M is None else M
+        return MPCProblem(self.system, self.cost, self.constraints, N, M)
+
+    def tail(self, n: int) -> MPCProblem:
+        """Return the ``n``-step problem that defines ``V_n`` (conventions note).
+
+        Parameters
+        ----------
+        n : int
+            Number of steps, ``1 <= n <= N``.
+
+        Returns
+        -------
+        MPCProblem
+            Horizon ``n``; each state group with horizon ``M_g`` applies on its first
+            ``max(0, n - (N - M_g))`` successor states.  ``tail(N)`` is this problem.
+        """
+        n = as_int("n", n, 1)
+        if n > self.N:
+            raise ConfigurationError(f"n: a tail problem needs 1 <= n <= N = {self.N}, got {n}")
+        if n == self.N:
+            return self
+        c = self.constraints
+        k = len(c.state_polytopes)
+        shift = self.N - n
+        new_h = [max(0, h - shift) for h in self.horizons]
+        polys = tuple(
+            replace(g, horizon=h) for g, h in zip(c.state_polytopes, new_h[:k], strict=True)
+        )
+        bars = tuple(replace(g, horizon=h) for g, h in zip(c.barriers, new_h[k:], strict=True))
+        cons = Constraints(c.inputs, c.input_polytopes, polys, bars)
+        return MPCProblem(self.system, self.cost, cons, n, max(0, self.M - shift))
