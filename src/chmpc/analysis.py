@@ -1,0 +1,577 @@
+"""Suboptimality analysis of the constraint-horizon MPC (paper, Section III).
+
+* :func:`value_functions` -- the sequence ``V_0 .. V_N`` at a state, with ``mu_n(x)`` and
+  ``l(x, mu_n(x))`` (paper eqs. 4-6; index convention of ``docs/theory.md``).
+* :func:`analyze` -- the certificate along a closed loop: the beta matrix of Assumption 1,
+  ``beta``, ``alpha`` of Theorem 1, the bound ``J <= V_N(x(0)) / alpha`` and the stability
+  constraint horizon.
+* :func:`analyze_states` -- the same certificate over any array of states (e.g. samples of
+  the safe set).
+* :func:`alpha_from_beta`, :func:`beta_threshold`, :func:`stability_constraint_horizon` --
+  the closed-form pieces.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.optimize import brentq
+
+from ._validation import as_int, as_scalar
+from .closed_loop import ClosedLoopResult
+from .controller import ConstraintHorizonMPC
+from .errors import ConfigurationError
+from .problem import MPCProblem
+from .solvers import DEFAULT_SOLVER, SolveStatus
+
+__all__ = [
+    "ValueFunctions",
+    "ValueFunctionEvaluator",
+    "value_functions",
+    "Certificate",
+    "analyze",
+    "analyze_states",
+    "alpha_from_beta",
+    "beta_threshold",
+    "stability_constraint_horizon",
+    "DENOMINATOR_TOL",
+]
+
+DENOMINATOR_TOL = 1e-8
+"""Samples whose denominator (``V_Ñ`` or ``l(x, mu_n(x))``) is below this times ``V_N(x(0))``
+(or times the largest ``V_N`` over the states, for :func:`analyze_states`) are excluded from
+the beta matrix: near the origin the ratios are 0/0 and dominated by solver tolerance."""
+
+
+def alpha_from_beta(beta: float, M: int) -> float:
+    """Theorem 1: ``alpha = 1 - beta**(M+1) / (beta+1)**(M-1)``.
+
+    Parameters
+    ----------
+    beta : float
+        ``beta >= 0`` (a non-positive beta from the data is used as 0: Assumption 1 then holds
+        for every beta > 0, and ``alpha -> 1``).
+    M : int
+        Constraint horizon ``M = N - Ñ >= 1``.
+
+    Returns
+    -------
+    float
+        Computed in logarithms, so it does not overflow for large ``M``.
+    """
+    beta = as_scalar("beta", beta)
+    M = as_int("M", M, 1)
+    if beta <= 0.0:
+        return 1.0
+    log_ratio = (M + 1) * math.log(beta) - (M - 1) * math.log1p(beta)
+    if log_ratio > 700:
+        return -math.inf
+    return 1.0 - math.exp(log_ratio)
+
+
+def beta_threshold(M: int) -> float:
+    """The ``beta*(M)`` with ``alpha = 0``: the root of ``(b+1)**(M-1) = b**(M+1)``.
+
+    ``alpha > 0`` iff ``beta < beta_threshold(M)``.  Reference values: M=1: 1, M=2: 1.3247,
+    M=3: 1.6180, M=5: 2.1479, M=10: 3.2955.
+    """
+    M = as_int("M", M, 1)
+
+    def g(b: float) -> float:
+        return (M - 1) * math.log1p(b) - (M + 1) * math.log(b)
+
+    hi = 2.0
+    while g(hi) > 0:
+        hi *= 2.0
+    return brentq(g, 1e-12, hi, xtol=1e-14, rtol=1e-15)
+
+
+def stability_constraint_horizon(beta: float) -> tuple[int, float]:
+    """The smallest constraint horizon with ``alpha > 0`` for a given ``beta`` (strict form).
+
+    With ``r = (log(beta+1) + log(beta)) / (log(beta+1) - log(beta))``, ``alpha > 0`` iff
+    ``M > r``, so the smallest such ``M`` is ``floor(r) + 1`` (also when ``r`` is an integer,
+    where the paper's ceiling would give ``alpha = 0``).
+
+    Returns
+    -------
+    (int, float)
+        ``(floor(r) + 1, r)``; for ``beta <= 0`` it is ``(1, -inf)``.
+    """
+    beta = as_scalar("beta", beta)
+    if beta <= 0.0:
+        return 1, -math.inf
+    r = (math.log1p(beta) + math.log(beta)) / (math.log1p(beta) - math.log(beta))
+    return max(1, math.floor(r) + 1), r
+
+
+@dataclass(frozen=True)
+class ValueFunctions:
+    """``V_n(x)`` for the requested ``n`` at one state.
+
+    Attributes
+    ----------
+    x : ndarray (n_x,)
+    ns : tuple of int
+        The horizons evaluated (``0`` gives ``V_0 = 0`` without a solve).
+    V : dict int -> float
+        ``V_n(x)`` (``nan`` where the solve failed, see ``status``).
+    mu : dict int -> ndarray or None
+        ``mu_n(x)``, the first input of the optimal ``n``-step solution (``None`` for ``n = 0``).
+    stage : dict int -> float
+        ``l(x, mu_n(x))``.
+    status : dict int -> SolveStatus
+    """
+
+    x: np.ndarray
+    ns: tuple[int, ...]
+    V: dict[int, float]
+    mu: dict[int, np.ndarray | None]
+    stage: dict[int, float]
+    status: dict[int, SolveStatus]
+
+    @property
+    def ok(self) -> bool:
+        """Whether every solve succeeded."""
+        return all(s is SolveStatus.OPTIMAL for s in self.status.values())
+
+    def as_array(self) -> np.ndarray:
+        """``V_n`` in the order of ``ns``."""
+        return np.array([self.V[n] for n in self.ns])
+
+
+class ValueFunctionEvaluator:
+    """Evaluates ``V_n`` of one MPC problem at many states.
+
+    Each tail problem (``n = 1 .. N``) is built once, on first use, and reused for every
+    state, so evaluating ``k`` horizons at ``T`` states costs ``k T`` ordinary solves.
+
+    Parameters
+    ----------
+    problem : MPCProblem or ConstraintHorizonMPC
+        The MPC problem (a controller's problem, solver and options are taken over).
+    solver : str, optional
+    solver_options : dict, optional
+    """
+
+    def __init__(
+        self,
+        problem: MPCProblem | ConstraintHorizonMPC,
+        solver: str | None = None,
+        solver_options: dict | None = None,
+    ):
+        self._tails: dict[int, ConstraintHorizonMPC] = {}
+        if isinstance(problem, ConstraintHorizonMPC):
+            ctrl = problem
+            problem = ctrl.problem
+            solver = solver or ctrl.solver
+            solver_options = ctrl.solver_options if solver_options is None else solver_options
+        if not isinstance(problem, MPCProblem):
+            raise ConfigurationError(
+                f"problem: expected MPCProblem or ConstraintHorizonMPC, got {type(problem).__name__}"
+            )
+        self.problem = problem
+        self.solver = solver or DEFAULT_SOLVER
+        self.solver_options = dict(solver_options or {})
+
+    def tail(self, n: int) -> ConstraintHorizonMPC:
+        """The controller of the ``n``-step tail problem (built once)."""
+        if n not in self._tails:
+            self._tails[n] = ConstraintHorizonMPC.from_problem(
+                self.problem.tail(n), self.solver, self.solver_options
+            )
+        return self._tails[n]
+
+    def evaluate(self, x, ns=None) -> ValueFunctions:
+        """Evaluate ``V_n(x)`` for ``n`` in ``ns`` (default ``0 .. N``)."""
+        N = self.problem.N
+        x = self.problem.system.check_state(x, "x")
+        ns = tuple(range(N + 1)) if ns is None else tuple(int(n) for n in ns)
+        for n in ns:
+            if not 0 <= n <= N:
+                raise ConfigurationError(f"ns: horizons must lie in 0..N = {N}, got {n}")
+        V, mu, stage, status = {}, {}, {}, {}
+        cost = self.problem.cost
+        for n in ns:
+            if n == 0:
+                V[0], mu[0], stage[0], status[0] = 0.0, None, 0.0, SolveStatus.OPTIMAL
+                continue
+            sol = self.tail(n).solve(x)
+            status[n] = sol.status
+            if sol.ok:
+                V[n], mu[n], stage[n] = sol.value, sol.u, cost.stage(x, sol.u)
+            else:
+                V[n], mu[n], stage[n] = math.nan, None, math.nan
+        return ValueFunctions(x, ns, V, mu, stage, status)
+
+
+def value_functions(problem: MPCProblem | ConstraintHorizonMPC, x, ns=None) -> ValueFunctions:
+    """Return ``V_0(x) .. V_N(x)`` with ``mu_n(x)`` and ``l(x, mu_n(x))``.
+
+    ``V_n`` is the optimal cost of the ``n``-step problem with input constraints at every
+    step and each state group on its first ``max(0, n - (N - M_g))`` successor states; so
+    ``V_n`` is only input-constrained for ``n <= N - M``, and ``V_N`` is the MPC value.
+
+    Parameters
+    ----------
+    problem : MPCProblem or ConstraintHorizonMPC
+    x : array_like (n_x,)
+    ns : iterable of int, optional
+        Which ``n`` to evaluate (default all ``0 .. N``).
+
+    Returns
+    -------
+    ValueFunctions
+
+    Notes
+    -----
+    For many states build one :class:`ValueFunctionEvaluator` and call ``evaluate``: it
+    builds each tail problem once.
+    """
+    return ValueFunctionEvaluator(problem).evaluate(x, ns)
+
+
+@dataclass(frozen=True)
+class Certificate:
+    """Theorem 1's certificate for one controller (along a closed loop or over states).
+
+    Attributes
+    ----------
+    N, M : int
+    N_tilde : int
+        ``N - M``.
+    beta_matrix : ndarray (M+1, T)
+        Row 0: ``V_{Ñ+1}/V_Ñ - 1`` (condition 7a); row r = 1..M: ``V_{Ñ+r}/l(x, mu_{Ñ+r}) - 1``
+        (condition 7b); column k: state k.  Excluded samples are NaN.
+    row_labels : tuple of str
+    excluded : list of dict
+        ``{"row", "sample", "reason"}`` for every NaN entry.
+    beta : float or None
+        The largest entry (``None`` when no entry is usable).
+    beta_argmax : (int, int) or None
+        ``(row, sample)`` where beta is attained.
+    beta_rows_max : list of float or None
+        Largest entry of each row.
+    alpha : float or None
+        ``1 - beta**(M+1) / (beta+1)**(M-1)``.
+    bound : float or None
+        ``V_N(x(0)) / alpha`` when the theorem applies and ``alpha > 0``.
+    bound_reason : str
+        Why ``bound`` is None (empty when it is given).
+    r : float or None
+        ``(log(beta+1) + log beta) / (log(beta+1) - log beta)``.
+    stability_constraint_horizon : int or None
+        ``floor(r) + 1``: the smallest ``M`` with ``alpha > 0`` for this beta.
+    hypotheses : dict
+        ``N >= 2``, ``1 <= M <= N-1``, ``alpha > 0`` and whether all values were computed.
+    theorem_applies : bool
+    J : float or None
+        Closed-loop cost (for a closed loop).
+    V_N0 : float or None
+        ``V_N(x(0))``.
+    alpha_J_le_VN : bool or None
+        Whether ``alpha J <= V_N(x(0))`` holds numerically (slack ``1e-9 (1 + V_N(x(0)))``).
+    denominator_tol : float
+        Absolute tolerance that was used for exclusions.
+    solves : int
+        Number of QP solves spent.
+    """
+
+    N: int
+    M: int
+    N_tilde: int
+    beta_matrix: np.ndarray
+    row_labels: tuple[str, ...]
+    excluded: list[dict[str, Any]]
+    beta: float | None
+    beta_argmax: tuple[int, int] | None
+    beta_rows_max: list[float | None]
+    alpha: float | None
+    bound: float | None
+    bound_reason: str
+    r: float | None
+    stability_constraint_horizon: int | None
+    hypotheses: dict[str, bool]
+    theorem_applies: bool
+    J: float | None
+    V_N0: float | None
+    alpha_J_le_VN: bool | None
+    denominator_tol: float
+    solves: int = 0
+    extras: dict = field(default_factory=dict)
+
+    def to_dict(self, include_matrix: bool = True) -> dict[str, Any]:
+        """A JSON-ready dict (NaN entries of the matrix become ``null``)."""
+        out = {
+            "N": self.N,
+            "M": self.M,
+            "N_tilde": self.N_tilde,
+            "beta": self.beta,
+            "beta_argmax": None if self.beta_argmax is None else list(self.beta_argmax),
+            "beta_rows_max": self.beta_rows_max,
+            "alpha": _json_float(self.alpha),
+            "bound": self.bound,
+            "bound_reason": self.bound_reason,
+            "r": _json_float(self.r),
+            "stability_constraint_horizon": self.stability_constraint_horizon,
+            "hypotheses": self.hypotheses,
+            "theorem_applies": self.theorem_applies,
+            "alpha_J_le_VN": self.alpha_J_le_VN,
+            "excluded_samples": self.excluded,
+            "denominator_tol": self.denominator_tol,
+            "row_labels": list(self.row_labels),
+        }
+        if include_matrix:
+            out["beta_matrix"] = [
+                [None if not np.isfinite(v) else float(v) for v in row] for row in self.beta_matrix
+            ]
+        return out
+
+
+def _json_float(v: float | None) -> float | None:
+    return None if v is None or not np.isfinite(v) else float(v)
+
+
+def _beta_matrix(
+    ev: ValueFunctionEvaluator,
+    states: np.ndarray,
+    known_VN: np.ndarray | None,
+    known_u: np.ndarray | None,
+    tol_abs: float,
+) -> tuple[np.ndarray, list[dict], int]:
+    """Fill the (M+1, T) beta matrix; return it, the exclusions and the number of solves.
+
+    ``known_VN[k]`` and ``known_u[k]`` (``V_N`` and ``mu_N`` at state k, e.g. from the closed
+    loop) are used where finite instead of solving the N-step problem again.
+    """
+    prob = ev.problem
+    N, M = prob.N, prob.M
+    Nt = N - M
+    T = states.shape[0]
+    B = np.full((M + 1, T), np.nan)
+    excluded: list[dict] = []
+    solves = 0
+    ns = list(range(Nt, N + 1))
+    for k in range(T):
+        x = states[k]
+        reuse = (
+            known_VN is not None
+            and known_u is not None
+            and np.isfinite(known_VN[k])
+            and np.isfinite(known_u[k]).all()
+        )
+        need = ns[:-1] if reuse else ns
+        vf = ev.evaluate(x, need)
+        solves += sum(1 for n in need if n > 0)
+        V, stage = dict(vf.V), dict(vf.stage)
+        if reuse:
+            V[N], stage[N] = float(known_VN[k]), prob.cost.stage(x, known_u[k])
+        # row 0: V_{Ñ+1} / V_Ñ - 1
+        den, num = V.get(Nt, math.nan), V.get(Nt + 1, math.nan)
+        if Nt == 0:
+            excluded.append(
+                {"row": 0, "sample": k, "reason": "V_0 = 0 (no unconstrained tail, M = N)"}
+            )
+        elif not (np.isfinite(den) and np.isfinite(num)):
+            excluded.append({"row": 0, "sample": k, "reason": "a value-function solve failed"})
+        elif den < tol_abs:
+            excluded.append(
+                {"row": 0, "sample": k, "reason": f"denominator V_{Nt} = {den:.3g} below tolerance"}
+            )
+        else:
+            B[0, k] = num / den - 1.0
+        for r in range(1, M + 1):
+            n = Nt + r
+            num, den = V.get(n, math.nan), stage.get(n, math.nan)
+            if not (np.isfinite(den) and np.isfinite(num)):
+                excluded.append({"row": r, "sample": k, "reason": "a value-function solve failed"})
+            elif den < tol_abs:
+                excluded.append(
+                    {
+                        "row": r,
+                        "sample": k,
+                        "reason": f"denominator l(x, mu_{n}) = {den:.3g} below tolerance",
+                    }
+                )
+            else:
+                B[r, k] = num / den - 1.0
+    return B, excluded, solves
+
+
+def _certificate(
+    prob: MPCProblem,
+    B: np.ndarray,
+    excluded: list[dict],
+    solves: int,
+    tol_abs: float,
+    J: float | None,
+    V0: float | None,
+    all_solved: bool,
+) -> Certificate:
+    N, M = prob.N, prob.M
+    Nt = N - M
+    labels = (f"V_{Nt + 1}/V_{Nt} - 1",) + tuple(
+        f"V_{Nt + r}/l(x,mu_{Nt + r}) - 1" for r in range(1, M + 1)
+    )
+    finite = np.isfinite(B)
+    rows_max = [float(np.nanmax(row)) if np.isfinite(row).any() else None for row in B]
+    beta = argmax = alpha = bound = r = hor = None
+    if finite.any():
+        flat = np.where(finite, B, -np.inf)
+        idx = np.unravel_index(int(np.argmax(flat)), B.shape)
+        beta = float(B[idx])
+        argmax = (int(idx[0]), int(idx[1]))
+    hyp = {"N >= 2": N >= 2, "1 <= M <= N-1": 1 <= M <= N - 1, "values computed": all_solved}
+    if beta is not None and M >= 1:
+        alpha = alpha_from_beta(beta, M)
+        hor, r = stability_constraint_horizon(beta)
+    hyp["beta found"] = beta is not None
+    hyp["alpha > 0"] = alpha is not None and alpha > 0
+    theorem = all(hyp.values())
+    reason = ""
+    if not hyp["N >= 2"] or not hyp["1 <= M <= N-1"]:
+        reason = f"Theorem 1 needs N >= 2 and 1 <= M <= N-1 (N = {N}, M = {M})"
+    elif not hyp["values computed"]:
+        reason = "some value-function solves failed"
+    elif beta is None:
+        reason = "no usable beta-matrix entry (all samples excluded)"
+    elif not hyp["alpha > 0"]:
+        reason = f"alpha = {alpha:.4g} <= 0: beta = {beta:.4g} is not below beta*(M={M}) = {beta_threshold(M):.4g}"
+    if theorem and V0 is not None:
+        bound = V0 / alpha
+    elif theorem:
+        reason = "no V_N(x(0)) (certificate over states only)"
+    check = None
+    if theorem and J is not None and V0 is not None:
+        check = bool(alpha * J <= V0 + 1e-9 * (1.0 + abs(V0)))
+    return Certificate(
+        N,
+        M,
+        Nt,
+        B,
+        labels,
+        excluded,
+        beta,
+        argmax,
+        rows_max,
+        alpha,
+        bound,
+        reason,
+        r,
+        hor,
+        hyp,
+        theorem,
+        J,
+        V0,
+        check,
+        tol_abs,
+        solves,
+    )
+
+
+def analyze(
+    controller: ConstraintHorizonMPC,
+    closed_loop: ClosedLoopResult,
+    denominator_tol: float = DENOMINATOR_TOL,
+) -> Certificate:
+    """Certificate of Theorem 1 along a closed loop (beta over its states, as in the paper).
+
+    For each closed-loop state ``x(k)``, ``k = 0 .. T-1``, the value functions
+    ``V_Ñ .. V_N`` are evaluated (``M + 1`` tail problems, each built once; ``V_N`` is reused
+    from the closed loop where known) and the beta matrix is filled.
+
+    Parameters
+    ----------
+    controller : ConstraintHorizonMPC
+        The controller that produced ``closed_loop``.
+    closed_loop : ClosedLoopResult
+    denominator_tol : float
+        Relative exclusion tolerance (times ``V_N(x(0))``), see :data:`DENOMINATOR_TOL`.
+
+    Returns
+    -------
+    Certificate
+    """
+    if not isinstance(controller, ConstraintHorizonMPC):
+        raise ConfigurationError(
+            f"controller: expected ConstraintHorizonMPC, got {type(controller).__name__}"
+        )
+    if not isinstance(closed_loop, ClosedLoopResult):
+        raise ConfigurationError(
+            f"closed_loop: expected ClosedLoopResult, got {type(closed_loop).__name__}"
+        )
+    if closed_loop.N is not None and (closed_loop.N, closed_loop.M) != (controller.N, controller.M):
+        raise ConfigurationError(
+            f"closed_loop: was run with N={closed_loop.N}, M={closed_loop.M}, the controller has N={controller.N}, M={controller.M}"
+        )
+    tol = as_scalar("denominator_tol", denominator_tol)
+    ev = ValueFunctionEvaluator(controller)
+    states = closed_loop.states[: closed_loop.T]
+    V0 = closed_loop.open_loop_value
+    tol_abs = tol * max(abs(V0) if V0 is not None else 0.0, 1e-300)
+    if controller.M < 1:
+        B = np.zeros((1, states.shape[0])) * np.nan
+        excl = [
+            {"row": 0, "sample": k, "reason": "M = 0: no constraint horizon"}
+            for k in range(states.shape[0])
+        ]
+        return _certificate(controller.problem, B[:1], excl, 0, tol_abs, closed_loop.J, V0, True)
+    B, excl, solves = _beta_matrix(ev, states, closed_loop.values, closed_loop.inputs, tol_abs)
+    all_solved = not any(e["reason"].startswith("a value-function") for e in excl)
+    return _certificate(controller.problem, B, excl, solves, tol_abs, closed_loop.J, V0, all_solved)
+
+
+def analyze_states(
+    controller: ConstraintHorizonMPC | MPCProblem, states, denominator_tol: float = DENOMINATOR_TOL
+) -> Certificate:
+    """Certificate of Theorem 1 with beta taken over an array of states.
+
+    A beta over samples of a set certifies every start in that set (as far as the samples
+    cover it); the result has no ``J``/``bound`` (``V_N(x(0))`` depends on the start: the bound
+    for a start ``x`` is ``V_N(x) / alpha``).
+
+    Parameters
+    ----------
+    controller : ConstraintHorizonMPC or MPCProblem
+    states : array_like (K, n_x)
+    denominator_tol : float
+        Relative exclusion tolerance, times the largest ``V_N`` over the states.
+
+    Returns
+    -------
+    Certificate
+    """
+    ev = ValueFunctionEvaluator(controller)
+    prob = ev.problem
+    X = np.asarray(states, dtype=float)
+    if X.ndim != 2 or X.shape[1] != prob.n_x:
+        raise ConfigurationError(
+            f"states: expected an array of shape (K, {prob.n_x}), got {X.shape}"
+        )
+    if not np.isfinite(X).all():
+        raise ConfigurationError("states: contains NaN or inf")
+    tol = as_scalar("denominator_tol", denominator_tol)
+    if prob.M < 1:
+        B = np.full((1, X.shape[0]), np.nan)
+        excl = [
+            {"row": 0, "sample": k, "reason": "M = 0: no constraint horizon"}
+            for k in range(X.shape[0])
+        ]
+        return _certificate(prob, B, excl, 0, 0.0, None, None, True)
+    top = ev.tail(prob.N)
+    sols = [top.solve(x) for x in X]
+    VN = np.array([s.value if s.ok else np.nan for s in sols])
+    U0 = np.array([s.u if s.ok else np.full(prob.n_u, np.nan) for s in sols]).reshape(
+        len(X), prob.n_u
+    )
+    scale = np.nanmax(np.abs(VN)) if np.isfinite(VN).any() else 1.0
+    B, excl, solves = _beta_matrix(ev, X, VN, U0, tol * scale)
+    all_solved = np.isfinite(VN).all() and not any(
+        e["reason"].startswith("a value-function") for e in excl
+    )
+    return _certificate(
+        prob, B, excl, solves + X.shape[0], tol * scale, None, None, bool(all_solved)
+    )

@@ -1,0 +1,187 @@
+"""The ``chmpc`` command line.
+
+Subcommands::
+
+    chmpc scenarios                      list the built-in scenarios
+    chmpc simulate SCENARIO [options]    run one closed loop and summarise it
+
+Errors exit with status 2 and one line on standard error (no traceback).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any, TextIO
+
+from . import __version__
+from .errors import ChmpcError
+from .solvers import SOLVERS
+
+__all__ = ["main"]
+
+
+class _Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose usage errors exit 2 with one line (argparse's default code)."""
+
+    def error(self, message: str):  # noqa: D102
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _build_parser() -> argparse.ArgumentParser:
+    p = _Parser(prog="chmpc", description="MPC with a constraint horizon (chmpc).")
+    p.add_argument("--version", action="version", version=f"chmpc {__version__}")
+    sub = p.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
+    sub.required = True
+
+    sub.add_parser("scenarios", help="list the built-in scenarios")
+
+    s = sub.add_parser("simulate", help="run one closed loop")
+    _scenario_args(s)
+    s.add_argument(
+        "--steps", type=_positive_int, metavar="T", help="step limit (default: the scenario's)"
+    )
+    s.add_argument(
+        "--solver", choices=sorted(SOLVERS), help="QP solver (default: the scenario's, else daqp)"
+    )
+    s.add_argument(
+        "--on-infeasible",
+        choices=["raise", "stop", "shifted"],
+        help="policy for a failed solve (default: the scenario's, else raise)",
+    )
+    s.add_argument(
+        "--json", metavar="FILE", help="write the result as JSON to FILE ('-' for standard output)"
+    )
+    s.add_argument(
+        "--out", metavar="DIR", help="write result.json, trajectory.csv and trajectory.png to DIR"
+    )
+    return p
+
+
+def _scenario_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "scenario", metavar="SCENARIO", help="a scenario file (.toml) or a built-in name"
+    )
+    p.add_argument("-N", "--horizon", type=_positive_int, metavar="N", help="prediction horizon")
+    p.add_argument(
+        "-M",
+        "--constraint-horizon",
+        type=_nonneg_int,
+        metavar="M",
+        help="constraint horizon, 0 <= M <= N",
+    )
+
+
+def _positive_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {v}")
+    return v
+
+
+def _nonneg_int(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {v}")
+    return v
+
+
+def _write_json(doc: dict[str, Any], target: str | None, stdout: TextIO) -> None:
+    if target is None:
+        return
+    text = json.dumps(doc, indent=2, allow_nan=False)
+    if target == "-":
+        stdout.write(text + "\n")
+    else:
+        Path(target).parent.mkdir(parents=True, exist_ok=True)
+        Path(target).write_text(text + "\n")
+
+
+def _fmt(v: float | None, spec: str = ".6g") -> str:
+    return "n/a" if v is None else format(v, spec)
+
+
+def _cmd_scenarios(args, out: TextIO) -> int:
+    from .scenario import builtin_scenarios
+
+    for name, desc in builtin_scenarios().items():
+        out.write(f"{name:12s} {desc}\n")
+    return 0
+
+
+def _cmd_simulate(args, out: TextIO, info: TextIO) -> int:
+    from .scenario import load_scenario
+
+    sc = load_scenario(args.scenario)
+    N = args.horizon
+    M = args.constraint_horizon
+    if M is not None and N is None and M > sc.problem.N:
+        N = None  # let MPCProblem report M > N with the scenario's N
+    res = sc.simulate(
+        N, M, solver=args.solver, max_steps=args.steps, on_infeasible=args.on_infeasible
+    )
+    doc = {"scenario": sc.name, **res.to_dict()}
+    info.write(
+        f"scenario {sc.name}: N={res.N} M={res.M} solver={res.solver}\n"
+        f"  status {res.status} after {res.T} steps (converged: {res.converged})\n"
+        f"  closed-loop cost J = {_fmt(res.J)}   V_N(x0) = {_fmt(res.open_loop_value)}\n"
+        f"  smallest barrier value {_fmt(res.min_barrier)}"
+        f"   largest state-constraint violation {_fmt(res.max_state_violation)}\n"
+        f"  solve time median {res.solve_time_median * 1e6:.1f} us, p90 {res.solve_time_p90 * 1e6:.1f} us\n"
+    )
+    if res.failure is not None:
+        info.write(
+            f"  stopped: solve failed at step {res.failure['step']} ({res.failure['status']})\n"
+        )
+    if res.shifted.any():
+        info.write(f"  {int(res.shifted.sum())} step(s) applied a shifted previous plan\n")
+    _write_json(doc, args.json, out)
+    if args.out:
+        from .io import write_closed_loop
+
+        paths = write_closed_loop(res, sc, Path(args.out), doc)
+        info.write("  wrote " + ", ".join(str(p) for p in paths) + "\n")
+    return 0
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; return the exit status (0 ok, 2 error)."""
+    parser = _build_parser()
+    args = parser.parse_args(argv)
+    out = sys.stdout
+    info = sys.stderr if getattr(args, "json", None) == "-" else sys.stdout
+    try:
+        if args.command == "scenarios":
+            return _cmd_scenarios(args, out)
+        if args.command == "simulate":
+            return _cmd_simulate(args, out, info)
+        parser.error(f"unknown command {args.command}")  # pragma: no cover
+    except ChmpcError as exc:
+        sys.stderr.write(f"chmpc: error: {_one_line(exc)}\n")
+        return 2
+    except OSError as exc:
+        sys.stderr.write(
+            f"chmpc: error: {exc.strerror or exc}: {exc.filename or ''}\n".rstrip() + "\n"
+        )
+        return 2
+    except KeyboardInterrupt:
+        sys.stderr.write("chmpc: interrupted\n")
+        return 130
+    return 0
+
+
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split())
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())

@@ -1,0 +1,132 @@
+"""Figures of closed loops (Matplotlib, headless Agg backend)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+
+from .closed_loop import ClosedLoopResult  # noqa: E402
+from .constraints import Constraints  # noqa: E402
+
+__all__ = ["plot_closed_loop", "plot_plane", "shade_unsafe"]
+
+
+def _planar_barriers(cons: Constraints) -> bool:
+    """Whether every barrier depends on the first two state coordinates only."""
+    return bool(cons.barriers) and all(np.allclose(b.c[2:], 0.0) for b in cons.barriers)
+
+
+def shade_unsafe(
+    ax, cons: Constraints, xlim: Sequence[float], ylim: Sequence[float], resolution: int = 300
+) -> None:
+    """Shade where some planar barrier is negative and draw each barrier's zero line.
+
+    Parameters
+    ----------
+    ax : matplotlib Axes
+    cons : Constraints
+        Barriers that depend on the first two state coordinates only.
+    xlim, ylim : (float, float)
+        Plot window in those coordinates.
+    resolution : int
+        Grid points per axis.
+    """
+    gx, gy = np.meshgrid(np.linspace(*xlim, resolution), np.linspace(*ylim, resolution))
+    pts = np.zeros((gx.size, cons.barriers[0].n_x))
+    pts[:, 0], pts[:, 1] = gx.ravel(), gy.ravel()
+    H = cons.barrier_values(pts)
+    unsafe = (H.min(axis=1) < 0).reshape(gx.shape)
+    ax.contourf(gx, gy, unsafe.astype(float), levels=[0.5, 1.5], colors=["#e06666"], alpha=0.35)
+    ax.contourf(gx, gy, (~unsafe).astype(float), levels=[0.5, 1.5], colors=["#93c47d"], alpha=0.18)
+    for j, b in enumerate(cons.barriers):
+        ax.contour(
+            gx, gy, H[:, j].reshape(gx.shape), levels=[0.0], colors="#990000", linewidths=1.0
+        )
+        _ = b
+
+
+def plot_plane(
+    ax,
+    results: Sequence[ClosedLoopResult],
+    labels: Sequence[str],
+    cons: Constraints,
+    names: Sequence[str] = ("x1", "x2"),
+    margin: float = 0.25,
+) -> None:
+    """Draw closed-loop paths in the plane of the first two states over the safe set.
+
+    Starts are circles and ends crosses, as in Fig. 3 of the paper.
+    """
+    allx = np.vstack([r.states[:, :2] for r in results])
+    lo, hi = allx.min(axis=0), allx.max(axis=0)
+    span = np.maximum(hi - lo, 1e-3)
+    xlim = (lo[0] - margin * span[0], hi[0] + margin * span[0])
+    ylim = (lo[1] - margin * span[1], hi[1] + margin * span[1])
+    if _planar_barriers(cons):
+        shade_unsafe(ax, cons, xlim, ylim)
+    for r, lab in zip(results, labels, strict=True):
+        (line,) = ax.plot(r.states[:, 0], r.states[:, 1], lw=1.5, label=lab)
+        ax.plot(*r.states[0, :2], "o", color=line.get_color(), mfc="none", ms=8)
+        ax.plot(*r.states[-1, :2], "x", color=line.get_color(), ms=8, mew=2)
+    ax.set_xlim(xlim)
+    ax.set_ylim(ylim)
+    ax.set_xlabel(names[0])
+    ax.set_ylabel(names[1])
+    ax.set_aspect("equal", adjustable="box")
+    ax.legend(loc="best", fontsize=8)
+
+
+def plot_closed_loop(res: ClosedLoopResult, scenario=None):
+    """Return a figure of one closed loop: path (or states), inputs and barrier values.
+
+    Parameters
+    ----------
+    res : ClosedLoopResult
+    scenario : Scenario, optional
+        Supplies state/input names and the constraints for the safe-set shading.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    cons = scenario.problem.constraints if scenario is not None else None
+    sn = (
+        scenario.state_names
+        if scenario is not None
+        else tuple(f"x{i + 1}" for i in range(res.states.shape[1]))
+    )
+    un = (
+        scenario.input_names
+        if scenario is not None
+        else tuple(f"u{i + 1}" for i in range(res.inputs.shape[1]))
+    )
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4), layout="constrained")
+    if cons is not None and res.states.shape[1] >= 2:
+        plot_plane(axes[0], [res], [res.controller], cons, sn[:2])
+    else:
+        for i in range(res.states.shape[1]):
+            axes[0].plot(res.states[:, i], label=sn[i])
+        axes[0].legend(fontsize=8)
+        axes[0].set_xlabel("step k")
+    for i in range(res.inputs.shape[1]):
+        axes[1].step(np.arange(res.T), res.inputs[:, i], where="post", label=un[i])
+    axes[1].set_xlabel("step k")
+    axes[1].set_title("inputs")
+    axes[1].legend(fontsize=8)
+    if res.barrier_values.shape[1]:
+        for j, name in enumerate(res.barrier_names):
+            axes[2].plot(res.barrier_values[:, j], label=name)
+        axes[2].axhline(0.0, color="k", lw=0.8)
+        axes[2].set_title("barrier values h(x(k))")
+        axes[2].legend(fontsize=8)
+    else:
+        axes[2].semilogy(np.maximum(res.stage_costs, 1e-300))
+        axes[2].set_title("stage cost")
+    axes[2].set_xlabel("step k")
+    fig.suptitle(f"{res.controller}: J = {res.J:.6g}, status {res.status}, T = {res.T}")
+    return fig
