@@ -40,7 +40,7 @@ __all__ = [
     "DENOMINATOR_TOL",
 ]
 
-DENOMINATOR_TOL = 1e-8
+DENOMINATOR_TOL = 1e-10
 """Samples whose denominator (``V_Ñ`` or ``l(x, mu_n(x))``) is below this times ``V_N(x(0))``
 (or times the largest ``V_N`` over the states, for :func:`analyze_states`) are excluded from
 the beta matrix: near the origin the ratios are 0/0 and dominated by solver tolerance."""

@@ -4,6 +4,8 @@ Subcommands::
 
     chmpc scenarios                      list the built-in scenarios
     chmpc simulate SCENARIO [options]    run one closed loop and summarise it
+    chmpc analyze SCENARIO [options]     closed loop plus Theorem 1's certificate
+    chmpc reproduce [--out DIR]          the paper's tables, figures and report (main job)
 
 Errors exit with status 2 and one line on standard error (no traceback).
 """
@@ -58,6 +60,24 @@ def _build_parser() -> argparse.ArgumentParser:
     s.add_argument(
         "--out", metavar="DIR", help="write result.json, trajectory.csv and trajectory.png to DIR"
     )
+    a = sub.add_parser("analyze", help="closed loop plus the suboptimality certificate")
+    _scenario_args(a)
+    a.add_argument(
+        "--steps", type=_positive_int, metavar="T", help="step limit (default: the scenario's)"
+    )
+    a.add_argument("--solver", choices=sorted(SOLVERS), help="QP solver")
+    a.add_argument(
+        "--json", metavar="FILE", help="write the result as JSON to FILE ('-' for standard output)"
+    )
+
+    r = sub.add_parser(
+        "reproduce", help="reproduce the paper's tables and figures (writes report.md)"
+    )
+    r.add_argument(
+        "--out", metavar="DIR", default="results", help="output folder (default: results)"
+    )
+    r.add_argument("--quick", action="store_true", help="reduced grid (for CI)")
+    r.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
 
@@ -153,6 +173,55 @@ def _cmd_simulate(args, out: TextIO, info: TextIO) -> int:
     return 0
 
 
+def _cmd_analyze(args, out: TextIO, info: TextIO) -> int:
+    from .analysis import analyze
+    from .scenario import load_scenario
+
+    sc = load_scenario(args.scenario)
+    ctrl = sc.controller(args.horizon, args.constraint_horizon, args.solver)
+    res = sc.simulate(
+        args.horizon,
+        args.constraint_horizon,
+        solver=args.solver,
+        max_steps=args.steps,
+        on_infeasible="stop",
+    )
+    cert = analyze(ctrl, res)
+    doc = {"scenario": sc.name, **res.to_dict(), **cert.to_dict()}
+    doc["beta"] = doc.pop("beta_matrix")
+    doc["beta_max"] = cert.beta
+    doc["excluded_samples"] = cert.excluded
+    info.write(
+        f"scenario {sc.name}: N={res.N} M={res.M} (Ñ = {res.N - res.M}) solver={res.solver}\n"
+        f"  closed loop: status {res.status}, {res.T} steps, J = {_fmt(res.J)}, V_N(x0) = {_fmt(res.open_loop_value)}\n"
+        f"  beta = {_fmt(cert.beta)} at (row, step) {cert.beta_argmax}; {len(cert.excluded)} sample(s) excluded\n"
+        f"  alpha = {_fmt(cert.alpha)}   stability constraint horizon floor(r)+1 = {_fmt(cert.stability_constraint_horizon, 'd')}\n"
+    )
+    if cert.bound is not None:
+        info.write(
+            f"  bound J <= V_N(x0)/alpha = {cert.bound:.6g}   (J / bound = {res.J / cert.bound:.4f};"
+            f" alpha J <= V_N(x0): {cert.alpha_J_le_VN})\n"
+        )
+    else:
+        info.write(f"  bound: not applicable ({cert.bound_reason})\n")
+    _write_json(doc, args.json, out)
+    return 0
+
+
+def _cmd_reproduce(args, out: TextIO) -> int:
+    from .reproduce import reproduce
+
+    res = reproduce(args.out, quick=args.quick, progress=not args.no_progress)
+    total = sum(res.timings.values())
+    out.write(
+        f"wrote {len(res.files)} files to {res.out} in {total:.1f} s; open {res.out / 'report.md'}\n"
+    )
+    for key, checks in res.checks.items():
+        held = sum(c["holds"] for c in checks)
+        out.write(f"  {key}: {held} of {len(checks)} claims of the paper hold (see the report)\n")
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; return the exit status (0 ok, 2 error)."""
     parser = _build_parser()
@@ -164,6 +233,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_scenarios(args, out)
         if args.command == "simulate":
             return _cmd_simulate(args, out, info)
+        if args.command == "analyze":
+            return _cmd_analyze(args, out, info)
+        if args.command == "reproduce":
+            return _cmd_reproduce(args, out)
         parser.error(f"unknown command {args.command}")  # pragma: no cover
     except ChmpcError as exc:
         sys.stderr.write(f"chmpc: error: {_one_line(exc)}\n")

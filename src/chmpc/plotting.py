@@ -7,6 +7,7 @@ from collections.abc import Sequence
 import matplotlib
 
 matplotlib.use("Agg")
+matplotlib.rcParams["svg.hashsalt"] = "chmpc"  # deterministic SVG ids
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
@@ -69,8 +70,11 @@ def plot_plane(
     ylim = (lo[1] - margin * span[1], hi[1] + margin * span[1])
     if _planar_barriers(cons):
         shade_unsafe(ax, cons, xlim, ylim)
-    for r, lab in zip(results, labels, strict=True):
-        (line,) = ax.plot(r.states[:, 0], r.states[:, 1], lw=1.5, label=lab)
+    styles = ["-", "--", ":", "-."]
+    for i, (r, lab) in enumerate(zip(results, labels, strict=True)):
+        (line,) = ax.plot(
+            r.states[:, 0], r.states[:, 1], styles[i % len(styles)], lw=1.8, label=lab
+        )
         ax.plot(*r.states[0, :2], "o", color=line.get_color(), mfc="none", ms=8)
         ax.plot(*r.states[-1, :2], "x", color=line.get_color(), ms=8, mew=2)
     ax.set_xlim(xlim)
@@ -130,3 +134,82 @@ def plot_closed_loop(res: ClosedLoopResult, scenario=None):
     axes[2].set_xlabel("step k")
     fig.suptitle(f"{res.controller}: J = {res.J:.6g}, status {res.status}, T = {res.T}")
     return fig
+
+
+def plot_certificate_sweep(
+    Ms: Sequence[int],
+    J: Sequence[float],
+    bound: Sequence[float | None],
+    alpha: Sequence[float | None],
+    beta: Sequence[float | None],
+    title: str = "",
+):
+    """Fig. 2 of the paper: J beside the bound ``V_N(x0)/alpha``, and alpha, beta against M.
+
+    Entries with no bound (``alpha <= 0``) are marked at the bottom of the left panel.
+
+    Returns
+    -------
+    matplotlib.figure.Figure
+    """
+    Ms = np.asarray(Ms)
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4), layout="constrained")
+    ax1.plot(Ms, J, "o-", label="closed-loop cost J")
+    b = np.array([np.nan if v is None else v for v in bound], dtype=float)
+    if np.isfinite(b).any():
+        ax1.plot(Ms, b, "s--", label=r"bound $V_N(x_0)/\alpha$")
+    none = ~np.isfinite(b)
+    if none.any():
+        ax1.plot(
+            Ms[none],
+            np.asarray(J, dtype=float)[none],
+            "x",
+            color="red",
+            ms=9,
+            mew=2,
+            label=r"no bound ($\alpha \leq 0$)",
+        )
+    ax1.set_xlabel("constraint horizon M")
+    ax1.set_ylabel("cost")
+    ax1.set_xticks(Ms)
+    ax1.legend(fontsize=8)
+    a = np.array([np.nan if v is None else v for v in alpha], dtype=float)
+    be = np.array([np.nan if v is None else v for v in beta], dtype=float)
+    ax2.plot(Ms, np.clip(a, -1.0, 1.0), "o-", color="C2", label=r"$\alpha$ (clipped at -1)")
+    ax2.axhline(0.0, color="k", lw=0.8)
+    ax2.set_xlabel("constraint horizon M")
+    ax2.set_ylabel(r"$\alpha$")
+    ax2.set_xticks(Ms)
+    ax3 = ax2.twinx()
+    ax3.plot(Ms, be, "d:", color="C3", label=r"$\beta$")
+    from .analysis import beta_threshold
+
+    ax3.plot(
+        Ms,
+        [beta_threshold(int(m)) for m in Ms],
+        "-",
+        color="C3",
+        alpha=0.4,
+        lw=3,
+        label=r"$\beta^*(M)$ ($\alpha = 0$)",
+    )
+    ax3.set_ylabel(r"$\beta$")
+    h1, l1 = ax2.get_legend_handles_labels()
+    h2, l2 = ax3.get_legend_handles_labels()
+    ax2.legend(h1 + h2, l1 + l2, fontsize=8, loc="best")
+    if title:
+        fig.suptitle(title)
+    return fig
+
+
+def save_figure(fig, stem) -> list:
+    """Save ``fig`` as ``stem.png`` and ``stem.svg`` (no timestamps, so files are reproducible)."""
+    from pathlib import Path
+
+    stem = Path(stem)
+    stem.parent.mkdir(parents=True, exist_ok=True)
+    png, svg = stem.with_suffix(".png"), stem.with_suffix(".svg")
+    fig.savefig(png, dpi=130, metadata={"Software": None})
+    fig.savefig(svg, metadata={"Date": None, "Creator": None})
+    plt.close(fig)
+    return [png, svg]
