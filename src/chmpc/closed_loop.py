@@ -94,6 +94,9 @@ class ClosedLoopResult:
     controller, solver : str
     N, M : int or None
     tol : float
+    step_info : tuple of dict
+        Per applied step, the controller's ``Solution.info`` (e.g. slack use); empty dicts
+        for controllers that report nothing.
     """
 
     states: np.ndarray
@@ -119,6 +122,7 @@ class ClosedLoopResult:
     N: int | None
     M: int | None
     tol: float
+    step_info: tuple[dict, ...] = ()
     extras: dict = field(default_factory=dict)
 
     @property
@@ -223,6 +227,7 @@ def simulate(
         raise ConfigurationError(f"tol: must be positive, got {tol}")
 
     states, inputs, stage, values, times, iters, statuses, shifted = [x], [], [], [], [], [], [], []
+    infos: list[dict] = []
     plan, plan_pos = None, 0
     converged, failure, v0 = False, None, None
     for k in range(max_steps):
@@ -258,6 +263,7 @@ def simulate(
         times.append(sol.solve_time)
         iters.append(sol.iterations)
         statuses.append(sol.status)
+        infos.append(dict(getattr(sol, "info", {}) or {}))
         states.append(x)
         if l_k <= tol:
             converged = True
@@ -293,4 +299,5 @@ def simulate(
         N=getattr(controller, "N", None),
         M=getattr(controller, "M", None),
         tol=tol,
+        step_info=tuple(infos),
     )

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
@@ -44,6 +44,8 @@ class Solution:
         Backend name.
     raw_status : str
         The backend's own status text.
+    info : dict
+        Controller-specific extras (e.g. the slack of a relaxed CLF-CBF QP).
     """
 
     status: SolveStatus
@@ -55,6 +57,7 @@ class Solution:
     solve_time: float
     solver: str
     raw_status: str
+    info: dict = field(default_factory=dict)
 
     @property
     def ok(self) -> bool:
