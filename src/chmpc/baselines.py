@@ -323,7 +323,7 @@ class CLFCBFQP:
         s = b - self._A @ z
         k = self._linA.shape[0]
         lin = float(-s[:k].min()) if k else -np.inf
-        cone = float(np.linalg.norm(s[k + 1:]) - s[k])
+        cone = float(np.linalg.norm(s[k + 1 :]) - s[k])
         return max(lin, cone)
 
     def solve(self, x) -> Solution:
@@ -348,7 +348,9 @@ class CLFCBFQP:
         st = str(res.status)
         S = self._clarabel.SolverStatus
         z = np.array(res.x, dtype=float)
-        if res.status == S.Solved or (res.status == S.AlmostSolved and self._violation(z, b) <= 1e-7):
+        if res.status == S.Solved or (
+            res.status == S.AlmostSolved and self._violation(z, b) <= 1e-7
+        ):
             status = SolveStatus.OPTIMAL
         elif res.status in (S.PrimalInfeasible, S.AlmostPrimalInfeasible):
             status = SolveStatus.INFEASIBLE

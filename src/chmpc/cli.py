@@ -5,6 +5,7 @@ Subcommands::
     chmpc scenarios                      list the built-in scenarios
     chmpc simulate SCENARIO [options]    run one closed loop and summarise it
     chmpc analyze SCENARIO [options]     closed loop plus Theorem 1's certificate
+    chmpc compare SCENARIO [options]     the MPC against CBF-QP, CLF-CBF QP, MPC-CBF, MPC-DC
     chmpc reproduce [--out DIR]          the paper's tables, figures and report (main job)
 
 Errors exit with status 2 and one line on standard error (no traceback).
@@ -68,6 +69,38 @@ def _build_parser() -> argparse.ArgumentParser:
     a.add_argument("--solver", choices=sorted(SOLVERS), help="QP solver")
     a.add_argument(
         "--json", metavar="FILE", help="write the result as JSON to FILE ('-' for standard output)"
+    )
+
+    c = sub.add_parser("compare", help="compare with the one-step and full-horizon alternatives")
+    c.add_argument(
+        "scenario", metavar="SCENARIO", help="a scenario file (.toml) or a built-in name"
+    )
+    c.add_argument("-N", "--horizon", type=_positive_int, metavar="N", help="prediction horizon")
+    c.add_argument(
+        "-M",
+        "--constraint-horizon",
+        type=_nonneg_int,
+        nargs="+",
+        metavar="M",
+        help="one or more constraint horizons (default: the scenario's)",
+    )
+    c.add_argument(
+        "--clf-rate",
+        type=float,
+        nargs="+",
+        default=[0.1, 0.5],
+        metavar="LAM",
+        help="CLF decrease rates of the CLF-CBF programs (default: 0.1 0.5)",
+    )
+    c.add_argument(
+        "--steps", type=_positive_int, metavar="T", help="step limit (default: the scenario's)"
+    )
+    c.add_argument("--gamma-sweep", action="store_true", help="also sweep gamma in 0.1 .. 1.0")
+    c.add_argument("--out", metavar="DIR", help="write compare.csv/.json/.md and figures to DIR")
+    c.add_argument(
+        "--json",
+        metavar="FILE",
+        help="write the comparison as JSON to FILE ('-' for standard output)",
     )
 
     r = sub.add_parser(
@@ -208,6 +241,44 @@ def _cmd_analyze(args, out: TextIO, info: TextIO) -> int:
     return 0
 
 
+def _cmd_compare(args, out: TextIO, info: TextIO) -> int:
+    from .compare import compare, gamma_sweep, write_comparison
+    from .scenario import load_scenario
+
+    sc = load_scenario(args.scenario)
+    cmp = compare(
+        sc, args.horizon, args.constraint_horizon, clf_rates=args.clf_rate, max_steps=args.steps
+    )
+    if args.gamma_sweep:
+        M = args.constraint_horizon[0] if args.constraint_horizon else None
+        cmp.gamma_sweep = gamma_sweep(sc, args.horizon, M, max_steps=args.steps)
+    info.write(f"scenario {sc.name}: N={cmp.N}, M in {list(cmp.Ms)}\n")
+    info.write(
+        f"  {'controller':34s} {'status':10s} {'J':>10s} {'margin':>9s} {'steps':>6s} {'inf/rel':>8s}"
+        f" {'max|u|':>7s} {'median':>9s} {'p90':>9s}\n"
+    )
+    for r in cmp.rows:
+        med = (
+            "n/a" if r["solve_time_median_s"] is None else f"{r['solve_time_median_s'] * 1e6:.1f}us"
+        )
+        p90 = "n/a" if r["solve_time_p90_s"] is None else f"{r['solve_time_p90_s'] * 1e6:.1f}us"
+        info.write(
+            f"  {r['name']:34s} {r['status']:10s} {r['closed_loop_cost']:10.4f} {_fmt(r['min_barrier'], '9.4g')}"
+            f" {r['steps']:6d} {r['infeasible_steps']:>3d}/{r['relaxed_steps']:<4d} {r['max_abs_input']:7.3f}"
+            f" {med:>9s} {p90:>9s}\n"
+        )
+    best = cmp.lowest_cost()
+    if best is not None:
+        info.write(
+            f"  lowest cost among safe, converged loops: {best['name']} (J = {best['closed_loop_cost']:.4f})\n"
+        )
+    _write_json(cmp.to_dict(), args.json, out)
+    if args.out:
+        files = write_comparison(cmp, sc, Path(args.out))
+        info.write("  wrote " + ", ".join(str(p) for p in files) + "\n")
+    return 0
+
+
 def _cmd_reproduce(args, out: TextIO) -> int:
     from .reproduce import reproduce
 
@@ -235,6 +306,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_simulate(args, out, info)
         if args.command == "analyze":
             return _cmd_analyze(args, out, info)
+        if args.command == "compare":
+            return _cmd_compare(args, out, info)
         if args.command == "reproduce":
             return _cmd_reproduce(args, out)
         parser.error(f"unknown command {args.command}")  # pragma: no cover

@@ -213,3 +213,23 @@ def save_figure(fig, stem) -> list:
     fig.savefig(svg, metadata={"Date": None, "Creator": None})
     plt.close(fig)
     return [png, svg]
+
+
+def plot_gamma_sweep(sweep: dict, title: str = ""):
+    """Closed-loop cost and safety margin against gamma for each controller of a sweep."""
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4), layout="constrained")
+    g = np.asarray(sweep["gamma"])
+    for name, d in sweep["controllers"].items():
+        J = np.array([j if s == "ok" else np.nan for j, s in zip(d["J"], d["status"], strict=True)])
+        ax1.plot(g, J, "o-", label=name)
+        ax2.plot(g, [np.nan if v is None else v for v in d["min_barrier"]], "o-", label=name)
+    ax1.set_xlabel(r"CBF decay rate $\gamma$")
+    ax1.set_ylabel("closed-loop cost J")
+    ax1.legend(fontsize=8)
+    ax2.axhline(0.0, color="k", lw=0.8)
+    ax2.set_xlabel(r"CBF decay rate $\gamma$")
+    ax2.set_ylabel("smallest barrier value (safety margin)")
+    ax2.legend(fontsize=8)
+    if title:
+        fig.suptitle(f"{title}: effect of gamma")
+    return fig

@@ -58,6 +58,46 @@ def _fig2_md(f2: dict) -> list[str]:
     return lines
 
 
+def _comparison_claims(cmp) -> list[str]:
+    rows = {r["name"]: r for r in cmp.rows}
+    mpc = [r for r in cmp.rows if r["name"].startswith("MPC-CBF")]
+    filt = next(r for r in cmp.rows if r["name"].startswith("CBF-QP"))
+    L = ["The paper's claims about the alternatives, on this example:", ""]
+    best_mpc = min(
+        (r for r in mpc if r["status"] == "ok"), key=lambda r: r["closed_loop_cost"], default=None
+    )
+    if best_mpc is not None and filt["status"] == "ok":
+        gap = 100.0 * (filt["closed_loop_cost"] / best_mpc["closed_loop_cost"] - 1.0)
+        L.append(
+            f"- *A constraint horizon mitigates the myopia of the one-step CBF-QP filter*: the filter's J ="
+            f" {filt['closed_loop_cost']:.4f} is {gap:.1f}% above the best constraint-horizon MPC"
+            f" ({best_mpc['name']}, J = {best_mpc['closed_loop_cost']:.4f}); the MPC with M = 1 is as myopic"
+            f" as the filter (J = {mpc[0]['closed_loop_cost']:.4f})."
+        )
+    hard = [r for n, r in rows.items() if n.startswith("CLF-CBF QP hard")]
+    bad = [r for r in hard if r["status"] == "infeasible"]
+    if hard:
+        L.append(
+            "- *The MPC resolves CLF-CBF compatibility issues*: "
+            + (
+                ", ".join(f"{r['name']} became infeasible at step {r['failure_step']}" for r in bad)
+                if bad
+                else "no hard CLF-CBF program became infeasible here"
+            )
+            + "; every constraint-horizon MPC stayed feasible"
+            + (" and converged." if all(r["status"] == "ok" for r in mpc) else ".")
+        )
+    dc = [r for r in cmp.rows if r["name"].startswith("MPC-DC") and r["status"] != "ok"]
+    if dc:
+        L.append(
+            "- *CBF constraints keep short horizons recursively feasible, distance constraints do not*: "
+            + ", ".join(f"{r['name']} became infeasible at step {r['failure_step']}" for r in dc)
+            + "."
+        )
+    L.append("")
+    return L
+
+
 def write_report(result, scenarios, g: dict[str, Any], quick: bool) -> Path:
     """Write ``report.md`` into ``result.out`` and return its path."""
     L: list[str] = []
@@ -141,6 +181,21 @@ def write_report(result, scenarios, g: dict[str, Any], quick: bool) -> Path:
             L.append(f"| {c['claim']} | {'yes' if c['holds'] else '**no**'} | {c['detail']} |")
         L.append("")
 
+    if result.comparison is not None:
+        from .compare import comparison_markdown
+
+        stem = f"compare_{result.comparison.scenario}"
+        L += comparison_markdown(
+            result.comparison,
+            {"trajectories": f"{stem}_trajectories.png", "gamma": f"{stem}_gamma.png"},
+            heading="##",
+        )
+        L += [
+            "",
+            f"(Files: `{stem}.csv`, `.json`, `.md`, `{stem}_trajectories.png`, `.svg`, `{stem}_gamma.png`, `.svg`.)",
+            "",
+        ]
+        L += _comparison_claims(result.comparison)
     L += ["## Where the results differ from the paper, and why", ""]
     for sc in scenarios:
         bad = [c for c in result.checks[sc.name] if not c["holds"]]

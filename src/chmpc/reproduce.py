@@ -6,6 +6,7 @@ Produces, for each parameter set (built-in scenarios ``paper`` and ``paper-certi
   M >= N), plus the reference column M = 0 (no state constraints at all);
 * Fig. 2: N = 20, M = 8 .. 19: J beside the bound V_N(x(0)) / alpha, and alpha, beta against M;
 * Fig. 3: positions for N = 6 and M in {1, 3, 5} over the safe set;
+* a comparison with the alternatives of :mod:`chmpc.baselines` on ``paper`` (and a gamma sweep);
 
 as CSV and JSON (tables) and PNG and SVG (figures), and ``report.md`` that lays them out and
 checks each claim of the paper.  Deterministic: no random numbers; timings go to
@@ -32,22 +33,27 @@ PAPER_SCENARIOS = ("paper", "paper-certificate")
 
 def grid(quick: bool) -> dict[str, Any]:
     """The horizons of each part (``quick`` is the reduced grid used in CI)."""
-    if quick:
-        return {
-            "table_N": (6, 20),
-            "table_M": (0, 1, 3, 9),
-            "fig2_N": 20,
-            "fig2_M": (8, 12, 19),
-            "fig3_N": 6,
-            "fig3_M": (1, 3, 5),
-        }
-    return {
-        "table_N": (6, 13, 20),
-        "table_M": (0, 1, 3, 5, 7, 9),
+    common = {
         "fig2_N": 20,
-        "fig2_M": tuple(range(8, 20)),
         "fig3_N": 6,
         "fig3_M": (1, 3, 5),
+        "compare_N": 20,
+        "compare_M": (1, 3, 5),
+    }
+    if quick:
+        return {
+            **common,
+            "table_N": (6, 20),
+            "table_M": (0, 1, 3, 9),
+            "fig2_M": (8, 12, 19),
+            "compare_gammas": (0.5, 0.8, 1.0),
+        }
+    return {
+        **common,
+        "table_N": (6, 13, 20),
+        "table_M": (0, 1, 3, 5, 7, 9),
+        "fig2_M": tuple(range(8, 20)),
+        "compare_gammas": tuple(round(0.1 * k, 1) for k in range(1, 11)),
     }
 
 
@@ -76,6 +82,7 @@ class ReproductionResult:
     fig3: dict[str, Any] = field(default_factory=dict)
     checks: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
     timings: dict[str, float] = field(default_factory=dict)
+    comparison: Any = None
 
 
 def _dump(path: Path, doc: Any) -> Path:
@@ -390,6 +397,19 @@ def reproduce(
             ax.set_title(f"{key}: N = {f3['N']}; circle start, cross end; red: unsafe")
             result.files += save_figure(fig, out / f"fig3_{key}")
             result.checks[key] = _claims(t1, f2)
+
+        from .compare import compare, gamma_sweep, write_comparison
+
+        sc = scs[0]
+        bar.set_postfix_str(f"{sc.name}: comparison")
+        t0 = time.perf_counter()
+        cmp = compare(sc, g["compare_N"], g["compare_M"], progress=tick)
+        cmp.gamma_sweep = gamma_sweep(
+            sc, g["compare_N"], max(g["compare_M"]), g["compare_gammas"], progress=tick
+        )
+        result.files += write_comparison(cmp, sc, out, stem=f"compare_{sc.name}")
+        result.comparison = cmp
+        result.timings[f"{sc.name}/comparison"] = time.perf_counter() - t0
     finally:
         bar.close()
     result.files.append(_dump(out / "timings.json", result.timings))
