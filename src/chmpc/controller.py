@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -63,6 +64,57 @@ class Solution:
     def ok(self) -> bool:
         """Whether the solve was optimal."""
         return self.status is SolveStatus.OPTIMAL
+
+
+class _MPCSolution(Solution):
+    """A :class:`Solution` whose ``states`` and ``value`` are computed on first access.
+
+    A closed loop that only applies ``u`` then pays neither the prediction (an
+    ``(N+1)n x Nm`` product) nor the cost evaluation.  It is a ``Solution`` in every respect
+    (frozen, ``dataclasses.fields``/``asdict``/``replace`` work); the two properties take
+    precedence over the instance dictionary and cache their result there.
+    """
+
+    @classmethod
+    def _make(cls, x, U, inputs, fval, iterations, elapsed, solver, raw_status, qp):
+        self = object.__new__(cls)
+        d = self.__dict__
+        d["status"] = SolveStatus.OPTIMAL
+        d["u"] = inputs[0].copy()
+        d["inputs"] = inputs
+        d["iterations"] = iterations
+        d["solve_time"] = elapsed
+        d["solver"] = solver
+        d["raw_status"] = raw_status
+        d["info"] = {}
+        d["_lazy"] = (x, U, fval, qp)
+        return self
+
+    @property
+    def states(self) -> np.ndarray:  # type: ignore[override]
+        """Predicted states ``x(0) .. x(N)`` (computed on first access)."""
+        d = self.__dict__
+        if "_states" not in d:
+            x, U, _, qp = d["_lazy"]
+            d["_states"] = qp.predict(x, U)
+        return d["_states"]
+
+    @states.setter
+    def states(self, v) -> None:  # used only by the dataclass __init__ (dataclasses.replace)
+        self.__dict__["_states"] = v
+
+    @property
+    def value(self) -> float:  # type: ignore[override]
+        """``V_N(x)``, constant term included (computed on first access)."""
+        d = self.__dict__
+        if "_value" not in d:
+            x, U, fval, qp = d["_lazy"]
+            d["_value"] = qp.value(x, U) if fval is None else float(fval + x @ qp.Y @ x)
+        return d["_value"]
+
+    @value.setter
+    def value(self, v) -> None:  # used only by the dataclass __init__ (dataclasses.replace)
+        self.__dict__["_value"] = v
 
 
 class ConstraintHorizonMPC:
@@ -188,15 +240,21 @@ class ConstraintHorizonMPC:
         return self._solution(x, res, elapsed)
 
     def _solution(self, x: np.ndarray, res: BackendResult, elapsed: float) -> Solution:
-        if res.status is not SolveStatus.OPTIMAL or res.U is None:
-            status = (
-                res.status if res.status is not SolveStatus.OPTIMAL else SolveStatus.NUMERICAL_ERROR
-            )
-            return Solution(
-                status, None, None, None, None, res.iterations, elapsed, self.solver, res.raw_status
-            )
         U = res.U
-        if not np.isfinite(U).all():
+        if res.status is SolveStatus.OPTIMAL and U is not None:
+            # a finite sum of squares means every entry is finite (fast path of isfinite().all())
+            if math.isfinite(U @ U) or np.isfinite(U).all():
+                return _MPCSolution._make(
+                    x,
+                    U,
+                    U.reshape(self._shape),
+                    res.fval,
+                    res.iterations,
+                    elapsed,
+                    self.solver,
+                    res.raw_status,
+                    self.qp,
+                )
             return Solution(
                 SolveStatus.NUMERICAL_ERROR,
                 None,
@@ -208,17 +266,11 @@ class ConstraintHorizonMPC:
                 self.solver,
                 res.raw_status + " (non-finite solution)",
             )
-        inputs = U.reshape(self._shape)
+        status = (
+            res.status if res.status is not SolveStatus.OPTIMAL else SolveStatus.NUMERICAL_ERROR
+        )
         return Solution(
-            SolveStatus.OPTIMAL,
-            inputs[0].copy(),
-            inputs,
-            self.qp.predict(x, U),
-            self.qp.value(x, U),
-            res.iterations,
-            elapsed,
-            self.solver,
-            res.raw_status,
+            status, None, None, None, None, res.iterations, elapsed, self.solver, res.raw_status
         )
 
     def __call__(self, x) -> np.ndarray:

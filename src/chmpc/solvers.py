@@ -10,7 +10,8 @@ Backends (choose by name, see :data:`SOLVERS`):
   previous working set is the warm start.
 * ``"qpmad"``: qpmad (Goldfarb-Idnani) on the condensed QP, reusing the Hessian's factor.
   Optional dependency ``pyqpmad``.
-* ``"osqp"``: OSQP on the sparse QP at tight tolerance (eps 1e-9, polished), warm-started;
+* ``"osqp"``: OSQP on the sparse QP (eps 1e-7, polished: the polished solution is exact when
+  polishing succeeds, which ``raw_status`` reports), warm-started;
   for long horizons and cross-checks.
 
 The default was chosen by measurement (``bench/bench_solve.py``; numbers in the README).
@@ -20,10 +21,10 @@ from __future__ import annotations
 
 import enum
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
+from scipy.linalg import solve_triangular
 
 from .errors import ConfigurationError
 from .problem import MPCProblem
@@ -47,14 +48,17 @@ class SolveStatus(enum.StrEnum):
         return self.value
 
 
-@dataclass(frozen=True)
-class BackendResult:
-    """Raw result of a backend solve: the flat input sequence or ``None``."""
+class BackendResult(NamedTuple):
+    """Raw result of a backend solve: the flat input sequence or ``None``.
+
+    ``fval`` is ``0.5 U'HU + f'U`` of the condensed QP when the backend reports it (else None).
+    """
 
     status: SolveStatus
     U: np.ndarray | None
     iterations: int
     raw_status: str
+    fval: float | None = None
 
 
 class Backend(ABC):
@@ -121,19 +125,25 @@ class DAQPBackend(_CondensedBackend):
         import daqp
 
         qp = self.qp
-        self._nb = 0 if qp.lb is None else qp.n_var
-        lo = [] if qp.lb is None else [np.maximum(qp.lb, -_BIG)]
-        hi = [] if qp.ub is None else [np.minimum(qp.ub, _BIG)]
-        self._bu = np.concatenate(hi + [qp.w]) if (hi or qp.n_rows) else np.zeros(0)
-        self._bl = (
-            np.concatenate(lo + [np.full(qp.n_rows, -_BIG)]) if (lo or qp.n_rows) else np.zeros(0)
+        nb, r = (0 if qp.lb is None else qp.n_var), qp.n_rows
+        n = problem.n_x
+        # One buffer [bupper; f] = K x0 + c, so that a solve needs one product and one sum:
+        # K = [0 (box rows); E; F], c = [ub; w; 0].
+        self._K = np.vstack([np.zeros((nb, n)), qp.E, qp.F])
+        self._c = np.concatenate(
+            [np.zeros(0) if qp.ub is None else np.minimum(qp.ub, _BIG), qp.w, np.zeros(qp.n_var)]
+        )
+        self._buf = self._c.copy()
+        self._m = nb + r
+        self._bl = np.concatenate(
+            [np.zeros(0) if qp.lb is None else np.maximum(qp.lb, -_BIG), np.full(r, -_BIG)]
         )
         self._model = daqp.Model()
         flag = self._model.setup(
             np.ascontiguousarray(qp.H),
             np.zeros(qp.n_var),
             np.ascontiguousarray(qp.G),
-            self._bu.copy(),
+            self._c[: self._m].copy(),
             self._bl.copy(),
         )
         flag = flag[0] if isinstance(flag, tuple) else flag
@@ -142,7 +152,8 @@ class DAQPBackend(_CondensedBackend):
         settings = self._model.settings
         settings.update(self.options)
         self._model.settings = settings
-        self._E, self._w, self._F = qp.E, qp.w, qp.F
+        self._sense0 = np.zeros(self._m, dtype=np.int32)
+        self._f_view, self._bu_view = self._buf[self._m :], self._buf[: self._m]
 
     _STATUS = {
         1: SolveStatus.OPTIMAL,
@@ -150,16 +161,24 @@ class DAQPBackend(_CondensedBackend):
         -1: SolveStatus.INFEASIBLE,
         -4: SolveStatus.MAX_ITER,
     }
+    _TEXT = {k: f"daqp exitflag {k}" for k in range(-10, 3)}
 
     def solve(self, x0):
-        bu = self._bu
-        if self._E.shape[0]:
-            bu[self._nb :] = self._w + self._E @ x0
-        self._model.update(f=self._F @ x0, bupper=bu)
-        x, _fval, flag, info = self._model.solve()
-        status = self._STATUS.get(int(flag), SolveStatus.NUMERICAL_ERROR)
-        U = np.array(x, dtype=float) if status is SolveStatus.OPTIMAL else None
-        return BackendResult(status, U, int(info.get("iterations", 0)), f"daqp exitflag {flag}")
+        buf = self._buf
+        np.dot(self._K, x0, out=buf)
+        np.add(buf, self._c, out=buf)
+        self._model.update(f=self._f_view, bupper=self._bu_view)
+        x, fval, flag, info = self._model.solve()
+        flag = int(flag)
+        status = self._STATUS.get(flag, SolveStatus.NUMERICAL_ERROR)
+        text = self._TEXT.get(flag) or f"daqp exitflag {flag}"
+        if status is SolveStatus.OPTIMAL:
+            return BackendResult(status, x, info["iterations"], text, float(fval))
+        return BackendResult(status, None, int(info.get("iterations", 0)), text)
+
+    def reset(self) -> None:
+        """Clear the working set: the next solve starts cold."""
+        self._model.update(sense=self._sense0.copy())
 
 
 class QPMADBackend(_CondensedBackend):
@@ -183,20 +202,33 @@ class QPMADBackend(_CondensedBackend):
         self._params = pyqpmad.SolverParameters()
         self._params.tolerance = float(self.options["tolerance"])
         self._params.max_iter = int(self.options["max_iter"])
-        self._H = np.asfortranarray(qp.H.copy())
-        self._factored = False
-        self._G = np.asfortranarray(qp.G) if qp.n_rows else None
-        self._Alb = np.full(qp.n_rows, -np.inf) if qp.n_rows else None
+        # Factor the Hessian once.  qpmad's HESSIAN_INVERTED_CHOLESKY_FACTOR is the upper
+        # triangular L^{-T} of H = L L' (qpmad itself returns that factor only from solves that
+        # activate a constraint, so chmpc computes it).
+        L = np.linalg.cholesky(qp.H)
+        inv_lt = solve_triangular(L, np.eye(qp.n_var), lower=True).T
+        self._H = np.asfortranarray(np.triu(inv_lt))
+        self._params.hessian_type = pyqpmad.HessianType.HESSIAN_INVERTED_CHOLESKY_FACTOR
+        self._x = np.zeros(qp.n_var)
+        r = qp.n_rows
+        self._r = r
+        self._G = np.asfortranarray(qp.G) if r else None
+        self._Alb = np.full(r, -np.inf) if r else None
         self._lb = None if qp.lb is None else np.ascontiguousarray(qp.lb)
         self._ub = None if qp.ub is None else np.ascontiguousarray(qp.ub)
-        self._x = np.zeros(qp.n_var)
+        # One buffer [h; Aub] = K x0 + c with K = [F; E], c = [0; w].
+        self._K = np.vstack([qp.F, qp.E])
+        self._c = np.concatenate([np.zeros(qp.n_var), qp.w])
+        self._buf = self._c.copy()
+        self._nv = qp.n_var
+        self._h_view = self._buf[: qp.n_var]
+        self._aub_view = self._buf[qp.n_var :] if r else None
 
     def solve(self, x0):
-        qp, q = self.qp, self._q
-        h = qp.F @ x0
-        Aub = (qp.w + qp.E @ x0) if qp.n_rows else None
-        if not self._factored:
-            self._params.return_inverted_cholesky_factor = True
+        q, buf, nv = self._q, self._buf, self._nv
+        np.dot(self._K, x0, out=buf)
+        np.add(buf, self._c, out=buf)
+        h, Aub = self._h_view, self._aub_view
         try:
             ret = self._solver.solve(
                 self._x, self._H, h, self._lb, self._ub, self._G, self._Alb, Aub, self._params
@@ -208,13 +240,8 @@ class QPMADBackend(_CondensedBackend):
                 if "nfeasib" in msg or "nconsistent" in msg
                 else SolveStatus.NUMERICAL_ERROR
             )
-            self._x = np.zeros(qp.n_var)
+            self._x = np.zeros(nv)
             return BackendResult(status, None, 0, f"qpmad: {msg}")
-        finally:
-            if not self._factored:
-                self._factored = True
-                self._params.return_inverted_cholesky_factor = False
-                self._params.hessian_type = q.HessianType.HESSIAN_INVERTED_CHOLESKY_FACTOR
         it = self._solver.get_num_iterations()
         if ret == q.ReturnStatus.OK:
             return BackendResult(SolveStatus.OPTIMAL, self._x.copy(), it, "qpmad OK")
@@ -249,8 +276,8 @@ class OSQPBackend(Backend):
         }
     )
     defaults = {
-        "eps_abs": 1e-9,
-        "eps_rel": 1e-9,
+        "eps_abs": 1e-7,
+        "eps_rel": 1e-7,
         "polishing": True,
         "max_iter": 100000,
         "polish_refine_iter": 10,
@@ -287,7 +314,10 @@ class OSQPBackend(Backend):
             U = np.array(qp.inputs_of(res.x), dtype=float)
         elif status is SolveStatus.OPTIMAL:
             status = SolveStatus.NUMERICAL_ERROR
-        return BackendResult(status, U, int(res.info.iter), f"osqp {res.info.status}")
+        polish = {1: "polished", 0: "not polished", -1: "polish failed"}.get(
+            int(getattr(res.info, "status_polish", 0)), "polish unknown"
+        )
+        return BackendResult(status, U, int(res.info.iter), f"osqp {res.info.status}, {polish}")
 
 
 SOLVERS: dict[str, type[Backend]] = {

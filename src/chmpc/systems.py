@@ -6,6 +6,7 @@ dynamics by exact zero-order hold, or from a python-control ``StateSpace``.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -134,7 +135,18 @@ class LinearSystem:
         return self.A @ x + self.B @ u
 
     def check_state(self, x, name: str = "x0") -> np.ndarray:
-        """Return ``x`` as a finite state vector of this system, or raise naming ``name``."""
+        """Return ``x`` as a finite state vector of this system, or raise naming ``name``.
+
+        A float64 vector of the right length takes a fast path (a finite sum means that
+        every entry is finite); anything else goes through the full validation.
+        """
+        if (
+            type(x) is np.ndarray
+            and x.dtype == np.float64
+            and x.shape == (self.n_x,)
+            and math.isfinite(x.sum())
+        ):
+            return x.copy()
         return as_vector(name, x, self.n_x)
 
     def __repr__(self) -> str:
