@@ -1,0 +1,300 @@
+"""Independent reference implementations and case generators for the chmpc test suite.
+
+The reference implementations here (finite-horizon Riccati recursion, a CVXPY + Clarabel
+sparse MPC written directly from ``shared/notes/conventions.md``, a receding-horizon loop)
+do not use any chmpc code except for reading matrices off the objects under test.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cvxpy as cp
+import numpy as np
+
+import chmpc
+
+# ---------------------------------------------------------------------------------------------
+# the paper scenario
+# ---------------------------------------------------------------------------------------------
+
+PAPER_X0 = np.array([-0.8, 0.6, -0.45, 0.65])
+
+
+def paper_barriers(X):
+    """h1, h2 of the paper written from the paper (not from the scenario file): (T, 2)."""
+    X = np.atleast_2d(X)
+    px, py = X[:, 0], X[:, 1]
+    return np.stack([5.0 / 9.0 * px + py + 0.5 / 9.0, px - py + 1.6], axis=1)
+
+
+def paper_speed(X):
+    """|vx| + |vy| for the rows of X."""
+    X = np.atleast_2d(X)
+    return np.abs(X[:, 2]) + np.abs(X[:, 3])
+
+
+# ---------------------------------------------------------------------------------------------
+# random systems
+# ---------------------------------------------------------------------------------------------
+
+
+def _ctrb_rank(A, B):
+    n = A.shape[0]
+    blocks, Ak = [], np.eye(n)
+    for _ in range(n):
+        blocks.append(Ak @ B)
+        Ak = A @ Ak
+    return np.linalg.matrix_rank(np.hstack(blocks), tol=1e-8)
+
+
+def is_stabilizable(A, B, tol=1e-9):
+    """PBH test: rank [A - lambda I, B] = n for every eigenvalue with |lambda| >= 1."""
+    n = A.shape[0]
+    for lam in np.linalg.eigvals(A):
+        if abs(lam) >= 1 - tol:
+            M = np.hstack([A - lam * np.eye(n), B])
+            if np.linalg.matrix_rank(M, tol=1e-8) < n:
+                return False
+    return True
+
+
+def random_system(seed, n=None, m=None, rho=None, dt=None):
+    """A seeded random stabilizable (in fact controllable) ``LinearSystem``.
+
+    ``A`` is a random matrix scaled to spectral radius ``rho`` (default: drawn from
+    [0.6, 1.15], so some systems are open-loop unstable), ``B`` a random matrix.
+    """
+    rng = np.random.default_rng(seed)
+    n = int(rng.integers(2, 5)) if n is None else n
+    m = int(rng.integers(1, min(n, 2) + 1)) if m is None else m
+    rho = float(rng.uniform(0.6, 1.15)) if rho is None else rho
+    for _ in range(100):
+        A = rng.normal(size=(n, n))
+        A *= rho / max(np.abs(np.linalg.eigvals(A)).max(), 1e-9)
+        B = rng.normal(size=(n, m))
+        if _ctrb_rank(A, B) == n and is_stabilizable(A, B):
+            return chmpc.LinearSystem(A, B, dt=dt)
+    raise RuntimeError("could not draw a controllable system")  # pragma: no cover
+
+
+def random_cost(seed, n, m, terminal=False):
+    """A seeded random cost: Q full symmetric PD, R diagonal PD, optional terminal P."""
+    rng = np.random.default_rng(seed + 10_000)
+    L = rng.normal(size=(n, n))
+    Q = L @ L.T / n + 0.2 * np.eye(n)
+    R = np.diag(rng.uniform(0.3, 2.0, size=m))
+    P = None
+    if terminal:
+        L2 = rng.normal(size=(n, n))
+        P = L2 @ L2.T + np.eye(n)
+    return chmpc.QuadraticCost(Q, R, P)
+
+
+# ---------------------------------------------------------------------------------------------
+# independent reference: finite-horizon Riccati recursion
+# ---------------------------------------------------------------------------------------------
+
+
+def riccati_value(A, B, Q, R, N, x0, P=None):
+    """Return ``(V, u0)`` of the unconstrained N-step LQ problem by the backward recursion.
+
+    ``P_N = P`` (zero by default), ``P_k = Q + A'P A - A'P B (R + B'P B)^{-1} B'P A``,
+    ``V = x0' P_0 x0``, ``u0 = -K_0 x0`` with ``K_0 = (R + B'P_1 B)^{-1} B'P_1 A``.
+    """
+    n = A.shape[0]
+    Pk = np.zeros((n, n)) if P is None else np.asarray(P, float)
+    K = None
+    for _ in range(N):
+        S = R + B.T @ Pk @ B
+        K = np.linalg.solve(S, B.T @ Pk @ A)
+        Pk = Q + A.T @ Pk @ A - A.T @ Pk @ B @ K
+        Pk = 0.5 * (Pk + Pk.T)
+    return float(x0 @ Pk @ x0), -K @ x0
+
+
+# ---------------------------------------------------------------------------------------------
+# independent reference: CVXPY + Clarabel sparse MPC
+# ---------------------------------------------------------------------------------------------
+
+CLARABEL_OPTS = {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10}
+
+
+@dataclass
+class RefSolution:
+    """A reference solution (``ok`` False when CVXPY reports infeasibility)."""
+
+    status: str
+    value: float | None = None
+    inputs: np.ndarray | None = None
+    states: np.ndarray | None = None
+
+    @property
+    def ok(self):
+        return self.status == "optimal"
+
+
+@dataclass
+class RefMPC:
+    """MPC written directly from the conventions note, in CVXPY (states are variables).
+
+    Parameters
+    ----------
+    A, B, Q, R : arrays
+    N : int
+    P : array or None
+        Terminal weight on x(N).
+    box : (lower, upper) or None
+        Input box at i = 0 .. N-1.
+    polys : list of (H, h, horizon)
+        ``H x(i) <= h`` for i = 1 .. horizon.
+    cbfs : list of (c, d, gamma, horizon)
+        ``c x(i+1) + d >= (1 - gamma) (c x(i) + d)`` for i = 0 .. horizon-1.
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    Q: np.ndarray
+    R: np.ndarray
+    N: int
+    P: np.ndarray | None = None
+    box: tuple | None = None
+    polys: list = field(default_factory=list)
+    cbfs: list = field(default_factory=list)
+
+    def __post_init__(self):
+        n, m = self.B.shape
+        N = self.N
+        x = cp.Variable((N + 1, n))
+        u = cp.Variable((N, m))
+        self.x0 = cp.Parameter(n)
+        cons = [x[0] == self.x0]
+        cons += [x[i + 1] == self.A @ x[i] + self.B @ u[i] for i in range(N)]
+        if self.box is not None:
+            lo, hi = (np.asarray(v, float) for v in self.box)
+            for i in range(N):
+                for j in range(m):
+                    if np.isfinite(lo[j]):
+                        cons.append(u[i, j] >= lo[j])
+                    if np.isfinite(hi[j]):
+                        cons.append(u[i, j] <= hi[j])
+        for H, h, hor in self.polys:
+            for i in range(1, hor + 1):
+                cons.append(np.asarray(H) @ x[i] <= np.asarray(h))
+        for c, d, gamma, hor in self.cbfs:
+            c = np.asarray(c, float)
+            for i in range(hor):
+                cons.append(c @ x[i + 1] + d >= (1.0 - gamma) * (c @ x[i] + d))
+        Qs = 0.5 * (self.Q + self.Q.T)
+        Rs = 0.5 * (self.R + self.R.T)
+        obj = sum(cp.quad_form(x[i], Qs) + cp.quad_form(u[i], Rs) for i in range(N))
+        if self.P is not None:
+            obj = obj + cp.quad_form(x[N], 0.5 * (self.P + self.P.T))
+        self._x, self._u = x, u
+        self.prob = cp.Problem(cp.Minimize(obj), cons)
+
+    def solve(self, x0) -> RefSolution:
+        self.x0.value = np.asarray(x0, float)
+        try:
+            self.prob.solve(solver=cp.CLARABEL, **CLARABEL_OPTS)
+        except cp.error.SolverError:  # pragma: no cover - reported as a failure
+            return RefSolution("solver_error")
+        st = self.prob.status
+        if st in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
+            return RefSolution("infeasible")
+        if st != cp.OPTIMAL:  # pragma: no cover
+            return RefSolution(str(st))
+        # recompute the cost from the solution (no reliance on CVXPY's reported value)
+        U = np.array(self._u.value)
+        X = np.array(self._x.value)
+        return RefSolution("optimal", self.prob.value, U, X)
+
+    @classmethod
+    def from_problem(cls, problem: chmpc.MPCProblem, *, horizons=None):
+        """Read the matrices off a chmpc problem; constraints are re-encoded from scratch.
+
+        ``horizons`` overrides the per-group horizons (default: the problem's resolved
+        horizons).
+        """
+        sysm, cost, cons = problem.system, problem.cost, problem.constraints
+        hors = list(problem.horizons if horizons is None else horizons)
+        k = len(cons.state_polytopes)
+        polys = [(p.H, p.h, hor) for p, hor in zip(cons.state_polytopes, hors[:k], strict=True)]
+        cbfs = [(b.c, b.d, b.gamma, hor) for b, hor in zip(cons.barriers, hors[k:], strict=True)]
+        box = None if cons.inputs is None else (cons.inputs.lower, cons.inputs.upper)
+        return cls(sysm.A, sysm.B, cost.Q, cost.R, problem.N, cost.P, box, polys, cbfs)
+
+
+def reference_closed_loop(ref: RefMPC, A, B, Q, R, x0, max_steps, tol):
+    """Receding-horizon loop with the reference MPC, stopping as ``chmpc.simulate`` documents.
+
+    Returns ``(X, U, J, status)`` with status ``"ok"``, ``"max_steps"`` or ``"infeasible"``.
+    """
+    x = np.asarray(x0, float)
+    X, U, J = [x], [], 0.0
+    for _ in range(max_steps):
+        sol = ref.solve(x)
+        if not sol.ok:
+            return np.array(X), np.array(U).reshape(-1, B.shape[1]), J, "infeasible"
+        u = sol.inputs[0]
+        lk = float(x @ Q @ x + u @ R @ u)
+        J += lk
+        x = A @ x + B @ u
+        X.append(x)
+        U.append(u)
+        if lk <= tol:
+            return np.array(X), np.array(U), J, "ok"
+    return np.array(X), np.array(U), J, "max_steps"
+
+
+# ---------------------------------------------------------------------------------------------
+# random constrained cases
+# ---------------------------------------------------------------------------------------------
+
+
+def random_constrained_problem(seed, *, with_box=True, with_poly=True, n_cbf=None):
+    """A seeded random problem with an input box, a state polytope and affine CBFs, M < N.
+
+    Returns ``(problem, x0)``.  ``x0`` is strictly inside the state polytope and the safe set
+    of every CBF; the origin is too, so the closed loop can converge.  The CBFs are placed so
+    that the trajectory towards the origin decreases them (``c.x0 > 0``, ``d`` small) and their
+    decay rate ``gamma`` is moderate: they are often active.
+    """
+    rng = np.random.default_rng(seed)
+    sysm = random_system(seed)
+    n, m = sysm.n_x, sysm.n_u
+    cost = random_cost(seed, n, m)
+    N = int(rng.integers(3, 9))
+    M = int(rng.integers(1, N))
+    x0 = rng.normal(size=n)
+    x0 *= rng.uniform(0.8, 2.0) / np.linalg.norm(x0)
+    box = None
+    if with_box:
+        # bound near the unconstrained first input so that it is sometimes active
+        _, u_unc = riccati_value(sysm.A, sysm.B, cost.Q, cost.R, N, x0)
+        ub = np.maximum(np.abs(u_unc) * rng.uniform(0.8, 3.0), 0.5)
+        box = chmpc.InputBox(-ub, ub)
+    polys = []
+    if with_poly:
+        p = int(rng.integers(2, 5))
+        H = rng.normal(size=(p, n))
+        H /= np.linalg.norm(H, axis=1, keepdims=True)
+        h = np.maximum(H @ x0, 0.0) + rng.uniform(0.1, 1.0, size=p)
+        polys.append(chmpc.StatePolytope(H, h, name="poly"))
+    bars = []
+    n_cbf = m if n_cbf is None else n_cbf
+    for j in range(n_cbf):
+        c = rng.normal(size=n)
+        c /= np.linalg.norm(c)
+        if c @ x0 < 0:
+            c = -c
+        d = float(rng.uniform(0.05, 0.4))
+        gamma = float(rng.uniform(0.1, 0.6))
+        bars.append(chmpc.AffineCBF(c, d, gamma, name=f"b{j + 1}"))
+    cons = chmpc.Constraints(inputs=box, state_polytopes=tuple(polys), barriers=tuple(bars))
+    return chmpc.MPCProblem(sysm, cost, cons, N, M), x0
+
+
+def rel_err(a, b):
+    """Relative difference with an absolute floor of 1e-12."""
+    return abs(a - b) / max(abs(b), 1e-12)

@@ -1,0 +1,919 @@
+"""Tests of ``chmpc.analysis`` (paper, Section III) and of the paper reproduction.
+
+Ground truths used here:
+
+* exact identities of the value functions (V_0 = 0, monotonicity in n, the Bellman recursion,
+  V_N = the controller's value, V_n input-constrained only for n <= N - M) on seeded random
+  systems with an input box, a state polytope and affine CBFs that are often active;
+* the closed forms of Theorem 1 (alpha, beta*(M), the strict stability horizon floor(r) + 1)
+  against root finding with scipy / 50-digit decimals and against the paper's reference values;
+* Theorem 1's conclusion ``alpha J <= V_N(x(0))`` on random closed loops;
+* an independent CVXPY + Clarabel computation of the whole beta matrix, written from
+  ``shared/notes/conventions.md``;
+* the two built-in paper scenarios and ``chmpc.reproduce`` (files, content, determinism).
+"""
+
+from __future__ import annotations
+
+import csv
+import decimal
+import functools
+import json
+import math
+
+import cvxpy as cp
+import numpy as np
+import pytest
+from hypothesis import assume, given, settings
+from hypothesis import strategies as st
+from scipy.optimize import brentq
+
+import chmpc
+from chmpc import (
+    AffineCBF,
+    ConstraintHorizonMPC,
+    Constraints,
+    InputBox,
+    LinearSystem,
+    MPCProblem,
+    QuadraticCost,
+    SolveStatus,
+    StatePolytope,
+    simulate,
+)
+from chmpc.analysis import (
+    DENOMINATOR_TOL,
+    ValueFunctionEvaluator,
+    alpha_from_beta,
+    analyze,
+    analyze_states,
+    beta_threshold,
+    stability_constraint_horizon,
+    value_functions,
+)
+from chmpc.errors import ConfigurationError
+from chmpc.scenario import load_scenario
+
+HYP = settings(max_examples=30, deadline=None, derandomize=True, database=None)
+
+
+@pytest.fixture(scope="module")
+def paper_scenario():
+    """The built-in scenario `paper` (defined here so that this file needs no conftest)."""
+    return load_scenario("paper")
+
+
+# ---------------------------------------------------------------------------------------------
+# helpers of this file (independent of chmpc except for building the objects under test)
+# ---------------------------------------------------------------------------------------------
+
+
+def _stage(Q, R, x, u):
+    return float(x @ Q @ x + u @ R @ u)
+
+
+def _alpha_ref(beta, M):
+    """Theorem 1 in 50-digit decimal arithmetic (no overflow, no cancellation)."""
+    with decimal.localcontext(decimal.Context(prec=50)):
+        b = decimal.Decimal(beta)
+        log_ratio = (M + 1) * b.ln() - (M - 1) * (b + 1).ln()
+        return float(1 - log_ratio.exp())
+
+
+def _r_ref(beta):
+    """r = (log(b+1) + log b) / (log(b+1) - log b) in 50-digit decimal arithmetic."""
+    with decimal.localcontext(decimal.Context(prec=50)):
+        b = decimal.Decimal(beta)
+        return float(((b + 1).ln() + b.ln()) / ((b + 1).ln() - b.ln()))
+
+
+def _riccati(A, B, Q, R, N, x0):
+    """Unconstrained N-step LQ value and first input by the backward Riccati recursion."""
+    P, K = np.zeros_like(Q), None
+    for _ in range(N):
+        K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+        P = Q + A.T @ P @ A - A.T @ P @ B @ K
+        P = 0.5 * (P + P.T)
+    return float(x0 @ P @ x0), -K @ x0
+
+
+def random_case(seed, group_horizons=False):
+    """A seeded random problem and start.
+
+    n in 2..4, m in 1..2, A scaled to spectral radius in [0.5, 1.1], Q PSD (singular for every
+    fourth seed), R diagonal PD, an input box near the unconstrained first input, a state polytope
+    and one or two affine CBFs that contain x0 and that the way to the origin decreases
+    (so that they are often active); N in 3..8, M in 1..N-1.  With ``group_horizons`` each
+    state group may get its own horizon.
+    """
+    rng = np.random.default_rng(seed)
+    n, m = int(rng.integers(2, 5)), int(rng.integers(1, 3))
+    A = rng.normal(size=(n, n))
+    A *= rng.uniform(0.5, 1.1) / max(np.abs(np.linalg.eigvals(A)).max(), 1e-9)
+    B = rng.normal(size=(n, m))
+    L = rng.normal(size=(n, n))
+    singular = seed % 4 == 0
+    if singular:
+        L[:, -1] = 0.0
+    Q = L @ L.T / n + (0.0 if singular else 0.1) * np.eye(n)
+    R = np.diag(rng.uniform(0.1, 2.0, size=m))
+    N = int(rng.integers(3, 9))
+    M = int(rng.integers(1, N))
+    x0 = rng.normal(size=n)
+    x0 *= rng.uniform(0.8, 2.0) / np.linalg.norm(x0)
+    _, u_free = _riccati(A, B, Q, R, N, x0)
+    ub = np.maximum(np.abs(u_free) * rng.uniform(0.5, 2.0, size=m), 0.1)
+    p = int(rng.integers(2, 4))
+    H = rng.normal(size=(p, n))
+    H /= np.linalg.norm(H, axis=1, keepdims=True)
+    h = np.maximum(H @ x0, 0.0) + rng.uniform(0.05, 1.0, size=p)
+    hor = (lambda: int(rng.integers(0, N + 1))) if group_horizons else (lambda: None)
+    polys = (StatePolytope(H, h, horizon=hor(), name="poly"),)
+    bars = []
+    for j in range(int(rng.integers(1, 3))):
+        c = rng.normal(size=n)
+        c /= np.linalg.norm(c)
+        if c @ x0 < 0:
+            c = -c
+        d, gamma = float(rng.uniform(0.05, 0.4)), float(rng.uniform(0.1, 0.6))
+        bars.append(AffineCBF(c, d, gamma, horizon=hor(), name=f"b{j + 1}"))
+    cons = Constraints(InputBox(-ub, ub), (), polys, tuple(bars))
+    return MPCProblem(LinearSystem(A, B), QuadraticCost(Q, R), cons, N, M), x0
+
+
+@functools.cache
+def feasible_cases(count, group_horizons=False):
+    """The first ``count`` random cases whose MPC problem is feasible at x0."""
+    out, seed = [], 0
+    while len(out) < count:
+        prob, x0 = random_case(seed, group_horizons)
+        ctrl = ConstraintHorizonMPC.from_problem(prob)
+        if ctrl.solve(x0).ok:
+            out.append((seed, prob, x0))
+        seed += 1
+        assert seed < 50 * count, "too few feasible random cases"
+    return tuple(out)
+
+
+@functools.cache
+def converged_loops(count):
+    """The first ``count`` random cases whose closed loop converges, with their certificate."""
+    out, seed = [], 0
+    while len(out) < count:
+        prob, x0 = random_case(seed)
+        ctrl = ConstraintHorizonMPC.from_problem(prob)
+        res = simulate(ctrl, x0, max_steps=300, on_infeasible="stop")
+        if res.status == "ok":
+            out.append((seed, ctrl, x0, res, analyze(ctrl, res)))
+        seed += 1
+        assert seed < 50 * count, "too few converging random cases"
+    return tuple(out)
+
+
+def _input_only(prob):
+    """The same problem without any state group acting (M = 0 for every group)."""
+    c = prob.constraints
+    return MPCProblem(prob.system, prob.cost, Constraints(c.inputs), prob.N, 0)
+
+
+# ---------------------------------------------------------------------------------------------
+# 1. exact identities of the value functions
+# ---------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("group_horizons", [False, True], ids=["common-M", "per-group"])
+def test_value_function_identities_on_random_systems(group_horizons):
+    cases = feasible_cases(20, group_horizons)
+    state_active = box_active = 0
+    for i, (seed, prob, x0) in enumerate(cases):
+        ctrl = ConstraintHorizonMPC.from_problem(prob)
+        N = prob.N
+        Q, R = prob.cost.Q, prob.cost.R
+        vf = value_functions(ctrl if i % 2 else prob, x0)
+        assert vf.ns == tuple(range(N + 1))
+        assert vf.ok, (seed, vf.status)
+        # V_0 = 0 without a solve
+        assert vf.V[0] == 0.0 and vf.mu[0] is None and vf.stage[0] == 0.0
+        np.testing.assert_array_equal(vf.as_array(), [vf.V[n] for n in range(N + 1)])
+        for n in range(1, N + 1):
+            # V_n non-decreasing in n
+            assert vf.V[n] >= vf.V[n - 1] - 1e-9 * abs(vf.V[n]), (seed, n)
+            # stage is l(x, mu_n(x)), and mu_n respects the input box
+            u = vf.mu[n]
+            assert vf.stage[n] == pytest.approx(_stage(Q, R, x0, u), rel=1e-12, abs=1e-15)
+            ub = prob.constraints.inputs.upper
+            assert np.all(np.abs(u) <= ub + 1e-9)
+            # Bellman: V_n(x) = l(x, mu_n(x)) + V_{n-1}(f(x, mu_n(x)))
+            x1 = prob.system.A @ x0 + prob.system.B @ u
+            tail = value_functions(prob, x1, ns=[n - 1])
+            assert tail.ok, (seed, n)
+            rhs = _stage(Q, R, x0, u) + tail.V[n - 1]
+            assert abs(vf.V[n] - rhs) <= 1e-8 * max(abs(vf.V[n]), 1e-12), (seed, n, vf.V[n], rhs)
+        # V_N is the controller's value, mu_N its first input
+        sol = ctrl.solve(x0)
+        assert vf.V[N] == pytest.approx(sol.value, rel=1e-10)
+        np.testing.assert_allclose(vf.mu[N], sol.u, rtol=1e-7, atol=1e-9)
+        # V_n is only input-constrained while no state group acts yet: n <= N - max(M_g)
+        free = value_functions(_input_only(prob), x0)
+        n_free = N - max(prob.horizons)
+        for n in range(1, N + 1):
+            if n <= n_free:
+                assert vf.V[n] == pytest.approx(free.V[n], rel=1e-9), (seed, n)
+            else:
+                assert vf.V[n] >= free.V[n] * (1 - 1e-9)
+        if vf.V[N] > free.V[N] * (1 + 1e-6):
+            state_active += 1
+        if free.V[N] > _riccati(prob.system.A, prob.system.B, Q, R, N, x0)[0] * (1 + 1e-6):
+            box_active += 1
+    # the identities were exercised with active state/CBF constraints and active input bounds
+    assert state_active >= 5, state_active
+    assert box_active >= 5, box_active
+
+
+def test_value_functions_subset_and_argument_errors():
+    seed, prob, x0 = feasible_cases(20)[0]
+    vf = value_functions(prob, x0, ns=[prob.N, 0, 1])
+    assert vf.ns == (prob.N, 0, 1)
+    assert set(vf.V) == {0, 1, prob.N}
+    full = value_functions(prob, x0)
+    for n in vf.ns:
+        assert vf.V[n] == pytest.approx(full.V[n], rel=1e-12)
+    with pytest.raises(ConfigurationError, match="ns"):
+        value_functions(prob, x0, ns=[prob.N + 1])
+    with pytest.raises(ConfigurationError, match="ns"):
+        value_functions(prob, x0, ns=[-1])
+    with pytest.raises(ConfigurationError):
+        value_functions(prob, np.zeros(prob.n_x + 1))
+    with pytest.raises(ConfigurationError, match="problem"):
+        ValueFunctionEvaluator("not a problem")
+
+
+def test_value_functions_infeasible_state_follow_the_convention(paper_scenario):
+    """Beyond the velocity set no constrained V_n exists, the input-only ones (n <= N-M) do."""
+    prob = paper_scenario.make_problem(6, 2)
+    x = np.array([-0.8, 0.6, -3.0, -3.0])  # |vx| + |vy| = 6; one step changes it by <= 0.8
+    vf = value_functions(prob, x)
+    assert not vf.ok
+    for n in range(1, 5):
+        assert vf.status[n] is SolveStatus.OPTIMAL and np.isfinite(vf.V[n]), n
+    for n in (5, 6):
+        assert vf.status[n] is not SolveStatus.OPTIMAL
+        assert math.isnan(vf.V[n]) and vf.mu[n] is None and math.isnan(vf.stage[n])
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="BUG: value_functions returns V_0 = 0 even with a terminal weight P, although every "
+    "tail problem V_n (n >= 1) carries x(n)'P x(n); the Bellman recursion then fails at n = 1",
+)
+def test_bellman_at_n1_with_terminal_weight():
+    seed, prob, x0 = feasible_cases(20)[0]
+    P = np.eye(prob.n_x) * 3.0
+    cost = QuadraticCost(prob.cost.Q, prob.cost.R, P)
+    prob = MPCProblem(prob.system, cost, prob.constraints, prob.N, prob.M)
+    vf = value_functions(prob, x0)
+    u = vf.mu[1]
+    x1 = prob.system.A @ x0 + prob.system.B @ u
+    V0_at_x1 = value_functions(prob, x1, ns=[0]).V[0]
+    assert vf.V[1] == pytest.approx(_stage(prob.cost.Q, prob.cost.R, x0, u) + V0_at_x1, rel=1e-9)
+
+
+# ---------------------------------------------------------------------------------------------
+# 2. alpha, beta*(M) and the stability constraint horizon
+# ---------------------------------------------------------------------------------------------
+
+REFERENCE_THRESHOLDS = {
+    1: 1.0,
+    2: 1.3247,
+    3: 1.6180,
+    4: 1.8906,
+    5: 2.1479,
+    8: 2.8580,
+    10: 3.2955,
+    15: 4.3093,
+    19: 5.0635,
+}
+
+
+@pytest.mark.parametrize("M", range(1, 21))
+def test_alpha_vanishes_at_the_threshold(M):
+    b = beta_threshold(M)
+    assert abs(alpha_from_beta(b, M)) <= 1e-9
+    # the root of (b+1)^(M-1) = b^(M+1), found independently
+    ref = brentq(lambda t: (M - 1) * math.log1p(t) - (M + 1) * math.log(t), 0.5, 50.0, xtol=1e-15)
+    assert b == pytest.approx(ref, rel=1e-12)
+
+
+@pytest.mark.parametrize(("M", "value"), sorted(REFERENCE_THRESHOLDS.items()))
+def test_threshold_reference_values(M, value):
+    assert beta_threshold(M) == pytest.approx(value, abs=1e-4)
+
+
+def test_threshold_closed_forms_and_monotonicity():
+    assert beta_threshold(1) == pytest.approx(1.0, abs=1e-12)
+    assert beta_threshold(3) == pytest.approx((1 + math.sqrt(5)) / 2, abs=1e-12)  # golden ratio
+    plastic = 1.324717957244746025960908854  # real root of b^3 = b + 1
+    assert beta_threshold(2) == pytest.approx(plastic, abs=1e-12)
+    th = [beta_threshold(M) for M in range(1, 40)]
+    assert all(a < b for a, b in zip(th, th[1:], strict=False))
+
+
+@HYP
+@given(beta=st.floats(1e-6, 30.0), M=st.integers(1, 30))
+def test_alpha_positive_iff_beta_below_threshold(beta, M):
+    th = beta_threshold(M)
+    assume(abs(beta - th) > 1e-9 * th)
+    a = alpha_from_beta(beta, M)
+    assert (a > 0) == (beta < th)
+    assert a == pytest.approx(_alpha_ref(beta, M), rel=1e-9, abs=1e-9)
+
+
+@HYP
+@given(beta=st.floats(1e-6, 1e3))
+def test_stability_constraint_horizon_is_strict_floor_plus_one(beta):
+    h, r = stability_constraint_horizon(beta)
+    assert r == pytest.approx(_r_ref(beta), rel=1e-9, abs=1e-12)
+    assert h == max(1, math.floor(r) + 1)
+    assert alpha_from_beta(beta, h) > 0
+    if math.floor(r) >= 1:
+        assert alpha_from_beta(beta, h - 1) <= 0
+    # alpha > 0 iff M > r, checked on a few M around r
+    for M in range(max(1, h - 3), h + 4):
+        assert (alpha_from_beta(beta, M) > 0) == (M > r)
+
+
+def test_stability_horizon_integer_r_beta_one():
+    """beta = 1 gives r = 1 exactly; alpha(1, 1) = 0, so the paper's ceiling (1) is wrong."""
+    h, r = stability_constraint_horizon(1.0)
+    assert r == 1.0
+    assert math.ceil(r) == 1 and alpha_from_beta(1.0, 1) == 0.0
+    assert h == 2 and alpha_from_beta(1.0, 2) == pytest.approx(0.5)
+
+
+def _beta_with_integer_r(k):
+    def r(b):
+        return (math.log(b + 1) + math.log(b)) / (math.log(b + 1) - math.log(b))
+
+    return brentq(lambda b: r(b) - k, 0.9 if k == 1 else 1.01, 100.0, xtol=1e-15, rtol=1e-15)
+
+
+def test_integer_r_alpha_is_zero_at_M_equal_r():
+    """At r = k exactly, alpha(beta, k) is 0 (up to rounding), not > 0: ceil(r) is not enough."""
+    for k in range(1, 21):
+        b = _beta_with_integer_r(k)
+        assert _r_ref(b) == pytest.approx(k, abs=1e-12)
+        assert abs(alpha_from_beta(b, k)) <= 1e-12, k
+        assert alpha_from_beta(b, k + 1) > 0.1, k
+        assert b == pytest.approx(beta_threshold(k), rel=1e-12)
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="BUG: stability_constraint_horizon takes floor() of an r that is an integer up to "
+    "rounding (r = 19.999999999999986 for the beta with r = 20) and returns k instead of k + 1 "
+    "for about half of k = 1..20, where alpha_from_beta(beta, k) is 0 up to rounding (exactly "
+    "0.0 for k = 6, 12, 20): the strict form is lost",
+)
+def test_integer_r_returns_k_plus_one():
+    bad = []
+    for k in range(1, 21):
+        b = _beta_with_integer_r(k)
+        h, _ = stability_constraint_horizon(b)
+        if h != k + 1 or not alpha_from_beta(b, h) > 0:
+            bad.append((k, h, alpha_from_beta(b, h)))
+    assert not bad
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="BUG: stability_constraint_horizon computes log1p(beta) - log(beta) by cancellation: "
+    "r loses all accuracy for large beta (40% off at 1e14) and it raises ZeroDivisionError "
+    "for beta >= 1e15",
+)
+def test_stability_horizon_large_beta():
+    for e in (4, 6, 8, 10, 12, 14, 15, 17):
+        beta = 10.0**e
+        h, r = stability_constraint_horizon(beta)
+        assert r == pytest.approx(_r_ref(beta), rel=1e-9), beta
+        assert h == math.floor(r) + 1
+
+
+@pytest.mark.parametrize("beta", [0.5, 1.0, 2.0, 3.3, 5.0])
+def test_alpha_increases_to_one_in_M(beta):
+    alphas = [alpha_from_beta(beta, M) for M in range(1, 400)]
+    for a, b in zip(alphas, alphas[1:], strict=False):
+        assert b >= a
+        if 1.0 - b > 1e-14:
+            assert b > a
+    assert alphas[-1] == pytest.approx(1.0, abs=1e-12)
+    # once positive, it stays positive
+    first = next(i for i, a in enumerate(alphas) if a > 0)
+    assert all(a > 0 for a in alphas[first:])
+
+
+def test_alpha_special_values_and_errors():
+    for b in (0.0, -0.0, -1e-12, -3.0):
+        for M in (1, 2, 7):
+            assert alpha_from_beta(b, M) == 1.0
+    assert alpha_from_beta(0.3, 1) == pytest.approx(1 - 0.3**2, rel=1e-14)
+    # computed in logarithms: no overflow for large M or beta
+    assert alpha_from_beta(50.0, 1000) == pytest.approx(_alpha_ref(50.0, 1000), rel=1e-10)
+    assert alpha_from_beta(1e300, 3) == -math.inf
+    assert stability_constraint_horizon(0.0) == (1, -math.inf)
+    assert stability_constraint_horizon(-1.0)[0] == 1
+    with pytest.raises(ConfigurationError, match="M"):
+        alpha_from_beta(1.0, 0)
+    with pytest.raises(ConfigurationError, match="beta"):
+        alpha_from_beta(float("nan"), 3)
+    with pytest.raises(ConfigurationError, match="M"):
+        beta_threshold(0)
+
+
+# ---------------------------------------------------------------------------------------------
+# 3. Theorem 1 on random closed loops
+# ---------------------------------------------------------------------------------------------
+
+
+def test_theorem1_bound_on_random_closed_loops():
+    loops = converged_loops(30)
+    certified = 0
+    for seed, ctrl, x0, res, cert in loops:
+        N, M = ctrl.N, ctrl.M
+        Q, R = ctrl.cost.Q, ctrl.cost.R
+        assert (cert.N, cert.M, cert.N_tilde) == (N, M, N - M)
+        assert cert.beta_matrix.shape == (M + 1, res.T)
+        # J and V_N(x0) are the closed loop's, recomputed from scratch
+        J = sum(_stage(Q, R, res.states[k], res.inputs[k]) for k in range(res.T))
+        assert cert.J == pytest.approx(J, rel=1e-12)
+        assert cert.V_N0 == pytest.approx(ctrl.solve(x0).value, rel=1e-10)
+        if cert.beta is not None:
+            assert cert.alpha == alpha_from_beta(cert.beta, M)
+        expect = (
+            N >= 2
+            and 1 <= M <= N - 1
+            and cert.beta is not None
+            and cert.alpha > 0
+            and cert.hypotheses["values computed"]
+        )
+        assert cert.theorem_applies == expect
+        if cert.theorem_applies:
+            certified += 1
+            slack = 1e-9 * (1.0 + abs(cert.V_N0))
+            assert cert.alpha * cert.J <= cert.V_N0 + slack, seed
+            assert cert.alpha_J_le_VN is True
+            assert cert.bound == pytest.approx(cert.V_N0 / cert.alpha, rel=1e-12)
+            assert cert.J <= cert.bound * (1 + 1e-9)
+            assert cert.bound_reason == ""
+        else:
+            assert cert.bound is None and cert.alpha_J_le_VN is None
+            assert cert.bound_reason
+    # the property was exercised, and not only vacuously
+    assert certified >= 5, certified
+    assert certified < len(loops)
+
+
+def _counterexample():
+    """A loop with alpha > 0 along it but alpha J > V_N(x0): found by a seeded random search."""
+    A = np.array(
+        [
+            [0.051, -0.272, 0.31, 0.311],
+            [0.096, 0.113, 0.036, -0.142],
+            [0.02, -0.234, -0.125, 0.148],
+            [0.02, -0.092, 0.045, -0.213],
+        ]
+    )
+    B = np.array([[0.656], [0.408], [-0.831], [-0.261]])
+    Q = np.array(
+        [
+            [0.749, -0.411, -0.363, 0.485],
+            [-0.411, 0.408, 0.113, -0.17],
+            [-0.363, 0.113, 0.946, -1.048],
+            [0.485, -0.17, -1.048, 1.406],
+        ]
+    )
+    H = np.array(
+        [[0.163, -0.69, 0.678, -0.192], [-0.73, -0.608, 0.048, 0.309], [0.19, -0.541, 0.694, 0.435]]
+    )
+    cons = Constraints(
+        InputBox([-1.774], [1.774]),
+        (),
+        (StatePolytope(H, [1.653, 1.035, 1.558]),),
+        (AffineCBF([0.63, 0.0, 0.294, 0.719], 0.148, 0.102),),
+    )
+    ctrl = ConstraintHorizonMPC(LinearSystem(A, B), QuadraticCost(Q, [[0.981]]), cons, N=4, M=2)
+    x0 = np.array([0.517, -1.261, 0.035, 0.026])
+    res = simulate(ctrl, x0, max_steps=300)
+    return ctrl, res
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="BUG (docs/theory.md, analysis.analyze): beta taken only over the closed-loop states "
+    "is not a certificate along that trajectory; the proof of Lemma 2 needs Assumption 1 at the "
+    "open-loop predicted states too. Here theorem_applies is True, yet alpha J > V_N(x0) by 2.5x",
+)
+def test_trajectory_certificate_is_sound():
+    ctrl, res = _counterexample()
+    cert = analyze(ctrl, res)
+    assert res.status == "ok"
+    assert not cert.theorem_applies or cert.alpha_J_le_VN
+
+
+def test_counterexample_fails_assumption_1_at_the_predicted_states():
+    """Why the counterexample is no contradiction of Theorem 1: Assumption 1 fails off the loop."""
+    ctrl, res = _counterexample()
+    T, M = res.T, ctrl.M
+    # beta over the closed-loop states only (as the paper does) gives a large alpha ...
+    traj = analyze_states(ctrl, res.states[:T])
+    alpha = alpha_from_beta(traj.beta, M)
+    assert alpha > 0.9
+    assert alpha * res.J > 2 * res.open_loop_value
+    # ... and the certificate reports the violated inequality honestly when it claims to apply
+    cert = analyze(ctrl, res)
+    assert cert.alpha_J_le_VN is (False if cert.theorem_applies else None)
+    # the relaxed dynamic-programming inequality V(x) - V(x+) >= alpha l(x, u) fails at k = 0
+    V = res.values
+    assert V[0] - V[1] < alpha * res.stage_costs[0]
+    # beta over the closed-loop states plus the states predicted by the (N-1)-step problem from
+    # every x(k+1) (where the proof applies its induction) leaves no alpha > 0
+    tail = ValueFunctionEvaluator(ctrl).tail(ctrl.N - 1)
+    pred = [tail.solve(res.states[k]).states[:M] for k in range(1, T + 1)]
+    wide = analyze_states(ctrl, np.vstack([res.states[:T], *pred]))
+    assert wide.beta > traj.beta
+    assert wide.alpha <= 0
+
+
+# ---------------------------------------------------------------------------------------------
+# 4. the beta matrix against an independent CVXPY + Clarabel computation
+# ---------------------------------------------------------------------------------------------
+
+
+class _CvxTail:
+    """The n-step problem of the conventions note in CVXPY: states as variables.
+
+    Input box at every step; the state polytope on x(1) .. x(k); the CBF condition
+    h(x(i+1)) >= (1 - gamma) h(x(i)) for i = 0 .. k-1, with k = max(0, n - (N - M)).
+    """
+
+    def __init__(self, A, B, Q, R, n, k, ub, poly, cbf):
+        nx, nu = B.shape
+        self.x0 = cp.Parameter(nx)
+        X, U = cp.Variable((n + 1, nx)), cp.Variable((n, nu))
+        cons = [X[0] == self.x0]
+        cons += [X[i + 1] == A @ X[i] + B @ U[i] for i in range(n)]
+        cons += [U <= ub, U >= -ub]
+        H, h = poly
+        cons += [H @ X[i] <= h for i in range(1, k + 1)]
+        c, d, gamma = cbf
+        cons += [c @ X[i + 1] + d >= (1 - gamma) * (c @ X[i] + d) for i in range(k)]
+        obj = sum(cp.quad_form(X[i], Q) + cp.quad_form(U[i], R) for i in range(n))
+        self.prob, self.U, self.Q, self.R = cp.Problem(cp.Minimize(obj), cons), U, Q, R
+
+    def __call__(self, x):
+        self.x0.value = x
+        self.prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-12, tol_gap_rel=1e-12, tol_feas=1e-12)
+        assert self.prob.status == cp.OPTIMAL
+        u0 = np.asarray(self.U.value[0])
+        return float(self.prob.value), _stage(self.Q, self.R, x, u0)
+
+
+BRUTE_CASES = {
+    # 1-D double integrator, velocity >= -0.3 as a CBF: active; alpha < 0
+    "double-integrator": dict(
+        A=None, dt=0.3, Q=np.diag([1.0, 0.2]), R=np.array([[0.1]]), N=5, M=2, d=0.3, gamma=0.5
+    ),
+    # a stable 2-state system with the same constraints: active, and alpha > 0
+    "stable-2state": dict(
+        A=np.array([[0.8, 0.4], [0.0, 0.3]]),
+        dt=None,
+        Q=np.diag([1.0, 0.1]),
+        R=np.array([[0.05]]),
+        N=5,
+        M=3,
+        d=0.3,
+        gamma=0.6,
+    ),
+}
+
+
+@pytest.mark.parametrize("name", sorted(BRUTE_CASES))
+def test_beta_matrix_brute_force(name):
+    cfg = BRUTE_CASES[name]
+    if cfg["A"] is None:
+        sysm = chmpc.double_integrator(1, dt=cfg["dt"])
+        x0 = np.array([1.2, 0.0])
+    else:
+        sysm = LinearSystem(cfg["A"], [[0.2], [1.0]])
+        x0 = np.array([2.0, 0.0])
+    A, B, Q, R, N, M = sysm.A, sysm.B, cfg["Q"], cfg["R"], cfg["N"], cfg["M"]
+    ub = np.array([1.0])
+    poly = (np.array([[0.0, 1.0], [0.0, -1.0]]), np.array([1.0, 1.0]))  # |v| <= 1
+    cbf = (np.array([0.0, 1.0]), cfg["d"], cfg["gamma"])  # h = v + d
+    cons = Constraints(InputBox(-ub, ub), (), (StatePolytope(*poly),), (AffineCBF(*cbf),))
+    ctrl = ConstraintHorizonMPC(sysm, QuadraticCost(Q, R), cons, N, M)
+    res = simulate(ctrl, x0, max_steps=200)
+    assert res.status == "ok"
+    # the constraints matter: the loop without state groups is much cheaper
+    free = simulate(
+        ConstraintHorizonMPC(sysm, QuadraticCost(Q, R), Constraints(cons.inputs), N, 0), x0
+    )
+    assert res.J > 1.2 * free.J
+
+    tol_rel = 1e-4  # large, so that a few entries are excluded
+    cert = analyze(ctrl, res, denominator_tol=tol_rel)
+    tol_abs = tol_rel * res.open_loop_value
+    assert cert.denominator_tol == pytest.approx(tol_abs, rel=1e-12)
+
+    Nt = N - M
+    tails = {n: _CvxTail(A, B, Q, R, n, max(0, n - Nt), ub, poly, cbf) for n in range(Nt, N + 1)}
+    ref = np.full((M + 1, res.T), np.nan)
+    den = np.full((M + 1, res.T), np.nan)
+    for k in range(res.T):
+        x = res.states[k]
+        V, L = {}, {}
+        for n, tail in tails.items():
+            V[n], L[n] = tail(x)
+        ref[0, k], den[0, k] = V[Nt + 1] / V[Nt] - 1, V[Nt]
+        for r in range(1, M + 1):
+            ref[r, k], den[r, k] = V[Nt + r] / L[Nt + r] - 1, L[Nt + r]
+
+    # the exclusions are exactly the entries with a denominator below the tolerance
+    assert not np.any(np.abs(np.log(den / tol_abs)) < 0.01), "ambiguous denominators"
+    tiny = den < tol_abs
+    assert tiny.any() and not tiny.all()
+    excluded = ~np.isfinite(cert.beta_matrix)
+    np.testing.assert_array_equal(excluded, tiny)
+    assert {(e["row"], e["sample"]) for e in cert.excluded} == set(
+        zip(*np.nonzero(tiny), strict=True)
+    )
+    assert len(cert.excluded) == int(tiny.sum())
+    assert all("below tolerance" in e["reason"] for e in cert.excluded)
+    # entry by entry
+    ok = ~excluded
+    np.testing.assert_allclose(cert.beta_matrix[ok], ref[ok], rtol=1e-5, atol=1e-9)
+
+    # beta, its position, the row maxima, alpha, r, the horizon and the bound
+    beta = float(np.max(ref[ok]))
+    assert cert.beta == pytest.approx(beta, rel=1e-5)
+    assert cert.beta == np.nanmax(cert.beta_matrix)
+    assert cert.beta_matrix[cert.beta_argmax] == cert.beta
+    for r in range(M + 1):
+        assert cert.beta_rows_max[r] == pytest.approx(np.max(ref[r][ok[r]]), rel=1e-5)
+    assert cert.alpha == pytest.approx(_alpha_ref(beta, M), rel=1e-4, abs=1e-6)
+    h, r = stability_constraint_horizon(cert.beta)
+    assert (cert.stability_constraint_horizon, cert.r) == (h, r)
+    assert cert.r == pytest.approx(_r_ref(beta), rel=1e-5)
+    if name == "stable-2state":
+        assert cert.alpha > 0 and cert.theorem_applies
+        assert cert.bound == pytest.approx(res.open_loop_value / cert.alpha, rel=1e-12)
+        assert res.J <= cert.bound
+    else:
+        assert cert.alpha <= 0 and not cert.theorem_applies
+        assert cert.bound is None and "alpha" in cert.bound_reason
+    assert cert.row_labels[0] == f"V_{Nt + 1}/V_{Nt} - 1"
+    assert len(cert.row_labels) == M + 1
+
+    # analyze_states over the same states reproduces the matrix (V_N is largest at x(0))
+    assert int(np.argmax(res.values)) == 0
+    cs = analyze_states(ctrl, res.states[: res.T], denominator_tol=tol_rel)
+    assert cs.denominator_tol == pytest.approx(cert.denominator_tol, rel=1e-9)
+    np.testing.assert_array_equal(np.isfinite(cs.beta_matrix), np.isfinite(cert.beta_matrix))
+    np.testing.assert_allclose(cs.beta_matrix[ok], cert.beta_matrix[ok], rtol=1e-9, atol=1e-12)
+    assert cs.beta == pytest.approx(cert.beta, rel=1e-9)
+    assert cs.J is None and cs.V_N0 is None and cs.bound is None and cs.alpha_J_le_VN is None
+    d = cert.to_dict()
+    json.dumps(d, allow_nan=False)
+    assert d["beta_matrix"][0] == [None if not np.isfinite(v) else v for v in cert.beta_matrix[0]]
+
+
+# ---------------------------------------------------------------------------------------------
+# 5. edge cases
+# ---------------------------------------------------------------------------------------------
+
+
+def _paper_like(N, M):
+    sc = load_scenario("paper-certificate")
+    ctrl = sc.controller(N, M)
+    return ctrl, simulate(ctrl, sc.x0, max_steps=200)
+
+
+def test_M_equal_N_theorem_does_not_apply():
+    ctrl, res = _paper_like(6, 6)
+    cert = analyze(ctrl, res)
+    assert cert.N_tilde == 0 and cert.beta_matrix.shape == (7, res.T)
+    assert not cert.theorem_applies
+    assert cert.hypotheses["1 <= M <= N-1"] is False
+    assert np.isnan(cert.beta_matrix[0]).all()
+    row0 = [e for e in cert.excluded if e["row"] == 0]
+    assert len(row0) == res.T and all("M = N" in e["reason"] for e in row0)
+    assert cert.bound is None and "1 <= M <= N-1" in cert.bound_reason
+    # rows 1..M are still computed: row M is V_N/l(x, mu_N) - 1 along the loop
+    k = 0
+    VN, l0 = res.values[k], ctrl.cost.stage(res.states[k], res.inputs[k])
+    assert cert.beta_matrix[6, k] == pytest.approx(VN / l0 - 1, rel=1e-9)
+
+
+def test_M_zero_and_N_one():
+    ctrl, res = _paper_like(6, 0)
+    cert = analyze(ctrl, res)
+    assert not cert.theorem_applies and cert.beta is None and cert.alpha is None
+    assert cert.bound is None and "1 <= M <= N-1" in cert.bound_reason
+    assert np.isnan(cert.beta_matrix).all() and len(cert.excluded) == res.T
+    json.dumps(cert.to_dict(), allow_nan=False)
+    # N = 1, M = 1: V_1 = l(x, mu_1), so every usable entry of row 1 is 0
+    ctrl, res = _paper_like(1, 1)
+    cert = analyze(ctrl, res)
+    assert not cert.theorem_applies and cert.hypotheses["N >= 2"] is False
+    assert "N >= 2" in cert.bound_reason
+    row1 = cert.beta_matrix[1][np.isfinite(cert.beta_matrix[1])]
+    assert row1.size and np.allclose(row1, 0.0, atol=1e-9)
+    # N = 1, M = 0
+    ctrl, res = _paper_like(1, 0)
+    cert = analyze(ctrl, res)
+    assert not cert.theorem_applies and cert.bound is None
+
+
+def test_analyze_rejects_a_foreign_closed_loop():
+    sc = load_scenario("paper-certificate")
+    res = sc.simulate(6, 2, max_steps=50)
+    for N, M in ((5, 2), (6, 3)):
+        with pytest.raises(ConfigurationError, match="closed_loop"):
+            analyze(sc.controller(N, M), res)
+    with pytest.raises(ConfigurationError, match="controller"):
+        analyze(sc.problem, res)
+    with pytest.raises(ConfigurationError, match="closed_loop"):
+        analyze(sc.controller(6, 2), "not a result")
+    with pytest.raises(ConfigurationError, match="states"):
+        analyze_states(sc.controller(6, 2), np.zeros((3, 5)))
+    with pytest.raises(ConfigurationError, match="states"):
+        analyze_states(sc.controller(6, 2), np.full((2, 4), np.nan))
+
+
+def test_analyze_states_over_several_loops():
+    """A beta over the union of two loops' states is at least each loop's beta."""
+    sc = load_scenario("paper-certificate")
+    ctrl = sc.controller(8, 4)
+    starts = [sc.x0, np.array([0.5, -0.2, 0.3, -0.3])]
+    loops = [simulate(ctrl, x, max_steps=200) for x in starts]
+    certs = [analyze(ctrl, r) for r in loops]
+    union = analyze_states(ctrl, np.vstack([r.states[: r.T] for r in loops]))
+    assert union.J is None and union.bound is None
+    if union.theorem_applies:
+        assert "states only" in union.bound_reason
+    for c in certs:
+        assert union.beta >= c.beta * (1 - 1e-9)
+    assert union.beta == pytest.approx(max(c.beta for c in certs), rel=1e-9)
+    # the default exclusion tolerance is relative to the largest V_N over the states
+    VN = max(r.values.max() for r in loops)
+    assert union.denominator_tol == pytest.approx(DENOMINATOR_TOL * VN, rel=1e-9)
+
+
+# ---------------------------------------------------------------------------------------------
+# 6. the paper scenarios
+# ---------------------------------------------------------------------------------------------
+
+
+def _certificate_at(M, N=20):
+    sc = load_scenario("paper-certificate")
+    ctrl = sc.controller(N, M)
+    res = sc.simulate(N, M)
+    assert res.status == "ok"
+    return analyze(ctrl, res)
+
+
+def test_paper_certificate_alpha_positive_at_M8():
+    cert = _certificate_at(8)
+    assert cert.alpha > 0 and cert.theorem_applies and cert.alpha_J_le_VN
+    assert cert.J <= cert.bound
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="BUG (scenarios/paper-certificate.toml): the file claims alpha > 0 at N = 20 exactly "
+    "for M >= 8, but beta = 2.1256 (at x(0), row n = N, the same for every M) is below "
+    "beta*(5) = 2.1479: alpha > 0 already for M >= 5 (alpha(M=7) = 0.553)",
+)
+def test_paper_certificate_alpha_not_positive_at_M7():
+    assert _certificate_at(7).alpha <= 0
+
+
+def test_paper_certificate_alpha_sign_matches_the_stability_horizon():
+    certs = {M: _certificate_at(M) for M in range(1, 20)}
+    for M, c in certs.items():
+        assert (c.alpha > 0) == (M >= c.stability_constraint_horizon), M
+        assert (c.alpha > 0) == (c.beta < beta_threshold(M)), M
+    # bound improves in M and tends to J
+    bounds = [certs[M].bound for M in range(8, 20)]
+    assert all(b2 <= b1 for b1, b2 in zip(bounds, bounds[1:], strict=False))
+    assert bounds[-1] / certs[19].J < 1.01
+
+
+def test_paper_myopia_of_a_one_step_constraint_horizon(paper_scenario):
+    j1 = paper_scenario.simulate(20, 1)
+    j3 = paper_scenario.simulate(20, 3)
+    assert j1.status == j3.status == "ok"
+    assert j1.min_barrier >= -1e-9 and j3.min_barrier >= -1e-9
+    assert j1.J > 1.10 * j3.J
+
+
+# ---------------------------------------------------------------------------------------------
+# 7. chmpc.reproduce
+# ---------------------------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def reproduced(tmp_path_factory):
+    from chmpc.reproduce import reproduce
+
+    a, b = tmp_path_factory.mktemp("rep_a"), tmp_path_factory.mktemp("rep_b")
+    return reproduce(a, quick=True, progress=False), reproduce(b, quick=True, progress=False)
+
+
+def _paper_part_names():
+    """The files of Table 1, Fig. 2 and Fig. 3 for both parameter sets."""
+    names = set()
+    for key in ("paper", "paper-certificate"):
+        names |= {f"table1_{key}.csv", f"table1_{key}.json"}
+        for fig in ("fig2", "fig3"):
+            names |= {f"{fig}_{key}.{ext}" for ext in ("png", "svg", "csv", "json")}
+    return names
+
+
+def test_reproduce_writes_every_listed_file(reproduced):
+    res, _ = reproduced
+    names = {p.name for p in res.files}
+    assert _paper_part_names() | {"timings.json", "report.md"} <= names
+    assert len(res.files) == len(names)  # nothing listed twice
+    assert {p.name for p in res.out.iterdir()} == names  # nothing written that is not listed
+    for p in res.files:
+        assert p.parent == res.out and p.is_file() and p.stat().st_size > 0, p
+        data = p.read_bytes()
+        if p.suffix == ".png":
+            assert data.startswith(b"\x89PNG\r\n\x1a\n")
+        elif p.suffix == ".svg":
+            assert b"<svg" in data[:2000]
+        elif p.suffix == ".json":
+            json.loads(data)
+        elif p.suffix == ".csv":
+            rows = list(csv.reader(data.decode().splitlines()))
+            assert len(rows) >= 2
+    timings = json.loads((res.out / "timings.json").read_text())
+    assert set(timings) == set(res.timings)
+
+
+def test_reproduce_numbers_are_the_library_numbers(reproduced, paper_scenario):
+    res, _ = reproduced
+    t1 = json.loads((res.out / "table1_paper.json").read_text())
+    rows = {(r["N"], r["M"]): r for r in t1["rows"]}
+    assert rows[6, 9]["status"] == "N.A." and rows[6, 9]["J"] is None
+    direct = paper_scenario.simulate(20, 3)
+    assert rows[20, 3]["J"] == pytest.approx(direct.J, rel=1e-12)
+    with (res.out / "table1_paper.csv").open() as fh:
+        table = list(csv.reader(fh))
+    assert table[0] == ["N"] + [f"M={m}" for m in t1["M"]]
+    row20 = next(r for r in table if r[0] == "20")
+    assert float(row20[1 + t1["M"].index(3)]) == pytest.approx(direct.J, rel=1e-12)
+    f2 = json.loads((res.out / "fig2_paper-certificate.json").read_text())
+    by_m = {r["M"]: r for r in f2["rows"]}
+    cert = _certificate_at(8)
+    assert by_m[8]["alpha"] == pytest.approx(cert.alpha, rel=1e-12)
+    assert by_m[8]["bound"] == pytest.approx(cert.bound, rel=1e-12)
+    assert by_m[8]["beta_threshold"] == pytest.approx(beta_threshold(8), rel=1e-12)
+
+
+def test_reproduce_report(reproduced):
+    res, _ = reproduced
+    text = (res.out / "report.md").read_text()
+    assert "`paper`" in text and "`paper-certificate`" in text
+    assert any(
+        line.startswith("#") and "Where the results differ" in line for line in text.splitlines()
+    )
+    for name in ("table1_paper.csv", "fig2_paper-certificate.png", "fig3_paper.png"):
+        assert name in text
+    # every failed claim check is listed under "Where the results differ"
+    tail = text.split("Where the results differ", 1)[1]
+    for key, checks in res.checks.items():
+        for c in checks:
+            if not c["holds"]:
+                assert c["claim"] in tail, (key, c["claim"])
+
+
+def test_reproduce_paper_parts_are_deterministic(reproduced):
+    """Tables, figure data and figures (PNG and SVG) are byte-identical on a second run."""
+    a, b = reproduced
+    names = sorted(_paper_part_names())
+    differ = [n for n in names if (a.out / n).read_bytes() != (b.out / n).read_bytes()]
+    assert not differ, differ
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="BUG: reproduce is documented as deterministic with timings only in timings.json, "
+    "but report.md and compare_paper.{csv,json,md} contain the solve-time median and p90 of "
+    "the comparison, so they differ from run to run",
+)
+def test_reproduce_is_deterministic(reproduced):
+    a, b = reproduced
+    names = sorted({p.name for p in a.files} - {"timings.json"})
+    differ = [n for n in names if (a.out / n).read_bytes() != (b.out / n).read_bytes()]
+    assert not differ, differ

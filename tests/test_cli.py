@@ -1,0 +1,387 @@
+"""Tests of the ``chmpc`` command line (``chmpc.cli``).
+
+The CLI runs in-process through ``chmpc.cli.main`` (output captured with ``capsys``); one
+test runs it in a real subprocess to check the exit codes the shell sees.  Ground truths: the
+library API on the same scenario, the paper's dynamics (exact zero-order hold of the double
+integrator), constraints and barrier functions written down here from the paper.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from chmpc.analysis import alpha_from_beta, analyze
+from chmpc.cli import main
+from chmpc.scenario import builtin_scenarios, load_scenario
+
+SIMULATE_KEYS = {
+    "scenario",
+    "N",
+    "M",
+    "status",
+    "closed_loop_cost",
+    "open_loop_value",
+    "steps",
+    "converged",
+    "states",
+    "inputs",
+    "min_barrier",
+    "solver",
+    "solve_time_median_s",
+}
+ANALYZE_KEYS = {
+    "beta",
+    "alpha",
+    "bound",
+    "beta_rows_max",
+    "excluded_samples",
+    "stability_constraint_horizon",
+    "theorem_applies",
+}
+TIMING_KEYS = {"solve_time_median_s", "solve_time_p90_s"}
+
+
+def run_cli(capsys, *argv):
+    """Run ``chmpc ARGV`` in-process; return (exit status, stdout, stderr)."""
+    try:
+        rc = main([str(a) for a in argv])
+    except SystemExit as exc:  # argparse errors exit through SystemExit(2)
+        rc = exc.code
+    out, err = capsys.readouterr()
+    return rc, out, err
+
+
+def _paper_dynamics(dt):
+    """Exact zero-order hold of the 2-D double integrator, state [px, py, vx, vy]."""
+    eye, zero = np.eye(2), np.zeros((2, 2))
+    A = np.block([[eye, dt * eye], [zero, eye]])
+    B = np.vstack([0.5 * dt**2 * eye, dt * eye])
+    return A, B
+
+
+def _paper_barriers(X):
+    X = np.atleast_2d(X)
+    return np.stack([5 / 9 * X[:, 0] + X[:, 1] + 0.5 / 9, X[:, 0] - X[:, 1] + 1.6], axis=1)
+
+
+def _one_error_line(rc, out, err):
+    assert rc == 2, (rc, err)
+    assert out == ""
+    assert "Traceback" not in err
+    assert err.endswith("\n") and err.count("\n") == 1, repr(err)
+    assert "error" in err
+
+
+# a scenario written from the paper (not copied from the built-in file); x0 moves too fast
+INFEASIBLE_TOML = """
+name = "too-fast"
+description = "paper system with |vx| + |vy| = 6 at the start"
+
+[system]
+Ac = [[0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0], [0.0, 0.0, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0]]
+Bc = [[0.0, 0.0], [0.0, 0.0], [1.0, 0.0], [0.0, 1.0]]
+dt = 0.2
+
+[cost]
+Q = [1.0, 1.0, 1.0, 1.0]
+R = [10.0, 10.0]
+
+[inputs]
+lower = [-2.0, -2.0]
+upper = [2.0, 2.0]
+
+[[state_constraints]]
+name = "velocity"
+H = [[0.0, 0.0, 1.0, 1.0], [0.0, 0.0, 1.0, -1.0], [0.0, 0.0, -1.0, 1.0], [0.0, 0.0, -1.0, -1.0]]
+h = [2.0, 2.0, 2.0, 2.0]
+
+[horizon]
+N = 6
+M = 2
+
+[simulation]
+x0 = [-0.8, 0.6, -3.0, -3.0]
+"""
+
+
+@pytest.fixture
+def infeasible_toml(tmp_path):
+    p = tmp_path / "too_fast.toml"
+    p.write_text(INFEASIBLE_TOML)
+    return p
+
+
+# ---------------------------------------------------------------------------------------------
+# scenarios, simulate
+# ---------------------------------------------------------------------------------------------
+
+
+def test_scenarios_lists_the_builtins(capsys):
+    rc, out, err = run_cli(capsys, "scenarios")
+    assert rc == 0 and err == ""
+    lines = out.splitlines()
+    names = [line.split()[0] for line in lines]
+    assert {"paper", "paper-certificate"} <= set(names)
+    assert len(names) == len(builtin_scenarios())
+    for line in lines:
+        name = line.split()[0]
+        assert builtin_scenarios()[name] in line
+
+
+@pytest.fixture(scope="module")
+def paper_n20_m3():
+    """The library's own closed loop of `paper` at N = 20, M = 3, 400 steps."""
+    return load_scenario("paper").simulate(20, 3, max_steps=400)
+
+
+def test_simulate_prints_a_summary_with_J(capsys, paper_n20_m3):
+    rc, out, err = run_cli(capsys, "simulate", "paper", "-N", "20", "-M", "3", "--steps", "400")
+    assert rc == 0 and err == ""
+    res = paper_n20_m3
+    assert "scenario paper: N=20 M=3" in out
+    assert f"closed-loop cost J = {res.J:.6g}" in out
+    assert f"V_N(x0) = {res.open_loop_value:.6g}" in out
+    assert f"status {res.status} after {res.T} steps" in out
+
+
+def test_simulate_json_file(capsys, tmp_path, paper_n20_m3):
+    target = tmp_path / "sub" / "res.json"
+    rc, out, err = run_cli(
+        capsys, "simulate", "paper", "-N", "20", "-M", "3", "--steps", "400", "--json", target
+    )
+    assert rc == 0 and err == ""
+    assert "closed-loop cost J" in out  # the summary stays on stdout
+    doc = json.loads(target.read_text())
+    assert SIMULATE_KEYS <= set(doc)
+    res = paper_n20_m3
+    assert (doc["scenario"], doc["N"], doc["M"], doc["solver"]) == ("paper", 20, 3, "daqp")
+    assert doc["status"] == res.status == "ok" and doc["converged"] is True
+    T = doc["steps"]
+    assert T == res.T
+    X, U = np.array(doc["states"]), np.array(doc["inputs"])
+    assert X.shape == (T + 1, 4) and U.shape == (T, 2)
+    np.testing.assert_allclose(X, res.states, rtol=0, atol=1e-12)
+    # ground truth from the paper: dynamics, input box, velocity set, barriers, cost
+    A, B = _paper_dynamics(0.2)
+    np.testing.assert_allclose(X[1:], X[:-1] @ A.T + U @ B.T, atol=1e-12)
+    np.testing.assert_allclose(X[0], [-0.8, 0.6, -0.45, 0.65])
+    assert np.abs(U).max() <= 2 + 1e-9
+    assert (np.abs(X[1:, 2]) + np.abs(X[1:, 3])).max() <= 2 + 1e-9
+    assert doc["min_barrier"] == pytest.approx(_paper_barriers(X).min(), abs=1e-12)
+    assert doc["min_barrier"] >= -1e-9
+    J = float(np.sum(X[:-1] ** 2) + 10.0 * np.sum(U**2))  # Q = I, R = 10 I
+    assert doc["closed_loop_cost"] == pytest.approx(J, rel=1e-12)
+    assert doc["open_loop_value"] == pytest.approx(res.open_loop_value, rel=1e-12)
+    assert isinstance(doc["solve_time_median_s"], float) and doc["solve_time_median_s"] >= 0
+
+
+def test_simulate_json_stdout_is_one_document(capsys, tmp_path):
+    argv = ["simulate", "paper", "-N", "20", "-M", "3", "--steps", "400"]
+    rc, out, err = run_cli(capsys, *argv, "--json", "-")
+    assert rc == 0
+    doc = json.loads(out)  # the whole of stdout is one JSON document
+    assert SIMULATE_KEYS <= set(doc)
+    assert "closed-loop cost J" in err and "closed-loop cost" not in out
+    target = tmp_path / "res.json"
+    run_cli(capsys, *argv, "--json", target)
+    ref = json.loads(target.read_text())
+    assert {k: v for k, v in doc.items() if k not in TIMING_KEYS} == {
+        k: v for k, v in ref.items() if k not in TIMING_KEYS
+    }
+
+
+def test_simulate_out_dir(capsys, tmp_path, paper_n20_m3):
+    out_dir = tmp_path / "run"
+    rc, out, err = run_cli(
+        capsys, "simulate", "paper", "-N", "20", "-M", "3", "--steps", "400", "--out", out_dir
+    )
+    assert rc == 0 and err == ""
+    assert {p.name for p in out_dir.iterdir()} == {
+        "result.json",
+        "trajectory.csv",
+        "trajectory.png",
+    }
+    doc = json.loads((out_dir / "result.json").read_text())
+    assert SIMULATE_KEYS <= set(doc) and doc["steps"] == paper_n20_m3.T
+    with (out_dir / "trajectory.csv").open() as fh:
+        rows = list(csv.reader(fh))
+    header, body = rows[0], rows[1:]
+    for col in ("k", "px", "py", "vx", "vy", "ax", "ay", "stage_cost", "h1", "h2"):
+        assert col in header
+    assert len(body) == paper_n20_m3.T + 1
+    px = [float(r[header.index("px")]) for r in body]
+    np.testing.assert_allclose(px, paper_n20_m3.states[:, 0], atol=1e-12)
+    assert (out_dir / "trajectory.png").read_bytes().startswith(b"\x89PNG\r\n\x1a\n")
+    assert str(out_dir / "trajectory.png") in out
+
+
+# ---------------------------------------------------------------------------------------------
+# analyze
+# ---------------------------------------------------------------------------------------------
+
+
+def test_analyze_json_matches_the_api(capsys):
+    rc, out, err = run_cli(capsys, "analyze", "paper-certificate", "-M", "10", "--json", "-")
+    assert rc == 0
+    doc = json.loads(out)
+    assert SIMULATE_KEYS | ANALYZE_KEYS <= set(doc)
+    assert "alpha =" in err and "bound J <= V_N(x0)/alpha" in err
+
+    sc = load_scenario("paper-certificate")
+    ctrl = sc.controller(None, 10)
+    res = sc.simulate(None, 10, on_infeasible="stop")
+    cert = analyze(ctrl, res)
+    assert (doc["N"], doc["M"]) == (20, 10) == (cert.N, cert.M)
+    assert doc["closed_loop_cost"] == pytest.approx(res.J, rel=1e-12)
+    # the matrix, with null for excluded entries
+    mat = doc["beta"]
+    assert len(mat) == cert.M + 1 and all(len(row) == res.T for row in mat)
+    for row, ref in zip(mat, cert.beta_matrix, strict=True):
+        for v, r in zip(row, ref, strict=True):
+            if np.isfinite(r):
+                assert v == pytest.approx(r, rel=1e-9, abs=1e-12)
+            else:
+                assert v is None
+    assert len(doc["excluded_samples"]) == len(cert.excluded)
+    assert doc["excluded_samples"] == [dict(e) for e in cert.excluded]
+    assert sum(v is None for row in mat for v in row) == len(cert.excluded)
+    assert doc["beta_rows_max"] == pytest.approx(cert.beta_rows_max, rel=1e-9)
+    assert doc["alpha"] == pytest.approx(cert.alpha, rel=1e-9)
+    assert doc["bound"] == pytest.approx(cert.bound, rel=1e-9)
+    assert doc["stability_constraint_horizon"] == cert.stability_constraint_horizon
+    assert doc["theorem_applies"] is True is cert.theorem_applies
+    # and consistent in itself
+    finite = [v for row in mat for v in row if v is not None]
+    beta = max(finite)
+    assert doc["beta_max"] == pytest.approx(beta, rel=1e-12)
+    assert [max(v for v in row if v is not None) for row in mat] == pytest.approx(
+        doc["beta_rows_max"], rel=1e-12
+    )
+    assert doc["alpha"] == pytest.approx(alpha_from_beta(beta, 10), rel=1e-12)
+    assert doc["alpha"] == pytest.approx(1 - beta**11 / (beta + 1) ** 9, rel=1e-9)
+    assert doc["bound"] == pytest.approx(doc["open_loop_value"] / doc["alpha"], rel=1e-12)
+    assert doc["alpha"] * doc["closed_loop_cost"] <= doc["open_loop_value"] * (1 + 1e-9)
+    r = (math.log1p(beta) + math.log(beta)) / (math.log1p(beta) - math.log(beta))
+    assert doc["stability_constraint_horizon"] == math.floor(r) + 1
+
+
+def test_analyze_where_the_theorem_does_not_apply(capsys):
+    rc, out, err = run_cli(
+        capsys, "analyze", "paper-certificate", "-N", "6", "-M", "6", "--json", "-"
+    )
+    assert rc == 0
+    doc = json.loads(out)
+    assert doc["theorem_applies"] is False and doc["bound"] is None
+    assert "1 <= M <= N-1" in doc["bound_reason"]
+    assert all(v is None for v in doc["beta"][0])  # row 0 (V_1/V_0) is excluded when M = N
+    assert "bound: not applicable" in err
+
+
+# ---------------------------------------------------------------------------------------------
+# reproduce
+# ---------------------------------------------------------------------------------------------
+
+
+def test_reproduce_quick(capsys, tmp_path):
+    out_dir = tmp_path / "results"
+    rc, out, err = run_cli(capsys, "reproduce", "--quick", "--out", out_dir, "--no-progress")
+    assert rc == 0
+    assert "Traceback" not in err
+    report = out_dir / "report.md"
+    assert report.is_file() and "Where the results differ" in report.read_text()
+    assert str(report) in out
+    for key in ("paper", "paper-certificate"):
+        assert f"{key}:" in out and "claims of the paper hold" in out
+
+
+# ---------------------------------------------------------------------------------------------
+# errors: exit 2, one line on standard error, no traceback
+# ---------------------------------------------------------------------------------------------
+
+
+def _bad_toml(tmp_path, text, name):
+    p = tmp_path / name
+    p.write_text(text)
+    return p
+
+
+ERROR_CASES = {
+    "unknown-scenario": (lambda d: ["simulate", "no-such-scenario"], "no-such-scenario"),
+    "missing-file": (lambda d: ["simulate", d / "missing.toml"], "not found"),
+    "unknown-key": (
+        lambda d: [
+            "simulate",
+            _bad_toml(d, INFEASIBLE_TOML.replace("M = 2", "M = 2\nfoo = 1"), "k.toml"),
+        ],
+        "horizon.foo",
+    ),
+    "unknown-top-key": (
+        lambda d: ["simulate", _bad_toml(d, "colour = 1\n" + INFEASIBLE_TOML, "t.toml")],
+        "colour",
+    ),
+    "not-toml": (lambda d: ["simulate", _bad_toml(d, "[system\nA = ", "bad.toml")], "TOML"),
+    "M-above-N": (lambda d: ["simulate", "paper", "-N", "5", "-M", "9"], "M"),
+    "M-above-N-analyze": (lambda d: ["analyze", "paper", "-N", "5", "-M", "9"], "M"),
+    "N-zero": (lambda d: ["simulate", "paper", "-N", "0"], "-N"),
+    "N-not-a-number": (lambda d: ["simulate", "paper", "-N", "abc"], "abc"),
+    "M-negative": (lambda d: ["simulate", "paper", "-M", "-1"], "-M"),
+    "unknown-solver": (lambda d: ["simulate", "paper", "--solver", "nosuch"], "nosuch"),
+    "unknown-solver-analyze": (lambda d: ["analyze", "paper", "--solver", "nosuch"], "nosuch"),
+    "no-command": (lambda d: [], "required"),
+}
+
+
+@pytest.mark.parametrize("case", sorted(ERROR_CASES))
+def test_errors_exit_2_with_one_line(capsys, tmp_path, case):
+    argv, needle = ERROR_CASES[case]
+    rc, out, err = run_cli(capsys, *argv(tmp_path))
+    _one_error_line(rc, out, err)
+    assert needle in err
+
+
+def test_infeasible_start_raise_names_the_step(capsys, infeasible_toml):
+    rc, out, err = run_cli(capsys, "simulate", infeasible_toml)
+    _one_error_line(rc, out, err)
+    assert "step 0" in err and "infeasible" in err
+
+
+def test_infeasible_start_stop_policy(capsys, infeasible_toml):
+    rc, out, err = run_cli(
+        capsys, "simulate", infeasible_toml, "--on-infeasible", "stop", "--json", "-"
+    )
+    assert rc == 0
+    doc = json.loads(out)
+    assert doc["status"] == "infeasible" and doc["converged"] is False
+    assert doc["steps"] == 0 and doc["inputs"] == [] and len(doc["states"]) == 1
+    assert doc["failure"]["step"] == 0 and doc["open_loop_value"] is None
+    assert "solve failed at step 0" in err
+
+
+def test_subprocess_exit_codes(tmp_path, infeasible_toml):
+    """The exit codes and streams as the shell sees them."""
+
+    def run(*argv):
+        return subprocess.run(
+            [sys.executable, "-m", "chmpc.cli", *map(str, argv)],
+            capture_output=True,
+            text=True,
+            timeout=120,
+            cwd=tmp_path,
+        )
+
+    ok = run("scenarios")
+    assert ok.returncode == 0 and "paper-certificate" in ok.stdout and ok.stderr == ""
+    for argv in (["simulate", "no-such-scenario"], ["simulate", "paper", "-N", "abc"]):
+        bad = run(*argv)
+        assert bad.returncode == 2, bad.stderr
+        assert bad.stdout == "" and "Traceback" not in bad.stderr
+        assert bad.stderr.count("\n") == 1
+    stop = run("simulate", infeasible_toml, "--on-infeasible", "stop", "--json", "-")
+    assert stop.returncode == 0 and json.loads(stop.stdout)["status"] == "infeasible"
