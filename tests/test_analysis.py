@@ -261,11 +261,6 @@ def test_value_functions_infeasible_state_follow_the_convention(paper_scenario):
         assert math.isnan(vf.V[n]) and vf.mu[n] is None and math.isnan(vf.stage[n])
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: value_functions returns V_0 = 0 even with a terminal weight P, although every "
-    "tail problem V_n (n >= 1) carries x(n)'P x(n); the Bellman recursion then fails at n = 1",
-)
 def test_bellman_at_n1_with_terminal_weight():
     seed, prob, x0 = feasible_cases(20)[0]
     P = np.eye(prob.n_x) * 3.0
@@ -367,13 +362,6 @@ def test_integer_r_alpha_is_zero_at_M_equal_r():
         assert b == pytest.approx(beta_threshold(k), rel=1e-12)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: stability_constraint_horizon takes floor() of an r that is an integer up to "
-    "rounding (r = 19.999999999999986 for the beta with r = 20) and returns k instead of k + 1 "
-    "for about half of k = 1..20, where alpha_from_beta(beta, k) is 0 up to rounding (exactly "
-    "0.0 for k = 6, 12, 20): the strict form is lost",
-)
 def test_integer_r_returns_k_plus_one():
     bad = []
     for k in range(1, 21):
@@ -384,12 +372,6 @@ def test_integer_r_returns_k_plus_one():
     assert not bad
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: stability_constraint_horizon computes log1p(beta) - log(beta) by cancellation: "
-    "r loses all accuracy for large beta (40% off at 1e14) and it raises ZeroDivisionError "
-    "for beta >= 1e15",
-)
 def test_stability_horizon_large_beta():
     for e in (4, 6, 8, 10, 12, 14, 15, 17):
         beta = 10.0**e
@@ -506,12 +488,6 @@ def _counterexample():
     return ctrl, res
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG (docs/theory.md, analysis.analyze): beta taken only over the closed-loop states "
-    "is not a certificate along that trajectory; the proof of Lemma 2 needs Assumption 1 at the "
-    "open-loop predicted states too. Here theorem_applies is True, yet alpha J > V_N(x0) by 2.5x",
-)
 def test_trajectory_certificate_is_sound():
     ctrl, res = _counterexample()
     cert = analyze(ctrl, res)
@@ -620,7 +596,7 @@ def test_beta_matrix_brute_force(name):
     assert res.J > 1.2 * free.J
 
     tol_rel = 1e-4  # large, so that a few entries are excluded
-    cert = analyze(ctrl, res, denominator_tol=tol_rel)
+    cert = analyze(ctrl, res, denominator_tol=tol_rel, samples="trajectory")
     tol_abs = tol_rel * res.open_loop_value
     assert cert.denominator_tol == pytest.approx(tol_abs, rel=1e-12)
 
@@ -662,6 +638,35 @@ def test_beta_matrix_brute_force(name):
     assert cert.alpha == pytest.approx(_alpha_ref(beta, M), rel=1e-4, abs=1e-6)
     h, r = stability_constraint_horizon(cert.beta)
     assert (cert.stability_constraint_horizon, cert.r) == (h, r)
+
+    # the certificate with the predicted states: same trajectory part, and the predicted part
+    # entry by entry against the same brute force, at states checked through the Bellman chain
+    full = analyze(ctrl, res, denominator_tol=tol_rel)
+    np.testing.assert_array_equal(np.isfinite(full.beta_matrix), np.isfinite(cert.beta_matrix))
+    np.testing.assert_allclose(full.beta_matrix[ok], cert.beta_matrix[ok], rtol=1e-12)
+    Z = full.predicted_states
+    assert Z.shape == (1 + res.T * (M - 1), sysm.n_x)
+    ev = ValueFunctionEvaluator(ctrl)
+    for k in range(res.T):
+        z = res.states[k + 1]
+        for j in range(1, M):
+            mu = ev.evaluate(z, [N - j]).mu[N - j]
+            z = sysm.A @ z + sysm.B @ mu
+            np.testing.assert_allclose(Z[1 + k * (M - 1) + j - 1], z, rtol=1e-6, atol=1e-8)
+    refp = np.full((M + 1, Z.shape[0]), np.nan)
+    for k, x in enumerate(Z):
+        V, L = {}, {}
+        for n, tail in tails.items():
+            V[n], L[n] = tail(x)
+        if V[Nt] >= tol_abs:
+            refp[0, k] = V[Nt + 1] / V[Nt] - 1
+        for r in range(1, M + 1):
+            if L[Nt + r] >= tol_abs:
+                refp[r, k] = V[Nt + r] / L[Nt + r] - 1
+    okp = np.isfinite(full.predicted_beta_matrix) & np.isfinite(refp)
+    assert okp.sum() > 0.5 * np.isfinite(refp).sum()
+    np.testing.assert_allclose(full.predicted_beta_matrix[okp], refp[okp], rtol=1e-5, atol=1e-9)
+    assert full.beta == pytest.approx(max(beta, float(np.nanmax(refp))), rel=1e-5)
     assert cert.r == pytest.approx(_r_ref(beta), rel=1e-5)
     if name == "stable-2state":
         assert cert.alpha > 0 and cert.theorem_applies
@@ -787,14 +792,12 @@ def test_paper_certificate_alpha_positive_at_M8():
     assert cert.J <= cert.bound
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG (scenarios/paper-certificate.toml): the file claims alpha > 0 at N = 20 exactly "
-    "for M >= 8, but beta = 2.1256 (at x(0), row n = N, the same for every M) is below "
-    "beta*(5) = 2.1479: alpha > 0 already for M >= 5 (alpha(M=7) = 0.553)",
-)
-def test_paper_certificate_alpha_not_positive_at_M7():
-    assert _certificate_at(7).alpha <= 0
+def test_paper_certificate_alpha_turns_positive_at_M5():
+    """What the scenario file states: beta = 2.13 at every M, so alpha > 0 exactly from M = 5."""
+    assert _certificate_at(4).alpha <= 0
+    c5 = _certificate_at(5)
+    assert c5.alpha > 0 and c5.theorem_applies and c5.alpha_J_le_VN
+    assert c5.stability_constraint_horizon == 5
 
 
 def test_paper_certificate_alpha_sign_matches_the_stability_horizon():
@@ -802,10 +805,11 @@ def test_paper_certificate_alpha_sign_matches_the_stability_horizon():
     for M, c in certs.items():
         assert (c.alpha > 0) == (M >= c.stability_constraint_horizon), M
         assert (c.alpha > 0) == (c.beta < beta_threshold(M)), M
-    # bound improves in M and tends to J
-    bounds = [certs[M].bound for M in range(8, 20)]
+    # the bound improves in M up to M = 18 (at M = 19 a predicted state raises beta from 2.13
+    # to 2.30, which the reproduction report shows) and tends to J
+    bounds = [certs[M].bound for M in range(8, 19)]
     assert all(b2 <= b1 for b1, b2 in zip(bounds, bounds[1:], strict=False))
-    assert bounds[-1] / certs[19].J < 1.01
+    assert certs[19].bound / certs[19].J < 1.01
 
 
 def test_paper_myopia_of_a_one_step_constraint_horizon(paper_scenario):
@@ -858,7 +862,8 @@ def test_reproduce_writes_every_listed_file(reproduced):
             rows = list(csv.reader(data.decode().splitlines()))
             assert len(rows) >= 2
     timings = json.loads((res.out / "timings.json").read_text())
-    assert set(timings) == set(res.timings)
+    assert set(timings["parts_s"]) == set(res.timings)
+    assert set(timings["comparison_solve_times"]) == {r["name"] for r in res.comparison.rows}
 
 
 def test_reproduce_numbers_are_the_library_numbers(reproduced, paper_scenario):
@@ -906,12 +911,6 @@ def test_reproduce_paper_parts_are_deterministic(reproduced):
     assert not differ, differ
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="BUG: reproduce is documented as deterministic with timings only in timings.json, "
-    "but report.md and compare_paper.{csv,json,md} contain the solve-time median and p90 of "
-    "the comparison, so they differ from run to run",
-)
 def test_reproduce_is_deterministic(reproduced):
     a, b = reproduced
     names = sorted({p.name for p in a.files} - {"timings.json"})

@@ -37,6 +37,7 @@ __all__ = [
     "alpha_from_beta",
     "beta_threshold",
     "stability_constraint_horizon",
+    "predicted_states",
     "DENOMINATOR_TOL",
 ]
 
@@ -96,6 +97,10 @@ def stability_constraint_horizon(beta: float) -> tuple[int, float]:
     ``M > r``, so the smallest such ``M`` is ``floor(r) + 1`` (also when ``r`` is an integer,
     where the paper's ceiling would give ``alpha = 0``).
 
+    An ``r`` within ``1e-9`` (or a few ulps, for huge ``r``) of an integer ``k`` is taken as ``k``: then
+    ``alpha(beta, k)`` is zero up to rounding, and the answer is ``k + 1``.  The denominator
+    is computed as ``log1p(1/beta)``, which does not cancel for large beta.
+
     Returns
     -------
     (int, float)
@@ -104,13 +109,15 @@ def stability_constraint_horizon(beta: float) -> tuple[int, float]:
     beta = as_scalar("beta", beta)
     if beta <= 0.0:
         return 1, -math.inf
-    r = (math.log1p(beta) + math.log(beta)) / (math.log1p(beta) - math.log(beta))
-    return max(1, math.floor(r) + 1), r
+    r = (math.log1p(beta) + math.log(beta)) / math.log1p(1.0 / beta)
+    k = round(r)
+    base = k if abs(r - k) <= max(1e-9, 8 * 2.2e-16 * abs(r)) else math.floor(r)
+    return max(1, base + 1), r
 
 
 @dataclass(frozen=True)
 class ValueFunctions:
-    """``V_n(x)`` for the requested ``n`` at one state.
+    """``V_n(x)`` for the requested ``n`` at one state (``V_0`` is the terminal cost, 0 by default).
 
     Attributes
     ----------
@@ -197,7 +204,8 @@ class ValueFunctionEvaluator:
         cost = self.problem.cost
         for n in ns:
             if n == 0:
-                V[0], mu[0], stage[0], status[0] = 0.0, None, 0.0, SolveStatus.OPTIMAL
+                # no step left: only a terminal weight (none by default, as in the paper)
+                V[0], mu[0], stage[0], status[0] = cost.terminal(x), None, 0.0, SolveStatus.OPTIMAL
                 continue
             sol = self.tail(n).solve(x)
             status[n] = sol.status
@@ -278,6 +286,19 @@ class Certificate:
         Absolute tolerance that was used for exclusions.
     solves : int
         Number of QP solves spent.
+    samples : str
+        ``"predicted"``: beta over the closed-loop states and the states that the proof of
+        Theorem 1 visits (see :func:`analyze`); ``"trajectory"``: over the closed-loop states
+        only (the paper's estimate); ``"states"``: over given states (:func:`analyze_states`).
+    beta_trajectory : float or None
+        The largest entry over the closed-loop states alone (the paper's beta).
+    beta_argmax_set : str
+        ``"trajectory"`` or ``"predicted"``: which matrix ``beta_argmax`` indexes.
+    predicted_beta_matrix : ndarray (M+1, K) or None
+        The beta matrix over the predicted states.
+    predicted_states : ndarray (K, n) or None
+    predicted_excluded : list of dict
+        Exclusions in ``predicted_beta_matrix``.
     """
 
     N: int
@@ -301,6 +322,12 @@ class Certificate:
     alpha_J_le_VN: bool | None
     denominator_tol: float
     solves: int = 0
+    samples: str = "trajectory"
+    beta_trajectory: float | None = None
+    beta_argmax_set: str = "trajectory"
+    predicted_beta_matrix: np.ndarray | None = None
+    predicted_states: np.ndarray | None = None
+    predicted_excluded: list[dict[str, Any]] = field(default_factory=list)
     extras: dict = field(default_factory=dict)
 
     def to_dict(self, include_matrix: bool = True) -> dict[str, Any]:
@@ -323,6 +350,13 @@ class Certificate:
             "excluded_samples": self.excluded,
             "denominator_tol": self.denominator_tol,
             "row_labels": list(self.row_labels),
+            "samples": self.samples,
+            "beta_trajectory": self.beta_trajectory,
+            "beta_argmax_set": self.beta_argmax_set,
+            "predicted_samples": 0
+            if self.predicted_states is None
+            else int(self.predicted_states.shape[0]),
+            "predicted_excluded_samples": len(self.predicted_excluded),
         }
         if include_matrix:
             out["beta_matrix"] = [
@@ -410,20 +444,31 @@ def _certificate(
     J: float | None,
     V0: float | None,
     all_solved: bool,
+    samples: str = "trajectory",
+    B_pred: np.ndarray | None = None,
+    excl_pred: list[dict] | None = None,
+    Z: np.ndarray | None = None,
 ) -> Certificate:
     N, M = prob.N, prob.M
     Nt = N - M
     labels = (f"V_{Nt + 1}/V_{Nt} - 1",) + tuple(
         f"V_{Nt + r}/l(x,mu_{Nt + r}) - 1" for r in range(1, M + 1)
     )
-    finite = np.isfinite(B)
-    rows_max = [float(np.nanmax(row)) if np.isfinite(row).any() else None for row in B]
-    beta = argmax = alpha = bound = r = hor = None
-    if finite.any():
-        flat = np.where(finite, B, -np.inf)
-        idx = np.unravel_index(int(np.argmax(flat)), B.shape)
-        beta = float(B[idx])
-        argmax = (int(idx[0]), int(idx[1]))
+
+    def top(mat):
+        if mat is None or not np.isfinite(mat).any():
+            return None, None
+        idx = np.unravel_index(int(np.argmax(np.where(np.isfinite(mat), mat, -np.inf))), mat.shape)
+        return float(mat[idx]), (int(idx[0]), int(idx[1]))
+
+    both = B if B_pred is None else np.hstack([B, B_pred])
+    rows_max = [float(np.nanmax(row)) if np.isfinite(row).any() else None for row in both]
+    beta_traj, arg_traj = top(B)
+    beta_pred, arg_pred = top(B_pred)
+    beta, argmax, where = beta_traj, arg_traj, "trajectory"
+    if beta_pred is not None and (beta is None or beta_pred > beta):
+        beta, argmax, where = beta_pred, arg_pred, "predicted"
+    alpha = bound = r = hor = None
     hyp = {"N >= 2": N >= 2, "1 <= M <= N-1": 1 <= M <= N - 1, "values computed": all_solved}
     if beta is not None and M >= 1:
         alpha = alpha_from_beta(beta, M)
@@ -469,19 +514,62 @@ def _certificate(
         check,
         tol_abs,
         solves,
+        samples,
+        beta_traj,
+        where,
+        B_pred,
+        Z,
+        list(excl_pred or []),
     )
+
+
+def predicted_states(
+    controller: ConstraintHorizonMPC,
+    closed_loop: ClosedLoopResult,
+    evaluator: ValueFunctionEvaluator | None = None,
+) -> tuple[np.ndarray, bool]:
+    """The states at which the proof of Theorem 1 needs Assumption 1 besides the loop's own.
+
+    The proof applies Lemma 2 at every successor ``x(k+1)``; its induction runs down the
+    optimal ``(N-1)``-step prediction from ``x(k+1)``: ``z_0 = x(k+1), z_1, .., z_{M-1}``
+    (by the principle of optimality, ``z_{j+1} = f(z_j, mu_{N-1-j}(z_j))``).  This returns
+    ``z_1 .. z_{M-1}`` for every ``k`` and ``x(T)`` (``z_0`` of the last step), and whether every
+    prediction was solved.
+    """
+    ev = evaluator or ValueFunctionEvaluator(controller)
+    N, M, T = controller.N, controller.M, closed_loop.T
+    out = [closed_loop.states[T]] if T else []
+    ok = True
+    if M >= 2 and N >= 2:
+        tail = ev.tail(N - 1)
+        for k in range(T):
+            sol = tail.solve(closed_loop.states[k + 1])
+            if not sol.ok:
+                ok = False
+                continue
+            out.extend(sol.states[1:M])
+    Z = np.array(out, dtype=float).reshape(len(out), controller.problem.n_x)
+    return Z, ok
 
 
 def analyze(
     controller: ConstraintHorizonMPC,
     closed_loop: ClosedLoopResult,
     denominator_tol: float = DENOMINATOR_TOL,
+    samples: str = "predicted",
 ) -> Certificate:
-    """Certificate of Theorem 1 along a closed loop (beta over its states, as in the paper).
+    """Certificate of Theorem 1 for a closed loop.
 
     For each closed-loop state ``x(k)``, ``k = 0 .. T-1``, the value functions
-    ``V_Ñ .. V_N`` are evaluated (``M + 1`` tail problems, each built once; ``V_N`` is reused
-    from the closed loop where known) and the beta matrix is filled.
+    ``V_Ñ .. V_N`` are evaluated (``M + 1`` tail problems, each built once; ``V_N`` and
+    ``mu_N`` are reused from the closed loop) and the beta matrix is filled.
+
+    Taking beta over the closed-loop states alone, as the paper does, gives an *estimate*:
+    the proof of Theorem 1 also uses Assumption 1 at the states of the optimal
+    ``(N-1)``-step predictions from each ``x(k+1)`` (see :func:`predicted_states`), and chmpc's
+    tests contain a closed loop where the trajectory-only beta gives ``alpha > 0`` although
+    ``alpha J > V_N(x(0))``.  With ``samples="predicted"`` (default) those states are added,
+    and the bound is a certificate for this closed loop.
 
     Parameters
     ----------
@@ -490,6 +578,10 @@ def analyze(
     closed_loop : ClosedLoopResult
     denominator_tol : float
         Relative exclusion tolerance (times ``V_N(x(0))``), see :data:`DENOMINATOR_TOL`.
+    samples : {"predicted", "trajectory"}
+        ``"predicted"``: the closed-loop states and the predicted states the proof visits
+        (about ``M`` times more solves); ``"trajectory"``: the closed-loop states only (the
+        paper's estimate).
 
     Returns
     -------
@@ -503,6 +595,8 @@ def analyze(
         raise ConfigurationError(
             f"closed_loop: expected ClosedLoopResult, got {type(closed_loop).__name__}"
         )
+    if samples not in ("predicted", "trajectory"):
+        raise ConfigurationError(f"samples: expected 'predicted' or 'trajectory', got {samples!r}")
     if closed_loop.N is not None and (closed_loop.N, closed_loop.M) != (controller.N, controller.M):
         raise ConfigurationError(
             f"closed_loop: was run with N={closed_loop.N}, M={closed_loop.M}, the controller has N={controller.N}, M={controller.M}"
@@ -518,10 +612,35 @@ def analyze(
             {"row": 0, "sample": k, "reason": "M = 0: no constraint horizon"}
             for k in range(states.shape[0])
         ]
-        return _certificate(controller.problem, B[:1], excl, 0, tol_abs, closed_loop.J, V0, True)
+        return _certificate(
+            controller.problem, B[:1], excl, 0, tol_abs, closed_loop.J, V0, True, samples
+        )
     B, excl, solves = _beta_matrix(ev, states, closed_loop.values, closed_loop.inputs, tol_abs)
     all_solved = not any(e["reason"].startswith("a value-function") for e in excl)
-    return _certificate(controller.problem, B, excl, solves, tol_abs, closed_loop.J, V0, all_solved)
+    if samples == "trajectory":
+        return _certificate(
+            controller.problem, B, excl, solves, tol_abs, closed_loop.J, V0, all_solved
+        )
+    Z, ok = predicted_states(controller, closed_loop, ev)
+    solves += closed_loop.T if controller.M >= 2 else 0
+    Bp, exp, sp = _beta_matrix(ev, Z, None, None, tol_abs)
+    all_solved = (
+        all_solved and ok and not any(e["reason"].startswith("a value-function") for e in exp)
+    )
+    return _certificate(
+        controller.problem,
+        B,
+        excl,
+        solves + sp,
+        tol_abs,
+        closed_loop.J,
+        V0,
+        all_solved,
+        "predicted",
+        Bp,
+        exp,
+        Z,
+    )
 
 
 def analyze_states(
@@ -573,5 +692,5 @@ def analyze_states(
         e["reason"].startswith("a value-function") for e in excl
     )
     return _certificate(
-        prob, B, excl, solves + X.shape[0], tol * scale, None, None, bool(all_solved)
+        prob, B, excl, solves + X.shape[0], tol * scale, None, None, bool(all_solved), "states"
     )

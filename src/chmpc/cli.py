@@ -68,6 +68,13 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     a.add_argument("--solver", choices=sorted(SOLVERS), help="QP solver")
     a.add_argument(
+        "--samples",
+        choices=["predicted", "trajectory"],
+        default="predicted",
+        help="states beta is taken over: the closed loop and the predicted states the proof"
+        " visits (default, a certificate) or the closed loop only (the paper's estimate)",
+    )
+    a.add_argument(
         "--json", metavar="FILE", help="write the result as JSON to FILE ('-' for standard output)"
     )
 
@@ -219,7 +226,7 @@ def _cmd_analyze(args, out: TextIO, info: TextIO) -> int:
         max_steps=args.steps,
         on_infeasible="stop",
     )
-    cert = analyze(ctrl, res)
+    cert = analyze(ctrl, res, samples=args.samples)
     doc = {"scenario": sc.name, **res.to_dict(), **cert.to_dict()}
     doc["beta"] = doc.pop("beta_matrix")
     doc["beta_max"] = cert.beta
@@ -227,7 +234,9 @@ def _cmd_analyze(args, out: TextIO, info: TextIO) -> int:
     info.write(
         f"scenario {sc.name}: N={res.N} M={res.M} (Ñ = {res.N - res.M}) solver={res.solver}\n"
         f"  closed loop: status {res.status}, {res.T} steps, J = {_fmt(res.J)}, V_N(x0) = {_fmt(res.open_loop_value)}\n"
-        f"  beta = {_fmt(cert.beta)} at (row, step) {cert.beta_argmax}; {len(cert.excluded)} sample(s) excluded\n"
+        f"  beta = {_fmt(cert.beta)} over {'closed-loop and predicted' if cert.samples == 'predicted' else 'closed-loop'} states (attained on the {cert.beta_argmax_set}"
+        f" matrix at (row, sample) {cert.beta_argmax}); trajectory only: {_fmt(cert.beta_trajectory)};"
+        f" {len(cert.excluded) + len(cert.predicted_excluded)} sample(s) excluded\n"
         f"  alpha = {_fmt(cert.alpha)}   stability constraint horizon floor(r)+1 = {_fmt(cert.stability_constraint_horizon, 'd')}\n"
     )
     if cert.bound is not None:

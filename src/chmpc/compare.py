@@ -27,6 +27,13 @@ __all__ = ["compare", "gamma_sweep", "Comparison", "write_comparison", "DEFAULT_
 DEFAULT_GAMMAS = tuple(round(0.1 * k, 1) for k in range(1, 11))
 
 
+_TIME_KEYS = ("solve_time_median_s", "solve_time_p90_s")
+
+
+def _untimed(row: dict[str, Any]) -> dict[str, Any]:
+    return {k: v for k, v in row.items() if k not in _TIME_KEYS}
+
+
 @dataclass
 class Comparison:
     """Closed loops of several controllers from one start.
@@ -51,14 +58,24 @@ class Comparison:
     results: list[ClosedLoopResult] = field(repr=False, default_factory=list)
     gamma_sweep: dict[str, Any] | None = None
 
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready: ``scenario``, ``N``, ``M``, ``controllers`` (the rows), ``gamma_sweep``."""
+    def to_dict(self, include_times: bool = True) -> dict[str, Any]:
+        """JSON-ready: ``scenario``, ``N``, ``M``, ``controllers`` (the rows), ``gamma_sweep``.
+
+        ``include_times=False`` drops the solve times (for deterministic files).
+        """
         return {
             "scenario": self.scenario,
             "N": self.N,
             "M": list(self.Ms),
-            "controllers": self.rows,
+            "controllers": self.rows if include_times else [_untimed(r) for r in self.rows],
             "gamma_sweep": self.gamma_sweep,
+        }
+
+    def times(self) -> dict[str, dict[str, float | None]]:
+        """Median and p90 solve time (seconds) of each controller."""
+        return {
+            r["name"]: {"median_s": r["solve_time_median_s"], "p90_s": r["solve_time_p90_s"]}
+            for r in self.rows
         }
 
     def lowest_cost(self) -> dict[str, Any] | None:
@@ -230,9 +247,13 @@ def gamma_sweep(
     return out
 
 
-def _md_table(rows: list[dict[str, Any]]) -> list[str]:
+def _md_table(rows: list[dict[str, Any]], include_times: bool = True) -> list[str]:
     def f(v, spec=".4f"):
         return "–" if v is None else format(v, spec)
+
+    if not include_times:
+        L = _md_table(rows, True)
+        return ["|".join(line.split("|")[:-3]) + "|" for line in L]
 
     L = [
         "| controller | status | J | min barrier (margin) | steps | infeasible / relaxed steps | max abs(u) | median solve | p90 solve |",
@@ -252,7 +273,7 @@ def _md_table(rows: list[dict[str, Any]]) -> list[str]:
 
 
 def comparison_markdown(
-    cmp: Comparison, figure_names: dict[str, str], heading: str = "#"
+    cmp: Comparison, figure_names: dict[str, str], heading: str = "#", include_times: bool = True
 ) -> list[str]:
     """Markdown lines of a comparison (used by ``compare.md`` and the reproduction report)."""
     L = [
@@ -264,7 +285,12 @@ def comparison_markdown(
         " use Clarabel set up a new solver at each call).",
         "",
     ]
-    L += _md_table(cmp.rows)
+    L += _md_table(cmp.rows, include_times)
+    if not include_times:
+        L += [
+            "",
+            "(Solve times are left out of this table so that the file is reproducible; see `timings.json`.)",
+        ]
     best = cmp.lowest_cost()
     unsafe = [r["name"] for r in cmp.rows if not r["safe"]]
     L.append("")
@@ -319,9 +345,16 @@ def comparison_markdown(
 
 
 def write_comparison(
-    cmp: Comparison, scenario: Scenario, out: Path, stem: str = "compare"
+    cmp: Comparison,
+    scenario: Scenario,
+    out: Path,
+    stem: str = "compare",
+    include_times: bool = True,
 ) -> list[Path]:
-    """Write ``<stem>.csv``, ``.json``, figures (PNG, SVG) and ``<stem>.md`` into ``out``."""
+    """Write ``<stem>.csv``, ``.json``, figures (PNG, SVG) and ``<stem>.md`` into ``out``.
+
+    ``include_times=False`` leaves the solve times out of every file (reproducible output).
+    """
     import json
 
     import matplotlib.pyplot as plt
@@ -345,6 +378,8 @@ def write_comparison(
         "solve_time_median_s",
         "solve_time_p90_s",
     ]
+    if not include_times:
+        cols = [c for c in cols if c not in _TIME_KEYS]
     files.append(
         write_csv(
             out / f"{stem}.csv",
@@ -353,7 +388,7 @@ def write_comparison(
         )
     )
     p = out / f"{stem}.json"
-    p.write_text(json.dumps(cmp.to_dict(), indent=2, allow_nan=False) + "\n")
+    p.write_text(json.dumps(cmp.to_dict(include_times), indent=2, allow_nan=False) + "\n")
     files.append(p)
     fig, ax = plt.subplots(figsize=(8, 6.5), layout="constrained")
     plot_plane(
@@ -370,6 +405,6 @@ def write_comparison(
         files += save_figure(plot_gamma_sweep(cmp.gamma_sweep, cmp.scenario), out / f"{stem}_gamma")
         names["gamma"] = f"{stem}_gamma.png"
     md = out / f"{stem}.md"
-    md.write_text("\n".join(comparison_markdown(cmp, names)) + "\n")
+    md.write_text("\n".join(comparison_markdown(cmp, names, include_times=include_times)) + "\n")
     files.append(md)
     return files

@@ -143,21 +143,37 @@ def plot_certificate_sweep(
     alpha: Sequence[float | None],
     beta: Sequence[float | None],
     title: str = "",
+    estimate: dict | None = None,
 ):
     """Fig. 2 of the paper: J beside the bound ``V_N(x0)/alpha``, and alpha, beta against M.
 
-    Entries with no bound (``alpha <= 0``) are marked at the bottom of the left panel.
+    ``bound``, ``alpha``, ``beta`` are the certificate's; ``estimate`` may give the same three
+    lists for beta over the closed-loop states alone (the paper's estimate), drawn dotted.
+    Entries without a bound (``alpha <= 0``) are marked with red crosses on the J curve.
 
     Returns
     -------
     matplotlib.figure.Figure
     """
+
+    def arr(v):
+        return np.array([np.nan if x is None else x for x in v], dtype=float)
+
     Ms = np.asarray(Ms)
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4), layout="constrained")
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4.2), layout="constrained")
     ax1.plot(Ms, J, "o-", label="closed-loop cost J")
-    b = np.array([np.nan if v is None else v for v in bound], dtype=float)
+    b = arr(bound)
     if np.isfinite(b).any():
-        ax1.plot(Ms, b, "s--", label=r"bound $V_N(x_0)/\alpha$")
+        ax1.plot(Ms, b, "s--", label=r"bound $V_N(x_0)/\alpha$ (certificate)")
+    if estimate is not None and np.isfinite(arr(estimate["bound"])).any():
+        ax1.plot(
+            Ms,
+            arr(estimate["bound"]),
+            "^:",
+            color="C1",
+            alpha=0.7,
+            label="bound, beta on the trajectory only",
+        )
     none = ~np.isfinite(b)
     if none.any():
         ax1.plot(
@@ -169,19 +185,41 @@ def plot_certificate_sweep(
             mew=2,
             label=r"no bound ($\alpha \leq 0$)",
         )
+    fin = b[np.isfinite(b)]
+    if fin.size:  # keep the interesting range visible when early bounds are huge
+        top = max(float(np.nanmax(J)), float(np.min(fin))) * 1.6
+        ax1.set_ylim(0.0, max(top, float(np.nanmax(J)) * 1.2))
     ax1.set_xlabel("constraint horizon M")
     ax1.set_ylabel("cost")
     ax1.set_xticks(Ms)
     ax1.legend(fontsize=8)
-    a = np.array([np.nan if v is None else v for v in alpha], dtype=float)
-    be = np.array([np.nan if v is None else v for v in beta], dtype=float)
+    a = arr(alpha)
     ax2.plot(Ms, np.clip(a, -1.0, 1.0), "o-", color="C2", label=r"$\alpha$ (clipped at -1)")
+    if estimate is not None:
+        ax2.plot(
+            Ms,
+            np.clip(arr(estimate["alpha"]), -1.0, 1.0),
+            "^:",
+            color="C2",
+            alpha=0.6,
+            label=r"$\alpha$, trajectory only",
+        )
     ax2.axhline(0.0, color="k", lw=0.8)
     ax2.set_xlabel("constraint horizon M")
     ax2.set_ylabel(r"$\alpha$")
     ax2.set_xticks(Ms)
     ax3 = ax2.twinx()
-    ax3.plot(Ms, be, "d:", color="C3", label=r"$\beta$")
+    ax3.plot(Ms, arr(beta), "d-", color="C3", ms=4, label=r"$\beta$")
+    if estimate is not None:
+        ax3.plot(
+            Ms,
+            arr(estimate["beta"]),
+            "d:",
+            color="C3",
+            ms=4,
+            alpha=0.6,
+            label=r"$\beta$, trajectory only",
+        )
     from .analysis import beta_threshold
 
     ax3.plot(
@@ -189,14 +227,14 @@ def plot_certificate_sweep(
         [beta_threshold(int(m)) for m in Ms],
         "-",
         color="C3",
-        alpha=0.4,
+        alpha=0.35,
         lw=3,
         label=r"$\beta^*(M)$ ($\alpha = 0$)",
     )
     ax3.set_ylabel(r"$\beta$")
     h1, l1 = ax2.get_legend_handles_labels()
     h2, l2 = ax3.get_legend_handles_labels()
-    ax2.legend(h1 + h2, l1 + l2, fontsize=8, loc="best")
+    ax2.legend(h1 + h2, l1 + l2, fontsize=7, loc="lower right")
     if title:
         fig.suptitle(title)
     return fig

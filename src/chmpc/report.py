@@ -46,14 +46,16 @@ def _table1_md(t1: dict) -> list[str]:
 
 def _fig2_md(f2: dict) -> list[str]:
     lines = [
-        "| M | J | V_N(x0) | beta | beta*(M) | alpha | bound V_N(x0)/alpha | bound / J | floor(r)+1 |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| M | J | V_N(x0) | beta | beta*(M) | alpha | bound V_N(x0)/alpha | bound / J | floor(r)+1 |"
+        " beta, trajectory only | alpha, trajectory only |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in f2["rows"]:
         ratio = "–" if r["bound"] is None else f"{r['bound'] / r['J']:.4f}"
         lines.append(
             f"| {r['M']} | {_f(r['J'])} | {_f(r['V_N_x0'])} | {_f(r['beta'])} | {r['beta_threshold']:.4f} |"
             f" {_f(r['alpha'], '.4g')} | {_f(r['bound'])} | {ratio} | {_f(r['stability_constraint_horizon'], 'd')} |"
+            f" {_f(r['beta_trajectory'])} | {_f(r['alpha_trajectory'], '.4g')} |"
         )
     return lines
 
@@ -154,9 +156,12 @@ def write_report(result, scenarios, g: dict[str, Any], quick: bool) -> Path:
         L += _fig2_md(f2)
         L += [
             "",
-            "beta is the largest entry of the beta matrix over the closed-loop states (a certificate along"
-            " this trajectory); alpha > 0 iff beta < beta*(M). floor(r) + 1 is the smallest constraint"
-            " horizon with alpha > 0 for that beta.",
+            "beta is the largest entry of the beta matrix over the closed-loop states and the states of the"
+            " optimal (N-1)-step predictions from each x(k+1), where the proof of Theorem 1 applies its"
+            " induction: then the bound is a certificate for this closed loop. The last two columns take beta"
+            " over the closed-loop states alone, as the paper does; that is an estimate, not a certificate"
+            " (see `docs/theory.md`). alpha > 0 iff beta < beta*(M); floor(r) + 1 is the smallest constraint"
+            " horizon with alpha > 0 for that beta. The paper's figure shows M = 8 .. 19.",
             "",
         ]
         L += [
@@ -189,6 +194,7 @@ def write_report(result, scenarios, g: dict[str, Any], quick: bool) -> Path:
             result.comparison,
             {"trajectories": f"{stem}_trajectories.png", "gamma": f"{stem}_gamma.png"},
             heading="##",
+            include_times=False,
         )
         L += [
             "",
@@ -215,12 +221,19 @@ def write_report(result, scenarios, g: dict[str, Any], quick: bool) -> Path:
         " needs CBFs that are active on a slow, input-penalised approach. In the parameter sets that chmpc"
         " examined (dt in {0.1, 0.2, 0.3}, Q in {1, 10} per position/velocity, R in {0.1, 1, 10}) the two did"
         " not occur together, so `paper` shows Table 1 and Fig. 3, and `paper-certificate` shows Fig. 2."
-        " With `paper` the beta along the trajectory stays above beta*(M) for every M <= 19, so alpha <= 0:"
+        " With `paper` the beta stays above beta*(M) for every M <= 19, so alpha <= 0:"
         " the theorem gives no bound although every closed loop is safe and converges (alpha > 0 is"
-        " sufficient, not necessary).",
-        "- **The beta matrix is taken along the closed-loop trajectory**, as in the paper; it certifies that"
-        " trajectory, not the whole safe set. Samples near the origin, where the ratios are 0/0, are excluded"
-        " with a documented tolerance (see the JSON files for the count).",
+        " sufficient, not necessary). With `paper-certificate` beta is about 2.1-2.3 for every M, so alpha > 0"
+        " already from M = 5 (beta*(5) = 2.148), not from M = 8 as in the paper's figure; chmpc did not tune"
+        " the parameters to move that threshold.",
+        "- **Beta along the trajectory is an estimate, not a certificate.** The paper takes beta over the"
+        " closed-loop states. The proof of Theorem 1, however, applies Assumption 1 also at the states of the"
+        " optimal (N-1)-step predictions from every x(k+1) (the induction of Lemma 2 runs down that"
+        " prediction), and chmpc's test suite contains a closed loop where the trajectory-only beta gives"
+        " alpha > 0 although alpha J > V_N(x(0)). chmpc's certificate therefore adds those predicted states;"
+        " both are reported. Neither certifies starts other than x(0): a beta over samples of the safe set"
+        " would (`chmpc.analysis.analyze_states`). Samples near the origin, where the ratios are 0/0, are"
+        " excluded with a documented tolerance (see the JSON files for the count).",
         "- **Index convention.** The paper's literal index range would constrain M + 1 predicted states; chmpc"
         " constrains M, following the paper's own value-function recursion (see `docs/theory.md`).",
         "",

@@ -4,7 +4,9 @@ Produces, for each parameter set (built-in scenarios ``paper`` and ``paper-certi
 
 * Table 1: the closed-loop cost J for N in {6, 13, 20} x M in {1, 3, 5, 7, 9} ("N.A." where
   M >= N), plus the reference column M = 0 (no state constraints at all);
-* Fig. 2: N = 20, M = 8 .. 19: J beside the bound V_N(x(0)) / alpha, and alpha, beta against M;
+* Fig. 2: N = 20, M = 1 .. 19 (the paper shows 8 .. 19): J beside the bound V_N(x(0)) / alpha,
+  and alpha, beta against M, for beta over the closed loop and the predicted states that the
+  proof visits (a certificate) and over the closed loop alone (the paper's estimate);
 * Fig. 3: positions for N = 6 and M in {1, 3, 5} over the safe set;
 * a comparison with the alternatives of :mod:`chmpc.baselines` on ``paper`` (and a gamma sweep);
 
@@ -45,14 +47,14 @@ def grid(quick: bool) -> dict[str, Any]:
             **common,
             "table_N": (6, 20),
             "table_M": (0, 1, 3, 9),
-            "fig2_M": (8, 12, 19),
+            "fig2_M": (4, 8, 19),
             "compare_gammas": (0.5, 0.8, 1.0),
         }
     return {
         **common,
         "table_N": (6, 13, 20),
         "table_M": (0, 1, 3, 5, 7, 9),
-        "fig2_M": tuple(range(8, 20)),
+        "fig2_M": tuple(range(1, 20)),
         "compare_gammas": tuple(round(0.1 * k, 1) for k in range(1, 11)),
     }
 
@@ -83,6 +85,7 @@ class ReproductionResult:
     checks: dict[str, list[dict[str, Any]]] = field(default_factory=dict)
     timings: dict[str, float] = field(default_factory=dict)
     comparison: Any = None
+    solve_times: dict[str, Any] = field(default_factory=dict)
 
 
 def _dump(path: Path, doc: Any) -> Path:
@@ -117,10 +120,17 @@ def _fig2(sc: Scenario, g: dict, tick: Callable[[], None]) -> dict[str, Any]:
     for M in g["fig2_M"]:
         ctrl = sc.controller(N, M)
         res = sc.simulate(N, M, on_infeasible="stop")
-        cert = analyze(ctrl, res)
+        cert = analyze(ctrl, res)  # beta over the loop and the predicted states (a certificate)
+        est = analyze(ctrl, res, samples="trajectory")  # the paper's estimate
         rows.append(
             {
                 "M": M,
+                "beta_trajectory": est.beta,
+                "alpha_trajectory": est.alpha,
+                "bound_trajectory": est.bound,
+                "alpha_J_le_VN_trajectory": est.alpha_J_le_VN,
+                "beta_argmax_set": cert.beta_argmax_set,
+                "predicted_samples": int(cert.predicted_states.shape[0]),
                 "status": res.status,
                 "J": res.J,
                 "V_N_x0": res.open_loop_value,
@@ -233,18 +243,21 @@ def _claims(t1: dict, f2: dict) -> list[dict[str, Any]]:
     pos = [M for M, a in active if a is not None and a > 0]
     out.append(
         {
-            "claim": f"N = {f2['N']}: alpha > 0 for M >= 8 (the theorem applies from M = 8 on)",
-            "holds": bool(pos) and min(pos) == 8 and pos == [M for M, _ in active if M >= 8],
-            "detail": f"alpha > 0 for M in {pos}" if pos else "alpha <= 0 for every M shown",
+            "claim": f"N = {f2['N']}: alpha <= 0 for M = 1 .. 7 and alpha > 0 for M >= 8",
+            "holds": bool(pos) and pos == [M for M, _ in active if M >= 8],
+            "detail": (f"alpha > 0 for M in {pos}" if pos else "alpha <= 0 for every M shown")
+            + " (beta over the loop and the predicted states)",
         }
     )
-    bounds = [(r["M"], r["bound"], r["J"]) for r in f2["rows"] if r["bound"] is not None]
+    bounds = [
+        (r["M"], r["bound"], r["J"]) for r in f2["rows"] if r["bound"] is not None and r["M"] >= 8
+    ]
     mono = all(
         b2 <= b1 * (1 + rtol) for (_, b1, _), (_, b2, _) in zip(bounds, bounds[1:], strict=False)
     )
     out.append(
         {
-            "claim": "the bound improves monotonically in M",
+            "claim": "the bound improves monotonically in M (M = 8 .. 19)",
             "holds": bool(bounds) and mono,
             "detail": "; ".join(f"M={M}: bound/J = {b / j:.4f}" for M, b, j in bounds)
             or "no bound",
@@ -259,11 +272,17 @@ def _claims(t1: dict, f2: dict) -> list[dict[str, Any]]:
         }
     )
     held = all(r["alpha_J_le_VN"] for r in f2["rows"] if r["alpha_J_le_VN"] is not None)
+    est = [r["M"] for r in f2["rows"] if r["alpha_J_le_VN_trajectory"] is False]
     out.append(
         {
             "claim": "Theorem 1 holds numerically: alpha J <= V_N(x0) whenever alpha > 0",
             "holds": held,
-            "detail": f"checked for M in {pos}",
+            "detail": f"certificate checked for M in {pos}"
+            + (
+                f"; the trajectory-only estimate violates it for M in {est}"
+                if est
+                else "; the trajectory-only estimate satisfies it too"
+            ),
         }
     )
     return out
@@ -356,8 +375,12 @@ def reproduce(
                 "beta",
                 "beta_threshold",
                 "stability_constraint_horizon",
+                "beta_trajectory",
+                "alpha_trajectory",
+                "bound_trajectory",
                 "excluded_samples",
                 "samples",
+                "predicted_samples",
             ]
             result.files.append(
                 write_csv(
@@ -373,6 +396,11 @@ def reproduce(
                 [r["alpha"] for r in f2["rows"]],
                 [r["beta"] for r in f2["rows"]],
                 title=f"{key}: N = {f2['N']}, certificate of Theorem 1",
+                estimate={
+                    "bound": [r["bound_trajectory"] for r in f2["rows"]],
+                    "alpha": [r["alpha_trajectory"] for r in f2["rows"]],
+                    "beta": [r["beta_trajectory"] for r in f2["rows"]],
+                },
             )
             result.files += save_figure(fig, out / f"fig2_{key}")
 
@@ -407,12 +435,20 @@ def reproduce(
         cmp.gamma_sweep = gamma_sweep(
             sc, g["compare_N"], max(g["compare_M"]), g["compare_gammas"], progress=tick
         )
-        result.files += write_comparison(cmp, sc, out, stem=f"compare_{sc.name}")
+        result.files += write_comparison(
+            cmp, sc, out, stem=f"compare_{sc.name}", include_times=False
+        )
         result.comparison = cmp
         result.timings[f"{sc.name}/comparison"] = time.perf_counter() - t0
+        result.solve_times = cmp.times()
     finally:
         bar.close()
-    result.files.append(_dump(out / "timings.json", result.timings))
+    result.files.append(
+        _dump(
+            out / "timings.json",
+            {"parts_s": result.timings, "comparison_solve_times": result.solve_times},
+        )
+    )
     from .report import write_report
 
     result.files.append(write_report(result, scs, g, quick))

@@ -154,6 +154,9 @@ class DAQPBackend(_CondensedBackend):
         self._model.settings = settings
         self._sense0 = np.zeros(self._m, dtype=np.int32)
         self._f_view, self._bu_view = self._buf[self._m :], self._buf[: self._m]
+        # daqp.Model.update indexes bupper[0] / sense[0]: without any bound row (no input
+        # box, no general rows) pass neither, only f.
+        self._has_rows = self._m > 0
 
     _STATUS = {
         1: SolveStatus.OPTIMAL,
@@ -167,7 +170,10 @@ class DAQPBackend(_CondensedBackend):
         buf = self._buf
         np.dot(self._K, x0, out=buf)
         np.add(buf, self._c, out=buf)
-        self._model.update(f=self._f_view, bupper=self._bu_view)
+        if self._has_rows:
+            self._model.update(f=self._f_view, bupper=self._bu_view)
+        else:
+            self._model.update(f=self._f_view)
         x, fval, flag, info = self._model.solve()
         flag = int(flag)
         status = self._STATUS.get(flag, SolveStatus.NUMERICAL_ERROR)
@@ -178,7 +184,8 @@ class DAQPBackend(_CondensedBackend):
 
     def reset(self) -> None:
         """Clear the working set: the next solve starts cold."""
-        self._model.update(sense=self._sense0.copy())
+        if self._has_rows:  # without any constraint there is no working set
+            self._model.update(sense=self._sense0.copy())
 
 
 class QPMADBackend(_CondensedBackend):
