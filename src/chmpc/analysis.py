@@ -170,26 +170,26 @@ class ValueFunctionEvaluator:
         solver: str | None = None,
         solver_options: dict | None = None,
     ):
-        self._tails: dict[int, ConstraintHorizonMPC] = {}
-        if isinstance(problem, ConstraintHorizonMPC):
-            ctrl = problem
-            problem = ctrl.problem
-            solver = solver or ctrl.solver
-            solver_options = ctrl.solver_options if solver_options is None else solver_options
-        if not isinstance(problem, MPCProblem):
+        self._tails: dict[int, Any] = {}
+        if isinstance(problem, MPCProblem):
+            problem = ConstraintHorizonMPC.from_problem(
+                problem, solver or DEFAULT_SOLVER, solver_options
+            )
+        elif not hasattr(problem, "tail_controller"):
             raise ConfigurationError(
-                f"problem: expected MPCProblem or ConstraintHorizonMPC, got {type(problem).__name__}"
+                f"problem: expected MPCProblem or a controller with tail_controller(n), got {type(problem).__name__}"
             )
-        self.problem = problem
-        self.solver = solver or DEFAULT_SOLVER
-        self.solver_options = dict(solver_options or {})
+        elif solver is not None or solver_options is not None:
+            problem = problem.with_solver(solver or problem.solver, solver_options)
+        self.controller = problem
+        self.problem = problem.problem
+        self.solver = getattr(problem, "solver", "")
+        self.solver_options = dict(getattr(problem, "solver_options", {}) or {})
 
-    def tail(self, n: int) -> ConstraintHorizonMPC:
-        """The controller of the ``n``-step tail problem (built once)."""
+    def tail(self, n: int):
+        """The controller of the ``n``-step tail problem (built once, on first use)."""
         if n not in self._tails:
-            self._tails[n] = ConstraintHorizonMPC.from_problem(
-                self.problem.tail(n), self.solver, self.solver_options
-            )
+            self._tails[n] = self.controller.tail_controller(n)
         return self._tails[n]
 
     def evaluate(self, x, ns=None) -> ValueFunctions:
@@ -587,9 +587,10 @@ def analyze(
     -------
     Certificate
     """
-    if not isinstance(controller, ConstraintHorizonMPC):
+    if not hasattr(controller, "tail_controller"):
         raise ConfigurationError(
-            f"controller: expected ConstraintHorizonMPC, got {type(controller).__name__}"
+            f"controller: expected an MPC controller with tail_controller(n) (e.g."
+            f" ConstraintHorizonMPC), got {type(controller).__name__}"
         )
     if not isinstance(closed_loop, ClosedLoopResult):
         raise ConfigurationError(

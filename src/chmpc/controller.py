@@ -285,6 +285,21 @@ class ConstraintHorizonMPC:
             )
         return sol.u
 
+    def tail_controller(self, n: int) -> ConstraintHorizonMPC:
+        """A new controller for the ``n``-step tail problem that defines ``V_n`` (same solver).
+
+        This is the hook that :mod:`chmpc.analysis` uses; any controller class that provides
+        ``problem`` (with ``N``, ``M``, ``n_x``, ``n_u``, ``cost.stage``,
+        ``system.check_state``), ``solve`` and ``tail_controller`` can be analysed.
+        """
+        return ConstraintHorizonMPC.from_problem(
+            self.problem.tail(n), self.solver, self.solver_options
+        )
+
+    def with_solver(self, solver: str, solver_options: dict | None = None) -> ConstraintHorizonMPC:
+        """The same problem with another solver."""
+        return ConstraintHorizonMPC.from_problem(self.problem, solver, solver_options)
+
     def reset(self) -> None:
         """Forget warm-start information (the next solve starts cold)."""
         self._backend.reset()
