@@ -79,18 +79,7 @@ def _build_parser() -> argparse.ArgumentParser:
     )
 
     c = sub.add_parser("compare", help="compare with the one-step and full-horizon alternatives")
-    c.add_argument(
-        "scenario", metavar="SCENARIO", help="a scenario file (.toml) or a built-in name"
-    )
-    c.add_argument("-N", "--horizon", type=_positive_int, metavar="N", help="prediction horizon")
-    c.add_argument(
-        "-M",
-        "--constraint-horizon",
-        type=_nonneg_int,
-        nargs="+",
-        metavar="M",
-        help="one or more constraint horizons (default: the scenario's)",
-    )
+    _scenario_args(c, several_M=True)
     c.add_argument(
         "--clf-rate",
         type=float,
@@ -121,7 +110,7 @@ def _build_parser() -> argparse.ArgumentParser:
     return p
 
 
-def _scenario_args(p: argparse.ArgumentParser) -> None:
+def _scenario_args(p: argparse.ArgumentParser, several_M: bool = False) -> None:
     p.add_argument(
         "scenario", metavar="SCENARIO", help="a scenario file (.toml) or a built-in name"
     )
@@ -131,7 +120,10 @@ def _scenario_args(p: argparse.ArgumentParser) -> None:
         "--constraint-horizon",
         type=_nonneg_int,
         metavar="M",
-        help="constraint horizon, 0 <= M <= N",
+        nargs="+" if several_M else None,
+        help="one or more constraint horizons (default: the scenario's)"
+        if several_M
+        else "constraint horizon, 0 <= M <= N",
     )
 
 

@@ -175,20 +175,28 @@ def _fmt(v: float | None, spec: str = ".4f") -> str:
     return "-" if v is None else format(v, spec)
 
 
+def _increases(J: dict, fixed, varying, rtol: float, by: str) -> list[str]:
+    """Where ``J`` increases from one ``varying`` horizon to the next, for each ``fixed`` one.
+
+    ``J`` is keyed by ``(N, M)``; ``by`` names the varying horizon (``"M"`` or ``"N"``).
+    """
+    out = []
+    for f in fixed:
+        for a, b in zip(varying, varying[1:], strict=False):
+            ka, kb = ((f, a), (f, b)) if by == "M" else ((a, f), (b, f))
+            if J.get(ka) is not None and J.get(kb) is not None and J[kb] > J[ka] * (1 + rtol):
+                other = "N" if by == "M" else "M"
+                out.append(f"{other}={f}: J({by}={a})={J[ka]:.4f} < J({by}={b})={J[kb]:.4f}")
+    return out
+
+
 def _claims(t1: dict, f2: dict) -> list[dict[str, Any]]:
     """Check each claim of the paper on one parameter set."""
     J = {(r["N"], r["M"]): r["J"] for r in t1["rows"]}
     Ns, Ms = t1["N"], [m for m in t1["M"] if m >= 1]
     out = []
     rtol = 1e-6
-    viol = [
-        f"N={N}: J(M={a})={J[N, a]:.4f} < J(M={b})={J[N, b]:.4f}"
-        for N in Ns
-        for a, b in zip(Ms, Ms[1:], strict=False)
-        if J.get((N, a)) is not None
-        and J.get((N, b)) is not None
-        and J[N, b] > J[N, a] * (1 + rtol)
-    ]
+    viol = _increases(J, Ns, Ms, rtol, by="M")
     out.append(
         {
             "claim": "for every N, J is non-increasing in M",
@@ -212,14 +220,7 @@ def _claims(t1: dict, f2: dict) -> list[dict[str, Any]]:
             "detail": "; ".join(f"N={N}: {lo:.1f}% to {hi:.1f}%" for N, lo, hi in gaps),
         }
     )
-    viol = [
-        f"M={M}: J(N={a})={J[a, M]:.4f} < J(N={b})={J[b, M]:.4f}"
-        for M in Ms
-        for a, b in zip(Ns, Ns[1:], strict=False)
-        if J.get((a, M)) is not None
-        and J.get((b, M)) is not None
-        and J[b, M] > J[a, M] * (1 + rtol)
-    ]
+    viol = _increases(J, Ms, Ns, rtol, by="N")
     out.append(
         {
             "claim": "for fixed M, J is non-increasing in N",
