@@ -32,8 +32,10 @@ def main() -> None:
             totals.append(time.perf_counter() - t0)
         for k, v in res.timings.items():
             parts.setdefault(k, []).append(v)
-    print(f"chmpc reproduce{' --quick' if args.quick else ''}: median wall time {statistics.median(totals):.2f} s"
-          f" over {args.repeats} runs (min {min(totals):.2f}, max {max(totals):.2f}); target < 60 s")
+    print(
+        f"chmpc reproduce{' --quick' if args.quick else ''}: median wall time {statistics.median(totals):.2f} s"
+        f" over {args.repeats} runs (min {min(totals):.2f}, max {max(totals):.2f}); target < 60 s"
+    )
     for k, v in parts.items():
         print(f"  {k:32s} {statistics.median(v):7.3f} s")
     rest = statistics.median(totals) - sum(statistics.median(v) for v in parts.values())

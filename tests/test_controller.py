@@ -39,18 +39,20 @@ from chmpc.errors import InfeasibleError
 SOLVERS = ("daqp", "qpmad", "osqp")
 TOL = {"daqp": 1e-9, "qpmad": 1e-9, "osqp": 1e-6}
 
-# BUG: DAQPBackend passes an empty ``bupper`` to daqp when the problem has no input box and
-# no general rows; ``daqp.Model.update`` then raises IndexError.
-DAQP_NO_CONSTRAINTS_BUG = "BUG: daqp backend crashes on a problem without any constraint"
+# Regression: DAQPBackend used to pass an empty ``bupper`` (and, in reset, an empty
+# ``sense``) to daqp when the problem has no input box and no general rows;
+# ``daqp.Model.update`` then raised IndexError.  The "absent" Riccati cases and
+# test_daqp_without_any_constraint catch it.
 
 # Regression (fixed in ece09a2): the qpmad backend used to take qpmad's returned factor as
 # L^-T, but qpmad leaves the plain factor L in H when a solve activates no constraint, so every
 # later solve used a wrong Hessian.  The Riccati test below and the two qpmad tests catch it.
 
-# BUG (robustness): the osqp backend (eps 1e-7 since ece09a2, was 1e-9; max_iter 1e5) stops
-# at MAX_ITER on feasible, well-posed problems of the built-in paper scenario (e.g. N = 8,
-# M = 2 at its step 1; the h2 CBF row is degenerate there).
-OSQP_MAXITER_BUG = "BUG: osqp backend hits max_iter on the paper scenario (N=8, M=2)"
+# Regression (robustness): the osqp backend (eps 1e-7, max_iter 1e5) used to stop at MAX_ITER
+# on feasible, well-posed problems of the built-in paper scenario (N = 8, M = 2 at its step 1:
+# both h2 CBF rows active with multipliers ~285 and ~119, and OSQP's adaptive rho stuck at
+# 5.8 while its own estimate is 22.5, inside the 5x update tolerance).  The backend now
+# retries once with OSQP's rho estimate and accepts only a verified solution.
 
 
 def _box(m, kind):
@@ -65,12 +67,7 @@ def _bound_params():
     out = []
     for solver in SOLVERS:
         for bounds in ("huge", "infinite", "absent"):
-            marks = ()
-            if solver == "daqp" and bounds == "absent":
-                marks = pytest.mark.xfail(
-                    strict=True, raises=IndexError, reason=DAQP_NO_CONSTRAINTS_BUG
-                )
-            out.append(pytest.param(solver, bounds, marks=marks, id=f"{solver}-{bounds}"))
+            out.append(pytest.param(solver, bounds, id=f"{solver}-{bounds}"))
     return out
 
 
@@ -132,13 +129,15 @@ def test_M_zero_ignores_state_constraints_and_cbfs(solver):
         assert not ConstraintHorizonMPC(sysm, cost, cons, N=N, M=1, solver=solver).solve(x0).ok
 
 
-@pytest.mark.xfail(strict=True, raises=IndexError, reason=DAQP_NO_CONSTRAINTS_BUG)
 def test_daqp_without_any_constraint():
     sysm = chmpc.double_integrator(1, 0.1)
     cost = chmpc.QuadraticCost([1.0, 1.0], [1.0])
-    sol = ConstraintHorizonMPC(sysm, cost, None, N=3, solver="daqp").solve([1.0, 0.0])
+    mpc = ConstraintHorizonMPC(sysm, cost, None, N=3, solver="daqp")
+    sol = mpc.solve([1.0, 0.0])
     V, _ = riccati_value(sysm.A, sysm.B, cost.Q, cost.R, 3, np.array([1.0, 0.0]))
     assert rel_err(sol.value, V) <= 1e-9
+    mpc.reset()  # no working set to clear: must not crash either
+    assert rel_err(mpc.solve([1.0, 0.0]).value, V) <= 1e-9
 
 
 @pytest.mark.parametrize("seed", range(4))
@@ -497,14 +496,7 @@ def test_infeasible_solution_has_no_inputs(paper_scenario, solver):
     np.testing.assert_allclose(mpc(paper_scenario.x0), cold.u, atol=1e-6)
 
 
-@pytest.mark.parametrize(
-    "solver",
-    [
-        "daqp",
-        "qpmad",
-        pytest.param("osqp", marks=pytest.mark.xfail(strict=True, reason=OSQP_MAXITER_BUG)),
-    ],
-)
+@pytest.mark.parametrize("solver", SOLVERS)
 def test_solvers_agree_along_a_closed_loop(paper_scenario, solver):
     """Warm-started solves along a trajectory equal cold daqp solves."""
     res = chmpc.simulate(
@@ -518,7 +510,6 @@ def test_solvers_agree_along_a_closed_loop(paper_scenario, solver):
         np.testing.assert_allclose(sol.u, res.inputs[k], atol=1e-5)
 
 
-@pytest.mark.xfail(strict=True, reason=OSQP_MAXITER_BUG)
 def test_osqp_solves_paper_state(paper_scenario):
     x = np.array([-0.85307335, 0.69256718, -0.08073345, 0.27567184])  # step 1 of N=8, M=2
     ref = paper_scenario.controller(N=8, M=2, solver="daqp").solve(x)
@@ -526,6 +517,58 @@ def test_osqp_solves_paper_state(paper_scenario):
     sol = paper_scenario.controller(N=8, M=2, solver="osqp").solve(x)
     assert sol.ok, sol.raw_status
     assert rel_err(sol.value, ref.value) <= 1e-6
+
+
+# x(76) of the N = 6, M = 3 closed loop: a cold osqp solve needs about 92000 iterations.
+PAPER_N6_M3_STEP76 = np.array([0.350219, -0.249467, -0.004869, -0.001491])
+
+
+def test_osqp_retry_after_max_iter(paper_scenario):
+    """With max_iter below what ADMM needs, the one retry (OSQP's rho estimate) solves it."""
+    x = PAPER_N6_M3_STEP76
+    ref = paper_scenario.controller(N=6, M=3, solver="daqp").solve(x)
+    mpc = paper_scenario.controller(N=6, M=3, solver="osqp", solver_options={"max_iter": 50000})
+    sol = mpc.solve(x)
+    assert sol.ok, sol.raw_status
+    assert "retried" in sol.raw_status and sol.raw_status.endswith("verified")
+    assert sol.iterations > 50000  # both attempts are counted
+    assert rel_err(sol.value, ref.value) <= 1e-6
+    np.testing.assert_allclose(sol.u, ref.u, atol=1e-6)
+
+
+def test_osqp_failed_retry_reports_max_iter(paper_scenario):
+    """A retry that does not converge either is reported as it is, with no inputs."""
+    mpc = paper_scenario.controller(N=6, M=3, solver="osqp", solver_options={"max_iter": 20000})
+    sol = mpc.solve(PAPER_N6_M3_STEP76)
+    assert sol.status is SolveStatus.MAX_ITER and sol.u is None and sol.value is None
+    assert "retried" in sol.raw_status and sol.iterations == 40000
+
+
+def test_osqp_verification_rejects_a_wrong_solution(paper_scenario):
+    """The check behind an accepted retry: residuals of the sparse QP at the tolerance."""
+    from chmpc.solvers import OSQPBackend
+
+    x = PAPER_N6_M3_STEP76
+    backend = OSQPBackend(paper_scenario.make_problem(6, 3))
+    backend.solve(x)
+    res = backend._prob.solve()  # warm: the solution again
+    lo, hi = backend.qp.bounds(x)
+    assert backend._verifies(res.x, res.y, lo, hi)
+    z = res.x.copy()
+    z[0] += 1e-5
+    assert not backend._verifies(z, res.y, lo, hi)  # primal residual
+    assert not backend._verifies(res.x, 1.001 * res.y, lo, hi)  # dual residual
+
+
+def test_osqp_reset_is_a_cold_start(paper_scenario):
+    x0 = paper_scenario.x0
+    fresh = paper_scenario.controller(N=6, M=3, solver="osqp").solve(x0)
+    mpc = paper_scenario.controller(N=6, M=3, solver="osqp", solver_options={"max_iter": 50000})
+    cold = paper_scenario.controller(N=6, M=3, solver="osqp", solver_options={"max_iter": 50000})
+    mpc.solve(PAPER_N6_M3_STEP76)  # a retry changes rho
+    mpc.reset()
+    assert mpc.solve(x0).iterations == cold.solve(x0).iterations
+    assert rel_err(mpc.solve(x0).value, fresh.value) <= 1e-9
 
 
 def test_osqp_agrees_with_daqp_along_random_closed_loops():

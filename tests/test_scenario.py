@@ -356,13 +356,10 @@ def test_bad_scenario_file(tmp_path, text, pattern):
     assert isinstance(info.value, ValueError)
 
 
-# BUG: scenario._build wraps the whole MPCProblem construction in _named("horizon", ...), so
-# every dimension error found there is prefixed "horizon." instead of the offending key:
-# a Q of the wrong size is reported as "horizon.Q: ...", a CBF c of the wrong length as
-# "horizon.wall.c: ...".
-@pytest.mark.xfail(
-    strict=True, raises=AssertionError, reason="BUG: dimension errors are attributed to [horizon]"
-)
+# Regression: scenario._build used to wrap the whole MPCProblem construction in
+# _named("horizon", ...), so every dimension error found there was prefixed "horizon." instead
+# of the offending key ("horizon.Q: ...", "horizon.wall.c: ...").  The loader now checks the
+# dimensions of each section against the system before building the problem.
 @pytest.mark.parametrize(
     ("text", "pattern"),
     [
@@ -391,6 +388,32 @@ def test_dimension_errors_name_the_key(tmp_path, text, pattern):
         load_scenario(write(tmp_path, text))
 
 
+@pytest.mark.parametrize(
+    ("text", "pattern"),
+    [
+        pytest.param(edit("R = [1.0]", "R = [1.0, 1.0]"), r"^cost\.R: is 2x2", id="R size"),
+        pytest.param(
+            edit("lower = [-1.0]\nupper = [1.0]", "lower = [-1.0, -1.0]"),
+            r"^inputs\.lower: has length 2, the system has 1 inputs",
+            id="lower only",
+        ),
+        pytest.param(
+            edit("lower = [-1.0]\nupper = [1.0]", "upper = [1.0, 1.0]"),
+            r"^inputs\.upper: has length 2, the system has 1 inputs",
+            id="upper only",
+        ),
+        pytest.param(
+            TINY + '\n[[input_polytopes]]\nname = "cone"\nG = [[1.0, 1.0]]\ng = [1.0]\n',
+            r"^input_polytopes\[0\]\.cone\.G: has 2 columns, the system has 1 inputs",
+            id="G columns",
+        ),
+    ],
+)
+def test_more_dimension_errors_name_the_key(tmp_path, text, pattern):
+    with pytest.raises(ScenarioError, match=pattern):
+        load_scenario(write(tmp_path, text))
+
+
 def test_dimension_errors_are_scenario_errors(tmp_path):
     """What works today: the error is a ScenarioError and names the quantity."""
     text = edit("c = [1.0, 0.0]", "c = [1.0, 0.0, 0.0]")
@@ -401,42 +424,45 @@ def test_dimension_errors_are_scenario_errors(tmp_path):
         load_scenario(write(tmp_path, text))
 
 
-# BUG: cost.Q as a ragged array passes the scenario's type check (only the first row is
-# checked to be a list) and numpy's ValueError escapes QuadraticCost unwrapped.
-@pytest.mark.xfail(
-    strict=True, raises=ValueError, reason="BUG: a ragged cost.Q is not a ScenarioError"
-)
+# Regression: cost.Q as a ragged array passes the scenario's type check (only the first row is
+# checked to be a list) and numpy's ValueError used to escape QuadraticCost unwrapped.
 def test_ragged_matrix_in_file(tmp_path):
     text = edit("Q = [1.0, 1.0]", "Q = [[1.0, 0.0], [0.0]]")
     with pytest.raises(ScenarioError, match=r"cost\.Q"):
         load_scenario(write(tmp_path, text))
 
 
-# BUG: solver options are checked by name only; a value of the wrong type is accepted by the
-# loader and fails later, inside the solver library, with an error that names no key.
-@pytest.mark.xfail(
-    strict=True,
-    raises=pytest.fail.Exception,
-    reason="BUG: solver option values are not type-checked",
-)
+# Regression: solver options used to be checked by name only; a value of the wrong type was
+# accepted by the loader and failed later, inside the solver library, naming no key.
 def test_solver_option_of_wrong_type_in_file(tmp_path):
     text = TINY + '\n[solver]\nname = "qpmad"\noptions = { tolerance = "tight" }\n'
     with pytest.raises(ScenarioError, match=r"solver\.options\.tolerance"):
         load_scenario(write(tmp_path, text))
 
 
-def test_solver_option_of_wrong_type_in_file_fails_late(tmp_path):
-    """Documents today's behaviour behind the bug above: the error comes from qpmad."""
-    text = TINY + '\n[solver]\nname = "qpmad"\noptions = { tolerance = "tight" }\n'
-    sc = load_scenario(write(tmp_path, text))
-    with pytest.raises(ValueError):
-        sc.controller()
-
-
-# BUG: version = true is accepted as schema version 1 (True == 1).
-@pytest.mark.xfail(
-    strict=True, raises=pytest.fail.Exception, reason="BUG: version = true is accepted"
+@pytest.mark.parametrize(
+    ("options", "pattern"),
+    [
+        ("{ eps_abs = true }", r"^solver\.options\.eps_abs: expected a number, got a boolean"),
+        ("{ max_iter = 0 }", r"^solver\.options\.max_iter: must be >= 1"),
+        ("{ polishing = 2 }", r"^solver\.options\.polishing: expected a boolean"),
+    ],
 )
+def test_solver_option_value_in_file(tmp_path, options, pattern):
+    text = TINY + f'\n[solver]\nname = "osqp"\noptions = {options}\n'
+    with pytest.raises(ScenarioError, match=pattern):
+        load_scenario(write(tmp_path, text))
+
+
+def test_solver_options_in_file_are_converted(tmp_path):
+    text = TINY + '\n[solver]\nname = "daqp"\noptions = { primal_tol = 0, iter_limit = 500 }\n'
+    sc = load_scenario(write(tmp_path, text))
+    assert sc.solver_options == {"primal_tol": 0.0, "iter_limit": 500}
+    assert isinstance(sc.solver_options["primal_tol"], float)
+    assert sc.controller().solve(sc.x0).ok
+
+
+# Regression: version = true used to be accepted as schema version 1 (True == 1).
 def test_version_boolean(tmp_path):
     with pytest.raises(ScenarioError, match="version"):
         load_scenario(write(tmp_path, "version = true\n" + TINY))

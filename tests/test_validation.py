@@ -180,6 +180,29 @@ def test_nonfinite_x0_as_float_array(mpc, x):
         simulate(mpc, np.array(x, dtype=np.float64))
 
 
+# Regression: the fast path of check_state summed with numpy, which printed a RuntimeWarning
+# (invalid value / overflow in reduce) before the fallback raised the right error.
+@pytest.mark.parametrize("n", [4, 70], ids=["small", "large"])  # both fast paths
+@pytest.mark.parametrize(
+    ("head", "ok"),
+    [([INF, -INF], False), ([1e308, 1e308], True), ([1e308, 1e308, NAN], False)],
+    ids=["inf-inf", "overflow", "overflow-nan"],
+)
+def test_check_state_is_warning_free(n, head, ok):
+    import warnings
+
+    system = LinearSystem(np.eye(n), np.ones((n, 1)))
+    x = np.zeros(n)
+    x[: len(head)] = head
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        if ok:
+            np.testing.assert_array_equal(system.check_state(x, "x"), x)
+        else:
+            with pytest.raises(ConfigurationError, match=r"^x: contains (NaN|inf)"):
+                system.check_state(x, "x")
+
+
 def test_state_is_not_aliased(mpc):
     """solve/simulate do not keep or modify the caller's array."""
     x = np.array([1.0, 0.5, 0.0, 0.0])
@@ -246,17 +269,20 @@ def test_R_not_symmetric():
         QuadraticCost([1.0], [[1.0, 0.3], [0.0, 1.0]])
 
 
-# BUG: QuadraticCost calls np.asarray(Q, dtype=float) before any validation, so a
-# non-numeric or ragged weight raises numpy's plain ValueError, which does not name Q.
-@pytest.mark.xfail(
-    strict=True,
-    raises=ValueError,
-    reason="BUG: non-numeric/ragged Q or R is not a ConfigurationError",
-)
+# Regression: QuadraticCost used to call np.asarray(Q, dtype=float) before any validation, so
+# a non-numeric or ragged weight raised numpy's plain ValueError, which does not name Q.
 @pytest.mark.parametrize("Q", ["abc", [[1.0, 0.0], [0.0]]], ids=["string", "ragged"])
 def test_Q_not_numeric(Q):
     with pytest.raises(ConfigurationError, match=r"^Q: "):
         QuadraticCost(Q, [1.0])
+
+
+@pytest.mark.parametrize("which", ["R", "P"])
+def test_R_or_P_not_numeric(which):
+    ragged = [[1.0, 0.0], [0.0]]
+    kwargs = {"Q": [1.0, 1.0], "R": [1.0], "P": None, which: ragged}
+    with pytest.raises(ConfigurationError, match=rf"^{which}: not a numeric matrix"):
+        QuadraticCost(**kwargs)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -363,9 +389,7 @@ def test_unknown_solver(di, cost, solver):
         ConstraintHorizonMPC(di, cost, N=3, solver=solver)
 
 
-@pytest.mark.xfail(
-    strict=True, raises=TypeError, reason="BUG: an unhashable solver name raises TypeError"
-)
+# Regression: an unhashable solver name used to raise TypeError from the `in SOLVERS` test.
 def test_unknown_solver_unhashable(di, cost):
     with pytest.raises(ConfigurationError, match=r"^solver: "):
         ConstraintHorizonMPC(di, cost, N=3, solver=["daqp"])
@@ -393,13 +417,8 @@ def test_known_solver_options_are_used(di, cost):
     assert not sol.ok and sol.u is None and str(sol.status) == "max_iter"
 
 
-# BUG: option values are not validated; a wrong type reaches the solver library and raises
-# its own TypeError / ValueError, which does not name the option.
-@pytest.mark.xfail(
-    strict=True,
-    raises=(TypeError, ValueError),
-    reason="BUG: a solver option of the wrong type is not a ConfigurationError",
-)
+# Regression: option values used to be unchecked; a wrong type reached the solver library and
+# raised its own TypeError / ValueError, which does not name the option.
 @pytest.mark.parametrize(
     ("solver", "option"), [("daqp", "iter_limit"), ("qpmad", "tolerance"), ("osqp", "eps_abs")]
 )
@@ -407,6 +426,46 @@ def test_solver_option_of_wrong_type(di, cost, solver, option):
     box = Constraints(InputBox([-1, -1], [1, 1]))
     with pytest.raises(ConfigurationError, match=option):
         ConstraintHorizonMPC(di, cost, box, N=3, solver=solver, solver_options={option: "x"})
+
+
+@pytest.mark.parametrize(
+    ("solver", "options", "pattern"),
+    [
+        ("osqp", {"eps_abs": True}, r"^solver_options\.eps_abs: expected a number, got a bool"),
+        ("osqp", {"max_iter": 2.5}, r"^solver_options\.max_iter: expected an integer"),
+        ("osqp", {"max_iter": 0}, r"^solver_options\.max_iter: must be >= 1"),
+        ("osqp", {"alpha": 2.0}, r"^solver_options\.alpha: must be < 2"),
+        ("osqp", {"rho": 0.0}, r"^solver_options\.rho: must be > 0"),
+        ("osqp", {"polishing": "yes"}, r"^solver_options\.polishing: expected a boolean"),
+        ("daqp", {"primal_tol": -1e-9}, r"^solver_options\.primal_tol: must be >= 0"),
+        ("daqp", {"iter_limit": True}, r"^solver_options\.iter_limit: expected an integer"),
+        ("qpmad", {"tolerance": 0.0}, r"^solver_options\.tolerance: must be > 0"),
+        ("qpmad", {"max_iter": NAN}, r"^solver_options\.max_iter: expected an integer"),
+    ],
+)
+def test_solver_option_value_checked(di, cost, solver, options, pattern):
+    box = Constraints(InputBox([-1, -1], [1, 1]))
+    with pytest.raises(ConfigurationError, match=pattern):
+        ConstraintHorizonMPC(di, cost, box, N=3, solver=solver, solver_options=options)
+
+
+def test_solver_option_values_are_converted(di, cost):
+    box = Constraints(InputBox([-1, -1], [1, 1]))
+    opts = {"eps_abs": 0, "max_iter": 5000.0, "polishing": 1, "adaptive_rho": False}
+    mpc = ConstraintHorizonMPC(di, cost, box, N=3, solver="osqp", solver_options=opts)
+    used = mpc._backend.options
+    assert used["eps_abs"] == 0.0 and isinstance(used["eps_abs"], float)
+    assert used["max_iter"] == 5000 and isinstance(used["max_iter"], int)
+    assert used["polishing"] is True and used["adaptive_rho"] == 0
+    mpc = ConstraintHorizonMPC(di, cost, box, N=3, solver="daqp", solver_options={"eps_prox": 0})
+    assert mpc.solve([1.0, 0.0, 0.0, 0.0]).ok
+
+
+def test_make_backend_unhashable_name(di, cost):
+    from chmpc.solvers import make_backend
+
+    with pytest.raises(ConfigurationError, match=r"^solver: unknown solver \['daqp'\]"):
+        make_backend(["daqp"], MPCProblem(di, cost, None, 3))
 
 
 @pytest.mark.parametrize(

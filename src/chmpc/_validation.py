@@ -9,16 +9,24 @@ import numpy as np
 from .errors import ConfigurationError
 
 
+def as_float_array(name: str, value, what: str = "matrix") -> np.ndarray:
+    """Return ``value`` as a float array, or raise a :class:`ConfigurationError` naming ``name``.
+
+    A ragged or non-numeric value is reported as such, not as numpy's bare ValueError.
+    """
+    try:
+        return np.array(value, dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise ConfigurationError(f"{name}: not a numeric {what} ({exc})") from None
+
+
 def as_matrix(name: str, value, shape: tuple[int | None, int | None] = (None, None)) -> np.ndarray:
     """Return ``value`` as a finite 2-D float array, checking its shape.
 
     ``None`` in ``shape`` means "any size".  Scalars and 1-D input are *not* promoted, so a
     wrong shape is reported instead of silently reinterpreted.
     """
-    try:
-        arr = np.array(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ConfigurationError(f"{name}: not a numeric matrix ({exc})") from None
+    arr = as_float_array(name, value)
     if arr.ndim != 2:
         raise ConfigurationError(
             f"{name}: expected a 2-D matrix, got an array of shape {arr.shape}"
@@ -32,10 +40,7 @@ def as_vector(
     name: str, value, length: int | None = None, *, allow_inf: bool = False
 ) -> np.ndarray:
     """Return ``value`` as a 1-D float array of the given length (scalars are length 1)."""
-    try:
-        arr = np.array(value, dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise ConfigurationError(f"{name}: not a numeric vector ({exc})") from None
+    arr = as_float_array(name, value, "vector")
     if arr.ndim == 0:
         arr = arr.reshape(1)
     if arr.ndim != 1:
@@ -99,7 +104,7 @@ def check_psd(name: str, mat: np.ndarray, *, definite: bool) -> np.ndarray:
 
 def weight_matrix(name: str, value, size: int) -> np.ndarray:
     """Accept a flat list as a diagonal or a nested list as a full weight matrix."""
-    arr = np.array(value, dtype=float) if not isinstance(value, np.ndarray) else value
+    arr = value if isinstance(value, np.ndarray) else as_float_array(name, value)
     if np.ndim(arr) == 0:
         arr = np.full(size, float(arr))
     if np.ndim(arr) == 1:

@@ -173,7 +173,7 @@ class ConstraintHorizonMPC:
         return self
 
     def _init(self, problem: MPCProblem, solver: str, solver_options) -> None:
-        if solver not in SOLVERS:
+        if not isinstance(solver, str) or solver not in SOLVERS:  # str first: [..] is unhashable
             raise ConfigurationError(
                 f"solver: unknown solver {solver!r} (choose from {', '.join(sorted(SOLVERS))})"
             )

@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ._validation import check_psd, weight_matrix
+from ._validation import as_float_array, check_psd, weight_matrix
 
 __all__ = ["QuadraticCost"]
 
@@ -36,8 +36,8 @@ class QuadraticCost:
     P: np.ndarray | None = None
 
     def __post_init__(self) -> None:
-        Q = np.asarray(self.Q, dtype=float)
-        R = np.asarray(self.R, dtype=float)
+        Q = as_float_array("Q", self.Q)
+        R = as_float_array("R", self.R)
         nq = Q.shape[0] if Q.ndim >= 1 else 1
         nr = R.shape[0] if R.ndim >= 1 else 1
         Q = check_psd("Q", weight_matrix("Q", Q, nq), definite=False)

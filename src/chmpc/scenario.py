@@ -249,6 +249,8 @@ def _number(value: Any, key: str) -> float:
 def _build(data: dict[str, Any], source: str) -> Scenario:
     _check_keys(data, _TOP, "")
     version = data.get("version", SCHEMA_VERSION)
+    if isinstance(version, bool):  # True == 1
+        raise ScenarioError(f"version: expected the integer {SCHEMA_VERSION}, got a boolean")
     if version != SCHEMA_VERSION:
         raise ScenarioError(
             f"version: unsupported schema version {version!r} (this chmpc reads {SCHEMA_VERSION})"
@@ -312,13 +314,26 @@ def _build(data: dict[str, Any], source: str) -> Scenario:
             _array(costd["P"], "cost.P") if "P" in costd else None,
         ),
     )
+    # Dimensions are checked per section here, so that a mismatch names its own key (the
+    # same checks in MPCProblem would be reported under [horizon]).
+    if cost.n_x != n:
+        raise ScenarioError(f"cost.Q: is {cost.n_x}x{cost.n_x}, the system has {n} states")
+    if cost.n_u != m:
+        raise ScenarioError(f"cost.R: is {cost.n_u}x{cost.n_u}, the system has {m} inputs")
 
     box = None
     if "inputs" in data:
         ind = data["inputs"]
-        lo = _array(ind.get("lower", [-np.inf] * m), "inputs.lower")
-        hi = _array(ind.get("upper", [np.inf] * m), "inputs.upper")
+        lo = _array(ind["lower"], "inputs.lower") if "lower" in ind else None
+        hi = _array(ind["upper"], "inputs.upper") if "upper" in ind else None
+        # an omitted side is unbounded, with the length of the given side (or m)
+        size = len(lo) if lo is not None else len(hi) if hi is not None else m
+        lo = [-np.inf] * size if lo is None else lo
+        hi = [np.inf] * size if hi is None else hi
         box = _named("inputs", lambda: InputBox(lo, hi))
+        if box.n_u != m:
+            key = "inputs.lower" if "lower" in ind else "inputs.upper"
+            raise ScenarioError(f"{key}: has length {box.n_u}, the system has {m} inputs")
     ipolys = tuple(
         _named(
             f"input_polytopes[{i}]",
@@ -355,6 +370,15 @@ def _build(data: dict[str, Any], source: str) -> Scenario:
         )
         for i, t in enumerate(data.get("barriers", []))
     )
+    groups = [
+        (f"input_polytopes[{i}]", Constraints(input_polytopes=(g,))) for i, g in enumerate(ipolys)
+    ]
+    groups += [
+        (f"state_constraints[{i}]", Constraints(state_polytopes=(g,))) for i, g in enumerate(spolys)
+    ]
+    groups += [(f"barriers[{i}]", Constraints(barriers=(g,))) for i, g in enumerate(bars)]
+    for where, one in groups:
+        _named(where, lambda one=one: one.check_dimensions(n, m))
     constraints = Constraints(box, ipolys, spolys, bars)
 
     hor = data["horizon"]
@@ -395,6 +419,10 @@ def _build(data: dict[str, Any], source: str) -> Scenario:
     bad = sorted(set(options) - allowed)
     if bad:
         raise ScenarioError(f"solver.options.{bad[0]}: unknown option for solver '{solver}'")
+    try:
+        options = SOLVERS[solver].check_options(options, "solver.options")
+    except ConfigurationError as exc:
+        raise ScenarioError(str(exc)) from None
 
     return Scenario(
         name,

@@ -11,8 +11,10 @@ Backends (choose by name, see :data:`SOLVERS`):
 * ``"qpmad"``: qpmad (Goldfarb-Idnani) on the condensed QP, reusing the Hessian's factor.
   Optional dependency ``pyqpmad``.
 * ``"osqp"``: OSQP on the sparse QP (eps 1e-7, polished: the polished solution is exact when
-  polishing succeeds, which ``raw_status`` reports), warm-started;
-  for long horizons and cross-checks.
+  polishing succeeds, which ``raw_status`` reports), warm-started; after ``max_iter`` or an
+  inaccurate status it retries once with OSQP's own rho estimate and accepts that result only
+  if it verifies on the sparse QP (see :class:`OSQPBackend`); for long horizons and
+  cross-checks.
 
 The default was chosen by measurement (``bench/bench_solve.py``; numbers in the README).
 """
@@ -20,12 +22,15 @@ The default was chosen by measurement (``bench/bench_solve.py``; numbers in the 
 from __future__ import annotations
 
 import enum
+import math
 from abc import ABC, abstractmethod
+from collections.abc import Callable
 from typing import Any, NamedTuple
 
 import numpy as np
 from scipy.linalg import solve_triangular
 
+from ._validation import as_int, as_scalar
 from .errors import ConfigurationError
 from .problem import MPCProblem
 from .qp import CondensedQP, SparseQP
@@ -61,16 +66,65 @@ class BackendResult(NamedTuple):
     fval: float | None = None
 
 
+OptionSpec = Callable[[str, Any], Any]
+"""Checks one solver option: ``spec(key, value)`` returns the value converted, or raises a
+:class:`ConfigurationError` whose message starts with ``key``."""
+
+
+def _real(lower: float | None = None, upper: float | None = None, *, strict: bool = False):
+    """Spec of a finite real option, ``>= lower`` (``> lower`` if strict) and ``< upper``."""
+
+    def check(key: str, value: Any) -> float:
+        v = as_scalar(key, value)
+        if lower is not None and (v <= lower if strict else v < lower):
+            raise ConfigurationError(f"{key}: must be {'>' if strict else '>='} {lower}, got {v}")
+        if upper is not None and v >= upper:
+            raise ConfigurationError(f"{key}: must be < {upper}, got {v}")
+        return v
+
+    return check
+
+
+def _integer(minimum: int | None = None, maximum: int | None = None, *, bools: bool = False):
+    """Spec of an integer option in ``[minimum, maximum]`` (booleans only if ``bools``)."""
+
+    def check(key: str, value: Any) -> int:
+        if bools and isinstance(value, (bool, np.bool_)):
+            return int(value)
+        v = as_int(key, value, minimum)
+        if maximum is not None and v > maximum:
+            raise ConfigurationError(f"{key}: must be <= {maximum}, got {v}")
+        return v
+
+    return check
+
+
+def _flag(key: str, value: Any) -> bool:
+    """Spec of an on/off option: a boolean (or the integer 0 or 1)."""
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)) and value in (0, 1):
+        return bool(value)
+    raise ConfigurationError(f"{key}: expected a boolean, got {value!r}")
+
+
 class Backend(ABC):
     """A QP solver set up for one MPC problem.
 
-    Subclasses implement :meth:`solve`; ``options`` are solver settings validated against
-    :attr:`option_names` so that a misspelt option is an error, not a silent no-op.
+    Subclasses implement :meth:`solve`; ``options`` are solver settings checked against
+    :attr:`option_specs` (name -> check of type and range), so that a misspelt option or a
+    value of the wrong type is an error that names the option, not a silent no-op or an
+    error from inside the solver library.  :attr:`option_names` is the set of spec names.
     """
 
     name: str = ""
+    option_specs: dict[str, OptionSpec] = {}
     option_names: frozenset[str] = frozenset()
     defaults: dict[str, Any] = {}
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        cls.option_names = frozenset(cls.option_specs)
 
     def __init__(self, problem: MPCProblem, options: dict[str, Any] | None = None):
         options = dict(options or {})
@@ -80,8 +134,18 @@ class Backend(ABC):
                 f"solver_options: unknown option(s) {', '.join(unknown)} for solver '{self.name}'"
                 f" (known: {', '.join(sorted(self.option_names))})"
             )
+        options = self.check_options(options)
         self.problem = problem
         self.options = {**self.defaults, **options}
+
+    @classmethod
+    def check_options(cls, options: dict[str, Any], where: str = "solver_options") -> dict:
+        """Return ``options`` with each value checked and converted by its spec.
+
+        Every name must be in :attr:`option_names`; a bad value raises
+        :class:`ConfigurationError` naming ``"{where}.{name}"``.
+        """
+        return {k: cls.option_specs[k](f"{where}.{k}", v) for k, v in options.items()}
 
     @abstractmethod
     def solve(self, x0: np.ndarray) -> BackendResult:
@@ -103,21 +167,19 @@ class DAQPBackend(_CondensedBackend):
     """DAQP on the condensed QP (see module docstring)."""
 
     name = "daqp"
-    option_names = frozenset(
-        {
-            "primal_tol",
-            "dual_tol",
-            "zero_tol",
-            "pivot_tol",
-            "progress_tol",
-            "cycle_tol",
-            "iter_limit",
-            "fval_bound",
-            "eps_prox",
-            "eta_prox",
-            "time_limit",
-        }
-    )
+    option_specs = {
+        "primal_tol": _real(0.0),
+        "dual_tol": _real(0.0),
+        "zero_tol": _real(0.0),
+        "pivot_tol": _real(0.0),
+        "progress_tol": _real(0.0),
+        "cycle_tol": _integer(0),
+        "iter_limit": _integer(1),
+        "fval_bound": _real(),
+        "eps_prox": _real(),  # daqp's own defaults are negative ("automatic")
+        "eta_prox": _real(),
+        "time_limit": _real(0.0),  # 0: no limit
+    }
     defaults = {"primal_tol": 1e-9}
 
     def __init__(self, problem, options=None, qp=None):
@@ -192,7 +254,7 @@ class QPMADBackend(_CondensedBackend):
     """qpmad on the condensed QP, reusing the inverted Cholesky factor of the Hessian."""
 
     name = "qpmad"
-    option_names = frozenset({"tolerance", "max_iter"})
+    option_specs = {"tolerance": _real(0.0, strict=True), "max_iter": _integer(-1)}  # -1: none
     defaults = {"tolerance": 1e-12, "max_iter": -1}
 
     def __init__(self, problem, options=None, qp=None):
@@ -261,27 +323,40 @@ class QPMADBackend(_CondensedBackend):
 
 
 class OSQPBackend(Backend):
-    """OSQP on the sparse QP, at tight tolerance, polished and warm-started."""
+    """OSQP on the sparse QP, at tight tolerance, polished and warm-started.
+
+    Defaults: ``eps_abs = eps_rel = 1e-7``, ``polishing = True``, ``polish_refine_iter = 10``,
+    ``max_iter = 100000``; every other setting is OSQP's own.
+
+    ADMM converges only linearly, and slowly on some well-posed problems of the paper
+    scenario (CBF rows with large multipliers; OSQP's adaptive rho then stays a factor 4 off
+    its own estimate, inside its 5x update tolerance).  So when a solve stops at
+    ``max_iter`` or with an inaccurate status, the backend retries once: it continues from
+    the last iterate with rho set to OSQP's estimate (cold when that iterate is not finite),
+    with the same settings otherwise.  The retry's solution is accepted only if it verifies
+    on the unscaled sparse QP (primal residual, dual residual and duality gap within
+    ``eps_abs + eps_rel * scale``, multipliers of the right sign); else the status of the
+    retry is reported.  ``iterations`` counts both attempts and ``raw_status`` says that a
+    retry was made.  :meth:`reset` restores the initial rho and a cold start.
+    """
 
     name = "osqp"
-    option_names = frozenset(
-        {
-            "eps_abs",
-            "eps_rel",
-            "eps_prim_inf",
-            "eps_dual_inf",
-            "max_iter",
-            "polishing",
-            "polish_refine_iter",
-            "rho",
-            "sigma",
-            "alpha",
-            "adaptive_rho",
-            "scaling",
-            "time_limit",
-            "check_termination",
-        }
-    )
+    option_specs = {
+        "eps_abs": _real(0.0),
+        "eps_rel": _real(0.0),
+        "eps_prim_inf": _real(0.0),
+        "eps_dual_inf": _real(0.0),
+        "max_iter": _integer(1),
+        "polishing": _flag,
+        "polish_refine_iter": _integer(0),
+        "rho": _real(0.0, strict=True),
+        "sigma": _real(0.0, strict=True),
+        "alpha": _real(0.0, 2.0, strict=True),
+        "adaptive_rho": _integer(0, 3, bools=True),  # 0/False: off, 1/True: OSQP's default
+        "scaling": _integer(0),
+        "time_limit": _real(0.0, strict=True),
+        "check_termination": _integer(0),
+    }
     defaults = {
         "eps_abs": 1e-7,
         "eps_rel": 1e-7,
@@ -300,31 +375,102 @@ class OSQPBackend(Backend):
         lo, hi = qp.bounds(np.zeros(problem.n_x))
         self._prob = osqp.OSQP()
         self._prob.setup(qp.P, qp.q, qp.A, lo, hi, verbose=False, **self.options)
+        self._rho0 = float(self._prob.settings.rho)
+        S = osqp.SolverStatus
+        self._retry_on = frozenset(
+            {
+                S.OSQP_MAX_ITER_REACHED,
+                S.OSQP_SOLVED_INACCURATE,
+                S.OSQP_PRIMAL_INFEASIBLE_INACCURATE,
+                S.OSQP_DUAL_INFEASIBLE_INACCURATE,
+            }
+        )
 
     def solve(self, x0):
-        osqp, qp = self._osqp, self.qp
-        lo, hi = qp.bounds(x0)
+        lo, hi = self.qp.bounds(x0)
         self._prob.update(l=lo, u=hi)
         res = self._prob.solve()
+        if res.info.status_val in self._retry_on:
+            return self._retry(res, lo, hi)
+        status, U = self._status(res)
+        return BackendResult(status, U, int(res.info.iter), self._text(res))
+
+    def _status(self, res) -> tuple[SolveStatus, np.ndarray | None]:
+        """OSQP's status as a :class:`SolveStatus`, and the inputs when it is optimal."""
         sv = res.info.status_val
-        S = osqp.SolverStatus
+        S = self._osqp.SolverStatus
         if sv == S.OSQP_SOLVED:
-            status = SolveStatus.OPTIMAL
-        elif sv in (S.OSQP_PRIMAL_INFEASIBLE, S.OSQP_PRIMAL_INFEASIBLE_INACCURATE):
-            status = SolveStatus.INFEASIBLE
-        elif sv == S.OSQP_MAX_ITER_REACHED:
-            status = SolveStatus.MAX_ITER
-        else:
-            status = SolveStatus.NUMERICAL_ERROR
-        U = None
-        if status is SolveStatus.OPTIMAL and res.x is not None and np.isfinite(res.x).all():
-            U = np.array(qp.inputs_of(res.x), dtype=float)
-        elif status is SolveStatus.OPTIMAL:
-            status = SolveStatus.NUMERICAL_ERROR
-        polish = {1: "polished", 0: "not polished", -1: "polish failed"}.get(
-            int(getattr(res.info, "status_polish", 0)), "polish unknown"
-        )
-        return BackendResult(status, U, int(res.info.iter), f"osqp {res.info.status}, {polish}")
+            if res.x is not None and np.isfinite(res.x).all():
+                return SolveStatus.OPTIMAL, np.array(self.qp.inputs_of(res.x), dtype=float)
+            return SolveStatus.NUMERICAL_ERROR, None
+        if sv in (S.OSQP_PRIMAL_INFEASIBLE, S.OSQP_PRIMAL_INFEASIBLE_INACCURATE):
+            return SolveStatus.INFEASIBLE, None
+        if sv == S.OSQP_MAX_ITER_REACHED:
+            return SolveStatus.MAX_ITER, None
+        return SolveStatus.NUMERICAL_ERROR, None
+
+    def _retry(self, res, lo: np.ndarray, hi: np.ndarray) -> BackendResult:
+        """Second attempt after ``res`` stopped early (see the class docstring)."""
+        first, iterations = res.info.status, int(res.info.iter)
+        rho = float(res.info.rho_estimate)
+        if math.isfinite(rho) and rho > 0:  # OSQP clips it to [1e-6, 1e6]
+            self._prob.update_settings(rho=rho)
+        if not (_finite(res.x) and _finite(res.y)):
+            self._prob.warm_start(x=np.zeros(self.qp.n_var), y=np.zeros(self.qp.A.shape[0]))
+        res = self._prob.solve()
+        iterations += int(res.info.iter)
+        text = f"{self._text(res)} (retried after {first})"
+        if _finite(res.x) and _finite(res.y) and self._verifies(res.x, res.y, lo, hi):
+            U = np.array(self.qp.inputs_of(res.x), dtype=float)
+            return BackendResult(SolveStatus.OPTIMAL, U, iterations, text + ", verified")
+        status, _ = self._status(res)
+        if status is SolveStatus.OPTIMAL:  # OSQP says solved, but the check fails
+            status, text = SolveStatus.NUMERICAL_ERROR, text + ", not verified"
+        return BackendResult(status, None, iterations, text)
+
+    def _verifies(self, z: np.ndarray, y: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> bool:
+        """Whether ``(z, y)`` solves the sparse QP to ``eps_abs + eps_rel * scale``.
+
+        Primal residual (bounds of ``A z``), dual residual ``P z + q + A'y`` and duality gap,
+        on the unscaled problem.  A multiplier whose sign asks for an infinite bound is
+        dropped, so that it shows in the dual residual instead of making the gap infinite.
+        """
+        qp = self.qp
+        eps_abs, eps_rel = float(self.options["eps_abs"]), float(self.options["eps_rel"])
+        Az = qp.A @ z
+        prim = max(0.0, float(np.max(lo - Az)), float(np.max(Az - hi)))
+        if prim > eps_abs + eps_rel * float(np.abs(Az).max(initial=0.0)):
+            return False
+        y = np.where(((y > 0) & np.isinf(hi)) | ((y < 0) & np.isinf(lo)), 0.0, y)
+        Pz, Aty = qp.P @ z, qp.A.T @ y
+        dual = float(np.abs(Pz + qp.q + Aty).max(initial=0.0))
+        scale = max(float(np.abs(v).max(initial=0.0)) for v in (Pz, Aty, qp.q))
+        if dual > eps_abs + eps_rel * scale:
+            return False
+        up, dn = y > 0, y < 0
+        support = float(hi[up] @ y[up] + lo[dn] @ y[dn])
+        quad, lin = float(z @ Pz), float(qp.q @ z)
+        gap = quad + lin + support  # primal objective minus dual objective
+        return abs(gap) <= eps_abs + eps_rel * max(abs(quad), abs(lin), abs(support))
+
+    def _text(self, res) -> str:
+        """``raw_status``: OSQP's status and whether the solution is polished."""
+        # OSQP polishes only a solved problem; after another status status_polish is stale
+        polish = "not polished"
+        if res.info.status_val == self._osqp.SolverStatus.OSQP_SOLVED:
+            polish = {1: "polished", 0: "not polished", -1: "polish failed"}.get(
+                int(getattr(res.info, "status_polish", 0)), "polish unknown"
+            )
+        return f"osqp {res.info.status}, {polish}"
+
+    def reset(self) -> None:
+        """Cold start: the next solve starts from zero with the initial rho."""
+        self._prob.update_settings(rho=self._rho0)
+        self._prob.warm_start(x=np.zeros(self.qp.n_var), y=np.zeros(self.qp.A.shape[0]))
+
+
+def _finite(v) -> bool:
+    return v is not None and bool(np.isfinite(v).all())
 
 
 SOLVERS: dict[str, type[Backend]] = {
@@ -349,10 +495,8 @@ def make_backend(name: str, problem: MPCProblem, options: dict[str, Any] | None 
     -------
     Backend
     """
-    try:
-        cls = SOLVERS[name]
-    except (KeyError, TypeError):
+    if not isinstance(name, str) or name not in SOLVERS:  # str first: [..] is unhashable
         raise ConfigurationError(
             f"solver: unknown solver {name!r} (choose from {', '.join(sorted(SOLVERS))})"
-        ) from None
-    return cls(problem, options)
+        )
+    return SOLVERS[name](problem, options)

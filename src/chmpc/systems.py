@@ -137,14 +137,16 @@ class LinearSystem:
     def check_state(self, x, name: str = "x0") -> np.ndarray:
         """Return ``x`` as a finite state vector of this system, or raise naming ``name``.
 
-        A float64 vector of the right length takes a fast path (a finite sum means that
-        every entry is finite); anything else goes through the full validation.
+        A float64 vector of the right length takes a fast path; anything else goes through
+        the full validation.  The fast path never warns: up to 64 states it sums in Python
+        floats (a finite sum means that every entry is finite; ``inf - inf`` and overflow
+        give nan / inf without numpy's RuntimeWarning), beyond that ``np.isfinite`` is faster.
         """
         if (
             type(x) is np.ndarray
             and x.dtype == np.float64
             and x.shape == (self.n_x,)
-            and math.isfinite(x.sum())
+            and (math.isfinite(sum(x.tolist())) if self.n_x <= 64 else bool(np.isfinite(x).all()))
         ):
             return x.copy()
         return as_vector(name, x, self.n_x)
