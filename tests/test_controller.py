@@ -590,3 +590,19 @@ def test_osqp_agrees_with_daqp_along_random_closed_loops():
         if checked == 5:
             break
     assert checked == 5
+
+
+@pytest.mark.parametrize("solver", ["daqp", "qpmad", "osqp"])
+def test_constraint_independent_of_the_inputs_decides_feasibility(solver):
+    """A CBF row with c B = 0 at step 0 does not depend on U; DAQP drops such rows."""
+    from chmpc import AffineCBF, ConstraintHorizonMPC, Constraints, LinearSystem, QuadraticCost
+
+    system = LinearSystem(np.eye(2), [[0.0], [1.0]])
+    cbf = AffineCBF([1.0, 0.0], 0.0, 0.5)  # h(x+) = x1 regardless of u
+    ctrl = ConstraintHorizonMPC(
+        system, QuadraticCost([1, 1], [1]), Constraints(barriers=[cbf]), 3, 1, solver=solver
+    )
+    assert ctrl.solve([1.0, 0.3]).ok  # h(x1) = 1 >= 0.5 h(x0)
+    sol = ctrl.solve([-1.0, 0.3])  # h(x1) = -1 < 0.5 h(x0) = -0.5: infeasible whatever u
+    assert sol.status is SolveStatus.INFEASIBLE and sol.u is None
+    assert ctrl.solve([1.0, 0.3]).ok  # and the next solve is fine again

@@ -22,6 +22,7 @@ and the plots work for all of them.
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 
@@ -144,10 +145,13 @@ class CBFQPFilter:
         self._nb = 0 if box is None else m
         lo = [] if box is None else [np.maximum(box.lower, -_BIG)]
         hi = [] if box is None else [np.minimum(box.upper, _BIG)]
+        self._zero_rows = np.flatnonzero(np.all(self._G == 0.0, axis=1))
         self._bu = np.concatenate(hi + [self._w])
         self._bl = np.concatenate(lo + [np.full(self._G.shape[0], -_BIG)])
         self._H = 2.0 * cost.R
         self._model = daqp.Model()
+        if self._bu.size == 0:
+            return
         self._model.setup(
             np.ascontiguousarray(self._H),
             np.zeros(m),
@@ -166,27 +170,30 @@ class CBFQPFilter:
         u_nom = np.asarray(self.nominal(x), dtype=float).reshape(self.system.n_u)
         if not np.isfinite(u_nom).all():
             raise ConfigurationError(f"nominal: returned a non-finite input {u_nom} at x = {x}")
-        bu = self._bu
-        if self._G.shape[0]:
-            bu[self._nb :] = self._w + self._E @ x
-        self._model.update(f=-self._H @ u_nom, bupper=bu)
-        u, _f, flag, info = self._model.solve()
-        elapsed = time.perf_counter() - t0
-        if int(flag) not in (1, 2):
-            status = SolveStatus.INFEASIBLE if int(flag) == -1 else SolveStatus.NUMERICAL_ERROR
-            return Solution(
-                status,
-                None,
-                None,
-                None,
-                None,
-                int(info.get("iterations", 0)),
-                elapsed,
-                self.solver,
-                f"daqp exitflag {flag}",
-                {"u_nom": u_nom},
+        rhs = self._w + self._E @ x
+        # rows that do not depend on u (cB = 0 or HB = 0) decide feasibility by themselves;
+        # DAQP drops all-zero rows, so check them here
+        if self._zero_rows.size and (rhs[self._zero_rows] < -1e-9).any():
+            return self._failed(
+                SolveStatus.INFEASIBLE,
+                0,
+                t0,
+                "a constraint independent of u is violated at x",
+                u_nom,
             )
+        if self._bu.size == 0:  # no constraint at all: the nominal input is the answer
+            u, flag, iters = u_nom.copy(), 1, 0
+        else:
+            bu = self._bu
+            bu[self._nb :] = rhs
+            self._model.update(f=-self._H @ u_nom, bupper=bu)
+            u, _f, flag, info = self._model.solve()
+            iters = int(info.get("iterations", 0))
+            if int(flag) not in (1, 2):
+                status = SolveStatus.INFEASIBLE if int(flag) == -1 else SolveStatus.NUMERICAL_ERROR
+                return self._failed(status, iters, t0, f"daqp exitflag {flag}", u_nom)
         u = np.array(u, dtype=float)
+        elapsed = time.perf_counter() - t0
         d = u - u_nom
         return Solution(
             SolveStatus.OPTIMAL,
@@ -194,11 +201,25 @@ class CBFQPFilter:
             u[None, :],
             np.vstack([x, self.system.step(x, u)]),
             float(d @ self.cost.R @ d),
-            int(info.get("iterations", 0)),
+            iters,
             elapsed,
             self.solver,
             f"daqp exitflag {flag}",
             {"u_nom": u_nom, "filter_active": bool(np.abs(d).max() > 1e-9)},
+        )
+
+    def _failed(self, status, iters, t0, text, u_nom) -> Solution:
+        return Solution(
+            status,
+            None,
+            None,
+            None,
+            None,
+            iters,
+            time.perf_counter() - t0,
+            self.solver,
+            text,
+            {"u_nom": u_nom},
         )
 
 
@@ -331,26 +352,28 @@ class CLFCBFQP:
         x = self.system.check_state(x, "x")
         t0 = time.perf_counter()
         m = self.system.n_u
-        tau0 = (1.0 - self.lam) * self.clf(x)
+        Vx = self.clf(x)
+        # The program is homogeneous: with x = s xs, u = s us, delta = s^2 ds (s = sqrt(V(x)))
+        # every constraint and the objective scale exactly, so solve at V(xs) = 1, where
+        # Clarabel's absolute tolerances mean the same thing at every distance from the origin.
+        scale = math.sqrt(Vx) if Vx > 1e-300 else 1.0
+        xs = x / scale
+        tau0 = (1.0 - self.lam) * (Vx / scale**2)
         b = np.concatenate(
             [
-                self._linb0 + self._linE @ x,
+                self._linb0 / scale + self._linE @ xs,
                 [(tau0 + 1.0) / 2.0],
-                self._L.T @ self.system.A @ x,
+                self._L.T @ self.system.A @ xs,
                 [(tau0 - 1.0) / 2.0],
             ]
         )
-        solver = self._clarabel.DefaultSolver(
+        res = self._clarabel.DefaultSolver(
             self._Pobj, self._q, self._A, b, self._cones, self._settings
-        )
-        res = solver.solve()
-        elapsed = time.perf_counter() - t0
+        ).solve()
         st = str(res.status)
         S = self._clarabel.SolverStatus
         z = np.array(res.x, dtype=float)
-        if res.status == S.Solved or (
-            res.status == S.AlmostSolved and self._violation(z, b) <= 1e-7
-        ):
+        if res.status in (S.Solved, S.AlmostSolved) and self._violation(z, b) <= 1e-7:
             status = SolveStatus.OPTIMAL
         elif res.status in (S.PrimalInfeasible, S.AlmostPrimalInfeasible):
             status = SolveStatus.INFEASIBLE
@@ -359,8 +382,11 @@ class CLFCBFQP:
         else:
             status = SolveStatus.NUMERICAL_ERROR
         if status is not SolveStatus.OPTIMAL or not np.isfinite(z).all():
-            info = {"clf_cbf_incompatible": status is SolveStatus.INFEASIBLE}
             status = status if status is not SolveStatus.OPTIMAL else SolveStatus.NUMERICAL_ERROR
+            # incompatible = infeasible although the CBF and input constraints alone are not
+            incompatible = (
+                status is SolveStatus.INFEASIBLE and not self.relaxed and self._linear_feasible(b)
+            )
             return Solution(
                 status,
                 None,
@@ -368,25 +394,44 @@ class CLFCBFQP:
                 None,
                 None,
                 int(res.iterations),
-                elapsed,
+                time.perf_counter() - t0,
                 self.solver,
                 f"clarabel {st}",
-                info,
+                {"clf_cbf_incompatible": incompatible},
             )
-        u = z[:m]
-        slack = float(max(z[m], 0.0)) if self.relaxed else 0.0
-        info = {"slack": slack, "relaxed": slack > 1e-7 * (1.0 + abs(tau0))}
+        u = scale * z[:m]
+        slack = scale**2 * float(max(z[m], 0.0)) if self.relaxed else 0.0
+        info = {"slack": slack, "relaxed": bool(self.relaxed and z[m] > 1e-7 * tau0 + 1e-14)}
         return Solution(
             SolveStatus.OPTIMAL,
             u,
             u[None, :],
             np.vstack([x, self.system.step(x, u)]),
-            float(res.obj_val),
+            scale**2 * float(res.obj_val),
             int(res.iterations),
-            elapsed,
+            time.perf_counter() - t0,
             self.solver,
             f"clarabel {st}",
             info,
+        )
+
+    def _linear_feasible(self, b: np.ndarray) -> bool:
+        """Whether the linear rows alone (CBFs, inputs, state polytopes) are feasible at ``b``."""
+        k = self._linA.shape[0]
+        if k == 0:
+            return True
+        m = self.system.n_u
+        res = self._clarabel.DefaultSolver(
+            sp.csc_matrix(self._Pobj[:m, :m]),
+            np.zeros(m),
+            sp.csc_matrix(self._linA[:, :m]),
+            b[:k],
+            [self._clarabel.NonnegativeConeT(k)],
+            self._settings,
+        ).solve()
+        return res.status in (
+            self._clarabel.SolverStatus.Solved,
+            self._clarabel.SolverStatus.AlmostSolved,
         )
 
 

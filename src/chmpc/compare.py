@@ -186,7 +186,15 @@ def compare(
         ctrls.append(
             (
                 f"MPC-DC N={N} M={m}",
-                DistanceConstraintMPC(sysm, cost, cons, N=N, M=m, solver=scenario.solver),
+                DistanceConstraintMPC(
+                    sysm,
+                    cost,
+                    cons,
+                    N=N,
+                    M=m,
+                    solver=scenario.solver,
+                    solver_options=scenario.solver_options,
+                ),
             )
         )
     rows, results = [], []
@@ -206,6 +214,7 @@ def gamma_sweep(
     gammas: Sequence[float] = DEFAULT_GAMMAS,
     max_steps: int | None = None,
     progress=None,
+    x0=None,
 ) -> dict[str, Any]:
     """Closed-loop cost and safety margin of the CBF-QP filter and the MPC against gamma.
 
@@ -217,6 +226,9 @@ def gamma_sweep(
         ``gamma`` (list) and, per controller name, lists ``J``, ``min_barrier``, ``status``,
         ``steps``.
     """
+    start = scenario.x0 if x0 is None else x0
+    if start is None:
+        raise ConfigurationError(f"x0: scenario '{scenario.name}' gives no initial state")
     prob = scenario.problem
     N = prob.N if N is None else int(N)
     M = min(prob.M, N) if M is None else int(M)
@@ -229,12 +241,18 @@ def gamma_sweep(
             (
                 f"MPC-CBF N={N} M={M}",
                 ConstraintHorizonMPC(
-                    prob.system, prob.cost, cons, N=N, M=M, solver=scenario.solver
+                    prob.system,
+                    prob.cost,
+                    cons,
+                    N=N,
+                    M=M,
+                    solver=scenario.solver,
+                    solver_options=scenario.solver_options,
                 ),
             ),
         ]
         for name, c in pairs:
-            res = simulate(c, scenario.x0, max_steps=steps, tol=scenario.tol, on_infeasible="stop")
+            res = simulate(c, start, max_steps=steps, tol=scenario.tol, on_infeasible="stop")
             d = out["controllers"].setdefault(
                 name, {"J": [], "min_barrier": [], "status": [], "steps": []}
             )

@@ -219,6 +219,12 @@ class DAQPBackend(_CondensedBackend):
         # daqp.Model.update indexes bupper[0] / sense[0]: without any bound row (no input
         # box, no general rows) pass neither, only f.
         self._has_rows = self._m > 0
+        # General rows that do not depend on U (e.g. a CBF with c B = 0 at step 0) decide
+        # feasibility by themselves; DAQP drops all-zero rows, so they are checked here (their
+        # index in the [bupper] buffer, offset by the box rows).
+        self._zero_rows = (
+            nb + np.flatnonzero(np.all(qp.G == 0.0, axis=1)) if r else np.zeros(0, int)
+        )
 
     _STATUS = {
         1: SolveStatus.OPTIMAL,
@@ -232,6 +238,13 @@ class DAQPBackend(_CondensedBackend):
         buf = self._buf
         np.dot(self._K, x0, out=buf)
         np.add(buf, self._c, out=buf)
+        if self._zero_rows.size and (buf[self._zero_rows] < -self.options["primal_tol"]).any():
+            return BackendResult(
+                SolveStatus.INFEASIBLE,
+                None,
+                0,
+                "a constraint independent of the inputs is violated",
+            )
         if self._has_rows:
             self._model.update(f=self._f_view, bupper=self._bu_view)
         else:
