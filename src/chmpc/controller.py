@@ -77,17 +77,19 @@ class _MPCSolution(Solution):
 
     @classmethod
     def _make(cls, x, U, inputs, fval, iterations, elapsed, solver, raw_status, qp):
+        # U is a fresh array from the backend, so u and inputs may be views of it
         self = object.__new__(cls)
-        d = self.__dict__
-        d["status"] = SolveStatus.OPTIMAL
-        d["u"] = inputs[0].copy()
-        d["inputs"] = inputs
-        d["iterations"] = iterations
-        d["solve_time"] = elapsed
-        d["solver"] = solver
-        d["raw_status"] = raw_status
-        d["info"] = {}
-        d["_lazy"] = (x, U, fval, qp)
+        self.__dict__.update(
+            status=SolveStatus.OPTIMAL,
+            u=inputs[0],
+            inputs=inputs,
+            iterations=iterations,
+            solve_time=elapsed,
+            solver=solver,
+            raw_status=raw_status,
+            info={},
+            _lazy=(x, U, fval, qp),
+        )
         return self
 
     @property
