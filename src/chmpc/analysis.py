@@ -175,6 +175,10 @@ class ValueFunctionEvaluator:
             problem = ConstraintHorizonMPC.from_problem(
                 problem, solver or DEFAULT_SOLVER, solver_options
             )
+        elif type(problem).__name__ == "NonlinearProblem":  # avoid importing casadi eagerly
+            from .nonlinear import NonlinearMPC
+
+            problem = NonlinearMPC.from_problem(problem, solver or "ipopt", solver_options)
         elif not hasattr(problem, "tail_controller"):
             raise ConfigurationError(
                 f"problem: expected MPCProblem or a controller with tail_controller(n), got {type(problem).__name__}"

@@ -48,7 +48,9 @@ def _build_parser() -> argparse.ArgumentParser:
         "--steps", type=_positive_int, metavar="T", help="step limit (default: the scenario's)"
     )
     s.add_argument(
-        "--solver", choices=sorted(SOLVERS), help="QP solver (default: the scenario's, else daqp)"
+        "--solver",
+        choices=[*sorted(SOLVERS), "ipopt"],
+        help="solver (default: the scenario's, else daqp; ipopt for nonlinear scenarios)",
     )
     s.add_argument(
         "--on-infeasible",
@@ -66,7 +68,7 @@ def _build_parser() -> argparse.ArgumentParser:
     a.add_argument(
         "--steps", type=_positive_int, metavar="T", help="step limit (default: the scenario's)"
     )
-    a.add_argument("--solver", choices=sorted(SOLVERS), help="QP solver")
+    a.add_argument("--solver", choices=[*sorted(SOLVERS), "ipopt"], help="solver")
     a.add_argument(
         "--samples",
         choices=["predicted", "trajectory"],

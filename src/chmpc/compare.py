@@ -20,6 +20,7 @@ from .baselines import CLFCBFQP, CBFQPFilter, DistanceConstraintMPC, with_gamma
 from .closed_loop import ClosedLoopResult, simulate
 from .controller import ConstraintHorizonMPC
 from .errors import ConfigurationError
+from .problem import MPCProblem
 from .scenario import Scenario
 
 __all__ = ["compare", "gamma_sweep", "Comparison", "write_comparison", "DEFAULT_GAMMAS"]
@@ -146,6 +147,10 @@ def compare(
     Comparison
     """
     prob = scenario.problem
+    if not isinstance(prob, MPCProblem):
+        raise ConfigurationError(
+            f"scenario: compare needs a linear problem; '{scenario.name}' is {type(prob).__name__}"
+        )
     N = prob.N if N is None else int(N)
     Ms = (min(prob.M, N),) if not Ms else tuple(int(m) for m in Ms)
     for m in Ms:

@@ -19,7 +19,13 @@ __all__ = ["plot_closed_loop", "plot_plane", "shade_unsafe"]
 
 def _planar_barriers(cons: Constraints) -> bool:
     """Whether every barrier depends on the first two state coordinates only."""
-    return bool(cons.barriers) and all(np.allclose(b.c[2:], 0.0) for b in cons.barriers)
+
+    def planar(b) -> bool:
+        if hasattr(b, "c"):  # affine barrier
+            return bool(np.allclose(b.c[2:], 0.0))
+        return set(getattr(b, "depends_on", (2,))) <= {0, 1}  # nonlinear barrier
+
+    return bool(cons.barriers) and all(planar(b) for b in cons.barriers)
 
 
 def shade_unsafe(
@@ -65,7 +71,7 @@ def plot_plane(
     """
     allx = np.vstack([r.states[:, :2] for r in results])
     lo, hi = allx.min(axis=0), allx.max(axis=0)
-    span = np.maximum(hi - lo, 1e-3)
+    span = np.maximum(hi - lo, max(1e-3, 0.5 * float((hi - lo).max())))  # no sliver windows
     xlim = (lo[0] - margin * span[0], hi[0] + margin * span[0])
     ylim = (lo[1] - margin * span[1], hi[1] + margin * span[1])
     if _planar_barriers(cons):

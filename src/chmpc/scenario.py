@@ -157,7 +157,8 @@ def load_scenario(spec: str | Path) -> Scenario:
     Parameters
     ----------
     spec : str or Path
-        A path to a ``.toml`` file, or the name of a built-in scenario (``chmpc scenarios``).
+        A path to a ``.toml`` file, a Python file exposing ``scenario()`` (see
+        :mod:`chmpc.pyscenario`), or the name of a built-in scenario (``chmpc scenarios``).
 
     Returns
     -------
@@ -168,6 +169,10 @@ def load_scenario(spec: str | Path) -> Scenario:
     ScenarioError
         If the file is missing, not valid TOML, or fails validation (the message names the key).
     """
+    if str(spec).endswith(".py"):  # scenarios that TOML cannot express (e.g. nonlinear ones)
+        from .pyscenario import load_python_scenario
+
+        return load_python_scenario(spec)
     spec_s = str(spec)
     path = Path(spec_s)
     if path.suffix != ".toml" and not path.exists():
