@@ -7,6 +7,10 @@ Subcommands::
     chmpc analyze SCENARIO [options]     closed loop plus Theorem 1's certificate
     chmpc compare SCENARIO [options]     the MPC against CBF-QP, CLF-CBF QP, MPC-CBF, MPC-DC
     chmpc reproduce [--out DIR]          the paper's tables, figures and report (main job)
+    chmpc sweep SPEC [--dask ADDRESS]    N, M, gamma and starts into a resumable SQLite store
+    chmpc results DB [--csv FILE]        summarise or export a store
+    chmpc certify-set SCENARIO [options] beta over samples of the safe set
+    chmpc map SCENARIO [options]         feasibility / cost / margin maps over starts
 
 Errors exit with status 2 and one line on standard error (no traceback).
 """
@@ -109,6 +113,10 @@ def _build_parser() -> argparse.ArgumentParser:
     )
     r.add_argument("--quick", action="store_true", help="reduced grid (for CI)")
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+    from . import cli_sweep
+
+    cli_sweep.add_parsers(sub, _Parser)  # sweep, results, certify-set, map
     return p
 
 
@@ -313,6 +321,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             return _cmd_compare(args, out, info)
         if args.command == "reproduce":
             return _cmd_reproduce(args, out)
+        from . import cli_sweep
+
+        if (rc := cli_sweep.dispatch(args, out, info)) is not None:
+            return rc
         parser.error(f"unknown command {args.command}")  # pragma: no cover
     except ChmpcError as exc:
         sys.stderr.write(f"chmpc: error: {_one_line(exc)}\n")

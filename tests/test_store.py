@@ -1,0 +1,236 @@
+"""Tests of the SQLite results store (``chmpc.store``).
+
+Ground truths: the standard library's ``sqlite3`` read directly (WAL mode, one transaction per
+task), hand-made foreign and corrupt files, and round trips of hand-written results.
+"""
+
+from __future__ import annotations
+
+import csv
+import math
+import sqlite3
+import sys
+
+import pytest
+
+from chmpc.cli_sweep import main as sweep_main
+from chmpc.errors import ChmpcError
+from chmpc.store import PointResult, PointTiming, ResultStore, StoreError, TaskRecord
+
+
+def _result(i: int, **kw) -> PointResult:
+    base = dict(
+        key=f"k{i:03d}",
+        idx=i,
+        N=10,
+        M=3,
+        gamma=None if i % 2 else 0.5,
+        x0=(0.1 * i, -0.2, 1e-17, 3.0),
+        status="ok" if i % 3 else "infeasible",
+        converged=bool(i % 3),
+        T=i,
+        J=1.0 / (i + 1),
+        V_N0=None if i % 3 == 0 else 0.5,
+        min_barrier=-0.25,
+        failure_step=None if i % 3 else 0,
+        solves=i + 1,
+        cert_beta=float("nan"),  # stored as NULL
+        cert_alpha=-math.inf,
+        cert_theorem_applies=False,
+        state_beta_row=2,
+    )
+    base.update(kw)
+    return PointResult(**base)
+
+
+def _record(results) -> TaskRecord:
+    return TaskRecord(
+        list(results),
+        [PointTiming(r.key, 0.01, 0.005) for r in results],
+        "1@test",
+        0.1,
+        0.01,
+        0.0,
+        0.1,
+    )
+
+
+@pytest.fixture
+def store_path(tmp_path):
+    return tmp_path / "sweep.db"
+
+
+def test_new_store_is_wal_and_records_meta(store_path):
+    with ResultStore.open(store_path, "h" * 64, {"name": "demo", "points": "3"}) as st:
+        meta = st.meta()
+    assert meta["format"] == "chmpc-sweep-store"
+    assert meta["spec_hash"] == "h" * 64
+    assert meta["name"] == "demo"
+    con = sqlite3.connect(store_path)
+    assert con.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
+    tables = {r[0] for r in con.execute("SELECT name FROM sqlite_master WHERE type='table'")}
+    assert {"meta", "results", "timings", "tasks", "runs"} <= tables
+    con.close()
+
+
+def test_round_trip_and_types(store_path):
+    rs = [_result(i) for i in range(6)]
+    with ResultStore.open(store_path, "h" * 64) as st:
+        run = st.start_run("serial", 1, 3, 6)
+        assert st.add_task(_record(rs[:3]), run, 0) == 3
+        assert st.add_task(_record(rs[3:]), run, 1) == 3
+        # a key that is stored already is left as it is
+        assert st.add_task(_record([_result(0, J=99.0)]), run, 2) == 0
+        st.finish_run(run, "complete")
+        back = st.results()
+        assert st.done_keys() == {r.key for r in rs}
+        runs = st.runs()
+    assert [r.key for r in back] == [r.key for r in rs]
+    for a, b in zip(back, rs, strict=True):
+        assert a.x0 == b.x0  # floats round-trip exactly through the JSON column
+        assert a.J == b.J and a.gamma == b.gamma and a.V_N0 == b.V_N0
+        assert a.converged is b.converged and isinstance(a.converged, bool)
+        assert a.cert_beta is None  # NaN is stored as NULL
+        assert a.cert_alpha == -math.inf
+        assert a.cert_theorem_applies is False
+    assert runs[0]["status"] == "complete" and runs[0]["computed"] == 6
+
+
+def test_each_task_is_committed_when_added(store_path):
+    """Another connection sees a task as soon as add_task returns (no later commit needed)."""
+    st = ResultStore.open(store_path, "h" * 64)
+    run = st.start_run("serial", 1, 2, 4)
+    st.add_task(_record([_result(0), _result(1)]), run, 0)
+    other = sqlite3.connect(store_path)
+    assert other.execute("SELECT COUNT(*) FROM results").fetchone()[0] == 2
+    assert other.execute("SELECT COUNT(*) FROM timings").fetchone()[0] == 2
+    other.close()
+    st.close()
+
+
+def test_reopen_same_sweep_and_other_sweep(store_path):
+    ResultStore.open(store_path, "a" * 64).close()
+    ResultStore.open(store_path, "a" * 64).close()  # same sweep: fine
+    with pytest.raises(StoreError, match="another sweep") as exc:
+        ResultStore.open(store_path, "b" * 64)
+    assert str(store_path) in str(exc.value)
+    assert isinstance(exc.value, ChmpcError)
+
+
+def test_foreign_sqlite_database(store_path):
+    con = sqlite3.connect(store_path)
+    con.execute("CREATE TABLE customers (id INTEGER, name TEXT)")
+    con.commit()
+    con.close()
+    for opener in (
+        lambda: ResultStore.open(store_path, "a" * 64),
+        lambda: ResultStore.open_existing(store_path),
+    ):
+        with pytest.raises(StoreError, match="not a chmpc results store") as exc:
+            opener()
+        assert str(store_path) in str(exc.value)
+
+
+def test_sqlite_with_other_meta_table(store_path):
+    con = sqlite3.connect(store_path)
+    con.execute("CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL)")
+    con.execute("INSERT INTO meta VALUES ('format', 'something-else')")
+    con.commit()
+    con.close()
+    with pytest.raises(StoreError, match="not a chmpc results store"):
+        ResultStore.open(store_path, "a" * 64)
+
+
+def test_garbage_file(store_path):
+    store_path.write_bytes(b"this is not a database\n" * 100)
+    with pytest.raises(StoreError, match="not an SQLite database") as exc:
+        ResultStore.open(store_path, "a" * 64)
+    assert str(store_path) in str(exc.value)
+    with pytest.raises(StoreError, match="not an SQLite database"):
+        ResultStore.open_existing(store_path)
+    assert store_path.read_bytes().startswith(b"this is not")  # left untouched
+
+
+@pytest.mark.parametrize("damage", ["pages", "truncated", "header"])
+def test_corrupt_sqlite_file(store_path, damage):
+    with ResultStore.open(store_path, "a" * 64) as st:
+        run = st.start_run("serial", 1, 50, 50)
+        st.add_task(_record([_result(i) for i in range(50)]), run, 0)
+    con = sqlite3.connect(store_path)
+    con.execute("PRAGMA wal_checkpoint(TRUNCATE)")
+    con.close()
+    data = store_path.read_bytes()
+    assert len(data) > 8192
+    if damage == "pages":
+        data = data[:4096] + b"\xde\xad\xbe\xef" * 1024 + data[8192:]
+    elif damage == "truncated":
+        data = data[:5000]
+    else:
+        data = data[:16] + b"\xff" * 84 + data[100:]
+    store_path.write_bytes(data)
+    with pytest.raises(StoreError, match="corrupt") as exc:
+        ResultStore.open_existing(store_path)
+    assert str(store_path) in str(exc.value)
+    with pytest.raises(StoreError, match="corrupt"):
+        ResultStore.open(store_path, "a" * 64)
+
+
+def test_missing_store_for_reading(tmp_path):
+    with pytest.raises(StoreError, match="no such results store"):
+        ResultStore.open_existing(tmp_path / "nope.db")
+    assert not (tmp_path / "nope.db").exists()
+
+
+def test_summary_and_exports(store_path, tmp_path):
+    with ResultStore.open(
+        store_path,
+        "a" * 64,
+        {"name": "demo", "points": "8", "state_names": '["px","py","vx","vy"]'},
+    ) as st:
+        run = st.start_run("serial", 1, 6, 6)
+        st.add_task(_record([_result(i) for i in range(6)]), run, 0)
+        summ = st.summary()
+        text = summ.format()
+        csv_path = st.export_csv(tmp_path / "out" / "r.csv")
+    assert summ.points_done == 6 and summ.points_total == 8
+    assert summ.status_counts == {"ok": 4, "infeasible": 2}
+    assert "6 of 8 points done" in text and "resume" in text
+    rows = list(csv.DictReader(csv_path.open()))
+    assert len(rows) == 6
+    assert {"x0_px", "x0_py", "x0_vx", "x0_vy"} <= set(rows[0])
+    assert float(rows[1]["x0_px"]) == pytest.approx(0.1)
+    assert rows[0]["gamma"] == "0.5" and rows[1]["gamma"] == ""
+
+
+def test_parquet_export(store_path, tmp_path):
+    pd = pytest.importorskip("pandas")
+    pytest.importorskip("pyarrow")
+    with ResultStore.open(store_path, "a" * 64) as st:
+        run = st.start_run("serial", 1, 4, 4)
+        st.add_task(_record([_result(i) for i in range(4)]), run, 0)
+        p = st.export_parquet(tmp_path / "r.parquet")
+    df = pd.read_parquet(p)
+    assert len(df) == 4 and list(df["idx"]) == [0, 1, 2, 3]
+
+
+def test_parquet_without_pyarrow(store_path, tmp_path, monkeypatch):
+    monkeypatch.setitem(sys.modules, "pyarrow", None)  # makes "import pyarrow" fail
+    with ResultStore.open(store_path, "a" * 64) as st:
+        with pytest.raises(ChmpcError, match="pip install pandas pyarrow"):
+            st.export_parquet(tmp_path / "r.parquet")
+
+
+def test_cli_results(store_path, tmp_path, capsys):
+    with ResultStore.open(store_path, "a" * 64, {"name": "demo", "points": "3"}) as st:
+        run = st.start_run("serial", 1, 3, 3)
+        st.add_task(_record([_result(i) for i in range(3)]), run, 0)
+    out_csv = tmp_path / "x.csv"
+    assert sweep_main(["results", str(store_path), "--csv", str(out_csv)]) == 0
+    text = capsys.readouterr().out
+    assert "3 of 3 points done (complete)" in text
+    assert out_csv.is_file()
+    bad = tmp_path / "bad.db"
+    bad.write_text("garbage")
+    assert sweep_main(["results", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("chmpc: error:") and str(bad) in err and len(err.splitlines()) == 1
