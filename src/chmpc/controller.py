@@ -189,6 +189,8 @@ class ConstraintHorizonMPC:
         else:
             self._backend = make_backend(solver, problem, self.solver_options)
         self._shape = (problem.N, problem.n_u)
+        self._check_state = problem.system.check_state  # hot path: no property chain per solve
+        self._backend_solve = self._backend.solve
 
     # convenience accessors
     @property
@@ -235,9 +237,9 @@ class ConstraintHorizonMPC:
             With ``status`` and, when optimal, the first input, the input sequence, the
             predicted states and ``V_N(x)``.
         """
-        x = self.system.check_state(x, "x")
+        x = self._check_state(x, "x")
         t0 = time.perf_counter()
-        res: BackendResult = self._backend.solve(x)
+        res: BackendResult = self._backend_solve(x)
         elapsed = time.perf_counter() - t0
         return self._solution(x, res, elapsed)
 

@@ -250,6 +250,10 @@ class DAQPBackend(_CondensedBackend):
         else:
             self._model.update(f=self._f_view)
         x, fval, flag, info = self._model.solve()
+        if flag == 1:  # the common case first
+            return BackendResult(
+                SolveStatus.OPTIMAL, x, info["iterations"], "daqp exitflag 1", fval
+            )
         flag = int(flag)
         status = self._STATUS.get(flag, SolveStatus.NUMERICAL_ERROR)
         text = self._TEXT.get(flag) or f"daqp exitflag {flag}"
