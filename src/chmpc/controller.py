@@ -119,7 +119,23 @@ class _MPCSolution(Solution):
         self.__dict__["_value"] = v
 
 
-class ConstraintHorizonMPC:
+class FirstInputMixin:
+    """``controller(x)``: the first input, or :class:`InfeasibleError` when there is none."""
+
+    def __call__(self, x) -> np.ndarray:
+        """Return the first input ``mu_N(x)``; raise :class:`InfeasibleError` if there is none."""
+        sol = self.solve(x)
+        if not sol.ok:
+            raise InfeasibleError(
+                f"{self.name}: problem not solved at x ="
+                f" {np.array2string(np.asarray(x, float), precision=4)}: {sol.status} ({sol.raw_status})",
+                state=np.asarray(x, float),
+                status=str(sol.status),
+            )
+        return sol.u
+
+
+class ConstraintHorizonMPC(FirstInputMixin):
     """MPC with prediction horizon ``N`` and constraint horizon ``M``.
 
     The condensed QP is built once; each call to :meth:`solve` forms only the state-dependent
@@ -276,18 +292,6 @@ class ConstraintHorizonMPC:
         return Solution(
             status, None, None, None, None, res.iterations, elapsed, self.solver, res.raw_status
         )
-
-    def __call__(self, x) -> np.ndarray:
-        """Return the first input ``mu_N(x)``; raise :class:`InfeasibleError` if there is none."""
-        sol = self.solve(x)
-        if not sol.ok:
-            raise InfeasibleError(
-                f"MPC problem not solved at x = {np.array2string(np.asarray(x, float), precision=4)}:"
-                f" {sol.status} ({sol.raw_status})",
-                state=np.asarray(x, float),
-                status=str(sol.status),
-            )
-        return sol.u
 
     def tail_controller(self, n: int) -> ConstraintHorizonMPC:
         """A new controller for the ``n``-step tail problem that defines ``V_n`` (same solver).

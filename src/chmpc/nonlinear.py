@@ -52,17 +52,17 @@ import math
 import re
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from ._validation import as_int, as_matrix, as_scalar, as_vector
 from .constraints import AffineCBF, Constraints, InputBox, InputPolytope, StatePolytope
-from .controller import Solution
+from .controller import FirstInputMixin, Solution
 from .cost import QuadraticCost
-from .errors import ConfigurationError, InfeasibleError
-from .problem import MPCProblem
+from .errors import ConfigurationError
+from .problem import MPCProblem, shift_horizons
 from .solvers import SolveStatus
 from .systems import LinearSystem
 
@@ -867,15 +867,8 @@ class NonlinearProblem:
             raise ConfigurationError(f"n: a tail problem needs 1 <= n <= N = {self.N}, got {n}")
         if n == self.N:
             return self
-        c = self.constraints
-        k = len(c.state_polytopes)
         shift = self.N - n
-        new_h = [max(0, h - shift) for h in self.horizons]
-        polys = tuple(
-            replace(g, horizon=h) for g, h in zip(c.state_polytopes, new_h[:k], strict=True)
-        )
-        bars = tuple(replace(g, horizon=h) for g, h in zip(c.barriers, new_h[k:], strict=True))
-        cons = NonlinearConstraints(c.inputs, c.input_polytopes, polys, bars)
+        cons = shift_horizons(self.constraints, self.horizons, shift)
         return NonlinearProblem(self.system, self.cost, cons, n, max(0, self.M - shift))
 
 
@@ -928,7 +921,7 @@ class NLPInfo:
     warm_build_time: float | None = None
 
 
-class NonlinearMPC:
+class NonlinearMPC(FirstInputMixin):
     """Constraint-horizon NMPC: prediction horizon ``N``, constraint horizon ``M``, IPOPT.
 
     The NLP is built once (multiple shooting: variables ``u(0), x(1), u(1), .., x(N)``, the
@@ -1411,18 +1404,6 @@ class NonlinearMPC:
             return None, f"{type(exc).__name__}: {_first_line(exc)}", {}
         stats = solver.stats()
         return res, str(stats.get("return_status", "unknown")), stats
-
-    def __call__(self, x) -> np.ndarray:
-        """Return the first input ``mu_N(x)``; raise :class:`InfeasibleError` if there is none."""
-        sol = self.solve(x)
-        if not sol.ok:
-            raise InfeasibleError(
-                f"NMPC problem not solved at x = {np.array2string(np.asarray(x, float), precision=4)}:"
-                f" {sol.status} ({sol.raw_status})",
-                state=np.asarray(x, float),
-                status=str(sol.status),
-            )
-        return sol.u
 
     # -- analysis hooks ----------------------------------------------------------------------
 

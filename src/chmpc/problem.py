@@ -17,7 +17,23 @@ from .cost import QuadraticCost
 from .errors import ConfigurationError
 from .systems import LinearSystem
 
-__all__ = ["MPCProblem"]
+__all__ = ["MPCProblem", "shift_horizons"]
+
+
+def shift_horizons(constraints, horizons, shift: int):
+    """The constraints of a tail problem ``shift`` steps shorter (conventions note).
+
+    Each state group with resolved horizon ``M_g`` (``horizons``, in the order of
+    ``constraints.state_groups``) keeps ``max(0, M_g - shift)`` constrained successor states.
+    Works for every constraint container with the fields ``inputs``, ``input_polytopes``,
+    ``state_polytopes`` and ``barriers`` (linear and nonlinear).
+    """
+    c = constraints
+    k = len(c.state_polytopes)
+    new_h = [max(0, h - shift) for h in horizons]
+    polys = tuple(replace(g, horizon=h) for g, h in zip(c.state_polytopes, new_h[:k], strict=True))
+    bars = tuple(replace(g, horizon=h) for g, h in zip(c.barriers, new_h[k:], strict=True))
+    return type(c)(c.inputs, c.input_polytopes, polys, bars)
 
 
 @dataclass(frozen=True, eq=False)
@@ -131,13 +147,6 @@ class MPCProblem:
             raise ConfigurationError(f"n: a tail problem needs 1 <= n <= N = {self.N}, got {n}")
         if n == self.N:
             return self
-        c = self.constraints
-        k = len(c.state_polytopes)
         shift = self.N - n
-        new_h = [max(0, h - shift) for h in self.horizons]
-        polys = tuple(
-            replace(g, horizon=h) for g, h in zip(c.state_polytopes, new_h[:k], strict=True)
-        )
-        bars = tuple(replace(g, horizon=h) for g, h in zip(c.barriers, new_h[k:], strict=True))
-        cons = Constraints(c.inputs, c.input_polytopes, polys, bars)
+        cons = shift_horizons(self.constraints, self.horizons, shift)
         return MPCProblem(self.system, self.cost, cons, n, max(0, self.M - shift))

@@ -29,19 +29,19 @@ from typing import Any
 import numpy as np
 
 from ._validation import as_int, as_scalar
-from .closed_loop import DEFAULT_TOL, ClosedLoopResult, InfeasiblePolicy, simulate
+from .closed_loop import DEFAULT_TOL, InfeasiblePolicy
 from .controller import ConstraintHorizonMPC
 from .errors import ConfigurationError, ScenarioError
 from .nonlinear import NonlinearMPC, NonlinearProblem
 from .problem import MPCProblem
-from .scenario import Scenario
+from .scenario import Scenario, ScenarioRunner
 from .solvers import DEFAULT_SOLVER
 
 __all__ = ["PythonScenario", "load_python_scenario"]
 
 
 @dataclass(frozen=True, eq=False)
-class PythonScenario:
+class PythonScenario(ScenarioRunner):
     """A scenario defined in Python: a (non)linear problem and a simulation set-up.
 
     Parameters
@@ -153,28 +153,6 @@ class PythonScenario:
         if isinstance(prob, NonlinearProblem):
             return NonlinearMPC.from_problem(prob, solver or self.solver, opts)
         return ConstraintHorizonMPC.from_problem(prob, solver or self.solver, opts)
-
-    def simulate(
-        self,
-        N: int | None = None,
-        M: int | None = None,
-        *,
-        solver: str | None = None,
-        max_steps: int | None = None,
-        x0=None,
-        on_infeasible: str | None = None,
-    ) -> ClosedLoopResult:
-        """Run the scenario's closed loop (arguments override the scenario's settings)."""
-        start = self.x0 if x0 is None else x0
-        if start is None:
-            raise ConfigurationError(f"x0: scenario '{self.name}' gives no initial state; pass x0")
-        return simulate(
-            self.controller(N, M, solver),
-            start,
-            max_steps=self.max_steps if max_steps is None else max_steps,
-            tol=self.tol,
-            on_infeasible=on_infeasible or self.on_infeasible,
-        )
 
 
 def _names(value, size: int, key: str, prefix: str) -> tuple[str, ...]:

@@ -56,8 +56,38 @@ _SECTIONS: dict[str, set[str]] = {
 _REQUIRED = ("system", "cost", "horizon")
 
 
+class ScenarioRunner:
+    """The ``simulate`` method shared by every scenario type.
+
+    Needs ``x0``, ``max_steps``, ``tol``, ``on_infeasible``, ``name`` and
+    ``controller(N, M, solver)``.
+    """
+
+    def simulate(
+        self,
+        N: int | None = None,
+        M: int | None = None,
+        *,
+        solver: str | None = None,
+        max_steps: int | None = None,
+        x0=None,
+        on_infeasible: str | None = None,
+    ) -> ClosedLoopResult:
+        """Run the scenario's closed loop (arguments override the scenario's settings)."""
+        start = self.x0 if x0 is None else x0
+        if start is None:
+            raise ConfigurationError(f"x0: scenario '{self.name}' gives no initial state; pass x0")
+        return simulate(
+            self.controller(N, M, solver),
+            start,
+            max_steps=self.max_steps if max_steps is None else max_steps,
+            tol=self.tol,
+            on_infeasible=on_infeasible or self.on_infeasible,
+        )
+
+
 @dataclass(frozen=True, eq=False)
-class Scenario:
+class Scenario(ScenarioRunner):
     """A validated scenario: everything needed to build and run a controller.
 
     Attributes
@@ -116,28 +146,6 @@ class Scenario:
         )
         return ConstraintHorizonMPC.from_problem(
             self.make_problem(N, M), solver or self.solver, opts
-        )
-
-    def simulate(
-        self,
-        N: int | None = None,
-        M: int | None = None,
-        *,
-        solver: str | None = None,
-        max_steps: int | None = None,
-        x0=None,
-        on_infeasible: str | None = None,
-    ) -> ClosedLoopResult:
-        """Run the scenario's closed loop (arguments override the file's settings)."""
-        start = self.x0 if x0 is None else x0
-        if start is None:
-            raise ConfigurationError(f"x0: scenario '{self.name}' gives no initial state; pass x0")
-        return simulate(
-            self.controller(N, M, solver),
-            start,
-            max_steps=self.max_steps if max_steps is None else max_steps,
-            tol=self.tol,
-            on_infeasible=on_infeasible or self.on_infeasible,
         )
 
 
