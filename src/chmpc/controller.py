@@ -119,8 +119,37 @@ class _MPCSolution(Solution):
         self.__dict__["_value"] = v
 
 
-class FirstInputMixin:
-    """``controller(x)``: the first input, or :class:`InfeasibleError` when there is none."""
+class MPCControllerBase:
+    """What every MPC controller of chmpc shares (linear and nonlinear).
+
+    Accessors of its ``problem`` (``system``, ``cost``, ``constraints``, ``N``, ``M``) and
+    ``controller(x)``: the first input, or :class:`InfeasibleError` when there is none.
+    """
+
+    @property
+    def system(self) -> Any:
+        """The controlled system."""
+        return self.problem.system
+
+    @property
+    def cost(self) -> Any:
+        """The stage cost."""
+        return self.problem.cost
+
+    @property
+    def constraints(self) -> Any:
+        """The constraints."""
+        return self.problem.constraints
+
+    @property
+    def N(self) -> int:
+        """Prediction horizon."""
+        return self.problem.N
+
+    @property
+    def M(self) -> int:
+        """Constraint horizon."""
+        return self.problem.M
 
     def __call__(self, x) -> np.ndarray:
         """Return the first input ``mu_N(x)``; raise :class:`InfeasibleError` if there is none."""
@@ -135,7 +164,7 @@ class FirstInputMixin:
         return sol.u
 
 
-class ConstraintHorizonMPC(FirstInputMixin):
+class ConstraintHorizonMPC(MPCControllerBase):
     """MPC with prediction horizon ``N`` and constraint horizon ``M``.
 
     The condensed QP is built once; each call to :meth:`solve` forms only the state-dependent
@@ -207,32 +236,6 @@ class ConstraintHorizonMPC(FirstInputMixin):
         self._shape = (problem.N, problem.n_u)
         self._check_state = problem.system.check_state  # hot path: no property chain per solve
         self._backend_solve = self._backend.solve
-
-    # convenience accessors
-    @property
-    def system(self) -> LinearSystem:
-        """The controlled system."""
-        return self.problem.system
-
-    @property
-    def cost(self) -> QuadraticCost:
-        """The stage cost."""
-        return self.problem.cost
-
-    @property
-    def constraints(self) -> Constraints:
-        """The constraints."""
-        return self.problem.constraints
-
-    @property
-    def N(self) -> int:
-        """Prediction horizon."""
-        return self.problem.N
-
-    @property
-    def M(self) -> int:
-        """Constraint horizon."""
-        return self.problem.M
 
     @property
     def name(self) -> str:

@@ -59,10 +59,10 @@ import numpy as np
 
 from ._validation import as_int, as_matrix, as_scalar, as_vector
 from .constraints import AffineCBF, Constraints, InputBox, InputPolytope, StatePolytope
-from .controller import FirstInputMixin, Solution
+from .controller import MPCControllerBase, Solution
 from .cost import QuadraticCost
 from .errors import ConfigurationError
-from .problem import MPCProblem, shift_horizons
+from .problem import MPCProblem, ProblemBase
 from .solvers import SolveStatus
 from .systems import LinearSystem
 
@@ -742,7 +742,7 @@ class NonlinearConstraints:
 
 
 @dataclass(frozen=True, eq=False)
-class NonlinearProblem:
+class NonlinearProblem(ProblemBase):
     """A constraint-horizon NMPC problem (the nonlinear :class:`~chmpc.problem.MPCProblem`).
 
     Parameters
@@ -827,50 +827,6 @@ class NonlinearProblem:
             problem.M,
         )
 
-    @property
-    def n_x(self) -> int:
-        """State dimension."""
-        return self.system.n_x
-
-    @property
-    def n_u(self) -> int:
-        """Input dimension."""
-        return self.system.n_u
-
-    @property
-    def N_tilde(self) -> int:
-        """The paper's ``Ñ = N - M``: the number of unconstrained final steps."""
-        return self.N - self.M
-
-    def with_horizons(self, N: int | None = None, M: int | None = None) -> NonlinearProblem:
-        """Return the same problem with another ``N`` and/or ``M`` (group horizons kept)."""
-        N = self.N if N is None else N
-        M = (self.M if N == self.N else min(self.M, N)) if M is None else M
-        return NonlinearProblem(self.system, self.cost, self.constraints, N, M)
-
-    def tail(self, n: int) -> NonlinearProblem:
-        """Return the ``n``-step problem that defines ``V_n`` (conventions note).
-
-        Parameters
-        ----------
-        n : int
-            Number of steps, ``1 <= n <= N``.
-
-        Returns
-        -------
-        NonlinearProblem
-            Horizon ``n``; each state group with horizon ``M_g`` applies on its first
-            ``max(0, n - (N - M_g))`` successor states.  ``tail(N)`` is this problem.
-        """
-        n = as_int("n", n, 1)
-        if n > self.N:
-            raise ConfigurationError(f"n: a tail problem needs 1 <= n <= N = {self.N}, got {n}")
-        if n == self.N:
-            return self
-        shift = self.N - n
-        cons = shift_horizons(self.constraints, self.horizons, shift)
-        return NonlinearProblem(self.system, self.cost, cons, n, max(0, self.M - shift))
-
 
 # ---------------------------------------------------------------------------------------------
 # the controller
@@ -921,7 +877,7 @@ class NLPInfo:
     warm_build_time: float | None = None
 
 
-class NonlinearMPC(FirstInputMixin):
+class NonlinearMPC(MPCControllerBase):
     """Constraint-horizon NMPC: prediction horizon ``N``, constraint horizon ``M``, IPOPT.
 
     The NLP is built once (multiple shooting: variables ``u(0), x(1), u(1), .., x(N)``, the
@@ -1199,31 +1155,6 @@ class NonlinearMPC(FirstInputMixin):
         return self._warm_solver if warm and self._warm_solver is not None else self._solver
 
     # -- accessors ---------------------------------------------------------------------------
-
-    @property
-    def system(self) -> NonlinearSystem:
-        """The controlled system."""
-        return self.problem.system
-
-    @property
-    def cost(self) -> QuadraticCost | NonlinearCost:
-        """The stage cost."""
-        return self.problem.cost
-
-    @property
-    def constraints(self) -> NonlinearConstraints:
-        """The constraints."""
-        return self.problem.constraints
-
-    @property
-    def N(self) -> int:
-        """Prediction horizon."""
-        return self.problem.N
-
-    @property
-    def M(self) -> int:
-        """Constraint horizon."""
-        return self.problem.M
 
     @property
     def name(self) -> str:

@@ -17,7 +17,7 @@ from .cost import QuadraticCost
 from .errors import ConfigurationError
 from .systems import LinearSystem
 
-__all__ = ["MPCProblem", "shift_horizons"]
+__all__ = ["MPCProblem", "ProblemBase", "shift_horizons"]
 
 
 def shift_horizons(constraints, horizons, shift: int):
@@ -36,8 +36,60 @@ def shift_horizons(constraints, horizons, shift: int):
     return type(c)(c.inputs, c.input_polytopes, polys, bars)
 
 
+class ProblemBase:
+    """What every constraint-horizon problem shares (linear and nonlinear).
+
+    Needs the fields ``system``, ``cost``, ``constraints``, ``N``, ``M`` and the resolved
+    group ``horizons``, and a constructor ``(system, cost, constraints, N, M)``.
+    """
+
+    @property
+    def n_x(self) -> int:
+        """State dimension."""
+        return self.system.n_x
+
+    @property
+    def n_u(self) -> int:
+        """Input dimension."""
+        return self.system.n_u
+
+    @property
+    def N_tilde(self) -> int:
+        """The paper's ``Ñ = N - M``: the number of unconstrained final steps."""
+        return self.N - self.M
+
+    def with_horizons(self, N: int | None = None, M: int | None = None) -> ProblemBase:
+        """Return the same problem with another ``N`` and/or ``M`` (group horizons kept)."""
+        N = self.N if N is None else N
+        M = (self.M if N == self.N else min(self.M, N)) if M is None else M
+        return type(self)(self.system, self.cost, self.constraints, N, M)
+
+    def tail(self, n: int) -> ProblemBase:
+        """Return the ``n``-step problem that defines ``V_n`` (conventions note).
+
+        Parameters
+        ----------
+        n : int
+            Number of steps, ``1 <= n <= N``.
+
+        Returns
+        -------
+        same type as this problem
+            Horizon ``n``; each state group with horizon ``M_g`` applies on its first
+            ``max(0, n - (N - M_g))`` successor states.  ``tail(N)`` is this problem.
+        """
+        n = as_int("n", n, 1)
+        if n > self.N:
+            raise ConfigurationError(f"n: a tail problem needs 1 <= n <= N = {self.N}, got {n}")
+        if n == self.N:
+            return self
+        shift = self.N - n
+        cons = shift_horizons(self.constraints, self.horizons, shift)
+        return type(self)(self.system, self.cost, cons, n, max(0, self.M - shift))
+
+
 @dataclass(frozen=True, eq=False)
-class MPCProblem:
+class MPCProblem(ProblemBase):
     """A constraint-horizon MPC problem.
 
     Parameters
@@ -106,47 +158,3 @@ class MPCProblem:
         object.__setattr__(self, "N", N)
         object.__setattr__(self, "M", M)
         object.__setattr__(self, "horizons", tuple(horizons))
-
-    @property
-    def n_x(self) -> int:
-        """State dimension."""
-        return self.system.n_x
-
-    @property
-    def n_u(self) -> int:
-        """Input dimension."""
-        return self.system.n_u
-
-    @property
-    def N_tilde(self) -> int:
-        """The paper's ``Ñ = N - M``: the number of unconstrained final steps."""
-        return self.N - self.M
-
-    def with_horizons(self, N: int | None = None, M: int | None = None) -> MPCProblem:
-        """Return the same problem with another ``N`` and/or ``M`` (group horizons kept)."""
-        N = self.N if N is None else N
-        M = (self.M if N == self.N else min(self.M, N)) if M is None else M
-        return MPCProblem(self.system, self.cost, self.constraints, N, M)
-
-    def tail(self, n: int) -> MPCProblem:
-        """Return the ``n``-step problem that defines ``V_n`` (conventions note).
-
-        Parameters
-        ----------
-        n : int
-            Number of steps, ``1 <= n <= N``.
-
-        Returns
-        -------
-        MPCProblem
-            Horizon ``n``; each state group with horizon ``M_g`` applies on its first
-            ``max(0, n - (N - M_g))`` successor states.  ``tail(N)`` is this problem.
-        """
-        n = as_int("n", n, 1)
-        if n > self.N:
-            raise ConfigurationError(f"n: a tail problem needs 1 <= n <= N = {self.N}, got {n}")
-        if n == self.N:
-            return self
-        shift = self.N - n
-        cons = shift_horizons(self.constraints, self.horizons, shift)
-        return MPCProblem(self.system, self.cost, cons, n, max(0, self.M - shift))
