@@ -62,7 +62,7 @@ from .constraints import AffineCBF, Constraints, InputBox, InputPolytope, StateP
 from .controller import MPCControllerBase, Solution
 from .cost import QuadraticCost
 from .errors import ConfigurationError
-from .problem import MPCProblem, ProblemBase
+from .problem import MPCProblem, ProblemBase, resolve_horizons
 from .solvers import SolveStatus
 from .systems import LinearSystem
 
@@ -794,20 +794,7 @@ class NonlinearProblem(ProblemBase):
                 f"{cname[1]}: the cost takes {self.cost.n_u} inputs, the system has {n_u}"
             )
         constraints.check_dimensions(n_x, n_u)
-        N = as_int("N", self.N, 1)
-        M = N if self.M is None else as_int("M", self.M)
-        if not 0 <= M <= N:
-            raise ConfigurationError(
-                f"M: the constraint horizon must satisfy 0 <= M <= N = {N}, got {M}"
-            )
-        horizons = []
-        for g in constraints.state_groups:
-            h = M if g.horizon is None else g.horizon
-            if not 0 <= h <= N:
-                raise ConfigurationError(
-                    f"{g.name}.horizon: must satisfy 0 <= horizon <= N = {N}, got {h}"
-                )
-            horizons.append(h)
+        N, M, horizons = resolve_horizons(self.N, self.M, constraints.state_groups)
         object.__setattr__(self, "system", system)
         object.__setattr__(self, "constraints", constraints)
         object.__setattr__(self, "N", N)

@@ -17,7 +17,30 @@ from .cost import QuadraticCost
 from .errors import ConfigurationError
 from .systems import LinearSystem
 
-__all__ = ["MPCProblem", "ProblemBase", "shift_horizons"]
+__all__ = ["MPCProblem", "ProblemBase", "resolve_horizons", "shift_horizons"]
+
+
+def resolve_horizons(N, M, groups) -> tuple[int, int, tuple[int, ...]]:
+    """Validate ``N >= 1`` and ``0 <= M <= N`` and resolve each state group's horizon.
+
+    A group without its own ``horizon`` takes ``M``; every horizon must lie in ``0 .. N``.
+    ``M = None`` means ``M = N``.  Returns ``(N, M, horizons)``.
+    """
+    N = as_int("N", N, 1)
+    M = N if M is None else as_int("M", M)
+    if not 0 <= M <= N:
+        raise ConfigurationError(
+            f"M: the constraint horizon must satisfy 0 <= M <= N = {N}, got {M}"
+        )
+    horizons = []
+    for g in groups:
+        h = M if g.horizon is None else g.horizon
+        if not 0 <= h <= N:
+            raise ConfigurationError(
+                f"{g.name}.horizon: must satisfy 0 <= horizon <= N = {N}, got {h}"
+            )
+        horizons.append(h)
+    return N, M, tuple(horizons)
 
 
 def shift_horizons(constraints, horizons, shift: int):
@@ -140,20 +163,7 @@ class MPCProblem(ProblemBase):
                 f"R: is {self.cost.n_u}x{self.cost.n_u}, the system has {n_u} inputs"
             )
         constraints.check_dimensions(n_x, n_u)
-        N = as_int("N", self.N, 1)
-        M = N if self.M is None else as_int("M", self.M)
-        if not 0 <= M <= N:
-            raise ConfigurationError(
-                f"M: the constraint horizon must satisfy 0 <= M <= N = {N}, got {M}"
-            )
-        horizons = []
-        for g in constraints.state_groups:
-            h = M if g.horizon is None else g.horizon
-            if not 0 <= h <= N:
-                raise ConfigurationError(
-                    f"{g.name}.horizon: must satisfy 0 <= horizon <= N = {N}, got {h}"
-                )
-            horizons.append(h)
+        N, M, horizons = resolve_horizons(self.N, self.M, constraints.state_groups)
         object.__setattr__(self, "constraints", constraints)
         object.__setattr__(self, "N", N)
         object.__setattr__(self, "M", M)

@@ -159,6 +159,17 @@ def builtin_scenarios() -> dict[str, str]:
     return out
 
 
+def builtin_scenario_text(name: str) -> tuple[str, str]:
+    """Return ``(toml_text, "builtin:NAME")`` of a built-in scenario, or raise naming the choices."""
+    res = resources.files("chmpc.scenarios").joinpath(f"{name}.toml")
+    if not res.is_file():
+        names = ", ".join(builtin_scenarios())
+        raise ScenarioError(
+            f"scenario: no file '{name}' and no built-in scenario of that name (built-in: {names})"
+        )
+    return res.read_text(), f"builtin:{name}"
+
+
 def load_scenario(spec: str | Path) -> Scenario:
     """Load a scenario from a TOML file path or a built-in name.
 
@@ -184,14 +195,7 @@ def load_scenario(spec: str | Path) -> Scenario:
     spec_s = str(spec)
     path = Path(spec_s)
     if path.suffix != ".toml" and not path.exists():
-        res = resources.files("chmpc.scenarios").joinpath(f"{spec_s}.toml")
-        if not res.is_file():
-            names = ", ".join(builtin_scenarios())
-            raise ScenarioError(
-                f"scenario: no file '{spec_s}' and no built-in scenario of that name"
-                f" (built-in: {names})"
-            )
-        text, source = res.read_text(), f"builtin:{spec_s}"
+        text, source = builtin_scenario_text(spec_s)
     else:
         if not path.is_file():
             raise ScenarioError(f"scenario: file not found: {spec_s}")

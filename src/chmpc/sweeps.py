@@ -37,7 +37,6 @@ import time
 import tomllib
 from collections.abc import Iterable, Iterator, Sequence
 from dataclasses import dataclass, field, replace
-from importlib import resources
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -125,7 +124,7 @@ def resolve_scenario(spec: str | Path, base_dir: str | Path | None = None) -> Sc
     ScenarioError
         If there is no such file or built-in scenario, or the file fails validation.
     """
-    from .scenario import builtin_scenarios, scenario_from_dict
+    from .scenario import builtin_scenario_text, scenario_from_dict
 
     text_spec = str(spec)
     path = Path(text_spec)
@@ -144,14 +143,7 @@ def resolve_scenario(spec: str | Path, base_dir: str | Path | None = None) -> Sc
     elif path.suffix == ".toml" or os.sep in text_spec:
         raise ScenarioError(f"scenario: file not found: {text_spec}")
     else:
-        res = resources.files("chmpc.scenarios").joinpath(f"{text_spec}.toml")
-        if not res.is_file():
-            names = ", ".join(builtin_scenarios())
-            raise ScenarioError(
-                f"scenario: no file '{text_spec}' and no built-in scenario of that name"
-                f" (built-in: {names})"
-            )
-        text, source = res.read_text(), f"builtin:{text_spec}"
+        text, source = builtin_scenario_text(text_spec)
     try:
         doc = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
