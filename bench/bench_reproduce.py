@@ -16,7 +16,7 @@ import statistics
 import tempfile
 import time
 
-from chmpc.reproduce import reproduce
+from chmpc.reports.reproduce import reproduce
 
 
 def main() -> None:

@@ -15,7 +15,7 @@ What is timed, per solve, on the same sequence of closed-loop states:
   only ``model.update(f=..., bupper=...)`` + ``model.solve()``, with the vectors computed before
   timing for every state.  ``bare qpmad``: ``pyqpmad.Solver.solve`` with the Hessian's inverted
   Cholesky factor computed before timing and the vectors precomputed.
-* ``OSQP direct``: OSQP on ``chmpc.qp.SparseQP`` (eps_abs = eps_rel = 1e-6, polished, warm
+* ``OSQP direct``: OSQP on ``chmpc.linear.sparse.SparseQP`` (eps_abs = eps_rel = 1e-6, polished, warm
   started); timed is ``SparseQP.bounds(x)`` + ``update(l, u)`` + ``solve()``.
 * ``CVXPY+Clarabel`` / ``CVXPY+OSQP``: the sparse formulation (states as variables, a
   ``cp.Parameter`` for x0, DPP so it is compiled once); timed is ``prob.solve(...)`` only with
@@ -58,9 +58,11 @@ import numpy as np
 
 import chmpc
 from chmpc import ConstraintHorizonMPC, MPCProblem
-from chmpc.qp import CondensedQP, SparseQP
-from chmpc.scenario import load_scenario
-from chmpc.solvers import DAQPBackend, QPMADBackend
+from chmpc.linear.backends.daqp import DAQPBackend
+from chmpc.linear.backends.qpmad import QPMADBackend
+from chmpc.linear.condensed import CondensedQP
+from chmpc.linear.sparse import SparseQP
+from chmpc.scenarios.loader import load_scenario
 
 US = 1e6
 TARGET_N = 20

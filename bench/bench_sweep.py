@@ -48,10 +48,12 @@ import time
 from pathlib import Path
 
 import chmpc
-from chmpc.sampling import SafeSet
-from chmpc.scenario import load_scenario
-from chmpc.store import ResultStore
-from chmpc.sweeps import ComputeOptions, SweepSpec, plan_sweep, run_sweep
+from chmpc.scenarios.loader import load_scenario
+from chmpc.studies.plan import plan_sweep
+from chmpc.studies.run import run_sweep
+from chmpc.studies.sampling import SafeSet
+from chmpc.studies.spec import ComputeOptions, SweepSpec
+from chmpc.studies.store import ResultStore
 
 
 def build_spec(K: int) -> SweepSpec:

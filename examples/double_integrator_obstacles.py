@@ -26,7 +26,7 @@ import numpy as np
 
 from chmpc import InputBox, QuadraticCost, StatePolytope, double_integrator
 from chmpc.nonlinear import NonlinearCBF, NonlinearConstraints, NonlinearProblem, NonlinearSystem
-from chmpc.pyscenario import PythonScenario
+from chmpc.scenarios.python_scenario import PythonScenario
 
 OBSTACLES = (((-2.2, 0.25), 0.6), ((-0.9, -0.45), 0.45))
 """(centre, radius) of each obstacle in the (px, py) plane."""

@@ -10,7 +10,7 @@ from chmpc import (
     double_integrator,
     simulate,
 )
-from chmpc.analysis import analyze
+from chmpc.certificates.analysis import analyze
 
 system = double_integrator(2, dt=0.3)  # x = [px, py, vx, vy], u = [ax, ay]
 cost = QuadraticCost(Q=[10, 10, 1, 1], R=[1, 1])  # l(x, u) = x'Qx + u'Ru

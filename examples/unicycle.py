@@ -32,7 +32,7 @@ import numpy as np
 
 from chmpc import InputBox, QuadraticCost
 from chmpc.nonlinear import NonlinearCBF, NonlinearConstraints, NonlinearProblem, NonlinearSystem
-from chmpc.pyscenario import PythonScenario
+from chmpc.scenarios.python_scenario import PythonScenario
 
 OBSTACLES = (((-2.6, 0.35), 0.55), ((-1.1, -0.45), 0.45))
 """(centre, radius) of each obstacle in the (px, py) plane."""

@@ -13,7 +13,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from helpers import random_system as _random_system  # noqa: E402
 
-from chmpc.scenario import load_scenario  # noqa: E402
+from chmpc.scenarios.loader import load_scenario  # noqa: E402
 
 
 @pytest.fixture(scope="session")

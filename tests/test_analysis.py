@@ -1,4 +1,4 @@
-"""Tests of ``chmpc.analysis`` (paper, Section III) and of the paper reproduction.
+"""Tests of ``chmpc.certificates`` (paper, Section III) and of the paper reproduction.
 
 Ground truths used here:
 
@@ -10,7 +10,7 @@ Ground truths used here:
 * Theorem 1's conclusion ``alpha J <= V_N(x(0))`` on random closed loops;
 * an independent CVXPY + Clarabel computation of the whole beta matrix, written from
   ``shared/notes/conventions.md``;
-* the two built-in paper scenarios and ``chmpc.reproduce`` (files, content, determinism).
+* the two built-in paper scenarios and ``chmpc.reports.reproduce`` (files, content, determinism).
 """
 
 from __future__ import annotations
@@ -41,18 +41,16 @@ from chmpc import (
     StatePolytope,
     simulate,
 )
-from chmpc.analysis import (
-    DENOMINATOR_TOL,
-    ValueFunctionEvaluator,
+from chmpc.certificates.analysis import analyze, analyze_states
+from chmpc.certificates.beta import DENOMINATOR_TOL
+from chmpc.certificates.theorem1 import (
     alpha_from_beta,
-    analyze,
-    analyze_states,
     beta_threshold,
     stability_constraint_horizon,
-    value_functions,
 )
+from chmpc.certificates.value_functions import ValueFunctionEvaluator, value_functions
 from chmpc.errors import ConfigurationError
-from chmpc.scenario import load_scenario
+from chmpc.scenarios.loader import load_scenario
 
 HYP = settings(max_examples=30, deadline=None, derandomize=True, database=None)
 
@@ -821,13 +819,13 @@ def test_paper_myopia_of_a_one_step_constraint_horizon(paper_scenario):
 
 
 # ---------------------------------------------------------------------------------------------
-# 7. chmpc.reproduce
+# 7. chmpc.reports.reproduce
 # ---------------------------------------------------------------------------------------------
 
 
 @pytest.fixture(scope="module")
 def reproduced(tmp_path_factory):
-    from chmpc.reproduce import reproduce
+    from chmpc.reports.reproduce import reproduce
 
     a, b = tmp_path_factory.mktemp("rep_a"), tmp_path_factory.mktemp("rep_b")
     return reproduce(a, quick=True, progress=False), reproduce(b, quick=True, progress=False)

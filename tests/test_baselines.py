@@ -1,4 +1,4 @@
-"""Tests of the baselines (``chmpc.baselines``), the comparison (``chmpc.compare``) and
+"""Tests of the baselines (``chmpc.baselines``), the comparison (``chmpc.baselines.compare``) and
 ``chmpc compare``.
 
 Ground truths, all computed here without chmpc code except for reading matrices off the
@@ -48,10 +48,11 @@ from chmpc import (
     simulate,
 )
 from chmpc.baselines import CLFCBFQP, CBFQPFilter, DistanceConstraintMPC, full_horizon_mpc_cbf
+from chmpc.baselines.compare import Comparison, compare, gamma_sweep
 from chmpc.cli import main
-from chmpc.closed_loop import Controller
-from chmpc.compare import Comparison, compare, comparison_markdown, gamma_sweep
-from chmpc.scenario import load_scenario
+from chmpc.control.protocol import Controller
+from chmpc.reports.comparison import comparison_markdown
+from chmpc.scenarios.loader import load_scenario
 
 ROW_KEYS = {
     "name",

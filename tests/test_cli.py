@@ -17,9 +17,11 @@ import sys
 import numpy as np
 import pytest
 
-from chmpc.analysis import alpha_from_beta, analyze
+from chmpc.certificates.analysis import analyze
+from chmpc.certificates.theorem1 import alpha_from_beta
 from chmpc.cli import main
-from chmpc.scenario import builtin_scenarios, load_scenario
+from chmpc.scenarios.builtin import builtin_scenarios
+from chmpc.scenarios.loader import load_scenario
 
 SIMULATE_KEYS = {
     "scenario",

@@ -546,7 +546,7 @@ def test_osqp_failed_retry_reports_max_iter(paper_scenario):
 
 def test_osqp_verification_rejects_a_wrong_solution(paper_scenario):
     """The check behind an accepted retry: residuals of the sparse QP at the tolerance."""
-    from chmpc.solvers import OSQPBackend
+    from chmpc.linear.backends.osqp import OSQPBackend
 
     x = PAPER_N6_M3_STEP76
     backend = OSQPBackend(paper_scenario.make_problem(6, 3))

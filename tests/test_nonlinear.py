@@ -1,4 +1,4 @@
-"""Tests of the nonlinear extension (``chmpc.nonlinear``, ``chmpc.pyscenario``, the examples).
+"""Tests of the nonlinear extension (``chmpc.nonlinear``, ``chmpc.scenarios.python_scenario``, the examples).
 
 Ground truths:
 
@@ -38,8 +38,10 @@ from chmpc import (
     double_integrator,
     simulate,
 )
-from chmpc.analysis import Certificate, ValueFunctionEvaluator, analyze, value_functions
+from chmpc.certificates.analysis import Certificate, analyze
+from chmpc.certificates.value_functions import ValueFunctionEvaluator, value_functions
 from chmpc.errors import ScenarioError
+from chmpc.model.problem import MPCProblem
 from chmpc.nonlinear import (
     NonlinearCBF,
     NonlinearConstraints,
@@ -48,8 +50,7 @@ from chmpc.nonlinear import (
     NonlinearProblem,
     NonlinearSystem,
 )
-from chmpc.problem import MPCProblem
-from chmpc.pyscenario import PythonScenario, load_python_scenario
+from chmpc.scenarios.python_scenario import PythonScenario, load_python_scenario
 
 ca = pytest.importorskip("casadi", reason="the nonlinear extension needs CasADi")
 
@@ -735,7 +736,7 @@ def test_python_scenario_loader_errors(tmp_path):
 @pytest.fixture
 def py_dispatch(monkeypatch):
     """The dispatch on '.py' that ``scenario.load_scenario`` is to get (until it is wired in)."""
-    import chmpc.scenario as scen
+    import chmpc.scenarios.loader as scen
 
     real = scen.load_scenario
 

@@ -9,7 +9,8 @@ import pytest
 from helpers import RefMPC, random_constrained_problem, random_cost, random_system, rel_err
 
 from chmpc import AffineCBF, Constraints, InputBox, MPCProblem, StatePolytope
-from chmpc.qp import CondensedQP, SparseQP, prediction_matrices
+from chmpc.linear.condensed import CondensedQP, prediction_matrices
+from chmpc.linear.sparse import SparseQP
 
 
 def _feasible_problems():

@@ -8,7 +8,9 @@ from helpers import paper_barriers, paper_speed, rel_err
 
 import chmpc
 from chmpc.errors import ConfigurationError, ScenarioError
-from chmpc.scenario import Scenario, builtin_scenarios, load_scenario
+from chmpc.scenarios.builtin import builtin_scenarios
+from chmpc.scenarios.loader import load_scenario
+from chmpc.scenarios.toml_scenario import Scenario
 
 TINY = """\
 name = "tiny"

@@ -1,4 +1,4 @@
-"""Tests of the SQLite results store (``chmpc.store``).
+"""Tests of the SQLite results store (``chmpc.studies.store``).
 
 Ground truths: the standard library's ``sqlite3`` read directly (WAL mode, one transaction per
 task), hand-made foreign and corrupt files, and round trips of hand-written results.
@@ -13,9 +13,10 @@ import sys
 
 import pytest
 
-from chmpc.cli_sweep import main as sweep_main
+from chmpc.cli.main import main as sweep_main
 from chmpc.errors import ChmpcError
-from chmpc.store import PointResult, PointTiming, ResultStore, StoreError, TaskRecord
+from chmpc.studies.records import PointResult, PointTiming, TaskRecord
+from chmpc.studies.store import ResultStore, StoreError
 
 
 def _result(i: int, **kw) -> PointResult:

@@ -1,5 +1,5 @@
-"""Tests of sweeps (``chmpc.sweeps``), sampling (``chmpc.sampling``), maps and set certificates
-(``chmpc.maps``) and their command line (``chmpc.cli_sweep``).
+"""Tests of sweeps (``chmpc.studies``), sampling (``chmpc.studies.sampling``), maps and set certificates
+(``chmpc.studies``) and their command line (``chmpc.cli.studies``).
 
 Ground truths: the library's one-point API on fresh controllers (``Scenario.simulate``,
 ``analysis.analyze``, ``analysis.analyze_states``), constraint values written down from the
@@ -22,25 +22,23 @@ import numpy as np
 import pytest
 from helpers import PAPER_X0, paper_barriers, paper_speed
 
-from chmpc.analysis import alpha_from_beta, analyze, analyze_states
 from chmpc.baselines import with_gamma
-from chmpc.cli_sweep import dispatch
-from chmpc.cli_sweep import main as sweep_main
-from chmpc.controller import ConstraintHorizonMPC
+from chmpc.certificates.analysis import analyze, analyze_states
+from chmpc.certificates.theorem1 import alpha_from_beta
+from chmpc.cli.main import build_parser
+from chmpc.cli.main import main as sweep_main
 from chmpc.errors import ChmpcError, ConfigurationError, ScenarioError
-from chmpc.maps import certify_set, feasibility_map, write_map, write_set_certificate
-from chmpc.problem import MPCProblem
-from chmpc.sampling import SafeSet
-from chmpc.scenario import load_scenario
-from chmpc.store import ResultStore, StoreError
-from chmpc.sweeps import (
-    ComputeOptions,
-    SweepSpec,
-    load_sweep_spec,
-    plan_sweep,
-    run_sweep,
-    sweep_spec_from_dict,
-)
+from chmpc.linear.controller import ConstraintHorizonMPC
+from chmpc.model.problem import MPCProblem
+from chmpc.reports.map_figures import write_map, write_set_certificate
+from chmpc.scenarios.loader import load_scenario
+from chmpc.studies.maps import feasibility_map
+from chmpc.studies.plan import plan_sweep
+from chmpc.studies.run import run_sweep
+from chmpc.studies.sampling import SafeSet
+from chmpc.studies.set_certificate import certify_set
+from chmpc.studies.spec import ComputeOptions, SweepSpec, load_sweep_spec, sweep_spec_from_dict
+from chmpc.studies.store import ResultStore, StoreError
 
 REPO = Path(__file__).resolve().parents[1]
 EXAMPLE = REPO / "examples" / "sweep_paper.toml"
@@ -184,7 +182,7 @@ def test_spec_errors_misc(tmp_path):
     with pytest.raises(ConfigurationError, match="no \\(N, M\\) pair"):
         sweep_spec_from_dict({"scenario": "paper", "grid": {"N": [3], "M": [5]}})
     # a scenario file next to the spec, by relative path
-    sc = (REPO / "src" / "chmpc" / "scenarios" / "paper.toml").read_text()
+    sc = (REPO / "src" / "chmpc" / "scenarios" / "data" / "paper.toml").read_text()
     (tmp_path / "mine.toml").write_text(sc)
     spec = load_sweep_spec(
         _write(tmp_path, '[scenario]\nfile = "mine.toml"\n[grid]\nN = [5]\nM = [2]\n')
@@ -236,7 +234,7 @@ def test_results_equal_fresh_controllers(tmp_path):
         cons = with_gamma(sc.problem.constraints, r.gamma)
         prob = MPCProblem(sc.problem.system, sc.problem.cost, cons, r.N, r.M)
         ctrl = ConstraintHorizonMPC.from_problem(prob, sc.solver, sc.solver_options)
-        from chmpc.closed_loop import simulate
+        from chmpc.simulation.closed_loop import simulate
 
         cl = simulate(ctrl, np.array(r.x0), sc.max_steps, sc.tol, "stop")
         assert (r.status, r.T, r.J, r.min_barrier) == (cl.status, cl.T, cl.J, cl.min_barrier)
@@ -324,7 +322,7 @@ def test_store_of_another_sweep_or_corrupt_file(tmp_path):
 
 def _start(spec: Path, db: Path, trace: Path) -> subprocess.Popen:
     env = dict(os.environ, CHMPC_SWEEP_TRACE=str(trace))
-    cmd = [sys.executable, "-m", "chmpc.cli_sweep", "sweep", str(spec), "--db", str(db)]
+    cmd = [sys.executable, "-m", "chmpc.cli", "sweep", str(spec), "--db", str(db)]
     cmd += ["--workers", "2", "--chunk", "3", "--no-progress"]
     return subprocess.Popen(
         cmd,
@@ -686,10 +684,14 @@ def test_cli_map_and_certify_set(tmp_path, capsys):
     assert "beta over the samples" in captured.err
 
 
-def test_dispatch_ignores_other_commands():
+def test_every_subcommand_has_a_handler():
     import argparse
 
-    assert dispatch(argparse.Namespace(command="simulate"), sys.stdout, sys.stdout) is None
+    parser = build_parser()
+    sub = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction))
+    assert {"sweep", "results", "certify-set", "map", "simulate", "reproduce"} <= set(sub.choices)
+    for name, p in sub.choices.items():
+        assert callable(p.get_default("handler")), name
 
 
 def test_compute_options_and_build_errors():

@@ -462,7 +462,7 @@ def test_solver_option_values_are_converted(di, cost):
 
 
 def test_make_backend_unhashable_name(di, cost):
-    from chmpc.solvers import make_backend
+    from chmpc.linear.backends.registry import make_backend
 
     with pytest.raises(ConfigurationError, match=r"^solver: unknown solver \['daqp'\]"):
         make_backend(["daqp"], MPCProblem(di, cost, None, 3))

@@ -4,18 +4,24 @@ Implements "Constraint Horizon in Model Predictive Control" (Do Nascimento, Wang
 Papachristodoulou, Margellos, 2025): an MPC with prediction horizon ``N`` whose state and CBF
 constraints act only on the first ``M = N - Ñ`` predicted steps, with the paper's
 suboptimality certificate.  Index conventions: see ``docs/theory.md``.
+
+The package is grouped into wings (see the README's "Development" section): ``model``,
+``control``, ``linear``, ``nonlinear``, ``simulation``, ``certificates``, ``baselines``,
+``scenarios``, ``studies``, ``reports`` and ``cli``.
 """
 
-from .closed_loop import ClosedLoopResult, InfeasiblePolicy, simulate
-from .constraints import AffineCBF, Constraints, InputBox, InputPolytope, StatePolytope
-from .controller import ConstraintHorizonMPC, Solution
-from .cost import QuadraticCost
-from .errors import ChmpcError, ConfigurationError, InfeasibleError, ScenarioError
-from .problem import MPCProblem
-from .solvers import SOLVERS, SolveStatus
-from .systems import LinearSystem, double_integrator
-
-__version__ = "0.1.0"
+from chmpc._version import __version__
+from chmpc.control.solution import Solution
+from chmpc.control.status import SolveStatus
+from chmpc.errors import ChmpcError, ConfigurationError, InfeasibleError, ScenarioError
+from chmpc.linear.backends.registry import SOLVERS
+from chmpc.linear.controller import ConstraintHorizonMPC
+from chmpc.model.constraints import AffineCBF, Constraints, InputBox, InputPolytope, StatePolytope
+from chmpc.model.cost import QuadraticCost
+from chmpc.model.problem import MPCProblem
+from chmpc.model.systems import LinearSystem, double_integrator
+from chmpc.simulation.closed_loop import InfeasiblePolicy, simulate
+from chmpc.simulation.result import ClosedLoopResult
 
 __all__ = [
     "AffineCBF",

@@ -2,11 +2,12 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
 
-from .errors import ConfigurationError
+from chmpc.errors import ConfigurationError
 
 
 def as_float_array(name: str, value, what: str = "matrix") -> np.ndarray:
@@ -125,3 +126,15 @@ def _check_finite(name: str, arr: np.ndarray) -> None:
         raise ConfigurationError(f"{name}: contains NaN")
     if not np.isfinite(arr).all():
         raise ConfigurationError(f"{name}: contains inf")
+
+
+def finite_or_none(v) -> float | None:
+    """``float(v)``, or ``None`` when ``v`` is ``None``, NaN or infinite (for JSON and summaries).
+
+    Where nothing was measured (or a value is not finite) chmpc reports ``None`` / ``null``,
+    never NaN.
+    """
+    if v is None:
+        return None
+    v = float(v)
+    return v if math.isfinite(v) else None

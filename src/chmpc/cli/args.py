@@ -1,0 +1,79 @@
+"""Argument types and output helpers shared by the command groups."""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any, TextIO
+
+__all__ = ["Parser", "fmt", "nonneg_int", "one_line", "positive_int", "scenario_args", "write_json"]
+
+
+class Parser(argparse.ArgumentParser):
+    """An ArgumentParser whose usage errors exit 2 with one line (argparse's default code)."""
+
+    def error(self, message: str):  # noqa: D102
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def scenario_args(p: argparse.ArgumentParser, several_M: bool = False) -> None:
+    """Add the positional SCENARIO and the ``-N`` / ``-M`` options to ``p``."""
+    p.add_argument(
+        "scenario", metavar="SCENARIO", help="a scenario file (.toml) or a built-in name"
+    )
+    p.add_argument("-N", "--horizon", type=positive_int, metavar="N", help="prediction horizon")
+    p.add_argument(
+        "-M",
+        "--constraint-horizon",
+        type=nonneg_int,
+        metavar="M",
+        nargs="+" if several_M else None,
+        help="one or more constraint horizons (default: the scenario's)"
+        if several_M
+        else "constraint horizon, 0 <= M <= N",
+    )
+
+
+def positive_int(text: str) -> int:
+    """Argument type: an integer >= 1."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {text!r}") from None
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {v}")
+    return v
+
+
+def nonneg_int(text: str) -> int:
+    """Argument type: an integer >= 0."""
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {v}")
+    return v
+
+
+def write_json(doc: dict[str, Any], target: str | None, stdout: TextIO) -> None:
+    """Write ``doc`` as JSON to the file ``target`` (``'-'``: ``stdout``; ``None``: nowhere)."""
+    if target is None:
+        return
+    text = json.dumps(doc, indent=2, allow_nan=False)
+    if target == "-":
+        stdout.write(text + "\n")
+    else:
+        Path(target).parent.mkdir(parents=True, exist_ok=True)
+        Path(target).write_text(text + "\n")
+
+
+def fmt(v: float | None, spec: str = ".6g") -> str:
+    """Format a number for the summaries (``n/a`` for ``None``)."""
+    return "n/a" if v is None else format(v, spec)
+
+
+def one_line(exc: BaseException) -> str:
+    """An exception's message on one line (for ``chmpc: error: ...``)."""
+    return " ".join(str(exc).split())

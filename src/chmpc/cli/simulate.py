@@ -1,0 +1,83 @@
+"""``chmpc scenarios`` and ``chmpc simulate``."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, TextIO
+
+from chmpc.cli.args import fmt, positive_int, scenario_args, write_json
+from chmpc.linear.backends.registry import SOLVERS
+
+__all__ = ["add_parsers"]
+
+
+def _cmd_scenarios(args, out: TextIO, info: TextIO) -> int:
+    from chmpc.scenarios.builtin import builtin_scenarios
+
+    for name, desc in builtin_scenarios().items():
+        out.write(f"{name:12s} {desc}\n")
+    return 0
+
+
+def _cmd_simulate(args, out: TextIO, info: TextIO) -> int:
+    from chmpc.scenarios.loader import load_scenario
+
+    sc = load_scenario(args.scenario)
+    N = args.horizon
+    M = args.constraint_horizon
+    if M is not None and N is None and M > sc.problem.N:
+        N = None  # let MPCProblem report M > N with the scenario's N
+    res = sc.simulate(
+        N, M, solver=args.solver, max_steps=args.steps, on_infeasible=args.on_infeasible
+    )
+    doc = {"scenario": sc.name, **res.to_dict()}
+    info.write(
+        f"scenario {sc.name}: N={res.N} M={res.M} solver={res.solver}\n"
+        f"  status {res.status} after {res.T} steps (converged: {res.converged})\n"
+        f"  closed-loop cost J = {fmt(res.J)}   V_N(x0) = {fmt(res.open_loop_value)}\n"
+        f"  smallest barrier value {fmt(res.min_barrier)}"
+        f"   largest state-constraint violation {fmt(res.max_state_violation)}\n"
+        f"  solve time median {res.solve_time_median * 1e6:.1f} us, p90 {res.solve_time_p90 * 1e6:.1f} us\n"
+    )
+    if res.failure is not None:
+        info.write(
+            f"  stopped: solve failed at step {res.failure['step']} ({res.failure['status']})\n"
+        )
+    if res.shifted.any():
+        info.write(f"  {int(res.shifted.sum())} step(s) applied a shifted previous plan\n")
+    write_json(doc, args.json, out)
+    if args.out:
+        from chmpc.reports.files import write_closed_loop
+
+        paths = write_closed_loop(res, sc, Path(args.out), doc)
+        info.write("  wrote " + ", ".join(str(p) for p in paths) + "\n")
+    return 0
+
+
+def add_parsers(sub: Any) -> None:
+    """Add ``scenarios`` and ``simulate`` to the subcommands ``sub`` (``parser.add_subparsers(...)``)."""
+    sc = sub.add_parser("scenarios", help="list the built-in scenarios")
+    sc.set_defaults(handler=_cmd_scenarios)
+
+    s = sub.add_parser("simulate", help="run one closed loop")
+    scenario_args(s)
+    s.add_argument(
+        "--steps", type=positive_int, metavar="T", help="step limit (default: the scenario's)"
+    )
+    s.add_argument(
+        "--solver",
+        choices=[*sorted(SOLVERS), "ipopt"],
+        help="solver (default: the scenario's, else daqp; ipopt for nonlinear scenarios)",
+    )
+    s.add_argument(
+        "--on-infeasible",
+        choices=["raise", "stop", "shifted"],
+        help="policy for a failed solve (default: the scenario's, else raise)",
+    )
+    s.add_argument(
+        "--json", metavar="FILE", help="write the result as JSON to FILE ('-' for standard output)"
+    )
+    s.add_argument(
+        "--out", metavar="DIR", help="write result.json, trajectory.csv and trajectory.png to DIR"
+    )
+    s.set_defaults(handler=_cmd_simulate)

@@ -1,0 +1,317 @@
+"""``chmpc sweep``, ``results``, ``certify-set`` and ``map``: studies over many closed loops."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any, TextIO
+
+from chmpc.cli.args import nonneg_int, positive_int, write_json
+
+__all__ = ["add_parsers"]
+
+
+def exec_args(p: argparse.ArgumentParser, db_help: str) -> None:
+    p.add_argument(
+        "--dask",
+        metavar="ADDRESS",
+        help="run on a Dask cluster: a scheduler address (tcp://host:8786) or 'local' to start"
+        " a distributed.LocalCluster (default: a local process pool)",
+    )
+    p.add_argument(
+        "--workers",
+        type=positive_int,
+        metavar="N",
+        help="process-pool or LocalCluster workers (default: all cores; 1 runs serially)",
+    )
+    p.add_argument(
+        "--chunk",
+        type=positive_int,
+        metavar="K",
+        help="points per task (default: about 20 tasks per worker, at most 500 points)",
+    )
+    p.add_argument("--db", metavar="FILE", help=db_help)
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def add_parsers(subparsers: Any) -> None:
+    """Add ``sweep``, ``results``, ``certify-set`` and ``map`` to ``subparsers``.
+
+    Parameters
+    ----------
+    subparsers : argparse._SubParsersAction
+        From ``parser.add_subparsers(...)``.
+    """
+    s = subparsers.add_parser(
+        "sweep",
+        help="run a sweep spec (TOML) into a resumable SQLite store",
+        description="Run every point of a sweep spec; finished tasks are committed to the"
+        " store as they arrive, and rerunning the same command resumes.",
+    )
+    s.add_argument("spec", metavar="SPEC", help="a sweep spec (.toml), see docs/sweeps.md")
+    exec_args(s, "the results store (default: SPEC's file name with .db, in the current folder)")
+    s.set_defaults(handler=_cmd_sweep)
+
+    r = subparsers.add_parser("results", help="summarise or export a sweep's results store")
+    r.add_argument("db", metavar="DB", help="a results store written by chmpc sweep")
+    r.add_argument("--csv", metavar="FILE", help="export the results to CSV")
+    r.add_argument(
+        "--parquet", metavar="FILE", help="export the results to Parquet (pandas, pyarrow)"
+    )
+    r.set_defaults(handler=_cmd_results)
+
+    c = subparsers.add_parser(
+        "certify-set",
+        help="Theorem 1's beta over K samples of the safe set (figure of beta against K)",
+    )
+    c.add_argument(
+        "scenario", metavar="SCENARIO", help="a scenario file (.toml) or a built-in name"
+    )
+    c.add_argument("-N", "--horizon", type=positive_int, metavar="N", help="prediction horizon")
+    c.add_argument(
+        "-M", "--constraint-horizon", type=nonneg_int, metavar="M", help="constraint horizon"
+    )
+    c.add_argument(
+        "-K",
+        "--samples",
+        type=positive_int,
+        default=200,
+        metavar="K",
+        help="samples (default 200)",
+    )
+    c.add_argument("--seed", type=nonneg_int, default=0, help="sampling seed (default 0)")
+    c.add_argument(
+        "--method",
+        choices=["hit-and-run", "rejection"],
+        default="hit-and-run",
+        help="sampler (default hit-and-run)",
+    )
+    c.add_argument(
+        "--coords",
+        nargs="+",
+        metavar="NAME",
+        help="sampled coordinates, names or indices (default all; the others are fixed by --base)",
+    )
+    c.add_argument(
+        "--base",
+        type=float,
+        nargs="+",
+        metavar="X",
+        help="values of the fixed coordinates (default 0)",
+    )
+    c.add_argument(
+        "--lower",
+        type=float,
+        nargs="+",
+        metavar="LO",
+        help="lower bounds of the sampled coordinates",
+    )
+    c.add_argument(
+        "--upper",
+        type=float,
+        nargs="+",
+        metavar="HI",
+        help="upper bounds of the sampled coordinates",
+    )
+    c.add_argument(
+        "--margin", type=float, default=0.0, help="sample where every barrier is >= MARGIN"
+    )
+    c.add_argument(
+        "--default-bound",
+        type=float,
+        default=1.5,
+        metavar="B",
+        help="bound |x_i| <= B where the safe set is unbounded and no bound is given (default 1.5)",
+    )
+    c.add_argument("--out", metavar="DIR", help="write certify_set.json, samples.csv and figures")
+    c.add_argument(
+        "--json", metavar="FILE", help="write the summary as JSON ('-' for standard output)"
+    )
+    exec_args(c, "keep the per-sample results in this store (and resume from it)")
+    c.set_defaults(handler=_cmd_certify_set)
+
+    m = subparsers.add_parser(
+        "map", help="feasibility, cost and safety-margin maps over a grid of initial positions"
+    )
+    m.add_argument(
+        "scenario", metavar="SCENARIO", help="a scenario file (.toml) or a built-in name"
+    )
+    m.add_argument(
+        "-N", "--horizon", type=positive_int, nargs="+", metavar="N", help="prediction horizons"
+    )
+    m.add_argument(
+        "-M",
+        "--constraint-horizon",
+        type=nonneg_int,
+        nargs="+",
+        metavar="M",
+        help="constraint horizons (pairs with M > N are skipped)",
+    )
+    m.add_argument(
+        "--grid",
+        type=positive_int,
+        nargs="+",
+        default=[21],
+        metavar="NX",
+        help="grid points per axis: NX [NY] (default 21)",
+    )
+    m.add_argument("--xlim", type=float, nargs=2, default=[-1.5, 1.5], metavar=("LO", "HI"))
+    m.add_argument("--ylim", type=float, nargs=2, default=[-1.5, 1.5], metavar=("LO", "HI"))
+    m.add_argument(
+        "--coords",
+        nargs=2,
+        default=None,
+        metavar=("X", "Y"),
+        help="the two gridded coordinates (default the first two states)",
+    )
+    m.add_argument(
+        "--base",
+        type=float,
+        nargs="+",
+        metavar="X",
+        help="the full state the grid starts from (the gridded coordinates are replaced; default 0)",
+    )
+    m.add_argument("--gamma", type=float, help="CBF decay rate of every barrier")
+    m.add_argument("--steps", type=positive_int, metavar="T", help="step limit")
+    m.add_argument("--out", metavar="DIR", help="write map.csv, map.json and the heat maps")
+    m.add_argument(
+        "--json", metavar="FILE", help="write the summary as JSON ('-' for standard output)"
+    )
+    exec_args(m, "keep the results in this store (and resume from it)")
+    m.set_defaults(handler=_cmd_map)
+
+
+def run_kwargs(args) -> dict[str, Any]:
+    return {
+        "dask": args.dask,
+        "workers": args.workers,
+        "chunk": args.chunk,
+        "progress": not args.no_progress,
+    }
+
+
+def _cmd_sweep(args, out: TextIO, info: TextIO) -> int:
+    from chmpc.studies.run import SweepInterrupted, run_sweep
+    from chmpc.studies.spec import load_sweep_spec
+
+    spec = load_sweep_spec(args.spec)
+    db = args.db or f"{Path(args.spec).stem}.db"
+    try:
+        rep = run_sweep(spec, db, **run_kwargs(args))
+    except SweepInterrupted as exc:
+        sys.stderr.write(exc.report.format() if exc.report is not None else "")
+        sys.stderr.write(
+            f"chmpc: interrupted; every finished task is in {db}: rerun the same command to resume\n"
+        )
+        return 130
+    info.write(rep.format())
+    return 0
+
+
+def _cmd_results(args, out: TextIO, info: TextIO) -> int:
+    from chmpc.studies.store import ResultStore
+
+    with ResultStore.open_existing(args.db) as store:
+        out.write(store.summary().format())
+        if args.csv:
+            p = store.export_csv(args.csv)
+            out.write(f"  wrote {p}\n")
+        if args.parquet:
+            p = store.export_parquet(args.parquet)
+            out.write(f"  wrote {p}\n")
+    return 0
+
+
+def _cmd_certify_set(args, out: TextIO, info: TextIO) -> int:
+    from chmpc.reports.map_figures import write_set_certificate
+    from chmpc.studies.scenario_ref import resolve_scenario
+    from chmpc.studies.set_certificate import certify_set
+
+    ref = resolve_scenario(args.scenario)
+    coords = None if args.coords is None else [int(c) if c.isdigit() else c for c in args.coords]
+    base = args.base
+    if base is not None and len(base) != ref.scenario.problem.n_x:
+        from chmpc.errors import ConfigurationError
+
+        raise ConfigurationError(
+            f"--base: expected {ref.scenario.problem.n_x} values (the full state), got {len(base)}"
+        )
+    cert = certify_set(
+        ref,
+        args.horizon,
+        args.constraint_horizon,
+        args.samples,
+        args.seed,
+        method=args.method,
+        coords=coords,
+        base=base,
+        lower=args.lower,
+        upper=args.upper,
+        margin=args.margin,
+        default_bound=args.default_bound,
+        db=args.db,
+        **run_kwargs(args),
+    )
+    info.write(cert.format())
+    if args.out:
+        files = write_set_certificate(cert, args.out, ref.scenario.problem.constraints)
+        info.write("  wrote " + ", ".join(str(f) for f in files) + "\n")
+    write_json(cert.to_dict(), args.json, out)
+    return 0
+
+
+def _cmd_map(args, out: TextIO, info: TextIO) -> int:
+    from chmpc.errors import ConfigurationError
+    from chmpc.reports.map_figures import write_map
+    from chmpc.studies.maps import feasibility_map
+    from chmpc.studies.scenario_ref import resolve_scenario
+
+    ref = resolve_scenario(args.scenario)
+    if len(args.grid) > 2:
+        raise ConfigurationError(f"--grid: expected NX [NY], got {len(args.grid)} numbers")
+    nx = args.grid[0]
+    ny = args.grid[1] if len(args.grid) > 1 else nx
+    coords = (0, 1) if args.coords is None else [int(c) if c.isdigit() else c for c in args.coords]
+    fmap = feasibility_map(
+        ref,
+        args.horizon,
+        args.constraint_horizon,
+        nx=nx,
+        ny=ny,
+        xlim=args.xlim,
+        ylim=args.ylim,
+        coords=coords,
+        base=args.base,
+        gamma=args.gamma,
+        max_steps=args.steps,
+        db=args.db,
+        **run_kwargs(args),
+    )
+    doc = fmap.to_dict()
+    info.write(
+        f"scenario {fmap.scenario}: {fmap.xs.size} x {fmap.ys.size} starts over"
+        f" {fmap.names[0]} in [{fmap.xs[0]:g}, {fmap.xs[-1]:g}], {fmap.names[1]} in"
+        f" [{fmap.ys[0]:g}, {fmap.ys[-1]:g}]\n"
+    )
+    info.write(
+        f"  {'N':>4s} {'M':>4s} {'feasible':>9s} {'converged':>10s} {'infeas. at start':>17s} {'J min':>10s} {'J max':>10s}\n"
+    )
+    for s in doc["settings"]:
+        jmin = "-" if s["J_min"] is None else f"{s['J_min']:.5g}"
+        jmax = "-" if s["J_max"] is None else f"{s['J_max']:.5g}"
+        info.write(
+            f"  {s['N']:4d} {s['M']:4d} {s['feasible']:5d}/{s['points']:<3d} {s['converged']:10d}"
+            f" {s['infeasible_at_start']:17d} {jmin:>10s} {jmax:>10s}\n"
+        )
+    if fmap.report is not None and fmap.report.skipped_pairs:
+        info.write(
+            "  skipped (N, M) with M > N: "
+            + ", ".join(f"({n}, {m})" for n, m in fmap.report.skipped_pairs)
+            + "\n"
+        )
+    if args.out:
+        files = write_map(fmap, args.out, ref.scenario.problem.constraints)
+        info.write("  wrote " + ", ".join(str(f) for f in files) + "\n")
+    write_json(doc, args.json, out)
+    return 0

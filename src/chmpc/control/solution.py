@@ -1,0 +1,57 @@
+"""The result of one MPC solve at a measured state (:class:`Solution`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from chmpc.control.status import SolveStatus
+
+__all__ = ["Solution"]
+
+
+@dataclass(frozen=True)
+class Solution:
+    """Result of one MPC solve at a measured state.
+
+    Attributes
+    ----------
+    status : SolveStatus
+        ``OPTIMAL`` or why not.  When it is not optimal, ``u``, ``inputs``, ``states`` and
+        ``value`` are ``None``: there is never a NaN or empty input to apply by mistake.
+    u : ndarray (m,) or None
+        First input ``mu_N(x) = u*(0)``.
+    inputs : ndarray (N, m) or None
+        Optimal input sequence ``u*(0) .. u*(N-1)``.
+    states : ndarray (N+1, n) or None
+        Predicted states ``x(0) .. x(N)``.
+    value : float or None
+        ``V_N(x)``: the true optimal cost, constant term included.
+    iterations : int
+        Solver iterations.
+    solve_time : float
+        Wall time of the solve in seconds (right-hand-side update, solve, reading the result).
+    solver : str
+        Backend name.
+    raw_status : str
+        The backend's own status text.
+    info : dict
+        Controller-specific extras (e.g. the slack of a relaxed CLF-CBF QP).
+    """
+
+    status: SolveStatus
+    u: np.ndarray | None
+    inputs: np.ndarray | None
+    states: np.ndarray | None
+    value: float | None
+    iterations: int
+    solve_time: float
+    solver: str
+    raw_status: str
+    info: dict = field(default_factory=dict)
+
+    @property
+    def ok(self) -> bool:
+        """Whether the solve was optimal."""
+        return self.status is SolveStatus.OPTIMAL

@@ -1,0 +1,135 @@
+"""The interface of a QP solver backend and the checks of its options.
+
+A backend is set up once for an :class:`~chmpc.model.problem.MPCProblem` and then solves it
+for a sequence of measured states ``x0``, warm-starting from the previous solve.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from collections.abc import Callable
+from typing import Any, NamedTuple
+
+import numpy as np
+
+from chmpc._validation import as_int, as_scalar
+from chmpc.control.status import SolveStatus
+from chmpc.errors import ConfigurationError
+from chmpc.linear.condensed import CondensedQP
+from chmpc.model.problem import MPCProblem
+
+__all__ = ["BackendResult", "OptionSpec", "Backend"]
+
+_BIG = 1e30  # DAQP's notion of an infinite bound
+
+
+class BackendResult(NamedTuple):
+    """Raw result of a backend solve: the flat input sequence or ``None``.
+
+    ``fval`` is ``0.5 U'HU + f'U`` of the condensed QP when the backend reports it (else None).
+    """
+
+    status: SolveStatus
+    U: np.ndarray | None
+    iterations: int
+    raw_status: str
+    fval: float | None = None
+
+
+OptionSpec = Callable[[str, Any], Any]
+
+
+def _real(lower: float | None = None, upper: float | None = None, *, strict: bool = False):
+    """Spec of a finite real option, ``>= lower`` (``> lower`` if strict) and ``< upper``."""
+
+    def check(key: str, value: Any) -> float:
+        v = as_scalar(key, value)
+        if lower is not None and (v <= lower if strict else v < lower):
+            raise ConfigurationError(f"{key}: must be {'>' if strict else '>='} {lower}, got {v}")
+        if upper is not None and v >= upper:
+            raise ConfigurationError(f"{key}: must be < {upper}, got {v}")
+        return v
+
+    return check
+
+
+def _integer(minimum: int | None = None, maximum: int | None = None, *, bools: bool = False):
+    """Spec of an integer option in ``[minimum, maximum]`` (booleans only if ``bools``)."""
+
+    def check(key: str, value: Any) -> int:
+        if bools and isinstance(value, (bool, np.bool_)):
+            return int(value)
+        v = as_int(key, value, minimum)
+        if maximum is not None and v > maximum:
+            raise ConfigurationError(f"{key}: must be <= {maximum}, got {v}")
+        return v
+
+    return check
+
+
+def _flag(key: str, value: Any) -> bool:
+    """Spec of an on/off option: a boolean (or the integer 0 or 1)."""
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)) and value in (0, 1):
+        return bool(value)
+    raise ConfigurationError(f"{key}: expected a boolean, got {value!r}")
+
+
+class Backend(ABC):
+    """A QP solver set up for one MPC problem.
+
+    Subclasses implement :meth:`solve`; ``options`` are solver settings checked against
+    :attr:`option_specs` (name -> check of type and range), so that a misspelt option or a
+    value of the wrong type is an error that names the option, not a silent no-op or an
+    error from inside the solver library.  :attr:`option_names` is the set of spec names.
+    """
+
+    name: str = ""
+    option_specs: dict[str, OptionSpec] = {}
+    option_names: frozenset[str] = frozenset()
+    defaults: dict[str, Any] = {}
+
+    def __init_subclass__(cls, **kwargs: Any) -> None:
+        super().__init_subclass__(**kwargs)
+        cls.option_names = frozenset(cls.option_specs)
+
+    def __init__(self, problem: MPCProblem, options: dict[str, Any] | None = None):
+        options = dict(options or {})
+        unknown = sorted(set(options) - self.option_names)
+        if unknown:
+            raise ConfigurationError(
+                f"solver_options: unknown option(s) {', '.join(unknown)} for solver '{self.name}'"
+                f" (known: {', '.join(sorted(self.option_names))})"
+            )
+        options = self.check_options(options)
+        self.problem = problem
+        self.options = {**self.defaults, **options}
+
+    @classmethod
+    def check_options(cls, options: dict[str, Any], where: str = "solver_options") -> dict:
+        """Return ``options`` with each value checked and converted by its spec.
+
+        Every name must be in :attr:`option_names`; a bad value raises
+        :class:`ConfigurationError` naming ``"{where}.{name}"``.
+        """
+        return {k: cls.option_specs[k](f"{where}.{k}", v) for k, v in options.items()}
+
+    @abstractmethod
+    def solve(self, x0: np.ndarray) -> BackendResult:
+        """Solve the problem at measured state ``x0``."""
+
+    def reset(self) -> None:  # noqa: B027 - optional hook
+        """Forget any warm-start information."""
+
+
+class _CondensedBackend(Backend):
+    """Shared set-up of the backends that solve the condensed QP."""
+
+    def __init__(self, problem: MPCProblem, options=None, qp: CondensedQP | None = None):
+        super().__init__(problem, options)
+        self.qp = qp if qp is not None and qp.problem is problem else CondensedQP(problem)
+
+
+def _finite(v) -> bool:
+    return v is not None and bool(np.isfinite(v).all())

@@ -1,0 +1,238 @@
+"""Input sets, state sets and discrete-time control barrier functions (paper, eqs. 2d-2e, Sec. IV).
+
+Index convention (``shared/notes/conventions.md``): with constraint horizon ``M``,
+
+* input constraints hold at every step ``i = 0 .. N-1``;
+* a state polytope ``H x <= h`` holds on the successor states ``x(1) .. x(M)``;
+* an affine CBF ``h(x) = c.x + d`` imposes ``h(x(i+1)) >= (1 - gamma) h(x(i))`` for
+  ``i = 0 .. M-1`` (so it also couples to the measured state ``x(0)``).
+
+Each state group (polytope or barrier) may carry its own ``horizon``; ``None`` means "the
+problem's constraint horizon M".  This allows several constraint horizons in one problem.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from chmpc._validation import as_int, as_matrix, as_scalar, as_vector
+from chmpc.errors import ConfigurationError
+
+__all__ = ["InputBox", "InputPolytope", "StatePolytope", "AffineCBF", "Constraints"]
+
+
+def _frozen(arr: np.ndarray) -> np.ndarray:
+    arr.setflags(write=False)
+    return arr
+
+
+@dataclass(frozen=True, eq=False)
+class InputBox:
+    """Elementwise input bounds ``lower <= u <= upper`` at every predicted step.
+
+    Parameters
+    ----------
+    lower, upper : array_like, shape (m,)
+        Bounds; ``-inf`` / ``inf`` entries leave a component unbounded.
+    """
+
+    lower: np.ndarray
+    upper: np.ndarray
+
+    def __post_init__(self) -> None:
+        lo = as_vector("inputs.lower", self.lower, allow_inf=True)
+        hi = as_vector("inputs.upper", self.upper, len(lo), allow_inf=True)
+        if (lo > hi).any():
+            i = int(np.argmax(lo > hi))
+            raise ConfigurationError(f"inputs: lower[{i}] = {lo[i]} exceeds upper[{i}] = {hi[i]}")
+        object.__setattr__(self, "lower", _frozen(lo))
+        object.__setattr__(self, "upper", _frozen(hi))
+
+    @property
+    def n_u(self) -> int:
+        """Input dimension."""
+        return self.lower.shape[0]
+
+
+@dataclass(frozen=True, eq=False)
+class InputPolytope:
+    """A polytopic input set ``G u <= g`` at every predicted step."""
+
+    G: np.ndarray
+    g: np.ndarray
+    name: str = "input_polytope"
+
+    def __post_init__(self) -> None:
+        G = as_matrix(f"{self.name}.G", self.G)
+        g = as_vector(f"{self.name}.g", self.g, G.shape[0])
+        object.__setattr__(self, "G", _frozen(G))
+        object.__setattr__(self, "g", _frozen(g))
+
+
+@dataclass(frozen=True, eq=False)
+class StatePolytope:
+    """A state set ``H x <= h`` imposed on ``x(1) .. x(horizon)``.
+
+    Parameters
+    ----------
+    H : array_like, shape (p, n)
+    h : array_like, shape (p,)
+    horizon : int, optional
+        This group's own constraint horizon; ``None`` uses the problem's ``M``.
+    name : str
+        Label used in messages and results.
+    """
+
+    H: np.ndarray
+    h: np.ndarray
+    horizon: int | None = None
+    name: str = "state_polytope"
+
+    def __post_init__(self) -> None:
+        H = as_matrix(f"{self.name}.H", self.H)
+        h = as_vector(f"{self.name}.h", self.h, H.shape[0])
+        object.__setattr__(self, "H", _frozen(H))
+        object.__setattr__(self, "h", _frozen(h))
+        if self.horizon is not None:
+            object.__setattr__(self, "horizon", as_int(f"{self.name}.horizon", self.horizon, 0))
+
+    @property
+    def n_x(self) -> int:
+        """State dimension."""
+        return self.H.shape[1]
+
+    def violation(self, X: np.ndarray) -> np.ndarray:
+        """Largest violation ``max(H x - h)`` for each row of ``X`` (<= 0 means inside)."""
+        return (np.atleast_2d(X) @ self.H.T - self.h).max(axis=1)
+
+
+@dataclass(frozen=True, eq=False)
+class AffineCBF:
+    """An affine discrete-time control barrier function ``h(x) = c.x + d``.
+
+    The safe set is ``{x : h(x) >= 0}``; on the constraint horizon the MPC imposes
+    ``h(x(i+1)) >= (1 - gamma) h(x(i))`` for ``i = 0 .. horizon-1``.
+
+    Parameters
+    ----------
+    c : array_like, shape (n,)
+    d : float
+    gamma : float
+        Decay rate, ``0 < gamma <= 1`` (``gamma = 1`` is the distance constraint ``h >= 0``).
+    horizon : int, optional
+        This barrier's own constraint horizon; ``None`` uses the problem's ``M``.
+    name : str
+        Label used in messages and results (e.g. ``"h1"``).
+    """
+
+    c: np.ndarray
+    d: float
+    gamma: float
+    horizon: int | None = None
+    name: str = "h"
+
+    def __post_init__(self) -> None:
+        c = as_vector(f"{self.name}.c", self.c)
+        d = as_scalar(f"{self.name}.d", self.d)
+        gamma = as_scalar(f"{self.name}.gamma", self.gamma)
+        if not 0.0 < gamma <= 1.0:
+            raise ConfigurationError(f"{self.name}.gamma: must satisfy 0 < gamma <= 1, got {gamma}")
+        object.__setattr__(self, "c", _frozen(c))
+        object.__setattr__(self, "d", d)
+        object.__setattr__(self, "gamma", gamma)
+        if self.horizon is not None:
+            object.__setattr__(self, "horizon", as_int(f"{self.name}.horizon", self.horizon, 0))
+
+    @property
+    def n_x(self) -> int:
+        """State dimension."""
+        return self.c.shape[0]
+
+    def value(self, X: np.ndarray) -> np.ndarray | float:
+        """Evaluate ``h`` at a state (float) or at the rows of a (T, n) array."""
+        X = np.asarray(X, dtype=float)
+        out = X @ self.c + self.d
+        return float(out) if X.ndim == 1 else out
+
+
+@dataclass(frozen=True, eq=False)
+class Constraints:
+    """All constraints of an MPC problem, grouped so that each group can have its own horizon.
+
+    Parameters
+    ----------
+    inputs : InputBox, optional
+        Input bounds at every step.
+    input_polytopes : sequence of InputPolytope
+        Further polytopic input sets at every step.
+    state_polytopes : sequence of StatePolytope
+        State sets on the constraint horizon.
+    barriers : sequence of AffineCBF
+        Discrete-time CBF conditions on the constraint horizon.
+    """
+
+    inputs: InputBox | None = None
+    input_polytopes: tuple[InputPolytope, ...] = field(default_factory=tuple)
+    state_polytopes: tuple[StatePolytope, ...] = field(default_factory=tuple)
+    barriers: tuple[AffineCBF, ...] = field(default_factory=tuple)
+
+    def __post_init__(self) -> None:
+        for attr, kind in (
+            ("input_polytopes", InputPolytope),
+            ("state_polytopes", StatePolytope),
+            ("barriers", AffineCBF),
+        ):
+            groups = tuple(getattr(self, attr))
+            for g in groups:
+                if not isinstance(g, kind):
+                    raise ConfigurationError(
+                        f"{attr}: expected {kind.__name__}, got {type(g).__name__}"
+                    )
+            object.__setattr__(self, attr, groups)
+        if self.inputs is not None and not isinstance(self.inputs, InputBox):
+            raise ConfigurationError(f"inputs: expected InputBox, got {type(self.inputs).__name__}")
+
+    @property
+    def state_groups(self) -> tuple[StatePolytope | AffineCBF, ...]:
+        """State polytopes then barriers: the groups that a constraint horizon applies to."""
+        return self.state_polytopes + self.barriers
+
+    def check_dimensions(self, n_x: int, n_u: int) -> None:
+        """Raise :class:`ConfigurationError` if any group does not fit an (n_x, n_u) system."""
+        if self.inputs is not None and self.inputs.n_u != n_u:
+            raise ConfigurationError(
+                f"inputs: bounds have length {self.inputs.n_u}, the system has {n_u} inputs"
+            )
+        for p in self.input_polytopes:
+            if p.G.shape[1] != n_u:
+                raise ConfigurationError(
+                    f"{p.name}.G: has {p.G.shape[1]} columns, the system has {n_u} inputs"
+                )
+        for s in self.state_polytopes:
+            if s.n_x != n_x:
+                raise ConfigurationError(
+                    f"{s.name}.H: has {s.n_x} columns, the system has {n_x} states"
+                )
+        for b in self.barriers:
+            if b.n_x != n_x:
+                raise ConfigurationError(
+                    f"{b.name}.c: has length {b.n_x}, the system has {n_x} states"
+                )
+
+    def barrier_values(self, X: np.ndarray) -> np.ndarray:
+        """Values of every barrier at the rows of ``X``: an array of shape (T, n_barriers)."""
+        X = np.atleast_2d(X)
+        if not self.barriers:
+            return np.zeros((X.shape[0], 0))
+        C = np.stack([b.c for b in self.barriers], axis=1)
+        d = np.array([b.d for b in self.barriers])
+        return X @ C + d
+
+    def state_violation(self, X: np.ndarray) -> np.ndarray:
+        """Largest state-polytope violation at each row of ``X`` (<= 0 means inside all)."""
+        X = np.atleast_2d(X)
+        if not self.state_polytopes:
+            return np.full(X.shape[0], -np.inf)
+        return np.max([s.violation(X) for s in self.state_polytopes], axis=0)

@@ -1,0 +1,181 @@
+"""Discrete-time system models ``x(k+1) = f(x(k), u(k))`` (paper, eq. 1).
+
+For now: linear time-invariant systems ``x+ = A x + B u``, built directly, from continuous
+dynamics by exact zero-order hold, or from a python-control ``StateSpace``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.linalg import expm
+
+from chmpc._validation import as_matrix, as_scalar, as_vector
+from chmpc.errors import ConfigurationError
+
+__all__ = ["LinearSystem", "double_integrator"]
+
+
+@dataclass(frozen=True, eq=False)
+class LinearSystem:
+    """A discrete-time linear system ``x(k+1) = A x(k) + B u(k)``.
+
+    Parameters
+    ----------
+    A : array_like, shape (n, n)
+        State matrix.
+    B : array_like, shape (n, m)
+        Input matrix.
+    dt : float, optional
+        Sampling time in seconds, kept for plots and reports (not used by the dynamics).
+
+    Raises
+    ------
+    ConfigurationError
+        If the matrices are not finite or their shapes do not match.
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    dt: float | None = None
+    n_x: int = field(init=False)
+    n_u: int = field(init=False)
+
+    def __post_init__(self) -> None:
+        A = as_matrix("A", self.A)
+        if A.shape[0] != A.shape[1]:
+            raise ConfigurationError(f"A: must be square, got shape {A.shape[0]}x{A.shape[1]}")
+        B = as_matrix("B", self.B, (A.shape[0], None))
+        if B.shape[1] < 1:
+            raise ConfigurationError("B: the system needs at least one input")
+        dt = None if self.dt is None else as_scalar("dt", self.dt)
+        if dt is not None and dt <= 0:
+            raise ConfigurationError(f"dt: must be positive, got {dt}")
+        A.setflags(write=False)
+        B.setflags(write=False)
+        object.__setattr__(self, "A", A)
+        object.__setattr__(self, "B", B)
+        object.__setattr__(self, "dt", dt)
+        object.__setattr__(self, "n_x", A.shape[0])
+        object.__setattr__(self, "n_u", B.shape[1])
+
+    @classmethod
+    def from_continuous(cls, Ac, Bc, dt: float) -> LinearSystem:
+        """Discretise ``dx/dt = Ac x + Bc u`` exactly under a zero-order hold.
+
+        Parameters
+        ----------
+        Ac : array_like, shape (n, n)
+            Continuous-time state matrix.
+        Bc : array_like, shape (n, m)
+            Continuous-time input matrix.
+        dt : float
+            Sampling time (> 0).
+
+        Returns
+        -------
+        LinearSystem
+            ``A = exp(Ac dt)``, ``B = int_0^dt exp(Ac s) ds Bc``, from one matrix exponential
+            of the augmented matrix ``[[Ac, Bc], [0, 0]] dt``.
+        """
+        Ac = as_matrix("Ac", Ac)
+        if Ac.shape[0] != Ac.shape[1]:
+            raise ConfigurationError(f"Ac: must be square, got shape {Ac.shape}")
+        Bc = as_matrix("Bc", Bc, (Ac.shape[0], None))
+        dt = as_scalar("dt", dt)
+        if dt <= 0:
+            raise ConfigurationError(f"dt: must be positive, got {dt}")
+        n, m = Bc.shape
+        aug = np.zeros((n + m, n + m))
+        aug[:n, :n] = Ac
+        aug[:n, n:] = Bc
+        phi = expm(aug * dt)
+        return cls(phi[:n, :n], phi[:n, n:], dt=dt)
+
+    @classmethod
+    def from_statespace(cls, sys, dt: float | None = None) -> LinearSystem:
+        """Build from a python-control ``StateSpace`` (continuous ones need ``dt``).
+
+        Parameters
+        ----------
+        sys : control.StateSpace
+            A discrete-time system (``sys.dt > 0``) is taken as it is; a continuous one
+            (``sys.dt == 0``) is discretised by exact zero-order hold with ``dt``.
+        dt : float, optional
+            Sampling time for a continuous-time system.
+
+        Returns
+        -------
+        LinearSystem
+        """
+        try:
+            A, B, sys_dt = np.asarray(sys.A), np.asarray(sys.B), sys.dt
+        except AttributeError:
+            raise ConfigurationError("sys: expected a python-control StateSpace") from None
+        if sys_dt is None or sys_dt is True:
+            raise ConfigurationError(
+                "sys: its sampling time is unspecified; pass a StateSpace with dt"
+            )
+        if sys_dt == 0:
+            if dt is None:
+                raise ConfigurationError(
+                    "dt: a continuous-time StateSpace needs a sampling time dt"
+                )
+            return cls.from_continuous(A, B, dt)
+        if dt is not None and not np.isclose(dt, sys_dt):
+            raise ConfigurationError(
+                f"dt: {dt} differs from the StateSpace's sampling time {sys_dt}"
+            )
+        return cls(A, B, dt=float(sys_dt))
+
+    def step(self, x, u) -> np.ndarray:
+        """Return the successor state ``A x + B u``."""
+        return self.A @ x + self.B @ u
+
+    def check_state(self, x, name: str = "x0") -> np.ndarray:
+        """Return ``x`` as a finite state vector of this system, or raise naming ``name``.
+
+        A float64 vector of the right length takes a fast path; anything else goes through
+        the full validation.  The fast path never warns: up to 64 states it sums in Python
+        floats (a finite sum means that every entry is finite; ``inf - inf`` and overflow
+        give nan / inf without numpy's RuntimeWarning), beyond that ``np.isfinite`` is faster.
+        """
+        if (
+            type(x) is np.ndarray
+            and x.dtype == np.float64
+            and x.shape == (self.n_x,)
+            and (math.isfinite(sum(x.tolist())) if self.n_x <= 64 else bool(np.isfinite(x).all()))
+        ):
+            return x.copy()
+        return as_vector(name, x, self.n_x)
+
+    def __repr__(self) -> str:
+        dt = "" if self.dt is None else f", dt={self.dt:g}"
+        return f"LinearSystem(n_x={self.n_x}, n_u={self.n_u}{dt})"
+
+
+def double_integrator(dims: int = 2, dt: float = 0.2) -> LinearSystem:
+    """A ``dims``-axis double integrator with exact zero-order hold.
+
+    The state is ``[p_1..p_dims, v_1..v_dims]`` and the input the accelerations
+    ``[a_1..a_dims]``, as in Section IV of the paper (``dims = 2``).
+
+    Parameters
+    ----------
+    dims : int
+        Number of axes (>= 1).
+    dt : float
+        Sampling time (> 0).
+
+    Returns
+    -------
+    LinearSystem
+    """
+    if isinstance(dims, bool) or not isinstance(dims, int) or dims < 1:
+        raise ConfigurationError(f"dims: must be a positive integer, got {dims!r}")
+    eye, zero = np.eye(dims), np.zeros((dims, dims))
+    Ac = np.block([[zero, eye], [zero, zero]])
+    Bc = np.vstack([zero, eye])
+    return LinearSystem.from_continuous(Ac, Bc, dt)

@@ -1,0 +1,174 @@
+"""Files of a comparison: ``compare.csv/.json/.md`` and its figures."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from chmpc.baselines.compare import _TIME_KEYS, Comparison
+from chmpc.scenarios.toml_scenario import Scenario
+
+__all__ = ["comparison_markdown", "write_comparison"]
+
+
+def _md_table(rows: list[dict[str, Any]], include_times: bool = True) -> list[str]:
+    def f(v, spec=".4f"):
+        return "–" if v is None else format(v, spec)
+
+    if not include_times:
+        L = _md_table(rows, True)
+        return ["|".join(line.split("|")[:-3]) + "|" for line in L]
+
+    L = [
+        "| controller | status | J | min barrier (margin) | steps | infeasible / relaxed steps | max abs(u) | median solve | p90 solve |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        st = r["status"] + (
+            f" at step {r['failure_step']}" if r["failure_step"] is not None else ""
+        )
+        L.append(
+            f"| {r['name']} | {st} | {f(r['closed_loop_cost'])} | {f(r['min_barrier'], '.4g')} | {r['steps']} |"
+            f" {r['infeasible_steps']} / {r['relaxed_steps']} | {f(r['max_abs_input'], '.3f')} |"
+            f" {f(None if r['solve_time_median_s'] is None else r['solve_time_median_s'] * 1e6, '.1f')} us |"
+            f" {f(None if r['solve_time_p90_s'] is None else r['solve_time_p90_s'] * 1e6, '.1f')} us |"
+        )
+    return L
+
+
+def comparison_markdown(
+    cmp: Comparison, figure_names: dict[str, str], heading: str = "#", include_times: bool = True
+) -> list[str]:
+    """Markdown lines of a comparison (used by ``compare.md`` and the reproduction report)."""
+    L = [
+        f"{heading} Comparison on `{cmp.scenario}` (N = {cmp.N}, M in {list(cmp.Ms)})",
+        "",
+        "Every controller starts from the scenario's x(0) and runs in the same closed-loop simulator; a failed"
+        " solve stops the loop (policy `stop`). The margin is the smallest barrier value over the closed loop"
+        " (>= 0 means safe). Solve times are wall times of one controller call (the one-step programs that"
+        " use Clarabel set up a new solver at each call).",
+        "",
+    ]
+    L += _md_table(cmp.rows, include_times)
+    if not include_times:
+        L += [
+            "",
+            "(Solve times are left out of this table so that the file is reproducible; see `timings.json`.)",
+        ]
+    best = cmp.lowest_cost()
+    unsafe = [r["name"] for r in cmp.rows if not r["safe"]]
+    L.append("")
+    if best is not None:
+        L.append(
+            f"Lowest closed-loop cost among the safe, converged loops: **{best['name']}** (J = {best['closed_loop_cost']:.4f})."
+        )
+    L.append(
+        "Safety: "
+        + (
+            "every controller kept every barrier >= 0."
+            if not unsafe
+            else "barrier violated by " + ", ".join(unsafe) + "."
+        )
+    )
+    infeas = [r["name"] for r in cmp.rows if r["infeasible_steps"]]
+    if infeas:
+        L.append(
+            "Infeasible (stopped): "
+            + ", ".join(infeas)
+            + " — for the hard CLF-CBF program this is the"
+            " CLF/CBF incompatibility; the relaxed form resolves it with slack (relaxed steps)."
+        )
+    if "trajectories" in figure_names:
+        L += ["", f"![trajectories]({figure_names['trajectories']})"]
+    gs = cmp.gamma_sweep
+    if gs is not None:
+        L += [
+            "",
+            f"{heading}# Gamma sweep (N = {gs['N']}, M = {gs['M']})",
+            "",
+            "| gamma | "
+            + " | ".join(f"{n}: J" for n in gs["controllers"])
+            + " | "
+            + " | ".join(f"{n}: margin" for n in gs["controllers"])
+            + " |",
+            "|---|" + "---|" * (2 * len(gs["controllers"])),
+        ]
+        for i, g in enumerate(gs["gamma"]):
+            Js = [d["J"][i] if d["status"][i] == "ok" else None for d in gs["controllers"].values()]
+            ms = [d["min_barrier"][i] for d in gs["controllers"].values()]
+            L.append(
+                f"| {g:g} | "
+                + " | ".join("–" if v is None else f"{v:.4f}" for v in Js)
+                + " | "
+                + " | ".join("–" if v is None else f"{v:.4g}" for v in ms)
+                + " |"
+            )
+        if "gamma" in figure_names:
+            L += ["", f"![gamma sweep]({figure_names['gamma']})"]
+    return L
+
+
+def write_comparison(
+    cmp: Comparison,
+    scenario: Scenario,
+    out: Path,
+    stem: str = "compare",
+    include_times: bool = True,
+) -> list[Path]:
+    """Write ``<stem>.csv``, ``.json``, figures (PNG, SVG) and ``<stem>.md`` into ``out``.
+
+    ``include_times=False`` leaves the solve times out of every file (reproducible output).
+    """
+    import json
+
+    import matplotlib.pyplot as plt
+
+    from chmpc.reports.figures import plot_gamma_sweep, plot_plane, save_figure
+    from chmpc.reports.files import write_csv
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    files = []
+    cols = [
+        "name",
+        "status",
+        "closed_loop_cost",
+        "min_barrier",
+        "steps",
+        "converged",
+        "infeasible_steps",
+        "relaxed_steps",
+        "max_abs_input",
+        "solve_time_median_s",
+        "solve_time_p90_s",
+    ]
+    if not include_times:
+        cols = [c for c in cols if c not in _TIME_KEYS]
+    files.append(
+        write_csv(
+            out / f"{stem}.csv",
+            cols,
+            [[("" if r[c] is None else r[c]) for c in cols] for r in cmp.rows],
+        )
+    )
+    p = out / f"{stem}.json"
+    p.write_text(json.dumps(cmp.to_dict(include_times), indent=2, allow_nan=False) + "\n")
+    files.append(p)
+    fig, ax = plt.subplots(figsize=(8, 6.5), layout="constrained")
+    plot_plane(
+        ax,
+        cmp.results,
+        [r["name"] for r in cmp.rows],
+        scenario.problem.constraints,
+        scenario.state_names[:2],
+    )
+    ax.set_title(f"{cmp.scenario}: closed loops (circle start, cross end; red: unsafe)")
+    files += save_figure(fig, out / f"{stem}_trajectories")
+    names = {"trajectories": f"{stem}_trajectories.png"}
+    if cmp.gamma_sweep is not None:
+        files += save_figure(plot_gamma_sweep(cmp.gamma_sweep, cmp.scenario), out / f"{stem}_gamma")
+        names["gamma"] = f"{stem}_gamma.png"
+    md = out / f"{stem}.md"
+    md.write_text("\n".join(comparison_markdown(cmp, names, include_times=include_times)) + "\n")
+    files.append(md)
+    return files

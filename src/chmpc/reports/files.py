@@ -1,0 +1,66 @@
+"""Writing results to files: JSON, CSV and figures."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+from typing import Any
+
+from chmpc.simulation.result import ClosedLoopResult
+
+__all__ = ["write_closed_loop", "write_csv"]
+
+
+def write_csv(path: Path, header: list[str], rows) -> Path:
+    """Write ``rows`` under ``header`` to ``path`` (parents created); return the path."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(header)
+        w.writerows(rows)
+    return path
+
+
+def write_closed_loop(
+    res: ClosedLoopResult, scenario, out: Path, doc: dict[str, Any] | None = None
+) -> list[Path]:
+    """Write ``result.json``, ``trajectory.csv`` and ``trajectory.png`` for one closed loop.
+
+    Parameters
+    ----------
+    res : ClosedLoopResult
+    scenario : Scenario
+        For state/input names and the safe set of the figure.
+    out : Path
+        Output folder (created).
+    doc : dict, optional
+        The JSON document to write (default ``res.to_dict()``).
+
+    Returns
+    -------
+    list of Path
+        The files written.
+    """
+    out.mkdir(parents=True, exist_ok=True)
+    paths = []
+    p = out / "result.json"
+    p.write_text(json.dumps(doc or res.to_dict(), indent=2, allow_nan=False) + "\n")
+    paths.append(p)
+    header = ["k", *scenario.state_names, *scenario.input_names, "stage_cost", *res.barrier_names]
+    rows = []
+    for k in range(res.T + 1):
+        u = list(res.inputs[k]) if k < res.T else [""] * res.inputs.shape[1]
+        lk = res.stage_costs[k] if k < res.T else ""
+        rows.append([k, *res.states[k], *u, lk, *res.barrier_values[k]])
+    paths.append(write_csv(out / "trajectory.csv", header, rows))
+    from chmpc.reports.figures import plot_closed_loop
+
+    fig = plot_closed_loop(res, scenario)
+    p = out / "trajectory.png"
+    fig.savefig(p, dpi=120)
+    paths.append(p)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return paths

@@ -1,0 +1,34 @@
+"""The built-in scenario files (``chmpc scenarios`` lists them)."""
+
+from __future__ import annotations
+
+import tomllib
+from importlib import resources
+
+from chmpc.errors import ScenarioError
+
+__all__ = ["builtin_scenarios", "builtin_scenario_text"]
+
+_DATA = resources.files("chmpc.scenarios").joinpath("data")
+"""The folder of the built-in scenario files (package data)."""
+
+
+def builtin_scenarios() -> dict[str, str]:
+    """Return ``{name: description}`` of the built-in scenarios."""
+    out = {}
+    for entry in sorted(_DATA.iterdir(), key=lambda p: p.name):
+        if entry.name.endswith(".toml"):
+            data = tomllib.loads(entry.read_text())
+            out[entry.name[:-5]] = str(data.get("description", ""))
+    return out
+
+
+def builtin_scenario_text(name: str) -> tuple[str, str]:
+    """Return ``(toml_text, "builtin:NAME")`` of a built-in scenario, or raise naming the choices."""
+    res = _DATA.joinpath(f"{name}.toml")
+    if not res.is_file():
+        names = ", ".join(builtin_scenarios())
+        raise ScenarioError(
+            f"scenario: no file '{name}' and no built-in scenario of that name (built-in: {names})"
+        )
+    return res.read_text(), f"builtin:{name}"

@@ -1,0 +1,131 @@
+"""The result of a simulated closed loop (:class:`ClosedLoopResult`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from chmpc._validation import finite_or_none
+from chmpc.control.status import SolveStatus
+
+__all__ = ["ClosedLoopResult"]
+
+
+@dataclass(frozen=True)
+class ClosedLoopResult:
+    """A simulated closed loop.
+
+    Attributes
+    ----------
+    states : ndarray (T+1, n)
+        ``x(0) .. x(T)``.
+    inputs : ndarray (T, m)
+        Applied inputs ``u(0) .. u(T-1)``.
+    stage_costs : ndarray (T,)
+        ``l(x(k), u(k))``.
+    J : float
+        Closed-loop cost ``sum_k l(x(k), u(k))``.
+    statuses : tuple of SolveStatus, length T
+        Solver status of each applied step (a non-optimal one means a shifted input).
+    shifted : ndarray of bool (T,)
+        Steps whose input came from a previous plan.
+    values : ndarray (T,)
+        ``V_N(x(k))`` where the solve succeeded, NaN where it did not (shifted steps).
+    solve_times, iterations : ndarray (T,)
+    barrier_values : ndarray (T+1, n_barriers)
+        ``h_j(x(k))`` for every barrier of the controller's constraints.
+    barrier_names : tuple of str
+    min_barrier : float or None
+        Smallest barrier value over ``x(0) .. x(T)`` (``None`` without barriers).
+    max_state_violation : float or None
+        Largest ``H x - h`` over the states and every state polytope (``None`` without).
+    converged : bool
+        Whether a stage cost fell to ``tol``.
+    T : int
+        Number of applied steps.
+    status : str
+        ``"ok"`` (converged), ``"infeasible"`` (stopped on a failed solve) or
+        ``"max_steps"`` (not converged within the step limit).
+    open_loop_value : float or None
+        ``V_N(x(0))`` (``None`` if the first solve failed).
+    failure : dict or None
+        When the loop stopped on a failed solve: ``step``, ``state`` and ``status``.
+    controller, solver : str
+    N, M : int or None
+    tol : float
+    step_info : tuple of dict
+        Per applied step, the controller's ``Solution.info`` (e.g. slack use); empty dicts
+        for controllers that report nothing.
+    """
+
+    states: np.ndarray
+    inputs: np.ndarray
+    stage_costs: np.ndarray
+    J: float
+    statuses: tuple[SolveStatus, ...]
+    shifted: np.ndarray
+    values: np.ndarray
+    solve_times: np.ndarray
+    iterations: np.ndarray
+    barrier_values: np.ndarray
+    barrier_names: tuple[str, ...]
+    min_barrier: float | None
+    max_state_violation: float | None
+    converged: bool
+    T: int
+    status: str
+    open_loop_value: float | None
+    failure: dict | None
+    controller: str
+    solver: str
+    N: int | None
+    M: int | None
+    tol: float
+    step_info: tuple[dict, ...] = ()
+    extras: dict = field(default_factory=dict)
+
+    @property
+    def solve_time_median(self) -> float:
+        """Median solve time in seconds (NaN for an empty loop)."""
+        return float(np.median(self.solve_times)) if self.T else float("nan")
+
+    @property
+    def solve_time_p90(self) -> float:
+        """90th percentile of the solve time in seconds."""
+        return float(np.percentile(self.solve_times, 90)) if self.T else float("nan")
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-ready dict (the schema of ``chmpc simulate --json``)."""
+        return {
+            "controller": self.controller,
+            "N": self.N,
+            "M": self.M,
+            "status": self.status,
+            "closed_loop_cost": self.J,
+            "open_loop_value": self.open_loop_value,
+            "steps": self.T,
+            "converged": self.converged,
+            "tol": self.tol,
+            "states": self.states.tolist(),
+            "inputs": self.inputs.tolist(),
+            "stage_costs": self.stage_costs.tolist(),
+            "barrier_names": list(self.barrier_names),
+            "barrier_values": self.barrier_values.tolist(),
+            "min_barrier": self.min_barrier,
+            "max_state_violation": self.max_state_violation,
+            "step_status": [str(s) for s in self.statuses],
+            "shifted_steps": int(self.shifted.sum()),
+            "failure": None
+            if self.failure is None
+            else {
+                "step": self.failure["step"],
+                "state": np.asarray(self.failure["state"]).tolist(),
+                "status": str(self.failure["status"]),
+            },
+            "solver": self.solver,
+            "solve_time_median_s": finite_or_none(self.solve_time_median),
+            "solve_time_p90_s": finite_or_none(self.solve_time_p90),
+            "iterations_total": int(self.iterations.sum()),
+        }

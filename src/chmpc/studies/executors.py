@@ -1,0 +1,208 @@
+"""Where tasks run: serially, on a local process pool, or on a Dask cluster."""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import multiprocessing
+import os
+import signal
+import threading
+import time
+from collections.abc import Iterable, Iterator
+
+from chmpc.errors import ChmpcError, ConfigurationError
+from chmpc.studies.plan import default_workers
+from chmpc.studies.records import TaskRecord
+from chmpc.studies.store import worker_id
+from chmpc.studies.worker import run_chunk
+
+__all__ = []
+
+
+def _ping() -> str:
+    return worker_id()
+
+
+def _worker_init(parent: int) -> None:
+    """Process-pool worker set-up: leave Ctrl-C to the main process; exit if it dies."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    def watch() -> None:
+        while True:
+            time.sleep(1.0)
+            if os.getppid() != parent:
+                os._exit(1)
+
+    threading.Thread(target=watch, daemon=True, name="chmpc-parent-watch").start()
+
+
+class _Executor:
+    """Runs payloads and yields ``(task index, TaskRecord)`` as tasks finish."""
+
+    name = "serial"
+    workers = 1
+
+    def start(self) -> None:
+        """Start the workers (and wait until they are up)."""
+
+    def run(self, payloads: Iterable[tuple[int, dict]]) -> Iterator[tuple[int, TaskRecord]]:
+        """Yield results in the order they finish."""
+        for i, p in payloads:
+            yield i, run_chunk(p)
+
+    def close(self, cancel: bool = False) -> None:
+        """Stop the workers (``cancel``: do not wait for running tasks)."""
+
+
+class _ProcessExecutor(_Executor):
+    name = "process pool"
+
+    def __init__(self, workers: int):
+        self.workers = workers
+        self._pool: cf.ProcessPoolExecutor | None = None
+
+    def start(self) -> None:
+        ctx = multiprocessing.get_context("spawn")
+        self._pool = cf.ProcessPoolExecutor(
+            max_workers=self.workers,
+            mp_context=ctx,
+            initializer=_worker_init,
+            initargs=(os.getpid(),),
+        )
+        futs = [self._pool.submit(_ping) for _ in range(self.workers)]
+        for f in futs:
+            f.result()
+
+    def run(self, payloads):
+        assert self._pool is not None
+        it = iter(payloads)
+        inflight: dict[cf.Future, int] = {}
+        window = 2 * self.workers
+        for i, p in it:
+            inflight[self._pool.submit(run_chunk, p)] = i
+            if len(inflight) >= window:
+                break
+        while inflight:
+            done, _ = cf.wait(inflight, return_when=cf.FIRST_COMPLETED)
+            for f in done:
+                i = inflight.pop(f)
+                rec = f.result()
+                nxt = next(it, None)
+                if nxt is not None:
+                    inflight[self._pool.submit(run_chunk, nxt[1])] = nxt[0]
+                yield i, rec
+
+    def close(self, cancel: bool = False) -> None:
+        pool, self._pool = self._pool, None
+        if pool is None:
+            return
+        if cancel:
+            procs = list(getattr(pool, "_processes", {}).values())
+            pool.shutdown(wait=False, cancel_futures=True)
+            for p in procs:  # the workers this executor started
+                if p.is_alive():
+                    p.terminate()
+            for p in procs:
+                p.join(timeout=5)
+        else:
+            pool.shutdown(wait=True)
+
+
+class _DaskExecutor(_Executor):
+    name = "dask"
+
+    def __init__(self, address: str, workers: int | None, processes: bool = True):
+        self.address = address
+        self.workers = workers or default_workers()
+        self.processes = processes
+        self._client = None
+        self._cluster = None
+
+    def start(self) -> None:
+        try:
+            from distributed import Client, LocalCluster
+        except ImportError:
+            raise ConfigurationError(
+                "--dask: needs the distributed package (pip install 'dask[distributed]')"
+            ) from None
+        import logging
+
+        if self.address == "local":
+            self.name = "dask LocalCluster"
+            self._cluster = LocalCluster(
+                n_workers=self.workers,
+                threads_per_worker=1,
+                processes=self.processes,
+                dashboard_address=None,
+                silence_logs=logging.ERROR,
+            )
+            self._client = Client(self._cluster)
+        else:
+            self.name = f"dask {self.address}"
+            try:
+                self._client = Client(self.address, timeout="15s")
+            except (OSError, TimeoutError) as exc:
+                raise ChmpcError(
+                    f"--dask: cannot connect to the scheduler at {self.address} ({exc})"
+                ) from None
+            try:
+                self._client.wait_for_workers(1, timeout=60)
+            except TimeoutError:
+                self.close()
+                raise ChmpcError(
+                    f"--dask: the scheduler at {self.address} has no workers (start some with"
+                    f" 'dask worker {self.address}')"
+                ) from None
+            self.workers = max(1, sum(self._client.nthreads().values()))
+        # import chmpc on every worker now, so that the first tasks do not pay for it
+        self._client.run(_ping)
+
+    def run(self, payloads):
+        from distributed import as_completed
+
+        client = self._client
+        it = iter(payloads)
+        futs = {}
+        window = 2 * max(1, self.workers)
+        for i, p in it:
+            futs[client.submit(run_chunk, p, pure=False)] = i
+            if len(futs) >= window:
+                break
+        ac = as_completed(list(futs))
+        self._futures = futs
+        for f in ac:
+            i = futs.pop(f)
+            rec = f.result()
+            nxt = next(it, None)
+            if nxt is not None:
+                nf = client.submit(run_chunk, nxt[1], pure=False)
+                futs[nf] = nxt[0]
+                ac.add(nf)
+            yield i, rec
+
+    def close(self, cancel: bool = False) -> None:
+        client, cluster = self._client, self._cluster
+        self._client = self._cluster = None
+        if client is not None:
+            if cancel:
+                try:
+                    client.cancel(list(getattr(self, "_futures", {})))
+                except Exception:  # noqa: BLE001 - best effort while shutting down
+                    pass
+            client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def _executor(
+    dask: str | None, workers: int | None, n_tasks: int, dask_processes: bool
+) -> _Executor:
+    if workers is not None and workers < 1:
+        raise ConfigurationError(f"--workers: must be >= 1, got {workers}")
+    if dask:
+        return _DaskExecutor(dask, workers, dask_processes)
+    w = default_workers() if workers is None else workers
+    w = min(w, max(1, n_tasks))
+    if w <= 1:
+        return _Executor()
+    return _ProcessExecutor(w)

@@ -1,0 +1,329 @@
+"""Running a sweep: skip what the store has, run the rest, commit each task as it arrives."""
+
+from __future__ import annotations
+
+import os
+import sys
+import time
+from collections.abc import Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import TextIO
+
+from chmpc.studies.executors import _executor
+from chmpc.studies.plan import SweepPlan, default_chunk, default_workers, make_tasks, plan_sweep
+from chmpc.studies.records import PointResult
+from chmpc.studies.spec import SweepSpec
+from chmpc.studies.store import ResultStore
+from chmpc.studies.worker import _TRACE_ENV
+
+__all__ = ["SweepInterrupted", "SweepReport", "run_sweep", "results_by_key"]
+
+
+class SweepInterrupted(KeyboardInterrupt):
+    """Raised by :func:`run_sweep` on Ctrl-C, after the store recorded what had arrived.
+
+    Attributes
+    ----------
+    report : SweepReport
+        What the run did until it was interrupted.
+    """
+
+    def __init__(self, report: SweepReport | None = None):
+        super().__init__("sweep interrupted")
+        self.report = report
+
+
+@dataclass
+class SweepReport:
+    """What a run of :func:`run_sweep` did.
+
+    Attributes
+    ----------
+    name : str
+    db : str
+        The store (``":memory:"`` without ``--db``).
+    executor : str
+    workers, chunk, tasks : int
+    points_total : int
+        Points of the sweep.
+    points_done_before : int
+        Already in the store (skipped: resume).
+    points_computed : int
+        Computed and committed by this run.
+    skipped_pairs : list of (int, int)
+        ``(N, M)`` pairs left out because ``M > N``.
+    status_counts : dict
+        Of the points computed in this run.
+    closed_loops, solves : int
+        Computed in this run.
+    seconds : float
+        Wall time of the run (start-up included).
+    startup_seconds : float
+        Starting the workers.
+    loop_seconds : float
+        From the first submitted task to the last committed one.
+    compute_seconds : float
+        Sum of the tasks' wall times inside the workers.
+    overhead_per_task : float or None
+        ``(loop_seconds * workers - compute_seconds) / tasks``: scheduling, transfer, commits
+        and idle workers, per task.
+    overhead_fraction : float or None
+        ``overhead_per_task`` over the mean task time.
+    interrupted : bool
+    results : list of PointResult
+        All results in sweep order (with ``keep_results=True``).
+    duplicates : int
+        Points left out because an earlier point of the sweep has the same key.
+    """
+
+    name: str
+    db: str
+    executor: str
+    workers: int
+    chunk: int
+    tasks: int
+    points_total: int
+    points_done_before: int
+    points_computed: int
+    skipped_pairs: list[tuple[int, int]]
+    status_counts: dict[str, int]
+    closed_loops: int
+    solves: int
+    seconds: float
+    startup_seconds: float
+    loop_seconds: float
+    compute_seconds: float
+    overhead_per_task: float | None
+    overhead_fraction: float | None
+    interrupted: bool = False
+    results: list[PointResult] = field(default_factory=list)
+    duplicates: int = 0
+
+    @property
+    def closed_loops_per_second(self) -> float | None:
+        """Closed loops per second of ``loop_seconds``."""
+        return self.closed_loops / self.loop_seconds if self.loop_seconds > 0 else None
+
+    @property
+    def solves_per_second(self) -> float | None:
+        """QP solves per second of ``loop_seconds``."""
+        return self.solves / self.loop_seconds if self.loop_seconds > 0 else None
+
+    def format(self) -> str:
+        """The short summary printed at the end of ``chmpc sweep``."""
+        st = ", ".join(f"{k} {v}" for k, v in sorted(self.status_counts.items())) or "-"
+        lines = [
+            f"sweep {self.name!r}: {self.points_total} points;"
+            f" {self.points_done_before} already in the store, {self.points_computed} computed"
+            + (" (interrupted: rerun the same command to resume)" if self.interrupted else ""),
+        ]
+        if self.tasks == 0:
+            lines.append("  nothing to compute: every point is in the store")
+        else:
+            lines += [
+                f"  {self.executor}, {self.workers} worker(s), {self.tasks} task(s) of <= {self.chunk}"
+                f" points; {self.seconds:.2f} s (start-up {self.startup_seconds:.2f} s)",
+                f"  status of the computed points: {st}",
+            ]
+        if self.loop_seconds > 0 and self.points_computed:
+            cl = self.closed_loops_per_second or 0.0
+            sps = self.solves_per_second or 0.0
+            lines.append(
+                f"  {self.closed_loops} closed loops ({cl:.1f}/s), {self.solves} QP solves"
+                f" ({sps:.0f}/s)"
+            )
+        if self.overhead_per_task is not None and self.overhead_fraction is not None:
+            lines.append(
+                f"  per-task overhead {self.overhead_per_task * 1e3:.2f} ms"
+                f" ({100 * self.overhead_fraction:.1f}% of the mean task time)"
+            )
+        if self.skipped_pairs:
+            pairs = ", ".join(f"({n}, {m})" for n, m in self.skipped_pairs)
+            lines.append(f"  skipped (N, M) with M > N: {pairs}")
+        if self.duplicates:
+            lines.append(
+                f"  left out {self.duplicates} duplicate point(s) (same key as an earlier one)"
+            )
+        lines.append(f"  store: {self.db}")
+        return "\n".join(lines) + "\n"
+
+
+def run_sweep(
+    spec: SweepSpec | SweepPlan,
+    db: str | Path | None = None,
+    *,
+    dask: str | None = None,
+    workers: int | None = None,
+    chunk: int | None = None,
+    progress: bool = True,
+    stream: TextIO | None = None,
+    keep_results: bool = False,
+    dask_processes: bool = True,
+) -> SweepReport:
+    """Run a sweep, committing each finished task to the store; skip what is stored already.
+
+    Parameters
+    ----------
+    spec : SweepSpec or SweepPlan
+    db : str or Path, optional
+        The SQLite store (created if missing).  ``None``: an in-memory store (nothing is kept
+        after the call except ``results`` with ``keep_results``).
+    dask : str, optional
+        A scheduler address (``tcp://host:8786``) or ``"local"`` (start a
+        ``distributed.LocalCluster``).  Default: a local process pool.
+    workers : int, optional
+        Process-pool or LocalCluster workers (default: all cores); ``1`` without ``dask`` runs
+        serially in this process.
+    chunk : int, optional
+        Points per task (default :func:`default_chunk`).  Does not change any result.
+    progress : bool
+        A tqdm progress bar with ETA on ``stream``.
+    stream : text file, optional
+        Where the progress bar goes (default standard error).
+    keep_results : bool
+        Return every stored result in ``SweepReport.results``.
+    dask_processes : bool
+        LocalCluster with worker processes (default) or threads in this process.
+
+    Returns
+    -------
+    SweepReport
+
+    Raises
+    ------
+    StoreError
+        If ``db`` is not a chmpc store or belongs to another sweep.
+    SweepInterrupted
+        (a ``KeyboardInterrupt``) on Ctrl-C, after committing what had arrived; the store
+        records the run as interrupted.
+    """
+    from tqdm import tqdm
+
+    t_start = time.perf_counter()
+    plan = spec if isinstance(spec, SweepPlan) else plan_sweep(spec)
+    sp = plan.spec
+    store = ResultStore.open(":memory:" if db is None else db, plan.spec_hash, plan.meta())
+    try:
+        done = store.done_keys()
+        pending = [p for p in plan.points if p.key not in done]
+        n_before = len(plan.points) - len(pending)
+        w_guess = 1 if (workers == 1 and not dask) else (workers or default_workers())
+        size = chunk if chunk is not None else default_chunk(len(pending), w_guess)
+        tasks = make_tasks(pending, size)
+        ex = _executor(dask, workers, len(tasks), dask_processes)
+        ref = sp.scenario
+        trace = os.environ.get(_TRACE_ENV) or None
+
+        def payloads():
+            for i, t in enumerate(tasks):
+                yield (
+                    i,
+                    {
+                        "scenario_doc": ref.doc,
+                        "scenario_source": ref.source,
+                        "scenario_digest": ref.digest,
+                        "points": [(p.key, p.idx, p.params) for p in t],
+                        "trace": trace,
+                    },
+                )
+
+        counts: dict[str, int] = {}
+        computed = closed = solves = 0
+        compute_s = 0.0
+        startup = loop = 0.0
+        interrupted = False
+        status = "interrupted"
+        run = None
+        bar = tqdm(
+            total=len(pending),
+            unit="pt",
+            desc=sp.name,
+            file=stream or sys.stderr,
+            disable=not progress or not pending,
+            smoothing=0.05,
+            mininterval=0.5,
+            dynamic_ncols=True,
+        )
+        t1 = time.perf_counter()
+
+        def report() -> SweepReport:
+            lp = loop
+            over = frac = None
+            n_done = len(done_tasks)
+            if n_done and lp > 0:
+                over = max(0.0, lp * ex.workers - compute_s) / n_done
+                mean = compute_s / n_done
+                frac = over / mean if mean > 0 else None
+            return SweepReport(
+                sp.name,
+                ":memory:" if db is None else str(db),
+                ex.name,
+                ex.workers,
+                size,
+                len(tasks),
+                len(plan.points),
+                n_before,
+                computed,
+                sp.skipped_pairs(),
+                counts,
+                closed,
+                solves,
+                time.perf_counter() - t_start,
+                startup,
+                lp,
+                compute_s,
+                over,
+                frac,
+                interrupted,
+                duplicates=plan.duplicates,
+            )
+
+        done_tasks: list[int] = []
+        try:
+            if tasks:
+                t0 = time.perf_counter()
+                ex.start()
+                startup = time.perf_counter() - t0
+                run = store.start_run(ex.name, ex.workers, size, len(pending))
+                t1 = time.perf_counter()
+                for i, rec in ex.run(payloads()):
+                    computed += store.add_task(rec, run, i)
+                    done_tasks.append(i)
+                    compute_s += rec.compute_seconds
+                    for r in rec.results:
+                        s = r.status or "no closed loop"
+                        counts[s] = counts.get(s, 0) + 1
+                        closed += r.status is not None and r.status != "error"
+                        solves += r.solves
+                    bar.update(len(rec.results))
+                    bar.set_postfix_str(
+                        ", ".join(f"{k} {v}" for k, v in sorted(counts.items())), refresh=False
+                    )
+                loop = time.perf_counter() - t1
+            status = "complete"
+        except KeyboardInterrupt:
+            interrupted = True
+            loop = time.perf_counter() - t1 if run is not None else 0.0
+            bar.close()
+            ex.close(cancel=True)
+            if run is not None:
+                store.finish_run(run, "interrupted")
+                run = None
+            raise SweepInterrupted(report()) from None
+        finally:
+            bar.close()
+            ex.close(cancel=status != "complete")
+            if run is not None:
+                store.finish_run(run, status)
+        rep = report()
+        if keep_results:
+            rep.results = store.results()
+        return rep
+    finally:
+        store.close()
+
+
+def results_by_key(results: Iterable[PointResult]) -> dict[str, PointResult]:
+    """Index results by key."""
+    return {r.key: r for r in results}

@@ -1,0 +1,188 @@
+"""The worker side of a sweep: compute the points of one task (never touches the store)."""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+import numpy as np
+
+from chmpc.errors import ChmpcError
+from chmpc.linear.controller import ConstraintHorizonMPC
+from chmpc.studies.records import PointResult, PointTiming, TaskRecord
+from chmpc.studies.scenario_ref import _canonical
+from chmpc.studies.store import append_trace, worker_id
+
+__all__ = ["SweepController", "run_chunk"]
+
+_TRACE_ENV = "CHMPC_SWEEP_TRACE"
+_SCENARIO_CACHE: dict[str, Any] = {}
+
+
+def _problem(sc, N: int, M: int, gamma: float | None):
+    from chmpc.model.problem import MPCProblem
+
+    prob = sc.problem.with_horizons(N, M)
+    if gamma is not None:
+        from chmpc.baselines.mpc_variants import with_gamma
+
+        prob = MPCProblem(prob.system, prob.cost, with_gamma(prob.constraints, gamma), N, M)
+    return prob
+
+
+class SweepController(ConstraintHorizonMPC):
+    """A controller that builds its tail controllers once and resets them on every use.
+
+    The analysis asks for each tail controller once per call (and reuses it over that
+    call's states), so every certificate starts from cold solvers, exactly as with freshly
+    built controllers, while the QPs are built once per task.
+    """
+
+    def tail_controller(self, n: int) -> ConstraintHorizonMPC:
+        """The ``n``-step tail controller, built on first use and reset on every call."""
+        cache = self.__dict__.setdefault("_tail_cache", {})
+        ctrl = cache.get(n)
+        if ctrl is None:
+            ctrl = ConstraintHorizonMPC.from_problem(
+                self.problem.tail(n), self.solver, self.solver_options
+            )
+            cache[n] = ctrl
+        ctrl.reset()
+        return ctrl
+
+
+def _scenario_from_payload(payload: dict):
+    digest = payload["scenario_digest"]
+    sc = _SCENARIO_CACHE.get(digest)
+    if sc is None:
+        from chmpc.scenarios.toml_scenario import scenario_from_dict
+
+        sc = scenario_from_dict(payload["scenario_doc"], source=payload["scenario_source"])
+        _SCENARIO_CACHE[digest] = sc
+    return sc
+
+
+def run_chunk(payload: dict) -> TaskRecord:
+    """Compute the points of one task (this runs in a worker; it never touches the store).
+
+    Parameters
+    ----------
+    payload : dict
+        ``scenario_doc``, ``scenario_source``, ``scenario_digest``, ``points`` (a list of
+        ``(key, idx, params)``) and ``trace`` (a file to append each computed key to, or
+        ``None``).
+
+    Returns
+    -------
+    TaskRecord
+    """
+    t0 = time.perf_counter()
+    started = time.time()
+    sc = _scenario_from_payload(payload)
+    controllers: dict[tuple, Any] = {}
+    build = 0.0
+    results, timings = [], []
+    trace = payload.get("trace")
+    for key, idx, params in payload["points"]:
+        tp = time.perf_counter()
+        ckey = (
+            params["N"],
+            params["M"],
+            params["gamma"],
+            params["solver"],
+            _canonical(params["solver_options"]),
+        )
+        ctrl = controllers.get(ckey)
+        if ctrl is None:
+            tb = time.perf_counter()
+            ctrl = SweepController.from_problem(
+                _problem(sc, params["N"], params["M"], params["gamma"]),
+                params["solver"],
+                params["solver_options"],
+            )
+            controllers[ckey] = ctrl
+            build += time.perf_counter() - tb
+        res, solve_s = _compute_point(ctrl, key, idx, params)
+        results.append(res)
+        timings.append(PointTiming(key, time.perf_counter() - tp, solve_s))
+        if trace:
+            append_trace(trace, key)
+    return TaskRecord(
+        results, timings, worker_id(), time.perf_counter() - t0, build, started, time.time()
+    )
+
+
+def _finite(v) -> float | None:
+    if v is None:
+        return None
+    v = float(v)
+    return None if math.isnan(v) else v
+
+
+def _compute_point(ctrl, key: str, idx: int, params: dict) -> tuple[PointResult, float]:
+    from chmpc.certificates.analysis import analyze, analyze_states
+    from chmpc.simulation.closed_loop import simulate
+
+    x0 = np.array(params["x0"], dtype=float)
+    base = {
+        "key": key,
+        "idx": idx,
+        "N": params["N"],
+        "M": params["M"],
+        "gamma": params["gamma"],
+        "x0": tuple(params["x0"]),
+    }
+    out: dict[str, Any] = {}
+    solves = 0
+    solve_s = 0.0
+    try:
+        VN0 = None
+        if params["closed_loop"]:
+            ctrl.reset()
+            res = simulate(ctrl, x0, params["max_steps"], params["tol"], "stop")
+            solves += res.T + (1 if res.failure is not None else 0)
+            solve_s = float(res.solve_times.sum())
+            VN0 = res.open_loop_value
+            out.update(
+                status=res.status,
+                converged=res.converged,
+                T=res.T,
+                J=_finite(res.J),
+                V_N0=_finite(res.open_loop_value),
+                min_barrier=_finite(res.min_barrier),
+                max_state_violation=_finite(res.max_state_violation),
+                failure_step=None if res.failure is None else int(res.failure["step"]),
+                iterations=int(res.iterations.sum()),
+            )
+            if params["certificate"]:
+                cert = analyze(ctrl, res, samples=params["certificate_samples"])
+                solves += cert.solves
+                out.update(
+                    cert_beta=_finite(cert.beta),
+                    cert_alpha=_finite(cert.alpha),
+                    cert_bound=_finite(cert.bound),
+                    cert_beta_trajectory=_finite(cert.beta_trajectory),
+                    cert_theorem_applies=cert.theorem_applies,
+                    cert_alpha_J_le_VN=cert.alpha_J_le_VN,
+                    cert_stability_M=cert.stability_constraint_horizon,
+                    cert_bound_reason=cert.bound_reason,
+                )
+        if params["state_certificate"]:
+            if not params["closed_loop"]:
+                ctrl.reset()
+                sol = ctrl.solve(x0)
+                solves += 1
+                VN0 = sol.value if sol.ok else None
+            cert = analyze_states(ctrl, x0[None, :])
+            solves += cert.solves
+            out.update(
+                state_beta=_finite(cert.beta),
+                state_beta_row=None if cert.beta_argmax is None else int(cert.beta_argmax[0]),
+                state_VN=_finite(VN0),
+                state_values_computed=bool(cert.hypotheses.get("values computed", False)),
+                state_excluded=len(cert.excluded),
+            )
+    except ChmpcError as exc:
+        out = {"status": "error", "error": " ".join(str(exc).split())}
+    return PointResult(**base, **out, solves=solves), solve_s
