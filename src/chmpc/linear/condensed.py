@@ -2,8 +2,14 @@
 
 Decision variable ``U = [u(0); ..; u(N-1)]``, ``min 0.5 U'HU + (F x0)'U`` subject to
 ``lb <= U <= ub`` and ``G U <= w + E x0``; the true cost is ``0.5 U'HU + (F x0)'U + x0'Y x0``.
-Dense and small: for active-set solvers.  Everything that does not depend on ``x0`` is
-precomputed, so a solve forms a few matrix-vector products.
+Dense: for active-set solvers.  Everything that does not depend on ``x0`` is precomputed, so
+that a solve forms one matrix-vector product.
+
+The Hessian is built by the backward recursion of the cost-to-go weights
+(``S_{N-1} = P``, ``S_j = Q + A'S_{j+1}A``, then ``H_jk = 2 B'S_j A^{j-k} B`` for ``j >= k``),
+in ``O(N^2 m^2 n)`` operations and without the ``(N+1)n``-square block-diagonal weight, so
+that long horizons cost what their Hessian costs.  The prediction matrices ``Phi`` and
+``Gamma`` are built only when something asks for them.
 """
 
 from __future__ import annotations
@@ -12,9 +18,13 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from chmpc.errors import ConfigurationError
 from chmpc.model.problem import MPCProblem
 
-__all__ = ["prediction_matrices", "CondensedQP"]
+__all__ = ["prediction_matrices", "CondensedQP", "condensed_bytes"]
+
+# predict() uses the stored prediction matrices up to this many entries, a recursion beyond
+_PREDICTION_MATRIX_ENTRIES = 4_000_000
 
 
 def prediction_matrices(A: np.ndarray, B: np.ndarray, N: int) -> tuple[np.ndarray, np.ndarray]:
@@ -32,6 +42,18 @@ def prediction_matrices(A: np.ndarray, B: np.ndarray, N: int) -> tuple[np.ndarra
         Gamma[i * n : (i + 1) * n, : (i - 1) * m] = A @ Gamma[(i - 1) * n : i * n, : (i - 1) * m]
         Gamma[i * n : (i + 1) * n, (i - 1) * m : i * m] = B
     return Phi, Gamma
+
+
+def condensed_bytes(n_x: int, n_u: int, N: int, n_rows: int = 0) -> int:
+    """Estimated memory of a condensed QP with a dense backend, in bytes (before building it).
+
+    Three dense ``Nm x Nm`` matrices (the Hessian, the solver's copy and its factor) and three
+    copies of the general rows (chmpc's, the solver's and the solution check), plus the
+    ``O(N n^2)`` recursion data.  Used to refuse a horizon that cannot fit and to choose the
+    sparse formulation for long horizons (``chmpc.linear.sizes``).
+    """
+    nv = N * n_u
+    return 8 * (3 * nv * nv + 3 * n_rows * (nv + n_x + 1) + 4 * N * n_x * (n_x + n_u))
 
 
 @dataclass(frozen=True, eq=False)
@@ -65,6 +87,14 @@ class CondensedQP:
         General rows ``G U <= w + E x0`` (input polytopes, state polytopes, CBF conditions).
     row_labels : tuple of (str, int)
         For each general row, the group name and the predicted step it constrains.
+    Phi, Gamma : ndarray
+        The prediction matrices (:func:`prediction_matrices`), built on first access.
+
+    Raises
+    ------
+    ConfigurationError
+        When the prediction over ``N`` steps overflows (``A`` with large entries or
+        eigenvalues): the message names ``A`` and ``N``.
     """
 
     def __init__(self, problem: MPCProblem):
@@ -72,35 +102,69 @@ class CondensedQP:
         sysm, cost, cons = problem.system, problem.cost, problem.constraints
         A, B, N = sysm.A, sysm.B, problem.N
         n, m = sysm.n_x, sysm.n_u
-        Phi, Gamma = prediction_matrices(A, B, N)
-        self.Phi, self.Gamma = Phi, Gamma
-        Qbar = np.kron(np.eye(N + 1), cost.Q)
-        Qbar[N * n :, N * n :] = 0.0 if cost.P is None else cost.P
-        Rbar = np.kron(np.eye(N), cost.R)
-        QG = Qbar @ Gamma
-        H = 2.0 * (Gamma.T @ QG + Rbar)
-        self.H = 0.5 * (H + H.T)
-        self.F = 2.0 * QG.T @ Phi
-        self.Y = Phi.T @ Qbar @ Phi
-        self.n_var = N * m
+        self.n_var = nv = N * m
+        self._Phi_Gamma: tuple[np.ndarray, np.ndarray] | None = None
+        with np.errstate(over="ignore", invalid="ignore"):
+            # A^k B (k = 0 .. N-1), stacked as [A^{N-1}B, .., AB, B]: block row j of the Hessian
+            # and row i of Gamma are slices of it.
+            AkB = np.empty((N, n, m))
+            Apow = np.empty((N + 1, n, n))
+            AkB[0], Apow[0] = B, np.eye(n)
+            for k in range(1, N):
+                AkB[k] = A @ AkB[k - 1]
+            for k in range(1, N + 1):
+                Apow[k] = A @ Apow[k - 1]
+            rev = np.ascontiguousarray(AkB[::-1].transpose(1, 0, 2).reshape(n, nv))
+            # cost-to-go weights S_j = sum_{i > j} (A^{i-1-j})' Q_i A^{i-1-j}
+            Qn = np.zeros((n, n)) if cost.P is None else cost.P
+            S = np.empty((N, n, n))
+            S[N - 1] = Qn
+            for j in range(N - 2, -1, -1):
+                S[j] = cost.Q + A.T @ S[j + 1] @ A
+            BtS = np.einsum("im,jin->jmn", B, S)  # B' S_j
+            H = np.empty((nv, nv))
+            R2 = 2.0 * cost.R
+            for j in range(N):
+                r0, r1 = j * m, (j + 1) * m
+                row = 2.0 * (BtS[j] @ rev[:, (N - 1 - j) * m :])  # blocks (j, 0 .. j)
+                H[r0:r1, :r0] = row[:, :r0]
+                H[:r0, r0:r1] = row[:, :r0].T  # mirrored: H is exactly symmetric
+                D = row[:, r0:]
+                H[r0:r1, r0:r1] = 0.5 * (D + D.T) + R2
+            F = 2.0 * np.einsum("jmn,jnk->jmk", BtS, Apow[1:]).reshape(nv, n)
+            Y = cost.Q + (A.T @ S[0] @ A if N >= 1 else 0.0)
+            Y = 0.5 * (Y + Y.T)
+            self._AkB, self._Apow, self._rev = AkB, Apow, rev
+            rows = self._general_rows(problem)
+        for name, arr in (("H", H), ("F", F), ("Y", Y), ("G", rows.G), ("E", rows.E)):
+            if not np.isfinite(arr).all():
+                raise ConfigurationError(
+                    f"A: the prediction over N = {N} steps overflows (the condensed QP's {name} "
+                    "has non-finite entries: A has too large entries or eigenvalues for this "
+                    "horizon); rescale the model or shorten N"
+                )
+        self.H, self.F, self.Y = H, F, Y
         if cons.inputs is not None:
             self.lb = np.tile(cons.inputs.lower, N)
             self.ub = np.tile(cons.inputs.upper, N)
         else:
             self.lb = self.ub = None
-        rows = self._general_rows(problem, Phi, Gamma)
         self.G, self.w, self.E, self.row_labels = rows.G, rows.w, rows.E, rows.labels
 
-    @staticmethod
-    def _general_rows(problem: MPCProblem, Phi: np.ndarray, Gamma: np.ndarray) -> _Rows:
+    def _block(self, i: int) -> tuple[np.ndarray, np.ndarray]:
+        """Block row ``i`` of ``Gamma`` (n x Nm) and of ``Phi`` (n x n): ``x(i)``."""
+        n, m = self.problem.n_x, self.problem.n_u
+        N = self.problem.N
+        Gam = np.zeros((n, self.n_var))
+        if i:
+            Gam[:, : i * m] = self._rev[:, (N - i) * m :]
+        return Gam, self._Apow[i]
+
+    def _general_rows(self, problem: MPCProblem) -> _Rows:
         cons, N = problem.constraints, problem.N
         n, m = problem.n_x, problem.n_u
         nv = N * m
         G_parts, w_parts, E_parts, labels = [], [], [], []
-
-        def Gi(i):  # rows of Gamma / Phi for x(i)
-            return Gamma[i * n : (i + 1) * n], Phi[i * n : (i + 1) * n]
-
         for poly in cons.input_polytopes:
             for i in range(N):
                 Gp = np.zeros((poly.G.shape[0], nv))
@@ -112,7 +176,7 @@ class CondensedQP:
         n_poly = len(cons.state_polytopes)
         for poly, hor in zip(cons.state_polytopes, problem.horizons[:n_poly], strict=True):
             for i in range(1, hor + 1):
-                Gam, Ph = Gi(i)
+                Gam, Ph = self._block(i)
                 G_parts.append(poly.H @ Gam)
                 w_parts.append(poly.h)
                 E_parts.append(-poly.H @ Ph)
@@ -120,8 +184,8 @@ class CondensedQP:
         for bar, hor in zip(cons.barriers, problem.horizons[n_poly:], strict=True):
             keep = 1.0 - bar.gamma
             for i in range(hor):
-                Gam0, Ph0 = Gi(i)
-                Gam1, Ph1 = Gi(i + 1)
+                Gam0, Ph0 = self._block(i)
+                Gam1, Ph1 = self._block(i + 1)
                 # -(c x(i+1)) + (1 - gamma) c x(i) <= gamma d
                 G_parts.append((-bar.c @ Gam1 + keep * bar.c @ Gam0)[None, :])
                 w_parts.append(np.array([bar.gamma * bar.d]))
@@ -138,13 +202,39 @@ class CondensedQP:
         """Number of general inequality rows."""
         return self.G.shape[0]
 
+    def _prediction(self) -> tuple[np.ndarray, np.ndarray]:
+        if self._Phi_Gamma is None:
+            sysm = self.problem.system
+            self._Phi_Gamma = prediction_matrices(sysm.A, sysm.B, self.problem.N)
+        return self._Phi_Gamma
+
+    @property
+    def Phi(self) -> np.ndarray:
+        """``Phi`` of :func:`prediction_matrices` (built on first access)."""
+        return self._prediction()[0]
+
+    @property
+    def Gamma(self) -> np.ndarray:
+        """``Gamma`` of :func:`prediction_matrices` (built on first access)."""
+        return self._prediction()[1]
+
     def value(self, x0: np.ndarray, U: np.ndarray) -> float:
         """Return the true cost of input sequence ``U`` (flat) from ``x0``, constant included."""
         return float(0.5 * U @ self.H @ U + (self.F @ x0) @ U + x0 @ self.Y @ x0)
 
     def predict(self, x0: np.ndarray, U: np.ndarray) -> np.ndarray:
         """Return the predicted states ``x(0) .. x(N)`` as an (N+1, n) array."""
-        return (self.Phi @ x0 + self.Gamma @ U).reshape(self.problem.N + 1, self.problem.n_x)
+        N, n = self.problem.N, self.problem.n_x
+        if (N + 1) * n * self.n_var <= _PREDICTION_MATRIX_ENTRIES:
+            Phi, Gamma = self._prediction()
+            return (Phi @ x0 + Gamma @ U).reshape(N + 1, n)
+        A, B = self.problem.system.A, self.problem.system.B
+        X = np.empty((N + 1, n))
+        X[0] = x0
+        Um = U.reshape(N, self.problem.n_u)
+        for i in range(N):
+            X[i + 1] = A @ X[i] + B @ Um[i]
+        return X
 
     def max_violation(self, x0: np.ndarray, U: np.ndarray) -> float:
         """Largest violation of any constraint by ``U`` at ``x0`` (<= 0 means feasible)."""
