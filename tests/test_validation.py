@@ -182,13 +182,21 @@ def test_nonfinite_x0_as_float_array(mpc, x):
 
 # Regression: the fast path of check_state summed with numpy, which printed a RuntimeWarning
 # (invalid value / overflow in reduce) before the fallback raised the right error.
+# Issue 13: a state beyond 1e100 (e.g. x0 = 1e308) is an error, not overflow warnings later.
 @pytest.mark.parametrize("n", [4, 70], ids=["small", "large"])  # both fast paths
 @pytest.mark.parametrize(
-    ("head", "ok"),
-    [([INF, -INF], False), ([1e308, 1e308], True), ([1e308, 1e308, NAN], False)],
-    ids=["inf-inf", "overflow", "overflow-nan"],
+    ("head", "error"),
+    [
+        ([INF, -INF], r"^x: contains (NaN|inf)"),
+        ([1e308, 1e308], r"^x: an entry of magnitude 1e\+308 is beyond 1e\+100"),
+        ([1e308, 1e308, NAN], r"^x: contains (NaN|inf)"),
+        ([1e100, -1e100], None),
+        ([0.0, 1.0, NAN], r"^x: contains NaN"),  # NaN after the first entry (min/max skip it)
+        ([-1.1e100], r"^x: an entry of magnitude 1.1e\+100"),
+    ],
+    ids=["inf-inf", "overflow", "overflow-nan", "at-the-bound", "late-nan", "negative"],
 )
-def test_check_state_is_warning_free(n, head, ok):
+def test_check_state_is_warning_free(n, head, error):
     import warnings
 
     system = LinearSystem(np.eye(n), np.ones((n, 1)))
@@ -196,10 +204,10 @@ def test_check_state_is_warning_free(n, head, ok):
     x[: len(head)] = head
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        if ok:
+        if error is None:
             np.testing.assert_array_equal(system.check_state(x, "x"), x)
         else:
-            with pytest.raises(ConfigurationError, match=r"^x: contains (NaN|inf)"):
+            with pytest.raises(ConfigurationError, match=error):
                 system.check_state(x, "x")
 
 
@@ -381,12 +389,18 @@ def test_dt_not_positive():
 # ---------------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("solver", ["gurobi", "DAQP", "", None])
+@pytest.mark.parametrize("solver", ["gurobi", "DAQP", ""])
 def test_unknown_solver(di, cost, solver):
     with pytest.raises(
         ConfigurationError, match=r"^solver: unknown solver .*choose from daqp, osqp, qpmad"
     ):
         ConstraintHorizonMPC(di, cost, N=3, solver=solver)
+
+
+def test_solver_none_is_chmpcs_choice(di, cost):
+    """Issue 13: solver=None lets chmpc choose (DAQP on the condensed QP for short horizons)."""
+    mpc = ConstraintHorizonMPC(di, cost, N=3, solver=None)
+    assert (mpc.solver, mpc.solver_note) == ("daqp", "")
 
 
 # Regression: an unhashable solver name used to raise TypeError from the `in SOLVERS` test.

@@ -19,6 +19,11 @@ def _cmd_scenarios(args, out: TextIO, info: TextIO) -> int:
     return 0
 
 
+def _us(seconds: float | None) -> str:
+    """A solve time in microseconds, or "-" where nothing was measured."""
+    return "-" if seconds is None else f"{seconds * 1e6:.1f} us"
+
+
 def _cmd_simulate(args, out: TextIO, info: TextIO) -> int:
     from chmpc.scenarios.loader import load_scenario
 
@@ -37,8 +42,10 @@ def _cmd_simulate(args, out: TextIO, info: TextIO) -> int:
         f"  closed-loop cost J = {fmt(res.J)}   V_N(x0) = {fmt(res.open_loop_value)}\n"
         f"  smallest barrier value {fmt(res.min_barrier)}"
         f"   largest state-constraint violation {fmt(res.max_state_violation)}\n"
-        f"  solve time median {res.solve_time_median * 1e6:.1f} us, p90 {res.solve_time_p90 * 1e6:.1f} us\n"
+        f"  solve time median {_us(res.solve_time_median)}, p90 {_us(res.solve_time_p90)}\n"
     )
+    if getattr(res, "extras", {}).get("solver_note"):
+        info.write(f"  {res.extras['solver_note']}\n")
     if res.failure is not None:
         info.write(
             f"  stopped: solve failed at step {res.failure['step']} ({res.failure['status']})\n"

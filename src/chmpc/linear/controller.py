@@ -1,8 +1,7 @@
-"""The linear constraint-horizon MPC controller ``mu_N`` (paper, eqs. 2 and 9) on the condensed QP."""
+"""The linear constraint-horizon MPC controller ``mu_N`` (paper, eqs. 2 and 9)."""
 
 from __future__ import annotations
 
-import math
 import time
 from typing import Any
 
@@ -10,11 +9,12 @@ import numpy as np
 
 from chmpc.control.controller import MPCControllerBase
 from chmpc.control.solution import Solution
-from chmpc.control.status import SolveStatus
+from chmpc.control.status import STATUS_OF_CODE, SolveStatus
 from chmpc.errors import ConfigurationError
-from chmpc.linear.backends.base import BackendResult
-from chmpc.linear.backends.registry import DEFAULT_SOLVER, SOLVERS, make_backend
+from chmpc.linear.backends.registry import SOLVERS
 from chmpc.linear.condensed import CondensedQP
+from chmpc.linear.kernel import SolveKernel
+from chmpc.linear.sizes import SPARSE_SOLVERS, choose_solver
 from chmpc.model.constraints import Constraints
 from chmpc.model.cost import QuadraticCost
 from chmpc.model.problem import MPCProblem
@@ -26,15 +26,15 @@ __all__ = ["ConstraintHorizonMPC"]
 class _MPCSolution(Solution):
     """A :class:`Solution` whose ``states`` and ``value`` are computed on first access.
 
-    A closed loop that only applies ``u`` then pays neither the prediction (an
-    ``(N+1)n x Nm`` product) nor the cost evaluation.  It is a ``Solution`` in every respect
-    (frozen, ``dataclasses.fields``/``asdict``/``replace`` work); the two properties take
-    precedence over the instance dictionary and cache their result there.
+    A closed loop that only applies ``u`` then pays neither the prediction nor the cost
+    evaluation.  It is a ``Solution`` in every respect (frozen, ``dataclasses.fields`` /
+    ``asdict`` / ``replace`` work); the two properties take precedence over the instance
+    dictionary and cache their result there.
     """
 
     @classmethod
-    def _make(cls, x, U, inputs, fval, iterations, elapsed, solver, raw_status, qp):
-        # U is a fresh array from the backend, so u and inputs may be views of it
+    def _make(cls, x, U, inputs, fval, iterations, elapsed, solver, raw_status, qp, z=None):
+        # U is a fresh array, so u and inputs may be views of it
         self = object.__new__(cls)
         self.__dict__.update(
             status=SolveStatus.OPTIMAL,
@@ -45,7 +45,7 @@ class _MPCSolution(Solution):
             solver=solver,
             raw_status=raw_status,
             info={},
-            _lazy=(x, U, fval, qp),
+            _lazy=(x, U, fval, qp, z),
         )
         return self
 
@@ -54,8 +54,8 @@ class _MPCSolution(Solution):
         """Predicted states ``x(0) .. x(N)`` (computed on first access)."""
         d = self.__dict__
         if "_states" not in d:
-            x, U, _, qp = d["_lazy"]
-            d["_states"] = qp.predict(x, U)
+            x, U, _, qp, z = d["_lazy"]
+            d["_states"] = qp.predict(x, U) if z is None else qp.states_of(x, z)
         return d["_states"]
 
     @states.setter
@@ -67,8 +67,11 @@ class _MPCSolution(Solution):
         """``V_N(x)``, constant term included (computed on first access)."""
         d = self.__dict__
         if "_value" not in d:
-            x, U, fval, qp = d["_lazy"]
-            d["_value"] = qp.value(x, U) if fval is None else float(fval + x @ qp.Y @ x)
+            x, U, fval, qp, z = d["_lazy"]
+            if z is not None:
+                d["_value"] = qp.value(x, z)
+            else:
+                d["_value"] = qp.value(x, U) if fval is None else float(fval + x @ qp.Y @ x)
         return d["_value"]
 
     @value.setter
@@ -79,8 +82,10 @@ class _MPCSolution(Solution):
 class ConstraintHorizonMPC(MPCControllerBase):
     """MPC with prediction horizon ``N`` and constraint horizon ``M``.
 
-    The condensed QP is built once; each call to :meth:`solve` forms only the state-dependent
-    vectors and warm-starts the solver from the previous solve.
+    The QP is built once; each call to :meth:`solve` forms the state-dependent data with one
+    product, calls the solver warm-started from the previous solve and checks the solution
+    (:mod:`chmpc.linear.check`).  Closed loops of :func:`chmpc.simulation.simulate` run on
+    the lean path of :mod:`chmpc.linear.kernel` (:meth:`closed_loop_stepper`).
 
     Parameters
     ----------
@@ -92,10 +97,20 @@ class ConstraintHorizonMPC(MPCControllerBase):
         Prediction horizon, ``N >= 1``.
     M : int, optional
         Constraint horizon, ``0 <= M <= N`` (default ``N``).  The paper's ``Ñ`` is ``N - M``.
-    solver : str
-        Backend name: ``"daqp"`` (default), ``"qpmad"`` or ``"osqp"``.
+    solver : str, optional
+        Backend name: ``"daqp"``, ``"qpmad"`` or ``"osqp"``.  ``None`` (default): DAQP on the
+        condensed QP, or OSQP on the sparse QP beyond
+        :data:`~chmpc.linear.sizes.CONDENSED_MAX_VARIABLES` variables (``solver_note`` says
+        so).  A horizon that cannot fit in memory raises before anything is built.
     solver_options : dict, optional
         Backend settings (unknown names raise).
+
+    Attributes
+    ----------
+    solver : str
+        The backend that is used.
+    solver_note : str
+        Why chmpc chose that backend, when it was not the default (else empty).
 
     Examples
     --------
@@ -114,7 +129,7 @@ class ConstraintHorizonMPC(MPCControllerBase):
         constraints: Constraints | None = None,
         N: int = 10,
         M: int | None = None,
-        solver: str = DEFAULT_SOLVER,
+        solver: str | None = None,
         solver_options: dict[str, Any] | None = None,
     ):
         problem = MPCProblem(system, cost, constraints, N, M)
@@ -122,32 +137,33 @@ class ConstraintHorizonMPC(MPCControllerBase):
 
     @classmethod
     def from_problem(
-        cls, problem: MPCProblem, solver: str = DEFAULT_SOLVER, solver_options: dict | None = None
+        cls, problem: MPCProblem, solver: str | None = None, solver_options: dict | None = None
     ) -> ConstraintHorizonMPC:
-        """Build a controller for an existing :class:`MPCProblem`."""
+        """Build a controller for an existing :class:`MPCProblem` (``solver`` as in the class)."""
         if not isinstance(problem, MPCProblem):
             raise ConfigurationError(f"problem: expected MPCProblem, got {type(problem).__name__}")
         self = cls.__new__(cls)
         self._init(problem, solver, solver_options)
         return self
 
-    def _init(self, problem: MPCProblem, solver: str, solver_options) -> None:
-        if not isinstance(solver, str) or solver not in SOLVERS:  # str first: [..] is unhashable
-            raise ConfigurationError(
-                f"solver: unknown solver {solver!r} (choose from {', '.join(sorted(SOLVERS))})"
-            )
+    def _init(self, problem: MPCProblem, solver: str | None, solver_options) -> None:
+        options = dict(solver_options or {})
+        solver, note = choose_solver(problem, solver, options)
         self.problem = problem
         self.solver = solver
-        self.solver_options = dict(solver_options or {})
-        self.qp = CondensedQP(problem)
-        cls = SOLVERS[solver]
-        if solver in ("daqp", "qpmad"):
-            self._backend = cls(problem, self.solver_options, qp=self.qp)
-        else:
-            self._backend = make_backend(solver, problem, self.solver_options)
+        self.solver_note = note
+        self.solver_options = options
         self._shape = (problem.N, problem.n_u)
         self._check_state = problem.system.check_state  # hot path: no property chain per solve
-        self._backend_solve = self._backend.solve
+        if solver in SPARSE_SOLVERS:
+            self._backend = SOLVERS[solver](problem, options)
+            self.qp = self._backend.qp
+            self._kernel = None
+            return
+        self.qp = CondensedQP(problem)
+        self._backend = SOLVERS[solver](problem, options, qp=self.qp)
+        self._kernel = SolveKernel(self.qp, self._backend)
+        self._solve_at = self._kernel.solve_at
 
     @property
     def name(self) -> str:
@@ -166,47 +182,51 @@ class ConstraintHorizonMPC(MPCControllerBase):
         -------
         Solution
             With ``status`` and, when optimal, the first input, the input sequence, the
-            predicted states and ``V_N(x)``.
+            predicted states and ``V_N(x)``.  A solution that fails chmpc's check against the
+            constraints has status ``constraint_violation`` and no inputs.
         """
         x = self._check_state(x, "x")
         t0 = time.perf_counter()
-        res: BackendResult = self._backend_solve(x)
+        if self._kernel is None:
+            return self._solve_sparse(x, t0)
+        code, fval, iterations, text = self._solve_at(x)
         elapsed = time.perf_counter() - t0
-        return self._solution(x, res, elapsed)
+        if code == 0:
+            U = self._kernel.U.copy()
+            return _MPCSolution._make(
+                x, U, U.reshape(self._shape), fval, iterations, elapsed, self.solver, text, self.qp
+            )
+        return Solution(
+            STATUS_OF_CODE[code], None, None, None, None, iterations, elapsed, self.solver, text
+        )
 
-    def _solution(self, x: np.ndarray, res: BackendResult, elapsed: float) -> Solution:
-        U = res.U
-        if res.status is SolveStatus.OPTIMAL and U is not None:
-            # a finite sum of squares means every entry is finite (fast path of isfinite().all())
-            if math.isfinite(U @ U) or np.isfinite(U).all():
-                return _MPCSolution._make(
-                    x,
-                    U,
-                    U.reshape(self._shape),
-                    res.fval,
-                    res.iterations,
-                    elapsed,
-                    self.solver,
-                    res.raw_status,
-                    self.qp,
-                )
-            return Solution(
-                SolveStatus.NUMERICAL_ERROR,
-                None,
-                None,
-                None,
+    def _solve_sparse(self, x: np.ndarray, t0: float) -> Solution:
+        res = self._backend.solve(x)
+        elapsed = time.perf_counter() - t0
+        if res.status is SolveStatus.OPTIMAL:
+            U = np.array(res.U, dtype=float)
+            return _MPCSolution._make(
+                x,
+                U,
+                U.reshape(self._shape),
                 None,
                 res.iterations,
                 elapsed,
                 self.solver,
-                res.raw_status + " (non-finite solution)",
+                res.raw_status,
+                self.qp,
+                res.z,
             )
-        status = (
-            res.status if res.status is not SolveStatus.OPTIMAL else SolveStatus.NUMERICAL_ERROR
-        )
         return Solution(
-            status, None, None, None, None, res.iterations, elapsed, self.solver, res.raw_status
+            res.status, None, None, None, None, res.iterations, elapsed, self.solver, res.raw_status
         )
+
+    def closed_loop_stepper(self) -> SolveKernel | None:
+        """The lean closed loop of this controller (``None`` for the sparse backend).
+
+        See :mod:`chmpc.control.stepper`; :func:`chmpc.simulation.simulate` uses it.
+        """
+        return self._kernel
 
     def tail_controller(self, n: int) -> ConstraintHorizonMPC:
         """A new controller for the ``n``-step tail problem that defines ``V_n`` (same solver).

@@ -7,6 +7,7 @@ dynamics by exact zero-order hold, or from a python-control ``StateSpace``.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -15,7 +16,11 @@ from scipy.linalg import expm
 from chmpc._validation import as_matrix, as_scalar, as_vector
 from chmpc.errors import ConfigurationError
 
-__all__ = ["LinearSystem", "double_integrator"]
+__all__ = ["MAX_STATE_MAGNITUDE", "LinearSystem", "double_integrator"]
+
+#: States with an entry beyond this magnitude are rejected: the QP's products and the stage
+#: cost of such a state would overflow double precision.
+MAX_STATE_MAGNITUDE = 1e100
 
 
 @dataclass(frozen=True, eq=False)
@@ -91,7 +96,15 @@ class LinearSystem:
         aug = np.zeros((n + m, n + m))
         aug[:n, :n] = Ac
         aug[:n, n:] = Bc
-        phi = expm(aug * dt)
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # overflow inside expm: reported below, once
+            phi = expm(aug * dt)
+        if not np.isfinite(phi).all():
+            rate = float(np.abs(np.linalg.eigvals(Ac)).max()) if np.isfinite(Ac).all() else math.inf
+            raise ConfigurationError(
+                f"Ac: exp(Ac dt) overflows double precision (largest |eigenvalue| of Ac times dt"
+                f" = {rate * dt:.3g}); rescale the model or shorten dt"
+            )
         return cls(phi[:n, :n], phi[:n, n:], dt=dt)
 
     @classmethod
@@ -137,19 +150,30 @@ class LinearSystem:
     def check_state(self, x, name: str = "x0") -> np.ndarray:
         """Return ``x`` as a finite state vector of this system, or raise naming ``name``.
 
-        A float64 vector of the right length takes a fast path; anything else goes through
-        the full validation.  The fast path never warns: up to 64 states it sums in Python
-        floats (a finite sum means that every entry is finite; ``inf - inf`` and overflow
-        give nan / inf without numpy's RuntimeWarning), beyond that ``np.isfinite`` is faster.
+        Entries beyond :data:`MAX_STATE_MAGNITUDE` (``1e100``) in magnitude are rejected.  A
+        float64 vector of the right length takes a fast path that never warns: up to 64
+        states it works on Python floats (a finite sum means no NaN or inf, then the smallest
+        and largest entry are compared with the bound), beyond that on ``np.abs(x).max()``.
         """
-        if (
-            type(x) is np.ndarray
-            and x.dtype == np.float64
-            and x.shape == (self.n_x,)
-            and (math.isfinite(sum(x.tolist())) if self.n_x <= 64 else bool(np.isfinite(x).all()))
-        ):
-            return x.copy()
-        return as_vector(name, x, self.n_x)
+        if type(x) is np.ndarray and x.dtype == np.float64 and x.shape == (self.n_x,):
+            if self.n_x <= 64:
+                xs = x.tolist()
+                if (
+                    math.isfinite(sum(xs))
+                    and -MAX_STATE_MAGNITUDE <= min(xs)
+                    and max(xs) <= MAX_STATE_MAGNITUDE
+                ):
+                    return x.copy()
+            elif float(np.abs(x).max()) <= MAX_STATE_MAGNITUDE:
+                return x.copy()
+        x = as_vector(name, x, self.n_x)
+        big = float(np.abs(x).max(initial=0.0))
+        if big > MAX_STATE_MAGNITUDE:
+            raise ConfigurationError(
+                f"{name}: an entry of magnitude {big:.3g} is beyond {MAX_STATE_MAGNITUDE:g} "
+                "(rescale the model: the QP's products would overflow)"
+            )
+        return x
 
     def __repr__(self) -> str:
         dt = "" if self.dt is None else f", dt={self.dt:g}"

@@ -8,8 +8,11 @@ import numpy as np
 
 from chmpc._validation import as_int, as_scalar
 from chmpc.control.protocol import Controller
+from chmpc.control.status import STATUS_OF_CODE, SolveStatus
+from chmpc.control.stepper import DIVERGED, StepRecords
 from chmpc.errors import ConfigurationError, InfeasibleError
 from chmpc.simulation.result import ClosedLoopResult
+from chmpc.simulation.steppers import SolutionStepper
 
 __all__ = ["DEFAULT_TOL", "InfeasiblePolicy", "simulate"]
 
@@ -45,8 +48,14 @@ def simulate(
 
     At each step the controller is solved at ``x(k)``, its first input is applied to the
     controller's (nominal) system, and the stage cost is added to ``J``.  The loop stops
-    when ``l(x(k), u(k)) <= tol`` (converged), when ``max_steps`` inputs were applied, or on a
-    failed solve (see ``on_infeasible``).
+    when ``l(x(k), u(k)) <= tol`` (converged), when ``max_steps`` inputs were applied, on a
+    failed solve (see ``on_infeasible``), or when the state diverges: at the first ``x(k)``
+    with an entry beyond ``1e10 * max(1, |x(0)|_inf)`` (or ``1e100``, or not finite) the
+    result has status ``"diverged"`` and ``failure`` names the step.
+
+    A :class:`~chmpc.linear.controller.ConstraintHorizonMPC` runs on its lean path (one
+    product, the solver call and the solution check per step, records in preallocated
+    arrays, see :mod:`chmpc.linear.kernel`); every other controller through its ``solve``.
 
     Parameters
     ----------
@@ -60,7 +69,8 @@ def simulate(
     tol : float
         Convergence tolerance on the stage cost (> 0).
     on_infeasible : {"raise", "stop", "shifted"}
-        Policy for a failed solve, see :class:`InfeasiblePolicy`.
+        Policy for a failed solve, see :class:`InfeasiblePolicy`.  A solution that violates
+        the constraints (status ``constraint_violation``) counts as a failed solve.
 
     Returns
     -------
@@ -71,7 +81,7 @@ def simulate(
     InfeasibleError
         With ``on_infeasible="raise"``, naming the step and the state.
     ConfigurationError
-        On a bad ``x0``, ``max_steps``, ``tol`` or policy.
+        On a bad ``controller``, ``x0``, ``max_steps``, ``tol`` or policy.
     """
     try:
         policy = InfeasiblePolicy(on_infeasible)
@@ -79,76 +89,85 @@ def simulate(
         raise ConfigurationError(
             f"on_infeasible: unknown policy {on_infeasible!r} (choose raise, stop or shifted)"
         ) from None
-    system, cost = controller.system, controller.cost
-    x = system.check_state(x0, "x0")
+    missing = [a for a in ("system", "cost", "constraints", "solve") if not hasattr(controller, a)]
+    if missing:
+        raise ConfigurationError(
+            f"controller: expected a controller (e.g. ConstraintHorizonMPC), got "
+            f"{type(controller).__name__} without {', '.join(missing)}"
+        )
+    x = controller.system.check_state(x0, "x0")
     max_steps = as_int("max_steps", max_steps, 1)
     tol = as_scalar("tol", tol)
     if tol <= 0:
         raise ConfigurationError(f"tol: must be positive, got {tol}")
+    make = getattr(controller, "closed_loop_stepper", None)
+    stepper = make() if callable(make) else None
+    if stepper is None:
+        stepper = SolutionStepper(controller)
 
-    states, inputs, stage, values, times, iters, statuses, shifted = [x], [], [], [], [], [], [], []
-    infos: list[dict] = []
-    plan, plan_pos = None, 0
-    converged, failure, v0 = False, None, None
-    for k in range(max_steps):
-        sol = controller.solve(x)
-        if sol.ok:
-            u = sol.u
-            plan, plan_pos = sol.inputs, 1
-            values.append(sol.value)
-            shifted.append(False)
-            if k == 0:
-                v0 = sol.value
-        else:
-            if policy is InfeasiblePolicy.RAISE:
-                raise InfeasibleError(
-                    f"{controller.name}: solve failed at step {k} ({sol.status}) at state"
-                    f" x = {np.array2string(x, precision=6, separator=', ')}",
-                    step=k,
-                    state=x.copy(),
-                    status=str(sol.status),
-                )
-            if policy is InfeasiblePolicy.SHIFTED and plan is not None and plan_pos < len(plan):
-                u = plan[plan_pos]
-                plan_pos += 1
-                values.append(np.nan)
-                shifted.append(True)
-            else:
-                failure = {"step": k, "state": x.copy(), "status": sol.status}
+    steps = stepper.start(x, max_steps, policy is InfeasiblePolicy.SHIFTED)
+    solve, advance, shift = steps.solve, steps.advance, steps.shift
+    shifted_policy = policy is InfeasiblePolicy.SHIFTED
+    converged, failure, T = False, None, 0
+    with np.errstate(over="ignore", invalid="ignore"):  # a diverging loop stops with a status
+        for k in range(max_steps):
+            code = solve(k)
+            if code and (code == DIVERGED or not (shifted_policy and shift(k))):
+                xk = steps.state()
+                if code == DIVERGED:
+                    failure = {"step": k, "state": xk, "status": "diverged"}
+                    break
+                status = STATUS_OF_CODE[code]
+                if policy is InfeasiblePolicy.RAISE:
+                    raise InfeasibleError(
+                        f"{controller.name}: solve failed at step {k} ({status}) at state"
+                        f" x = {np.array2string(xk, precision=6, separator=', ')}",
+                        step=k,
+                        state=xk,
+                        status=str(status),
+                    )
+                failure = {"step": k, "state": xk, "status": status}
                 break
-        l_k = cost.stage(x, u)
-        x = system.step(x, u)
-        inputs.append(np.asarray(u, dtype=float))
-        stage.append(l_k)
-        times.append(sol.solve_time)
-        iters.append(sol.iterations)
-        statuses.append(sol.status)
-        infos.append(dict(getattr(sol, "info", {}) or {}))
-        states.append(x)
-        if l_k <= tol:
-            converged = True
-            break
+            T = k + 1
+            if advance(k) <= tol:
+                converged = True
+                break
+        rec = steps.finish(T)
+    return _result(controller, rec, T, converged, failure, tol)
 
-    X = np.array(states)
-    T = len(inputs)
-    U = np.array(inputs).reshape(T, system.n_u)
+
+def _result(
+    controller, rec: StepRecords, T: int, converged: bool, failure, tol
+) -> ClosedLoopResult:
+    """The typed result of a loop (built once, from the stepper's records)."""
+    X = rec.states
     cons = controller.constraints
-    bvals = cons.barrier_values(X)
-    status = "ok" if converged else ("infeasible" if failure is not None else "max_steps")
+    if converged:
+        status = "ok"
+    elif failure is not None:
+        status = "diverged" if failure["status"] == "diverged" else "infeasible"
+    else:
+        status = "max_steps"
+    shifted = np.array([s is not SolveStatus.OPTIMAL for s in rec.statuses], dtype=bool)
+    v0 = float(rec.values[0]) if T and not shifted[0] else None
+    with np.errstate(over="ignore", invalid="ignore"):  # a diverged loop has huge states
+        J = float(np.sum(rec.stage_costs))
+        bvals = cons.barrier_values(X)
+        viol = float(cons.state_violation(X).max()) if cons.state_polytopes else None
     return ClosedLoopResult(
         states=X,
-        inputs=U,
-        stage_costs=np.array(stage, dtype=float),
-        J=float(np.sum(stage)),
-        statuses=tuple(statuses),
-        shifted=np.array(shifted, dtype=bool),
-        values=np.array(values, dtype=float),
-        solve_times=np.array(times, dtype=float),
-        iterations=np.array(iters, dtype=int),
+        inputs=rec.inputs,
+        stage_costs=rec.stage_costs,
+        J=J,
+        statuses=rec.statuses,
+        shifted=shifted,
+        values=rec.values,
+        solve_times=rec.solve_times,
+        iterations=rec.iterations,
         barrier_values=bvals,
         barrier_names=tuple(b.name for b in cons.barriers),
         min_barrier=float(bvals.min()) if bvals.size else None,
-        max_state_violation=float(cons.state_violation(X).max()) if cons.state_polytopes else None,
+        max_state_violation=viol,
         converged=converged,
         T=T,
         status=status,
@@ -159,5 +178,6 @@ def simulate(
         N=getattr(controller, "N", None),
         M=getattr(controller, "M", None),
         tol=tol,
-        step_info=tuple(infos),
+        step_info=rec.step_info,
+        extras={"solver_note": note} if (note := getattr(controller, "solver_note", "")) else {},
     )

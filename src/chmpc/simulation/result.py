@@ -34,6 +34,9 @@ class ClosedLoopResult:
     values : ndarray (T,)
         ``V_N(x(k))`` where the solve succeeded, NaN where it did not (shifted steps).
     solve_times, iterations : ndarray (T,)
+        Per applied step: the solver call's wall time in seconds (on the lean path of
+        ``ConstraintHorizonMPC`` the data were formed by the previous step's product) and
+        its iterations.
     barrier_values : ndarray (T+1, n_barriers)
         ``h_j(x(k))`` for every barrier of the controller's constraints.
     barrier_names : tuple of str
@@ -46,12 +49,15 @@ class ClosedLoopResult:
     T : int
         Number of applied steps.
     status : str
-        ``"ok"`` (converged), ``"infeasible"`` (stopped on a failed solve) or
-        ``"max_steps"`` (not converged within the step limit).
+        ``"ok"`` (converged), ``"infeasible"`` (stopped on a failed solve),
+        ``"diverged"`` (stopped at a state beyond the divergence bound, see
+        :func:`~chmpc.simulation.simulate`) or ``"max_steps"`` (not converged within the step
+        limit).
     open_loop_value : float or None
         ``V_N(x(0))`` (``None`` if the first solve failed).
     failure : dict or None
-        When the loop stopped on a failed solve: ``step``, ``state`` and ``status``.
+        When the loop stopped on a failed solve or a diverged state: ``step``, ``state`` and
+        ``status`` (the solve's status, or ``"diverged"``).
     controller, solver : str
     N, M : int or None
     tol : float
@@ -87,14 +93,14 @@ class ClosedLoopResult:
     extras: dict = field(default_factory=dict)
 
     @property
-    def solve_time_median(self) -> float:
-        """Median solve time in seconds (NaN for an empty loop)."""
-        return float(np.median(self.solve_times)) if self.T else float("nan")
+    def solve_time_median(self) -> float | None:
+        """Median solve time in seconds (``None`` when no step was applied: nothing measured)."""
+        return float(np.median(self.solve_times)) if self.T else None
 
     @property
-    def solve_time_p90(self) -> float:
-        """90th percentile of the solve time in seconds."""
-        return float(np.percentile(self.solve_times, 90)) if self.T else float("nan")
+    def solve_time_p90(self) -> float | None:
+        """90th percentile of the solve time in seconds (``None`` when no step was applied)."""
+        return float(np.percentile(self.solve_times, 90)) if self.T else None
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict (the schema of ``chmpc simulate --json``)."""

@@ -13,12 +13,13 @@ from typing import Any, NamedTuple
 import numpy as np
 
 from chmpc._validation import as_int, as_scalar
-from chmpc.control.status import SolveStatus
+from chmpc.control.status import STATUS_OF_CODE, SolveStatus
 from chmpc.errors import ConfigurationError
+from chmpc.linear.check import CHECK_TOL, CondensedCheck
 from chmpc.linear.condensed import CondensedQP
 from chmpc.model.problem import MPCProblem
 
-__all__ = ["BackendResult", "OptionSpec", "Backend"]
+__all__ = ["BackendResult", "OptionSpec", "Backend", "BoundSolve"]
 
 _BIG = 1e30  # DAQP's notion of an infinite bound
 
@@ -34,9 +35,13 @@ class BackendResult(NamedTuple):
     iterations: int
     raw_status: str
     fval: float | None = None
+    z: np.ndarray | None = None  # the whole solution of a sparse backend (inputs and states)
 
 
 OptionSpec = Callable[[str, Any], Any]
+
+#: ``() -> (code, fval, iterations, text)``: a condensed backend's bound solve (``bind``).
+BoundSolve = Callable[[], tuple[int, float | None, int, str]]
 
 
 def _real(lower: float | None = None, upper: float | None = None, *, strict: bool = False):
@@ -124,11 +129,65 @@ class Backend(ABC):
 
 
 class _CondensedBackend(Backend):
-    """Shared set-up of the backends that solve the condensed QP."""
+    """Shared set-up of the backends that solve the condensed QP (DAQP, qpmad).
+
+    The solver reads one *data vector* (its linear term and right-hand sides, in its own
+    layout) that is ``data_map @ [1; x0]``, one product: :attr:`data_map` has one row per entry
+    and the columns ``[1, x0]`` (a later parameter vector may append more columns).
+    :meth:`bind` returns the solver's lowest-overhead call over two buffers that the caller
+    owns: it reads the data vector and writes the solution ``U`` in place.  chmpc's lean path
+    (:mod:`chmpc.linear.kernel`) owns those buffers and checks every solution;
+    :meth:`solve` is the plain one-state entry (own buffers, same check).
+
+    Attributes
+    ----------
+    data_map : ndarray (d, 1 + n)
+    f_slice : slice
+        Where the linear term ``f = F x0`` lies in the data vector.
+    check : CondensedCheck
+        The solution check (:mod:`chmpc.linear.check`).
+    """
+
+    data_map: np.ndarray
+    f_slice: slice
+    reports_fval: bool = False  # whether the bound solve returns 0.5 U'HU + f'U
 
     def __init__(self, problem: MPCProblem, options=None, qp: CondensedQP | None = None):
         super().__init__(problem, options)
         self.qp = qp if qp is not None and qp.problem is problem else CondensedQP(problem)
+        self.check = CondensedCheck(self.qp)
+        self._own: tuple | None = None
+
+    @abstractmethod
+    def bind(self, data: np.ndarray, z: np.ndarray) -> BoundSolve:
+        """The lowest-overhead solve over the buffers ``data`` (read) and ``z`` (written).
+
+        The returned callable takes no argument and returns ``(code, fval, iterations, text)``:
+        ``code`` indexes :data:`~chmpc.control.status.STATUS_OF_CODE` (0: optimal, ``z`` holds
+        the solution, not yet checked), ``fval`` is ``0.5 U'HU + f'U`` when the solver
+        reports it (else ``None``) and ``text`` the solver's own status
+        (``Solution.raw_status``).
+        """
+
+    def solve(self, x0: np.ndarray) -> BackendResult:
+        """Solve at the measured state ``x0`` (warm-started); the solution is checked."""
+        if self._own is None:
+            p = np.zeros(1 + self.problem.n_x)
+            p[0] = 1.0
+            data, z = self.data_map @ p, np.zeros(self.qp.n_var)
+            self._own = (p, data, z, self.bind(data, z))
+        p, data, z, run = self._own
+        p[1:] = x0
+        np.dot(self.data_map, p, out=data)
+        code, fval, iterations, text = run()
+        if code == 0:
+            viol = self.check.violation(x0, z)
+            if not viol <= CHECK_TOL:
+                code = 3 if viol != viol else 4  # NaN: a numerical error
+                text += f" (solution check: scaled violation {viol:.3g} > {CHECK_TOL:g})"
+        if code:
+            return BackendResult(STATUS_OF_CODE[code], None, iterations, text)
+        return BackendResult(SolveStatus.OPTIMAL, z.copy(), iterations, text, fval)
 
 
 def _finite(v) -> bool:

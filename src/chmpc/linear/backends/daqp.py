@@ -8,15 +8,25 @@ from __future__ import annotations
 
 import numpy as np
 
-from chmpc.control.status import SolveStatus
 from chmpc.errors import ConfigurationError
-from chmpc.linear.backends.base import _BIG, BackendResult, _CondensedBackend, _integer, _real
+from chmpc.linear.backends.base import _BIG, _CondensedBackend, _integer, _real
 
 __all__ = ["DAQPBackend"]
 
+# DAQP's exit flags -> status codes (chmpc.control.status.STATUS_OF_CODE); others: numerical
+_CODE = {1: 0, 2: 0, -1: 1, -4: 2}
+_SETUP_ERRORS = {
+    -1: "the constraints contradict each other before any state is given (an empty input set?)",
+    -5: "the Hessian is not positive definite in floating point (check the scale of Q and R)",
+}
+
 
 class DAQPBackend(_CondensedBackend):
-    """DAQP on the condensed QP (see module docstring)."""
+    """DAQP on the condensed QP (see module docstring).
+
+    Data vector ``[bupper; f]``: the upper bounds of the box rows and of the general rows
+    (``ub`` and ``w + E x0``), then the linear term ``F x0``.
+    """
 
     name = "daqp"
     option_specs = {
@@ -33,6 +43,7 @@ class DAQPBackend(_CondensedBackend):
         "time_limit": _real(0.0),  # 0: no limit
     }
     defaults = {"primal_tol": 1e-9}
+    reports_fval = True
 
     def __init__(self, problem, options=None, qp=None):
         super().__init__(problem, options, qp)
@@ -41,15 +52,18 @@ class DAQPBackend(_CondensedBackend):
         qp = self.qp
         nb, r = (0 if qp.lb is None else qp.n_var), qp.n_rows
         n = problem.n_x
-        # One buffer [bupper; f] = K x0 + c, so that a solve needs one product and one sum:
-        # K = [0 (box rows); E; F], c = [ub; w; 0].
-        self._K = np.vstack([np.zeros((nb, n)), qp.E, qp.F])
-        self._c = np.concatenate(
-            [np.zeros(0) if qp.ub is None else np.minimum(qp.ub, _BIG), qp.w, np.zeros(qp.n_var)]
-        )
-        self._buf = self._c.copy()
         self._m = nb + r
-        self._bl = np.concatenate(
+        # data = data_map @ [1; x0] with data_map = [[ub, 0]; [w, E]; [0, F]]
+        ub = np.zeros(0) if qp.ub is None else np.minimum(qp.ub, _BIG)
+        self.data_map = np.vstack(
+            [
+                np.hstack([ub[:, None], np.zeros((nb, n))]),
+                np.hstack([qp.w[:, None], qp.E]),
+                np.hstack([np.zeros((qp.n_var, 1)), qp.F]),
+            ]
+        )
+        self.f_slice = slice(self._m, self._m + qp.n_var)
+        bl = np.concatenate(
             [np.zeros(0) if qp.lb is None else np.maximum(qp.lb, -_BIG), np.full(r, -_BIG)]
         )
         self._model = daqp.Model()
@@ -57,64 +71,59 @@ class DAQPBackend(_CondensedBackend):
             np.ascontiguousarray(qp.H),
             np.zeros(qp.n_var),
             np.ascontiguousarray(qp.G),
-            self._c[: self._m].copy(),
-            self._bl.copy(),
+            self.data_map[: self._m, 0].copy(),
+            bl,
         )
         flag = flag[0] if isinstance(flag, tuple) else flag
         if flag < 0:
-            raise ConfigurationError(f"solver 'daqp': set-up failed with exit flag {flag}")
+            why = _SETUP_ERRORS.get(int(flag), "DAQP could not set the problem up")
+            raise ConfigurationError(f"solver 'daqp': {why} (DAQP set-up exit flag {flag})")
         settings = self._model.settings
         settings.update(self.options)
         self._model.settings = settings
         self._sense0 = np.zeros(self._m, dtype=np.int32)
-        self._f_view, self._bu_view = self._buf[self._m :], self._buf[: self._m]
-        # daqp.Model.update indexes bupper[0] / sense[0]: without any bound row (no input
-        # box, no general rows) pass neither, only f.
-        self._has_rows = self._m > 0
         # General rows that do not depend on U (e.g. a CBF with c B = 0 at step 0) decide
         # feasibility by themselves; DAQP drops all-zero rows, so they are checked here (their
-        # index in the [bupper] buffer, offset by the box rows).
+        # index in the data vector, offset by the box rows).
         self._zero_rows = (
             nb + np.flatnonzero(np.all(qp.G == 0.0, axis=1)) if r else np.zeros(0, int)
         )
 
-    _STATUS = {
-        1: SolveStatus.OPTIMAL,
-        2: SolveStatus.OPTIMAL,
-        -1: SolveStatus.INFEASIBLE,
-        -4: SolveStatus.MAX_ITER,
-    }
-    _TEXT = {k: f"daqp exitflag {k}" for k in range(-10, 3)}
+    def bind(self, data, z):
+        """DAQP's update + solve over ``data`` (``[bupper; f]``), solution copied into ``z``."""
+        f_view, bu_view = data[self._m :], data[: self._m]
+        upd, slv = self._model.update, self._model.solve
+        code_of = _CODE.get
 
-    def solve(self, x0):
-        """Solve at the measured state ``x0`` (warm-started); see :meth:`Backend.solve`."""
-        buf = self._buf
-        np.dot(self._K, x0, out=buf)
-        np.add(buf, self._c, out=buf)
-        if self._zero_rows.size and (buf[self._zero_rows] < -self.options["primal_tol"]).any():
-            return BackendResult(
-                SolveStatus.INFEASIBLE,
-                None,
-                0,
-                "a constraint independent of the inputs is violated",
-            )
-        if self._has_rows:
-            self._model.update(f=self._f_view, bupper=self._bu_view)
-        else:
-            self._model.update(f=self._f_view)
-        x, fval, flag, info = self._model.solve()
-        if flag == 1:  # the common case first
-            return BackendResult(
-                SolveStatus.OPTIMAL, x, info["iterations"], "daqp exitflag 1", fval
-            )
-        flag = int(flag)
-        status = self._STATUS.get(flag, SolveStatus.NUMERICAL_ERROR)
-        text = self._TEXT.get(flag) or f"daqp exitflag {flag}"
-        if status is SolveStatus.OPTIMAL:
-            return BackendResult(status, x, info["iterations"], text, float(fval))
-        return BackendResult(status, None, int(info.get("iterations", 0)), text)
+        # update(H, f, A, bupper): without rows pass only f (update indexes bupper[0])
+        args = (None, f_view, None, bu_view) if self._m else (None, f_view)
+
+        def run():
+            upd(*args)
+            x, fval, flag, info = slv()
+            if flag == 1:  # the common case first
+                z[:] = x
+                return 0, fval, info["iterations"], "daqp exitflag 1"
+            flag = int(flag)
+            code = code_of(flag, 3)
+            if code == 0:
+                z[:] = x
+                return 0, float(fval), info["iterations"], f"daqp exitflag {flag}"
+            return code, None, int(info.get("iterations", 0)), f"daqp exitflag {flag}"
+
+        if not self._zero_rows.size:
+            return run
+        zero_rows, neg_tol = self._zero_rows, -float(self.options["primal_tol"])
+        text = "a constraint independent of the inputs is violated"
+
+        def run_checked():
+            if (bu_view[zero_rows] < neg_tol).any():
+                return 1, None, 0, text
+            return run()
+
+        return run_checked
 
     def reset(self) -> None:
         """Clear the working set: the next solve starts cold."""
-        if self._has_rows:  # without any constraint there is no working set
+        if self._m:  # without any constraint there is no working set
             self._model.update(sense=self._sense0.copy())

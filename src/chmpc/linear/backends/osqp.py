@@ -12,6 +12,7 @@ import numpy as np
 
 from chmpc.control.status import SolveStatus
 from chmpc.linear.backends.base import Backend, BackendResult, _finite, _flag, _integer, _real
+from chmpc.linear.check import CHECK_TOL, SparseCheck
 from chmpc.linear.sparse import SparseQP
 
 __all__ = ["OSQPBackend"]
@@ -33,6 +34,11 @@ class OSQPBackend(Backend):
     ``eps_abs + eps_rel * scale``, multipliers of the right sign); else the status of the
     retry is reported.  ``iterations`` counts both attempts and ``raw_status`` says that a
     retry was made.  :meth:`reset` restores the initial rho and a cold start.
+
+    Every solution that OSQP (or the retry) reports as solved is then checked on all rows of
+    the sparse QP at chmpc's tolerance (:mod:`chmpc.linear.check`); one that fails is
+    reported as ``constraint_violation``, whatever the options (``eps_abs = eps_rel = 1``
+    returns "solved" with violations of order 1).
     """
 
     name = "osqp"
@@ -67,6 +73,7 @@ class OSQPBackend(Backend):
         self._osqp = osqp
         self.qp = qp if qp is not None and qp.problem is problem else SparseQP(problem)
         qp = self.qp
+        self.check = SparseCheck(qp)
         lo, hi = qp.bounds(np.zeros(problem.n_x))
         self._prob = osqp.OSQP()
         self._prob.setup(qp.P, qp.q, qp.A, lo, hi, verbose=False, **self.options)
@@ -87,9 +94,21 @@ class OSQPBackend(Backend):
         self._prob.update(l=lo, u=hi)
         res = self._prob.solve()
         if res.info.status_val in self._retry_on:
-            return self._retry(res, lo, hi)
-        status, U = self._status(res)
-        return BackendResult(status, U, int(res.info.iter), self._text(res))
+            out = self._retry(res, lo, hi)
+        else:
+            status, U = self._status(res)
+            out = BackendResult(status, U, int(res.info.iter), self._text(res))
+        if out.status is not SolveStatus.OPTIMAL:
+            return out
+        z = np.array(res.x if out.z is None else out.z, dtype=float)
+        viol = self.check.violation(x0, z)
+        if not viol <= CHECK_TOL:
+            status = (
+                SolveStatus.NUMERICAL_ERROR if viol != viol else SolveStatus.CONSTRAINT_VIOLATION
+            )
+            text = f"{out.raw_status} (solution check: scaled violation {viol:.3g} > {CHECK_TOL:g})"
+            return BackendResult(status, None, out.iterations, text)
+        return out._replace(z=z)
 
     def _status(self, res) -> tuple[SolveStatus, np.ndarray | None]:
         """OSQP's status as a :class:`SolveStatus`, and the inputs when it is optimal."""
@@ -117,8 +136,9 @@ class OSQPBackend(Backend):
         iterations += int(res.info.iter)
         text = f"{self._text(res)} (retried after {first})"
         if _finite(res.x) and _finite(res.y) and self._verifies(res.x, res.y, lo, hi):
-            U = np.array(self.qp.inputs_of(res.x), dtype=float)
-            return BackendResult(SolveStatus.OPTIMAL, U, iterations, text + ", verified")
+            z = np.array(res.x, dtype=float)
+            U = np.array(self.qp.inputs_of(z), dtype=float)
+            return BackendResult(SolveStatus.OPTIMAL, U, iterations, text + ", verified", z=z)
         status, _ = self._status(res)
         if status is SolveStatus.OPTIMAL:  # OSQP says solved, but the check fails
             status, text = SolveStatus.NUMERICAL_ERROR, text + ", not verified"

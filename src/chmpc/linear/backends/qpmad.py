@@ -8,15 +8,19 @@ from __future__ import annotations
 import numpy as np
 from scipy.linalg import solve_triangular
 
-from chmpc.control.status import SolveStatus
 from chmpc.errors import ConfigurationError
-from chmpc.linear.backends.base import BackendResult, _CondensedBackend, _integer, _real
+from chmpc.linear.backends.base import _CondensedBackend, _integer, _real
 
 __all__ = ["QPMADBackend"]
 
 
 class QPMADBackend(_CondensedBackend):
-    """qpmad on the condensed QP, reusing the inverted Cholesky factor of the Hessian."""
+    """qpmad on the condensed QP, reusing the inverted Cholesky factor of the Hessian.
+
+    Data vector ``[h; Aub]``: the linear term ``F x0``, then the upper bounds ``w + E x0`` of
+    the general rows.  qpmad writes its solution into the buffer it is given (and does not
+    read it: it has no primal warm start).
+    """
 
     name = "qpmad"
     option_specs = {"tolerance": _real(0.0, strict=True), "max_iter": _integer(-1)}  # -1: none
@@ -43,46 +47,40 @@ class QPMADBackend(_CondensedBackend):
         inv_lt = solve_triangular(L, np.eye(qp.n_var), lower=True).T
         self._H = np.asfortranarray(np.triu(inv_lt))
         self._params.hessian_type = pyqpmad.HessianType.HESSIAN_INVERTED_CHOLESKY_FACTOR
-        self._x = np.zeros(qp.n_var)
         r = qp.n_rows
         self._r = r
         self._G = np.asfortranarray(qp.G) if r else None
         self._Alb = np.full(r, -np.inf) if r else None
         self._lb = None if qp.lb is None else np.ascontiguousarray(qp.lb)
         self._ub = None if qp.ub is None else np.ascontiguousarray(qp.ub)
-        # One buffer [h; Aub] = K x0 + c with K = [F; E], c = [0; w].
-        self._K = np.vstack([qp.F, qp.E])
-        self._c = np.concatenate([np.zeros(qp.n_var), qp.w])
-        self._buf = self._c.copy()
-        self._nv = qp.n_var
-        self._h_view = self._buf[: qp.n_var]
-        self._aub_view = self._buf[qp.n_var :] if r else None
-
-    def solve(self, x0):
-        """Solve at the measured state ``x0`` (warm-started); see :meth:`Backend.solve`."""
-        q, buf, nv = self._q, self._buf, self._nv
-        np.dot(self._K, x0, out=buf)
-        np.add(buf, self._c, out=buf)
-        h, Aub = self._h_view, self._aub_view
-        try:
-            ret = self._solver.solve(
-                self._x, self._H, h, self._lb, self._ub, self._G, self._Alb, Aub, self._params
-            )
-        except RuntimeError as exc:
-            msg = str(exc)
-            status = (
-                SolveStatus.INFEASIBLE
-                if "nfeasib" in msg or "nconsistent" in msg
-                else SolveStatus.NUMERICAL_ERROR
-            )
-            self._x = np.zeros(nv)
-            return BackendResult(status, None, 0, f"qpmad: {msg}")
-        it = self._solver.get_num_iterations()
-        if ret == q.ReturnStatus.OK:
-            return BackendResult(SolveStatus.OPTIMAL, self._x.copy(), it, "qpmad OK")
-        status = (
-            SolveStatus.MAX_ITER
-            if ret == q.ReturnStatus.MAXIMAL_NUMBER_OF_ITERATIONS
-            else SolveStatus.NUMERICAL_ERROR
+        # data = data_map @ [1; x0] = [h; Aub] with h = F x0, Aub = w + E x0
+        self.data_map = np.vstack(
+            [
+                np.hstack([np.zeros((qp.n_var, 1)), qp.F]),
+                np.hstack([qp.w[:, None], qp.E]),
+            ]
         )
-        return BackendResult(status, None, it, f"qpmad {ret}")
+        self.f_slice = slice(0, qp.n_var)
+        self._nv = qp.n_var
+
+    def bind(self, data, z):
+        """The solve of qpmad over ``data`` (``[h; Aub]``), writing the solution into ``z``."""
+        q, nv = self._q, self._nv
+        h, aub = data[:nv], (data[nv:] if self._r else None)
+        H, lb, ub, G, alb, params = self._H, self._lb, self._ub, self._G, self._Alb, self._params
+        qsolve, n_iter = self._solver.solve, self._solver.get_num_iterations
+        ok, max_iter = q.ReturnStatus.OK, q.ReturnStatus.MAXIMAL_NUMBER_OF_ITERATIONS
+
+        def run():
+            try:
+                ret = qsolve(z, H, h, lb, ub, G, alb, aub, params)
+            except RuntimeError as exc:
+                msg = str(exc)
+                code = 1 if "nfeasib" in msg or "nconsistent" in msg else 3
+                z[:] = 0.0
+                return code, None, 0, f"qpmad: {msg}"
+            if ret == ok:
+                return 0, None, n_iter(), "qpmad OK"
+            return (2 if ret == max_iter else 3), None, n_iter(), f"qpmad {ret}"
+
+        return run

@@ -1,0 +1,111 @@
+"""The check of every solution against the problem's constraints (whatever the solver options).
+
+A solver may report an optimum that violates the constraints (DAQP with ``primal_tol = 1e3``,
+OSQP with ``eps_abs = eps_rel = 1``).  chmpc therefore checks each solution on the
+formulation the backend solved, at a fixed tolerance, and reports a violation as
+:attr:`~chmpc.control.status.SolveStatus.CONSTRAINT_VIOLATION`:
+
+* a general row ``a'z <= b + c'x`` passes when
+  ``(a'z - b - c'x) / s <= CHECK_TOL`` with ``s = max(1, |a|_inf, |c|_inf, |b|)``;
+* a bound ``lo <= z_j <= hi`` passes when it holds to ``CHECK_TOL * max(1, |bound|)``;
+* a NaN anywhere fails (reported as a numerical error).
+
+The dense backends check ``G U <= w + E x0`` and the input box of the condensed QP with one
+product and two reductions (on the lean path that product is shared with the step's other
+work, see :mod:`chmpc.linear.kernel`); OSQP checks every row of the sparse QP, dynamics
+included.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from chmpc.linear.condensed import CondensedQP
+from chmpc.linear.sparse import SparseQP
+
+__all__ = ["CHECK_TOL", "CondensedCheck", "SparseCheck"]
+
+#: Relative tolerance of the solution check (see the module docstring and docs/solvers.md).
+CHECK_TOL = 1e-6
+
+
+def _row_scale(*blocks: np.ndarray) -> np.ndarray:
+    """``max(1, largest finite |entry| of each row over the blocks)``."""
+    rows = blocks[0].shape[0]
+    s = np.ones(rows)
+    for b in blocks:
+        b = np.abs(np.asarray(b, dtype=float).reshape(rows, -1)) if rows else np.zeros((0, 1))
+        b = np.where(np.isfinite(b), b, 0.0)
+        if b.size:
+            s = np.maximum(s, b.max(axis=1))
+    return s
+
+
+class CondensedCheck:
+    """The check of a condensed-QP solution ``U`` at ``x0`` (see the module docstring).
+
+    Attributes
+    ----------
+    C : ndarray (r, 1 + n + Nm)
+        Scaled residuals of the general rows: ``C @ [1; x0; U] = (G U - w - E x0) / s``.
+    uniform : bool
+        Whether the input box has one lower and one upper bound for all entries of ``U``; then
+        ``hi`` and ``lo`` are floats (the thresholds of the largest and smallest entry), else
+        arrays of per-entry thresholds (``inf`` / ``-inf`` where unbounded).  Without an input
+        box ``hi = inf`` and ``lo = -inf``.
+    """
+
+    def __init__(self, qp: CondensedQP):
+        s = _row_scale(qp.G, qp.E, qp.w)
+        self.C = np.hstack([-qp.w[:, None], -qp.E, qp.G]) / s[:, None]
+        self.has_box = qp.lb is not None
+        if qp.lb is None:
+            self.uniform, self.hi, self.lo = True, np.inf, -np.inf
+            return
+        self._ub, self._lb = qp.ub, qp.lb
+        self._s_ub = np.where(np.isfinite(qp.ub), np.maximum(1.0, np.abs(qp.ub)), 1.0)
+        self._s_lb = np.where(np.isfinite(qp.lb), np.maximum(1.0, np.abs(qp.lb)), 1.0)
+        hi, lo = qp.ub + CHECK_TOL * self._s_ub, qp.lb - CHECK_TOL * self._s_lb
+        self.uniform = bool((hi == hi[0]).all() and (lo == lo[0]).all())
+        self.hi, self.lo = (float(hi[0]), float(lo[0])) if self.uniform else (hi, lo)
+
+    def violation(self, x0: np.ndarray, U: np.ndarray) -> float:
+        """The largest scaled residual (``<= CHECK_TOL`` passes; NaN when ``U`` has a NaN)."""
+        if not np.isfinite(U).all():
+            return float("nan")
+        out = [0.0]
+        if self.C.shape[0]:
+            out.append(float((self.C @ np.concatenate([[1.0], x0, U])).max()))
+        if self.has_box:
+            with np.errstate(invalid="ignore"):  # inf - inf where a side is unbounded
+                up = np.where(np.isfinite(self._ub), (U - self._ub) / self._s_ub, -np.inf)
+                dn = np.where(np.isfinite(self._lb), (self._lb - U) / self._s_lb, -np.inf)
+            out += [float(up.max()), float(dn.max())]
+        return max(out)
+
+    def passes(self, x0: np.ndarray, U: np.ndarray) -> bool:
+        """Whether ``U`` passes the check at ``x0``."""
+        return bool(self.violation(x0, U) <= CHECK_TOL)
+
+
+class SparseCheck:
+    """The check of a sparse-QP solution ``z`` at ``x0``: every row, both sides where bounded."""
+
+    def __init__(self, qp: SparseQP):
+        self.qp = qp
+        A = qp.A.tocsr()
+        absA = abs(A)
+        s = np.maximum(1.0, absA.max(axis=1).toarray().ravel()) if A.shape[0] else np.ones(0)
+        s = np.maximum(s, _row_scale(qp.Lx, qp.Ux, qp.l0[:, None], qp.u0[:, None]))
+        self._A, self._inv_s = A, 1.0 / s
+
+    def violation(self, x0: np.ndarray, z: np.ndarray) -> float:
+        """The largest scaled residual (``<= CHECK_TOL`` passes; NaN when ``z`` has a NaN)."""
+        if not np.isfinite(z).all():
+            return float("nan")
+        lo, hi = self.qp.bounds(x0)
+        Az = self._A @ z
+        with np.errstate(invalid="ignore"):
+            up = np.where(np.isfinite(hi), (Az - hi) * self._inv_s, -np.inf)
+            dn = np.where(np.isfinite(lo), (lo - Az) * self._inv_s, -np.inf)
+        return float(max(0.0, up.max(initial=-np.inf), dn.max(initial=-np.inf)))

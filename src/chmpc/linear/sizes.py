@@ -1,0 +1,116 @@
+"""How big a QP a horizon makes, which formulation a long horizon gets, and what cannot fit.
+
+Before anything is built, the size of the problem is estimated from ``N``, ``n``, ``m`` and
+the number of constraint rows:
+
+* with ``solver=None`` (the default of :class:`~chmpc.linear.controller.ConstraintHorizonMPC`)
+  the condensed QP and DAQP are used up to :data:`CONDENSED_MAX_VARIABLES` decision
+  variables (``N m``), the sparse QP and OSQP beyond (the controller's ``solver_note`` says so);
+  an explicitly chosen solver is always used;
+* a horizon whose estimated memory exceeds the machine's physical memory is a
+  :class:`~chmpc.errors.ConfigurationError` that names ``N``, raised before any allocation.
+"""
+
+from __future__ import annotations
+
+import os
+
+from chmpc.errors import ConfigurationError
+from chmpc.linear.backends.registry import DEFAULT_SOLVER, SOLVERS
+from chmpc.linear.condensed import condensed_bytes
+from chmpc.linear.sparse import sparse_bytes
+from chmpc.model.problem import MPCProblem
+
+__all__ = ["CONDENSED_MAX_VARIABLES", "SPARSE_SOLVERS", "choose_solver", "memory_limit"]
+
+#: With ``solver=None``, problems with more decision variables ``N m`` use the sparse QP.
+CONDENSED_MAX_VARIABLES = 2000
+
+#: The backends that solve the sparse QP (the others solve the condensed QP).
+SPARSE_SOLVERS = frozenset({"osqp"})
+
+_FALLBACK_MEMORY = 8 * 2**30
+
+
+def memory_limit() -> int:
+    """The physical memory of this machine in bytes (8 GiB when the system does not say)."""
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE")) * int(os.sysconf("SC_PHYS_PAGES"))
+    except (AttributeError, OSError, ValueError):  # pragma: no cover - platform dependent
+        return _FALLBACK_MEMORY
+
+
+def _rows(problem: MPCProblem) -> tuple[int, int]:
+    """General rows of the condensed QP, and constraint rows per step of the sparse QP."""
+    cons, N = problem.constraints, problem.N
+    k = len(cons.state_polytopes)
+    per_step = sum(p.G.shape[0] for p in cons.input_polytopes)
+    rows = N * per_step
+    for poly, hor in zip(cons.state_polytopes, problem.horizons[:k], strict=True):
+        rows += hor * poly.H.shape[0]
+        per_step += poly.H.shape[0]
+    for _, hor in zip(cons.barriers, problem.horizons[k:], strict=True):
+        rows += hor
+        per_step += 1
+    return rows, per_step
+
+
+def _gib(b: int) -> str:
+    return f"{b / 2**30:.3g} GiB" if b >= 2**30 else f"{b / 2**20:.3g} MiB"
+
+
+def choose_solver(problem: MPCProblem, solver: str | None, options: dict | None) -> tuple[str, str]:
+    """Return ``(solver name, note)`` for ``problem``; raise when it cannot fit in memory.
+
+    Parameters
+    ----------
+    problem : MPCProblem
+    solver : str or None
+        ``None``: chmpc chooses (the default solver, or the sparse one for long horizons, see
+        the module docstring).  Options without a solver name are the default solver's.
+    options : dict or None
+
+    Returns
+    -------
+    (str, str)
+        The backend name and a note for the user (empty unless chmpc switched formulations).
+
+    Raises
+    ------
+    ConfigurationError
+        Unknown solver, or a horizon that needs more memory than the machine has (names N).
+    """
+    if solver is not None and (not isinstance(solver, str) or solver not in SOLVERS):
+        raise ConfigurationError(
+            f"solver: unknown solver {solver!r} (choose from {', '.join(sorted(SOLVERS))})"
+        )
+    N, n, m = problem.N, problem.n_x, problem.n_u
+    rows, per_step = _rows(problem)
+    n_var = N * m
+    note = ""
+    if solver is None:
+        solver = DEFAULT_SOLVER
+        if n_var > CONDENSED_MAX_VARIABLES and not options:
+            solver = "osqp"
+            note = (
+                f"solver osqp (sparse QP) chosen for N = {N}: the condensed QP would have "
+                f"{n_var} variables (> {CONDENSED_MAX_VARIABLES}); pass a solver to override"
+            )
+    need = (
+        sparse_bytes(n, m, N, per_step)
+        if solver in SPARSE_SOLVERS
+        else condensed_bytes(n, m, N, rows)
+    )
+    limit = memory_limit()
+    if need > limit:
+        form = "sparse" if solver in SPARSE_SOLVERS else "condensed"
+        hint = (
+            ""
+            if solver in SPARSE_SOLVERS
+            else "; the sparse formulation (solver 'osqp') needs far less"
+        )
+        raise ConfigurationError(
+            f"N: a horizon of {N} steps needs about {_gib(need)} of memory for the {form} QP "
+            f"with solver '{solver}', more than this machine's {_gib(limit)}{hint}"
+        )
+    return solver, note

@@ -1,0 +1,89 @@
+"""The generic stepper: a closed loop through any controller's ``solve`` (one Solution a step).
+
+Controllers without a lean path of their own (the nonlinear MPC, the baselines, the sparse
+OSQP backend, user classes) are driven through this stepper; its records are those of the
+:class:`~chmpc.control.stepper.Stepper` contract.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from chmpc.control.protocol import Controller
+from chmpc.control.status import STATUS_OF_CODE, SolveStatus
+from chmpc.control.stepper import DIVERGED, LoopSteps, StepRecords, divergence_bound
+
+__all__ = ["SolutionStepper"]
+
+_CODE = {s: i for i, s in enumerate(STATUS_OF_CODE)}
+
+
+class SolutionStepper:
+    """Steps a closed loop with ``controller.solve(x)`` and the controller's nominal system.
+
+    Parameters
+    ----------
+    controller : Controller
+        Anything with ``system`` (``step``, ``n_u``), ``cost`` (``stage``) and ``solve``.
+    """
+
+    def __init__(self, controller: Controller):
+        self.controller = controller
+
+    def start(self, x0: np.ndarray, capacity: int, keep_plan: bool) -> LoopSteps:
+        """Start a loop at ``x0`` (see :class:`~chmpc.control.stepper.Stepper`)."""
+        ctrl = self.controller
+        system, cost, solve_at = ctrl.system, ctrl.cost, ctrl.solve
+        bound = divergence_bound(x0)
+        cur = {"x": np.array(x0, dtype=float), "u": None, "plan": None, "pos": 0}
+        states, inputs, stage, values = [], [], [], []
+        times, iters, statuses, infos = [], [], [], []
+
+        def solve(k: int) -> int:
+            x = cur["x"]
+            if not float(np.abs(x).max(initial=0.0)) <= bound:
+                return DIVERGED
+            sol = solve_at(x)
+            times.append(sol.solve_time)
+            iters.append(sol.iterations)
+            statuses.append(sol.status)
+            infos.append(dict(getattr(sol, "info", {}) or {}))
+            if sol.ok:
+                cur["u"] = sol.u
+                cur["plan"], cur["pos"] = sol.inputs, 1
+                values.append(sol.value)
+                return 0
+            values.append(np.nan)
+            status = sol.status if isinstance(sol.status, SolveStatus) else None
+            return _CODE.get(status, 3) or 3
+
+        def shift(k: int) -> bool:
+            plan, pos = cur["plan"], cur["pos"]
+            if plan is None or pos >= len(plan):
+                return False
+            cur["u"], cur["pos"] = plan[pos], pos + 1
+            return True
+
+        def advance(k: int) -> float:
+            x, u = cur["x"], cur["u"]
+            lk = cost.stage(x, u)
+            states.append(x)
+            inputs.append(np.asarray(u, dtype=float))
+            stage.append(lk)
+            cur["x"] = system.step(x, u)
+            return lk
+
+        def finish(T: int) -> StepRecords:
+            X = np.array(states[:T] + [cur["x"]], dtype=float).reshape(T + 1, system.n_x)
+            return StepRecords(
+                X,
+                np.array(inputs[:T], dtype=float).reshape(T, system.n_u),
+                np.array(stage[:T], dtype=float),
+                np.array(values[:T], dtype=float),
+                np.array(times[:T], dtype=float),
+                np.array(iters[:T], dtype=int),
+                tuple(statuses[:T]),
+                tuple(infos[:T]),
+            )
+
+        return LoopSteps(solve, shift, advance, lambda: np.array(cur["x"]), finish)
