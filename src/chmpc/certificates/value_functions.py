@@ -2,6 +2,16 @@
 
 ``V_n`` is the optimal cost of the ``n``-step problem with input constraints at every step and
 each state group on its first ``max(0, n - (N - M_g))`` successor states (conventions note).
+
+:class:`ValueFunctionEvaluator` builds each tail problem once and evaluates any set of
+``(n, state)`` requests: :meth:`~ValueFunctionEvaluator.evaluate_many` solves tail by tail
+over the states in the order given (so each tail's warm start follows the states, e.g. along
+a closed loop), with the data of all states from one product and the solutions checked and
+valued in one pass (the controllers' ``solve_many``).  :meth:`~ValueFunctionEvaluator.evaluate`
+is the one-state form; when its state is a row of a larger array (``states[k]``, as callers
+that walk a trajectory pass it) it reads ahead: the next rows are solved in the same pass and
+served from the read-ahead while the caller's rows are unchanged, so that walking an array
+state by state costs what :meth:`~ValueFunctionEvaluator.evaluate_many` costs.
 """
 
 from __future__ import annotations
@@ -12,13 +22,45 @@ from typing import Any
 
 import numpy as np
 
+from chmpc._validation import as_float_array
 from chmpc.control.status import SolveStatus
 from chmpc.errors import ConfigurationError
-from chmpc.linear.backends.registry import DEFAULT_SOLVER
 from chmpc.linear.controller import ConstraintHorizonMPC
+from chmpc.model.cost import QuadraticCost
 from chmpc.model.problem import MPCProblem
+from chmpc.model.systems import MAX_STATE_MAGNITUDE
 
-__all__ = ["ValueFunctions", "ValueFunctionEvaluator", "value_functions"]
+__all__ = ["ValueFunctions", "ValueTable", "ValueFunctionEvaluator", "value_functions"]
+
+#: :meth:`ValueFunctionEvaluator.evaluate` reads ahead 16 rows of a larger array at first, then
+#: twice as many each time the caller walks on past the rows read (at most READ_AHEAD), so that
+#: the rows solved in vain stay fewer than those the caller asked for.
+READ_AHEAD = 1024
+_FIRST_READ = 16
+
+_OPT = SolveStatus.OPTIMAL
+
+
+def _row_of(x) -> tuple[np.ndarray | None, int]:
+    """``(array, k)`` when ``x`` is row ``k`` of a 2-D float64 array, else ``(None, -1)``."""
+    b = getattr(x, "base", None)
+    if (
+        type(x) is not np.ndarray
+        or not isinstance(b, np.ndarray)
+        or b.ndim != 2
+        or x.ndim != 1
+        or b.dtype != np.float64
+        or x.dtype != np.float64
+        or x.shape[0] != b.shape[1]
+        or x.strides[0] != b.strides[1]
+        or b.strides[0] <= 0
+    ):
+        return None, -1
+    offset = x.__array_interface__["data"][0] - b.__array_interface__["data"][0]
+    k, rem = divmod(offset, b.strides[0])
+    if rem or not 0 <= k < b.shape[0]:
+        return None, -1
+    return b, k
 
 
 @dataclass(frozen=True)
@@ -56,11 +98,63 @@ class ValueFunctions:
         return np.array([self.V[n] for n in self.ns])
 
 
+@dataclass(frozen=True)
+class ValueTable:
+    """``V_n`` at many states: row ``i`` of each array is ``ns[i]``, column ``k`` is ``states[k]``.
+
+    Attributes
+    ----------
+    states : ndarray (K, n_x)
+    ns : tuple of int
+    V : ndarray (len(ns), K)
+        ``V_n(x_k)``; NaN where the solve failed.
+    mu : ndarray (len(ns), K, n_u)
+        ``mu_n(x_k)``; NaN where the solve failed and for ``n = 0``.
+    stage : ndarray (len(ns), K)
+        ``l(x_k, mu_n(x_k))`` (0 for ``n = 0``, NaN where the solve failed).
+    status : tuple of tuple of SolveStatus
+        ``status[i][k]``.
+    solves : int
+        Number of QP (or NLP) solves spent (``n = 0`` needs none).
+    """
+
+    states: np.ndarray
+    ns: tuple[int, ...]
+    V: np.ndarray
+    mu: np.ndarray
+    stage: np.ndarray
+    status: tuple[tuple[SolveStatus, ...], ...]
+    solves: int
+
+    @property
+    def ok(self) -> bool:
+        """Whether every solve succeeded."""
+        return all(s is SolveStatus.OPTIMAL for row in self.status for s in row)
+
+    def row(self, n: int) -> int:
+        """The row of horizon ``n``."""
+        return self.ns.index(n)
+
+    def at(self, k: int) -> ValueFunctions:
+        """The values at state ``k`` as a :class:`ValueFunctions` (what :meth:`evaluate` returns)."""
+        V, mu, stage, status = {}, {}, {}, {}
+        for i, n in enumerate(self.ns):
+            st = self.status[i][k]
+            status[n] = st
+            ok = st is SolveStatus.OPTIMAL
+            V[n] = float(self.V[i, k]) if ok else math.nan
+            stage[n] = float(self.stage[i, k]) if ok else math.nan
+            mu[n] = self.mu[i, k].copy() if ok and n > 0 else None
+        return ValueFunctions(self.states[k].copy(), self.ns, V, mu, stage, status)
+
+
 class ValueFunctionEvaluator:
     """Evaluates ``V_n`` of one MPC problem at many states.
 
     Each tail problem (``n = 1 .. N``) is built once, on first use, and reused for every
-    state, so evaluating ``k`` horizons at ``T`` states costs ``k T`` ordinary solves.
+    state, so evaluating ``k`` horizons at ``T`` states costs ``k T`` solves.  Ask for many
+    states at once with :meth:`evaluate_many`: each tail then solves the states in the order
+    given, warm-started from the previous one, on the controllers' lean path.
 
     Parameters
     ----------
@@ -77,10 +171,11 @@ class ValueFunctionEvaluator:
         solver_options: dict | None = None,
     ):
         self._tails: dict[int, Any] = {}
+        # read-ahead of evaluate(): the array, its rows [start, start + len(rows)) as lists
+        # (to see whether the caller changed them), and per n the values of those rows
+        self._ahead: tuple[Any, int, list, dict] | None = None
         if isinstance(problem, MPCProblem):
-            problem = ConstraintHorizonMPC.from_problem(
-                problem, solver or DEFAULT_SOLVER, solver_options
-            )
+            problem = ConstraintHorizonMPC.from_problem(problem, solver, solver_options)
         elif type(problem).__name__ == "NonlinearProblem":  # avoid importing casadi eagerly
             from chmpc.nonlinear.controller import NonlinearMPC
 
@@ -102,28 +197,118 @@ class ValueFunctionEvaluator:
             self._tails[n] = self.controller.tail_controller(n)
         return self._tails[n]
 
-    def evaluate(self, x, ns=None) -> ValueFunctions:
-        """Evaluate ``V_n(x)`` for ``n`` in ``ns`` (default ``0 .. N``)."""
+    def _ns(self, ns) -> tuple[int, ...]:
         N = self.problem.N
+        ns = tuple(range(N + 1)) if ns is None else tuple(map(int, ns))
+        if ns and (min(ns) < 0 or max(ns) > N):
+            bad = next(n for n in ns if not 0 <= n <= N)
+            raise ConfigurationError(f"ns: horizons must lie in 0..N = {N}, got {bad}")
+        return ns
+
+    def evaluate(self, x, ns=None) -> ValueFunctions:
+        """Evaluate ``V_n(x)`` for ``n`` in ``ns`` (default ``0 .. N``).
+
+        When ``x`` is row ``k`` of a 2-D array, the next rows are solved in the same pass per
+        tail (see the module docstring and :data:`READ_AHEAD`); the values are those of
+        solving the rows one by one in that order.
+        """
+        ns = self._ns(ns)
+        base, k = _row_of(x)
         x = self.problem.system.check_state(x, "x")
-        ns = tuple(range(N + 1)) if ns is None else tuple(int(n) for n in ns)
-        for n in ns:
-            if not 0 <= n <= N:
-                raise ConfigurationError(f"ns: horizons must lie in 0..N = {N}, got {n}")
+        if base is None:
+            return self._table(x[None, :], ns).at(0)
+        ahead = self._ahead
+        xs = x.tolist()
+        if (
+            ahead is None
+            or ahead[0] is not base
+            or not 0 <= k - ahead[1] < len(ahead[2])
+            or ahead[2][k - ahead[1]] != xs
+        ):
+            size = _FIRST_READ
+            if ahead is not None and ahead[0] is base and k == ahead[1] + len(ahead[2]):
+                size = min(2 * len(ahead[2]), READ_AHEAD)  # the caller walks on: read more
+            rows = base[k : k + size]
+            if not np.isfinite(rows).all() or float(np.abs(rows).max()) > MAX_STATE_MAGNITUDE:
+                rows = x[None, :]  # a later row is invalid: no read-ahead from here
+            ahead = self._ahead = (base, k, np.array(rows).tolist(), {})
+        _, start, rows, columns = ahead
+        i = k - start
         V, mu, stage, status = {}, {}, {}, {}
-        cost = self.problem.cost
         for n in ns:
-            if n == 0:
-                # no step left: only a terminal weight (none by default, as in the paper)
-                V[0], mu[0], stage[0], status[0] = cost.terminal(x), None, 0.0, SolveStatus.OPTIMAL
-                continue
-            sol = self.tail(n).solve(x)
-            status[n] = sol.status
-            if sol.ok:
-                V[n], mu[n], stage[n] = sol.value, sol.u, cost.stage(x, sol.u)
-            else:
-                V[n], mu[n], stage[n] = math.nan, None, math.nan
+            col = columns.get(n)
+            if col is None:  # V, stage, status, mu of horizon n over the read-ahead rows
+                tab = self._table(np.array(rows), (n,))  # NaN where a solve failed
+                col = columns[n] = (
+                    tab.V[0].tolist(),
+                    tab.stage[0].tolist(),
+                    *tab.status,
+                    tab.mu[0],
+                )
+            st = col[2][i]
+            status[n], V[n], stage[n] = st, col[0][i], col[1][i]
+            mu[n] = col[3][i].copy() if st is _OPT and n else None
         return ValueFunctions(x, ns, V, mu, stage, status)
+
+    def evaluate_many(self, states, ns=None) -> ValueTable:
+        """Evaluate ``V_n`` at every row of ``states`` (K, n_x) for ``n`` in ``ns`` (default all).
+
+        Each tail problem solves the states in the order given, warm-started from the
+        previous state (order them along a trajectory to keep the warm starts useful).
+
+        Returns
+        -------
+        ValueTable
+        """
+        X = as_float_array("states", states, "array")
+        n_x = self.problem.n_x
+        if X.ndim != 2 or X.shape[1] != n_x:
+            raise ConfigurationError(
+                f"states: expected an array of shape (K, {n_x}), got {np.shape(states)}"
+            )
+        if not np.isfinite(X).all():
+            raise ConfigurationError("states: contains NaN or inf")
+        if X.size and float(np.abs(X).max()) > MAX_STATE_MAGNITUDE:
+            raise ConfigurationError(f"states: an entry is beyond {MAX_STATE_MAGNITUDE:g}")
+        return self._table(np.ascontiguousarray(X), self._ns(ns))
+
+    def _table(self, X: np.ndarray, ns: tuple[int, ...]) -> ValueTable:
+        K, m = X.shape[0], self.problem.n_u
+        cost = self.problem.cost
+        V = np.full((len(ns), K), np.nan)
+        mu = np.full((len(ns), K, m), np.nan)
+        stage = np.full((len(ns), K), np.nan)
+        status: list[tuple[SolveStatus, ...]] = []
+        quadratic = isinstance(cost, QuadraticCost)
+        xQx = np.einsum("ij,ij->i", X @ cost.Q, X) if quadratic else None
+        solves = 0
+        for i, n in enumerate(ns):
+            if n == 0:  # no step left: only a terminal weight (none by default, as in the paper)
+                V[i] = [cost.terminal(x) for x in X]
+                stage[i] = 0.0
+                status.append((SolveStatus.OPTIMAL,) * K)
+                continue
+            tail = self.tail(n)
+            solve_many = getattr(tail, "solve_many", None)
+            if solve_many is not None:
+                batch = solve_many(X)
+                st, V[i], mu[i] = batch.status, batch.value, batch.u
+            else:  # any controller with solve(x) -> Solution
+                st = []
+                for k in range(K):
+                    sol = tail.solve(X[k])
+                    st.append(sol.status)
+                    if sol.ok:
+                        V[i, k], mu[i, k] = sol.value, sol.u
+                st = tuple(st)
+            solves += K
+            status.append(st)
+            if quadratic:
+                stage[i] = xQx + np.einsum("ij,ij->i", mu[i] @ cost.R, mu[i])
+            else:
+                ok = [s is SolveStatus.OPTIMAL for s in st]
+                stage[i] = [cost.stage(X[k], mu[i, k]) if ok[k] else np.nan for k in range(K)]
+        return ValueTable(X, ns, V, mu, stage, tuple(status), solves)
 
 
 def value_functions(problem: MPCProblem | ConstraintHorizonMPC, x, ns=None) -> ValueFunctions:
@@ -146,7 +331,7 @@ def value_functions(problem: MPCProblem | ConstraintHorizonMPC, x, ns=None) -> V
 
     Notes
     -----
-    For many states build one :class:`ValueFunctionEvaluator` and call ``evaluate``: it
-    builds each tail problem once.
+    For many states build one :class:`ValueFunctionEvaluator` and call ``evaluate_many``:
+    it builds each tail problem once and solves each tail along the states.
     """
     return ValueFunctionEvaluator(problem).evaluate(x, ns)

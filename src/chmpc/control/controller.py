@@ -11,6 +11,8 @@ from typing import Any
 
 import numpy as np
 
+from chmpc.control.solution import SolveBatch
+from chmpc.control.status import SolveStatus
 from chmpc.errors import InfeasibleError
 
 __all__ = ["MPCControllerBase"]
@@ -19,8 +21,9 @@ __all__ = ["MPCControllerBase"]
 class MPCControllerBase:
     """What every MPC controller of chmpc shares (linear and nonlinear).
 
-    Accessors of its ``problem`` (``system``, ``cost``, ``constraints``, ``N``, ``M``) and
-    ``controller(x)``: the first input, or :class:`InfeasibleError` when there is none.
+    Accessors of its ``problem`` (``system``, ``cost``, ``constraints``, ``N``, ``M``),
+    ``controller(x)``: the first input, or :class:`InfeasibleError` when there is none, and
+    :meth:`solve_many` (one :meth:`solve` per state here; the linear MPC has a lean one).
     """
 
     @property
@@ -59,3 +62,23 @@ class MPCControllerBase:
                 status=str(sol.status),
             )
         return sol.u
+
+    def solve_many(self, states) -> SolveBatch:
+        """Solve at each row of ``states`` (K, n) in order (warm starts follow that order).
+
+        Returns
+        -------
+        SolveBatch
+            Statuses, ``V_N``, first inputs (NaN where not optimal), iterations, solve times.
+        """
+        X = np.asarray(states, dtype=float)
+        K, m = X.shape[0], self.problem.n_u
+        value, u = np.full(K, np.nan), np.full((K, m), np.nan)
+        its, times, status = np.zeros(K, dtype=int), np.zeros(K), []
+        for k in range(K):
+            sol = self.solve(X[k])
+            status.append(sol.status)
+            its[k], times[k] = sol.iterations, sol.solve_time
+            if sol.status is SolveStatus.OPTIMAL:
+                value[k], u[k] = sol.value, sol.u
+        return SolveBatch(tuple(status), value, u, its, times)

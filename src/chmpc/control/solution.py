@@ -3,12 +3,13 @@
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
 from chmpc.control.status import SolveStatus
 
-__all__ = ["Solution"]
+__all__ = ["Solution", "SolveBatch"]
 
 
 @dataclass(frozen=True)
@@ -55,3 +56,25 @@ class Solution:
     def ok(self) -> bool:
         """Whether the solve was optimal."""
         return self.status is SolveStatus.OPTIMAL
+
+
+class SolveBatch(NamedTuple):
+    """The results of one controller at many states (``solve_many``), in the states' order.
+
+    Attributes
+    ----------
+    status : tuple of SolveStatus, length K
+    value : ndarray (K,)
+        ``V_N`` at each state, NaN where the solve was not optimal.
+    u : ndarray (K, m)
+        The first input at each state, NaN rows where the solve was not optimal.
+    iterations : ndarray of int (K,)
+    solve_time : ndarray (K,)
+        Wall time of each solver call in seconds.
+    """
+
+    status: tuple[SolveStatus, ...]
+    value: np.ndarray
+    u: np.ndarray
+    iterations: np.ndarray
+    solve_time: np.ndarray

@@ -87,6 +87,23 @@ class CondensedCheck:
         """Whether ``U`` passes the check at ``x0``."""
         return bool(self.violation(x0, U) <= CHECK_TOL)
 
+    def codes(self, X: np.ndarray, Z: np.ndarray) -> np.ndarray:
+        """Check many solutions at once: rows ``Z[k]`` at states ``X[k]``.
+
+        Returns the status codes per row: 0 passes, 3 a NaN (numerical error), 4 a violation.
+        """
+        K = X.shape[0]
+        with np.errstate(invalid="ignore"):
+            bad = np.zeros(K, dtype=bool)
+            if self.C.shape[0]:
+                n = X.shape[1]
+                R = Z @ self.C[:, 1 + n :].T + X @ self.C[:, 1 : 1 + n].T + self.C[:, 0]
+                bad |= ~(R.max(axis=1) <= CHECK_TOL)
+            if self.has_box:
+                bad |= ~((Z <= self.hi).all(axis=1) & (Z >= self.lo).all(axis=1))
+            nan = ~np.isfinite(Z).all(axis=1)
+        return np.where(nan, 3, np.where(bad, 4, 0)).astype(np.int8)
+
 
 class SparseCheck:
     """The check of a sparse-QP solution ``z`` at ``x0``: every row, both sides where bounded."""

@@ -151,46 +151,50 @@ class CondensedQP:
             self.lb = self.ub = None
         self.G, self.w, self.E, self.row_labels = rows.G, rows.w, rows.E, rows.labels
 
-    def _block(self, i: int) -> tuple[np.ndarray, np.ndarray]:
-        """Block row ``i`` of ``Gamma`` (n x Nm) and of ``Phi`` (n x n): ``x(i)``."""
-        n, m = self.problem.n_x, self.problem.n_u
-        N = self.problem.N
-        Gam = np.zeros((n, self.n_var))
+    def _gamma_rows(self, C: np.ndarray, i: int, CR: np.ndarray) -> np.ndarray:
+        """``C @ Gamma_i`` (``x(i)``'s block row of ``Gamma``) from ``CR = C @ [A^{N-1}B .. B]``."""
+        out = np.zeros((C.shape[0], self.n_var))
         if i:
-            Gam[:, : i * m] = self._rev[:, (N - i) * m :]
-        return Gam, self._Apow[i]
+            m = self.problem.n_u
+            out[:, : i * m] = CR[:, (self.problem.N - i) * m :]
+        return out
 
     def _general_rows(self, problem: MPCProblem) -> _Rows:
         cons, N = problem.constraints, problem.N
         n, m = problem.n_x, problem.n_u
         nv = N * m
+        Apow, rev = self._Apow, self._rev
         G_parts, w_parts, E_parts, labels = [], [], [], []
         for poly in cons.input_polytopes:
+            p = poly.G.shape[0]
+            Gp = np.zeros((N * p, nv))
             for i in range(N):
-                Gp = np.zeros((poly.G.shape[0], nv))
-                Gp[:, i * m : (i + 1) * m] = poly.G
-                G_parts.append(Gp)
-                w_parts.append(poly.g)
-                E_parts.append(np.zeros((poly.G.shape[0], n)))
-                labels += [(poly.name, i)] * poly.G.shape[0]
+                Gp[i * p : (i + 1) * p, i * m : (i + 1) * m] = poly.G
+            G_parts.append(Gp)
+            w_parts.append(np.tile(poly.g, N))
+            E_parts.append(np.zeros((N * p, n)))
+            labels += [(poly.name, i) for i in range(N) for _ in range(p)]
         n_poly = len(cons.state_polytopes)
         for poly, hor in zip(cons.state_polytopes, problem.horizons[:n_poly], strict=True):
-            for i in range(1, hor + 1):
-                Gam, Ph = self._block(i)
-                G_parts.append(poly.H @ Gam)
+            HR = poly.H @ rev
+            for i in range(1, hor + 1):  # H x(i) <= h
+                G_parts.append(self._gamma_rows(poly.H, i, HR))
                 w_parts.append(poly.h)
-                E_parts.append(-poly.H @ Ph)
+                E_parts.append(-poly.H @ Apow[i])
                 labels += [(poly.name, i)] * poly.H.shape[0]
         for bar, hor in zip(cons.barriers, problem.horizons[n_poly:], strict=True):
             keep = 1.0 - bar.gamma
+            c = bar.c[None, :]
+            cR = c @ rev
+            cA = np.einsum("j,ijk->ik", bar.c, Apow[: hor + 1])  # c A^i, i = 0 .. hor
+            Gb = np.empty((hor, nv))
             for i in range(hor):
-                Gam0, Ph0 = self._block(i)
-                Gam1, Ph1 = self._block(i + 1)
                 # -(c x(i+1)) + (1 - gamma) c x(i) <= gamma d
-                G_parts.append((-bar.c @ Gam1 + keep * bar.c @ Gam0)[None, :])
-                w_parts.append(np.array([bar.gamma * bar.d]))
-                E_parts.append((bar.c @ Ph1 - keep * bar.c @ Ph0)[None, :])
-                labels.append((bar.name, i))
+                Gb[i] = -self._gamma_rows(c, i + 1, cR)[0] + keep * self._gamma_rows(c, i, cR)[0]
+            G_parts.append(Gb)
+            w_parts.append(np.full(hor, bar.gamma * bar.d))
+            E_parts.append(cA[1 : hor + 1] - keep * cA[:hor])
+            labels += [(bar.name, i) for i in range(hor)]
         if G_parts:
             G, w, E = np.vstack(G_parts), np.concatenate(w_parts), np.vstack(E_parts)
         else:

@@ -7,8 +7,9 @@ from typing import Any
 
 import numpy as np
 
+from chmpc._validation import as_float_array
 from chmpc.control.controller import MPCControllerBase
-from chmpc.control.solution import Solution
+from chmpc.control.solution import Solution, SolveBatch
 from chmpc.control.status import STATUS_OF_CODE, SolveStatus
 from chmpc.errors import ConfigurationError
 from chmpc.linear.backends.registry import SOLVERS
@@ -18,9 +19,26 @@ from chmpc.linear.sizes import SPARSE_SOLVERS, choose_solver
 from chmpc.model.constraints import Constraints
 from chmpc.model.cost import QuadraticCost
 from chmpc.model.problem import MPCProblem
-from chmpc.model.systems import LinearSystem
+from chmpc.model.systems import MAX_STATE_MAGNITUDE, LinearSystem
 
 __all__ = ["ConstraintHorizonMPC"]
+
+
+def _check_states(system: LinearSystem, states) -> np.ndarray:
+    """``states`` as a (K, n) float array of valid states, or raise naming ``states``."""
+    X = as_float_array("states", states, "array")
+    if X.ndim != 2 or X.shape[1] != system.n_x:
+        raise ConfigurationError(
+            f"states: expected an array of shape (K, {system.n_x}), got {np.shape(states)}"
+        )
+    X = np.ascontiguousarray(X, dtype=float)
+    if not np.isfinite(X).all():
+        raise ConfigurationError("states: contains NaN or inf")
+    if X.size and float(np.abs(X).max()) > MAX_STATE_MAGNITUDE:
+        raise ConfigurationError(
+            f"states: an entry is beyond {MAX_STATE_MAGNITUDE:g} in magnitude (rescale the model)"
+        )
+    return X
 
 
 class _MPCSolution(Solution):
@@ -220,6 +238,24 @@ class ConstraintHorizonMPC(MPCControllerBase):
         return Solution(
             res.status, None, None, None, None, res.iterations, elapsed, self.solver, res.raw_status
         )
+
+    def solve_many(self, states) -> SolveBatch:
+        """Solve at each row of ``states`` (K, n) in order; warm starts follow that order.
+
+        On the lean path (DAQP, qpmad) the data of all states come from one product and the
+        solutions are checked and valued in one pass; results equal those of :meth:`solve`
+        state by state.
+
+        Returns
+        -------
+        SolveBatch
+        """
+        X = _check_states(self.problem.system, states)
+        if self._kernel is None:
+            return super().solve_many(X)
+        codes, values, Z, iters, times = self._kernel.solve_many(X)
+        status = tuple(STATUS_OF_CODE[c] for c in codes.tolist())
+        return SolveBatch(status, values, Z[:, : self.problem.n_u].copy(), iters, times)
 
     def closed_loop_stepper(self) -> SolveKernel | None:
         """The lean closed loop of this controller (``None`` for the sparse backend).

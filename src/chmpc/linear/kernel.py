@@ -211,6 +211,51 @@ class SolveKernel:
         z = self.U
         return float(0.5 * z @ (self.qp.H @ z) + self._data[self.backend.f_slice].dot(z)) + xYx
 
+    # ------------------------------------------------------------------ many states
+    def solve_many(self, X: np.ndarray):
+        """Solve at the rows of ``X`` (checked states), in order: warm starts follow it.
+
+        The data of all states come from one product; per state the loop copies one data
+        row and calls the solver; the solutions are checked, and the values and first inputs
+        formed, for all states at once.  Returns ``(codes, values, Z, iterations, times)``.
+        """
+        K, n, d = X.shape[0], self.n_x, self._data.size
+        P = np.empty((K, 1 + n))
+        P[:, 0], P[:, 1:] = 1.0, X
+        D = P @ self._K1.T  # rows [data; Y x]
+        Dd = np.ascontiguousarray(D[:, :d])
+        Z = np.zeros((K, self.n_var))
+        codes = np.zeros(K, dtype=np.int8)
+        fvals, iters, times = [], [], []
+        add_fval, add_iter, add_time = fvals.append, iters.append, times.append
+        run, data, z, perf = self._run, self._data, self.U, time.perf_counter
+        for k, row in enumerate(Dd):
+            data[:] = row
+            t0 = perf()
+            code, fval, it, _ = run()
+            add_time(perf() - t0)
+            add_iter(it)
+            if code:
+                codes[k] = code
+                add_fval(0.0)
+            else:
+                Z[k] = z
+                add_fval(0.0 if fval is None else fval)
+        fvals, iters, times = np.array(fvals), np.array(iters, dtype=int), np.array(times)
+        ok = codes == 0
+        if ok.any():
+            codes[ok] = self.backend.check.codes(X[ok], Z[ok])
+        ok = codes == 0
+        xYx = np.einsum("ij,ij->i", X, D[:, d:])
+        if self.backend.reports_fval:
+            values = fvals + xYx
+        else:
+            f = Dd[:, self.backend.f_slice]
+            values = np.einsum("ij,ij->i", 0.5 * (Z @ self.qp.H) + f, Z) + xYx
+        values[~ok] = np.nan
+        Z[~ok] = np.nan
+        return codes, values, Z, iters, times
+
     # ------------------------------------------------------------------ closed loops
     def start(self, x0: np.ndarray, capacity: int, keep_plan: bool) -> LoopSteps:
         """Start a closed loop of the nominal model at ``x0`` (see :mod:`chmpc.control.stepper`)."""
