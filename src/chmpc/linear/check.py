@@ -6,8 +6,11 @@ formulation the backend solved, at a fixed tolerance, and reports a violation as
 :attr:`~chmpc.control.status.SolveStatus.CONSTRAINT_VIOLATION`:
 
 * a general row ``a'z <= b + c'x`` passes when
-  ``(a'z - b - c'x) / s <= CHECK_TOL`` with ``s = max(1, |a|_inf, |c|_inf, |b|)``;
-* a bound ``lo <= z_j <= hi`` passes when it holds to ``CHECK_TOL * max(1, |bound|)``;
+  ``(a'z - b - c'x) / s <= CHECK_TOL * max(1, |x|_inf, |z|_inf)`` with
+  ``s = max(1, |a|_inf, |c|_inf, |b|)`` (in floating point a residual is only small relative
+  to the magnitudes it is formed from; at states and inputs of order one the factor is 1);
+* a bound ``lo <= z_j <= hi`` of the input box passes when it holds to
+  ``CHECK_TOL * max(1, |bound|)``;
 * a NaN anywhere fails (reported as a numerical error).
 
 The dense backends check ``G U <= w + E x0`` and the input box of the condensed QP with one
@@ -75,7 +78,8 @@ class CondensedCheck:
             return float("nan")
         out = [0.0]
         if self.C.shape[0]:
-            out.append(float((self.C @ np.concatenate([[1.0], x0, U])).max()))
+            mag = max(1.0, float(np.abs(x0).max(initial=0.0)), float(np.abs(U).max(initial=0.0)))
+            out.append(float((self.C @ np.concatenate([[1.0], x0, U])).max()) / mag)
         if self.has_box:
             with np.errstate(invalid="ignore"):  # inf - inf where a side is unbounded
                 up = np.where(np.isfinite(self._ub), (U - self._ub) / self._s_ub, -np.inf)
@@ -98,7 +102,8 @@ class CondensedCheck:
             if self.C.shape[0]:
                 n = X.shape[1]
                 R = Z @ self.C[:, 1 + n :].T + X @ self.C[:, 1 : 1 + n].T + self.C[:, 0]
-                bad |= ~(R.max(axis=1) <= CHECK_TOL)
+                mag = np.maximum(1.0, np.maximum(np.abs(X).max(axis=1), np.abs(Z).max(axis=1)))
+                bad |= ~(R.max(axis=1) <= CHECK_TOL * mag)
             if self.has_box:
                 bad |= ~((Z <= self.hi).all(axis=1) & (Z >= self.lo).all(axis=1))
             nan = ~np.isfinite(Z).all(axis=1)
@@ -106,7 +111,11 @@ class CondensedCheck:
 
 
 class SparseCheck:
-    """The check of a sparse-QP solution ``z`` at ``x0``: every row, both sides where bounded."""
+    """The check of a sparse-QP solution ``z`` at ``x0``: every row, both sides where bounded.
+
+    Every row (the input box included) is scaled as a general row, relative to
+    ``max(1, |x0|_inf, |z|_inf)``; ``z`` holds the predicted states too.
+    """
 
     def __init__(self, qp: SparseQP):
         self.qp = qp
@@ -125,4 +134,5 @@ class SparseCheck:
         with np.errstate(invalid="ignore"):
             up = np.where(np.isfinite(hi), (Az - hi) * self._inv_s, -np.inf)
             dn = np.where(np.isfinite(lo), (lo - Az) * self._inv_s, -np.inf)
-        return float(max(0.0, up.max(initial=-np.inf), dn.max(initial=-np.inf)))
+        mag = max(1.0, float(np.abs(x0).max(initial=0.0)), float(np.abs(z).max(initial=0.0)))
+        return float(max(0.0, up.max(initial=-np.inf), dn.max(initial=-np.inf))) / mag

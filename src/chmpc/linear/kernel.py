@@ -104,11 +104,17 @@ class SolveKernel:
 
     # ------------------------------------------------------------------ the check
     def _make_check(self, C, res, loop: bool):
-        """A closure ``() -> code`` checking ``U`` (and in a loop ``x``) after a solve."""
+        """A closure ``() -> code`` checking ``U`` (and in a loop ``x``) after a solve.
+
+        The common case costs one product and two or three reductions; only a row beyond the
+        plain tolerance goes to :meth:`_rows_slow` (NaN, divergence, the magnitude-relative
+        tolerance of :mod:`chmpc.linear.check`).
+        """
         W, z, dot, tol = self._W, self.U, np.dot, CHECK_TOL
         has_box, uniform, hi, lo = self._box
         rows = C.shape[0] > 0
         classify = self._classify_loop if loop else self._classify
+        slow = self._rows_slow_loop if loop else self._rows_slow
 
         if has_box and not uniform:
             tmp, sub = self._box_tmp, np.subtract
@@ -122,24 +128,29 @@ class SolveKernel:
                 i = tmp.argmax()
                 return tmp[i] <= 0.0
 
-        if rows and has_box and uniform:
+        elif has_box:
+
+            def box_ok():
+                a, b = z.argmax(), z.argmin()  # NaN is the result of both when there is one
+                return z[a] <= hi and z[b] >= lo
+
+        else:
+
+            def box_ok():
+                a = z.argmax()
+                return z[a] == z[a]  # not NaN
+
+        if rows and has_box and uniform:  # the common case, inlined
 
             def check():
                 dot(C, W, out=res)
                 i = res.argmax()
                 if not res[i] <= tol:
-                    return classify()
+                    code = slow(res)
+                    if code:
+                        return code
                 a, b = z.argmax(), z.argmin()
                 if not (z[a] <= hi and z[b] >= lo):
-                    return classify()
-                return 0
-
-        elif rows and has_box:
-
-            def check():
-                dot(C, W, out=res)
-                i = res.argmax()
-                if not (res[i] <= tol and box_ok()):
                     return classify()
                 return 0
 
@@ -148,26 +159,30 @@ class SolveKernel:
             def check():
                 dot(C, W, out=res)
                 i = res.argmax()
-                return 0 if res[i] <= tol else classify()
-
-        elif has_box and uniform:
-
-            def check():
-                a, b = z.argmax(), z.argmin()
-                return 0 if z[a] <= hi and z[b] >= lo else classify()
-
-        elif has_box:
-
-            def check():
+                if not res[i] <= tol:
+                    code = slow(res)
+                    if code:
+                        return code
                 return 0 if box_ok() else classify()
 
         else:
 
             def check():
-                a = z.argmax()  # NaN is the largest entry for argmax
-                return 0 if z[a] == z[a] else classify()
+                return 0 if box_ok() else classify()
 
         return check
+
+    def _rows_slow(self, res: np.ndarray) -> int:
+        """A general row beyond ``CHECK_TOL``: 0 when within the magnitude-relative tolerance."""
+        if not np.isfinite(self.U).all():
+            return 3
+        r = res[: self._r]
+        scale = max(1.0, float(np.abs(self.x).max()), float(np.abs(self.U).max()))
+        return 0 if not r.size or float(r.max()) <= CHECK_TOL * scale else 4
+
+    def _rows_slow_loop(self, res: np.ndarray) -> int:
+        """As :meth:`_rows_slow`; in a loop a state beyond the bound is :data:`DIVERGED` first."""
+        return DIVERGED if self._diverged() else self._rows_slow(res)
 
     def _classify(self) -> int:
         """After a failed check: 3 (NaN, a numerical error) or 4 (constraint violation)."""
