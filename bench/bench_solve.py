@@ -11,6 +11,11 @@ What is timed, per solve, on the same sequence of closed-loop states:
 * ``ctrl daqp`` / ``ctrl qpmad``: the whole ``ConstraintHorizonMPC.solve(x)`` call plus reading
   ``sol.u`` (``time.perf_counter`` around it).  The ``solve_time`` field of the Solution
   (``backend.solve`` only) is reported next to it.
+* ``sim daqp`` / ``sim qpmad`` (issue 12): one closed-loop step of ``chmpc.simulate`` -- the
+  whole ``simulate(controller, x0, ...)`` call (solve, check, read u, advance, record, the
+  typed result) divided by its T steps, on a fresh controller per repeat.  Its floor is
+  ``bare loop daqp`` / ``bare loop qpmad``: a plain Python loop of the bare solver call over
+  the same states (vectors precomputed), divided by T.
 * ``bare daqp``: the floor.  A ``daqp.Model`` set up once on the same condensed QP; timed is
   only ``model.update(f=..., bupper=...)`` + ``model.solve()``, with the vectors computed before
   timing for every state.  ``bare qpmad``: ``pyqpmad.Solver.solve`` with the Hessian's inverted
@@ -66,10 +71,15 @@ from chmpc.scenarios.loader import load_scenario
 
 US = 1e6
 TARGET_N = 20
-TARGETS = {  # name: (ratio key, comparison, threshold)
+TARGETS = {  # name: (ratio key, comparison, threshold), checked at N = TARGET_N
     "controller/bare daqp <= 2x": ("ctrl_daqp/bare_daqp", "<=", 2.0),
     "CVXPY+Clarabel/controller >= 100x": ("cvxpy_clarabel/ctrl_daqp", ">=", 100.0),
     "OSQP direct/controller >= 10x": ("osqp_direct/ctrl_daqp", ">=", 10.0),
+}
+# issue 12: one closed-loop step of simulate within 1.3x of the bare solver call, at every N
+LOOP_TARGETS = {
+    "simulate step/bare daqp <= 1.3x": ("sim_daqp/bare_loop_daqp", 1.3),
+    "simulate step/bare qpmad <= 1.3x": ("sim_qpmad/bare_loop_qpmad", 1.3),
 }
 MEM_LIMIT_MB = 50.0
 AGREE_TOL = 1e-5
@@ -175,6 +185,26 @@ class Method:
         self.passes.append(times)
         self.inner.append(inner)
         self.U0 = np.array(U0)
+
+
+class LoopMethod(Method):
+    """A method timed as one pass over all states: ``step(obj)`` returns (seconds, inputs).
+
+    Each state gets the pass's mean time per step (so the "median" is that mean).
+    """
+
+    def run_pass(self) -> None:
+        obj = self.make()
+        T = len(self.states)
+        gc.collect()
+        gc.disable()
+        try:
+            elapsed, U0 = self.step(obj)
+        finally:
+            gc.enable()
+        self.passes.append(np.full(T, elapsed / T))
+        self.inner.append(np.full(T, NAN))
+        self.U0 = np.asarray(U0)
 
 
 def run_interleaved(methods: list[Method], repeats: int, warmup: int = 1) -> None:
@@ -298,6 +328,42 @@ def method_bare_qpmad(problem: MPCProblem, states: np.ndarray) -> Method:
         return t1 - t0, z[:m].copy(), NAN
 
     return Method("bare_qpmad", states, make, step)
+
+
+def method_simulate(scenario, problem: MPCProblem, solver: str, states: np.ndarray) -> Method:
+    """One closed-loop step of ``simulate``: the whole call divided by its steps."""
+    from chmpc import simulate
+
+    T, x0, tol = len(states), states[0], scenario.tol
+    perf = time.perf_counter
+
+    def make():
+        return ConstraintHorizonMPC.from_problem(problem, solver)
+
+    def step(ctrl):
+        t0 = perf()
+        res = simulate(ctrl, x0, T, tol)
+        t1 = perf()
+        if res.T != T:
+            raise RuntimeError(f"simulate {solver}: {res.T} steps, expected {T}")
+        return t1 - t0, res.inputs
+
+    return LoopMethod(f"sim_{solver}", states, make, step)
+
+
+def method_bare_loop(problem: MPCProblem, solver: str, states: np.ndarray) -> Method:
+    """The floor of a closed loop: a Python loop of the bare solver call over the states."""
+    inner = (method_bare_daqp if solver == "daqp" else method_bare_qpmad)(problem, states)
+    perf = time.perf_counter
+    T = len(states)
+
+    def step(obj):
+        one = inner.step
+        t0 = perf()
+        U0 = [one(obj, k)[1] for k in range(T)]  # each call also times itself (negligible)
+        return perf() - t0, U0
+
+    return LoopMethod(f"bare_loop_{solver}", states, inner.make, step)
 
 
 def method_osqp_direct(problem: MPCProblem, states: np.ndarray) -> Method:
@@ -463,8 +529,16 @@ def bench_horizon(scenario, N: int, repeats: int, cvxpy_states: int | None, log)
         f"+ {0 if qp.lb is None else qp.n_var} bounds; {repeats} repeats"
     )
     methods = [method_controller(problem, "daqp", states), method_bare_daqp(problem, states)]
+    methods += [
+        method_simulate(scenario, problem, "daqp", states),
+        method_bare_loop(problem, "daqp", states),
+    ]
     if have("pyqpmad"):
         methods += [method_controller(problem, "qpmad", states), method_bare_qpmad(problem, states)]
+        methods += [
+            method_simulate(scenario, problem, "qpmad", states),
+            method_bare_loop(problem, "qpmad", states),
+        ]
     if have("osqp"):
         methods.append(method_osqp_direct(problem, states))
     n_cvx = T if cvxpy_states is None else min(T, cvxpy_states)
@@ -528,6 +602,8 @@ def bench_horizon(scenario, N: int, repeats: int, cvxpy_states: int | None, log)
 
     ratios = {}
     for a, b in [
+        ("sim_daqp", "bare_loop_daqp"),
+        ("sim_qpmad", "bare_loop_qpmad"),
         ("ctrl_daqp", "bare_daqp"),
         ("ctrl_qpmad", "bare_qpmad"),
         ("cvxpy_clarabel", "ctrl_daqp"),
@@ -553,6 +629,10 @@ def bench_horizon(scenario, N: int, repeats: int, cvxpy_states: int | None, log)
 
 
 LABELS = {
+    "sim_daqp": "sim daqp     simulate(...) / T  (one loop step)",
+    "bare_loop_daqp": "bare loop daqp   loop of update + solve / T",
+    "sim_qpmad": "sim qpmad    simulate(...) / T  (one loop step)",
+    "bare_loop_qpmad": "bare loop qpmad  loop of Solver.solve / T",
     "ctrl_daqp": "ctrl daqp    ConstraintHorizonMPC.solve(x)",
     "ctrl_qpmad": "ctrl qpmad   ConstraintHorizonMPC.solve(x)",
     "bare_daqp": "bare daqp    Model.update + solve",
@@ -684,6 +764,16 @@ def main(argv=None) -> int:
             ok = v <= thr if op == "<=" else v >= thr
             summary[label] = {"ratio": v, "p90_ratio": rat[rk]["p90"], "met": ok}
             log(f"  {label:36s} {v:8.2f}x (p90 {rat[rk]['p90']:.2f}x)  {'MET' if ok else 'MISSED'}")
+    log("\nIssue 12 targets, at every N (median of the per-repeat ratios, this run):")
+    loop_summary = {}
+    for label, (rk, thr) in LOOP_TARGETS.items():
+        for N, h in results["horizons"].items():
+            if rk not in h["ratios"]:
+                continue
+            v = h["ratios"][rk]["median"]
+            loop_summary[f"{label} at N = {N}"] = {"ratio": v, "met": v <= thr}
+            log(f"  {label} at N = {N:>3s}: {v:6.2f}x  {'MET' if v <= thr else 'MISSED'}")
+    summary.update(loop_summary)
     log(
         f"  memory: ConstraintHorizonMPC(N=80) construction peak {mem['peak_MB']:.2f} MB "
         f"< {MEM_LIMIT_MB:g} MB  {'MET' if mem['ok'] else 'MISSED'}"

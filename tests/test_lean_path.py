@@ -558,3 +558,20 @@ def test_cli_prints_a_dash_where_no_solve_time_was_measured(tmp_path, capsys):
     rc, out, err = _cli(capsys, "simulate", path, "--on-infeasible", "stop")
     assert rc == 0, err
     assert "after 0 steps" in out and "solve time median -, p90 -" in out and "nan" not in out
+
+
+def test_deferred_values_equal_and_survive_pickling(paper_scenario):
+    """qpmad's values are computed when read; they equal DAQP's and pickle like any result."""
+    import copy
+    import pickle
+
+    a = simulate(paper_scenario.controller(20, 5, "qpmad"), paper_scenario.x0, 300)
+    b = simulate(paper_scenario.controller(20, 5, "daqp"), paper_scenario.x0, 300)
+    assert isinstance(a, chmpc.ClosedLoopResult) and a.T == b.T
+    again = pickle.loads(pickle.dumps(a))
+    assert _close(again.values, b.values, 1e-9) and _close(a.values, b.values, 1e-9)
+    assert a.open_loop_value == pytest.approx(a.values[0], rel=1e-12)
+    assert _close(copy.deepcopy(a).values, a.values)
+    import dataclasses
+
+    assert _close(dataclasses.replace(a, J=0.0).values, a.values)

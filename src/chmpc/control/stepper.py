@@ -24,7 +24,7 @@ and, once the loop has ended after ``T`` applied steps, ``finish(T)`` returns th
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import NamedTuple, Protocol, runtime_checkable
+from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -59,17 +59,20 @@ class StepRecords(NamedTuple):
     """What a stepper recorded over the ``T`` applied steps of one closed loop.
 
     ``states`` has ``T + 1`` rows (the last one is the state after the last step, or the state
-    at which the loop stopped); ``values`` is NaN on steps that applied a shifted input.
+    at which the loop stopped); ``values`` is NaN on steps that applied a shifted input, and
+    may be a function that computes that array (called when someone reads the values);
+    ``value0`` is ``V_N(x(0))`` when the first solve succeeded (else None).
     """
 
     states: np.ndarray
     inputs: np.ndarray
     stage_costs: np.ndarray
-    values: np.ndarray
+    values: np.ndarray | Callable[[], np.ndarray] | Any
     solve_times: np.ndarray
     iterations: np.ndarray
     statuses: tuple[SolveStatus, ...]
     step_info: tuple[dict, ...]
+    value0: float | None = None
 
 
 class LoopSteps(NamedTuple):

@@ -350,14 +350,23 @@ class SolveKernel:
         X[:T] = rec[:T, :n]
         X[T] = self.x
         ok = codes[:T] == 0
-        Xs = X[:T][ok]
-        values = np.full(T, np.nan)
-        xYx = np.einsum("ij,ij->i", Xs @ qp.Y, Xs)  # x'Yx per row, through BLAS
-        if sols is None:
-            values[ok] = np.array(fvals[:T], dtype=float)[ok] + xYx
-        else:
-            Z = sols[:T][ok]
-            values[ok] = np.einsum("ij,ij->i", 0.5 * (Z @ qp.H) + Xs @ qp.F.T, Z) + xYx
+        if sols is None:  # DAQP reports 0.5 U'HU + f'U: the values cost one pass over x'Yx
+            Xs = X[:T][ok]
+            values = np.full(T, np.nan)
+            values[ok] = np.array(fvals[:T], dtype=float)[ok] + np.einsum("ij,ij->i", Xs @ qp.Y, Xs)
+            value0 = float(values[0]) if T and ok[0] else None
+        else:  # an Nm x Nm product per step: computed when read (most studies never do)
+            sols = sols[:T].copy()
+
+            def values() -> np.ndarray:
+                V = np.full(T, np.nan)
+                Xs, Z = X[:T][ok], sols[ok]
+                V[ok] = np.einsum("ij,ij->i", 0.5 * (Z @ qp.H) + Xs @ qp.F.T, Z) + np.einsum(
+                    "ij,ij->i", Xs @ qp.Y, Xs
+                )
+                return V
+
+            value0 = qp.value(X[0], sols[0]) if T and ok[0] else None
         statuses = tuple(STATUS_OF_CODE[c] for c in codes[:T].tolist())
         return StepRecords(
             X,
@@ -368,4 +377,5 @@ class SolveKernel:
             np.array(iters[:T], dtype=int),
             statuses,
             tuple({} for _ in range(T)),
+            value0,
         )

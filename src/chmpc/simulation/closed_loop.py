@@ -11,7 +11,7 @@ from chmpc.control.protocol import Controller
 from chmpc.control.status import STATUS_OF_CODE, SolveStatus
 from chmpc.control.stepper import DIVERGED, StepRecords
 from chmpc.errors import ConfigurationError, InfeasibleError
-from chmpc.simulation.result import ClosedLoopResult
+from chmpc.simulation.result import ClosedLoopResult, deferred_values
 from chmpc.simulation.steppers import SolutionStepper
 
 __all__ = ["DEFAULT_TOL", "InfeasiblePolicy", "simulate"]
@@ -149,12 +149,12 @@ def _result(
     else:
         status = "max_steps"
     shifted = np.array([s is not SolveStatus.OPTIMAL for s in rec.statuses], dtype=bool)
-    v0 = float(rec.values[0]) if T and not shifted[0] else None
+    v0 = rec.value0 if T and not shifted[0] else None
     with np.errstate(over="ignore", invalid="ignore"):  # a diverged loop has huge states
         J = float(np.sum(rec.stage_costs))
         bvals = cons.barrier_values(X)
         viol = float(cons.state_violation(X).max()) if cons.state_polytopes else None
-    return ClosedLoopResult(
+    return deferred_values(
         states=X,
         inputs=rec.inputs,
         stage_costs=rec.stage_costs,

@@ -10,7 +10,7 @@ import numpy as np
 from chmpc._validation import finite_or_none
 from chmpc.control.status import SolveStatus
 
-__all__ = ["ClosedLoopResult"]
+__all__ = ["ClosedLoopResult", "deferred_values"]
 
 
 @dataclass(frozen=True)
@@ -32,7 +32,8 @@ class ClosedLoopResult:
     shifted : ndarray of bool (T,)
         Steps whose input came from a previous plan.
     values : ndarray (T,)
-        ``V_N(x(k))`` where the solve succeeded, NaN where it did not (shifted steps).
+        ``V_N(x(k))`` where the solve succeeded, NaN where it did not (shifted steps).  A
+        closed loop may compute them on first access (:func:`deferred_values`).
     solve_times, iterations : ndarray (T,)
         Per applied step: the solver call's wall time in seconds (on the lean path of
         ``ConstraintHorizonMPC`` the data were formed by the previous step's product) and
@@ -135,3 +136,39 @@ class ClosedLoopResult:
             "solve_time_p90_s": finite_or_none(self.solve_time_p90),
             "iterations_total": int(self.iterations.sum()),
         }
+
+
+class _DeferredValues(ClosedLoopResult):
+    """A :class:`ClosedLoopResult` whose ``values`` are computed on first access.
+
+    A closed loop whose backend does not report the QP's objective (qpmad) would otherwise
+    pay an ``Nm x Nm`` product per step for values that most studies never read.  It is a
+    ``ClosedLoopResult`` in every respect; the property caches its array in the instance.
+    """
+
+    @property
+    def values(self) -> np.ndarray:  # type: ignore[override]
+        """``V_N(x(k))`` (computed on first access)."""
+        d = self.__dict__
+        if "_values" not in d:
+            d["_values"] = d.pop("_values_fn")()
+        return d["_values"]
+
+    @values.setter
+    def values(self, v) -> None:  # used by the dataclass __init__ (dataclasses.replace)
+        if callable(v):
+            self.__dict__.pop("_values", None)
+            self.__dict__["_values_fn"] = v
+        else:
+            self.__dict__["_values"] = v
+
+    def __getstate__(self) -> dict:
+        """Pickle and copy with the values computed (the function is not picklable)."""
+        self.values  # noqa: B018 - computes and caches them
+        return dict(self.__dict__)
+
+
+def deferred_values(**fields: Any) -> ClosedLoopResult:
+    """A :class:`ClosedLoopResult` from its fields; ``values`` may be a function computing them."""
+    cls = _DeferredValues if callable(fields["values"]) else ClosedLoopResult
+    return cls(**fields)

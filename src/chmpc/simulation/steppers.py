@@ -75,15 +75,17 @@ class SolutionStepper:
 
         def finish(T: int) -> StepRecords:
             X = np.array(states[:T] + [cur["x"]], dtype=float).reshape(T + 1, system.n_x)
+            V = np.array(values[:T], dtype=float)
             return StepRecords(
                 X,
                 np.array(inputs[:T], dtype=float).reshape(T, system.n_u),
                 np.array(stage[:T], dtype=float),
-                np.array(values[:T], dtype=float),
+                V,
                 np.array(times[:T], dtype=float),
                 np.array(iters[:T], dtype=int),
                 tuple(statuses[:T]),
                 tuple(infos[:T]),
+                float(V[0]) if T and np.isfinite(V[0]) else None,
             )
 
         return LoopSteps(solve, shift, advance, lambda: np.array(cur["x"]), finish)

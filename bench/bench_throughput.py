@@ -1,0 +1,297 @@
+"""Throughput of the workloads that are many solves: a sweep's closed loops and a certificate.
+
+Reproduce (from the repository root)::
+
+    python bench/bench_throughput.py                  # 5 repeats (about a minute on 2 cores)
+    python bench/bench_throughput.py --repeats 3 --json out.json
+
+Two measurements (issue 12), each against its floor, the bare solver call:
+
+* ``sweep``: the closed loops of ``examples/sweep_paper.toml`` (468 loops, about 119 000 QP
+  solves) run serially by ``run_sweep(plan, workers=1)`` into a fresh in-memory store; QP
+  solves per second, end to end (store and bookkeeping included) and inside the tasks.  Its
+  floor replays the same states with bare DAQP calls (one ``daqp.Model`` per (N, M) setting,
+  set up once and reset to a cold start for each loop, as the sweep's worker does; data
+  vectors precomputed), solves per second.  Target: the sweep within 1.5x of the floor.
+* ``analyze``: ``chmpc.certificates.analyze`` on ``paper-certificate`` (N = 20, M = 10, its
+  closed loop from the scenario's start): wall time, QP solves per closed-loop step and time
+  per solve.  Its floor replays the very solves ``analyze`` made (each tail problem's data
+  vectors, recorded in order) on bare ``daqp.Model`` objects.  Target: time per solve within
+  1.5x of the bare call.
+
+Repeats alternate the measurement and its floor; reported are medians over repeats (ratios
+formed within each repeat), with the load average before and after.
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import json
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+import chmpc
+from chmpc.certificates.analysis import analyze
+from chmpc.linear.backends.base import _BIG
+from chmpc.linear.backends.daqp import DAQPBackend
+from chmpc.linear.kernel import SolveKernel
+from chmpc.scenarios.loader import load_scenario
+from chmpc.simulation.closed_loop import simulate
+from chmpc.studies.plan import plan_sweep
+from chmpc.studies.run import run_sweep
+from chmpc.studies.spec import load_sweep_spec
+from chmpc.studies.worker import _problem
+
+ROOT = Path(__file__).resolve().parent.parent
+SWEEP_TARGET = 1.5
+ANALYZE_TARGET = 1.5
+
+
+def _bare_model(backend: DAQPBackend):
+    """A bare daqp.Model on the backend's condensed QP, with chmpc's settings."""
+    import daqp
+
+    qp = backend.qp
+    m = backend._m
+    bl = np.concatenate(
+        [np.zeros(0) if qp.lb is None else np.maximum(qp.lb, -_BIG), np.full(qp.n_rows, -_BIG)]
+    )
+    model = daqp.Model()
+    model.setup(
+        np.ascontiguousarray(qp.H),
+        np.zeros(qp.n_var),
+        np.ascontiguousarray(qp.G),
+        backend.data_map[:m, 0].copy(),
+        bl,
+    )
+    settings = model.settings
+    settings.update(backend.options)
+    model.settings = settings
+    return model, m, np.zeros(m, dtype=np.int32)
+
+
+def _data(backend, X: np.ndarray) -> tuple[list, list]:
+    """The solver's (f, bupper) for each row of X, precomputed."""
+    P = np.hstack([np.ones((len(X), 1)), X])
+    D = P @ backend.data_map.T
+    m = backend._m
+    return [np.ascontiguousarray(d[m:]) for d in D], [np.ascontiguousarray(d[:m]) for d in D]
+
+
+# --------------------------------------------------------------------------- sweep
+def sweep_case():
+    spec = load_sweep_spec(ROOT / "examples" / "sweep_paper.toml")
+    plan = plan_sweep(spec)
+    sc = spec.scenario.scenario
+    # the states of every loop (untimed), and one backend per (N, M, gamma) setting
+    loops, backends = [], {}
+    for point in plan.points:
+        params = point.params
+        setting = (params["N"], params["M"], params["gamma"])
+        if setting not in backends:
+            prob = _problem(sc, *setting)
+            backends[setting] = chmpc.ConstraintHorizonMPC.from_problem(prob, "daqp")._backend
+        ctrl = chmpc.ConstraintHorizonMPC.from_problem(backends[setting].problem, "daqp")
+        res = simulate(ctrl, np.array(params["x0"]), params["max_steps"], params["tol"], "stop")
+        n_solved = res.T + (1 if res.failure is not None else 0)
+        loops.append((setting, res.states[:n_solved]))
+    data = [(s, *_data(backends[s], X)) for s, X in loops]
+    models = {s: _bare_model(b) for s, b in backends.items()}
+    solves = sum(len(f) for _, f, _ in data)
+
+    def run_chmpc():
+        t0 = time.perf_counter()
+        rep = run_sweep(plan, None, workers=1, progress=False)
+        return time.perf_counter() - t0, rep.compute_seconds, rep.solves
+
+    def run_bare():
+        gc.disable()
+        try:
+            t0 = time.perf_counter()
+            for s, fs, bus in data:
+                model, m, sense0 = models[s]
+                if m:
+                    model.update(sense=sense0.copy())  # cold start per loop, as the worker
+                for f, bu in zip(fs, bus, strict=True):
+                    model.update(f=f, bupper=bu)
+                    model.solve()
+            return time.perf_counter() - t0
+        finally:
+            gc.enable()
+
+    return plan, solves, run_chmpc, run_bare
+
+
+# --------------------------------------------------------------------------- analyze
+def analyze_case():
+    sc = load_scenario("paper-certificate")
+    ctrl = sc.controller(20, 10, "daqp")
+    cl = simulate(ctrl, sc.x0, sc.max_steps, sc.tol)
+    # record the data vectors of every solve analyze makes, per tail problem, in order
+    seq: dict[int, list] = {}
+    backends: dict[int, DAQPBackend] = {}
+    orig_many, orig_at = SolveKernel.solve_many, SolveKernel._make_solve_at
+
+    def many(self, X):
+        backends[id(self)] = self.backend
+        seq.setdefault(id(self), []).extend(np.hstack([np.ones((len(X), 1)), X]))
+        return orig_many(self, X)
+
+    def make_at(self):
+        inner = orig_at(self)
+
+        def at(state):
+            backends[id(self)] = self.backend
+            seq.setdefault(id(self), []).append(np.concatenate([[1.0], state]))
+            return inner(state)
+
+        return at
+
+    SolveKernel.solve_many, SolveKernel._make_solve_at = many, make_at
+    try:
+        cert = analyze(sc.controller(20, 10, "daqp"), cl)
+    finally:
+        SolveKernel.solve_many, SolveKernel._make_solve_at = orig_many, orig_at
+    replay = []
+    for kid, rows in seq.items():
+        be = backends[kid]
+        D = np.array(rows) @ be.data_map.T
+        m = be._m
+        fs = [np.ascontiguousarray(d[m:]) for d in D]
+        bus = [np.ascontiguousarray(d[:m]) for d in D]
+        replay.append((be, fs, bus))
+    made = sum(len(f) for _, f, _ in replay)
+
+    def run_chmpc():
+        c = sc.controller(20, 10, "daqp")
+        t0 = time.perf_counter()
+        out = analyze(c, cl)
+        return time.perf_counter() - t0, out.solves
+
+    def run_bare():
+        models = [(_bare_model(be), fs, bus) for be, fs, bus in replay]
+        gc.disable()
+        try:
+            t0 = time.perf_counter()
+            for (model, _, _), fs, bus in models:
+                for f, bu in zip(fs, bus, strict=True):
+                    model.update(f=f, bupper=bu)
+                    model.solve()
+            return time.perf_counter() - t0
+        finally:
+            gc.enable()
+
+    return cl, cert, made, run_chmpc, run_bare
+
+
+# --------------------------------------------------------------------------- main
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--repeats", type=int, default=5, help="repeats (default 5)")
+    ap.add_argument("--json", metavar="FILE", help="write every number to FILE")
+    args = ap.parse_args(argv)
+    load0 = os.getloadavg()
+    print(
+        f"chmpc throughput benchmark; python bench/bench_throughput.py --repeats {args.repeats}\n"
+        f"  chmpc {chmpc.__version__}, {os.cpu_count()} cores, load average "
+        + " ".join(f"{v:.2f}" for v in load0)
+    )
+    plan, bare_solves, sweep_chmpc, sweep_bare = sweep_case()
+    cl, cert, made, an_chmpc, an_bare = analyze_case()
+    sweep_runs, an_runs = [], []
+    for r in range(args.repeats + 1):  # the first round warms up and is discarded
+        pair = [("chmpc", sweep_chmpc), ("bare", sweep_bare)]
+        out = {}
+        for name, fn in pair if r % 2 else pair[::-1]:
+            out[name] = fn()
+        apair = [("chmpc", an_chmpc), ("bare", an_bare)]
+        aout = {}
+        for name, fn in apair if r % 2 else apair[::-1]:
+            aout[name] = fn()
+        if r:
+            sweep_runs.append(out)
+            an_runs.append(aout)
+
+    med = statistics.median
+    wall = med(o["chmpc"][0] for o in sweep_runs)
+    compute = med(o["chmpc"][1] for o in sweep_runs)
+    solves = sweep_runs[0]["chmpc"][2]
+    bare = med(o["bare"] for o in sweep_runs)
+    ratio = med(o["chmpc"][0] / solves / (o["bare"] / bare_solves) for o in sweep_runs)
+    ratio_c = med(o["chmpc"][1] / solves / (o["bare"] / bare_solves) for o in sweep_runs)
+    sweep = {
+        "loops": len(plan.points),
+        "solves": solves,
+        "bare_solves": bare_solves,
+        "wall_s": wall,
+        "compute_s": compute,
+        "solves_per_s": solves / wall,
+        "solves_per_s_in_tasks": solves / compute,
+        "bare_s": bare,
+        "bare_solves_per_s": bare_solves / bare,
+        "ratio": ratio,
+        "ratio_in_tasks": ratio_c,
+        "met": ratio <= SWEEP_TARGET,
+    }
+    a_wall = med(o["chmpc"][0] for o in an_runs)
+    a_bare = med(o["bare"] for o in an_runs)
+    a_ratio = med((o["chmpc"][0] / cert.solves) / (o["bare"] / made) for o in an_runs)
+    an = {
+        "T": cl.T,
+        "solves": cert.solves,
+        "solves_made": made,
+        "solves_per_step": cert.solves / cl.T,
+        "wall_s": a_wall,
+        "us_per_solve": 1e6 * a_wall / cert.solves,
+        "bare_s": a_bare,
+        "bare_us_per_solve": 1e6 * a_bare / made,
+        "ratio": a_ratio,
+        "met": a_ratio <= ANALYZE_TARGET,
+    }
+    load1 = os.getloadavg()
+    print(
+        f"\nsweep examples/sweep_paper.toml, serial: {sweep['loops']} closed loops,"
+        f" {solves} QP solves\n"
+        f"  run_sweep(workers=1): {wall:.2f} s end to end ({sweep['solves_per_s']:.0f} solves/s),"
+        f" {compute:.2f} s in the tasks ({sweep['solves_per_s_in_tasks']:.0f} solves/s)\n"
+        f"  bare DAQP loop over the same states: {bare:.2f} s"
+        f" ({sweep['bare_solves_per_s']:.0f} solves/s)\n"
+        f"  ratio (time per solve, sweep / bare): {ratio:.2f}x end to end, {ratio_c:.2f}x in the"
+        f" tasks; target <= {SWEEP_TARGET}x: {'MET' if sweep['met'] else 'MISSED'}"
+    )
+    print(
+        f"\nanalyze on paper-certificate (N = 20, M = 10), closed loop of T = {cl.T} steps:\n"
+        f"  {cert.solves} QP solves ({an['solves_per_step']:.1f} per closed-loop step;"
+        f" {made} made, read-ahead included), {1e3 * a_wall:.1f} ms,"
+        f" {an['us_per_solve']:.2f} us per solve\n"
+        f"  bare DAQP replay of the same solves: {1e3 * a_bare:.1f} ms,"
+        f" {an['bare_us_per_solve']:.2f} us per solve\n"
+        f"  ratio (time per solve): {a_ratio:.2f}x; target <= {ANALYZE_TARGET}x:"
+        f" {'MET' if an['met'] else 'MISSED'}"
+    )
+    print(
+        "\nload average before "
+        + " ".join(f"{v:.2f}" for v in load0)
+        + ", after "
+        + " ".join(f"{v:.2f}" for v in load1)
+    )
+    if args.json:
+        doc = {
+            "sweep": sweep,
+            "analyze": an,
+            "load_before": load0,
+            "load_after": load1,
+            "repeats": args.repeats,
+        }
+        Path(args.json).write_text(json.dumps(doc, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
