@@ -420,20 +420,28 @@ def test_theorem1_bound_on_random_closed_loops():
     for seed, ctrl, x0, res, cert in loops:
         N, M = ctrl.N, ctrl.M
         Q, R = ctrl.cost.Q, ctrl.cost.R
-        assert (cert.N, cert.M, cert.N_tilde) == (N, M, N - M)
-        assert cert.beta_matrix.shape == (M + 1, res.T)
+        assert (cert.N, cert.M, cert.samples) == (N, M, "proof")
+        # one horizon for every group: the admissible M' are 1 .. min(M, N-1)
+        assert cert.admissible.values == tuple(range(1, min(M, N - 1) + 1))
+        assert cert.N_tilde == N - cert.M_eff
+        assert cert.beta_matrix.shape == (cert.M_eff + 1, res.T)
         # J and V_N(x0) are the closed loop's, recomputed from scratch
         J = sum(_stage(Q, R, res.states[k], res.inputs[k]) for k in range(res.T))
         assert cert.J == pytest.approx(J, rel=1e-12)
         assert cert.V_N0 == pytest.approx(ctrl.solve(x0).value, rel=1e-10)
         if cert.beta is not None:
-            assert cert.alpha == alpha_from_beta(cert.beta, M)
+            assert cert.alpha == alpha_from_beta(cert.beta, cert.M_eff)
+        # the reported M' is the admissible one with the largest alpha
+        usable = [c for c in cert.candidates if not (c["uncovered"] or c["failed"])]
+        if usable and cert.alpha is not None:
+            assert cert.alpha == max(c["alpha"] for c in usable)
         expect = (
             N >= 2
-            and 1 <= M <= N - 1
+            and M >= 1
             and cert.beta is not None
             and cert.alpha > 0
             and cert.hypotheses["values computed"]
+            and cert.uncovered == 0
         )
         assert cert.theorem_applies == expect
         if cert.theorem_applies:
@@ -594,9 +602,10 @@ def test_beta_matrix_brute_force(name):
     assert res.J > 1.2 * free.J
 
     tol_rel = 1e-4  # large, so that a few entries are excluded
-    cert = analyze(ctrl, res, denominator_tol=tol_rel, samples="trajectory")
+    cert = analyze(ctrl, res, denominator_tol=tol_rel, samples="trajectory", M_eff=M)
     tol_abs = tol_rel * res.open_loop_value
     assert cert.denominator_tol == pytest.approx(tol_abs, rel=1e-12)
+    assert cert.M_eff == M and not cert.is_certificate
 
     Nt = N - M
     tails = {n: _CvxTail(A, B, Q, R, n, max(0, n - Nt), ub, poly, cbf) for n in range(Nt, N + 1)}
@@ -611,37 +620,40 @@ def test_beta_matrix_brute_force(name):
         for r in range(1, M + 1):
             ref[r, k], den[r, k] = V[Nt + r] / L[Nt + r] - 1, L[Nt + r]
 
-    # the exclusions are exactly the entries with a denominator below the tolerance
+    # the entries not taken from the solver are exactly those below the tolerance
     assert not np.any(np.abs(np.log(den / tol_abs)) < 0.01), "ambiguous denominators"
     tiny = den < tol_abs
     assert tiny.any() and not tiny.all()
-    excluded = ~np.isfinite(cert.beta_matrix)
-    np.testing.assert_array_equal(excluded, tiny)
-    assert {(e["row"], e["sample"]) for e in cert.excluded} == set(
-        zip(*np.nonzero(tiny), strict=True)
-    )
+    how = np.full(tiny.shape, "solver", dtype=object)
+    for e in cert.excluded:
+        how[e["row"], e["sample"]] = e["how"]
+    np.testing.assert_array_equal(how != "solver", tiny)
     assert len(cert.excluded) == int(tiny.sum())
-    assert all("below tolerance" in e["reason"] for e in cert.excluded)
-    # entry by entry
-    ok = ~excluded
+    assert cert.excluded_samples == int(tiny.any(axis=0).sum())
+    assert all(e["how"] in ("closed form", "uncovered", "trivial") for e in cert.excluded)
+    # near the origin no constraint is active: every such entry is evaluated in closed form
+    assert (how[tiny] == "closed form").all() and cert.uncovered == 0
+    # entry by entry: from the solver, and in closed form (exact where nothing is active)
+    ok = ~tiny
     np.testing.assert_allclose(cert.beta_matrix[ok], ref[ok], rtol=1e-5, atol=1e-9)
+    np.testing.assert_allclose(cert.beta_matrix[tiny], ref[tiny], rtol=1e-4, atol=1e-7)
 
     # beta, its position, the row maxima, alpha, r, the horizon and the bound
-    beta = float(np.max(ref[ok]))
+    beta = float(np.max(ref))
     assert cert.beta == pytest.approx(beta, rel=1e-5)
     assert cert.beta == np.nanmax(cert.beta_matrix)
     assert cert.beta_matrix[cert.beta_argmax] == cert.beta
     for r in range(M + 1):
-        assert cert.beta_rows_max[r] == pytest.approx(np.max(ref[r][ok[r]]), rel=1e-5)
+        assert cert.beta_rows_max[r] == pytest.approx(np.max(ref[r]), rel=1e-5)
     assert cert.alpha == pytest.approx(_alpha_ref(beta, M), rel=1e-4, abs=1e-6)
     h, r = stability_constraint_horizon(cert.beta)
     assert (cert.stability_constraint_horizon, cert.r) == (h, r)
 
-    # the certificate with the predicted states: same trajectory part, and the predicted part
-    # entry by entry against the same brute force, at states checked through the Bellman chain
-    full = analyze(ctrl, res, denominator_tol=tol_rel)
-    np.testing.assert_array_equal(np.isfinite(full.beta_matrix), np.isfinite(cert.beta_matrix))
-    np.testing.assert_allclose(full.beta_matrix[ok], cert.beta_matrix[ok], rtol=1e-12)
+    # with the predicted states: the same trajectory part, and the predicted part entry by
+    # entry against the same brute force, at states checked through the Bellman chain
+    full = analyze(ctrl, res, denominator_tol=tol_rel, samples="predicted", M_eff=M)
+    assert full.is_certificate
+    np.testing.assert_allclose(full.beta_matrix, cert.beta_matrix, rtol=1e-12)
     Z = full.predicted_states
     assert Z.shape == (1 + res.T * (M - 1), sysm.n_x)
     ev = ValueFunctionEvaluator(ctrl)
@@ -664,7 +676,9 @@ def test_beta_matrix_brute_force(name):
     okp = np.isfinite(full.predicted_beta_matrix) & np.isfinite(refp)
     assert okp.sum() > 0.5 * np.isfinite(refp).sum()
     np.testing.assert_allclose(full.predicted_beta_matrix[okp], refp[okp], rtol=1e-5, atol=1e-9)
-    assert full.beta == pytest.approx(max(beta, float(np.nanmax(refp))), rel=1e-5)
+    both = np.hstack([full.beta_matrix, full.predicted_beta_matrix])
+    assert full.beta == np.nanmax(both)
+    assert full.beta >= max(beta, float(np.nanmax(refp))) * (1 - 1e-5)
     assert cert.r == pytest.approx(_r_ref(beta), rel=1e-5)
     if name == "stable-2state":
         assert cert.alpha > 0 and cert.theorem_applies
@@ -673,15 +687,15 @@ def test_beta_matrix_brute_force(name):
     else:
         assert cert.alpha <= 0 and not cert.theorem_applies
         assert cert.bound is None and "alpha" in cert.bound_reason
-    assert cert.row_labels[0] == f"V_{Nt + 1}/V_{Nt} - 1"
+    assert cert.row_labels[0] == f"7a: V_{Nt + 1}/V_{Nt} - 1"
     assert len(cert.row_labels) == M + 1
 
     # analyze_states over the same states reproduces the matrix (V_N is largest at x(0))
     assert int(np.argmax(res.values)) == 0
     cs = analyze_states(ctrl, res.states[: res.T], denominator_tol=tol_rel)
     assert cs.denominator_tol == pytest.approx(cert.denominator_tol, rel=1e-9)
-    np.testing.assert_array_equal(np.isfinite(cs.beta_matrix), np.isfinite(cert.beta_matrix))
-    np.testing.assert_allclose(cs.beta_matrix[ok], cert.beta_matrix[ok], rtol=1e-9, atol=1e-12)
+    assert cs.M_eff == M and cs.samples == "states" and not cs.is_certificate
+    np.testing.assert_allclose(cs.beta_matrix, cert.beta_matrix, rtol=1e-9, atol=1e-12)
     assert cs.beta == pytest.approx(cert.beta, rel=1e-9)
     assert cs.J is None and cs.V_N0 is None and cs.bound is None and cs.alpha_J_le_VN is None
     d = cert.to_dict()
@@ -700,36 +714,43 @@ def _paper_like(N, M):
     return ctrl, simulate(ctrl, sc.x0, max_steps=200)
 
 
-def test_M_equal_N_theorem_does_not_apply():
+def test_M_equal_N_is_certified_with_N_tilde_at_least_one():
+    """M = N: Theorem 1 holds with any Ñ' >= 1 (the Grüne-Rantzer setting at Ñ' = 1)."""
+    ctrl, res = _paper_like(20, 20)
+    cert = analyze(ctrl, res)
+    assert cert.admissible.values == tuple(range(1, 20))
+    assert "M = N is certified" in cert.admissible.reason
+    assert cert.theorem_applies and 1 <= cert.N_tilde <= 19
+    assert cert.alpha == max(c["alpha"] for c in cert.candidates)
+    assert cert.alpha * res.J <= res.open_loop_value * (1 + 1e-9)
+    # the same loop as M = 19 (the constraints are never active in paper-certificate), and the
+    # same certificate: Ñ' = 1 is admissible for both
+    c19 = analyze(*_paper_like(20, 19))
+    assert c19.alpha == pytest.approx(cert.alpha, rel=1e-9)
+    # a short horizon: M = N = 6 with Ñ' >= 1
     ctrl, res = _paper_like(6, 6)
     cert = analyze(ctrl, res)
-    assert cert.N_tilde == 0 and cert.beta_matrix.shape == (7, res.T)
-    assert not cert.theorem_applies
-    assert cert.hypotheses["1 <= M <= N-1"] is False
-    assert np.isnan(cert.beta_matrix[0]).all()
-    row0 = [e for e in cert.excluded if e["row"] == 0]
-    assert len(row0) == res.T and all("M = N" in e["reason"] for e in row0)
-    assert cert.bound is None and "1 <= M <= N-1" in cert.bound_reason
-    # rows 1..M are still computed: row M is V_N/l(x, mu_N) - 1 along the loop
+    assert cert.admissible.values == (1, 2, 3, 4, 5)
+    assert cert.M_eff in cert.admissible.values and cert.N_tilde == 6 - cert.M_eff
     k = 0
     VN, l0 = res.values[k], ctrl.cost.stage(res.states[k], res.inputs[k])
-    assert cert.beta_matrix[6, k] == pytest.approx(VN / l0 - 1, rel=1e-9)
+    assert cert.beta_matrix[0, k] == pytest.approx(VN / l0 - 1, rel=1e-9)  # 7b, n = N at x(0)
 
 
 def test_M_zero_and_N_one():
     ctrl, res = _paper_like(6, 0)
     cert = analyze(ctrl, res)
     assert not cert.theorem_applies and cert.beta is None and cert.alpha is None
-    assert cert.bound is None and "1 <= M <= N-1" in cert.bound_reason
-    assert np.isnan(cert.beta_matrix).all() and len(cert.excluded) == res.T
+    assert cert.M_eff is None and cert.admissible.values == ()
+    assert cert.bound is None and "M = 0" in cert.bound_reason
     json.dumps(cert.to_dict(), allow_nan=False)
-    # N = 1, M = 1: V_1 = l(x, mu_1), so every usable entry of row 1 is 0
+    # the a-posteriori estimate needs no assumption and is still given
+    assert cert.a_posteriori is not None and cert.a_posteriori.alpha is not None
+    # N = 1, M = 1: Theorem 1 needs N >= 2
     ctrl, res = _paper_like(1, 1)
     cert = analyze(ctrl, res)
     assert not cert.theorem_applies and cert.hypotheses["N >= 2"] is False
     assert "N >= 2" in cert.bound_reason
-    row1 = cert.beta_matrix[1][np.isfinite(cert.beta_matrix[1])]
-    assert row1.size and np.allclose(row1, 0.0, atol=1e-9)
     # N = 1, M = 0
     ctrl, res = _paper_like(1, 0)
     cert = analyze(ctrl, res)

@@ -39,13 +39,21 @@ SIMULATE_KEYS = {
     "solve_time_median_s",
 }
 ANALYZE_KEYS = {
+    "samples",
+    "is_certificate",
+    "M_eff",
     "beta",
+    "beta_matrix",
     "alpha",
     "bound",
     "beta_rows_max",
+    "excluded_entries",
     "excluded_samples",
+    "uncovered_entries",
     "stability_constraint_horizon",
     "theorem_applies",
+    "a_posteriori",
+    "bracket",
 }
 TIMING_KEYS = {"solve_time_median_s", "solve_time_p90_s"}
 
@@ -234,26 +242,28 @@ def test_analyze_json_matches_the_api(capsys):
     assert rc == 0
     doc = json.loads(out)
     assert SIMULATE_KEYS | ANALYZE_KEYS <= set(doc)
-    assert "alpha =" in err and "bound J <= V_N(x0)/alpha" in err
+    assert "Theorem 1, proof set (certificate; M' = 10" in err
+    assert "a posteriori alpha" in err and "bracket J / V_N^full(x0)" in err
 
     sc = load_scenario("paper-certificate")
     ctrl = sc.controller(None, 10)
     res = sc.simulate(None, 10, on_infeasible="stop")
     cert = analyze(ctrl, res)
-    assert (doc["N"], doc["M"]) == (20, 10) == (cert.N, cert.M)
+    assert (doc["N"], doc["M"], doc["M_eff"]) == (20, 10, 10) == (cert.N, cert.M, cert.M_eff)
+    assert doc["samples"] == "proof" and doc["is_certificate"] is True
     assert doc["closed_loop_cost"] == pytest.approx(res.J, rel=1e-12)
-    # the matrix, with null for excluded entries
-    mat = doc["beta"]
-    assert len(mat) == cert.M + 1 and all(len(row) == res.T for row in mat)
+    # the matrix of the proof set: 7b at x(k), 7b along the prediction, 7a; one column a step
+    mat = doc["beta_matrix"]
+    assert len(mat) == cert.M_eff + 1 and all(len(row) == res.T for row in mat)
     for row, ref in zip(mat, cert.beta_matrix, strict=True):
         for v, r in zip(row, ref, strict=True):
             if np.isfinite(r):
                 assert v == pytest.approx(r, rel=1e-9, abs=1e-12)
             else:
                 assert v is None
-    assert len(doc["excluded_samples"]) == len(cert.excluded)
-    assert doc["excluded_samples"] == [dict(e) for e in cert.excluded]
-    assert sum(v is None for row in mat for v in row) == len(cert.excluded)
+    assert doc["excluded_entries"] == [dict(e) for e in cert.excluded]
+    assert doc["excluded_samples"] == len({e["sample"] for e in cert.excluded})
+    assert doc["uncovered_entries"] == 0
     assert doc["beta_rows_max"] == pytest.approx(cert.beta_rows_max, rel=1e-9)
     assert doc["alpha"] == pytest.approx(cert.alpha, rel=1e-9)
     assert doc["bound"] == pytest.approx(cert.bound, rel=1e-9)
@@ -262,7 +272,7 @@ def test_analyze_json_matches_the_api(capsys):
     # and consistent in itself
     finite = [v for row in mat for v in row if v is not None]
     beta = max(finite)
-    assert doc["beta_max"] == pytest.approx(beta, rel=1e-12)
+    assert doc["beta"] == pytest.approx(beta, rel=1e-12)
     assert [max(v for v in row if v is not None) for row in mat] == pytest.approx(
         doc["beta_rows_max"], rel=1e-12
     )
@@ -272,18 +282,38 @@ def test_analyze_json_matches_the_api(capsys):
     assert doc["alpha"] * doc["closed_loop_cost"] <= doc["open_loop_value"] * (1 + 1e-9)
     r = (math.log1p(beta) + math.log(beta)) / (math.log1p(beta) - math.log(beta))
     assert doc["stability_constraint_horizon"] == math.floor(r) + 1
+    # the other certificates, side by side
+    post, brk = doc["a_posteriori"], doc["bracket"]
+    assert post["applies"] and post["alpha"] * doc["closed_loop_cost"] <= doc["open_loop_value"] * (
+        1 + 1e-9
+    )
+    assert brk["applies"] and brk["V_N_full"] <= doc["closed_loop_cost"] * (1 + 1e-9)
+    assert brk["ratio_J_over_V_N_full"] == pytest.approx(
+        doc["closed_loop_cost"] / brk["V_N_full"], rel=1e-12
+    )
 
 
 def test_analyze_where_the_theorem_does_not_apply(capsys):
+    # M = N is certified with Ñ' >= 1; here alpha <= 0 for every admissible M'
     rc, out, err = run_cli(
         capsys, "analyze", "paper-certificate", "-N", "6", "-M", "6", "--json", "-"
     )
     assert rc == 0
     doc = json.loads(out)
     assert doc["theorem_applies"] is False and doc["bound"] is None
-    assert "1 <= M <= N-1" in doc["bound_reason"]
-    assert all(v is None for v in doc["beta"][0])  # row 0 (V_1/V_0) is excluded when M = N
-    assert "bound: not applicable" in err
+    assert doc["admissible_M"] == [1, 2, 3, 4, 5]
+    assert "for every admissible M'" in doc["bound_reason"]
+    assert "Theorem 1, proof set" in err and " no " in err
+    # M = 0: no constraint horizon, but the a-posteriori estimate still applies
+    rc, out, err = run_cli(capsys, "analyze", "paper", "-N", "6", "-M", "0", "--json", "-")
+    doc = json.loads(out)
+    assert rc == 0 and doc["M_eff"] is None and "M = 0" in doc["bound_reason"]
+    assert doc["a_posteriori"]["alpha"] is not None
+    # the paper's estimate says that it is one
+    rc, out, err = run_cli(
+        capsys, "analyze", "paper-certificate", "-M", "8", "--samples", "trajectory"
+    )
+    assert rc == 0 and "trajectory set (estimate" in out
 
 
 # ---------------------------------------------------------------------------------------------

@@ -271,14 +271,20 @@ def test_analyze_gives_a_certificate_for_a_nonlinear_loop(example_loops):
     sc, ctrl, res = example_loops["unicycle"]
     cert = analyze(ctrl, res)
     assert isinstance(cert, Certificate)
-    assert (cert.N, cert.M) == (ctrl.N, ctrl.M)
-    assert cert.beta_matrix.shape == (ctrl.M + 1, res.T)
+    assert (cert.N, cert.M, cert.samples) == (ctrl.N, ctrl.M, "proof")
+    assert cert.beta_matrix.shape == (cert.M_eff + 1, res.T)
     assert cert.beta is not None and math.isfinite(cert.beta)
-    assert cert.samples == "predicted" and cert.predicted_states.shape[1] == 3
     assert cert.J == res.J and cert.V_N0 == res.open_loop_value
-    json.dumps(cert.to_dict())
+    # no closed form near the origin on the NLP path: such entries are uncovered, and then
+    # the theorem is not claimed
+    if cert.uncovered:
+        assert not cert.theorem_applies and "could not be checked" in cert.bound_reason
+    assert cert.a_posteriori is not None and cert.bracket is not None
+    json.dumps(cert.to_dict(), allow_nan=False)
+    pred = analyze(ctrl, res, samples="predicted")
+    assert pred.predicted_states.shape[1] == 3
     # the trajectory-only estimate too
-    assert analyze(ctrl, res, samples="trajectory").beta == pytest.approx(cert.beta_trajectory)
+    assert analyze(ctrl, res, samples="trajectory").beta == pytest.approx(pred.beta_trajectory)
 
 
 def test_certificate_of_the_nlp_path_equals_the_qp_path(paper_scenario):

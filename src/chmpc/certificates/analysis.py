@@ -1,19 +1,28 @@
-"""Theorem 1's certificate along a closed loop or over states (paper, Section III).
+"""The certificates of a closed loop, and Theorem 1's estimate over states (paper, Section III).
 
-* :func:`analyze` -- the certificate along a closed loop: the beta matrix, ``beta``, ``alpha``,
-  the bound ``J <= V_N(x(0)) / alpha`` and the stability constraint horizon.
-* :func:`analyze_states` -- the same over an array of states (an estimate for a set).
+* :func:`analyze` -- every certificate of one closed loop, side by side: Theorem 1 with beta
+  over a chosen sample set (by default exactly the states and inequalities its proof uses),
+  the a-posteriori ``alpha`` of Grüne and Pannek, and the bracket on the infinite-horizon
+  optimum.
+* :func:`analyze_states` -- Theorem 1 with beta over given states: an *estimate* for a set.
+
+What each certificate assumes, guarantees and checks is in ``docs/theory.md``.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import math
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
 
-from chmpc._validation import as_scalar, finite_or_none
-from chmpc.certificates.beta import DENOMINATOR_TOL, _beta_matrix
+from chmpc._validation import as_int, as_scalar, finite_or_none
+from chmpc.certificates.a_posteriori import APosterioriBound, a_posteriori_bound
+from chmpc.certificates.beta import DENOMINATOR_TOL, RatioEvaluator, ValueTable
+from chmpc.certificates.bracket import OptimalityBracket, optimality_bracket
+from chmpc.certificates.horizons import AdmissibleHorizons, admissible_horizons
+from chmpc.certificates.proof_set import ProofSetData, evaluate_proof_set
 from chmpc.certificates.theorem1 import (
     alpha_from_beta,
     beta_threshold,
@@ -25,71 +34,92 @@ from chmpc.linear.controller import ConstraintHorizonMPC
 from chmpc.model.problem import MPCProblem
 from chmpc.simulation.result import ClosedLoopResult
 
-__all__ = ["Certificate", "predicted_states", "analyze", "analyze_states"]
+__all__ = ["Certificate", "SAMPLE_SETS", "predicted_states", "analyze", "analyze_states"]
+
+SAMPLE_SETS = {
+    "proof": "certificate: exactly the states and inequalities the proof of Theorem 1 uses",
+    "predicted": "certificate: every condition at the closed-loop and the predicted states",
+    "trajectory": "estimate: every condition at the closed-loop states only (the paper's)",
+    "states": "estimate: every condition at given states (a finite sample of a set)",
+}
+"""The sample sets beta can be taken over, and whether the result is a certificate."""
 
 
 @dataclass(frozen=True)
 class Certificate:
-    """Theorem 1's certificate for one controller (along a closed loop or over states).
+    """Theorem 1 for one controller (along a closed loop or over states), with the others.
 
     Attributes
     ----------
     N, M : int
-    N_tilde : int
-        ``N - M``.
-    beta_matrix : ndarray (M+1, T)
-        Row 0: ``V_{Ñ+1}/V_Ñ - 1`` (condition 7a); row r = 1..M: ``V_{Ñ+r}/l(x, mu_{Ñ+r}) - 1``
-        (condition 7b); column k: state k.  Excluded samples are NaN.
+        The problem's horizons.
+    N_tilde : int or None
+        ``Ñ' = N - M'`` of the constraint horizon ``M'`` the theorem was applied with.
+    M_eff : int or None
+        That ``M'``: the admissible one (``1 <= M' <= M'_max``, see ``admissible``) with the
+        largest ``alpha``.  ``None`` when no ``M'`` is admissible.
+    admissible : AdmissibleHorizons
+        The admissible ``M'`` and why (per-group horizons, ``M = N``, ``M = 0``).
+    candidates : list of dict
+        ``{"M", "N_tilde", "beta", "alpha", "uncovered"}`` for every admissible ``M'``.
+    samples : str
+        The sample set, one of :data:`SAMPLE_SETS`.
+    is_certificate : bool
+        Whether the sample set makes the bound a certificate (``"proof"``, ``"predicted"``) or
+        an estimate (``"trajectory"``, ``"states"``).
+    beta_matrix : ndarray (rows, columns)
+        The entries ``numerator / denominator - 1`` for ``M'``.  ``"proof"``: one column per
+        closed-loop step, rows as in ``row_labels``; otherwise one column per state, row 0
+        (7a) ``V_{Ñ'+1}/V_Ñ' - 1`` and row ``r`` (7b) ``V_{Ñ'+r}/l(x, mu_{Ñ'+r}) - 1``.
+        Uncovered entries are NaN, failed ones ``inf``.
     row_labels : tuple of str
     excluded : list of dict
-        ``{"row", "sample", "reason"}`` for every NaN entry.
+        ``{"row", "sample", "reason", "how"}`` of every entry whose denominator is below the
+        tolerance or whose solve failed (``how``: ``"closed form"``, ``"trivial"``,
+        ``"uncovered"``, ``"failed"``).
+    excluded_samples : int
+        Distinct states (columns) with at least one such entry.
+    uncovered : int
+        Entries that could not be checked (denominator below tolerance, no closed form): a
+        certificate that needs one does not apply.
     beta : float or None
-        The largest entry (``None`` when no entry is usable).
+        The largest entry for ``M'``.
     beta_argmax : (int, int) or None
-        ``(row, sample)`` where beta is attained.
+        ``(row, column)`` of ``beta_matrix`` where beta is attained.
+    beta_at : dict or None
+        Where beta is attained, in words: ``condition``, ``n``, ``state`` and the index ``k``.
     beta_rows_max : list of float or None
-        Largest entry of each row.
     alpha : float or None
-        ``1 - beta**(M+1) / (beta+1)**(M-1)``.
+        ``1 - beta**(M'+1) / (beta+1)**(M'-1)``.
     bound : float or None
-        ``V_N(x(0)) / alpha`` when the theorem applies and ``alpha > 0``.
+        ``V_N(x(0)) / alpha`` when the theorem applies.
     bound_reason : str
-        Why ``bound`` is None (empty when it is given).
     r : float or None
-        ``(log(beta+1) + log beta) / (log(beta+1) - log beta)``.
     stability_constraint_horizon : int or None
-        ``floor(r) + 1``: the smallest ``M`` with ``alpha > 0`` for this beta.
+        ``floor(r) + 1`` for this beta.  Beta itself depends on ``M``, so this is not a
+        prediction of the stability of other constraint horizons.
     hypotheses : dict
-        ``N >= 2``, ``1 <= M <= N-1``, ``alpha > 0`` and whether all values were computed.
     theorem_applies : bool
-    J : float or None
-        Closed-loop cost (for a closed loop).
-    V_N0 : float or None
-        ``V_N(x(0))``.
+        The theorem's hypotheses hold with this sample set (for an estimate: on its samples).
+    J, V_N0 : float or None
     alpha_J_le_VN : bool or None
-        Whether ``alpha J <= V_N(x(0))`` holds numerically (slack ``1e-9 (1 + V_N(x(0)))``).
     denominator_tol : float
-        Absolute tolerance that was used for exclusions.
+        The absolute denominator tolerance used.
     solves : int
-        Number of QP solves spent.
-    samples : str
-        ``"predicted"``: beta over the closed-loop states and the states that the proof of
-        Theorem 1 visits (see :func:`analyze`); ``"trajectory"``: over the closed-loop states
-        only (the paper's estimate); ``"states"``: over given states (:func:`analyze_states`).
+        Solves spent on this certificate (Theorem 1, a posteriori and bracket).
     beta_trajectory : float or None
-        The largest entry over the closed-loop states alone (the paper's beta).
-    beta_argmax_set : str
-        ``"trajectory"`` or ``"predicted"``: which matrix ``beta_argmax`` indexes.
-    predicted_beta_matrix : ndarray (M+1, K) or None
-        The beta matrix over the predicted states.
-    predicted_states : ndarray (K, n) or None
-    predicted_excluded : list of dict
-        Exclusions in ``predicted_beta_matrix``.
+        Beta over the closed-loop states alone (the paper's estimate) when it was computed.
+    predicted_beta_matrix, predicted_states, predicted_excluded
+        For ``samples="predicted"``: the matrix over the predicted states.
+    a_posteriori : APosterioriBound or None
+        The a-posteriori ``alpha`` along the loop (``None`` over states).
+    bracket : OptimalityBracket or None
+        ``V_N^full(x0) <= V_inf(x0)`` and ``J / V_N^full(x0)`` (``None`` over states).
     """
 
     N: int
     M: int
-    N_tilde: int
+    N_tilde: int | None
     beta_matrix: np.ndarray
     row_labels: tuple[str, ...]
     excluded: list[dict[str, Any]]
@@ -108,152 +138,321 @@ class Certificate:
     alpha_J_le_VN: bool | None
     denominator_tol: float
     solves: int = 0
-    samples: str = "trajectory"
+    samples: str = "proof"
     beta_trajectory: float | None = None
-    beta_argmax_set: str = "trajectory"
+    beta_argmax_set: str = ""
     predicted_beta_matrix: np.ndarray | None = None
     predicted_states: np.ndarray | None = None
     predicted_excluded: list[dict[str, Any]] = field(default_factory=list)
+    M_eff: int | None = None
+    admissible: AdmissibleHorizons | None = None
+    candidates: list[dict[str, Any]] = field(default_factory=list)
+    beta_at: dict[str, Any] | None = None
+    excluded_samples: int = 0
+    uncovered: int = 0
+    a_posteriori: APosterioriBound | None = None
+    bracket: OptimalityBracket | None = None
     extras: dict = field(default_factory=dict)
 
+    @property
+    def is_certificate(self) -> bool:
+        """Whether the sample set makes the bound a certificate (not an estimate)."""
+        return self.samples in ("proof", "predicted")
+
     def to_dict(self, include_matrix: bool = True) -> dict[str, Any]:
-        """A JSON-ready dict (NaN entries of the matrix become ``null``)."""
+        """A JSON-ready dict (NaN and inf entries of the matrices become ``null``)."""
         out = {
+            "samples": self.samples,
+            "is_certificate": self.is_certificate,
             "N": self.N,
             "M": self.M,
+            "M_eff": self.M_eff,
             "N_tilde": self.N_tilde,
-            "beta": self.beta,
+            "admissible_M": None if self.admissible is None else list(self.admissible.values),
+            "admissible_reason": None if self.admissible is None else self.admissible.reason,
+            "candidates": [
+                {k: finite_or_none(v) if isinstance(v, float) else v for k, v in c.items()}
+                for c in self.candidates
+            ],
+            "beta": finite_or_none(self.beta),
             "beta_argmax": None if self.beta_argmax is None else list(self.beta_argmax),
-            "beta_rows_max": self.beta_rows_max,
+            "beta_at": self.beta_at,
+            "beta_rows_max": [finite_or_none(v) for v in self.beta_rows_max],
             "alpha": finite_or_none(self.alpha),
-            "bound": self.bound,
+            "bound": finite_or_none(self.bound),
             "bound_reason": self.bound_reason,
             "r": finite_or_none(self.r),
             "stability_constraint_horizon": self.stability_constraint_horizon,
             "hypotheses": self.hypotheses,
             "theorem_applies": self.theorem_applies,
             "alpha_J_le_VN": self.alpha_J_le_VN,
-            "excluded_samples": self.excluded,
+            "excluded_entries": self.excluded,
+            "excluded_samples": self.excluded_samples,
+            "uncovered_entries": self.uncovered,
             "denominator_tol": self.denominator_tol,
             "row_labels": list(self.row_labels),
-            "samples": self.samples,
-            "beta_trajectory": self.beta_trajectory,
-            "beta_argmax_set": self.beta_argmax_set,
+            "beta_trajectory": finite_or_none(self.beta_trajectory),
             "predicted_samples": 0
             if self.predicted_states is None
             else int(self.predicted_states.shape[0]),
-            "predicted_excluded_samples": len(self.predicted_excluded),
+            "solves": self.solves,
+            "a_posteriori": None if self.a_posteriori is None else self.a_posteriori.to_dict(),
+            "bracket": None if self.bracket is None else self.bracket.to_dict(),
         }
         if include_matrix:
-            out["beta_matrix"] = [
-                [None if not np.isfinite(v) else float(v) for v in row] for row in self.beta_matrix
-            ]
+            out["beta_matrix"] = _json_matrix(self.beta_matrix)
+            if self.predicted_beta_matrix is not None:
+                out["predicted_beta_matrix"] = _json_matrix(self.predicted_beta_matrix)
         return out
 
 
-def _certificate(
-    prob: MPCProblem,
-    B: np.ndarray,
-    excluded: list[dict],
-    solves: int,
+def _json_matrix(mat: np.ndarray) -> list[list[float | None]]:
+    return [[finite_or_none(v) for v in row] for row in np.atleast_2d(mat)]
+
+
+# ------------------------------------------------------------------------------------------
+# choosing M' and assembling the result
+# ------------------------------------------------------------------------------------------
+
+
+@dataclass
+class _Candidate:
+    """Theorem 1 with one ``M'``: its entries, beta and alpha."""
+
+    M: int
+    matrix: np.ndarray
+    how: np.ndarray
+    labels: tuple[str, ...]
+    describe: Any  # (row, col) -> dict
+    beta: float | None = None
+    argmax: tuple[int, int] | None = None
+    alpha: float | None = None
+    uncovered: int = 0
+    failed: int = 0
+
+    def __post_init__(self) -> None:
+        m = self.matrix
+        self.uncovered = int(np.sum(self.how == "uncovered"))
+        self.failed = int(np.sum(self.how == "failed"))
+        usable = np.where(np.isnan(m), -np.inf, m)
+        if m.size and (~np.isnan(m)).any():
+            idx = np.unravel_index(int(np.argmax(usable)), m.shape)
+            self.beta = float(m[idx])
+            self.argmax = (int(idx[0]), int(idx[1]))
+            if math.isfinite(self.beta):
+                self.alpha = alpha_from_beta(self.beta, self.M)
+            else:
+                self.alpha = -math.inf
+
+    @property
+    def score(self) -> float:
+        """Alpha, with an unusable candidate last (uncovered entries disqualify)."""
+        if self.alpha is None or self.uncovered or self.failed:
+            return -math.inf
+        return self.alpha
+
+
+def _excluded(cand: _Candidate) -> tuple[list[dict], int]:
+    out = []
+    cols = set()
+    for (r, c), how in np.ndenumerate(cand.how):
+        if how in ("closed form", "trivial", "uncovered", "failed"):
+            reason = {
+                "closed form": "denominator below tolerance: evaluated in closed form",
+                "trivial": "the origin: holds for every beta",
+                "uncovered": "denominator below tolerance and no closed form: not checked",
+                "failed": "a value-function solve failed",
+            }[how]
+            out.append({"row": int(r), "sample": int(c), "reason": reason, "how": how})
+            cols.add(int(c))
+    return out, len(cols)
+
+
+def _assemble(
+    ev: ValueFunctionEvaluator,
+    adm: AdmissibleHorizons,
+    cands: list[_Candidate],
+    samples: str,
     tol_abs: float,
+    solves: int,
     J: float | None,
     V0: float | None,
-    all_solved: bool,
-    samples: str = "trajectory",
-    B_pred: np.ndarray | None = None,
-    excl_pred: list[dict] | None = None,
-    Z: np.ndarray | None = None,
+    force_M: int | None = None,
+    **extra: Any,
 ) -> Certificate:
-    N, M = prob.N, prob.M
-    Nt = N - M
-    labels = (f"V_{Nt + 1}/V_{Nt} - 1",) + tuple(
-        f"V_{Nt + r}/l(x,mu_{Nt + r}) - 1" for r in range(1, M + 1)
-    )
-
-    def top(mat):
-        if mat is None or not np.isfinite(mat).any():
-            return None, None
-        idx = np.unravel_index(int(np.argmax(np.where(np.isfinite(mat), mat, -np.inf))), mat.shape)
-        return float(mat[idx]), (int(idx[0]), int(idx[1]))
-
-    both = B if B_pred is None else np.hstack([B, B_pred])
-    rows_max = [float(np.nanmax(row)) if np.isfinite(row).any() else None for row in both]
-    beta_traj, arg_traj = top(B)
-    beta_pred, arg_pred = top(B_pred)
-    beta, argmax, where = beta_traj, arg_traj, "trajectory"
-    if beta_pred is not None and (beta is None or beta_pred > beta):
-        beta, argmax, where = beta_pred, arg_pred, "predicted"
+    N, M = ev.problem.N, ev.problem.M
+    best = max(cands, key=lambda c: (c.score, c.M)) if cands else None
+    if force_M is not None:
+        best = next((c for c in cands if c.M == force_M), None)
+    hyp = {
+        "N >= 2": N >= 2,
+        "admissible M'": adm.applicable,
+        "values computed": best is not None and best.failed == 0,
+        "every needed entry checked": best is not None and best.uncovered == 0,
+    }
     alpha = bound = r = hor = None
-    hyp = {"N >= 2": N >= 2, "1 <= M <= N-1": 1 <= M <= N - 1, "values computed": all_solved}
-    if beta is not None and M >= 1:
-        alpha = alpha_from_beta(beta, M)
-        hor, r = stability_constraint_horizon(beta)
+    beta = argmax = beta_at = None
+    matrix, labels, excl, n_excl, n_unc = np.full((1, 0), np.nan), (), [], 0, 0
+    rows_max: list[float | None] = []
+    if best is not None:
+        matrix, labels = best.matrix, best.labels
+        excl, n_excl = _excluded(best)
+        n_unc = best.uncovered
+        beta, argmax, alpha = best.beta, best.argmax, best.alpha
+        if argmax is not None:
+            beta_at = best.describe(*argmax)
+            beta_at["value"] = finite_or_none(beta)
+        rows_max = [
+            float(row[~np.isnan(row)].max()) if (~np.isnan(row)).any() else None for row in matrix
+        ]
+        if beta is not None and math.isfinite(beta):
+            hor, r = stability_constraint_horizon(beta)
     hyp["beta found"] = beta is not None
     hyp["alpha > 0"] = alpha is not None and alpha > 0
-    theorem = all(hyp.values())
+    applies = all(hyp.values())
+    M_eff = None if best is None else best.M
     reason = ""
-    if not hyp["N >= 2"] or not hyp["1 <= M <= N-1"]:
-        reason = f"Theorem 1 needs N >= 2 and 1 <= M <= N-1 (N = {N}, M = {M})"
+    if not hyp["N >= 2"] or not adm.applicable:
+        reason = f"Theorem 1 does not apply: {adm.reason}"
+    elif best is None:
+        reason = "no applied closed-loop step to check"
     elif not hyp["values computed"]:
-        reason = "some value-function solves failed"
+        reason = f"{best.failed} value-function solve(s) failed (V_n is infinite there)"
+    elif not hyp["every needed entry checked"]:
+        reason = (
+            f"{n_unc} needed inequalit{'y' if n_unc == 1 else 'ies'} could not be checked"
+            " (denominator below tolerance, no closed form near the origin)"
+        )
     elif beta is None:
-        reason = "no usable beta-matrix entry (all samples excluded)"
+        reason = "no usable entry"
     elif not hyp["alpha > 0"]:
-        reason = f"alpha = {alpha:.4g} <= 0: beta = {beta:.4g} is not below beta*(M={M}) = {beta_threshold(M):.4g}"
-    if theorem and V0 is not None:
+        reason = (
+            f"alpha = {alpha:.4g} <= 0 for every admissible M' (best M' = {M_eff}: beta ="
+            f" {beta:.4g} is not below beta*({M_eff}) = {beta_threshold(M_eff):.4g})"
+        )
+    if applies and V0 is not None:
         bound = V0 / alpha
-    elif theorem:
-        reason = "no V_N(x(0)) (certificate over states only)"
+    elif applies:
+        reason = "no V_N(x(0)) (beta over states only: the bound from x is V_N(x) / alpha)"
     check = None
-    if theorem and J is not None and V0 is not None:
+    if applies and J is not None and V0 is not None:
         check = bool(alpha * J <= V0 + 1e-9 * (1.0 + abs(V0)))
+    candidates = [
+        {
+            "M": c.M,
+            "N_tilde": N - c.M,
+            "beta": c.beta,
+            "alpha": c.alpha,
+            "uncovered": c.uncovered,
+            "failed": c.failed,
+        }
+        for c in cands
+    ]
     return Certificate(
-        N,
-        M,
-        Nt,
-        B,
-        labels,
-        excluded,
-        beta,
-        argmax,
-        rows_max,
-        alpha,
-        bound,
-        reason,
-        r,
-        hor,
-        hyp,
-        theorem,
-        J,
-        V0,
-        check,
-        tol_abs,
-        solves,
-        samples,
-        beta_traj,
-        where,
-        B_pred,
-        Z,
-        list(excl_pred or []),
+        N=N,
+        M=M,
+        N_tilde=None if M_eff is None else N - M_eff,
+        beta_matrix=matrix,
+        row_labels=tuple(labels),
+        excluded=excl,
+        beta=beta,
+        beta_argmax=argmax,
+        beta_rows_max=rows_max,
+        alpha=alpha,
+        bound=bound,
+        bound_reason=reason,
+        r=r,
+        stability_constraint_horizon=hor,
+        hypotheses=hyp,
+        theorem_applies=applies,
+        J=J,
+        V_N0=V0,
+        alpha_J_le_VN=check,
+        denominator_tol=tol_abs,
+        solves=solves,
+        samples=samples,
+        M_eff=M_eff,
+        admissible=adm,
+        candidates=candidates,
+        beta_at=beta_at,
+        excluded_samples=n_excl,
+        uncovered=n_unc,
+        **extra,
     )
+
+
+# ------------------------------------------------------------------------------------------
+# beta over a table of states (trajectory, predicted, states)
+# ------------------------------------------------------------------------------------------
+
+
+def _table_candidate(
+    table: ValueTable,
+    ratios: RatioEvaluator,
+    Mp: int,
+    N: int,
+    columns: np.ndarray | None = None,
+    names: list[str] | None = None,
+) -> _Candidate:
+    """Rows 7a (Ñ' = N - M') and 7b (n = Ñ'+1 .. N) at the states of ``table`` (or a subset)."""
+    Nt = N - Mp
+    cols = np.arange(table.states.shape[0]) if columns is None else columns
+    mat = np.full((Mp + 1, cols.size), np.nan)
+    how = np.full(mat.shape, "", dtype=object)
+    for c, s in enumerate(cols):
+        x = table.states[s]
+        mat[0, c], how[0, c] = ratios.ratio(
+            "7a", Nt, x, table.V[s, table.col(Nt + 1)], table.V[s, table.col(Nt)]
+        )
+        for r in range(1, Mp + 1):
+            n = Nt + r
+            mat[r, c], how[r, c] = ratios.ratio(
+                "7b", n, x, table.V[s, table.col(n)], table.L[s, table.col(n)]
+            )
+    labels = (f"7a: V_{Nt + 1}/V_{Nt} - 1",) + tuple(
+        f"7b: V_{Nt + r}/l(x,mu_{Nt + r}) - 1" for r in range(1, Mp + 1)
+    )
+
+    def describe(row: int, col: int) -> dict:
+        state = names[cols[col]] if names is not None else f"x[{int(cols[col])}]"
+        if row == 0:
+            return {"condition": "7a", "n": Nt, "state": state}
+        return {"condition": "7b", "n": Nt + row, "state": state}
+
+    return _Candidate(Mp, mat, how, labels, describe)
+
+
+def _check_loop(controller, closed_loop) -> None:
+    if not hasattr(controller, "tail_controller"):
+        raise ConfigurationError(
+            f"controller: expected an MPC controller with tail_controller(n) (e.g."
+            f" ConstraintHorizonMPC), got {type(controller).__name__}"
+        )
+    if not isinstance(closed_loop, ClosedLoopResult):
+        raise ConfigurationError(
+            f"closed_loop: expected ClosedLoopResult, got {type(closed_loop).__name__}"
+        )
+    if closed_loop.N is not None and (closed_loop.N, closed_loop.M) != (controller.N, controller.M):
+        raise ConfigurationError(
+            f"closed_loop: was run with N={closed_loop.N}, M={closed_loop.M}, the controller"
+            f" has N={controller.N}, M={controller.M}"
+        )
 
 
 def predicted_states(
     controller: ConstraintHorizonMPC,
     closed_loop: ClosedLoopResult,
     evaluator: ValueFunctionEvaluator | None = None,
+    M: int | None = None,
 ) -> tuple[np.ndarray, bool]:
-    """The states at which the proof of Theorem 1 needs Assumption 1 besides the loop's own.
+    """The states of the optimal ``(N-1)``-step predictions from every ``x(k+1)``.
 
-    The proof applies Lemma 2 at every successor ``x(k+1)``; its induction runs down the
-    optimal ``(N-1)``-step prediction from ``x(k+1)``: ``z_0 = x(k+1), z_1, .., z_{M-1}``
-    (by the principle of optimality, ``z_{j+1} = f(z_j, mu_{N-1-j}(z_j))``).  This returns
-    ``z_1 .. z_{M-1}`` for every ``k`` and ``x(T)`` (``z_0`` of the last step), and whether every
-    prediction was solved.
+    Returns ``z_1 .. z_{M-1}`` of the prediction from ``x(k+1)`` for every step ``k`` and
+    ``x(T)``, and whether every prediction was solved (``M`` defaults to the problem's).
     """
     ev = evaluator or ValueFunctionEvaluator(controller)
-    N, M, T = controller.N, controller.M, closed_loop.T
+    N, T = controller.N, closed_loop.T
+    M = controller.M if M is None else M
     out = [closed_loop.states[T]] if T else []
     ok = True
     if M >= 2 and N >= 2:
@@ -268,113 +467,228 @@ def predicted_states(
     return Z, ok
 
 
+# ------------------------------------------------------------------------------------------
+# the proof set
+# ------------------------------------------------------------------------------------------
+
+
+def _proof_candidate(data: ProofSetData, Mp: int, N: int) -> _Candidate:
+    rows = [data.loop_7b] + [data.pred_7b[:, j] for j in range(Mp - 1)] + [data.pred_7a[:, Mp - 1]]
+    hows = [data.how_loop] + [data.how_7b[:, j] for j in range(Mp - 1)] + [data.how_7a[:, Mp - 1]]
+    Nt = N - Mp
+    labels = (
+        (f"7b n={N} at x(k)",)
+        + tuple(f"7b n={N - 1 - j} at z_{j}" for j in range(Mp - 1))
+        + (f"7a Ñ'={Nt} at z_{Mp - 1}",)
+    )
+
+    def describe(row: int, k: int) -> dict:
+        if row == 0:
+            return {"condition": "7b", "n": N, "state": f"x({k})", "k": k}
+        if row < Mp:
+            j = row - 1
+            return {
+                "condition": "7b",
+                "n": N - 1 - j,
+                "state": f"z_{j} of the {N - 1}-step prediction from x({k + 1})",
+                "k": k,
+            }
+        return {
+            "condition": "7a",
+            "n": Nt,
+            "state": f"z_{Mp - 1} of the {N - 1}-step prediction from x({k + 1})",
+            "k": k,
+        }
+
+    if data.T == 0:
+        return _Candidate(
+            Mp, np.full((Mp + 1, 0), np.nan), np.full((Mp + 1, 0), ""), labels, describe
+        )
+    return _Candidate(Mp, np.vstack(rows), np.vstack(hows), labels, describe)
+
+
+# ------------------------------------------------------------------------------------------
+# the public functions
+# ------------------------------------------------------------------------------------------
+
+
 def analyze(
     controller: ConstraintHorizonMPC,
     closed_loop: ClosedLoopResult,
     denominator_tol: float = DENOMINATOR_TOL,
-    samples: str = "predicted",
+    samples: str = "proof",
+    *,
+    M_eff: int | None = None,
+    a_posteriori: bool = True,
+    bracket: bool = True,
 ) -> Certificate:
-    """Certificate of Theorem 1 for a closed loop.
+    """Every certificate of one closed loop: Theorem 1, a posteriori, and the optimum bracket.
 
-    For each closed-loop state ``x(k)``, ``k = 0 .. T-1``, the value functions
-    ``V_Ñ .. V_N`` are evaluated (``M + 1`` tail problems, each built once; ``V_N`` and
-    ``mu_N`` are reused from the closed loop) and the beta matrix is filled.
+    **Theorem 1.**  Beta is taken over ``samples`` (see :data:`SAMPLE_SETS`):
 
-    Taking beta over the closed-loop states alone, as the paper does, gives an *estimate*:
-    the proof of Theorem 1 also uses Assumption 1 at the states of the optimal
-    ``(N-1)``-step predictions from each ``x(k+1)`` (see :func:`predicted_states`), and chmpc's
-    tests contain a closed loop where the trajectory-only beta gives ``alpha > 0`` although
-    ``alpha J > V_N(x(0))``.  With ``samples="predicted"`` (default) those states are added,
-    and the bound is a certificate for this closed loop.
+    ``"proof"`` (default)
+        Exactly the inequalities the proof uses along this loop: (7b) with ``n = N`` at every
+        ``x(k)``, and along the optimal ``(N-1)``-step prediction ``z`` from every ``x(k+1)``,
+        (7b) with ``n = N-1-j`` at ``z_j`` (``j < M'-1``) and (7a) at ``z_{M'-1}``
+        (:mod:`chmpc.certificates.proof_set`).  A certificate for this closed loop, and the
+        sharpest one the proof allows; about ``M'`` solves per step.
+    ``"predicted"``
+        Every condition at the closed-loop states and at the predicted states: a superset of
+        the proof set, so also a certificate, but more conservative and about ``M'^2`` solves
+        per step.
+    ``"trajectory"``
+        Every condition at the closed-loop states only, as the paper does: an *estimate*,
+        which can be wrong (the tests hold a loop where it gives ``alpha > 0`` with
+        ``alpha J > V_N(x(0))``).
+
+    The theorem is applied with every admissible constraint horizon ``M'``
+    (:func:`chmpc.certificates.horizons.admissible_horizons`: per-group horizons and ``M = N``
+    are handled there), and the one with the largest ``alpha`` is reported (``M_eff``, and all
+    in ``candidates``).  Entries whose denominator is below ``denominator_tol * V_N(x(0))`` are
+    evaluated in closed form where that is exact (linear problems, no constraint active), and
+    are otherwise *uncovered*: a candidate that needs an uncovered entry does not apply.
+
+    **A posteriori** (``a_posteriori=True``): ``alpha_post = min_k (V_N(x(k)) - V_N(x(k+1))) /
+    l(x(k), u(k))``; ``alpha_post J <= V_N(x(0))`` with no assumption (one extra solve).
+
+    **Bracket** (``bracket=True``): ``V_N^full(x0) <= V_inf(x0)`` and the certified bound
+    ``J / V_N^full(x0)`` on the loop's suboptimality (one extra solve).
 
     Parameters
     ----------
-    controller : ConstraintHorizonMPC
-        The controller that produced ``closed_loop``.
+    controller : ConstraintHorizonMPC or NonlinearMPC
+        The controller that produced ``closed_loop`` (anything with ``tail_controller(n)``).
     closed_loop : ClosedLoopResult
     denominator_tol : float
-        Relative exclusion tolerance (times ``V_N(x(0))``), see :data:`DENOMINATOR_TOL`.
-    samples : {"predicted", "trajectory"}
-        ``"predicted"``: the closed-loop states and the predicted states the proof visits
-        (about ``M`` times more solves); ``"trajectory"``: the closed-loop states only (the
-        paper's estimate).
+        Relative denominator tolerance (times ``V_N(x(0))``), see :data:`DENOMINATOR_TOL`.
+    samples : {"proof", "predicted", "trajectory"}
+    M_eff : int, optional
+        Apply Theorem 1 with this constraint horizon ``M'`` only (it must be admissible);
+        default: the admissible one with the largest ``alpha``.
+    a_posteriori, bracket : bool
+        Whether to compute these two as well.
 
     Returns
     -------
     Certificate
     """
-    if not hasattr(controller, "tail_controller"):
+    _check_loop(controller, closed_loop)
+    if samples not in ("proof", "predicted", "trajectory"):
         raise ConfigurationError(
-            f"controller: expected an MPC controller with tail_controller(n) (e.g."
-            f" ConstraintHorizonMPC), got {type(controller).__name__}"
-        )
-    if not isinstance(closed_loop, ClosedLoopResult):
-        raise ConfigurationError(
-            f"closed_loop: expected ClosedLoopResult, got {type(closed_loop).__name__}"
-        )
-    if samples not in ("predicted", "trajectory"):
-        raise ConfigurationError(f"samples: expected 'predicted' or 'trajectory', got {samples!r}")
-    if closed_loop.N is not None and (closed_loop.N, closed_loop.M) != (controller.N, controller.M):
-        raise ConfigurationError(
-            f"closed_loop: was run with N={closed_loop.N}, M={closed_loop.M}, the controller has N={controller.N}, M={controller.M}"
+            f"samples: expected 'proof', 'predicted' or 'trajectory', got {samples!r}"
         )
     tol = as_scalar("denominator_tol", denominator_tol)
+    if tol < 0:
+        raise ConfigurationError(f"denominator_tol: must be >= 0, got {tol}")
     ev = ValueFunctionEvaluator(controller)
-    states = closed_loop.states[: closed_loop.T]
-    V0 = closed_loop.open_loop_value
+    prob, N, T = ev.problem, controller.N, closed_loop.T
+    adm = admissible_horizons(prob)
+    if M_eff is not None:
+        M_eff = as_int("M_eff", M_eff, 1)
+        if M_eff not in adm.values:
+            raise ConfigurationError(
+                f"M_eff: {M_eff} is not an admissible constraint horizon for Theorem 1"
+                f" (admissible: {list(adm.values) or 'none'}; {adm.reason})"
+            )
+    V0, J = closed_loop.open_loop_value, closed_loop.J
     tol_abs = tol * max(abs(V0) if V0 is not None else 0.0, 1e-300)
-    if controller.M < 1:
-        B = np.zeros((1, states.shape[0])) * np.nan
-        excl = [
-            {"row": 0, "sample": k, "reason": "M = 0: no constraint horizon"}
-            for k in range(states.shape[0])
-        ]
-        return _certificate(
-            controller.problem, B[:1], excl, 0, tol_abs, closed_loop.J, V0, True, samples
+    ratios = RatioEvaluator(ev, tol_abs)
+    solves = 0
+    cands: list[_Candidate] = []
+    extra: dict[str, Any] = {}
+    V_N_final = None
+    if adm.applicable and T:
+        if samples == "proof":
+            data = evaluate_proof_set(ev, closed_loop, adm.M_max, ratios)
+            solves += data.solves
+            V_N_final = data.V_N_final
+            cands = [_proof_candidate(data, Mp, N) for Mp in adm.values]
+            extra["beta_argmax_set"] = "proof"
+        else:
+            ns = tuple(range(N - adm.M_max, N + 1))
+            X = closed_loop.states[:T]
+            traj = ValueTable.build(ev, X, ns, closed_loop.values, closed_loop.inputs)
+            solves += traj.solves
+            names = [f"x({k})" for k in range(T)]
+            tcands = [_table_candidate(traj, ratios, Mp, N, names=names) for Mp in adm.values]
+            extra["beta_trajectory"] = max(tcands, key=lambda c: (c.score, c.M)).beta
+            if samples == "trajectory":
+                cands = tcands
+                extra["beta_argmax_set"] = "trajectory"
+            else:
+                Z, ok = predicted_states(controller, closed_loop, ev, adm.M_max)
+                solves += T if adm.M_max >= 2 else 0
+                # the predicted states tagged with j (x(T) is z_0 of the last step)
+                per = max(adm.M_max - 1, 0)
+                tags = (
+                    [0] + [j for _ in range(T) for j in range(1, per + 1)] if ok else [0] * len(Z)
+                )
+                ztab = ValueTable.build(ev, Z, ns)
+                solves += ztab.solves
+                btab = traj.stacked(ztab)
+                bnames = names + [
+                    f"x({T})" if i == 0 else f"predicted state z_{tags[i]} (#{i})"
+                    for i in range(len(Z))
+                ]
+                for Mp in adm.values:
+                    sel = np.array(
+                        list(range(T)) + [T + i for i in range(len(Z)) if tags[i] <= Mp - 1],
+                        dtype=int,
+                    )
+                    cands.append(_table_candidate(btab, ratios, Mp, N, sel, bnames))
+                    if not ok:
+                        cands[-1].failed += 1
+                extra["beta_argmax_set"] = "predicted"
+                extra["predicted_states"] = Z
+    if T and (a_posteriori or samples != "proof"):
+        if V_N_final is None:
+            sol = ev.tail(N).solve(closed_loop.states[T])
+            solves += 1
+            V_N_final = float(sol.value) if sol.ok else math.inf
+    if a_posteriori and T:
+        extra["a_posteriori"] = a_posteriori_bound(closed_loop, V_N_final)
+    if bracket and T:
+        extra["bracket"] = optimality_bracket(ev, closed_loop)
+        solves += extra["bracket"].solves
+    cert = _assemble(ev, adm, cands, samples, tol_abs, solves, J, V0, M_eff, **extra)
+    if samples == "predicted" and cert.beta_matrix.shape[1] > T:
+        excl = [e for e in cert.excluded if e["sample"] < T]
+        pexcl = [{**e, "sample": e["sample"] - T} for e in cert.excluded if e["sample"] >= T]
+        mat = cert.beta_matrix
+        arg, where = cert.beta_argmax, "trajectory"
+        if arg is not None and arg[1] >= T:
+            arg, where = (arg[0], arg[1] - T), "predicted"
+        cert = replace(
+            cert,
+            beta_argmax=arg,
+            beta_argmax_set=where,
+            beta_matrix=mat[:, :T],
+            predicted_beta_matrix=mat[:, T:],
+            excluded=excl,
+            predicted_excluded=pexcl,
+            predicted_states=extra["predicted_states"][
+                [i for i in range(len(extra["predicted_states"])) if tags[i] <= cert.M_eff - 1]
+            ],
         )
-    B, excl, solves = _beta_matrix(ev, states, closed_loop.values, closed_loop.inputs, tol_abs)
-    all_solved = not any(e["reason"].startswith("a value-function") for e in excl)
-    if samples == "trajectory":
-        return _certificate(
-            controller.problem, B, excl, solves, tol_abs, closed_loop.J, V0, all_solved
-        )
-    Z, ok = predicted_states(controller, closed_loop, ev)
-    solves += closed_loop.T if controller.M >= 2 else 0
-    Bp, exp, sp = _beta_matrix(ev, Z, None, None, tol_abs)
-    all_solved = (
-        all_solved and ok and not any(e["reason"].startswith("a value-function") for e in exp)
-    )
-    return _certificate(
-        controller.problem,
-        B,
-        excl,
-        solves + sp,
-        tol_abs,
-        closed_loop.J,
-        V0,
-        all_solved,
-        "predicted",
-        Bp,
-        exp,
-        Z,
-    )
+    return cert
 
 
 def analyze_states(
     controller: ConstraintHorizonMPC | MPCProblem, states, denominator_tol: float = DENOMINATOR_TOL
 ) -> Certificate:
-    """Certificate of Theorem 1 with beta taken over an array of states.
+    """Theorem 1 with beta taken over an array of states: an *estimate* for a set.
 
-    A beta over samples of a set certifies every start in that set (as far as the samples
-    cover it); the result has no ``J``/``bound`` (``V_N(x(0))`` depends on the start: the bound
-    for a start ``x`` is ``V_N(x) / alpha``).
+    Assumption 1 must hold at every state of the set; a finite sample can miss the worst
+    state, so the result is an estimate of the set's beta, not a guarantee.  There is no
+    ``J``/``bound`` (the bound from a start ``x`` is ``V_N(x) / alpha``).  The theorem is applied
+    with the largest admissible ``M'`` (see :func:`analyze`) only.
 
     Parameters
     ----------
     controller : ConstraintHorizonMPC or MPCProblem
     states : array_like (K, n_x)
     denominator_tol : float
-        Relative exclusion tolerance, times the largest ``V_N`` over the states.
+        Relative denominator tolerance, times the largest ``V_N`` over the states.
 
     Returns
     -------
@@ -390,24 +704,20 @@ def analyze_states(
     if not np.isfinite(X).all():
         raise ConfigurationError("states: contains NaN or inf")
     tol = as_scalar("denominator_tol", denominator_tol)
-    if prob.M < 1:
-        B = np.full((1, X.shape[0]), np.nan)
-        excl = [
-            {"row": 0, "sample": k, "reason": "M = 0: no constraint horizon"}
-            for k in range(X.shape[0])
-        ]
-        return _certificate(prob, B, excl, 0, 0.0, None, None, True)
-    top = ev.tail(prob.N)
+    adm = admissible_horizons(prob)
+    N = prob.N
+    if not adm.applicable:
+        return _assemble(ev, adm, [], "states", 0.0, 0, None, None)
+    top = ev.tail(N)
     sols = [top.solve(x) for x in X]
     VN = np.array([s.value if s.ok else np.nan for s in sols])
     U0 = np.array([s.u if s.ok else np.full(prob.n_u, np.nan) for s in sols]).reshape(
         len(X), prob.n_u
     )
     scale = np.nanmax(np.abs(VN)) if np.isfinite(VN).any() else 1.0
-    B, excl, solves = _beta_matrix(ev, X, VN, U0, tol * scale)
-    all_solved = np.isfinite(VN).all() and not any(
-        e["reason"].startswith("a value-function") for e in excl
-    )
-    return _certificate(
-        prob, B, excl, solves + X.shape[0], tol * scale, None, None, bool(all_solved), "states"
-    )
+    tol_abs = tol * scale
+    ns = tuple(range(N - adm.M_max, N + 1))
+    table = ValueTable.build(ev, X, ns, VN, U0)
+    ratios = RatioEvaluator(ev, tol_abs)
+    cand = _table_candidate(table, ratios, adm.M_max, N)
+    return _assemble(ev, adm, [cand], "states", tol_abs, table.solves + len(X), None, None)

@@ -1,79 +1,165 @@
-"""The beta matrix of Assumption 1 over a set of states (conditions 7a and 7b)."""
+"""The inequalities of Assumption 1 (conditions 7a and 7b) and their beta, evaluated at states.
+
+Condition 7a at ``x`` with ``Ñ``: ``V_{Ñ+1}(x) <= (beta + 1) V_Ñ(x)``; condition 7b with ``n``:
+``V_n(x) <= (beta + 1) l(x, mu_n(x))``.  Each inequality at a state needs a beta of at least
+``numerator / denominator - 1``; this module evaluates those ratios.
+
+How an entry is evaluated (``how``):
+
+``"solver"``
+    From the value-function solves.
+``"closed form"``
+    The denominator is below the tolerance (near the origin the ratio is 0/0 and dominated
+    by solver tolerance), but the problem is linear and the unconstrained optimum of the tail
+    problems involved is feasible at the state, so the ratio is a quotient of Riccati
+    quadratic forms, exact at ``x / |x|`` (:mod:`chmpc.certificates.near_origin`).
+``"trivial"``
+    The state is the origin (numerator and denominator both zero): the inequality holds for
+    every beta.
+``"uncovered"``
+    The denominator is below the tolerance and no closed form applies: the inequality is
+    *not checked*, and a certificate that needs it does not apply.
+``"failed"``
+    A value-function solve failed: the value is infinite and the inequality fails.
+"""
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
+from chmpc.certificates.near_origin import UnconstrainedTails
 from chmpc.certificates.value_functions import ValueFunctionEvaluator
 
-__all__ = ["DENOMINATOR_TOL"]
+__all__ = ["DENOMINATOR_TOL", "ValueTable", "RatioEvaluator", "HOW"]
 
 DENOMINATOR_TOL = 1e-10
+"""Entries whose denominator (``V_Ñ`` or ``l(x, mu_n(x))``) is below this times a scale
+(``V_N(x(0))`` along a closed loop, the largest ``V_N`` over the states for a set) are not taken
+from the solver: near the origin the ratios are 0/0 and dominated by solver tolerance.  They
+are evaluated in closed form where that is exact, and are otherwise reported as uncovered."""
+
+HOW = ("solver", "closed form", "trivial", "uncovered", "failed")
 
 
-def _beta_matrix(
-    ev: ValueFunctionEvaluator,
-    states: np.ndarray,
-    known_VN: np.ndarray | None,
-    known_u: np.ndarray | None,
-    tol_abs: float,
-) -> tuple[np.ndarray, list[dict], int]:
-    """Fill the (M+1, T) beta matrix; return it, the exclusions and the number of solves.
+@dataclass
+class ValueTable:
+    """``V_n`` and ``l(x, mu_n(x))`` at a list of states for the horizons ``ns``.
 
-    ``known_VN[k]`` and ``known_u[k]`` (``V_N`` and ``mu_N`` at state k, e.g. from the closed
-    loop) are used where finite instead of solving the N-step problem again.
+    Attributes
+    ----------
+    states : ndarray (S, n_x)
+    ns : tuple of int
+    V, L : ndarray (S, len(ns))
+        NaN where the solve failed (``V_0`` is the terminal cost and ``L`` is 0 there).
+    solves : int
+        Solves spent.
     """
-    prob = ev.problem
-    N, M = prob.N, prob.M
-    Nt = N - M
-    T = states.shape[0]
-    B = np.full((M + 1, T), np.nan)
-    excluded: list[dict] = []
-    solves = 0
-    ns = list(range(Nt, N + 1))
-    for k in range(T):
-        x = states[k]
-        reuse = (
-            known_VN is not None
-            and known_u is not None
-            and np.isfinite(known_VN[k])
-            and np.isfinite(known_u[k]).all()
+
+    states: np.ndarray
+    ns: tuple[int, ...]
+    V: np.ndarray
+    L: np.ndarray
+    solves: int
+
+    def col(self, n: int) -> int:
+        """Column of horizon ``n``."""
+        return self.ns.index(n)
+
+    def stacked(self, other: ValueTable) -> ValueTable:
+        """A table of this one's states followed by ``other``'s (same ``ns``)."""
+        assert other.ns == self.ns
+        return ValueTable(
+            np.vstack([self.states, other.states]),
+            self.ns,
+            np.vstack([self.V, other.V]),
+            np.vstack([self.L, other.L]),
+            self.solves + other.solves,
         )
-        need = ns[:-1] if reuse else ns
-        vf = ev.evaluate(x, need)
-        solves += sum(1 for n in need if n > 0)
-        V, stage = dict(vf.V), dict(vf.stage)
-        if reuse:
-            V[N], stage[N] = float(known_VN[k]), prob.cost.stage(x, known_u[k])
-        # row 0: V_{Ñ+1} / V_Ñ - 1
-        den, num = V.get(Nt, math.nan), V.get(Nt + 1, math.nan)
-        if Nt == 0:
-            excluded.append(
-                {"row": 0, "sample": k, "reason": "V_0 = 0 (no unconstrained tail, M = N)"}
+
+    @classmethod
+    def build(
+        cls,
+        ev: ValueFunctionEvaluator,
+        states: np.ndarray,
+        ns: Sequence[int],
+        known_VN: np.ndarray | None = None,
+        known_u: np.ndarray | None = None,
+    ) -> ValueTable:
+        """Evaluate ``V_n`` and ``l(x, mu_n(x))`` for ``n`` in ``ns`` at every state.
+
+        ``known_VN[s]`` and ``known_u[s]`` (``V_N`` and ``mu_N`` at state ``s``, e.g. from the
+        closed loop) are used where finite instead of solving the N-step problem again.
+        """
+        N = ev.problem.N
+        cost = ev.problem.cost
+        ns = tuple(ns)
+        S = states.shape[0]
+        V = np.full((S, len(ns)), np.nan)
+        L = np.full((S, len(ns)), np.nan)
+        solves = 0
+        for s in range(S):
+            x = states[s]
+            reuse = (
+                known_VN is not None
+                and known_u is not None
+                and np.isfinite(known_VN[s])
+                and np.isfinite(known_u[s]).all()
             )
-        elif not (np.isfinite(den) and np.isfinite(num)):
-            excluded.append({"row": 0, "sample": k, "reason": "a value-function solve failed"})
-        elif den < tol_abs:
-            excluded.append(
-                {"row": 0, "sample": k, "reason": f"denominator V_{Nt} = {den:.3g} below tolerance"}
-            )
-        else:
-            B[0, k] = num / den - 1.0
-        for r in range(1, M + 1):
-            n = Nt + r
-            num, den = V.get(n, math.nan), stage.get(n, math.nan)
-            if not (np.isfinite(den) and np.isfinite(num)):
-                excluded.append({"row": r, "sample": k, "reason": "a value-function solve failed"})
-            elif den < tol_abs:
-                excluded.append(
-                    {
-                        "row": r,
-                        "sample": k,
-                        "reason": f"denominator l(x, mu_{n}) = {den:.3g} below tolerance",
-                    }
-                )
-            else:
-                B[r, k] = num / den - 1.0
-    return B, excluded, solves
+            need = [n for n in ns if n > 0 and not (reuse and n == N)]
+            vf = ev.evaluate(x, need) if need else None
+            solves += len(need)
+            for c, n in enumerate(ns):
+                if n == 0:
+                    V[s, c], L[s, c] = cost.terminal(x), 0.0
+                elif reuse and n == N:
+                    V[s, c], L[s, c] = float(known_VN[s]), cost.stage(x, known_u[s])
+                else:
+                    V[s, c], L[s, c] = vf.V[n], vf.stage[n]
+        return cls(states, ns, V, L, solves)
+
+
+class RatioEvaluator:
+    """Evaluates the ratios of 7a / 7b from values, falling back to the closed form near 0.
+
+    Parameters
+    ----------
+    ev : ValueFunctionEvaluator
+        Gives the tail controllers (their condensed QPs decide whether the closed form is exact).
+    tol_abs : float
+        Absolute denominator tolerance.
+    """
+
+    def __init__(self, ev: ValueFunctionEvaluator, tol_abs: float):
+        self.ev = ev
+        self.tol_abs = tol_abs
+        prob = ev.problem
+        linear = hasattr(ev.controller, "qp") and hasattr(prob.system, "A")
+        self.tails = UnconstrainedTails(prob) if linear else None
+
+    def _feasible(self, x: np.ndarray, n: int) -> bool:
+        if n == 0:
+            return True
+        return UnconstrainedTails.optimum_is_feasible(self.ev.tail(n), x)
+
+    def ratio(self, kind: str, n: int, x: np.ndarray, num: float, den: float) -> tuple[float, str]:
+        """``(num / den - 1, how)`` for condition ``kind`` ("7a": n is Ñ; "7b": n is n) at ``x``.
+
+        ``num`` and ``den`` are the values from the solves; ``how`` is one of :data:`HOW`.  The
+        value is NaN when the entry is uncovered and ``inf`` when a solve failed.
+        """
+        if not (math.isfinite(num) and math.isfinite(den)):
+            return math.inf, "failed"
+        if den >= self.tol_abs and den > 0:
+            return num / den - 1.0, "solver"
+        if not np.any(x):
+            return 0.0, "trivial"
+        if self.tails is not None:
+            if kind == "7b" and self._feasible(x, n):
+                return self.tails.ratio_7b(x, n) - 1.0, "closed form"
+            if kind == "7a" and self._feasible(x, n) and self._feasible(x, n + 1):
+                return self.tails.ratio_7a(x, n) - 1.0, "closed form"
+        return math.nan, "uncovered"

@@ -7,7 +7,7 @@ from typing import Any, TextIO
 from chmpc.cli.args import fmt, positive_int, scenario_args, write_json
 from chmpc.linear.backends.registry import SOLVERS
 
-__all__ = ["add_parsers"]
+__all__ = ["add_parsers", "certificate_table"]
 
 
 def _cmd_analyze(args, out: TextIO, info: TextIO) -> int:
@@ -25,31 +25,97 @@ def _cmd_analyze(args, out: TextIO, info: TextIO) -> int:
     )
     cert = analyze(ctrl, res, samples=args.samples)
     doc = {"scenario": sc.name, **res.to_dict(), **cert.to_dict()}
-    doc["beta"] = doc.pop("beta_matrix")
-    doc["beta_max"] = cert.beta
-    doc["excluded_samples"] = cert.excluded
+    info.write(f"scenario {sc.name}: N={res.N} M={res.M} solver={res.solver}\n")
     info.write(
-        f"scenario {sc.name}: N={res.N} M={res.M} (Ñ = {res.N - res.M}) solver={res.solver}\n"
-        f"  closed loop: status {res.status}, {res.T} steps, J = {fmt(res.J)}, V_N(x0) = {fmt(res.open_loop_value)}\n"
-        f"  beta = {fmt(cert.beta)} over {'closed-loop and predicted' if cert.samples == 'predicted' else 'closed-loop'} states (attained on the {cert.beta_argmax_set}"
-        f" matrix at (row, sample) {cert.beta_argmax}); trajectory only: {fmt(cert.beta_trajectory)};"
-        f" {len(cert.excluded) + len(cert.predicted_excluded)} sample(s) excluded\n"
-        f"  alpha = {fmt(cert.alpha)}   stability constraint horizon floor(r)+1 = {fmt(cert.stability_constraint_horizon, 'd')}\n"
+        f"  closed loop: status {res.status}, {res.T} steps, J = {fmt(res.J)},"
+        f" V_N(x0) = {fmt(res.open_loop_value)}\n"
     )
-    if cert.bound is not None:
-        info.write(
-            f"  bound J <= V_N(x0)/alpha = {cert.bound:.6g}   (J / bound = {res.J / cert.bound:.4f};"
-            f" alpha J <= V_N(x0): {cert.alpha_J_le_VN})\n"
-        )
-    else:
-        info.write(f"  bound: not applicable ({cert.bound_reason})\n")
+    info.write(certificate_table(cert))
     write_json(doc, args.json, out)
     return 0
 
 
+def certificate_table(cert) -> str:
+    """The certificates of one closed loop side by side, as text (what ``analyze`` prints)."""
+    kind = "certificate" if cert.is_certificate else "estimate"
+    Mp = "-" if cert.M_eff is None else f"M' = {cert.M_eff}, Ñ' = {cert.N_tilde}"
+    rows = []
+    thm_detail = cert.bound_reason or (
+        f"beta = {fmt(cert.beta, '.6g')} at {_where(cert.beta_at)}; alpha J <= V_N(x0): yes"
+        if cert.alpha_J_le_VN
+        else f"beta = {fmt(cert.beta, '.6g')} at {_where(cert.beta_at)}"
+    )
+    rows.append(
+        (
+            f"Theorem 1, {cert.samples} set ({kind}; {Mp})",
+            fmt(cert.alpha, ".4g"),
+            fmt(cert.bound, ".6g"),
+            "yes" if cert.theorem_applies else "no",
+            thm_detail,
+        )
+    )
+    post = cert.a_posteriori
+    if post is not None:
+        rows.append(
+            (
+                "a posteriori alpha (certificate)",
+                fmt(post.alpha, ".4g"),
+                fmt(post.bound, ".6g"),
+                "yes" if post.applies else "no",
+                post.reason or f"smallest decrease ratio at step {post.argmin}",
+            )
+        )
+    brk = cert.bracket
+    if brk is not None:
+        rows.append(
+            (
+                "bracket J / V_N^full(x0) (certificate)",
+                fmt(brk.ratio, ".4g"),
+                "-",
+                "yes" if brk.applies else "no",
+                brk.reason
+                or f"V_N^full(x0) = {fmt(brk.V_full, '.6g')} <= V_inf(x0): J is at most"
+                f" {fmt(brk.ratio, '.4g')} x the infinite-horizon optimum",
+            )
+        )
+    w = max(len(r[0]) for r in rows)
+    lines = [f"  {'':{w}s}  {'alpha':>9s}  {'bound on J':>11s}  {'holds':5s}  detail"]
+    lines += [f"  {a:{w}s}  {b:>9s}  {c:>11s}  {d:5s}  {e}" for a, b, c, d, e in rows]
+    adm = cert.admissible
+    if adm is not None:
+        lines.append(f"  admissible M' for Theorem 1: {_span(adm.values)} ({adm.reason})")
+    n_cf = sum(e["how"] == "closed form" for e in cert.excluded)
+    if cert.excluded:
+        lines.append(
+            f"  {len(cert.excluded)} entr{'y' if len(cert.excluded) == 1 else 'ies'} at"
+            f" {cert.excluded_samples} state(s) not taken from the solver (denominator below"
+            f" tolerance): {n_cf} in closed form near the origin, {cert.uncovered} uncovered"
+        )
+    if cert.beta_trajectory is not None and cert.samples != "trajectory":
+        lines.append(
+            f"  beta over the closed-loop states only (the paper's estimate): {fmt(cert.beta_trajectory, '.6g')}"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def _where(at: dict | None) -> str:
+    if not at:
+        return "-"
+    return f"({at['condition']}, n = {at['n']}) at {at['state']}"
+
+
+def _span(values: tuple[int, ...]) -> str:
+    if not values:
+        return "none"
+    return f"{values[0]}..{values[-1]}" if len(values) > 1 else str(values[0])
+
+
 def add_parsers(sub: Any) -> None:
     """Add ``analyze`` to the subcommands ``sub`` (``parser.add_subparsers(...)``)."""
-    a = sub.add_parser("analyze", help="closed loop plus the suboptimality certificate")
+    a = sub.add_parser(
+        "analyze",
+        help="closed loop plus its certificates (Theorem 1, a posteriori, optimum bracket)",
+    )
     scenario_args(a)
     a.add_argument(
         "--steps", type=positive_int, metavar="T", help="step limit (default: the scenario's)"
@@ -57,10 +123,12 @@ def add_parsers(sub: Any) -> None:
     a.add_argument("--solver", choices=[*sorted(SOLVERS), "ipopt"], help="solver")
     a.add_argument(
         "--samples",
-        choices=["predicted", "trajectory"],
-        default="predicted",
-        help="states beta is taken over: the closed loop and the predicted states the proof"
-        " visits (default, a certificate) or the closed loop only (the paper's estimate)",
+        choices=["proof", "predicted", "trajectory"],
+        default="proof",
+        help="what beta is taken over: exactly the inequalities the proof of Theorem 1 uses"
+        " along the loop (default, a certificate), every condition at the closed-loop and"
+        " predicted states (a certificate, more conservative), or at the closed-loop states only"
+        " (the paper's estimate, not a certificate)",
     )
     a.add_argument(
         "--json", metavar="FILE", help="write the result as JSON to FILE ('-' for standard output)"

@@ -142,105 +142,144 @@ def plot_closed_loop(res: ClosedLoopResult, scenario=None):
     return fig
 
 
-def plot_certificate_sweep(
-    Ms: Sequence[int],
-    J: Sequence[float],
-    bound: Sequence[float | None],
-    alpha: Sequence[float | None],
-    beta: Sequence[float | None],
-    title: str = "",
-    estimate: dict | None = None,
-):
-    """Fig. 2 of the paper: J beside the bound ``V_N(x0)/alpha``, and alpha, beta against M.
+CERTIFICATE_SERIES = {
+    # key suffix: (label, marker, line style, x offset, filled)
+    "": ("Theorem 1, proof set (certificate)", "o", "-", 0.0, True),
+    "_predicted": ("Theorem 1, predicted states (certificate)", "s", "--", -0.15, False),
+    "_trajectory": ("Theorem 1, trajectory only (estimate)", "^", ":", 0.15, False),
+    "_post": ("a posteriori (certificate)", "D", "-.", 0.3, True),
+}
+"""How Fig. 2 draws each certificate: distinct markers, line styles and small x offsets, so
+that series with equal values stay visible side by side."""
 
-    ``bound``, ``alpha``, ``beta`` are the certificate's; ``estimate`` may give the same three
-    lists for beta over the closed-loop states alone (the paper's estimate), drawn dotted.
-    Entries without a bound (``alpha <= 0``) are marked with red crosses on the J curve.
+
+def _arr(v) -> np.ndarray:
+    return np.array([np.nan if x is None else x for x in v], dtype=float)
+
+
+def _mark_off_scale(ax, x, y, top: float, color, marker: str, text: bool) -> None:
+    """Draw values above ``top`` as markers on the top edge (with the value if ``text``)."""
+    off = np.isfinite(y) & (y > top)
+    if not off.any():
+        return
+    ax.plot(
+        x[off], np.full(off.sum(), top), marker=marker, ls="none", color=color, ms=5, clip_on=False
+    )
+    if text:
+        for xi, yi in zip(x[off], y[off], strict=True):
+            ax.annotate(
+                f"{yi:.3g}",
+                (xi, top),
+                xytext=(0, -10),
+                textcoords="offset points",
+                ha="center",
+                va="top",
+                rotation=90,
+                fontsize=6,
+                color=color,
+            )
+
+
+def plot_certificate_sweep(rows: Sequence[dict], title: str = ""):
+    """Fig. 2: every certificate of the closed loop against the constraint horizon M.
+
+    Three panels, each with its legend below it: (a) J with the bounds of each certificate
+    and the lower end ``V_N^full(x0)`` of the bracket on the infinite-horizon optimum (bounds
+    above the axis are triangles on its top edge, the proof set's with their value; an M
+    without a bound has no marker for it); (b) alpha on a symmetric log scale, so that values from -100 to 1 can be
+    read (alpha > 0 gives a bound); (c) beta with the threshold ``beta*(M')``.
+
+    Parameters
+    ----------
+    rows : sequence of dict
+        The rows of ``fig2_*.json`` (keys ``M``, ``J``, ``bound``, ``alpha``, ``beta``, their
+        ``_predicted`` and ``_trajectory`` variants, ``bound_post``, ``alpha_post``,
+        ``V_full``, ``M_eff``).
+    title : str
 
     Returns
     -------
     matplotlib.figure.Figure
     """
-
-    def arr(v):
-        return np.array([np.nan if x is None else x for x in v], dtype=float)
-
-    Ms = np.asarray(Ms)
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4.2), layout="constrained")
-    ax1.plot(Ms, J, "o-", label="closed-loop cost J")
-    b = arr(bound)
-    if np.isfinite(b).any():
-        ax1.plot(Ms, b, "s--", label=r"bound $V_N(x_0)/\alpha$ (certificate)")
-    if estimate is not None and np.isfinite(arr(estimate["bound"])).any():
-        ax1.plot(
-            Ms,
-            arr(estimate["bound"]),
-            "^:",
-            color="C1",
-            alpha=0.7,
-            label="bound, beta on the trajectory only",
-        )
-    none = ~np.isfinite(b)
-    if none.any():
-        ax1.plot(
-            Ms[none],
-            np.asarray(J, dtype=float)[none],
-            "x",
-            color="red",
-            ms=9,
-            mew=2,
-            label=r"no bound ($\alpha \leq 0$)",
-        )
-    fin = b[np.isfinite(b)]
-    if fin.size:  # keep the interesting range visible when early bounds are huge
-        top = max(float(np.nanmax(J)), float(np.min(fin))) * 1.6
-        ax1.set_ylim(0.0, max(top, float(np.nanmax(J)) * 1.2))
-    ax1.set_xlabel("constraint horizon M")
-    ax1.set_ylabel("cost")
-    ax1.set_xticks(Ms)
-    ax1.legend(fontsize=8)
-    a = arr(alpha)
-    ax2.plot(Ms, np.clip(a, -1.0, 1.0), "o-", color="C2", label=r"$\alpha$ (clipped at -1)")
-    if estimate is not None:
-        ax2.plot(
-            Ms,
-            np.clip(arr(estimate["alpha"]), -1.0, 1.0),
-            "^:",
-            color="C2",
-            alpha=0.6,
-            label=r"$\alpha$, trajectory only",
-        )
-    ax2.axhline(0.0, color="k", lw=0.8)
-    ax2.set_xlabel("constraint horizon M")
-    ax2.set_ylabel(r"$\alpha$")
-    ax2.set_xticks(Ms)
-    ax3 = ax2.twinx()
-    ax3.plot(Ms, arr(beta), "d-", color="C3", ms=4, label=r"$\beta$")
-    if estimate is not None:
-        ax3.plot(
-            Ms,
-            arr(estimate["beta"]),
-            "d:",
-            color="C3",
-            ms=4,
-            alpha=0.6,
-            label=r"$\beta$, trajectory only",
-        )
     from chmpc.certificates.theorem1 import beta_threshold
 
-    ax3.plot(
-        Ms,
-        [beta_threshold(int(m)) for m in Ms],
-        "-",
-        color="C3",
-        alpha=0.35,
-        lw=3,
-        label=r"$\beta^*(M)$ ($\alpha = 0$)",
-    )
-    ax3.set_ylabel(r"$\beta$")
-    h1, l1 = ax2.get_legend_handles_labels()
-    h2, l2 = ax3.get_legend_handles_labels()
-    ax2.legend(h1 + h2, l1 + l2, fontsize=7, loc="lower right")
+    Ms = np.array([r["M"] for r in rows], dtype=float)
+    J = _arr([r["J"] if r["status"] == "ok" else None for r in rows])
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.8), layout="constrained")
+    ax1, ax2, ax3 = axes
+    ax1.plot(Ms, J, "k.-", lw=1.5, label="closed-loop cost J (converged loops)")
+    Vf = _arr([r.get("V_full") for r in rows])
+    if np.isfinite(Vf).any():
+        ax1.plot(
+            Ms, Vf, color="0.5", lw=1, ls=(0, (1, 1)), label=r"$V_N^{full}(x_0) \leq V_\infty(x_0)$"
+        )
+    finite_J = J[np.isfinite(J)]
+    top = 1.5 * float(finite_J.max()) if finite_J.size else 1.0
+    for i, (suffix, (label, marker, ls, dx, filled)) in enumerate(CERTIFICATE_SERIES.items()):
+        b = _arr([r.get(f"bound{suffix}") for r in rows])
+        color = f"C{i}"
+        if not np.isfinite(b).any():
+            ax1.plot([], [], marker=marker, ls="none", color=color, label=f"{label}: no bound")
+            continue
+        ax1.plot(
+            Ms + dx,
+            np.where(b > top, np.nan, b),
+            marker=marker,
+            ls=ls,
+            color=color,
+            mfc=color if filled else "none",
+            label=f"bound, {label}",
+        )
+        _mark_off_scale(ax1, Ms + dx, b, top, color, "^", text=(suffix == ""))
+    ax1.set_ylim(0.0, top)
+    ax1.set_xlabel("constraint horizon M")
+    ax1.set_ylabel("cost (dimensionless, l = x'Qx + u'Ru)")
+    ax1.set_title("(a) J and its upper bounds")
+    for i, (suffix, (label, marker, ls, dx, filled)) in enumerate(CERTIFICATE_SERIES.items()):
+        a = _arr([r.get(f"alpha{suffix}") for r in rows])
+        a = np.where(np.isinf(a), np.nan, a)
+        color = f"C{i}"
+        ax2.plot(
+            Ms + dx,
+            a,
+            marker=marker,
+            ls=ls,
+            color=color,
+            mfc=color if filled else "none",
+            label=label,
+        )
+    ax2.axhline(0.0, color="k", lw=0.8)
+    ax2.axhline(1.0, color="0.7", lw=0.8, ls=":")
+    ax2.set_yscale("symlog", linthresh=0.1, linscale=1.0)
+    ax2.set_xlabel("constraint horizon M")
+    ax2.set_ylabel(r"$\alpha$ (symmetric log scale; > 0 gives a bound)")
+    ax2.set_title(r"(b) $\alpha$")
+    for i, suffix in enumerate(("", "_predicted", "_trajectory")):
+        label, marker, ls, dx, filled = CERTIFICATE_SERIES[suffix]
+        bt = _arr([r.get(f"beta{suffix}") for r in rows])
+        color = f"C{i}"
+        ax3.plot(
+            Ms + dx,
+            bt,
+            marker=marker,
+            ls=ls,
+            color=color,
+            mfc=color if filled else "none",
+            label=label,
+        )
+    Me = [r.get("M_eff") for r in rows]
+    thr = _arr([None if m is None else beta_threshold(int(m)) for m in Me])
+    ax3.plot(Ms, thr, "-", color="C3", alpha=0.35, lw=3, label=r"$\beta^*(M')$: $\alpha = 0$")
+    ax3.set_yscale("log")
+    ax3.set_xlabel("constraint horizon M")
+    ax3.set_ylabel(r"$\beta$ (log scale)")
+    ax3.set_title(r"(c) $\beta$ (below $\beta^*$: $\alpha > 0$)")
+    for ax in axes:
+        ax.set_xticks(Ms)
+        ax.tick_params(axis="x", labelsize=7)
+        ax.legend(
+            fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=1, frameon=False
+        )
     if title:
         fig.suptitle(title)
     return fig

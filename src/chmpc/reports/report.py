@@ -45,19 +45,58 @@ def _table1_md(t1: dict) -> list[str]:
 
 
 def _fig2_md(f2: dict) -> list[str]:
+    """The certificates of each closed loop of Fig. 2, side by side."""
     lines = [
-        "| M | J | V_N(x0) | beta | beta*(M) | alpha | bound V_N(x0)/alpha | bound / J | floor(r)+1 |"
-        " beta, trajectory only | alpha, trajectory only |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| M | J | V_N(x0) | Theorem 1, proof set: M', beta, alpha, bound | predicted states:"
+        " beta, alpha | trajectory only (estimate): beta, alpha | a posteriori: alpha, bound |"
+        " J / V_N^full(x0) |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in f2["rows"]:
-        ratio = "–" if r["bound"] is None else f"{r['bound'] / r['J']:.4f}"
+        thm = (
+            f"M' = {_f(r['M_eff'], 'd')}, {_f(r['beta'])}, {_f(r['alpha'], '.4g')},"
+            f" {_f(r['bound'])}"
+        )
         lines.append(
-            f"| {r['M']} | {_f(r['J'])} | {_f(r['V_N_x0'])} | {_f(r['beta'])} | {r['beta_threshold']:.4f} |"
-            f" {_f(r['alpha'], '.4g')} | {_f(r['bound'])} | {ratio} | {_f(r['stability_constraint_horizon'], 'd')} |"
-            f" {_f(r['beta_trajectory'])} | {_f(r['alpha_trajectory'], '.4g')} |"
+            f"| {r['M']} | {_f(r['J'])} | {_f(r['V_N_x0'])} | {thm} |"
+            f" {_f(r['beta_predicted'])}, {_f(r['alpha_predicted'], '.4g')} |"
+            f" {_f(r['beta_trajectory'])}, {_f(r['alpha_trajectory'], '.4g')} |"
+            f" {_f(r['alpha_post'], '.4g')}, {_f(r['bound_post'])} | {_f(r['ratio_full'])} |"
         )
     return lines
+
+
+def _fig2_certified(f2: dict) -> list[str]:
+    """Which M each certificate certifies, in words."""
+
+    def ms(key: str) -> str:
+        vals = [r["M"] for r in f2["rows"] if r.get(key) is not None]
+        return _ranges(vals) if vals else "none"
+
+    return [
+        f"- Theorem 1 with the proof's sample set certifies M in {ms('bound')};"
+        f" with the predicted states (a superset) M in {ms('bound_predicted')};"
+        f" the trajectory-only estimate claims M in {ms('bound_trajectory')} (an estimate only).",
+        f"- The a-posteriori alpha certifies M in {ms('bound_post')}.",
+        f"- The bracket J / V_N^full(x0) bounds the suboptimality against the infinite-horizon"
+        f" optimum for M in {ms('ratio_full')}.",
+    ]
+
+
+def _ranges(vals: list[int]) -> str:
+    """``[1, 2, 3, 5]`` -> ``"1-3, 5"``."""
+    out, start, prev = [], None, None
+    for v in sorted(vals):
+        if start is None:
+            start = prev = v
+        elif v == prev + 1:
+            prev = v
+        else:
+            out.append(f"{start}" if start == prev else f"{start}-{prev}")
+            start = prev = v
+    if start is not None:
+        out.append(f"{start}" if start == prev else f"{start}-{prev}")
+    return ", ".join(out)
 
 
 def _comparison_claims(cmp) -> list[str]:
@@ -154,14 +193,21 @@ def write_report(result, scenarios, g: dict[str, Any], quick: bool) -> Path:
             "",
         ]
         L += _fig2_md(f2)
+        L += [""] + _fig2_certified(f2)
         L += [
             "",
-            "beta is the largest entry of the beta matrix over the closed-loop states and the states of the"
-            " optimal (N-1)-step predictions from each x(k+1), where the proof of Theorem 1 applies its"
-            " induction: then the bound is a certificate for this closed loop. The last two columns take beta"
-            " over the closed-loop states alone, as the paper does; that is an estimate, not a certificate"
-            " (see `docs/theory.md`). alpha > 0 iff beta < beta*(M); floor(r) + 1 is the smallest constraint"
-            " horizon with alpha > 0 for that beta. The paper's figure shows M = 8 .. 19.",
+            "Theorem 1 (proof set): beta is the largest ratio of exactly the inequalities that the proof"
+            " of Theorem 1 uses along this closed loop ((7b) with n = N at every x(k); (7b) with n = N-1-j"
+            " at the j-th state of the optimal (N-1)-step prediction from x(k+1), and (7a) at its"
+            " (M'-1)-th); the theorem is applied with the admissible constraint horizon M' <= min(M, N-1)"
+            " that gives the largest alpha. The bound V_N(x0)/alpha is then a certificate for this closed"
+            ' loop. "Predicted states" takes every condition at the closed-loop and the predicted'
+            ' states, a superset (also a certificate, more conservative); "trajectory only" takes beta'
+            " over the closed-loop states alone, as the paper does: an estimate, not a certificate. The"
+            " a-posteriori alpha = min_k (V_N(x(k)) - V_N(x(k+1))) / l(x(k), u(k)) needs no assumption"
+            " (alpha J <= V_N(x0) whenever it is positive). V_N^full(x0) <= V_inf(x0), so J / V_N^full(x0)"
+            " bounds the closed loop's suboptimality against the infinite-horizon optimum. What each"
+            " assumes and checks: `docs/theory.md`. The paper's figure shows M = 8 .. 19.",
             "",
         ]
         L += [
@@ -230,10 +276,13 @@ def write_report(result, scenarios, g: dict[str, Any], quick: bool) -> Path:
         " closed-loop states. The proof of Theorem 1, however, applies Assumption 1 also at the states of the"
         " optimal (N-1)-step predictions from every x(k+1) (the induction of Lemma 2 runs down that"
         " prediction), and chmpc's test suite contains a closed loop where the trajectory-only beta gives"
-        " alpha > 0 although alpha J > V_N(x(0)). chmpc's certificate therefore adds those predicted states;"
-        " both are reported. Neither certifies starts other than x(0): a beta over samples of the safe set"
-        " would (`chmpc.certificates.analyze_states`). Samples near the origin, where the ratios are 0/0, are"
-        " excluded with a documented tolerance (see the JSON files for the count).",
+        " alpha > 0 although alpha J > V_N(x(0)). chmpc's certificate takes beta over exactly the"
+        " inequalities the proof uses; all three are reported. None certifies starts other than x(0); a"
+        " beta over finitely many samples of a set (`chmpc certify-set`) is an estimate for that set, not a"
+        " guarantee, and the paper's example set is not control invariant (at x = [0, -0.5/9, 0, -2],"
+        " inside it, every problem with M >= 1 is infeasible). Near the origin, where the ratios are 0/0,"
+        " they are evaluated in closed form from the Riccati recursion where no constraint is active;"
+        " an entry that cannot be evaluated is counted as uncovered and voids the certificate.",
         "- **Index convention.** The paper's literal index range would constrain M + 1 predicted states; chmpc"
         " constrains M, following the paper's own value-function recursion (see `docs/theory.md`).",
         "",

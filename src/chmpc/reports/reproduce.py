@@ -118,35 +118,55 @@ def _table1(sc: Scenario, g: dict, tick: Callable[[], None]) -> dict[str, Any]:
 
 
 def _fig2(sc: Scenario, g: dict, tick: Callable[[], None]) -> dict[str, Any]:
+    """Every certificate of the closed loop for each M.
+
+    Theorem 1 over three sample sets, the a-posteriori alpha and the bracket on the
+    infinite-horizon optimum.
+    """
     N, rows = g["fig2_N"], []
     for M in g["fig2_M"]:
         ctrl = sc.controller(N, M)
         res = sc.simulate(N, M, on_infeasible="stop")
-        cert = analyze(ctrl, res)  # beta over the loop and the predicted states (a certificate)
-        est = analyze(ctrl, res, samples="trajectory")  # the paper's estimate
+        cert = analyze(ctrl, res)  # the proof's sample set (a certificate), a posteriori, bracket
+        pred = analyze(ctrl, res, samples="predicted", a_posteriori=False, bracket=False)
+        est = analyze(ctrl, res, samples="trajectory", a_posteriori=False, bracket=False)
+        post, brk = cert.a_posteriori, cert.bracket
         rows.append(
             {
                 "M": M,
+                "status": res.status,
+                "J": res.J,
+                "V_N_x0": res.open_loop_value,
+                "M_eff": cert.M_eff,
+                "beta": cert.beta,
+                "beta_at": cert.beta_at,
+                "alpha": cert.alpha,
+                "bound": cert.bound,
+                "bound_reason": cert.bound_reason,
+                "theorem_applies": cert.theorem_applies,
+                "alpha_J_le_VN": cert.alpha_J_le_VN,
+                "beta_threshold": None if cert.M_eff is None else beta_threshold(cert.M_eff),
+                "stability_constraint_horizon": cert.stability_constraint_horizon,
+                "uncovered": cert.uncovered,
+                "excluded_samples": cert.excluded_samples,
+                "solves_proof": cert.solves,
+                "M_eff_predicted": pred.M_eff,
+                "beta_predicted": pred.beta,
+                "alpha_predicted": pred.alpha,
+                "bound_predicted": pred.bound,
+                "predicted_samples": 0
+                if pred.predicted_states is None
+                else int(pred.predicted_states.shape[0]),
+                "solves_predicted": pred.solves,
                 "beta_trajectory": est.beta,
                 "alpha_trajectory": est.alpha,
                 "bound_trajectory": est.bound,
                 "alpha_J_le_VN_trajectory": est.alpha_J_le_VN,
-                "beta_argmax_set": cert.beta_argmax_set,
-                "predicted_samples": int(cert.predicted_states.shape[0]),
-                "status": res.status,
-                "J": res.J,
-                "V_N_x0": res.open_loop_value,
-                "beta": cert.beta,
-                "beta_argmax": None if cert.beta_argmax is None else list(cert.beta_argmax),
-                "beta_rows_max": cert.beta_rows_max,
-                "alpha": cert.alpha,
-                "bound": cert.bound,
-                "bound_reason": cert.bound_reason,
-                "beta_threshold": beta_threshold(M),
-                "stability_constraint_horizon": cert.stability_constraint_horizon,
-                "theorem_applies": cert.theorem_applies,
-                "alpha_J_le_VN": cert.alpha_J_le_VN,
-                "excluded_samples": len(cert.excluded),
+                "alpha_post": None if post is None else post.alpha,
+                "bound_post": None if post is None else post.bound,
+                "argmin_post": None if post is None else post.argmin,
+                "V_full": None if brk is None else brk.V_full,
+                "ratio_full": None if brk is None else brk.ratio,
                 "samples": int(res.T),
             }
         )
@@ -373,15 +393,24 @@ def reproduce(
                 "M",
                 "J",
                 "V_N_x0",
+                "M_eff",
                 "bound",
                 "alpha",
                 "beta",
                 "beta_threshold",
                 "stability_constraint_horizon",
+                "bound_predicted",
+                "alpha_predicted",
+                "beta_predicted",
                 "beta_trajectory",
                 "alpha_trajectory",
                 "bound_trajectory",
+                "alpha_post",
+                "bound_post",
+                "V_full",
+                "ratio_full",
                 "excluded_samples",
+                "uncovered",
                 "samples",
                 "predicted_samples",
             ]
@@ -393,17 +422,7 @@ def reproduce(
                 )
             )
             fig = plot_certificate_sweep(
-                [r["M"] for r in f2["rows"]],
-                [r["J"] for r in f2["rows"]],
-                [r["bound"] for r in f2["rows"]],
-                [r["alpha"] for r in f2["rows"]],
-                [r["beta"] for r in f2["rows"]],
-                title=f"{key}: N = {f2['N']}, certificate of Theorem 1",
-                estimate={
-                    "bound": [r["bound_trajectory"] for r in f2["rows"]],
-                    "alpha": [r["alpha_trajectory"] for r in f2["rows"]],
-                    "beta": [r["beta_trajectory"] for r in f2["rows"]],
-                },
+                f2["rows"], title=f"{key}: N = {f2['N']}, the certificates of each closed loop"
             )
             result.files += save_figure(fig, out / f"fig2_{key}")
 

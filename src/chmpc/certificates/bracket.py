@@ -1,0 +1,138 @@
+"""A bracket on the infinite-horizon optimum: ``V_N^full(x0) <= V_inf(x0) <= J_inf``.
+
+``V_inf(x0)`` is the optimal infinite-horizon cost under the constraints the MPC enforces: the
+input constraints at every step and every state group with ``M_g >= 1`` (its polytope, or its
+CBF condition) at every step.  ``V_N^full(x0)`` is the optimal cost of the ``N``-step problem
+with those groups on all ``N`` steps and *without* a terminal weight.  Truncating any feasible
+infinite input sequence after ``N`` steps gives a feasible ``N``-step one whose cost is no larger
+(``l >= 0``), so ``V_N^full(x0) <= V_inf(x0)``: always, with no assumption.
+
+The closed loop satisfies every enforced group at every applied step (each solve imposes it on
+``x(1|k) = x(k+1)``), so while it stays feasible it is a feasible infinite sequence and
+``V_inf(x0) <= J_inf``.  Hence ``J / V_N^full(x0)`` is a certified upper bound on the simulated
+closed loop's suboptimality ``J / V_inf(x0)``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Any
+
+from chmpc._validation import finite_or_none
+from chmpc.certificates.value_functions import ValueFunctionEvaluator
+
+__all__ = ["OptimalityBracket", "optimality_bracket", "fully_constrained"]
+
+
+@dataclass(frozen=True)
+class OptimalityBracket:
+    """``V_N^full(x0) <= V_inf(x0)`` and the suboptimality bound ``J / V_N^full(x0)``.
+
+    Attributes
+    ----------
+    V_full : float or None
+        ``V_N^full(x0)`` (``None`` when that problem is infeasible at ``x0``).
+    J : float or None
+        The closed loop's cost.
+    ratio : float or None
+        ``J / V_N^full(x0)``: an upper bound on ``J / V_inf(x0)``.
+    applies : bool
+    reason : str
+        Why no ratio is given (empty when it is).
+    N : int
+        The horizon of ``V_N^full``.
+    groups : tuple of str
+        The state groups of ``V_inf`` (those with ``M_g >= 1``).
+    solves : int
+    """
+
+    V_full: float | None
+    J: float | None
+    ratio: float | None
+    applies: bool
+    reason: str
+    N: int
+    groups: tuple[str, ...]
+    solves: int = 1
+
+    def to_dict(self) -> dict[str, Any]:
+        """A JSON-ready dict."""
+        return {
+            "V_N_full": finite_or_none(self.V_full),
+            "J": finite_or_none(self.J),
+            "ratio_J_over_V_N_full": finite_or_none(self.ratio),
+            "applies": self.applies,
+            "reason": self.reason,
+            "N": self.N,
+            "groups": list(self.groups),
+        }
+
+
+def fully_constrained(problem):
+    """The problem with every group of ``M_g >= 1`` on all ``N`` steps and no terminal weight.
+
+    Groups with ``M_g = 0`` are dropped (the MPC never enforces them).  Works for linear and
+    nonlinear problems (any problem type built as ``type(problem)(system, cost, constraints,
+    N, M)``).
+    """
+    c, N = problem.constraints, problem.N
+    k = len(c.state_polytopes)
+    polys = tuple(
+        replace(g, horizon=N)
+        for g, h in zip(c.state_polytopes, problem.horizons[:k], strict=True)
+        if h >= 1
+    )
+    bars = tuple(
+        replace(g, horizon=N)
+        for g, h in zip(c.barriers, problem.horizons[k:], strict=True)
+        if h >= 1
+    )
+    cons = type(c)(c.inputs, c.input_polytopes, polys, bars)
+    cost = problem.cost
+    if getattr(cost, "P", None) is not None:
+        cost = replace(cost, P=None)
+    elif getattr(cost, "terminal_function", None) is not None:
+        cost = replace(cost, terminal_function=None)
+    return type(problem)(problem.system, cost, cons, N, N)
+
+
+def optimality_bracket(ev: ValueFunctionEvaluator, closed_loop) -> OptimalityBracket:
+    """``V_N^full(x0)`` and ``J / V_N^full(x0)`` for a closed loop of ``ev``'s controller.
+
+    Parameters
+    ----------
+    ev : ValueFunctionEvaluator
+    closed_loop : ClosedLoopResult
+
+    Returns
+    -------
+    OptimalityBracket
+    """
+    prob = ev.problem
+    full = fully_constrained(prob)
+    groups = tuple(g.name for g in full.constraints.state_groups)
+    J = closed_loop.J if closed_loop.T else None
+    sol = ValueFunctionEvaluator(full, ev.solver or None, ev.solver_options).controller.solve(
+        closed_loop.states[0]
+    )
+    if not sol.ok:
+        return OptimalityBracket(
+            None,
+            J,
+            None,
+            False,
+            f"the fully constrained {prob.N}-step problem is not solved at x0 ({sol.status})",
+            prob.N,
+            groups,
+        )
+    V = float(sol.value)
+    if J is None:
+        return OptimalityBracket(V, None, None, False, "no applied step", prob.N, groups)
+    if V <= 0:
+        return OptimalityBracket(
+            V, J, None, False, "V_N^full(x0) = 0 (x0 at the optimum)", prob.N, groups
+        )
+    if closed_loop.status == "infeasible":
+        reason = "the closed loop stopped on a failed solve, so J is not an infinite-horizon cost"
+        return OptimalityBracket(V, J, J / V, False, reason, prob.N, groups)
+    return OptimalityBracket(V, J, J / V, True, "", prob.N, groups)
