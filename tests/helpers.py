@@ -298,3 +298,65 @@ def random_constrained_problem(seed, *, with_box=True, with_poly=True, n_cbf=Non
 def rel_err(a, b):
     """Relative difference with an absolute floor of 1e-12."""
     return abs(a - b) / max(abs(b), 1e-12)
+
+
+# ---------------------------------------------------------------------------------------------
+# random problems for the certificates
+# ---------------------------------------------------------------------------------------------
+
+
+def lq_riccati(A, B, Q, R, N, x0):
+    """Unconstrained N-step LQ value and first input by the backward Riccati recursion."""
+    P, K = np.zeros_like(Q), None
+    for _ in range(N):
+        K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
+        P = Q + A.T @ P @ A - A.T @ P @ B @ K
+        P = 0.5 * (P + P.T)
+    return float(x0 @ P @ x0), -K @ x0
+
+
+def random_certificate_case(seed, group_horizons=False, state_groups=True):
+    """A seeded random problem and start.
+
+    n in 2..4, m in 1..2, A scaled to spectral radius in [0.5, 1.1], Q PSD (singular for every
+    fourth seed), R diagonal PD, an input box near the unconstrained first input, a state polytope
+    and one or two affine CBFs that contain x0 and that the way to the origin decreases
+    (so that they are often active); N in 3..8, M in 1..N-1.  With ``group_horizons`` each
+    state group may get its own horizon (0..N); without ``state_groups`` only the input box
+    acts (M is then a label without effect).
+    """
+    rng = np.random.default_rng(seed)
+    n, m = int(rng.integers(2, 5)), int(rng.integers(1, 3))
+    A = rng.normal(size=(n, n))
+    A *= rng.uniform(0.5, 1.1) / max(np.abs(np.linalg.eigvals(A)).max(), 1e-9)
+    B = rng.normal(size=(n, m))
+    L = rng.normal(size=(n, n))
+    singular = seed % 4 == 0
+    if singular:
+        L[:, -1] = 0.0
+    Q = L @ L.T / n + (0.0 if singular else 0.1) * np.eye(n)
+    R = np.diag(rng.uniform(0.1, 2.0, size=m))
+    N = int(rng.integers(3, 9))
+    M = int(rng.integers(1, N))
+    x0 = rng.normal(size=n)
+    x0 *= rng.uniform(0.8, 2.0) / np.linalg.norm(x0)
+    _, u_free = lq_riccati(A, B, Q, R, N, x0)
+    ub = np.maximum(np.abs(u_free) * rng.uniform(0.5, 2.0, size=m), 0.1)
+    p = int(rng.integers(2, 4))
+    H = rng.normal(size=(p, n))
+    H /= np.linalg.norm(H, axis=1, keepdims=True)
+    h = np.maximum(H @ x0, 0.0) + rng.uniform(0.05, 1.0, size=p)
+    hor = (lambda: int(rng.integers(0, N + 1))) if group_horizons else (lambda: None)
+    polys = (chmpc.StatePolytope(H, h, horizon=hor(), name="poly"),)
+    bars = []
+    for j in range(int(rng.integers(1, 3))):
+        c = rng.normal(size=n)
+        c /= np.linalg.norm(c)
+        if c @ x0 < 0:
+            c = -c
+        d, gamma = float(rng.uniform(0.05, 0.4)), float(rng.uniform(0.1, 0.6))
+        bars.append(chmpc.AffineCBF(c, d, gamma, horizon=hor(), name=f"b{j + 1}"))
+    if not state_groups:
+        polys, bars = (), []
+    cons = chmpc.Constraints(chmpc.InputBox(-ub, ub), (), polys, tuple(bars))
+    return chmpc.MPCProblem(chmpc.LinearSystem(A, B), chmpc.QuadraticCost(Q, R), cons, N, M), x0

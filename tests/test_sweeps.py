@@ -680,7 +680,7 @@ def test_cli_map_and_certify_set(tmp_path, capsys):
     import json
 
     doc = json.loads(captured.out)
-    assert doc["K"] == 8 and doc["coordinates"] == ["px", "py"] and doc["beta"] > 0
+    assert doc["K"] == 8 and doc["coordinates"] == ["px", "py"] and doc["beta_estimate"] > 0
     assert "beta over the samples" in captured.err
 
 

@@ -1,4 +1,10 @@
-"""Theorem 1 with beta over samples of a set: an estimate for the set, from per-sample betas."""
+"""Theorem 1 with beta over samples of a set: an *estimate* for the set, not a guarantee.
+
+Assumption 1 must hold at every state of the set.  A finite sample can miss the worst state,
+so the beta over ``K`` samples is an estimate of the set's beta (it can only grow with more
+samples), and the alpha and bounds it gives are estimates too.  If any sample is infeasible
+(some ``V_n`` is infinite there), Assumption 1 fails on the set and no estimate is given.
+"""
 
 from __future__ import annotations
 
@@ -8,36 +14,47 @@ from typing import Any
 import numpy as np
 
 from chmpc._validation import finite_or_none
+from chmpc.certificates.horizons import AdmissibleHorizons
+from chmpc.certificates.theorem1 import (
+    alpha_from_beta,
+    beta_threshold,
+    stability_constraint_horizon,
+)
 
-__all__ = ["SetCertificate"]
+__all__ = ["SetCertificate", "set_estimate"]
 
 
 @dataclass
 class SetCertificate:
-    """Theorem 1's certificate with beta taken over ``K`` samples of the safe set.
+    """Theorem 1's estimate with beta taken over ``K`` samples of a set.
 
     Attributes
     ----------
     scenario : str
     N, M : int
-    K : int
-    seed : int
+    M_eff : int or None
+        The constraint horizon ``M'`` Theorem 1 is applied with: the largest admissible one
+        (:func:`chmpc.certificates.horizons.admissible_horizons`).
+    K, seed : int
     method : str
     coords : tuple of int
         The sampled coordinates (the others fixed at ``base``).
+    names : tuple of str
     samples : ndarray (K, n)
         The states, in sample order.
     state_beta : ndarray (K,)
-        The largest beta-matrix entry at each sample alone (NaN: no usable entry, e.g. an
-        infeasible sample).
+        The largest beta-matrix entry at each sample alone (NaN: not usable; ``inf``: a
+        value-function solve failed, i.e. the sample is infeasible).
     state_beta_row : list of (int or None)
         The condition (row) where it is attained.
     state_VN : ndarray (K,)
         ``V_N`` at each sample (NaN where infeasible).
     feasible : ndarray of bool (K,)
         Every value-function solve at the sample succeeded.
+    uncovered : ndarray of int (K,)
+        Inequalities at each sample that could not be checked (near the origin, no closed form).
     beta : float or None
-        The largest ``state_beta``: the beta over the samples.
+        The largest ``state_beta`` over the feasible samples: the estimate of the set's beta.
     argmax : int or None
         The sample that attains it.
     beta_vs_K : ndarray (K,)
@@ -46,16 +63,21 @@ class SetCertificate:
     records : list of int
         Samples at which ``beta_vs_K`` increases (the last one is ``argmax``).
     alpha : float or None
-        ``1 - beta**(M+1) / (beta+1)**(M-1)``.
-    beta_threshold : float
-        ``beta*(M)``: ``alpha > 0`` iff ``beta < beta*(M)``.
+        ``1 - beta**(M'+1) / (beta+1)**(M'-1)``.
+    beta_threshold : float or None
+        ``beta*(M')``.
     stability_constraint_horizon : int or None
     theorem_applies : bool
-        ``N >= 2``, ``1 <= M <= N-1``, a usable beta and ``alpha > 0``.
+        Whether the estimate gives a bound: an admissible ``M'``, every sample feasible and
+        checked, and ``alpha > 0`` on the samples.  Even then it is an *estimate* for the set.
+    estimate : bool
+        Always ``True``: a finite sample certifies nothing about the states it missed.
+    bound_reason : str
     bounds : ndarray (K,)
-        ``V_N(x) / alpha`` at every sample (NaN without a bound).
+        ``V_N(x) / alpha`` at every sample (NaN without a bound): estimates.
     x0, x0_J, x0_VN, x0_bound : optional
-        The scenario's start, its closed-loop cost, ``V_N(x0)`` and ``V_N(x0) / alpha``.
+        The scenario's start, its closed-loop cost, ``V_N(x0)`` and (only when ``x0`` lies in
+        the sampled set) ``V_N(x0) / alpha``.
     x0_in_set : bool or None
         Whether the scenario's start lies in the sampled set.
     report : SweepReport
@@ -64,6 +86,7 @@ class SetCertificate:
     scenario: str
     N: int
     M: int
+    M_eff: int | None
     K: int
     seed: int
     method: str
@@ -74,6 +97,7 @@ class SetCertificate:
     state_beta_row: list[int | None]
     state_VN: np.ndarray
     feasible: np.ndarray
+    uncovered: np.ndarray
     beta: float | None
     argmax: int | None
     beta_vs_K: np.ndarray
@@ -84,6 +108,7 @@ class SetCertificate:
     theorem_applies: bool
     bound_reason: str
     bounds: np.ndarray
+    estimate: bool = True
     x0: np.ndarray | None = None
     x0_in_set: bool | None = None
     x0_J: float | None = None
@@ -92,33 +117,42 @@ class SetCertificate:
     report: Any = None
     extras: dict = field(default_factory=dict)
 
+    @property
+    def feasible_count(self) -> int:
+        """How many samples were feasible."""
+        return int(self.feasible.sum())
+
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready summary (per-sample values in ``samples.csv``)."""
         return {
+            "kind": "estimate over a finite sample of the set (not a guarantee)",
             "scenario": self.scenario,
             "N": self.N,
             "M": self.M,
+            "M_eff": self.M_eff,
             "K": self.K,
             "seed": self.seed,
             "method": self.method,
             "coordinates": [self.names[i] for i in self.coords],
-            "feasible_samples": int(self.feasible.sum()),
-            "beta": self.beta,
+            "feasible_samples": self.feasible_count,
+            "infeasible_samples": int(self.K - self.feasible_count),
+            "uncovered_entries": int(self.uncovered.sum()),
+            "beta_estimate": finite_or_none(self.beta),
             "argmax": self.argmax,
             "argmax_state": None if self.argmax is None else self.samples[self.argmax].tolist(),
             "argmax_row": None if self.argmax is None else self.state_beta_row[self.argmax],
             "records": self.records,
-            "alpha": finite_or_none(self.alpha) if self.alpha is not None else None,
+            "alpha_estimate": finite_or_none(self.alpha),
             "beta_threshold": self.beta_threshold,
             "stability_constraint_horizon": self.stability_constraint_horizon,
-            "theorem_applies": self.theorem_applies,
+            "estimate_gives_bound": self.theorem_applies,
             "bound_reason": self.bound_reason,
             "beta_vs_K": [finite_or_none(v) for v in self.beta_vs_K],
             "x0": None if self.x0 is None else self.x0.tolist(),
             "x0_in_set": self.x0_in_set,
             "x0_J": self.x0_J,
             "x0_V_N": self.x0_VN,
-            "x0_bound": self.x0_bound,
+            "x0_bound_estimate": self.x0_bound,
         }
 
     def format(self) -> str:
@@ -127,10 +161,12 @@ class SetCertificate:
         def f(v, spec=".6g"):
             return "n/a" if v is None else format(v, spec)
 
+        inf = self.K - self.feasible_count
         lines = [
             f"scenario {self.scenario}: N={self.N} M={self.M}; {self.K} samples ({self.method}, seed"
             f" {self.seed}) over {', '.join(self.names[i] for i in self.coords)};"
-            f" {int(self.feasible.sum())} feasible",
+            f" {self.feasible_count} feasible, {inf} infeasible",
+            "  an ESTIMATE over a finite sample of the set, not a guarantee for the set",
             f"  beta over the samples = {f(self.beta)} (sample {self.argmax}"
             + (
                 f", row {self.state_beta_row[self.argmax]}, x = "
@@ -138,20 +174,102 @@ class SetCertificate:
                 if self.argmax is not None
                 else ")"
             ),
-            f"  alpha = {f(self.alpha)}  (beta*(M={self.M}) = {f(self.beta_threshold, '.5g')});"
-            f" stability constraint horizon floor(r)+1 = {f(self.stability_constraint_horizon, 'd')}",
+            f"  alpha = {f(self.alpha)} with M' = {f(self.M_eff, 'd')}"
+            f" (beta*(M') = {f(self.beta_threshold, '.5g')}); stability constraint horizon"
+            f" floor(r)+1 = {f(self.stability_constraint_horizon, 'd')}",
         ]
         if self.theorem_applies:
             fin = self.bounds[np.isfinite(self.bounds)]
             lines.append(
-                f"  bound J(x) <= V_N(x)/alpha = {1 / self.alpha:.6g} V_N(x) for every sampled start"
-                + (f" (largest {fin.max():.6g})" if fin.size else "")
+                f"  estimated bound J(x) <= V_N(x)/alpha = {1 / self.alpha:.6g} V_N(x) at every"
+                " sampled start" + (f" (largest {fin.max():.6g})" if fin.size else "")
             )
         else:
             lines.append(f"  no bound: {self.bound_reason}")
         if self.x0 is not None:
+            where = "in the sampled set" if self.x0_in_set else "NOT in the sampled set"
+            tail = (
+                f", estimated bound V_N(x0)/alpha = {f(self.x0_bound)}"
+                if self.x0_in_set
+                else " (the estimate says nothing about it)"
+            )
             lines.append(
-                f"  scenario x0 (in the set: {self.x0_in_set}): J = {f(self.x0_J)},"
-                f" V_N(x0) = {f(self.x0_VN)}, bound V_N(x0)/alpha = {f(self.x0_bound)}"
+                f"  scenario x0 ({where}): J = {f(self.x0_J)}, V_N(x0) = {f(self.x0_VN)}{tail}"
             )
         return "\n".join(lines) + "\n"
+
+
+def set_estimate(
+    adm: AdmissibleHorizons,
+    state_beta: np.ndarray,
+    state_VN: np.ndarray,
+    feasible: np.ndarray,
+    uncovered: np.ndarray,
+) -> dict[str, Any]:
+    """Reduce per-sample betas to the set's estimate (the fields of :class:`SetCertificate`).
+
+    Parameters
+    ----------
+    adm : AdmissibleHorizons
+        Of the problem; the estimate uses ``M' = adm.M_max``.
+    state_beta, state_VN : ndarray (K,)
+    feasible : ndarray of bool (K,)
+    uncovered : ndarray of int (K,)
+
+    Returns
+    -------
+    dict
+        ``M_eff``, ``beta``, ``argmax``, ``beta_vs_K``, ``records``, ``alpha``,
+        ``beta_threshold``, ``stability_constraint_horizon``, ``theorem_applies``,
+        ``bound_reason``, ``bounds``.
+    """
+    K = len(state_beta)
+    run = np.full(K, np.nan)
+    records: list[int] = []
+    best = -np.inf
+    for k, v in enumerate(state_beta):
+        if feasible[k] and np.isfinite(v) and v > best:
+            best = v
+            records.append(k)
+        run[k] = best if np.isfinite(best) else np.nan
+    beta = float(best) if records else None
+    argmax = records[-1] if records else None
+    Mp = adm.M_max if adm.applicable else None
+    alpha = hor = None
+    thr = beta_threshold(Mp) if Mp is not None else None
+    if beta is not None and Mp is not None:
+        alpha = alpha_from_beta(beta, Mp)
+        hor = stability_constraint_horizon(beta)[0]
+    n_inf = int(K - np.sum(feasible))
+    reason = ""
+    if not adm.applicable:
+        reason = f"Theorem 1 does not apply: {adm.reason}"
+    elif n_inf:
+        reason = (
+            f"{n_inf} of {K} samples are infeasible (V_n is infinite there), so Assumption 1"
+            " fails on the set"
+        )
+    elif int(np.sum(uncovered)):
+        reason = (
+            f"{int(np.sum(uncovered))} inequalities at the samples could not be checked"
+            " (denominator below tolerance, no closed form)"
+        )
+    elif beta is None:
+        reason = "no usable sample"
+    elif not alpha > 0:
+        reason = f"alpha = {alpha:.4g} <= 0: beta = {beta:.4g} is not below beta*({Mp}) = {thr:.4g}"
+    applies = not reason
+    bounds = state_VN / alpha if applies else np.full(K, np.nan)
+    return {
+        "M_eff": Mp,
+        "beta": beta,
+        "argmax": argmax,
+        "beta_vs_K": run,
+        "records": records,
+        "alpha": alpha,
+        "beta_threshold": thr,
+        "stability_constraint_horizon": hor,
+        "theorem_applies": applies,
+        "bound_reason": reason,
+        "bounds": bounds,
+    }

@@ -200,13 +200,15 @@ def plot_beta_vs_K(cert: SetCertificate):
             color="k",
             ls="--",
             lw=1,
-            label=rf"$\beta^*(M={cert.M})$: $\alpha > 0$ below",
+            label=rf"$\beta^*(M'={cert.M_eff})$: $\alpha > 0$ below",
         )
     ax.set_xscale("log")
     ax.set_xlabel("number of samples k")
     ax.set_ylabel(r"$\beta$")
     ax.set_title(
-        f"{cert.scenario}: N={cert.N}, M={cert.M}, beta over samples of the safe set", fontsize=9
+        f"{cert.scenario}: N={cert.N}, M={cert.M}: beta over samples of the safe set"
+        " (an estimate for the set, not a guarantee)",
+        fontsize=9,
     )
     ax.legend(fontsize=8)
     return fig
@@ -231,10 +233,12 @@ def plot_set_samples(cert: SetCertificate, constraints=None):
         and all(np.allclose(b.c[2:], 0.0) for b in constraints.barriers)
     ):
         shade_unsafe(ax, constraints, xlim, ylim, resolution=200)
-    ok = np.isfinite(cert.state_beta)
+    ok = np.isfinite(cert.state_beta) & cert.feasible
     sc = ax.scatter(P[ok, 0], P[ok, 1], c=cert.state_beta[ok], s=14, cmap="viridis")
     if (~ok).any():
-        ax.plot(P[~ok, 0], P[~ok, 1], "x", color="0.5", ms=4, label="no usable beta (infeasible)")
+        ax.plot(
+            P[~ok, 0], P[~ok, 1], "x", color="C3", ms=5, label="infeasible: no estimate for the set"
+        )
     if cert.argmax is not None:
         ax.plot(
             *P[cert.argmax],
@@ -263,11 +267,21 @@ def write_set_certificate(cert: SetCertificate, out: str | Path, constraints=Non
     p = out / "certify_set.json"
     p.write_text(json.dumps(cert.to_dict(), indent=2, allow_nan=False) + "\n")
     files = [p]
-    header = ["k", *cert.names, "beta", "beta_row", "V_N", "bound", "beta_first_k"]
+    header = [
+        "k",
+        *cert.names,
+        "feasible",
+        "beta",
+        "beta_row",
+        "V_N",
+        "bound_estimate",
+        "beta_first_k",
+    ]
     rows = [
         [
             k,
             *cert.samples[k],
+            int(cert.feasible[k]),
             "" if not np.isfinite(cert.state_beta[k]) else cert.state_beta[k],
             "" if cert.state_beta_row[k] is None else cert.state_beta_row[k],
             "" if not np.isfinite(cert.state_VN[k]) else cert.state_VN[k],

@@ -46,11 +46,23 @@ class PointResult:
     iterations : int or None
         Solver iterations of the closed loop.
     cert_beta, cert_alpha, cert_bound, cert_beta_trajectory : float or None
-        The closed-loop certificate (:func:`chmpc.certificates.analyze`).
+        Theorem 1 along the closed loop (:func:`chmpc.certificates.analyze`; ``cert_beta_trajectory``
+        only with ``certificate_samples = "predicted"`` or ``"trajectory"``).
     cert_theorem_applies, cert_alpha_J_le_VN : bool or None
     cert_stability_M : int or None
         ``floor(r) + 1``.
     cert_bound_reason : str or None
+    cert_samples : str or None
+        The sample set of Theorem 1 (``"proof"``, ``"predicted"``, ``"trajectory"``).
+    cert_M_eff : int or None
+        The constraint horizon ``M'`` Theorem 1 was applied with.
+    cert_uncovered : int or None
+        Needed inequalities that could not be checked (then the theorem does not apply).
+    post_alpha, post_bound : float or None
+        The a-posteriori ``alpha`` along the loop and ``V_N(x0) / alpha`` (when positive).
+    full_V, full_ratio : float or None
+        ``V_N^full(x0) <= V_inf(x0)`` and ``J / V_N^full(x0)``, the bound on the loop's
+        suboptimality against the infinite-horizon optimum.
     state_beta : float or None
         The largest beta-matrix entry at ``x0`` alone (:func:`chmpc.certificates.analyze_states`);
         the beta over a set of states is the largest of these.
@@ -61,7 +73,10 @@ class PointResult:
     state_values_computed : bool or None
         Whether every value-function solve at ``x0`` succeeded.
     state_excluded : int or None
-        Beta-matrix entries excluded at ``x0`` (denominator below tolerance or failed solve).
+        Beta-matrix entries at ``x0`` not taken from the solver (denominator below tolerance
+        or failed solve).
+    state_uncovered : int or None
+        Of those, the ones that could not be checked (no closed form near the origin).
     error : str or None
         The message of a chmpc error raised by the point.
     """
@@ -90,11 +105,19 @@ class PointResult:
     cert_alpha_J_le_VN: bool | None = None
     cert_stability_M: int | None = None
     cert_bound_reason: str | None = None
+    cert_samples: str | None = None
+    cert_M_eff: int | None = None
+    cert_uncovered: int | None = None
+    post_alpha: float | None = None
+    post_bound: float | None = None
+    full_V: float | None = None
+    full_ratio: float | None = None
     state_beta: float | None = None
     state_beta_row: int | None = None
     state_VN: float | None = None
     state_values_computed: bool | None = None
     state_excluded: int | None = None
+    state_uncovered: int | None = None
     error: str | None = None
 
     @property

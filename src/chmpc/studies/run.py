@@ -292,7 +292,7 @@ def run_sweep(
                     done_tasks.append(i)
                     compute_s += rec.compute_seconds
                     for r in rec.results:
-                        s = r.status or "no closed loop"
+                        s = r.status or "state values only"
                         counts[s] = counts.get(s, 0) + 1
                         closed += r.status is not None and r.status != "error"
                         solves += r.solves

@@ -8,12 +8,10 @@ from typing import Any
 
 import numpy as np
 
-from chmpc.certificates.sets import SetCertificate
-from chmpc.certificates.theorem1 import (
-    alpha_from_beta,
-    beta_threshold,
-    stability_constraint_horizon,
-)
+from chmpc._validation import as_scalar
+from chmpc.certificates.horizons import admissible_horizons
+from chmpc.certificates.sets import SetCertificate, set_estimate
+from chmpc.errors import ConfigurationError
 from chmpc.studies.maps import DEFAULT_WINDOW, _ref
 from chmpc.studies.plan import plan_sweep
 from chmpc.studies.run import run_sweep
@@ -41,7 +39,11 @@ def certify_set(
     db: str | Path | None = None,
     **run_kwargs: Any,
 ) -> SetCertificate:
-    """Beta, alpha and the bound of Theorem 1 over ``K`` seeded samples of the safe set.
+    """Theorem 1's *estimate* over ``K`` seeded samples of the safe set: beta, alpha, bounds.
+
+    A finite sample can miss the worst state of the set, so the result is an estimate for
+    the set, not a guarantee; an infeasible sample means that Assumption 1 fails on the set,
+    and then no estimate is given (see :mod:`chmpc.certificates.sets`).
 
     Each sample's beta-matrix column is computed as a sweep point
     (``ComputeOptions(closed_loop=False, state_certificate=True)``), so the samples are
@@ -77,6 +79,13 @@ def certify_set(
     -------
     SetCertificate
     """
+    margin = as_scalar("margin", margin)
+    if default_bound is not None:
+        default_bound = as_scalar("default_bound", default_bound)
+        if default_bound <= 0:
+            raise ConfigurationError(
+                f"default_bound: must be a positive number, got {default_bound}"
+            )
     ref = _ref(scenario)
     sc = ref.scenario
     Nv = sc.problem.N if N is None else int(N)
@@ -100,57 +109,26 @@ def certify_set(
     rows = [r.state_beta_row for r in res]
     VN = np.array([np.nan if r.state_VN is None else r.state_VN for r in res])
     feas = np.array([bool(r.state_values_computed) for r in res], dtype=bool)
-    run = np.full(len(res), np.nan)
-    records: list[int] = []
-    best = -np.inf
-    for k, v in enumerate(sb):
-        if np.isfinite(v) and v > best:
-            best = v
-            records.append(k)
-        run[k] = best if np.isfinite(best) else np.nan
-    beta = float(best) if records else None
-    argmax = records[-1] if records else None
-    alpha = hor = None
-    thr = beta_threshold(Mv) if Mv >= 1 else None
-    if beta is not None and Mv >= 1:
-        alpha = alpha_from_beta(beta, Mv)
-        hor = stability_constraint_horizon(beta)[0]
-    reason = ""
-    if not (Nv >= 2 and 1 <= Mv <= Nv - 1):
-        reason = f"Theorem 1 needs N >= 2 and 1 <= M <= N-1 (N = {Nv}, M = {Mv})"
-    elif beta is None:
-        reason = "no usable sample (all infeasible or excluded)"
-    elif not alpha > 0:
-        reason = (
-            f"alpha = {alpha:.4g} <= 0: beta = {beta:.4g} is not below beta*(M={Mv}) = {thr:.4g}"
-        )
-    applies = not reason
-    bounds = VN / alpha if applies else np.full(len(res), np.nan)
+    unc = np.array([r.state_uncovered or 0 for r in res], dtype=int)
+    adm = admissible_horizons(sc.problem.with_horizons(Nv, Mv))
+    est = set_estimate(adm, sb, VN, feas, unc)
     cert = SetCertificate(
-        sc.name,
-        Nv,
-        Mv,
-        int(K),
-        int(seed),
-        method,
-        ss.coords,
-        tuple(ss.state_names),
-        X,
-        sb,
-        rows,
-        VN,
-        feas,
-        beta,
-        argmax,
-        run,
-        records,
-        alpha,
-        thr,
-        hor,
-        applies,
-        reason,
-        bounds,
+        scenario=sc.name,
+        N=Nv,
+        M=Mv,
+        K=int(K),
+        seed=int(seed),
+        method=method,
+        coords=ss.coords,
+        names=tuple(ss.state_names),
+        samples=X,
+        state_beta=sb,
+        state_beta_row=rows,
+        state_VN=VN,
+        feasible=feas,
+        uncovered=unc,
         report=rep,
+        **est,
     )
     if sc.x0 is not None:
         from chmpc.simulation.closed_loop import simulate
@@ -161,6 +139,7 @@ def certify_set(
         cert.x0_in_set = bool(ss.contains(sc.x0[None, :])[0])
         cert.x0_J = cl.J if cl.status == "ok" else None
         cert.x0_VN = cl.open_loop_value
-        if applies and cl.open_loop_value is not None:
-            cert.x0_bound = cl.open_loop_value / alpha
+        # the estimate speaks only of the sampled set: no bound for a start outside it
+        if cert.theorem_applies and cert.x0_in_set and cl.open_loop_value is not None:
+            cert.x0_bound = cl.open_loop_value / cert.alpha
     return cert

@@ -39,8 +39,10 @@ class ComputeOptions:
     certificate : bool
         Theorem 1's certificate along the closed loop (:func:`chmpc.certificates.analyze`);
         needs ``closed_loop``.
-    certificate_samples : {"predicted", "trajectory"}
-        States beta is taken over (see ``docs/theory.md``).
+    certificate_samples : {"proof", "predicted", "trajectory"}
+        What Theorem 1's beta is taken over (see ``docs/theory.md``): the proof's own
+        inequalities (default, a certificate), the closed-loop and predicted states (a
+        certificate) or the closed-loop states only (the paper's estimate).
     state_certificate : bool
         The beta-matrix entries at the initial state alone
         (:func:`chmpc.certificates.analyze_states`): the beta over a set of initial states is the
@@ -53,7 +55,7 @@ class ComputeOptions:
 
     closed_loop: bool = True
     certificate: bool = False
-    certificate_samples: str = "predicted"
+    certificate_samples: str = "proof"
     state_certificate: bool = False
     max_steps: int | None = None
     solver: str | None = None
@@ -64,9 +66,9 @@ class ComputeOptions:
                 "compute.certificate: the certificate along a closed loop needs"
                 " compute.closed_loop = true"
             )
-        if self.certificate_samples not in ("predicted", "trajectory"):
+        if self.certificate_samples not in ("proof", "predicted", "trajectory"):
             raise ConfigurationError(
-                f"compute.certificate_samples: expected 'predicted' or 'trajectory',"
+                f"compute.certificate_samples: expected 'proof', 'predicted' or 'trajectory',"
                 f" got {self.certificate_samples!r}"
             )
         if not (self.closed_loop or self.state_certificate):

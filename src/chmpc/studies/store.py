@@ -29,7 +29,7 @@ __all__ = [
 ]
 
 FORMAT = "chmpc-sweep-store"
-SCHEMA = "1"
+SCHEMA = "2"
 _SQLITE_HEADER = b"SQLite format 3\x00"
 
 
@@ -147,7 +147,7 @@ class StoreSummary:
             lines.append(
                 f"  {'N':>4s} {'M':>4s} {'gamma':>6s} {'points':>7s} {'ok':>6s} {'infeas':>6s}"
                 f" {'maxst':>6s} {'mean J (ok)':>12s} {'min h':>10s} {'cert beta':>10s}"
-                f" {'state beta':>10s}"
+                f" {'state beta':>10s} {'thm1 ok':>7s} {'post ok':>7s}"
             )
             for s in self.settings:
                 lines.append(
@@ -155,6 +155,7 @@ class StoreSummary:
                     f" {s['ok']:6d} {s['infeasible']:6d} {s['max_steps']:6d}"
                     f" {f(s['J_mean'], '12.6g'):>12s} {f(s['min_barrier'], '10.4g'):>10s}"
                     f" {f(s['cert_beta_max'], '10.4g'):>10s} {f(s['state_beta_max'], '10.4g'):>10s}"
+                    f" {f(s['theorem1_certified'], 'd'):>7s} {f(s['post_certified'], 'd'):>7s}"
                 )
         return "\n".join(lines) + "\n"
 
@@ -488,7 +489,7 @@ class ResultStore:
         counts: dict[str, int] = {}
         groups: dict[tuple, list[PointResult]] = {}
         for r in res:
-            s = r.status or "no closed loop"
+            s = r.status or "state values only"
             counts[s] = counts.get(s, 0) + 1
             groups.setdefault((r.N, r.M, r.gamma), []).append(r)
         settings = []
@@ -513,6 +514,13 @@ class ResultStore:
                     "min_barrier": min(mb) if mb else None,
                     "cert_beta_max": max(cb) if cb else None,
                     "state_beta_max": max(sb) if sb else None,
+                    # points whose certificate applies (None: no certificate was computed)
+                    "theorem1_certified": sum(bool(r.cert_theorem_applies) for r in rs)
+                    if any(r.cert_theorem_applies is not None for r in rs)
+                    else None,
+                    "post_certified": sum(r.post_bound is not None for r in rs)
+                    if any(r.cert_samples is not None for r in rs)
+                    else None,
                 }
             )
         secs = self._conn.execute("SELECT COALESCE(SUM(seconds), 0) FROM timings").fetchone()[0]

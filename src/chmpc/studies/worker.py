@@ -167,7 +167,15 @@ def _compute_point(ctrl, key: str, idx: int, params: dict) -> tuple[PointResult,
                     cert_alpha_J_le_VN=cert.alpha_J_le_VN,
                     cert_stability_M=cert.stability_constraint_horizon,
                     cert_bound_reason=cert.bound_reason,
+                    cert_samples=cert.samples,
+                    cert_M_eff=cert.M_eff,
+                    cert_uncovered=cert.uncovered,
                 )
+                post, brk = cert.a_posteriori, cert.bracket
+                if post is not None:
+                    out.update(post_alpha=_finite(post.alpha), post_bound=_finite(post.bound))
+                if brk is not None:
+                    out.update(full_V=_finite(brk.V_full), full_ratio=_finite(brk.ratio))
         if params["state_certificate"]:
             if not params["closed_loop"]:
                 ctrl.reset()
@@ -182,6 +190,7 @@ def _compute_point(ctrl, key: str, idx: int, params: dict) -> tuple[PointResult,
                 state_VN=_finite(VN0),
                 state_values_computed=bool(cert.hypotheses.get("values computed", False)),
                 state_excluded=len(cert.excluded),
+                state_uncovered=cert.uncovered,
             )
     except ChmpcError as exc:
         out = {"status": "error", "error": " ".join(str(exc).split())}
