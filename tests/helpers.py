@@ -360,3 +360,39 @@ def random_certificate_case(seed, group_horizons=False, state_groups=True):
         polys, bars = (), []
     cons = chmpc.Constraints(chmpc.InputBox(-ub, ub), (), polys, tuple(bars))
     return chmpc.MPCProblem(chmpc.LinearSystem(A, B), chmpc.QuadraticCost(Q, R), cons, N, M), x0
+
+
+def trajectory_counterexample():
+    """A loop with alpha > 0 along it but alpha J > V_N(x0): found by a seeded random search."""
+    A = np.array(
+        [
+            [0.051, -0.272, 0.31, 0.311],
+            [0.096, 0.113, 0.036, -0.142],
+            [0.02, -0.234, -0.125, 0.148],
+            [0.02, -0.092, 0.045, -0.213],
+        ]
+    )
+    B = np.array([[0.656], [0.408], [-0.831], [-0.261]])
+    Q = np.array(
+        [
+            [0.749, -0.411, -0.363, 0.485],
+            [-0.411, 0.408, 0.113, -0.17],
+            [-0.363, 0.113, 0.946, -1.048],
+            [0.485, -0.17, -1.048, 1.406],
+        ]
+    )
+    H = np.array(
+        [[0.163, -0.69, 0.678, -0.192], [-0.73, -0.608, 0.048, 0.309], [0.19, -0.541, 0.694, 0.435]]
+    )
+    cons = chmpc.Constraints(
+        chmpc.InputBox([-1.774], [1.774]),
+        (),
+        (chmpc.StatePolytope(H, [1.653, 1.035, 1.558]),),
+        (chmpc.AffineCBF([0.63, 0.0, 0.294, 0.719], 0.148, 0.102),),
+    )
+    ctrl = chmpc.ConstraintHorizonMPC(
+        chmpc.LinearSystem(A, B), chmpc.QuadraticCost(Q, [[0.981]]), cons, N=4, M=2
+    )
+    x0 = np.array([0.517, -1.261, 0.035, 0.026])
+    res = chmpc.simulate(ctrl, x0, max_steps=300)
+    return ctrl, res

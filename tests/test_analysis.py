@@ -26,6 +26,7 @@ import numpy as np
 import pytest
 from helpers import lq_riccati as _riccati
 from helpers import random_certificate_case as random_case
+from helpers import trajectory_counterexample
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from scipy.optimize import brentq
@@ -408,38 +409,7 @@ def test_theorem1_bound_on_random_closed_loops():
     assert certified < len(loops)
 
 
-def _counterexample():
-    """A loop with alpha > 0 along it but alpha J > V_N(x0): found by a seeded random search."""
-    A = np.array(
-        [
-            [0.051, -0.272, 0.31, 0.311],
-            [0.096, 0.113, 0.036, -0.142],
-            [0.02, -0.234, -0.125, 0.148],
-            [0.02, -0.092, 0.045, -0.213],
-        ]
-    )
-    B = np.array([[0.656], [0.408], [-0.831], [-0.261]])
-    Q = np.array(
-        [
-            [0.749, -0.411, -0.363, 0.485],
-            [-0.411, 0.408, 0.113, -0.17],
-            [-0.363, 0.113, 0.946, -1.048],
-            [0.485, -0.17, -1.048, 1.406],
-        ]
-    )
-    H = np.array(
-        [[0.163, -0.69, 0.678, -0.192], [-0.73, -0.608, 0.048, 0.309], [0.19, -0.541, 0.694, 0.435]]
-    )
-    cons = Constraints(
-        InputBox([-1.774], [1.774]),
-        (),
-        (StatePolytope(H, [1.653, 1.035, 1.558]),),
-        (AffineCBF([0.63, 0.0, 0.294, 0.719], 0.148, 0.102),),
-    )
-    ctrl = ConstraintHorizonMPC(LinearSystem(A, B), QuadraticCost(Q, [[0.981]]), cons, N=4, M=2)
-    x0 = np.array([0.517, -1.261, 0.035, 0.026])
-    res = simulate(ctrl, x0, max_steps=300)
-    return ctrl, res
+_counterexample = trajectory_counterexample
 
 
 def test_trajectory_certificate_is_sound():

@@ -25,7 +25,7 @@ import warnings
 import cvxpy as cp
 import numpy as np
 import pytest
-from helpers import random_certificate_case
+from helpers import random_certificate_case, trajectory_counterexample
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -238,34 +238,7 @@ def test_proof_set_gain_and_cost_on_the_paper_scenarios():
 
 def test_counterexample_of_the_trajectory_estimate():
     """The trajectory-only estimate claims alpha > 0 where alpha J > V_N(x0); the proof set does not."""
-    A = np.array(
-        [
-            [0.051, -0.272, 0.31, 0.311],
-            [0.096, 0.113, 0.036, -0.142],
-            [0.02, -0.234, -0.125, 0.148],
-            [0.02, -0.092, 0.045, -0.213],
-        ]
-    )
-    B = np.array([[0.656], [0.408], [-0.831], [-0.261]])
-    Q = np.array(
-        [
-            [0.749, -0.411, -0.363, 0.485],
-            [-0.411, 0.408, 0.113, -0.17],
-            [-0.363, 0.113, 0.946, -1.048],
-            [0.485, -0.17, -1.048, 1.406],
-        ]
-    )
-    H = np.array(
-        [[0.163, -0.69, 0.678, -0.192], [-0.73, -0.608, 0.048, 0.309], [0.19, -0.541, 0.694, 0.435]]
-    )
-    cons = Constraints(
-        InputBox([-1.774], [1.774]),
-        (),
-        (chmpc.StatePolytope(H, [1.653, 1.035, 1.558]),),
-        (AffineCBF([0.63, 0.0, 0.294, 0.719], 0.148, 0.102),),
-    )
-    ctrl = ConstraintHorizonMPC(LinearSystem(A, B), QuadraticCost(Q, [[0.981]]), cons, N=4, M=2)
-    res = simulate(ctrl, np.array([0.517, -1.261, 0.035, 0.026]), max_steps=300)
+    ctrl, res = trajectory_counterexample()
     est = analyze(ctrl, res, samples="trajectory", M_eff=2)
     assert not est.is_certificate
     assert est.alpha > 0.9 and est.alpha * res.J > 2 * res.open_loop_value
