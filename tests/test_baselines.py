@@ -1238,7 +1238,7 @@ def test_cli_compare_out_with_gamma_sweep(capsys, tmp_path):
         assert f.is_file() and f.stat().st_size > 0, name
     doc = json.loads((out_dir / "compare.json").read_text())
     assert doc["gamma_sweep"] is not None and len(doc["gamma_sweep"]["gamma"]) == 10
-    assert doc["gamma_sweep"]["M"] == 1
+    assert doc["gamma_sweep"]["M"] == 5  # the largest -M, as in chmpc reproduce
     with open(out_dir / "compare.csv", newline="") as fh:
         table = list(csv.DictReader(fh))
     assert len(table) == len(doc["controllers"])

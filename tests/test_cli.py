@@ -11,6 +11,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import re
 import subprocess
 import sys
 
@@ -299,8 +300,13 @@ def test_reproduce_quick(capsys, tmp_path):
     report = out_dir / "report.md"
     assert report.is_file() and "Where the results differ" in report.read_text()
     assert str(report) in out
-    for key in ("paper", "paper-certificate"):
-        assert f"{key}:" in out and "claims of the paper hold" in out
+    for key in ("paper", "paper-certificate", "paper-terminal"):
+        line = next(ln for ln in out.splitlines() if ln.strip().startswith(f"{key}:"))
+        m = re.search(r"(\d+) hold, (\d+) fail, (\d+) not checked \(of (\d+) claims\)", line)
+        assert m, line
+        held, failed, unchecked, total = map(int, m.groups())
+        assert held + failed + unchecked == total == 8
+    assert "quick grid" in out
 
 
 # ---------------------------------------------------------------------------------------------

@@ -18,7 +18,7 @@ from chmpc.scenarios.toml_scenario import Scenario
 from chmpc.simulation.closed_loop import simulate
 from chmpc.simulation.result import ClosedLoopResult
 
-__all__ = ["DEFAULT_GAMMAS", "Comparison", "compare", "gamma_sweep"]
+__all__ = ["DEFAULT_GAMMAS", "Comparison", "compare", "comparison_size", "gamma_sweep"]
 
 DEFAULT_GAMMAS = tuple(round(0.1 * k, 1) for k in range(1, 11))
 _TIME_KEYS = ("solve_time_median_s", "solve_time_p90_s")
@@ -89,7 +89,7 @@ def _row(name: str, res: ClosedLoopResult) -> dict[str, Any]:
     return {
         "name": name,
         "status": res.status,
-        "closed_loop_cost": res.J,
+        "closed_loop_cost": res.J if res.T else None,  # no step: nothing was measured
         "min_barrier": res.min_barrier,
         "safe": res.min_barrier is None or res.min_barrier >= -1e-7,
         "steps": res.T,
@@ -97,11 +97,22 @@ def _row(name: str, res: ClosedLoopResult) -> dict[str, Any]:
         "infeasible_steps": infeasible,
         "relaxed_steps": relaxed,
         "shifted_steps": int(res.shifted.sum()),
-        "max_abs_input": float(np.abs(res.inputs).max()) if res.T else 0.0,
+        "max_abs_input": float(np.abs(res.inputs).max()) if res.T else None,
         "solve_time_median_s": finite(res.solve_time_median),
         "solve_time_p90_s": finite(res.solve_time_p90),
         "failure_step": None if res.failure is None else res.failure["step"],
     }
+
+
+def comparison_size(N: int, Ms: Sequence[int], clf_rates: Sequence[float] = (0.1, 0.5)) -> int:
+    """The number of closed loops (controllers) that :func:`compare` runs for these arguments.
+
+    One CBF-QP filter, a hard and a relaxed CLF-CBF program per rate, one MPC-CBF per ``M``
+    (and the full horizon ``M = N`` if it is not among them), one MPC-DC per distinct ``M``
+    and ``N``.  For progress bars that know their total before the loops run.
+    """
+    Ms = tuple(int(m) for m in Ms)
+    return 1 + 2 * len(clf_rates) + len(Ms) + (N not in Ms) + len(set(Ms) | {N})
 
 
 def compare(

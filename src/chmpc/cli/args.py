@@ -4,10 +4,28 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from pathlib import Path
 from typing import Any, TextIO
 
-__all__ = ["Parser", "fmt", "nonneg_int", "one_line", "positive_int", "scenario_args", "write_json"]
+__all__ = [
+    "PY_TRUST",
+    "Parser",
+    "finite_float",
+    "fmt",
+    "nonneg_int",
+    "one_line",
+    "out_path",
+    "positive_int",
+    "scenario_args",
+    "write_json",
+]
+
+PY_TRUST = (
+    "A .py scenario file is imported: its code runs with your rights, as any Python program"
+    " does. Only run files you trust."
+)
+"""The trust note of Python scenario files (``--help`` of the commands that take them)."""
 
 
 class Parser(argparse.ArgumentParser):
@@ -20,7 +38,10 @@ class Parser(argparse.ArgumentParser):
 def scenario_args(p: argparse.ArgumentParser, several_M: bool = False) -> None:
     """Add the positional SCENARIO and the ``-N`` / ``-M`` options to ``p``."""
     p.add_argument(
-        "scenario", metavar="SCENARIO", help="a scenario file (.toml) or a built-in name"
+        "scenario",
+        metavar="SCENARIO",
+        help="a scenario: a TOML file (.toml), a Python file (.py) with scenario() (imported:"
+        " only files you trust), or a built-in name (chmpc scenarios)",
     )
     p.add_argument("-N", "--horizon", type=positive_int, metavar="N", help="prediction horizon")
     p.add_argument(
@@ -55,6 +76,24 @@ def nonneg_int(text: str) -> int:
     if v < 0:
         raise argparse.ArgumentTypeError(f"expected a non-negative integer, got {v}")
     return v
+
+
+def finite_float(text: str) -> float:
+    """Argument type: a finite number (no nan, no inf)."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return v
+
+
+def out_path(text: str) -> str:
+    """Argument type: a file or folder path to write (not empty)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("expected a path, got an empty string")
+    return text
 
 
 def write_json(doc: dict[str, Any], target: str | None, stdout: TextIO) -> None:

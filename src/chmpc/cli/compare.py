@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any, TextIO
 
-from chmpc.cli.args import fmt, positive_int, scenario_args, write_json
+from chmpc.cli.args import PY_TRUST, nonneg_int, out_path, positive_int, scenario_args, write_json
+from chmpc.errors import ConfigurationError
 
 __all__ = ["add_parsers"]
 
@@ -19,29 +21,35 @@ def _cmd_compare(args, out: TextIO, info: TextIO) -> int:
     cmp = compare(
         sc, args.horizon, args.constraint_horizon, clf_rates=args.clf_rate, max_steps=args.steps
     )
+    if args.gamma_M is not None and not args.gamma_sweep:
+        raise ConfigurationError("--gamma-M: only with --gamma-sweep")
     if args.gamma_sweep:
-        M = args.constraint_horizon[0] if args.constraint_horizon else None
-        cmp.gamma_sweep = gamma_sweep(sc, args.horizon, M, max_steps=args.steps)
+        M = args.gamma_M if args.gamma_M is not None else max(cmp.Ms)
+        if M > cmp.N:
+            raise ConfigurationError(f"--gamma-M: must satisfy M <= N = {cmp.N}, got {M}")
+        cmp.gamma_sweep = gamma_sweep(sc, cmp.N, M, max_steps=args.steps)
     info.write(f"scenario {sc.name}: N={cmp.N}, M in {list(cmp.Ms)}\n")
     info.write(
         f"  {'controller':34s} {'status':10s} {'J':>10s} {'margin':>9s} {'steps':>6s} {'inf/rel':>8s}"
         f" {'max|u|':>7s} {'median':>9s} {'p90':>9s}\n"
     )
     for r in cmp.rows:
-        med = (
-            "n/a" if r["solve_time_median_s"] is None else f"{r['solve_time_median_s'] * 1e6:.1f}us"
-        )
-        p90 = "n/a" if r["solve_time_p90_s"] is None else f"{r['solve_time_p90_s'] * 1e6:.1f}us"
+        med = "-" if r["solve_time_median_s"] is None else f"{r['solve_time_median_s'] * 1e6:.1f}us"
+        p90 = "-" if r["solve_time_p90_s"] is None else f"{r['solve_time_p90_s'] * 1e6:.1f}us"
+        J = r["closed_loop_cost"] if r["status"] in ("ok", "max_steps") else None
         info.write(
-            f"  {r['name']:34s} {r['status']:10s} {r['closed_loop_cost']:10.4f} {fmt(r['min_barrier'], '9.4g')}"
-            f" {r['steps']:6d} {r['infeasible_steps']:>3d}/{r['relaxed_steps']:<4d} {r['max_abs_input']:7.3f}"
-            f" {med:>9s} {p90:>9s}\n"
+            f"  {r['name']:34s} {r['status']:10s} {dash(J, '10.4f'):>10s}"
+            f" {dash(r['min_barrier'], '9.4g'):>9s} {r['steps']:6d}"
+            f" {r['infeasible_steps']:>3d}/{r['relaxed_steps']:<4d}"
+            f" {dash(r['max_abs_input'], '7.3f'):>7s} {med:>9s} {p90:>9s}\n"
         )
     best = cmp.lowest_cost()
     if best is not None:
         info.write(
             f"  lowest cost among safe, converged loops: {best['name']} (J = {best['closed_loop_cost']:.4f})\n"
         )
+    if cmp.gamma_sweep is not None:
+        _print_gamma(cmp.gamma_sweep, info)
     write_json(cmp.to_dict(), args.json, out)
     if args.out:
         files = write_comparison(cmp, sc, Path(args.out))
@@ -49,9 +57,37 @@ def _cmd_compare(args, out: TextIO, info: TextIO) -> int:
     return 0
 
 
+def dash(v: float | None, spec: str) -> str:
+    """``v`` formatted, or ``-`` where nothing was measured (``None`` or not finite)."""
+    return "-" if v is None or not math.isfinite(v) else format(v, spec)
+
+
+def _print_gamma(gs: dict, info: TextIO) -> None:
+    from chmpc.reports.figures import gamma_sweep_series
+
+    series = gamma_sweep_series(gs)
+    info.write(f"  gamma sweep at N={gs['N']}, M={gs['M']} (J / margin; - where none):\n")
+    info.write(f"  {'gamma':>6s}" + "".join(f"  {n[:30]:>30s}" for n in series) + "\n")
+    for i, g in enumerate(gs["gamma"]):
+        cells = []
+        for d in series.values():
+            cell = (
+                f"{dash(d['J'][i], '.4f')} / {dash(d['margin'][i], '.4g')}"
+                if d["outcome"][i] in ("ok",) or d["margin"][i] is not None
+                else d["outcome"][i]
+            )
+            cells.append(f"  {cell:>30s}")
+        info.write(f"  {g:6g}" + "".join(cells) + "\n")
+
+
 def add_parsers(sub: Any) -> None:
     """Add ``compare`` to the subcommands ``sub`` (``parser.add_subparsers(...)``)."""
-    c = sub.add_parser("compare", help="compare with the one-step and full-horizon alternatives")
+    c = sub.add_parser(
+        "compare",
+        help="compare with the one-step and full-horizon alternatives",
+        description="Run the constraint-horizon MPC and its alternatives (CBF-QP filter,"
+        " CLF-CBF programs, full-horizon MPC-CBF, MPC-DC) from the scenario's start. " + PY_TRUST,
+    )
     scenario_args(c, several_M=True)
     c.add_argument(
         "--clf-rate",
@@ -64,10 +100,27 @@ def add_parsers(sub: Any) -> None:
     c.add_argument(
         "--steps", type=positive_int, metavar="T", help="step limit (default: the scenario's)"
     )
-    c.add_argument("--gamma-sweep", action="store_true", help="also sweep gamma in 0.1 .. 1.0")
-    c.add_argument("--out", metavar="DIR", help="write compare.csv/.json/.md and figures to DIR")
+    c.add_argument(
+        "--gamma-sweep",
+        action="store_true",
+        help="also sweep gamma in 0.1 .. 1.0 (the CBF-QP filter and the MPC with --gamma-M)",
+    )
+    c.add_argument(
+        "--gamma-M",
+        type=nonneg_int,
+        metavar="M",
+        help="constraint horizon of the MPC in the gamma sweep (default: the largest -M, as in"
+        " chmpc reproduce)",
+    )
+    c.add_argument(
+        "--out",
+        type=out_path,
+        metavar="DIR",
+        help="write compare.csv/.json/.md and figures to DIR",
+    )
     c.add_argument(
         "--json",
+        type=out_path,
         metavar="FILE",
         help="write the comparison as JSON to FILE ('-' for standard output)",
     )

@@ -4,10 +4,13 @@ from __future__ import annotations
 
 from typing import Any, TextIO
 
+from chmpc.cli.args import out_path
+
 __all__ = ["add_parsers"]
 
 
 def _cmd_reproduce(args, out: TextIO, info: TextIO) -> int:
+    from chmpc.reports.report import claims_summary
     from chmpc.reports.reproduce import reproduce
 
     res = reproduce(args.out, quick=args.quick, progress=not args.no_progress)
@@ -16,8 +19,9 @@ def _cmd_reproduce(args, out: TextIO, info: TextIO) -> int:
         f"wrote {len(res.files)} files to {res.out} in {total:.1f} s; open {res.out / 'report.md'}\n"
     )
     for key, checks in res.checks.items():
-        held = sum(c["holds"] for c in checks)
-        out.write(f"  {key}: {held} of {len(checks)} claims of the paper hold (see the report)\n")
+        out.write(f"  {key}: claims of the paper: {claims_summary(checks)}\n")
+    if args.quick:
+        out.write("  (quick grid: claims it cannot decide are not checked; run without --quick)\n")
     return 0
 
 
@@ -27,8 +31,16 @@ def add_parsers(sub: Any) -> None:
         "reproduce", help="reproduce the paper's tables and figures (writes report.md)"
     )
     r.add_argument(
-        "--out", metavar="DIR", default="results", help="output folder (default: results)"
+        "--out",
+        type=out_path,
+        metavar="DIR",
+        default="results",
+        help="output folder (default: results); every file is written inside it",
     )
-    r.add_argument("--quick", action="store_true", help="reduced grid (for CI)")
+    r.add_argument(
+        "--quick",
+        action="store_true",
+        help="reduced grid (for CI): claims it cannot decide are reported as not checked",
+    )
     r.add_argument("--no-progress", action="store_true", help="no progress bar")
     r.set_defaults(handler=_cmd_reproduce)

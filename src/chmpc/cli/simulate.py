@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, TextIO
 
-from chmpc.cli.args import fmt, positive_int, scenario_args, write_json
+from chmpc.cli.args import PY_TRUST, fmt, out_path, positive_int, scenario_args, write_json
 from chmpc.linear.backends.registry import SOLVERS
 
 __all__ = ["add_parsers"]
@@ -14,15 +14,37 @@ __all__ = ["add_parsers"]
 def _cmd_scenarios(args, out: TextIO, info: TextIO) -> int:
     from chmpc.scenarios.builtin import builtin_scenarios
 
-    for name, desc in builtin_scenarios().items():
-        out.write(f"{name:12s} {desc}\n")
+    scs = builtin_scenarios()
+    width = max(map(len, scs), default=0)
+    for name, desc in scs.items():
+        out.write(f"{name:{width}s}  {desc}\n")
     return 0
+
+
+def _check_solver(sc, solver: str | None) -> None:
+    """A QP solver for a linear scenario, ipopt for a nonlinear one (one-line error otherwise)."""
+    from chmpc.errors import ConfigurationError
+    from chmpc.model.problem import MPCProblem
+
+    if solver is None:
+        return
+    linear = isinstance(sc.problem, MPCProblem)
+    if linear and solver not in SOLVERS:
+        raise ConfigurationError(
+            f"--solver: {solver} solves nonlinear scenarios; '{sc.name}' is linear (a QP):"
+            f" choose {', '.join(sorted(SOLVERS))}"
+        )
+    if not linear and solver in SOLVERS:
+        raise ConfigurationError(
+            f"--solver: {solver} is a QP solver; '{sc.name}' is nonlinear (an NLP): choose ipopt"
+        )
 
 
 def _cmd_simulate(args, out: TextIO, info: TextIO) -> int:
     from chmpc.scenarios.loader import load_scenario
 
     sc = load_scenario(args.scenario)
+    _check_solver(sc, args.solver)
     N = args.horizon
     M = args.constraint_horizon
     if M is not None and N is None and M > sc.problem.N:
@@ -31,12 +53,14 @@ def _cmd_simulate(args, out: TextIO, info: TextIO) -> int:
         N, M, solver=args.solver, max_steps=args.steps, on_infeasible=args.on_infeasible
     )
     doc = {"scenario": sc.name, **res.to_dict()}
+    margin = None if res.max_state_violation is None else -res.max_state_violation
     info.write(
         f"scenario {sc.name}: N={res.N} M={res.M} solver={res.solver}\n"
         f"  status {res.status} after {res.T} steps (converged: {res.converged})\n"
-        f"  closed-loop cost J = {fmt(res.J)}   V_N(x0) = {fmt(res.open_loop_value)}\n"
+        f"  closed-loop cost J = {fmt(res.J if res.T else None)}"
+        f"   V_N(x0) = {fmt(res.open_loop_value)}\n"
         f"  smallest barrier value {fmt(res.min_barrier)}"
-        f"   largest state-constraint violation {fmt(res.max_state_violation)}\n"
+        f"   smallest state-constraint margin {fmt(margin)} (>= 0: satisfied)\n"
         f"  solve time median {res.solve_time_median * 1e6:.1f} us, p90 {res.solve_time_p90 * 1e6:.1f} us\n"
     )
     if res.failure is not None:
@@ -59,7 +83,11 @@ def add_parsers(sub: Any) -> None:
     sc = sub.add_parser("scenarios", help="list the built-in scenarios")
     sc.set_defaults(handler=_cmd_scenarios)
 
-    s = sub.add_parser("simulate", help="run one closed loop")
+    s = sub.add_parser(
+        "simulate",
+        help="run one closed loop",
+        description="Run one closed loop of a scenario and summarise it. " + PY_TRUST,
+    )
     scenario_args(s)
     s.add_argument(
         "--steps", type=positive_int, metavar="T", help="step limit (default: the scenario's)"
@@ -67,7 +95,8 @@ def add_parsers(sub: Any) -> None:
     s.add_argument(
         "--solver",
         choices=[*sorted(SOLVERS), "ipopt"],
-        help="solver (default: the scenario's, else daqp; ipopt for nonlinear scenarios)",
+        help=f"solver: {', '.join(sorted(SOLVERS))} for a linear scenario (a QP), ipopt for a"
+        " nonlinear one (an NLP); default: the scenario's",
     )
     s.add_argument(
         "--on-infeasible",
@@ -75,9 +104,15 @@ def add_parsers(sub: Any) -> None:
         help="policy for a failed solve (default: the scenario's, else raise)",
     )
     s.add_argument(
-        "--json", metavar="FILE", help="write the result as JSON to FILE ('-' for standard output)"
+        "--json",
+        type=out_path,
+        metavar="FILE",
+        help="write the result as JSON to FILE ('-' for standard output)",
     )
     s.add_argument(
-        "--out", metavar="DIR", help="write result.json, trajectory.csv and trajectory.png to DIR"
+        "--out",
+        type=out_path,
+        metavar="DIR",
+        help="write result.json, trajectory.csv and trajectory.png to DIR",
     )
     s.set_defaults(handler=_cmd_simulate)

@@ -7,7 +7,7 @@ import sys
 from pathlib import Path
 from typing import Any, TextIO
 
-from chmpc.cli.args import nonneg_int, positive_int, write_json
+from chmpc.cli.args import finite_float, nonneg_int, out_path, positive_int, write_json
 
 __all__ = ["add_parsers"]
 
@@ -31,7 +31,13 @@ def exec_args(p: argparse.ArgumentParser, db_help: str) -> None:
         metavar="K",
         help="points per task (default: about 20 tasks per worker, at most 500 points)",
     )
-    p.add_argument("--db", metavar="FILE", help=db_help)
+    p.add_argument("--db", type=out_path, metavar="FILE", help=db_help)
+    p.add_argument(
+        "--wait",
+        action="store_true",
+        help="a store has one writer at a time: if another process is writing to the --db"
+        " store, wait until it has finished (then resume) instead of stopping with an error",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -55,9 +61,12 @@ def add_parsers(subparsers: Any) -> None:
 
     r = subparsers.add_parser("results", help="summarise or export a sweep's results store")
     r.add_argument("db", metavar="DB", help="a results store written by chmpc sweep")
-    r.add_argument("--csv", metavar="FILE", help="export the results to CSV")
+    r.add_argument("--csv", type=out_path, metavar="FILE", help="export the results to CSV")
     r.add_argument(
-        "--parquet", metavar="FILE", help="export the results to Parquet (pandas, pyarrow)"
+        "--parquet",
+        type=out_path,
+        metavar="FILE",
+        help="export the results to Parquet (pandas, pyarrow)",
     )
     r.set_defaults(handler=_cmd_results)
 
@@ -156,8 +165,22 @@ def add_parsers(subparsers: Any) -> None:
         metavar="NX",
         help="grid points per axis: NX [NY] (default 21)",
     )
-    m.add_argument("--xlim", type=float, nargs=2, default=[-1.5, 1.5], metavar=("LO", "HI"))
-    m.add_argument("--ylim", type=float, nargs=2, default=[-1.5, 1.5], metavar=("LO", "HI"))
+    m.add_argument(
+        "--xlim",
+        type=finite_float,
+        nargs=2,
+        default=[-1.5, 1.5],
+        metavar=("LO", "HI"),
+        help="range of the first gridded coordinate (default -1.5 1.5)",
+    )
+    m.add_argument(
+        "--ylim",
+        type=finite_float,
+        nargs=2,
+        default=[-1.5, 1.5],
+        metavar=("LO", "HI"),
+        help="range of the second gridded coordinate (default -1.5 1.5)",
+    )
     m.add_argument(
         "--coords",
         nargs=2,
@@ -172,11 +195,16 @@ def add_parsers(subparsers: Any) -> None:
         metavar="X",
         help="the full state the grid starts from (the gridded coordinates are replaced; default 0)",
     )
-    m.add_argument("--gamma", type=float, help="CBF decay rate of every barrier")
+    m.add_argument("--gamma", type=finite_float, help="CBF decay rate of every barrier")
     m.add_argument("--steps", type=positive_int, metavar="T", help="step limit")
-    m.add_argument("--out", metavar="DIR", help="write map.csv, map.json and the heat maps")
     m.add_argument(
-        "--json", metavar="FILE", help="write the summary as JSON ('-' for standard output)"
+        "--out", type=out_path, metavar="DIR", help="write map.csv, map.json and the heat maps"
+    )
+    m.add_argument(
+        "--json",
+        type=out_path,
+        metavar="FILE",
+        help="write the summary as JSON ('-' for standard output)",
     )
     exec_args(m, "keep the results in this store (and resume from it)")
     m.set_defaults(handler=_cmd_map)
@@ -188,6 +216,7 @@ def run_kwargs(args) -> dict[str, Any]:
         "workers": args.workers,
         "chunk": args.chunk,
         "progress": not args.no_progress,
+        "wait": None if args.wait else 0.0,
     }
 
 
@@ -311,6 +340,8 @@ def _cmd_map(args, out: TextIO, info: TextIO) -> int:
             + "\n"
         )
     if args.out:
+        info.write(f"  writing map.csv, map.json and 3 heat maps (PNG, SVG) to {args.out} ...\n")
+        info.flush()
         files = write_map(fmap, args.out, ref.scenario.problem.constraints)
         info.write("  wrote " + ", ".join(str(f) for f in files) + "\n")
     write_json(doc, args.json, out)

@@ -27,8 +27,9 @@ def _md_table(rows: list[dict[str, Any]], include_times: bool = True) -> list[st
         st = r["status"] + (
             f" at step {r['failure_step']}" if r["failure_step"] is not None else ""
         )
+        J = r["closed_loop_cost"] if r["status"] in ("ok", "max_steps") else None
         L.append(
-            f"| {r['name']} | {st} | {f(r['closed_loop_cost'])} | {f(r['min_barrier'], '.4g')} | {r['steps']} |"
+            f"| {r['name']} | {st} | {f(J)} | {f(r['min_barrier'], '.4g')} | {r['steps']} |"
             f" {r['infeasible_steps']} / {r['relaxed_steps']} | {f(r['max_abs_input'], '.3f')} |"
             f" {f(None if r['solve_time_median_s'] is None else r['solve_time_median_s'] * 1e6, '.1f')} us |"
             f" {f(None if r['solve_time_p90_s'] is None else r['solve_time_p90_s'] * 1e6, '.1f')} us |"
@@ -82,27 +83,34 @@ def comparison_markdown(
         L += ["", f"![trajectories]({figure_names['trajectories']})"]
     gs = cmp.gamma_sweep
     if gs is not None:
+        from chmpc.reports.figures import gamma_sweep_series
+
+        series = gamma_sweep_series(gs)
+        names = list(series)
         L += [
             "",
             f"{heading}# Gamma sweep (N = {gs['N']}, M = {gs['M']})",
             "",
-            "| gamma | "
-            + " | ".join(f"{n}: J" for n in gs["controllers"])
-            + " | "
-            + " | ".join(f"{n}: margin" for n in gs["controllers"])
-            + " |",
-            "|---|" + "---|" * (2 * len(gs["controllers"])),
+            "| gamma | " + " | ".join(f"{n}: outcome | {n}: J | {n}: margin" for n in names) + " |",
+            "|---|" + "---|" * (3 * len(names)),
         ]
         for i, g in enumerate(gs["gamma"]):
-            Js = [d["J"][i] if d["status"][i] == "ok" else None for d in gs["controllers"].values()]
-            ms = [d["min_barrier"][i] for d in gs["controllers"].values()]
-            L.append(
-                f"| {g:g} | "
-                + " | ".join("–" if v is None else f"{v:.4f}" for v in Js)
-                + " | "
-                + " | ".join("–" if v is None else f"{v:.4g}" for v in ms)
-                + " |"
-            )
+            cells = []
+            for n in names:
+                d = series[n]
+                cells += [
+                    d["outcome"][i],
+                    "–" if d["J"][i] is None else f"{d['J'][i]:.4f}",
+                    "–" if d["margin"][i] is None else f"{d['margin'][i]:.4g}",
+                ]
+            L.append(f"| {g:g} | " + " | ".join(cells) + " |")
+        L += [
+            "",
+            'A cell is "–" where its loop gives no value: a loop stopped by a failed solve'
+            ' ("infeasible at step k") has neither a closed-loop cost nor a margin, a loop that'
+            " did not converge within the step limit has a margin but no J. The figure draws"
+            " those as markers, not as values.",
+        ]
         if "gamma" in figure_names:
             L += ["", f"![gamma sweep]({figure_names['gamma']})"]
     return L
@@ -117,16 +125,18 @@ def write_comparison(
 ) -> list[Path]:
     """Write ``<stem>.csv``, ``.json``, figures (PNG, SVG) and ``<stem>.md`` into ``out``.
 
-    ``include_times=False`` leaves the solve times out of every file (reproducible output).
+    ``stem`` is reduced to a safe file-name stem (:func:`chmpc.reports.files.safe_stem`), so
+    every file lands in ``out``.  ``include_times=False`` leaves the solve times out of every
+    file (reproducible output).
     """
     import json
 
-    import matplotlib.pyplot as plt
-
-    from chmpc.reports.figures import plot_gamma_sweep, plot_plane, save_figure
-    from chmpc.reports.files import write_csv
+    from chmpc.reports.figures import plot_gamma_sweep, plot_trajectory_panels, save_figure
+    from chmpc.reports.files import safe_stem, write_csv
+    from chmpc.reports.labels import state_labels
 
     out = Path(out)
+    stem = safe_stem(stem, default="compare")
     out.mkdir(parents=True, exist_ok=True)
     files = []
     cols = [
@@ -154,15 +164,13 @@ def write_comparison(
     p = out / f"{stem}.json"
     p.write_text(json.dumps(cmp.to_dict(include_times), indent=2, allow_nan=False) + "\n")
     files.append(p)
-    fig, ax = plt.subplots(figsize=(8, 6.5), layout="constrained")
-    plot_plane(
-        ax,
-        cmp.results,
+    fig = plot_trajectory_panels(
         [r["name"] for r in cmp.rows],
+        cmp.results,
         scenario.problem.constraints,
-        scenario.state_names[:2],
+        state_labels(scenario)[:2],
+        title=f"{cmp.scenario}: closed loops (circle start, cross end; red: unsafe)",
     )
-    ax.set_title(f"{cmp.scenario}: closed loops (circle start, cross end; red: unsafe)")
     files += save_figure(fig, out / f"{stem}_trajectories")
     names = {"trajectories": f"{stem}_trajectories.png"}
     if cmp.gamma_sweep is not None:

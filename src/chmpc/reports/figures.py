@@ -12,9 +12,21 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from chmpc.model.constraints import Constraints  # noqa: E402
+from chmpc.reports.labels import input_labels, state_labels, time_label  # noqa: E402
 from chmpc.simulation.result import ClosedLoopResult  # noqa: E402
 
-__all__ = ["plot_closed_loop", "plot_plane", "shade_unsafe"]
+__all__ = [
+    "FAMILIES",
+    "gamma_sweep_series",
+    "plane_window",
+    "plot_closed_loop",
+    "plot_gamma_sweep",
+    "plot_plane",
+    "plot_trajectory_panels",
+    "save_figure",
+    "shade_unsafe",
+    "trajectory_panels",
+]
 
 
 def _planar_barriers(cons: Constraints) -> bool:
@@ -29,9 +41,14 @@ def _planar_barriers(cons: Constraints) -> bool:
 
 
 def shade_unsafe(
-    ax, cons: Constraints, xlim: Sequence[float], ylim: Sequence[float], resolution: int = 300
+    ax,
+    cons: Constraints,
+    xlim: Sequence[float],
+    ylim: Sequence[float],
+    resolution: int = 300,
+    hatch: bool = False,
 ) -> None:
-    """Shade where some planar barrier is negative and draw each barrier's zero line.
+    """Mark where some planar barrier is negative and draw each barrier's zero line.
 
     Parameters
     ----------
@@ -42,19 +59,46 @@ def shade_unsafe(
         Plot window in those coordinates.
     resolution : int
         Grid points per axis.
+    hatch : bool
+        Hatch the unsafe set without filling it (for maps whose cell colours must stay
+        exact); by default it is shaded red and the safe set green, translucent.
     """
     gx, gy = np.meshgrid(np.linspace(*xlim, resolution), np.linspace(*ylim, resolution))
     pts = np.zeros((gx.size, cons.barriers[0].n_x))
     pts[:, 0], pts[:, 1] = gx.ravel(), gy.ravel()
     H = cons.barrier_values(pts)
     unsafe = (H.min(axis=1) < 0).reshape(gx.shape)
-    ax.contourf(gx, gy, unsafe.astype(float), levels=[0.5, 1.5], colors=["#e06666"], alpha=0.35)
-    ax.contourf(gx, gy, (~unsafe).astype(float), levels=[0.5, 1.5], colors=["#93c47d"], alpha=0.18)
-    for j, b in enumerate(cons.barriers):
-        ax.contour(
-            gx, gy, H[:, j].reshape(gx.shape), levels=[0.0], colors="#990000", linewidths=1.0
+    if hatch:
+        if unsafe.any():
+            ax.contourf(
+                gx,
+                gy,
+                unsafe.astype(float),
+                levels=[0.5, 1.5],
+                colors="none",
+                hatches=["////"],
+            )
+    else:
+        ax.contourf(gx, gy, unsafe.astype(float), levels=[0.5, 1.5], colors=["#e06666"], alpha=0.35)
+        ax.contourf(
+            gx, gy, (~unsafe).astype(float), levels=[0.5, 1.5], colors=["#93c47d"], alpha=0.18
         )
-        _ = b
+    for j in range(H.shape[1]):
+        vals = H[:, j].reshape(gx.shape)
+        if vals.min() < 0 < vals.max():
+            ax.contour(gx, gy, vals, levels=[0.0], colors="#990000", linewidths=1.0)
+
+
+def plane_window(
+    results: Sequence[ClosedLoopResult], margin: float = 0.25
+) -> tuple[tuple[float, float], tuple[float, float]]:
+    """The plot window of the paths of ``results`` in the plane of the first two states."""
+    allx = np.vstack([r.states[:, :2] for r in results])
+    lo, hi = allx.min(axis=0), allx.max(axis=0)
+    span = np.maximum(hi - lo, max(1e-3, 0.5 * float((hi - lo).max())))  # no sliver windows
+    xlim = (lo[0] - margin * span[0], hi[0] + margin * span[0])
+    ylim = (lo[1] - margin * span[1], hi[1] + margin * span[1])
+    return xlim, ylim
 
 
 def plot_plane(
@@ -64,25 +108,50 @@ def plot_plane(
     cons: Constraints,
     names: Sequence[str] = ("x1", "x2"),
     margin: float = 0.25,
+    window: tuple | None = None,
 ) -> None:
     """Draw closed-loop paths in the plane of the first two states over the safe set.
 
-    Starts are circles and ends crosses, as in Fig. 3 of the paper.
+    Starts are circles and ends crosses, as in Fig. 3 of the paper; a loop that stopped on a
+    failed solve ends in a red square instead (it failed there; it did not arrive).
+
+    Parameters
+    ----------
+    ax : matplotlib Axes
+    results : sequence of ClosedLoopResult
+    labels : sequence of str
+        Legend entries, one per result.
+    cons : Constraints
+        For the shading of the unsafe set (planar barriers only).
+    names : (str, str)
+        Axis labels.
+    margin : float
+        Space around the paths, relative to their extent.
+    window : ((float, float), (float, float)), optional
+        The plot window (default: :func:`plane_window` of ``results``).
     """
-    allx = np.vstack([r.states[:, :2] for r in results])
-    lo, hi = allx.min(axis=0), allx.max(axis=0)
-    span = np.maximum(hi - lo, max(1e-3, 0.5 * float((hi - lo).max())))  # no sliver windows
-    xlim = (lo[0] - margin * span[0], hi[0] + margin * span[0])
-    ylim = (lo[1] - margin * span[1], hi[1] + margin * span[1])
+    xlim, ylim = window if window is not None else plane_window(results, margin)
     if _planar_barriers(cons):
         shade_unsafe(ax, cons, xlim, ylim)
     styles = ["-", "--", ":", "-."]
+    failed_drawn = False
     for i, (r, lab) in enumerate(zip(results, labels, strict=True)):
         (line,) = ax.plot(
             r.states[:, 0], r.states[:, 1], styles[i % len(styles)], lw=1.8, label=lab
         )
         ax.plot(*r.states[0, :2], "o", color=line.get_color(), mfc="none", ms=8)
-        ax.plot(*r.states[-1, :2], "x", color=line.get_color(), ms=8, mew=2)
+        if r.failure is not None:
+            ax.plot(
+                *r.states[-1, :2],
+                "s",
+                color="red",
+                mec="k",
+                ms=8,
+                label=None if failed_drawn else "failed solve: the loop stopped here",
+            )
+            failed_drawn = True
+        else:
+            ax.plot(*r.states[-1, :2], "x", color=line.get_color(), ms=8, mew=2)
     ax.set_xlim(xlim)
     ax.set_ylim(ylim)
     ax.set_xlabel(names[0])
@@ -98,47 +167,42 @@ def plot_closed_loop(res: ClosedLoopResult, scenario=None):
     ----------
     res : ClosedLoopResult
     scenario : Scenario, optional
-        Supplies state/input names and the constraints for the safe-set shading.
+        Supplies state/input names and units and the constraints for the safe-set shading.
 
     Returns
     -------
     matplotlib.figure.Figure
     """
     cons = scenario.problem.constraints if scenario is not None else None
-    sn = (
-        scenario.state_names
-        if scenario is not None
-        else tuple(f"x{i + 1}" for i in range(res.states.shape[1]))
-    )
-    un = (
-        scenario.input_names
-        if scenario is not None
-        else tuple(f"u{i + 1}" for i in range(res.inputs.shape[1]))
-    )
+    sn = state_labels(scenario, res.states.shape[1])
+    un = input_labels(scenario, res.inputs.shape[1])
+    dt = getattr(getattr(scenario, "system", None), "dt", None) if scenario is not None else None
+    t = (lambda k: np.arange(k) * dt) if dt else np.arange
     fig, axes = plt.subplots(1, 3, figsize=(13, 4), layout="constrained")
     if cons is not None and res.states.shape[1] >= 2:
         plot_plane(axes[0], [res], [res.controller], cons, sn[:2])
     else:
         for i in range(res.states.shape[1]):
-            axes[0].plot(res.states[:, i], label=sn[i])
+            axes[0].plot(t(res.T + 1), res.states[:, i], label=sn[i])
         axes[0].legend(fontsize=8)
-        axes[0].set_xlabel("step k")
+        axes[0].set_xlabel(time_label(dt))
     for i in range(res.inputs.shape[1]):
-        axes[1].step(np.arange(res.T), res.inputs[:, i], where="post", label=un[i])
-    axes[1].set_xlabel("step k")
+        axes[1].step(t(res.T), res.inputs[:, i], where="post", label=un[i])
+    axes[1].set_xlabel(time_label(dt))
     axes[1].set_title("inputs")
     axes[1].legend(fontsize=8)
     if res.barrier_values.shape[1]:
         for j, name in enumerate(res.barrier_names):
-            axes[2].plot(res.barrier_values[:, j], label=name)
+            axes[2].plot(t(res.T + 1), res.barrier_values[:, j], label=name)
         axes[2].axhline(0.0, color="k", lw=0.8)
         axes[2].set_title("barrier values h(x(k))")
         axes[2].legend(fontsize=8)
     else:
-        axes[2].semilogy(np.maximum(res.stage_costs, 1e-300))
+        axes[2].semilogy(t(res.T), np.maximum(res.stage_costs, 1e-300))
         axes[2].set_title("stage cost")
-    axes[2].set_xlabel("step k")
-    fig.suptitle(f"{res.controller}: J = {res.J:.6g}, status {res.status}, T = {res.T}")
+    axes[2].set_xlabel(time_label(dt))
+    J = "-" if res.J is None else f"{res.J:.6g}"
+    fig.suptitle(f"{res.controller}: J = {J}, status {res.status}, T = {res.T}")
     return fig
 
 
@@ -259,21 +323,195 @@ def save_figure(fig, stem) -> list:
     return [png, svg]
 
 
-def plot_gamma_sweep(sweep: dict, title: str = ""):
-    """Closed-loop cost and safety margin against gamma for each controller of a sweep."""
-    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(11, 4), layout="constrained")
-    g = np.asarray(sweep["gamma"])
+def _outcome(status: str, steps: int) -> str:
+    """Why a run has no value: ``"infeasible at step 3"``, ``"no convergence in 200 steps"``."""
+    if status == "ok":
+        return "ok"
+    if status == "max_steps":
+        return f"no convergence in {steps} steps"
+    return f"{status} at step {steps}"
+
+
+def gamma_sweep_series(sweep: dict) -> dict[str, dict]:
+    """What the gamma-sweep figure draws, per controller (the data behind the plot).
+
+    A converged loop gives its cost J and its margin (the smallest barrier value); a loop that
+    did not converge gives its margin but no J; a loop stopped by a failed solve gives
+    neither: it is drawn as a failure marker, never as a value (the barrier value at the state
+    where it stopped is not a safety margin of a closed loop).
+
+    Parameters
+    ----------
+    sweep : dict
+        From :func:`chmpc.baselines.compare.gamma_sweep`.
+
+    Returns
+    -------
+    dict
+        Per controller name: ``gamma`` (list), ``J`` and ``margin`` (lists, ``None`` where
+        nothing is drawn), ``outcome`` (one text per gamma: ``"ok"``, ``"infeasible at step
+        0"``, ``"no convergence in T steps"``), ``failed`` (the gammas of the failure markers)
+        and ``unconverged`` (the gammas where only J is missing).
+    """
+    g = [float(v) for v in sweep["gamma"]]
+    out = {}
     for name, d in sweep["controllers"].items():
-        J = np.array([j if s == "ok" else np.nan for j, s in zip(d["J"], d["status"], strict=True)])
-        ax1.plot(g, J, "o-", label=name)
-        ax2.plot(g, [np.nan if v is None else v for v in d["min_barrier"]], "o-", label=name)
-    ax1.set_xlabel(r"CBF decay rate $\gamma$")
+        J, margin, outcome, failed, unconverged = [], [], [], [], []
+        for gi, j, mb, st, T in zip(
+            g, d["J"], d["min_barrier"], d["status"], d["steps"], strict=True
+        ):
+            outcome.append(_outcome(st, T))
+            if st == "ok":
+                J.append(j)
+                margin.append(mb)
+            elif st == "max_steps":
+                J.append(None)
+                margin.append(mb)
+                unconverged.append(gi)
+            else:
+                J.append(None)
+                margin.append(None)
+                failed.append(gi)
+        out[name] = {
+            "gamma": g,
+            "J": J,
+            "margin": margin,
+            "outcome": outcome,
+            "failed": failed,
+            "unconverged": unconverged,
+        }
+    return out
+
+
+def plot_gamma_sweep(sweep: dict, title: str = ""):
+    """Closed-loop cost and safety margin against gamma for each controller of a sweep.
+
+    Only loops with a value are drawn as values (see :func:`gamma_sweep_series`); a strip
+    under each panel shows every loop's outcome: a dot where it converged, an open circle
+    where it did not converge (no J), a red cross where a solve failed (no J, no margin).
+    """
+    fig, axes = plt.subplots(
+        2,
+        2,
+        figsize=(11, 5.0),
+        layout="constrained",
+        sharex=True,
+        gridspec_kw={"height_ratios": [4, 1]},
+    )
+    (ax1, ax2), strips = axes
+    series = gamma_sweep_series(sweep)
+    names = list(series)
+    for i, (name, d) in enumerate(series.items()):
+        arr = lambda v: np.array([np.nan if x is None else x for x in v], dtype=float)  # noqa: E731
+        (line,) = ax1.plot(d["gamma"], arr(d["J"]), "o-", label=name)
+        ax2.plot(d["gamma"], arr(d["margin"]), "o-", color=line.get_color(), label=name)
+        ok = [g for g, o in zip(d["gamma"], d["outcome"], strict=True) if o == "ok"]
+        for st in strips:
+            st.plot(ok, [i] * len(ok), "o", color=line.get_color(), ms=6)
+            st.plot(d["unconverged"], [i] * len(d["unconverged"]), "o", mfc="none", color="k", ms=7)
+            st.plot(d["failed"], [i] * len(d["failed"]), "x", color="red", ms=8, mew=2)
+    for st in strips:
+        st.set_yticks(range(len(names)), names, fontsize=7)
+        st.set_ylim(-0.6, len(names) - 0.4)
+        st.set_xlabel(r"CBF decay rate $\gamma$")
+        st.grid(axis="x", alpha=0.3)
+    strips[0].set_title(
+        "outcome: dot converged, open circle no convergence (no J), red cross failed solve"
+        " (no J, no margin)",
+        fontsize=7,
+        loc="left",
+    )
     ax1.set_ylabel("closed-loop cost J")
     ax1.legend(fontsize=8)
     ax2.axhline(0.0, color="k", lw=0.8)
-    ax2.set_xlabel(r"CBF decay rate $\gamma$")
     ax2.set_ylabel("smallest barrier value (safety margin)")
     ax2.legend(fontsize=8)
     if title:
         fig.suptitle(f"{title}: effect of gamma")
+    return fig
+
+
+FAMILIES = ("CBF-QP filter", "CLF-CBF QP", "MPC-CBF", "MPC-DC")
+"""The controller families of a comparison, by the start of their names (one panel each)."""
+
+
+def trajectory_panels(
+    names: Sequence[str], results: Sequence[ClosedLoopResult], atol: float = 1e-6
+) -> list[dict]:
+    """Group a comparison's closed loops into panels, one per controller family.
+
+    Within a panel, loops whose state paths agree to ``atol`` at every step are merged into
+    one entry (they would hide under one line), and the entry's label names every one of
+    them.
+
+    Returns
+    -------
+    list of dict
+        Per family with at least one loop: ``family`` and ``entries``, each with ``label``,
+        ``names`` (the coinciding controllers) and ``index`` (of the drawn result).
+    """
+    panels: dict[str, list[dict]] = {}
+    for i, (name, res) in enumerate(zip(names, results, strict=True)):
+        fam = next((f for f in FAMILIES if name.startswith(f)), "other")
+        entries = panels.setdefault(fam, [])
+        for e in entries:
+            other = results[e["index"]].states
+            if other.shape == res.states.shape and np.allclose(
+                other, res.states, rtol=0, atol=atol
+            ):
+                e["names"].append(name)
+                break
+        else:
+            entries.append({"names": [name], "index": i})
+    out = []
+    for fam in [*FAMILIES, "other"]:
+        if fam not in panels:
+            continue
+        for e in panels[fam]:
+            e["label"] = e["names"][0] + (
+                " = " + " = ".join(e["names"][1:]) + f" (same path to {atol:g})"
+                if len(e["names"]) > 1
+                else ""
+            )
+        out.append({"family": fam, "entries": panels[fam]})
+    return out
+
+
+def plot_trajectory_panels(
+    names: Sequence[str],
+    results: Sequence[ClosedLoopResult],
+    cons: Constraints,
+    labels: Sequence[str] = ("x1", "x2"),
+    title: str = "",
+):
+    """The closed loops of a comparison, one panel per controller family (same window).
+
+    Coinciding paths are drawn once with a label that names all of them; a loop stopped by a
+    failed solve ends in a red square.  See :func:`trajectory_panels`.
+    """
+    panels = trajectory_panels(names, results)
+    n = len(panels)
+    cols = 2 if n > 1 else 1
+    rows = (n + cols - 1) // cols
+    fig, axes = plt.subplots(
+        rows, cols, figsize=(6.2 * cols, 5.0 * rows), layout="constrained", squeeze=False
+    )
+    window = plane_window(results)
+    for ax, p in zip(axes.flat, panels, strict=False):
+        runs = [results[e["index"]] for e in p["entries"]]
+        tags = [
+            e["label"]
+            + (
+                f" (failed at step {results[e['index']].failure['step']})"
+                if results[e["index"]].failure is not None
+                else ""
+            )
+            for e in p["entries"]
+        ]
+        plot_plane(ax, runs, tags, cons, labels, window=window)
+        ax.set_title(p["family"])
+    for ax in list(axes.flat)[n:]:
+        ax.set_axis_off()
+    if title:
+        fig.suptitle(title)
     return fig

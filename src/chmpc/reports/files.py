@@ -4,12 +4,52 @@ from __future__ import annotations
 
 import csv
 import json
+import re
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 from chmpc.simulation.result import ClosedLoopResult
 
-__all__ = ["write_closed_loop", "write_csv"]
+__all__ = ["safe_stem", "unique_names", "write_closed_loop", "write_csv"]
+
+_UNSAFE = re.compile(r"[^\w.-]+")
+
+
+def safe_stem(name: str, default: str = "scenario", most: int = 80) -> str:
+    """A file-name stem made from user data (a scenario's name): never a path.
+
+    Every run of characters other than letters, digits, ``_``, ``.`` and ``-`` becomes one
+    ``_`` (so path separators and ``..`` cannot leave the output folder), leading and trailing
+    dots and underscores are removed, and the stem is at most ``most`` characters long.
+
+    Parameters
+    ----------
+    name : str
+    default : str
+        The stem where nothing is left (an empty name, or ``"../.."``).
+    most : int
+
+    Returns
+    -------
+    str
+    """
+    stem = _UNSAFE.sub("_", str(name)).strip("._")[:most].strip("._")
+    return stem or default
+
+
+def unique_names(names: Sequence[str]) -> list[str]:
+    """``names`` with ``_2``, ``_3`` .. appended to repeats (so that no file overwrites another)."""
+    seen: set[str] = set()
+    out = []
+    for n in names:
+        cand, k = n, 1
+        while cand in seen:
+            k += 1
+            cand = f"{n}_{k}"
+        seen.add(cand)
+        out.append(cand)
+    return out
 
 
 def write_csv(path: Path, header: list[str], rows) -> Path:

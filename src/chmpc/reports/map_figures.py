@@ -10,6 +10,7 @@ import numpy as np
 from chmpc.certificates.sets import SetCertificate
 from chmpc.errors import ConfigurationError
 from chmpc.reports.figures import plt, save_figure, shade_unsafe
+from chmpc.reports.labels import axis_label
 from chmpc.studies.maps import STATUS_CODES, FeasibilityMap
 
 __all__ = ["plot_map", "write_map", "plot_beta_vs_K", "plot_set_samples", "write_set_certificate"]
@@ -50,7 +51,8 @@ def plot_map(fmap: FeasibilityMap, quantity: str = "status", constraints=None):
     quantity : {"status", "J", "min_barrier"}
     constraints : Constraints, optional
         Draws the barriers' zero lines (and, for ``"status"`` over the first two
-        coordinates, shades the unsafe set with :func:`chmpc.reports.figures.shade_unsafe`).
+        coordinates, hatches the unsafe set with :func:`chmpc.reports.figures.shade_unsafe`,
+        so that every cell keeps the exact colour of its status on the colour bar).
 
     Returns
     -------
@@ -70,6 +72,7 @@ def plot_map(fmap: FeasibilityMap, quantity: str = "status", constraints=None):
         squeeze=False,
     )
     ex, ey = _edges(fmap.xs), _edges(fmap.ys)
+    labels = _axis_labels(fmap)
     vals_all = [
         v
         for k in fmap.settings
@@ -114,11 +117,25 @@ def plot_map(fmap: FeasibilityMap, quantity: str = "status", constraints=None):
                 data = getattr(fmap, quantity)[(Nv, Mv)]
                 title = f"N={Nv}, M={Mv}"
             mesh = ax.pcolormesh(
-                ex, ey, np.ma.masked_invalid(data), cmap=cmap, norm=norm, shading="flat"
+                ex,
+                ey,
+                np.ma.masked_invalid(data),
+                cmap=cmap,
+                norm=norm,
+                shading="flat",
+                edgecolors="none",
+                antialiased=False,  # exact cell colours, no blend at the cell borders
             )
             if constraints is not None:
                 if quantity == "status" and planar:
-                    shade_unsafe(ax, constraints, (ex[0], ex[-1]), (ey[0], ey[-1]), resolution=150)
+                    shade_unsafe(
+                        ax,
+                        constraints,
+                        (ex[0], ex[-1]),
+                        (ey[0], ey[-1]),
+                        resolution=150,
+                        hatch=True,
+                    )
                 else:
                     _barrier_lines(ax, constraints, fmap)
             if fmap.x0 is not None:
@@ -128,8 +145,8 @@ def plot_map(fmap: FeasibilityMap, quantity: str = "status", constraints=None):
             ax.set_xlim(ex[0], ex[-1])
             ax.set_ylim(ey[0], ey[-1])
             ax.set_title(title, fontsize=9)
-            ax.set_xlabel(fmap.names[0])
-            ax.set_ylabel(fmap.names[1])
+            ax.set_xlabel(labels[0])
+            ax.set_ylabel(labels[1])
     if mesh is not None:
         cb = fig.colorbar(mesh, ax=axes, shrink=0.8)
         if quantity == "status":
@@ -147,6 +164,15 @@ def plot_map(fmap: FeasibilityMap, quantity: str = "status", constraints=None):
     }
     fig.suptitle(f"{fmap.scenario}: {what[quantity]}" + (f" ({others})" if others else ""))
     return fig
+
+
+def _axis_labels(fmap: FeasibilityMap) -> tuple[str, str]:
+    units = fmap.state_units if len(fmap.state_units) == fmap.base.size else ()
+    i, j = fmap.coords
+    return (
+        axis_label(fmap.names[0], units[i] if units else ""),
+        axis_label(fmap.names[1], units[j] if units else ""),
+    )
 
 
 def _names_of(fmap: FeasibilityMap) -> list[str]:

@@ -8,8 +8,9 @@ from typing import Any
 import numpy as np
 
 from chmpc._version import __version__
+from chmpc.reports.claims import FAILS, HOLDS, NOT_CHECKED, count_verdicts
 
-__all__ = ["write_report"]
+__all__ = ["claims_summary", "write_report"]
 
 
 def _f(v: float | None, spec: str = ".4f") -> str:
@@ -44,6 +45,47 @@ def _table1_md(t1: dict) -> list[str]:
     return lines
 
 
+def _unconstrained_note(t1: dict, sc) -> list[str]:
+    """Why the unconstrained column (M = 0) costs more than the constrained ones, where it does."""
+    J = {(r["N"], r["M"]): r for r in t1["rows"]}
+    box = sc.problem.constraints.inputs
+    u_bound = None
+    if box is not None:
+        u_bound = float(np.min(np.minimum(-box.lower, box.upper)))
+    L = []
+    for N in t1["N"]:
+        free = J.get((N, 0))
+        rest = [
+            J[N, m]["J"] for m in t1["M"] if m >= 1 and J.get((N, m)) and J[N, m]["J"] is not None
+        ]
+        if free is None or free["J"] is None or not rest or free["J"] <= max(rest):
+            continue
+        umax = free.get("max_abs_input")
+        sat = (
+            ""
+            if umax is None or u_bound is None or not np.isfinite(u_bound)
+            else (
+                f"; its inputs stay far from their bound (largest |u| = {umax:.3g} against"
+                f" {u_bound:g}), so this is not input saturation"
+                if umax < 0.95 * u_bound
+                else f"; its inputs reach their bound ({umax:.3g} of {u_bound:g})"
+            )
+        )
+        horizon = (
+            f"{N} steps = {N * sc.problem.system.dt:g} s" if sc.problem.system.dt else f"{N} steps"
+        )
+        L.append(
+            f"At N = {N} the unconstrained loop costs more (J = {free['J']:.4f}) than every"
+            f" constrained one ({min(rest):.4f} .. {max(rest):.4f}): with a short horizon"
+            f" ({horizon}) and no terminal cost its plan sees too little of the future to brake"
+            f" early{sat}: the initial velocity carries the state far out, through the unsafe"
+            f" set (smallest barrier value {_f(free.get('min_barrier'), '.3g')}), before it turns"
+            " back. The CBF conditions stop the constrained loops at the barrier, nearer the"
+            " origin, which here is cheaper."
+        )
+    return ["", *L] if L else []
+
+
 def _fig2_md(f2: dict) -> list[str]:
     lines = [
         "| M | J | V_N(x0) | beta | beta*(M) | alpha | bound V_N(x0)/alpha | bound / J | floor(r)+1 |"
@@ -60,6 +102,30 @@ def _fig2_md(f2: dict) -> list[str]:
     return lines
 
 
+def claims_summary(checks: list[dict[str, Any]]) -> str:
+    """``"2 hold, 3 fail, 3 not checked (of 8 claims)"`` for a list of checked claims."""
+    n = count_verdicts(checks)
+    return (
+        f"{n[HOLDS]} hold, {n[FAILS]} fail, {n[NOT_CHECKED]} not checked (of {len(checks)} claims)"
+    )
+
+
+def _claims_md(checks: list[dict[str, Any]], quick: bool) -> list[str]:
+    mark = {HOLDS: "yes", FAILS: "**no**", NOT_CHECKED: "not checked"}
+    L = [
+        claims_summary(checks)
+        + ". A claim is *not checked* where it says nothing here (it is vacuous) or where some"
+        " of its points gave no value"
+        + (" or are not in the quick grid: run without `--quick` to decide it." if quick else "."),
+        "",
+        "| claim | holds here | detail |",
+        "|---|---|---|",
+    ]
+    for c in checks:
+        L.append(f"| {c['claim']} | {mark[c['verdict']]} | {c['detail']} |")
+    return L
+
+
 def _comparison_claims(cmp) -> list[str]:
     rows = {r["name"]: r for r in cmp.rows}
     mpc = [r for r in cmp.rows if r["name"].startswith("MPC-CBF")]
@@ -68,7 +134,7 @@ def _comparison_claims(cmp) -> list[str]:
     best_mpc = min(
         (r for r in mpc if r["status"] == "ok"), key=lambda r: r["closed_loop_cost"], default=None
     )
-    if best_mpc is not None and filt["status"] == "ok":
+    if best_mpc is not None and filt["status"] == "ok" and mpc[0]["status"] == "ok":
         gap = 100.0 * (filt["closed_loop_cost"] / best_mpc["closed_loop_cost"] - 1.0)
         L.append(
             f"- *A constraint horizon mitigates the myopia of the one-step CBF-QP filter*: the filter's J ="
@@ -119,12 +185,12 @@ def write_report(result, scenarios, g: dict[str, Any], quick: bool) -> Path:
         " tolerance; J is the sum of the stage costs.",
         "",
         "**The paper does not state the sampling time dt, the weights Q and R or the simulation length,"
-        " and its numbers cannot be matched from its text.** chmpc uses two parameter sets, each a"
-        " built-in scenario that says which phenomenon it shows; both are reported in full below.",
+        f" and its numbers cannot be matched from its text.** chmpc uses {len(scenarios)} parameter"
+        " sets, each a built-in scenario that says which phenomenon it shows; each is reported in"
+        " full below.",
         "",
     ]
-    for sc in scenarios:
-        key = sc.name
+    for sc, (key, stem) in zip(scenarios, result.stems.items(), strict=True):
         t1, f2, f3 = result.table1[key], result.fig2[key], result.fig3[key]
         prob = sc.problem
         L += [
@@ -133,11 +199,20 @@ def write_report(result, scenarios, g: dict[str, Any], quick: bool) -> Path:
             f"{sc.description}.",
             "",
             f"- dt = {prob.system.dt:g} s, Q = {_matrix(prob.cost.Q)}, R = {_matrix(prob.cost.R)}"
-            f" (chosen by chmpc; not in the paper)",
-            f"- x(0) = {np.array2string(sc.x0, separator=', ')}, gamma = {prob.constraints.barriers[0].gamma:g},"
+            + ("" if prob.cost.P is None else f", terminal weight P = {_matrix(prob.cost.P)}")
+            + " (chosen by chmpc; not in the paper)",
+            f"- x(0) = [{', '.join(f'{v:g}' for v in sc.x0)}], gamma = {prob.constraints.barriers[0].gamma:g},"
             f" step limit {sc.max_steps}, convergence tolerance l(x, u) <= {sc.tol:g}",
+        ]
+        if prob.cost.P is not None:
+            L.append(
+                "- **The paper states that it uses no terminal cost; this set adds one, so it is a"
+                " hypothesis about the paper's experiments, not its text.** The value functions"
+                " start from V_0(x) = x'Px."
+            )
+        L += [
             "",
-            f"### Table 1: closed-loop cost J (`table1_{key}.csv`, `.json`)",
+            f"### Table 1: closed-loop cost J (`table1_{stem}.csv`, `.json`)",
             "",
         ]
         L += _table1_md(t1)
@@ -145,12 +220,13 @@ def write_report(result, scenarios, g: dict[str, Any], quick: bool) -> Path:
             "",
             "M = 0 is a reference column: the same MPC without any state or CBF constraint"
             " (inputs bounded). Where it equals the other columns the state constraints were inactive.",
-            "",
         ]
+        L += _unconstrained_note(t1, sc)
         L += [
-            f"### Fig. 2: certificate at N = {f2['N']} (`fig2_{key}.png`, `.svg`, `.csv`, `.json`)",
             "",
-            f"![fig2](fig2_{key}.png)",
+            f"### Fig. 2: certificate at N = {f2['N']} (`fig2_{stem}.png`, `.svg`, `.csv`, `.json`)",
+            "",
+            f"![fig2](fig2_{stem}.png)",
             "",
         ]
         L += _fig2_md(f2)
@@ -165,31 +241,24 @@ def write_report(result, scenarios, g: dict[str, Any], quick: bool) -> Path:
             "",
         ]
         L += [
-            f"### Fig. 3: trajectories at N = {f3['N']} (`fig3_{key}.png`, `.svg`, `.csv`, `.json`)",
+            f"### Fig. 3: trajectories at N = {f3['N']} (`fig3_{stem}.png`, `.svg`, `.csv`, `.json`)",
             "",
-            f"![fig3](fig3_{key}.png)",
+            f"![fig3](fig3_{stem}.png)",
             "",
         ]
         for r in f3["runs"]:
             L.append(
-                f"- M = {r['M']}: J = {r['J']:.4f}, {r['steps']} steps ({r['status']}),"
+                f"- M = {r['M']}: J = {_f(r['J'])}, {r['steps']} steps ({r['status']}),"
                 f" smallest barrier value {_f(r['min_barrier'], '.3g')}"
             )
-        L += [
-            "",
-            "### The paper's claims on this parameter set",
-            "",
-            "| claim | holds here | detail |",
-            "|---|---|---|",
-        ]
-        for c in result.checks[key]:
-            L.append(f"| {c['claim']} | {'yes' if c['holds'] else '**no**'} | {c['detail']} |")
+        L += ["", "### The paper's claims on this parameter set", ""]
+        L += _claims_md(result.checks[key], quick)
         L.append("")
 
     if result.comparison is not None:
         from chmpc.reports.comparison import comparison_markdown
 
-        stem = f"compare_{result.comparison.scenario}"
+        stem = result.comparison_stem
         L += comparison_markdown(
             result.comparison,
             {"trajectories": f"{stem}_trajectories.png", "gamma": f"{stem}_gamma.png"},
@@ -204,11 +273,18 @@ def write_report(result, scenarios, g: dict[str, Any], quick: bool) -> Path:
         L += _comparison_claims(result.comparison)
     L += ["## Where the results differ from the paper, and why", ""]
     for sc in scenarios:
-        bad = [c for c in result.checks[sc.name] if not c["holds"]]
+        bad = [c for c in result.checks[sc.name] if c["verdict"] == FAILS]
         if bad:
             L.append(
                 f"- `{sc.name}`: "
                 + "; ".join(f"*{c['claim']}* does not hold ({c['detail']})" for c in bad)
+                + "."
+            )
+        unchecked = [c for c in result.checks[sc.name] if c["verdict"] == NOT_CHECKED]
+        if unchecked:
+            L.append(
+                f"- `{sc.name}`, not checked: "
+                + "; ".join(f"*{c['claim']}* ({c['detail']})" for c in unchecked)
                 + "."
             )
     L += [
@@ -225,7 +301,15 @@ def write_report(result, scenarios, g: dict[str, Any], quick: bool) -> Path:
         " the theorem gives no bound although every closed loop is safe and converges (alpha > 0 is"
         " sufficient, not necessary). With `paper-certificate` beta is about 2.1-2.3 for every M, so alpha > 0"
         " already from M = 5 (beta*(5) = 2.148), not from M = 8 as in the paper's figure; chmpc did not tune"
-        " the parameters to move that threshold.",
+        " the parameters to move that threshold."
+        + (
+            " `paper-terminal` adds a terminal weight P = 10 Q, which the paper says it does not"
+            " use: with it Table 1 has the structure the paper reports (J nearly flat in N for"
+            " M >= 3, M = 1 about 10% costlier), but beta stays above beta*(M), so there is no"
+            " bound; it is a hypothesis about the paper's experiments, not a reading of its text."
+            if "paper-terminal" in result.stems
+            else ""
+        ),
         "- **Beta along the trajectory is an estimate, not a certificate.** The paper takes beta over the"
         " closed-loop states. The proof of Theorem 1, however, applies Assumption 1 also at the states of the"
         " optimal (N-1)-step predictions from every x(k+1) (the induction of Lemma 2 runs down that"

@@ -1,6 +1,7 @@
 """One-command reproduction of the paper's results (``chmpc reproduce``).
 
-Produces, for each parameter set (built-in scenarios ``paper`` and ``paper-certificate``):
+Produces, for each parameter set (built-in scenarios ``paper``, ``paper-certificate`` and
+``paper-terminal``, the last with a terminal weight that the paper does not use):
 
 * Table 1: the closed-loop cost J for N in {6, 13, 20} x M in {1, 3, 5, 7, 9} ("N.A." where
   M >= N), plus the reference column M = 0 (no state constraints at all);
@@ -11,7 +12,7 @@ Produces, for each parameter set (built-in scenarios ``paper`` and ``paper-certi
 * a comparison with the alternatives of :mod:`chmpc.baselines` on ``paper`` (and a gamma sweep);
 
 as CSV and JSON (tables) and PNG and SVG (figures), and ``report.md`` that lays them out and
-checks each claim of the paper.  Deterministic: no random numbers; timings go to
+checks each claim of the paper (:mod:`chmpc.reports.claims`: holds, fails or not checked).  Deterministic: no random numbers; timings go to
 ``timings.json`` only.
 """
 
@@ -26,18 +27,27 @@ from typing import Any
 
 from chmpc.certificates.analysis import analyze
 from chmpc.certificates.theorem1 import beta_threshold
-from chmpc.reports.files import write_csv
+from chmpc.reports.claims import check_claims
+from chmpc.reports.files import safe_stem, unique_names, write_csv
+from chmpc.reports.labels import state_labels
 from chmpc.scenarios.loader import load_scenario
 from chmpc.scenarios.toml_scenario import Scenario
 
 __all__ = ["reproduce", "ReproductionResult", "PAPER_SCENARIOS", "grid"]
 
-PAPER_SCENARIOS = ("paper", "paper-certificate")
+PAPER_SCENARIOS = ("paper", "paper-certificate", "paper-terminal")
 
 
 def grid(quick: bool) -> dict[str, Any]:
-    """The horizons of each part (``quick`` is the reduced grid used in CI)."""
+    """The horizons of each part (``quick`` is the reduced grid used in CI).
+
+    The quick grid is a subset of the full one: the whole of Table 1 (its closed loops are
+    short), three M of Fig. 2 and three gammas.  Claims that need the rest are reported as
+    not checked by a quick run.
+    """
     common = {
+        "table_N": (6, 13, 20),
+        "table_M": (0, 1, 3, 5, 7, 9),
         "fig2_N": 20,
         "fig3_N": 6,
         "fig3_M": (1, 3, 5),
@@ -45,17 +55,9 @@ def grid(quick: bool) -> dict[str, Any]:
         "compare_M": (1, 3, 5),
     }
     if quick:
-        return {
-            **common,
-            "table_N": (6, 20),
-            "table_M": (0, 1, 3, 9),
-            "fig2_M": (4, 8, 19),
-            "compare_gammas": (0.5, 0.8, 1.0),
-        }
+        return {**common, "fig2_M": (4, 8, 19), "compare_gammas": (0.5, 0.8, 1.0)}
     return {
         **common,
-        "table_N": (6, 13, 20),
-        "table_M": (0, 1, 3, 5, 7, 9),
         "fig2_M": tuple(range(1, 20)),
         "compare_gammas": tuple(round(0.1 * k, 1) for k in range(1, 11)),
     }
@@ -74,9 +76,21 @@ class ReproductionResult:
     table1, fig2, fig3 : dict
         Per scenario name, the numbers of each part.
     checks : dict
-        Per scenario name, the list of claim checks (``claim``, ``holds``, ``detail``).
+        Per scenario name, the claims of the paper as checked by
+        :func:`chmpc.reports.claims.check_claims` (``claim``, ``verdict``, ``holds``, ``detail``).
     timings : dict
         Seconds per part.
+    comparison : Comparison or None
+        The comparison with the alternatives (on the first scenario).
+    solve_times : dict
+        Median and p90 solve time of each controller of the comparison.
+    stems : dict
+        Per scenario name, the file-name stem of its files (``table1_<stem>.csv``, ...).
+    comparison_stem : str
+        The stem of the comparison's files.
+    progress : dict
+        Closed loops run and planned (``closed_loops``, ``closed_loops_planned``) and the
+        progress bar's units (``work``, ``work_planned``): equal when every run was counted.
     """
 
     out: Path
@@ -88,6 +102,9 @@ class ReproductionResult:
     timings: dict[str, float] = field(default_factory=dict)
     comparison: Any = None
     solve_times: dict[str, Any] = field(default_factory=dict)
+    stems: dict[str, str] = field(default_factory=dict)
+    comparison_stem: str = ""
+    progress: dict[str, int] = field(default_factory=dict)
 
 
 def _dump(path: Path, doc: Any) -> Path:
@@ -111,6 +128,7 @@ def _table1(sc: Scenario, g: dict, tick: Callable[[], None]) -> dict[str, Any]:
                     steps=res.T,
                     min_barrier=res.min_barrier,
                     max_state_violation=res.max_state_violation,
+                    max_abs_input=float(abs(res.inputs).max()) if res.T else None,
                 )
             rows.append(entry)
             tick()
@@ -173,122 +191,75 @@ def _fig3(sc: Scenario, g: dict, tick: Callable[[], None]) -> tuple[dict[str, An
     return {"scenario": sc.name, "N": N, "runs": runs}, results
 
 
-def _fmt(v: float | None, spec: str = ".4f") -> str:
-    return "-" if v is None else format(v, spec)
+class _Progress:
+    """The progress bar of the reproduction: every closed loop of every part is in its total.
 
-
-def _increases(J: dict, fixed, varying, rtol: float, by: str) -> list[str]:
-    """Where ``J`` increases from one ``varying`` horizon to the next, for each ``fixed`` one.
-
-    ``J`` is keyed by ``(N, M)``; ``by`` names the varying horizon (``"M"`` or ``"N"``).
+    The bar advances by an estimated cost per run (a Fig. 2 run, with its certificate, costs
+    about ``5 M`` table runs; a comparison run about 4), so that its ETA does not swing
+    between the fast and the slow parts; the runs themselves are counted in its text.
     """
-    out = []
-    for f in fixed:
-        for a, b in zip(varying, varying[1:], strict=False):
-            ka, kb = ((f, a), (f, b)) if by == "M" else ((a, f), (b, f))
-            if J.get(ka) is not None and J.get(kb) is not None and J[kb] > J[ka] * (1 + rtol):
-                other = "N" if by == "M" else "M"
-                out.append(f"{other}={f}: J({by}={a})={J[ka]:.4f} < J({by}={b})={J[kb]:.4f}")
-    return out
 
+    WEIGHTS = {"table 1": 1, "fig 3": 1, "comparison": 4}
 
-def _claims(t1: dict, f2: dict) -> list[dict[str, Any]]:
-    """Check each claim of the paper on one parameter set."""
-    J = {(r["N"], r["M"]): r["J"] for r in t1["rows"]}
-    Ns, Ms = t1["N"], [m for m in t1["M"] if m >= 1]
-    out = []
-    rtol = 1e-6
-    viol = _increases(J, Ns, Ms, rtol, by="M")
-    out.append(
-        {
-            "claim": "for every N, J is non-increasing in M",
-            "holds": not viol,
-            "detail": "; ".join(viol) or "no increase found",
-        }
-    )
-    gaps = []
-    for N in Ns:
-        j1, rest = (
-            J.get((N, 1)),
-            [J.get((N, m)) for m in Ms if m >= 3 and J.get((N, m)) is not None],
+    def __init__(self, plan: list[tuple[str, list[int]]], enabled: bool):
+        from tqdm.auto import tqdm
+
+        self.plan = plan
+        self.runs_total = sum(len(w) for _, w in plan)
+        self.work_total = sum(sum(w) for _, w in plan)
+        self.runs = self.work = 0
+        self._bar = tqdm(
+            total=self.work_total,
+            disable=not enabled,
+            dynamic_ncols=True,
+            leave=True,
+            smoothing=0.0,
+            bar_format="reproduce {percentage:3.0f}%|{bar}| {desc} [{elapsed}<{remaining}]",
         )
-        if j1 is not None and rest:
-            gaps.append((N, 100.0 * (j1 / max(rest) - 1.0), 100.0 * (j1 / min(rest) - 1.0)))
-    ok = bool(gaps) and all(lo >= 10.0 - 0.5 and hi <= 13.0 + 0.5 for _, lo, hi in gaps)
-    out.append(
-        {
-            "claim": "M = 1 is 10-13% costlier than M >= 3",
-            "holds": ok,
-            "detail": "; ".join(f"N={N}: {lo:.1f}% to {hi:.1f}%" for N, lo, hi in gaps),
-        }
-    )
-    viol = _increases(J, Ms, Ns, rtol, by="N")
-    out.append(
-        {
-            "claim": "for fixed M, J is non-increasing in N",
-            "holds": not viol,
-            "detail": "; ".join(viol) or "no increase found",
-        }
-    )
-    flat = []
-    for M in [m for m in Ms if m >= 3]:
-        vals = [J.get((N, M)) for N in Ns if J.get((N, M)) is not None]
-        if len(vals) >= 2:
-            flat.append((M, 100.0 * (max(vals) / min(vals) - 1.0)))
-    out.append(
-        {
-            "claim": "J is almost flat in N for M >= 3 (spread below 5%)",
-            "holds": bool(flat) and all(s < 5.0 for _, s in flat),
-            "detail": "; ".join(f"M={M}: spread {s:.1f}%" for M, s in flat),
-        }
-    )
-    active = [(r["M"], r["alpha"]) for r in f2["rows"]]
-    pos = [M for M, a in active if a is not None and a > 0]
-    out.append(
-        {
-            "claim": f"N = {f2['N']}: alpha <= 0 for M = 1 .. 7 and alpha > 0 for M >= 8",
-            "holds": bool(pos) and pos == [M for M, _ in active if M >= 8],
-            "detail": (f"alpha > 0 for M in {pos}" if pos else "alpha <= 0 for every M shown")
-            + " (beta over the loop and the predicted states)",
-        }
-    )
-    bounds = [
-        (r["M"], r["bound"], r["J"]) for r in f2["rows"] if r["bound"] is not None and r["M"] >= 8
-    ]
-    mono = all(
-        b2 <= b1 * (1 + rtol) for (_, b1, _), (_, b2, _) in zip(bounds, bounds[1:], strict=False)
-    )
-    out.append(
-        {
-            "claim": "the bound improves monotonically in M (M = 8 .. 19)",
-            "holds": bool(bounds) and mono,
-            "detail": "; ".join(f"M={M}: bound/J = {b / j:.4f}" for M, b, j in bounds)
-            or "no bound",
-        }
-    )
-    tight = [b / j for _, b, j in bounds[-1:]]
-    out.append(
-        {
-            "claim": "the bound is reasonably tight (within 10% of J at the largest M)",
-            "holds": bool(tight) and tight[0] <= 1.10,
-            "detail": f"bound/J = {tight[0]:.4f}" if tight else "no bound",
-        }
-    )
-    held = all(r["alpha_J_le_VN"] for r in f2["rows"] if r["alpha_J_le_VN"] is not None)
-    est = [r["M"] for r in f2["rows"] if r["alpha_J_le_VN_trajectory"] is False]
-    out.append(
-        {
-            "claim": "Theorem 1 holds numerically: alpha J <= V_N(x0) whenever alpha > 0",
-            "holds": held,
-            "detail": f"certificate checked for M in {pos}"
-            + (
-                f"; the trajectory-only estimate violates it for M in {est}"
-                if est
-                else "; the trajectory-only estimate satisfies it too"
-            ),
-        }
-    )
-    return out
+        self._weights: list[int] = []
+        self._label = ""
+        self._part = 0
+
+    def next_part(self) -> Callable[[], None]:
+        """Start the next part of the plan; return the callable that counts one of its runs."""
+        self._label, weights = self.plan[self._part]
+        self._part += 1
+        self._weights = list(weights)
+        self._show()
+
+        def tick() -> None:
+            w = self._weights.pop(0) if self._weights else 1
+            self.runs += 1
+            self.work += w
+            self._bar.update(w)
+            self._show()
+
+        return tick
+
+    def _show(self) -> None:
+        self._bar.set_description_str(
+            f"{self._label} ({self.runs}/{self.runs_total} closed loops)", refresh=False
+        )
+
+    def close(self) -> None:
+        """Close the bar."""
+        self._bar.close()
+
+
+def _plan(g: dict, keys: list[str]) -> list[tuple[str, list[int]]]:
+    """The parts of the reproduction in order, each with the estimated cost of each run."""
+    from chmpc.baselines.compare import comparison_size
+
+    w = _Progress.WEIGHTS
+    plan = []
+    for key in keys:
+        n_table = len(g["table_N"]) * len(g["table_M"])
+        plan.append((f"{key}: table 1", [w["table 1"]] * n_table))
+        plan.append((f"{key}: fig 2", [5 * m for m in g["fig2_M"]]))
+        plan.append((f"{key}: fig 3", [w["fig 3"]] * len(g["fig3_M"])))
+    n_cmp = comparison_size(g["compare_N"], g["compare_M"]) + 2 * len(g["compare_gammas"])
+    plan.append((f"{keys[0]}: comparison", [w["comparison"]] * n_cmp))
+    return plan
 
 
 def reproduce(
@@ -302,7 +273,8 @@ def reproduce(
     Parameters
     ----------
     out : path
-        Output folder (created).
+        Output folder (created).  Every file is written into it, under a name made from the
+        part and the scenario's name (reduced to a safe file-name stem).
     quick : bool
         Use the reduced grid of :func:`grid` (for CI).
     progress : bool
@@ -314,39 +286,28 @@ def reproduce(
     -------
     ReproductionResult
     """
-    from tqdm.auto import tqdm
-
     from chmpc.reports.figures import plot_certificate_sweep, plot_plane, save_figure
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     g = grid(quick)
-    per = len(g["table_N"]) * len(g["table_M"]) + len(g["fig2_M"]) + len(g["fig3_M"])
     result = ReproductionResult(out)
     scs = [load_scenario(s) for s in scenarios]
-    bar = tqdm(
-        total=per * len(scs),
-        desc="reproduce",
-        unit="run",
-        disable=not progress,
-        dynamic_ncols=True,
-        leave=True,
-    )
-
-    def tick() -> None:
-        bar.update(1)
+    keys = unique_names([sc.name for sc in scs])
+    stems = unique_names([safe_stem(k) for k in keys])
+    result.stems = dict(zip(keys, stems, strict=True))
+    bar = _Progress(_plan(g, keys), progress)
 
     import matplotlib.pyplot as plt
 
     try:
-        for sc in scs:
-            key = sc.name
-            bar.set_postfix_str(f"{key}: table 1")
+        for sc, key, stem in zip(scs, keys, stems, strict=True):
+            tick = bar.next_part()
             t0 = time.perf_counter()
             t1 = _table1(sc, g, tick)
             result.timings[f"{key}/table1"] = time.perf_counter() - t0
             result.table1[key] = t1
-            result.files.append(_dump(out / f"table1_{key}.json", t1))
+            result.files.append(_dump(out / f"table1_{stem}.json", t1))
             header = ["N"] + [f"M={m}" for m in g["table_M"]]
             J = {(r["N"], r["M"]): r for r in t1["rows"]}
             csv_rows = [
@@ -361,14 +322,14 @@ def reproduce(
                 ]
                 for N in g["table_N"]
             ]
-            result.files.append(write_csv(out / f"table1_{key}.csv", header, csv_rows))
+            result.files.append(write_csv(out / f"table1_{stem}.csv", header, csv_rows))
 
-            bar.set_postfix_str(f"{key}: fig 2")
+            tick = bar.next_part()
             t0 = time.perf_counter()
             f2 = _fig2(sc, g, tick)
             result.timings[f"{key}/fig2"] = time.perf_counter() - t0
             result.fig2[key] = f2
-            result.files.append(_dump(out / f"fig2_{key}.json", f2))
+            result.files.append(_dump(out / f"fig2_{stem}.json", f2))
             cols = [
                 "M",
                 "J",
@@ -387,7 +348,7 @@ def reproduce(
             ]
             result.files.append(
                 write_csv(
-                    out / f"fig2_{key}.csv",
+                    out / f"fig2_{stem}.csv",
                     cols,
                     [[r[c] if r[c] is not None else "" for c in cols] for r in f2["rows"]],
                 )
@@ -405,48 +366,56 @@ def reproduce(
                     "beta": [r["beta_trajectory"] for r in f2["rows"]],
                 },
             )
-            result.files += save_figure(fig, out / f"fig2_{key}")
+            result.files += save_figure(fig, out / f"fig2_{stem}")
 
-            bar.set_postfix_str(f"{key}: fig 3")
+            tick = bar.next_part()
             t0 = time.perf_counter()
             f3, runs = _fig3(sc, g, tick)
             result.timings[f"{key}/fig3"] = time.perf_counter() - t0
             result.fig3[key] = f3
-            result.files.append(_dump(out / f"fig3_{key}.json", f3))
+            result.files.append(_dump(out / f"fig3_{stem}.json", f3))
             rows = [
                 [r["M"], k, p[0], p[1]] for r in f3["runs"] for k, p in enumerate(r["positions"])
             ]
-            result.files.append(write_csv(out / f"fig3_{key}.csv", ["M", "k", "px", "py"], rows))
+            names = list(sc.state_names[:2])
+            result.files.append(write_csv(out / f"fig3_{stem}.csv", ["M", "k", *names], rows))
             fig, ax = plt.subplots(figsize=(6.5, 5.5), layout="constrained")
             plot_plane(
                 ax,
                 runs,
                 [f"M = {r['M']} (J = {r['J']:.2f})" for r in f3["runs"]],
                 sc.problem.constraints,
-                sc.state_names[:2],
+                state_labels(sc)[:2],
             )
             ax.set_title(f"{key}: N = {f3['N']}; circle start, cross end; red: unsafe")
-            result.files += save_figure(fig, out / f"fig3_{key}")
-            result.checks[key] = _claims(t1, f2)
+            result.files += save_figure(fig, out / f"fig3_{stem}")
+            result.checks[key] = check_claims(t1, f2, grid(False))
 
         from chmpc.baselines.compare import compare, gamma_sweep
         from chmpc.reports.comparison import write_comparison
 
         sc = scs[0]
-        bar.set_postfix_str(f"{sc.name}: comparison")
+        tick = bar.next_part()
         t0 = time.perf_counter()
         cmp = compare(sc, g["compare_N"], g["compare_M"], progress=tick)
         cmp.gamma_sweep = gamma_sweep(
             sc, g["compare_N"], max(g["compare_M"]), g["compare_gammas"], progress=tick
         )
+        result.comparison_stem = f"compare_{stems[0]}"
         result.files += write_comparison(
-            cmp, sc, out, stem=f"compare_{sc.name}", include_times=False
+            cmp, sc, out, stem=result.comparison_stem, include_times=False
         )
         result.comparison = cmp
-        result.timings[f"{sc.name}/comparison"] = time.perf_counter() - t0
+        result.timings[f"{keys[0]}/comparison"] = time.perf_counter() - t0
         result.solve_times = cmp.times()
     finally:
         bar.close()
+    result.progress = {
+        "closed_loops": bar.runs,
+        "closed_loops_planned": bar.runs_total,
+        "work": bar.work,
+        "work_planned": bar.work_total,
+    }
     result.files.append(
         _dump(
             out / "timings.json",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import re
 import tomllib
 from importlib import resources
 
@@ -11,6 +12,8 @@ __all__ = ["builtin_scenarios", "builtin_scenario_text"]
 
 _DATA = resources.files("chmpc.scenarios").joinpath("data")
 """The folder of the built-in scenario files (package data)."""
+
+_NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_-]*")
 
 
 def builtin_scenarios() -> dict[str, str]:
@@ -24,9 +27,13 @@ def builtin_scenarios() -> dict[str, str]:
 
 
 def builtin_scenario_text(name: str) -> tuple[str, str]:
-    """Return ``(toml_text, "builtin:NAME")`` of a built-in scenario, or raise naming the choices."""
-    res = _DATA.joinpath(f"{name}.toml")
-    if not res.is_file():
+    """Return ``(toml_text, "builtin:NAME")`` of a built-in scenario, or raise naming the choices.
+
+    A built-in name is a plain name (letters, digits, ``-``, ``_``): a name with a path in it
+    (``../data/paper``) is never looked up in the package's files.
+    """
+    res = _DATA.joinpath(f"{name}.toml") if _NAME.fullmatch(name) else None
+    if res is None or not res.is_file():
         names = ", ".join(builtin_scenarios())
         raise ScenarioError(
             f"scenario: no file '{name}' and no built-in scenario of that name (built-in: {names})"

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 
 from chmpc.errors import ScenarioError
 from chmpc.scenarios.builtin import builtin_scenario_text
+from chmpc.scenarios.toml_file import parse_toml, read_text
 from chmpc.scenarios.toml_scenario import Scenario, scenario_from_dict
 
 __all__ = ["load_scenario"]
@@ -28,7 +28,8 @@ def load_scenario(spec: str | Path) -> Scenario:
     Raises
     ------
     ScenarioError
-        If the file is missing, not valid TOML, or fails validation (the message names the key).
+        If the file is missing, not UTF-8, not valid TOML, or fails validation (the message
+        names the key).
     """
     if str(spec).endswith(".py"):  # scenarios that TOML cannot express (e.g. nonlinear ones)
         from chmpc.scenarios.python_scenario import load_python_scenario
@@ -41,9 +42,5 @@ def load_scenario(spec: str | Path) -> Scenario:
     else:
         if not path.is_file():
             raise ScenarioError(f"scenario: file not found: {spec_s}")
-        text, source = path.read_text(), str(path)
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"scenario: {source} is not valid TOML ({exc})") from None
-    return scenario_from_dict(data, source=source)
+        text, source = read_text(path), str(path)
+    return scenario_from_dict(parse_toml(text, source), source=source)

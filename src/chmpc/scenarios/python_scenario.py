@@ -52,6 +52,8 @@ class PythonScenario(ScenarioRunner):
         Solver settings (see :class:`~chmpc.nonlinear.NonlinearMPC`).
     state_names, input_names : sequence of str, optional
         Defaults ``x1 ..``, ``u1 ..``.
+    state_units, input_units : sequence of str, optional
+        Units for axis labels (default: none).
     source : str
         The file it was loaded from (set by :func:`load_python_scenario`).
     extras : dict
@@ -71,6 +73,8 @@ class PythonScenario(ScenarioRunner):
     input_names: tuple[str, ...] = ()
     source: str = ""
     extras: dict = field(default_factory=dict)
+    state_units: tuple[str, ...] = ()
+    input_units: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
@@ -102,6 +106,8 @@ class PythonScenario(ScenarioRunner):
             raise ConfigurationError("solver_options: expected a dict")
         sn = _names(self.state_names, n, "state_names", "x")
         un = _names(self.input_names, m, "input_names", "u")
+        su = _units(self.state_units, n, "state_units")
+        uu = _units(self.input_units, m, "input_units")
         object.__setattr__(self, "x0", x0)
         object.__setattr__(self, "max_steps", max_steps)
         object.__setattr__(self, "tol", tol)
@@ -110,6 +116,8 @@ class PythonScenario(ScenarioRunner):
         object.__setattr__(self, "solver_options", dict(self.solver_options))
         object.__setattr__(self, "state_names", sn)
         object.__setattr__(self, "input_names", un)
+        object.__setattr__(self, "state_units", su)
+        object.__setattr__(self, "input_units", uu)
         object.__setattr__(self, "extras", dict(self.extras or {}))
 
     @property
@@ -147,6 +155,12 @@ def _names(value, size: int, key: str, prefix: str) -> tuple[str, ...]:
     if len(names) != size or not all(isinstance(v, str) for v in names):
         raise ConfigurationError(f"{key}: expected {size} strings, got {value!r}")
     return names
+
+
+def _units(value, size: int, key: str) -> tuple[str, ...]:
+    if value is None or len(value) == 0:
+        return ()
+    return _names(value, size, key, "")
 
 
 def load_python_scenario(path: str | Path) -> PythonScenario | Scenario:
@@ -193,6 +207,7 @@ def load_python_scenario(path: str | Path) -> PythonScenario | Scenario:
         sys.modules.pop(modname, None)
         raise ScenarioError(
             f"scenario: importing {src} failed ({type(exc).__name__}: {_oneline(exc)})"
+            + _install_hint(exc)
         ) from exc
     finally:
         try:
@@ -232,6 +247,25 @@ def load_python_scenario(path: str | Path) -> PythonScenario | Scenario:
         f"scenario: {src}: scenario() returned {type(out).__name__}; expected a PythonScenario,"
         " a dict of its fields, or a Scenario"
     )
+
+
+_EXTRAS = {
+    "casadi": "nonlinear",
+    "pyqpmad": "qpmad",
+    "dask": "dask",
+    "distributed": "dask",
+    "pandas": "parquet",
+    "pyarrow": "parquet",
+}
+"""Modules a scenario file may import and the chmpc extra that installs each."""
+
+
+def _install_hint(exc: BaseException) -> str:
+    """``"; install it with pip install 'chmpc[nonlinear]'"`` for a missing optional module."""
+    if not isinstance(exc, ModuleNotFoundError) or not exc.name:
+        return ""
+    top = exc.name.split(".")[0]
+    return f"; install it with: pip install 'chmpc[{_EXTRAS[top]}]'" if top in _EXTRAS else ""
 
 
 def _oneline(exc: BaseException) -> str:

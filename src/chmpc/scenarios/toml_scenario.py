@@ -38,7 +38,17 @@ _TOP = {
 
 
 _SECTIONS: dict[str, set[str]] = {
-    "system": {"A", "B", "Ac", "Bc", "dt", "state_names", "input_names"},
+    "system": {
+        "A",
+        "B",
+        "Ac",
+        "Bc",
+        "dt",
+        "state_names",
+        "input_names",
+        "state_units",
+        "input_units",
+    },
     "cost": {"Q", "R", "P"},
     "inputs": {"lower", "upper"},
     "input_polytopes": {"name", "G", "g"},
@@ -74,6 +84,8 @@ class Scenario(ScenarioRunner):
     state_names, input_names : tuple of str
     source : str
         File path or ``"builtin:NAME"``.
+    state_units, input_units : tuple of str
+        Units of the states and inputs for axis labels (``"m"``, ``"m/s"``; empty: none given).
     """
 
     name: str
@@ -88,6 +100,8 @@ class Scenario(ScenarioRunner):
     state_names: tuple[str, ...] = ()
     input_names: tuple[str, ...] = ()
     source: str = ""
+    state_units: tuple[str, ...] = ()
+    input_units: tuple[str, ...] = ()
 
     @property
     def system(self) -> LinearSystem:
@@ -156,8 +170,18 @@ def _typed(value: Any, key: str, kinds: tuple[type, ...], what: str) -> Any:
     return value
 
 
+def _label(value: Any, key: str) -> str:
+    """A name used in labels, results and file names: a non-empty string."""
+    _typed(value, key, (str,), "a string")
+    if not value.strip():
+        raise ScenarioError(f"{key}: expected a non-empty string")
+    return value
+
+
 def _array(value: Any, key: str) -> Any:
     _typed(value, key, (list,), "an array")
+    if not value:
+        raise ScenarioError(f"{key}: is empty (expected numbers)")
     flat = (
         value
         if not value or not isinstance(value[0], list)
@@ -175,8 +199,11 @@ def _number(value: Any, key: str) -> float:
 def _build(data: dict[str, Any], source: str) -> Scenario:
     _check_keys(data, _TOP, "")
     version = data.get("version", SCHEMA_VERSION)
-    if isinstance(version, bool):  # True == 1
-        raise ScenarioError(f"version: expected the integer {SCHEMA_VERSION}, got a boolean")
+    if isinstance(version, bool) or not isinstance(version, int):  # True == 1 == 1.0
+        raise ScenarioError(
+            f"version: expected the integer {SCHEMA_VERSION}, got {type(version).__name__}"
+            f" {version!r}"
+        )
     if version != SCHEMA_VERSION:
         raise ScenarioError(
             f"version: unsupported schema version {version!r} (this chmpc reads {SCHEMA_VERSION})"
@@ -194,7 +221,7 @@ def _build(data: dict[str, Any], source: str) -> Scenario:
         else:
             _check_keys(data[sec], allowed, sec)
 
-    name = str(_typed(data.get("name", Path(source).stem), "name", (str,), "a string"))
+    name = _label(data.get("name", Path(source).stem), "name")
     description = str(_typed(data.get("description", ""), "description", (str,), "a string"))
 
     sysd = data["system"]
@@ -227,6 +254,8 @@ def _build(data: dict[str, Any], source: str) -> Scenario:
     n, m = system.n_x, system.n_u
     state_names = _names(sysd.get("state_names"), n, "system.state_names", "x")
     input_names = _names(sysd.get("input_names"), m, "system.input_names", "u")
+    state_units = _names(sysd.get("state_units"), n, "system.state_units", None)
+    input_units = _names(sysd.get("input_units"), m, "system.input_units", None)
 
     costd = data["cost"]
     for k in ("Q", "R"):
@@ -266,7 +295,7 @@ def _build(data: dict[str, Any], source: str) -> Scenario:
             lambda t=t, i=i: InputPolytope(
                 _array(_req(t, "G", f"input_polytopes[{i}]"), f"input_polytopes[{i}].G"),
                 _array(_req(t, "g", f"input_polytopes[{i}]"), f"input_polytopes[{i}].g"),
-                name=str(t.get("name", f"input_polytope{i + 1}")),
+                name=_label(t.get("name", f"input_polytope{i + 1}"), f"input_polytopes[{i}].name"),
             ),
         )
         for i, t in enumerate(data.get("input_polytopes", []))
@@ -278,7 +307,7 @@ def _build(data: dict[str, Any], source: str) -> Scenario:
                 _array(_req(t, "H", f"state_constraints[{i}]"), f"state_constraints[{i}].H"),
                 _array(_req(t, "h", f"state_constraints[{i}]"), f"state_constraints[{i}].h"),
                 horizon=_int_or_none(t.get("horizon"), f"state_constraints[{i}].horizon"),
-                name=str(t.get("name", f"state{i + 1}")),
+                name=_label(t.get("name", f"state{i + 1}"), f"state_constraints[{i}].name"),
             ),
         )
         for i, t in enumerate(data.get("state_constraints", []))
@@ -291,7 +320,7 @@ def _build(data: dict[str, Any], source: str) -> Scenario:
                 _number(_req(t, "d", f"barriers[{i}]"), f"barriers[{i}].d"),
                 _number(_req(t, "gamma", f"barriers[{i}]"), f"barriers[{i}].gamma"),
                 horizon=_int_or_none(t.get("horizon"), f"barriers[{i}].horizon"),
-                name=str(t.get("name", f"h{i + 1}")),
+                name=_label(t.get("name", f"h{i + 1}"), f"barriers[{i}].name"),
             ),
         )
         for i, t in enumerate(data.get("barriers", []))
@@ -363,6 +392,8 @@ def _build(data: dict[str, Any], source: str) -> Scenario:
         state_names,
         input_names,
         source,
+        state_units,
+        input_units,
     )
 
 
@@ -380,9 +411,10 @@ def _int_or_none(value: Any, key: str) -> int | None:
     return int(value)
 
 
-def _names(value: Any, size: int, key: str, prefix: str) -> tuple[str, ...]:
+def _names(value: Any, size: int, key: str, prefix: str | None) -> tuple[str, ...]:
+    """Names (default ``prefix1 ..``) or, with ``prefix=None``, units (default: none)."""
     if value is None:
-        return tuple(f"{prefix}{i + 1}" for i in range(size))
+        return () if prefix is None else tuple(f"{prefix}{i + 1}" for i in range(size))
     _typed(value, key, (list,), "an array of strings")
     if len(value) != size or not all(isinstance(v, str) for v in value):
         raise ScenarioError(f"{key}: expected {size} strings")

@@ -6,6 +6,7 @@ import concurrent.futures as cf
 import multiprocessing
 import os
 import signal
+import socket
 import threading
 import time
 from collections.abc import Iterable, Iterator
@@ -108,10 +109,51 @@ class _ProcessExecutor(_Executor):
             pool.shutdown(wait=True)
 
 
+def _one_line(exc: BaseException) -> str:
+    return " ".join(str(exc).split())
+
+
+def _scheduler_address(address: str) -> tuple[str, str, int | None]:
+    """``(scheme, host, port)`` of a Dask scheduler address, or a ConfigurationError."""
+    try:
+        from distributed.comm import registry
+        from distributed.comm.addressing import parse_address, parse_host_port
+    except ImportError:
+        raise ConfigurationError(
+            "--dask: needs the distributed package (pip install 'dask[distributed]')"
+        ) from None
+    hint = "expected 'local' or a scheduler address such as tcp://host:8786"
+    try:
+        scheme, loc = parse_address(address)
+        registry.get_backend(scheme)
+        if scheme not in ("tcp", "tls", "ws", "wss"):
+            return scheme, loc, None
+        host, port = parse_host_port(loc)
+    except (ValueError, TypeError) as exc:
+        raise ConfigurationError(f"--dask: {address!r}: {_one_line(exc)} ({hint})") from None
+    if not host or not 0 < int(port) < 65536:
+        raise ConfigurationError(f"--dask: {address!r}: no host or a bad port ({hint})")
+    return scheme, host, int(port)
+
+
+def _probe(address: str, host: str, port: int, timeout: float = 5.0) -> None:
+    """Fail at once, with one line, where nothing accepts connections at ``host:port``."""
+    try:
+        with socket.create_connection((host, port), timeout=timeout):
+            pass
+    except OSError as exc:
+        why = exc.strerror or type(exc).__name__
+        raise ChmpcError(
+            f"--dask: cannot reach the scheduler at {address} ({why}); is it running? Start"
+            f" one with 'dask scheduler', or use --dask local"
+        ) from None
+
+
 class _DaskExecutor(_Executor):
     name = "dask"
 
     def __init__(self, address: str, workers: int | None, processes: bool = True):
+        self._where = None if address == "local" else _scheduler_address(address)
         self.address = address
         self.workers = workers or default_workers()
         self.processes = processes
@@ -139,11 +181,14 @@ class _DaskExecutor(_Executor):
             self._client = Client(self._cluster)
         else:
             self.name = f"dask {self.address}"
+            scheme, host, port = self._where
+            if port is not None:
+                _probe(self.address, host, port)
             try:
                 self._client = Client(self.address, timeout="15s")
-            except (OSError, TimeoutError) as exc:
+            except (OSError, TimeoutError, ValueError) as exc:
                 raise ChmpcError(
-                    f"--dask: cannot connect to the scheduler at {self.address} ({exc})"
+                    f"--dask: cannot connect to the scheduler at {self.address} ({_one_line(exc)})"
                 ) from None
             try:
                 self._client.wait_for_workers(1, timeout=60)

@@ -18,10 +18,13 @@ from chmpc.studies.sampling import grid_states, resolve_coordinates
 from chmpc.studies.scenario_ref import ScenarioRef, resolve_scenario
 from chmpc.studies.spec import ComputeOptions, SweepSpec
 
-__all__ = ["STATUS_CODES", "DEFAULT_WINDOW", "FeasibilityMap", "feasibility_map"]
+__all__ = ["STATUS_CODES", "DEFAULT_WINDOW", "MAX_POINTS", "FeasibilityMap", "feasibility_map"]
 
 STATUS_CODES = {"infeasible at start": 0, "infeasible": 1, "max_steps": 2, "ok": 3}
 DEFAULT_WINDOW = (-1.5, 1.5)
+MAX_POINTS = 1_000_000
+"""The most closed loops one map runs (grid points times ``(N, M)`` settings): about two
+hours on two cores for the paper's scenario; split a larger study into several maps."""
 
 
 def _ref(scenario: str | Path | ScenarioRef) -> ScenarioRef:
@@ -67,6 +70,8 @@ class FeasibilityMap:
     report : SweepReport
         The run that computed the map.
     state_names : tuple of str
+    state_units : tuple of str
+        The scenario's units of the states (empty: none given), for axis labels.
     """
 
     scenario: str
@@ -84,6 +89,7 @@ class FeasibilityMap:
     x0: np.ndarray | None = None
     report: Any = None
     state_names: tuple[str, ...] = ()
+    state_units: tuple[str, ...] = ()
 
     def fraction_feasible(self, N: int, M: int) -> float:
         """Share of the grid from which the closed loop stays feasible."""
@@ -200,6 +206,14 @@ def feasibility_map(
         if ys is not None
         else _axis(ylim, nx if ny is None else ny, "ylim", "ny")
     )
+    Ms = _seq(M, sc.problem.M)
+    n_set = max(1, sum(1 for a in _seq(N, sc.problem.N) for b in Ms if b <= a))
+    if gx.size * gy.size * n_set > MAX_POINTS:
+        raise ConfigurationError(
+            f"grid: {gx.size} x {gy.size} starts for {n_set} (N, M) setting(s) is"
+            f" {gx.size * gy.size * n_set:.3g} closed loops, more than the {MAX_POINTS} one map"
+            " runs; use a coarser grid or fewer settings"
+        )
     b = np.zeros(n) if base is None else np.asarray(base, dtype=float)
     if b.shape != (n,):
         raise ConfigurationError(f"base: expected {n} numbers, got {len(b)}")
@@ -254,12 +268,15 @@ def feasibility_map(
         None if sc.x0 is None else sc.x0.copy(),
         rep,
         tuple(names),
+        tuple(getattr(sc, "state_units", ())),
     )
 
 
 def _axis(lim: Sequence[float], num: int, key: str, nkey: str) -> np.ndarray:
-    if len(lim) != 2 or not lim[0] < lim[1]:
-        raise ConfigurationError(f"{key}: expected LO HI with LO < HI, got {list(lim)}")
+    if len(lim) != 2 or not np.isfinite(lim).all() or not lim[0] < lim[1]:
+        raise ConfigurationError(f"{key}: expected finite LO HI with LO < HI, got {list(lim)}")
     if isinstance(num, bool) or not isinstance(num, int) or num < 1:
         raise ConfigurationError(f"{nkey}: expected a positive integer, got {num!r}")
+    if num > MAX_POINTS:
+        raise ConfigurationError(f"{nkey}: {num} grid points per axis; at most {MAX_POINTS}")
     return np.linspace(float(lim[0]), float(lim[1]), num)

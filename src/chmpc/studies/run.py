@@ -160,6 +160,7 @@ def run_sweep(
     stream: TextIO | None = None,
     keep_results: bool = False,
     dask_processes: bool = True,
+    wait: float | None = 0.0,
 ) -> SweepReport:
     """Run a sweep, committing each finished task to the store; skip what is stored already.
 
@@ -185,6 +186,10 @@ def run_sweep(
         Return every stored result in ``SweepReport.results``.
     dask_processes : bool
         LocalCluster with worker processes (default) or threads in this process.
+    wait : float or None
+        A store has one writer at a time: seconds to wait for another process that writes
+        to ``db`` (``0``, the default: fail at once; ``None``: wait as long as it takes).
+        The counts in the report are taken after the wait, so they are true.
 
     Returns
     -------
@@ -193,7 +198,8 @@ def run_sweep(
     Raises
     ------
     StoreError
-        If ``db`` is not a chmpc store or belongs to another sweep.
+        If ``db`` is not a chmpc store, belongs to another sweep, or another process is
+        writing to it (and ``wait`` ran out).
     SweepInterrupted
         (a ``KeyboardInterrupt``) on Ctrl-C, after committing what had arrived; the store
         records the run as interrupted.
@@ -203,7 +209,15 @@ def run_sweep(
     t_start = time.perf_counter()
     plan = spec if isinstance(spec, SweepPlan) else plan_sweep(spec)
     sp = plan.spec
-    store = ResultStore.open(":memory:" if db is None else db, plan.spec_hash, plan.meta())
+
+    def waiting(lock) -> None:
+        (stream or sys.stderr).write(
+            f"chmpc: waiting for another process to finish writing {db} (lock {lock})\n"
+        )
+
+    store = ResultStore.open(
+        ":memory:" if db is None else db, plan.spec_hash, plan.meta(), wait=wait, on_wait=waiting
+    )
     try:
         done = store.done_keys()
         pending = [p for p in plan.points if p.key not in done]

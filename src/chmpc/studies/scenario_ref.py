@@ -5,7 +5,6 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -64,6 +63,7 @@ def resolve_scenario(spec: str | Path, base_dir: str | Path | None = None) -> Sc
         If there is no such file or built-in scenario, or the file fails validation.
     """
     from chmpc.scenarios.builtin import builtin_scenario_text
+    from chmpc.scenarios.toml_file import parse_toml, read_text
     from chmpc.scenarios.toml_scenario import scenario_from_dict
 
     text_spec = str(spec)
@@ -79,14 +79,11 @@ def resolve_scenario(spec: str | Path, base_dir: str | Path | None = None) -> Sc
     candidates.append(path)
     found = next((p for p in candidates if p.is_file()), None)
     if found is not None:
-        text, source = found.read_text(), str(found)
+        text, source = read_text(found), str(found)
     elif path.suffix == ".toml" or os.sep in text_spec:
         raise ScenarioError(f"scenario: file not found: {text_spec}")
     else:
         text, source = builtin_scenario_text(text_spec)
-    try:
-        doc = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"scenario: {source} is not valid TOML ({exc})") from None
+    doc = parse_toml(text, source)
     sc = scenario_from_dict(doc, source=source)
     return ScenarioRef(sc.name, source, doc, _sha(_canonical(doc)), sc)

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import tomllib
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
@@ -13,6 +12,7 @@ from typing import Any
 import numpy as np
 
 from chmpc.errors import ConfigurationError, ScenarioError
+from chmpc.scenarios.toml_file import read_toml_file
 from chmpc.studies.scenario_ref import ScenarioRef, _canonical, resolve_scenario
 from chmpc.studies.worker import _problem
 
@@ -243,10 +243,7 @@ def load_sweep_spec(path: str | Path) -> SweepSpec:
     p = Path(path)
     if not p.is_file():
         raise ConfigurationError(f"sweep spec: file not found: {path}")
-    try:
-        data = tomllib.loads(p.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigurationError(f"{path}: not valid TOML ({exc})") from None
+    data = read_toml_file(p, ConfigurationError, "sweep spec")
     return sweep_spec_from_dict(data, source=str(p), base_dir=p.parent)
 
 

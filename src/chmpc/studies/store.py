@@ -24,6 +24,7 @@ __all__ = [
     "RESULT_COLUMNS",
     "StoreSummary",
     "ResultStore",
+    "lock_path",
     "worker_id",
     "append_trace",
 ]
@@ -171,16 +172,27 @@ class ResultStore:
         The file, or ``":memory:"`` for a store that lives only in this process.
     """
 
-    def __init__(self, path: str | Path, _conn: sqlite3.Connection):
+    def __init__(self, path: str | Path, _conn: sqlite3.Connection, _lock: Any = None):
         self.path = str(path)
         self._conn = _conn
+        self._lock = _lock
 
     # -- opening ----------------------------------------------------------------------------
     @classmethod
     def open(
-        cls, path: str | Path, spec_hash: str, meta: dict[str, Any] | None = None
+        cls,
+        path: str | Path,
+        spec_hash: str,
+        meta: dict[str, Any] | None = None,
+        wait: float | None = 0.0,
+        on_wait: Any = None,
     ) -> ResultStore:
-        """Open the store of a sweep, creating it if the file does not exist (or is empty).
+        """Open the store of a sweep for writing, creating it if the file does not exist.
+
+        A store has one writer at a time: this takes the store's writer lock (the file
+        ``<path>.lock`` beside it, an OS file lock that is released when the process ends,
+        however it ends) before it reads or creates anything, and holds it until
+        :meth:`close`.  Readers (:meth:`open_existing`) need no lock.
 
         Parameters
         ----------
@@ -189,34 +201,54 @@ class ResultStore:
             The sweep's hash (:attr:`chmpc.studies.SweepPlan.spec_hash`).
         meta : dict, optional
             Written to the ``meta`` table of a new store.
+        wait : float or None
+            Seconds to wait for another writer to finish: ``0`` (default) fails at once,
+            ``None`` waits as long as it takes.
+        on_wait : callable, optional
+            Called with the lock file's path once, if the store is locked and this waits.
 
         Raises
         ------
         StoreError
-            If the file is not an SQLite database, is corrupt, is an SQLite database but not
-            a chmpc store, or is the store of another sweep (the message names the file).
+            If another process is writing to the store (and ``wait`` ran out), the file is
+            not an SQLite database, is corrupt, is an SQLite database but not a chmpc store,
+            or is the store of another sweep (the message names the file).
         """
-        conn = cls._connect(path, create=True)
-        store = cls(path, conn)
+        lock = _writer_lock(path, wait, on_wait)
+        try:
+            conn = cls._connect(path, create=True)
+        except BaseException:
+            if lock is not None:
+                lock.release()
+            raise
+        store = cls(path, conn, lock)
+        try:
+            store._open_for(spec_hash, meta or {})
+        except BaseException:
+            store.close()
+            raise
+        return store
+
+    def _open_for(self, spec_hash: str, meta: dict[str, Any]) -> None:
+        """Create the tables of a new store, or check that the store is this sweep's."""
+        path = self.path
+        store = self
         tables = store._tables()
         if "meta" not in tables:
             if tables:
-                store.close()
                 raise StoreError(
                     f"{path}: an SQLite database but not a chmpc results store (it has tables"
                     f" {', '.join(sorted(tables))} and no meta table); use another --db file"
                 )
-            store._create(spec_hash, meta or {})
-        else:
-            store._check_format()
-            have = store.meta().get("spec_hash")
-            if have != spec_hash:
-                store.close()
-                raise StoreError(
-                    f"{path}: holds the results of another sweep (spec hash {str(have)[:12]},"
-                    f" this sweep {spec_hash[:12]}); use another --db file or delete this one"
-                )
-        return store
+            if store._create(spec_hash, meta):
+                return
+        store._check_format()
+        have = store.meta().get("spec_hash")
+        if have != spec_hash:
+            raise StoreError(
+                f"{path}: holds the results of another sweep (spec hash {str(have)[:12]},"
+                f" this sweep {spec_hash[:12]}); use another --db file or delete this one"
+            )
 
     @classmethod
     def open_existing(cls, path: str | Path) -> ResultStore:
@@ -304,7 +336,13 @@ class ResultStore:
                 f"{self.path}: corrupt results store (missing tables {sorted(missing)})"
             )
 
-    def _create(self, spec_hash: str, meta: dict[str, Any]) -> None:
+    def _create(self, spec_hash: str, meta: dict[str, Any]) -> bool:
+        """Create the tables in one transaction; ``False`` if a store appeared meanwhile.
+
+        (With the writer lock nothing else creates it; the check inside the transaction
+        keeps a process that writes without the lock from failing with "table meta already
+        exists".)
+        """
         from chmpc._version import __version__
 
         cols = ",\n  ".join(
@@ -314,6 +352,9 @@ class ResultStore:
         c = self._conn
         c.execute("BEGIN IMMEDIATE")
         try:
+            if self._tables():
+                c.execute("ROLLBACK")
+                return False
             c.execute("CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL)")
             c.execute(f"CREATE TABLE results (\n  {cols}\n)")
             c.execute("CREATE INDEX results_idx ON results (idx)")
@@ -345,6 +386,7 @@ class ResultStore:
         except BaseException:
             c.execute("ROLLBACK")
             raise
+        return True
 
     # -- writing ----------------------------------------------------------------------------
     def start_run(self, executor: str, workers: int, chunk: int, pending: int) -> int:
@@ -578,17 +620,64 @@ class ResultStore:
         return p
 
     def close(self) -> None:
-        """Close the connection (committed tasks are on disk already)."""
+        """Close the connection and release the writer lock (committed tasks are on disk)."""
         try:
             self._conn.close()
         except sqlite3.Error:  # pragma: no cover
             pass
+        lock, self._lock = self._lock, None
+        if lock is not None:
+            lock.release()
 
     def __enter__(self) -> ResultStore:
         return self
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+def lock_path(path: str | Path) -> Path:
+    """The writer lock of the store ``path``: ``<path>.lock`` beside it."""
+    p = Path(path)
+    return p.with_name(p.name + ".lock")
+
+
+def _writer_lock(path: str | Path, wait: float | None, on_wait: Any = None) -> Any:
+    """Take the writer lock of the store ``path`` (none for ``":memory:"``), or raise."""
+    if str(path) == ":memory:":
+        return None
+    from filelock import FileLock, Timeout
+
+    p = Path(path)
+    if p.is_dir():
+        raise StoreError(f"{path}: is a folder, not a results store")
+    lp = lock_path(p)
+    try:
+        lp.parent.mkdir(parents=True, exist_ok=True)
+        lock = FileLock(str(lp))
+        try:
+            lock.acquire(timeout=0)
+            return lock
+        except Timeout:
+            if wait is not None and wait <= 0:
+                raise StoreError(
+                    f"{path}: another process is writing to this store (one writer at a"
+                    f" time; lock {lp}); let it finish, or wait for it (chmpc sweep --wait)"
+                ) from None
+        if on_wait is not None:
+            on_wait(lp)
+        try:
+            lock.acquire(timeout=-1 if wait is None else wait)
+        except Timeout:
+            raise StoreError(
+                f"{path}: another process is still writing to this store after {wait:g} s of"
+                f" waiting (lock {lp})"
+            ) from None
+        return lock
+    except OSError as exc:
+        raise StoreError(
+            f"{path}: cannot take the store's writer lock {lp} ({exc.strerror or exc})"
+        ) from None
 
 
 def worker_id() -> str:

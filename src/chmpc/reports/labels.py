@@ -1,0 +1,35 @@
+"""Axis labels: a scenario's state and input names with their units."""
+
+from __future__ import annotations
+
+__all__ = ["axis_label", "input_labels", "state_labels", "time_label"]
+
+
+def axis_label(name: str, unit: str = "") -> str:
+    """``"px (m)"``, or the bare name without a unit."""
+    return f"{name} ({unit})" if unit else name
+
+
+def _labels(names, units, prefix: str, n: int) -> list[str]:
+    names = list(names) or [f"{prefix}{i + 1}" for i in range(n)]
+    units = list(units) if len(units or ()) == len(names) else [""] * len(names)
+    return [axis_label(a, u) for a, u in zip(names, units, strict=True)]
+
+
+def state_labels(scenario, n: int = 0) -> list[str]:
+    """Axis labels of the states of ``scenario`` (names and, where given, units)."""
+    return _labels(
+        getattr(scenario, "state_names", ()), getattr(scenario, "state_units", ()), "x", n
+    )
+
+
+def input_labels(scenario, n: int = 0) -> list[str]:
+    """Axis labels of the inputs of ``scenario`` (names and, where given, units)."""
+    return _labels(
+        getattr(scenario, "input_names", ()), getattr(scenario, "input_units", ()), "u", n
+    )
+
+
+def time_label(dt: float | None) -> str:
+    """``"time t (s)"`` for a sampled system with a known sampling time, else ``"step k"``."""
+    return "time t (s)" if dt else "step k"
