@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import sys
 from pathlib import Path
 
@@ -40,8 +41,32 @@ def rng():
     return np.random.default_rng(12345)
 
 
+OPTIONAL_TEST_MODULES = {
+    "casadi": "the nonlinear tests (tests/test_nonlinear.py)",
+    "pandas": "the Parquet export test",
+    "pyarrow": "the Parquet export test",
+}
+"""Packages of the optional test group ``test-all`` and the tests that skip without them."""
+
+
 def pytest_configure(config):
-    """osqp warns about a future default on every solve; not ours to fix."""
+    """osqp warns about a future default on every solve; not ours to fix.
+
+    With ``CHMPC_ALL_TESTS=1`` (CI) every optional test package must be installed, so that
+    no test is skipped for a missing package.
+    """
     config.addinivalue_line(
         "filterwarnings", "ignore:The default value of raise_error:PendingDeprecationWarning"
     )
+    if os.environ.get("CHMPC_ALL_TESTS") == "1":
+        import importlib.util
+
+        missing = [m for m in OPTIONAL_TEST_MODULES if importlib.util.find_spec(m) is None]
+        if missing:
+            raise pytest.UsageError(
+                "CHMPC_ALL_TESTS=1 but "
+                + ", ".join(missing)
+                + " missing (needed by "
+                + "; ".join(sorted({OPTIONAL_TEST_MODULES[m] for m in missing}))
+                + "): pip install -e '.[test-all]'"
+            )

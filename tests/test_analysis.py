@@ -832,9 +832,9 @@ def reproduced(tmp_path_factory):
 
 
 def _paper_part_names():
-    """The files of Table 1, Fig. 2 and Fig. 3 for both parameter sets."""
+    """The files of Table 1, Fig. 2 and Fig. 3 for the three parameter sets."""
     names = set()
-    for key in ("paper", "paper-certificate"):
+    for key in ("paper", "paper-certificate", "paper-terminal"):
         names |= {f"table1_{key}.csv", f"table1_{key}.json"}
         for fig in ("fig2", "fig3"):
             names |= {f"{fig}_{key}.{ext}" for ext in ("png", "svg", "csv", "json")}
@@ -893,12 +893,82 @@ def test_reproduce_report(reproduced):
     )
     for name in ("table1_paper.csv", "fig2_paper-certificate.png", "fig3_paper.png"):
         assert name in text
-    # every failed claim check is listed under "Where the results differ"
+    # every claim that fails or was not checked is listed under "Where the results differ"
     tail = text.split("Where the results differ", 1)[1]
     for key, checks in res.checks.items():
         for c in checks:
-            if not c["holds"]:
+            if c["verdict"] != "holds":
                 assert c["claim"] in tail, (key, c["claim"])
+        n = {v: sum(c["verdict"] == v for c in checks) for v in ("holds", "fails", "not checked")}
+        summary = f"{n['holds']} hold, {n['fails']} fail, {n['not checked']} not checked"
+        assert summary in text, (key, summary)
+
+
+def test_reproduce_a_vacuous_claim_is_not_checked(reproduced):
+    """With `paper`, alpha <= 0 for every M: Theorem 1 claims nothing there."""
+    res, _ = reproduced
+    assert all(r["alpha"] <= 0 for r in res.fig2["paper"]["rows"])
+    by = {c["claim"]: c for c in res.checks["paper"]}
+    theorem = by["Theorem 1 holds numerically: alpha J <= V_N(x0) whenever alpha > 0"]
+    assert theorem["verdict"] == "not checked" and theorem["holds"] is None
+    for claim in (
+        "the bound improves monotonically in M (M = 8 .. 19)",
+        "the bound is reasonably tight (within 10% of J at the largest M)",
+    ):
+        assert by[claim]["verdict"] == "not checked", claim
+
+
+def test_reproduce_progress_counts_every_closed_loop(reproduced):
+    """The bar's total is every closed loop of every part, comparison and gamma sweep included."""
+    res, _ = reproduced
+    p = res.progress
+    n_table = sum(len(t["rows"]) for t in res.table1.values())
+    n_fig = sum(len(f["rows"]) for f in res.fig2.values()) + sum(
+        len(f["runs"]) for f in res.fig3.values()
+    )
+    n_cmp = len(res.comparison.rows) + 2 * len(res.comparison.gamma_sweep["gamma"])
+    assert p["closed_loops"] == p["closed_loops_planned"] == n_table + n_fig + n_cmp
+    assert p["work"] == p["work_planned"]
+
+
+def test_reproduce_paper_terminal(reproduced):
+    """The issue's numbers: J(M=1) and J(M>=3) of `paper-terminal` for N = 6, 13, 20."""
+    res, _ = reproduced
+    J = {(r["N"], r["M"]): r["J"] for r in res.table1["paper-terminal"]["rows"]}
+    for N, j1, j3 in ((6, 141.5, 128.0), (13, 141.0, 127.5), (20, 140.9, 127.3)):
+        assert round(J[N, 1], 1) == j1 and all(
+            round(J[N, m], 1) == j3 for m in (3, 5, 7, 9) if m < N
+        ), N
+    by = {c["claim"]: c["verdict"] for c in res.checks["paper-terminal"]}
+    assert by["M = 1 is 10-13% costlier than M >= 3"] == "holds"
+    assert by["J is almost flat in N for M >= 3 (spread below 5%)"] == "holds"
+    text = (res.out / "report.md").read_text()
+    section = text.split("## Parameter set `paper-terminal`", 1)[1].split("\n## ", 1)[0]
+    assert "terminal weight P" in section
+    assert (
+        "uses no terminal cost" in section and "hypothesis about the paper's experiments" in section
+    )
+
+
+def test_reproduce_says_why_the_unconstrained_column_costs_more(reproduced):
+    res, _ = reproduced
+    J = {(r["N"], r["M"]): r for r in res.table1["paper"]["rows"]}
+    assert J[6, 0]["J"] > max(J[6, m]["J"] for m in (1, 3, 5))
+    assert J[6, 0]["max_abs_input"] < 2.0  # the inputs do not saturate
+    text = (res.out / "report.md").read_text()
+    section = text.split("## Parameter set `paper`", 1)[1].split("\n## ", 1)[0]
+    assert f"At N = 6 the unconstrained loop costs more (J = {J[6, 0]['J']:.4f})" in section
+    assert "not input saturation" in section
+    other = text.split("## Parameter set `paper-certificate`", 1)[1].split("\n## ", 1)[0]
+    assert "the unconstrained loop costs more" not in other  # equal columns there
+
+
+def test_reproduce_gamma_table_says_why_a_cell_is_empty(reproduced):
+    res, _ = reproduced
+    text = (res.out / "report.md").read_text()
+    gamma = text.split("Gamma sweep", 1)[1]
+    assert "| 0.5 | infeasible at step 0 | – | – |" in gamma
+    assert "A cell is" in gamma and "infeasible at step k" in gamma
 
 
 def test_reproduce_paper_parts_are_deterministic(reproduced):

@@ -393,3 +393,253 @@ def test_subprocess_exit_codes(tmp_path, infeasible_toml):
         assert bad.stderr.count("\n") == 1
     stop = run("simulate", infeasible_toml, "--on-infeasible", "stop", "--json", "-")
     assert stop.returncode == 0 and json.loads(stop.stdout)["status"] == "infeasible"
+
+
+# ---------------------------------------------------------------------------------------------
+# bad input found by fuzzing (issue 13): each a one-line error with exit status 2
+# ---------------------------------------------------------------------------------------------
+
+# a valid scenario; each case below breaks one thing
+OK_TOML = INFEASIBLE_TOML.replace("x0 = [-0.8, 0.6, -3.0, -3.0]", "x0 = [-0.8, 0.6, 0.0, 0.0]")
+
+
+def _file(d, name, data):
+    p = d / name
+    p.write_bytes(data if isinstance(data, bytes) else data.encode())
+    return p
+
+
+def _toml(d, text, name="bad.toml"):
+    return ["simulate", _file(d, name, text)]
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:  # a port on the loopback that nothing listens on
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+FUZZ_CASES = {
+    "latin-1": (
+        lambda d: _toml(d, OK_TOML.replace('"velocity"', '"vélocité"').encode("latin-1")),
+        "not UTF-8",
+    ),
+    "utf-16": (lambda d: _toml(d, OK_TOML.encode("utf-16")), "not UTF-8"),
+    "binary": (lambda d: _toml(d, bytes(range(256)) * 8), "not UTF-8"),
+    "binary-sweep-spec": (
+        lambda d: ["sweep", _file(d, "spec.toml", bytes(range(256)) * 8)],
+        "not UTF-8",
+    ),
+    "nested-arrays": (lambda d: _toml(d, OK_TOML + "x = " + "[" * 3000 + "]" * 3000), "deeply"),
+    "nested-tables": (
+        lambda d: _toml(d, OK_TOML + "x = " + "{a = " * 2000 + "1" + "}" * 2000),
+        "deeply",
+    ),
+    "R-empty": (lambda d: _toml(d, OK_TOML.replace("R = [10.0, 10.0]", "R = []")), "cost.R"),
+    "name-bool": (
+        lambda d: _toml(d, OK_TOML.replace('name = "velocity"', "name = true")),
+        "state_constraints[0].name",
+    ),
+    "name-list": (
+        lambda d: _toml(d, OK_TOML.replace('name = "velocity"', 'name = ["a"]')),
+        "state_constraints[0].name",
+    ),
+    "name-table": (
+        lambda d: _toml(d, OK_TOML.replace('name = "velocity"', "name = {a = 1}")),
+        "state_constraints[0].name",
+    ),
+    "name-nan": (
+        lambda d: _toml(d, OK_TOML.replace('name = "velocity"', "name = nan")),
+        "state_constraints[0].name",
+    ),
+    "version-float": (lambda d: _toml(d, "version = 1.0\n" + OK_TOML), "version"),
+    "builtin-with-a-path": (lambda d: ["simulate", "../data/paper"], "../data/paper"),
+    "simulate-out-empty": (lambda d: ["simulate", "paper", "--out", ""], "--out"),
+    "simulate-json-empty": (lambda d: ["simulate", "paper", "--json", ""], "--json"),
+    "map-grid-huge": (lambda d: ["map", "paper", "--grid", "100000", "--no-progress"], "grid"),
+    "map-xlim-nan": (lambda d: ["map", "paper", "--xlim", "nan", "1"], "--xlim"),
+    "map-dask-scheme": (
+        lambda d: ["map", "paper", "--grid", "2", "--dask", "bogus-scheme://x:1"],
+        "bogus-scheme",
+    ),
+    "sweep-dask-address": (
+        lambda d: [
+            "sweep",
+            _file(d, "s.toml", SWEEP_SPEC),
+            "--db",
+            d / "s.db",
+            "--dask",
+            "not-an-address",
+        ],
+        "not-an-address",
+    ),
+    "sweep-dask-refused": (
+        lambda d: [
+            "sweep",
+            _file(d, "s.toml", SWEEP_SPEC),
+            "--db",
+            d / "s.db",
+            "--dask",
+            f"tcp://127.0.0.1:{_free_port()}",
+        ],
+        "cannot reach the scheduler",
+    ),
+    "solver-ipopt-for-a-linear-scenario": (
+        lambda d: ["simulate", "paper", "--solver", "ipopt"],
+        "linear (a QP)",
+    ),
+    "compare-gamma-M-above-N": (
+        lambda d: ["compare", "paper", "-N", "6", "-M", "1", "--gamma-sweep", "--gamma-M", "9"],
+        "--gamma-M",
+    ),
+}
+
+SWEEP_SPEC = """
+version = 1
+name = "tiny"
+[scenario]
+name = "paper"
+[grid]
+N = [6]
+M = [1, 3]
+[[initial_states]]
+kind = "scenario"
+[[initial_states]]
+kind = "grid"
+coordinates = ["px", "py"]
+base = [0.0, 0.0, 0.0, 0.0]
+axes = [{start = -0.5, stop = 0.5, num = 4}, {start = 0.0, stop = 1.0, num = 4}]
+"""
+
+
+@pytest.mark.parametrize("case", sorted(FUZZ_CASES))
+def test_fuzz_found_bad_input_is_one_line(capsys, tmp_path, case):
+    argv, needle = FUZZ_CASES[case]
+    rc, out, err = run_cli(capsys, *argv(tmp_path))
+    _one_error_line(rc, out, err)
+    assert needle in err, err
+
+
+def test_compare_M_0_prints_no_nan(capsys, tmp_path):
+    rc, out, err = run_cli(
+        capsys, "compare", "paper", "-N", "6", "-M", "0", "--steps", "50", "--json", "-"
+    )
+    assert rc == 0, err
+    assert "nan" not in (out + err).lower()
+    doc = json.loads(out)
+    assert all(
+        r["solve_time_median_s"] is None or r["solve_time_median_s"] > 0 for r in doc["controllers"]
+    )
+
+
+def test_compare_nothing_measured_is_a_dash(capsys, infeasible_toml):
+    """A loop infeasible at its start has no J and no inputs: '-' and null, not 0."""
+    rc, out, err = run_cli(capsys, "compare", infeasible_toml, "-M", "1", "--json", "-")
+    assert rc == 0, err
+    doc = json.loads(out)
+    row = next(r for r in doc["controllers"] if r["name"] == "MPC-CBF N=6 M=1")
+    assert row["status"] == "infeasible" and row["steps"] == 0
+    assert row["closed_loop_cost"] is None and row["max_abs_input"] is None
+    line = next(ln for ln in err.splitlines() if "MPC-CBF N=6 M=1" in ln)
+    assert line.split()[4] == "-"  # the J column
+
+
+def test_compare_gamma_M(capsys, paper_scenario):
+    from chmpc.baselines.compare import gamma_sweep
+
+    rc, out, err = run_cli(
+        capsys, "compare", "paper", "-M", "1", "5", "--gamma-sweep", "--gamma-M", "1", "--json", "-"
+    )
+    assert rc == 0, err
+    gs = json.loads(out)["gamma_sweep"]
+    assert gs["M"] == 1
+    lib = gamma_sweep(paper_scenario, 20, 1)
+    assert gs["controllers"]["MPC-CBF N=20 M=1"]["J"] == pytest.approx(
+        lib["controllers"]["MPC-CBF N=20 M=1"]["J"], rel=1e-12
+    )
+    assert "gamma sweep at N=20, M=1" in err
+    rc, out, err = run_cli(capsys, "compare", "paper", "-M", "1", "--gamma-M", "1")
+    _one_error_line(rc, out, err)
+
+
+def test_simulate_prints_the_state_constraint_margin(capsys, paper_scenario):
+    rc, out, err = run_cli(capsys, "simulate", "paper", "-N", "6", "-M", "1")
+    assert rc == 0
+    res = paper_scenario.simulate(6, 1)
+    assert "violation" not in out
+    assert f"smallest state-constraint margin {-res.max_state_violation:.6g}" in out
+
+
+def test_help_texts(capsys):
+    for argv, needles in (
+        (["simulate", "--help"], ["(.py)", "Only run files you trust", "ipopt for a nonlinear"]),
+        (["compare", "--help"], ["--gamma-M", "the largest -M", "Only run files you trust"]),
+        (["map", "--help"], ["range of the first gridded coordinate", "--wait"]),
+        (["sweep", "--help"], ["--wait", "one writer at a time"]),
+    ):
+        rc, out, err = run_cli(capsys, *argv)
+        assert rc == 0
+        text = " ".join(out.split())
+        for n in needles:
+            assert n in text, (argv, n)
+
+
+def test_missing_casadi_gives_the_install_hint(capsys, monkeypatch):
+    from pathlib import Path
+
+    monkeypatch.setitem(sys.modules, "casadi", None)  # makes "import casadi" fail
+    example = Path(__file__).resolve().parents[1] / "examples" / "unicycle.py"
+    rc, out, err = run_cli(capsys, "simulate", example)
+    _one_error_line(rc, out, err)
+    assert "pip install 'chmpc[nonlinear]'" in err
+
+
+def test_a_second_sweep_on_a_store_gets_an_error_or_waits_and_counts_true(capsys, tmp_path):
+    """One writer at a time: the second `chmpc sweep` stops with one line, or waits with
+    --wait and then reports what really happened (every point was in the store already)."""
+    import threading
+
+    from chmpc.studies.run import run_sweep
+    from chmpc.studies.spec import load_sweep_spec
+    from chmpc.studies.store import ResultStore, lock_path
+
+    spec = _file(tmp_path, "s.toml", SWEEP_SPEC)
+    db = tmp_path / "s.db"
+    started = threading.Event()
+    report = {}
+
+    def sweep():
+        started.set()
+        report["first"] = run_sweep(load_sweep_spec(spec), db, workers=1, progress=False, wait=None)
+
+    # hold the lock as the first writer would, while the test starts the second
+    from filelock import FileLock
+
+    holder = FileLock(str(lock_path(db)))
+    holder.acquire()
+    try:
+        rc, out, err = run_cli(capsys, "sweep", spec, "--db", db, "--workers", "1", "--no-progress")
+        _one_error_line(rc, out, err)
+        assert "another process is writing" in err and "--wait" in err
+    finally:
+        holder.release()
+    t = threading.Thread(target=sweep)
+    holder.acquire()  # both sweeps queue behind the test; whichever gets the store first runs
+    t.start()
+    started.wait(10)
+    holder.release()
+    rc, out, err = run_cli(
+        capsys, "sweep", spec, "--db", db, "--workers", "1", "--no-progress", "--wait"
+    )
+    t.join(60)
+    assert rc == 0, err
+    total = report["first"].points_total
+    before = re.search(r"(\d+) already in the store, (\d+) computed", out)
+    assert before, out
+    done_before, computed = map(int, before.groups())
+    assert done_before + computed == total
+    assert report["first"].points_computed + computed == total  # nothing counted twice
+    with ResultStore.open_existing(db) as st:
+        assert st.count() == total

@@ -52,7 +52,10 @@ from chmpc.nonlinear import (
 )
 from chmpc.scenarios.python_scenario import PythonScenario, load_python_scenario
 
-ca = pytest.importorskip("casadi", reason="the nonlinear extension needs CasADi")
+ca = pytest.importorskip(
+    "casadi",
+    reason="the nonlinear tests need CasADi: pip install -e '.[test-all]' (CI installs it)",
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 EXAMPLES = ROOT / "examples"

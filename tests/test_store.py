@@ -204,8 +204,9 @@ def test_summary_and_exports(store_path, tmp_path):
 
 
 def test_parquet_export(store_path, tmp_path):
-    pd = pytest.importorskip("pandas")
-    pytest.importorskip("pyarrow")
+    why = "the Parquet export needs pandas and pyarrow: pip install -e '.[test-all]' (CI has them)"
+    pd = pytest.importorskip("pandas", reason=why)
+    pytest.importorskip("pyarrow", reason=why)
     with ResultStore.open(store_path, "a" * 64) as st:
         run = st.start_run("serial", 1, 4, 4)
         st.add_task(_record([_result(i) for i in range(4)]), run, 0)
@@ -235,3 +236,92 @@ def test_cli_results(store_path, tmp_path, capsys):
     assert sweep_main(["results", str(bad)]) == 2
     err = capsys.readouterr().err
     assert err.startswith("chmpc: error:") and str(bad) in err and len(err.splitlines()) == 1
+
+
+# ---------------------------------------------------------------------------------------------
+# one writer at a time
+# ---------------------------------------------------------------------------------------------
+
+
+def test_a_second_writer_gets_a_clear_error(store_path):
+    first = ResultStore.open(store_path, "a" * 64)
+    with pytest.raises(StoreError, match="another process is writing") as exc:
+        ResultStore.open(store_path, "a" * 64)
+    assert str(store_path) in str(exc.value) and "--wait" in str(exc.value)
+    with ResultStore.open_existing(store_path) as reader:  # readers need no lock
+        assert reader.count() == 0
+    first.close()
+    ResultStore.open(store_path, "a" * 64).close()  # free again once the first is closed
+
+
+def test_a_failed_open_releases_the_lock(store_path):
+    ResultStore.open(store_path, "a" * 64).close()
+    with pytest.raises(StoreError, match="another sweep"):
+        ResultStore.open(store_path, "b" * 64)
+    ResultStore.open(store_path, "a" * 64).close()
+
+
+def _hold_lock(path, ready, release):
+    st = ResultStore.open(path, "a" * 64)
+    ready.set()
+    release.wait(30)
+    st.add_task(_record([_result(0), _result(1)]), st.start_run("serial", 1, 2, 2), 0)
+    st.close()
+
+
+def test_a_waiting_writer_gets_the_store_when_the_first_is_done(store_path):
+    import multiprocessing
+    import threading
+
+    ctx = multiprocessing.get_context("fork")
+    ready, release = ctx.Event(), ctx.Event()
+    proc = ctx.Process(target=_hold_lock, args=(store_path, ready, release))
+    proc.start()
+    try:
+        assert ready.wait(30)
+        with pytest.raises(StoreError, match=r"still writing to this store after 0\.2 s"):
+            ResultStore.open(store_path, "a" * 64, wait=0.2)
+        waited = []
+        threading.Timer(0.3, release.set).start()
+        with ResultStore.open(store_path, "a" * 64, wait=None, on_wait=waited.append) as st:
+            assert st.count() == 2  # it sees everything the first writer committed
+        assert len(waited) == 1 and str(waited[0]).endswith(".db.lock")
+    finally:
+        release.set()
+        proc.join(30)
+    assert proc.exitcode == 0
+
+
+def _open_at_once(path, barrier, wait, out):
+    barrier.wait(30)
+    try:
+        ResultStore.open(path, "a" * 64, wait=wait).close()
+        out.put("ok")
+    except StoreError as exc:
+        out.put(
+            "StoreError: another process is writing" if "another process" in str(exc) else str(exc)
+        )
+    except Exception as exc:  # noqa: BLE001 - what the test looks for
+        out.put(f"{type(exc).__name__}: {exc}")
+
+
+@pytest.mark.parametrize("wait", [None, 0.0])
+def test_writers_that_start_at_the_same_moment_on_a_new_store(tmp_path, wait):
+    """No 'table meta already exists': the lock is taken before the store is created."""
+    import multiprocessing
+
+    ctx = multiprocessing.get_context("fork")
+    path = tmp_path / "new.db"
+    n = 4
+    barrier, out = ctx.Barrier(n), ctx.Queue()
+    procs = [ctx.Process(target=_open_at_once, args=(path, barrier, wait, out)) for _ in range(n)]
+    for p in procs:
+        p.start()
+    got = sorted(out.get(timeout=60) for _ in procs)
+    for p in procs:
+        p.join(30)
+    allowed = {"ok"} if wait is None else {"ok", "StoreError: another process is writing"}
+    assert set(got) <= allowed, got
+    assert "ok" in got
+    with ResultStore.open_existing(path) as st:
+        assert st.meta()["spec_hash"] == "a" * 64

@@ -438,7 +438,7 @@ def test_ctrl_c_keeps_what_was_committed(tmp_path):
         _cleanup(proc)
     assert proc.returncode == 130, err
     assert "rerun the same command to resume" in err
-    assert "Traceback" not in err
+    assert "Traceback" not in err, err
     with ResultStore.open_existing(db) as st:
         n = st.count()
         assert [r["status"] for r in st.runs()] == ["interrupted"]

@@ -249,16 +249,20 @@ def run_sweep(
         interrupted = False
         status = "interrupted"
         run = None
-        bar = tqdm(
-            total=len(pending),
-            unit="pt",
-            desc=sp.name,
-            file=stream or sys.stderr,
-            disable=not progress or not pending,
-            smoothing=0.05,
-            mininterval=0.5,
-            dynamic_ncols=True,
-        )
+
+        def new_bar(show: bool):
+            return tqdm(
+                total=len(pending),
+                unit="pt",
+                desc=sp.name,
+                file=stream or sys.stderr,
+                disable=not show,
+                smoothing=0.05,
+                mininterval=0.5,
+                dynamic_ncols=True,
+            )
+
+        bar = new_bar(False)  # shown once the workers are up (a failed start prints one line)
         t1 = time.perf_counter()
 
         def report() -> SweepReport:
@@ -298,6 +302,7 @@ def run_sweep(
             if tasks:
                 t0 = time.perf_counter()
                 ex.start()
+                bar = new_bar(progress and bool(pending))
                 startup = time.perf_counter() - t0
                 run = store.start_run(ex.name, ex.workers, size, len(pending))
                 t1 = time.perf_counter()
