@@ -468,3 +468,18 @@ def test_solver_options_in_file_are_converted(tmp_path):
 def test_version_boolean(tmp_path):
     with pytest.raises(ScenarioError, match="version"):
         load_scenario(write(tmp_path, "version = true\n" + TINY))
+
+
+def test_the_example_of_docs_scenarios_runs_and_converges_within_its_step_limit():
+    import re
+    from pathlib import Path
+
+    from chmpc.scenarios.toml_file import parse_toml
+    from chmpc.scenarios.toml_scenario import scenario_from_dict
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "scenarios.md").read_text()
+    text = re.findall(r"```toml\n(.*?)```", doc, re.S)[0]
+    sc = scenario_from_dict(parse_toml(text, "docs/scenarios.md"), "docs/scenarios.md")
+    res = sc.simulate()
+    assert res.status == "ok" and res.converged and res.T < sc.max_steps
+    assert sc.state_units == ("m", "m/s") and sc.input_units == ("m/s^2",)

@@ -704,3 +704,26 @@ def test_compute_options_and_build_errors():
     with pytest.raises(ConfigurationError, match="initial_states"):
         SweepSpec.build("paper", N=[5], M=[2], x0s=[[1.0, 2.0]])
     assert isinstance(StoreError("x"), ChmpcError)
+
+
+def test_the_python_snippet_of_docs_sweeps_guards_the_pool():
+    """The snippet runs as a script: run_sweep is called under `if __name__ == "__main__":`."""
+    import ast
+    import re
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "sweeps.md").read_text()
+    snippet = re.findall(r"```python\n(.*?)```", doc, re.S)[-1]
+    tree = ast.parse(snippet)
+    guards = [
+        n
+        for n in tree.body
+        if isinstance(n, ast.If)
+        and "__name__" in ast.unparse(n.test)
+        and "__main__" in ast.unparse(n.test)
+    ]
+    assert len(guards) == 1
+    calls = [
+        n for n in ast.walk(tree) if isinstance(n, ast.Call) and ast.unparse(n.func) == "run_sweep"
+    ]
+    inside = {id(n) for n in ast.walk(guards[0])}
+    assert calls and all(id(c) in inside for c in calls)
