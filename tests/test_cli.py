@@ -413,6 +413,10 @@ def _toml(d, text, name="bad.toml"):
     return ["simulate", _file(d, name, text)]
 
 
+def _sweep(d, *options):
+    return ["sweep", _file(d, "s.toml", SWEEP_SPEC), "--db", d / "s.db", *options]
+
+
 def _free_port() -> int:
     import socket
 
@@ -438,22 +442,19 @@ FUZZ_CASES = {
         "deeply",
     ),
     "R-empty": (lambda d: _toml(d, OK_TOML.replace("R = [10.0, 10.0]", "R = []")), "cost.R"),
-    "name-bool": (
-        lambda d: _toml(d, OK_TOML.replace('name = "velocity"', "name = true")),
-        "state_constraints[0].name",
-    ),
-    "name-list": (
-        lambda d: _toml(d, OK_TOML.replace('name = "velocity"', 'name = ["a"]')),
-        "state_constraints[0].name",
-    ),
-    "name-table": (
-        lambda d: _toml(d, OK_TOML.replace('name = "velocity"', "name = {a = 1}")),
-        "state_constraints[0].name",
-    ),
-    "name-nan": (
-        lambda d: _toml(d, OK_TOML.replace('name = "velocity"', "name = nan")),
-        "state_constraints[0].name",
-    ),
+    **{
+        f"name-{kind}": (
+            lambda d, v=value: _toml(d, OK_TOML.replace('name = "velocity"', f"name = {v}")),
+            "state_constraints[0].name",
+        )
+        for kind, value in (
+            ("bool", "true"),
+            ("list", '["a"]'),
+            ("table", "{a = 1}"),
+            ("nan", "nan"),
+            ("empty", '""'),
+        )
+    },
     "version-float": (lambda d: _toml(d, "version = 1.0\n" + OK_TOML), "version"),
     "builtin-with-a-path": (lambda d: ["simulate", "../data/paper"], "../data/paper"),
     "simulate-out-empty": (lambda d: ["simulate", "paper", "--out", ""], "--out"),
@@ -464,26 +465,9 @@ FUZZ_CASES = {
         lambda d: ["map", "paper", "--grid", "2", "--dask", "bogus-scheme://x:1"],
         "bogus-scheme",
     ),
-    "sweep-dask-address": (
-        lambda d: [
-            "sweep",
-            _file(d, "s.toml", SWEEP_SPEC),
-            "--db",
-            d / "s.db",
-            "--dask",
-            "not-an-address",
-        ],
-        "not-an-address",
-    ),
+    "sweep-dask-address": (lambda d: _sweep(d, "--dask", "not-an-address"), "not-an-address"),
     "sweep-dask-refused": (
-        lambda d: [
-            "sweep",
-            _file(d, "s.toml", SWEEP_SPEC),
-            "--db",
-            d / "s.db",
-            "--dask",
-            f"tcp://127.0.0.1:{_free_port()}",
-        ],
+        lambda d: _sweep(d, "--dask", f"tcp://127.0.0.1:{_free_port()}"),
         "cannot reach the scheduler",
     ),
     "solver-ipopt-for-a-linear-scenario": (

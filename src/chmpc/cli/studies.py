@@ -165,22 +165,15 @@ def add_parsers(subparsers: Any) -> None:
         metavar="NX",
         help="grid points per axis: NX [NY] (default 21)",
     )
-    m.add_argument(
-        "--xlim",
-        type=finite_float,
-        nargs=2,
-        default=[-1.5, 1.5],
-        metavar=("LO", "HI"),
-        help="range of the first gridded coordinate (default -1.5 1.5)",
-    )
-    m.add_argument(
-        "--ylim",
-        type=finite_float,
-        nargs=2,
-        default=[-1.5, 1.5],
-        metavar=("LO", "HI"),
-        help="range of the second gridded coordinate (default -1.5 1.5)",
-    )
+    for flag, which in (("--xlim", "first"), ("--ylim", "second")):
+        m.add_argument(
+            flag,
+            type=finite_float,
+            nargs=2,
+            default=[-1.5, 1.5],
+            metavar=("LO", "HI"),
+            help=f"range of the {which} gridded coordinate (default -1.5 1.5)",
+        )
     m.add_argument(
         "--coords",
         nargs=2,

@@ -116,6 +116,25 @@ def _monotone(values: dict, keys: Sequence, label) -> _Checks:
     return ch
 
 
+def _non_increasing(J: dict, Ns: list, Ms: list, along: str) -> dict[str, Any]:
+    """The claim that J does not increase in ``along`` ("M" or "N") for every other horizon."""
+    ch = _Checks.new()
+    for fixed in Ns if along == "M" else Ms:
+        if along == "M":
+            keys = [(fixed, m) for m in Ms if m < fixed]
+            label = lambda a, b: f"N={a[0]}: M={a[1]} to {b[1]}"  # noqa: E731
+        else:
+            keys = [(n, fixed) for n in Ns if fixed < n]
+            label = lambda a, b: f"M={a[1]}: N={a[0]} to {b[0]}"  # noqa: E731
+        ch.extend(_monotone(J, keys, label))
+    claim = (
+        "for every N, J is non-increasing in M"
+        if along == "M"
+        else "for fixed M, J is non-increasing in N"
+    )
+    return ch.verdict(claim, "no table", "no increase found")
+
+
 def check_claims(t1: dict, f2: dict, full: dict[str, Any]) -> list[dict[str, Any]]:
     """Check each claim of the paper on one parameter set.
 
@@ -142,11 +161,7 @@ def check_claims(t1: dict, f2: dict, full: dict[str, Any]) -> list[dict[str, Any
     out = []
 
     # 1. for every N, J is non-increasing in M
-    ch = _Checks.new()
-    for N in Ns:
-        keys = [(N, m) for m in Ms if m < N]
-        ch.extend(_monotone(J, keys, lambda a, b: f"N={a[0]}: M={a[1]} to {b[1]}"))
-    out.append(ch.verdict("for every N, J is non-increasing in M", "no table", "no increase found"))
+    out.append(_non_increasing(J, Ns, Ms, "M"))
 
     # 2. M = 1 is 10-13% costlier than M >= 3 (half a percent of slack on each side)
     ch = _Checks.new()
@@ -162,11 +177,7 @@ def check_claims(t1: dict, f2: dict, full: dict[str, Any]) -> list[dict[str, Any
     out.append(ch.verdict("M = 1 is 10-13% costlier than M >= 3", "no M >= 3 in the table"))
 
     # 3. for fixed M, J is non-increasing in N
-    ch = _Checks.new()
-    for M in Ms:
-        keys = [(N, M) for N in Ns if M < N]
-        ch.extend(_monotone(J, keys, lambda a, b: f"M={a[1]}: N={a[0]} to {b[0]}"))
-    out.append(ch.verdict("for fixed M, J is non-increasing in N", "no table", "no increase found"))
+    out.append(_non_increasing(J, Ns, Ms, "N"))
 
     # 4. J is almost flat in N for M >= 3: the spread over N only grows with more points, so a
     # spread >= 5% among the values present is a counterexample for the full grid too

@@ -272,21 +272,18 @@ def write_report(result, scenarios, g: dict[str, Any], quick: bool) -> Path:
         ]
         L += _comparison_claims(result.comparison)
     L += ["## Where the results differ from the paper, and why", ""]
-    for sc in scenarios:
-        bad = [c for c in result.checks[sc.name] if c["verdict"] == FAILS]
-        if bad:
-            L.append(
-                f"- `{sc.name}`: "
-                + "; ".join(f"*{c['claim']}* does not hold ({c['detail']})" for c in bad)
-                + "."
-            )
-        unchecked = [c for c in result.checks[sc.name] if c["verdict"] == NOT_CHECKED]
-        if unchecked:
-            L.append(
-                f"- `{sc.name}`, not checked: "
-                + "; ".join(f"*{c['claim']}* ({c['detail']})" for c in unchecked)
-                + "."
-            )
+    for key in result.stems:
+        for verdict, head, says in (
+            (FAILS, "", "does not hold "),
+            (NOT_CHECKED, ", not checked", ""),
+        ):
+            these = [c for c in result.checks[key] if c["verdict"] == verdict]
+            if these:
+                L.append(
+                    f"- `{key}`{head}: "
+                    + "; ".join(f"*{c['claim']}* {says}({c['detail']})" for c in these)
+                    + "."
+                )
     L += [
         "",
         "- **No numbers can be compared directly.** The paper omits dt, Q, R and the simulation length; the"
