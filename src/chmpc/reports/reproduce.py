@@ -383,7 +383,11 @@ def reproduce(
             plot_plane(
                 ax,
                 runs,
-                [f"M = {r['M']} (J = {r['J']:.2f})" for r in f3["runs"]],
+                [
+                    f"M = {r['M']} ("
+                    + (f"J = {r['J']:.2f})" if r["status"] == "ok" else f"{r['status']})")
+                    for r in f3["runs"]
+                ],
                 sc.problem.constraints,
                 state_labels(sc)[:2],
             )
