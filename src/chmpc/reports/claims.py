@@ -66,7 +66,10 @@ class _Checks:
     def verdict(self, claim: str, vacuous: str, passed_note: str = "") -> dict[str, Any]:
         """The claim's record: ``claim``, ``verdict``, ``holds`` (True/False/None), ``detail``."""
         if self.failed:
-            verdict, detail = FAILS, "; ".join(self.failed)
+            verdict = FAILS
+            detail = "; ".join(self.failed[:6]) + (
+                f"; and {len(self.failed) - 6} more" if len(self.failed) > 6 else ""
+            )
         elif not (self.passed or self.open):
             verdict, detail = NOT_CHECKED, vacuous
         elif self.open:
