@@ -221,7 +221,7 @@ def check_claims(t1: dict, f2: dict, full: dict[str, Any]) -> list[dict[str, Any
     pos = [M for M in fig_M if M in rows and (rows[M]["alpha"] or 0) > 0]
     rec["detail"] += (
         f" (alpha > 0 for M in {pos}" if pos else " (alpha <= 0 for every M run"
-    ) + "; beta over the loop and the predicted states)"
+    ) + "; beta over the inequalities the proof uses along the loop)"
     out.append(rec)
 
     # the bound over M = 8 .. 19; a lost bound (alpha <= 0) counts as an infinite one

@@ -209,7 +209,7 @@ def plot_closed_loop(res: ClosedLoopResult, scenario=None):
 CERTIFICATE_SERIES = {
     # key suffix: (label, marker, line style, x offset, filled)
     "": ("Theorem 1, proof set (certificate)", "o", "-", 0.0, True),
-    "_predicted": ("Theorem 1, predicted states (certificate)", "s", "--", -0.15, False),
+    "_predicted": ("Theorem 1, predicted states (certificate; a few M)", "s", "--", -0.15, False),
     "_trajectory": ("Theorem 1, trajectory only (estimate)", "^", ":", 0.15, False),
     "_post": ("a posteriori (certificate)", "D", "-.", 0.3, True),
 }
@@ -294,7 +294,7 @@ def plot_certificate_sweep(rows: Sequence[dict], title: str = ""):
             mfc=color if filled else "none",
             label=f"bound, {label}",
         )
-        _mark_off_scale(ax1, Ms + dx, b, top, color, "^", text=(suffix == ""))
+        _mark_off_scale(ax1, Ms + dx, b, top, color, "^", text=suffix in ("", "_post"))
     ax1.set_ylim(0.0, top)
     ax1.set_xlabel("constraint horizon M")
     ax1.set_ylabel("cost (dimensionless, l = x'Qx + u'Ru)")

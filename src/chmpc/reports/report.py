@@ -117,7 +117,9 @@ def _fig2_certified(f2: dict) -> list[str]:
 
     return [
         f"- Theorem 1 with the proof's sample set certifies M in {ms('bound')};"
-        f" with the predicted states (a superset) M in {ms('bound_predicted')};"
+        f" with the predicted states (a superset; computed at M in"
+        f" {_ranges([r['M'] for r in f2['rows'] if r.get('solves_predicted') is not None]) or 'none'})"
+        f" M in {ms('bound_predicted')};"
         f" the trajectory-only estimate claims M in {ms('bound_trajectory')} (an estimate only).",
         f"- The a-posteriori alpha certifies M in {ms('bound_post')}.",
         f"- The bracket J / V_N^full(x0) bounds the suboptimality against the infinite-horizon"
@@ -277,7 +279,8 @@ def write_report(result, scenarios, g: dict[str, Any], quick: bool) -> Path:
             " at the j-th state of the optimal (N-1)-step prediction from x(k+1), and (7a) at its"
             " (M'-1)-th); the theorem is applied with the admissible constraint horizon M' <= min(M, N-1)"
             " that gives the largest alpha. The bound V_N(x0)/alpha is then a certificate for this closed"
-            ' loop. "Predicted states" takes every condition at the closed-loop and the predicted'
+            ' loop. "Predicted states" (computed at a few M: it costs about M\'^2 solves a step against'
+            " M' for the proof set) takes every condition at the closed-loop and the predicted"
             ' states, a superset (also a certificate, more conservative); "trajectory only" takes beta'
             " over the closed-loop states alone, as the paper does: an estimate, not a certificate. The"
             " a-posteriori alpha = min_k (V_N(x(k)) - V_N(x(k+1))) / l(x(k), u(k)) needs no assumption"

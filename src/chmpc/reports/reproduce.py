@@ -5,9 +5,10 @@ Produces, for each parameter set (built-in scenarios ``paper``, ``paper-certific
 
 * Table 1: the closed-loop cost J for N in {6, 13, 20} x M in {1, 3, 5, 7, 9} ("N.A." where
   M >= N), plus the reference column M = 0 (no state constraints at all);
-* Fig. 2: N = 20, M = 1 .. 19 (the paper shows 8 .. 19): J beside the bound V_N(x(0)) / alpha,
-  and alpha, beta against M, for beta over the closed loop and the predicted states that the
-  proof visits (a certificate) and over the closed loop alone (the paper's estimate);
+* Fig. 2: N = 20, M = 1 .. 19 (the paper shows 8 .. 19): J beside the bounds of every
+  certificate (Theorem 1 over the proof's sample set, over the closed loop alone as the paper
+  does (an estimate), and at a few M over the predicted states; the a-posteriori alpha; the
+  bracket V_N^full(x0) <= V_inf(x0)), and alpha, beta against M;
 * Fig. 3: positions for N = 6 and M in {1, 3, 5} over the safe set;
 * a comparison with the alternatives of :mod:`chmpc.baselines` on ``paper`` (and a gamma sweep);
 
@@ -55,10 +56,18 @@ def grid(quick: bool) -> dict[str, Any]:
         "compare_M": (1, 3, 5),
     }
     if quick:
-        return {**common, "fig2_M": (4, 8, 19), "compare_gammas": (0.5, 0.8, 1.0)}
+        return {
+            **common,
+            "fig2_M": (4, 8, 19),
+            "fig2_predicted_M": (4, 8),
+            "compare_gammas": (0.5, 0.8, 1.0),
+        }
     return {
         **common,
         "fig2_M": tuple(range(1, 20)),
+        # the predicted states' certificate costs about M'^2 solves a step: a few M show how
+        # the proof's sample set compares with it (bench/bench_certificates.py has the rest)
+        "fig2_predicted_M": (3, 5, 10),
         "compare_gammas": tuple(round(0.1 * k, 1) for k in range(1, 11)),
     }
 
@@ -146,7 +155,9 @@ def _fig2(sc: Scenario, g: dict, tick: Callable[[], None]) -> dict[str, Any]:
         ctrl = sc.controller(N, M)
         res = sc.simulate(N, M, on_infeasible="stop")
         cert = analyze(ctrl, res)  # the proof's sample set (a certificate), a posteriori, bracket
-        pred = analyze(ctrl, res, samples="predicted", a_posteriori=False, bracket=False)
+        pred = None
+        if M in g.get("fig2_predicted_M", ()):
+            pred = analyze(ctrl, res, samples="predicted", a_posteriori=False, bracket=False)
         est = analyze(ctrl, res, samples="trajectory", a_posteriori=False, bracket=False)
         post, brk = cert.a_posteriori, cert.bracket
         rows.append(
@@ -168,14 +179,14 @@ def _fig2(sc: Scenario, g: dict, tick: Callable[[], None]) -> dict[str, Any]:
                 "uncovered": cert.uncovered,
                 "excluded_samples": cert.excluded_samples,
                 "solves_proof": cert.solves,
-                "M_eff_predicted": pred.M_eff,
-                "beta_predicted": pred.beta,
-                "alpha_predicted": pred.alpha,
-                "bound_predicted": pred.bound,
-                "predicted_samples": 0
-                if pred.predicted_states is None
+                "M_eff_predicted": None if pred is None else pred.M_eff,
+                "beta_predicted": None if pred is None else pred.beta,
+                "alpha_predicted": None if pred is None else pred.alpha,
+                "bound_predicted": None if pred is None else pred.bound,
+                "predicted_samples": None
+                if pred is None or pred.predicted_states is None
                 else int(pred.predicted_states.shape[0]),
-                "solves_predicted": pred.solves,
+                "solves_predicted": None if pred is None else pred.solves,
                 "beta_trajectory": est.beta,
                 "alpha_trajectory": est.alpha,
                 "bound_trajectory": est.bound,
