@@ -92,6 +92,12 @@ def test_Q_wrong_shape_matrix():
         QuadraticCost(np.eye(2), [1.0], P=np.eye(3))
 
 
+@pytest.mark.parametrize("Q, R, key", [([1.0, 1.0], [], "R"), ([], [1.0], "Q")])
+def test_empty_weights_are_named(Q, R, key):
+    with pytest.raises(ConfigurationError, match=rf"^{key}: the weight is empty"):
+        QuadraticCost(Q, R)
+
+
 def test_cbf_vector_wrong_length(di, cost):
     cons = Constraints(barriers=(AffineCBF([1.0, 0.0, 0.0], 0.5, 0.5, name="h1"),))
     with pytest.raises(ConfigurationError, match=r"^h1\.c: has length 3, the system has 4 states"):

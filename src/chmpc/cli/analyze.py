@@ -4,8 +4,7 @@ from __future__ import annotations
 
 from typing import Any, TextIO
 
-from chmpc.cli.args import fmt, positive_int, scenario_args, write_json
-from chmpc.linear.backends.registry import SOLVERS
+from chmpc.cli.args import check_solver, fmt, positive_int, scenario_args, solver_arg, write_json
 
 __all__ = ["add_parsers", "certificate_table"]
 
@@ -15,6 +14,7 @@ def _cmd_analyze(args, out: TextIO, info: TextIO) -> int:
     from chmpc.scenarios.loader import load_scenario
 
     sc = load_scenario(args.scenario)
+    check_solver(sc, args.solver)
     ctrl = sc.controller(args.horizon, args.constraint_horizon, args.solver)
     res = sc.simulate(
         args.horizon,
@@ -120,7 +120,7 @@ def add_parsers(sub: Any) -> None:
     a.add_argument(
         "--steps", type=positive_int, metavar="T", help="step limit (default: the scenario's)"
     )
-    a.add_argument("--solver", choices=[*sorted(SOLVERS), "ipopt"], help="solver")
+    solver_arg(a)
     a.add_argument(
         "--samples",
         choices=["proof", "predicted", "trajectory"],

@@ -11,6 +11,7 @@ from typing import Any, TextIO
 __all__ = [
     "PY_TRUST",
     "Parser",
+    "check_solver",
     "finite_float",
     "fmt",
     "nonneg_int",
@@ -18,6 +19,7 @@ __all__ = [
     "out_path",
     "positive_int",
     "scenario_args",
+    "solver_arg",
     "write_json",
 ]
 
@@ -116,3 +118,35 @@ def fmt(v: float | None, spec: str = ".6g") -> str:
 def one_line(exc: BaseException) -> str:
     """An exception's message on one line (for ``chmpc: error: ...``)."""
     return " ".join(str(exc).split())
+
+
+def check_solver(sc, solver: str | None) -> None:
+    """A QP solver for a linear scenario, ipopt for a nonlinear one (one-line error otherwise)."""
+    from chmpc.errors import ConfigurationError
+    from chmpc.linear.backends.registry import SOLVERS
+    from chmpc.model.problem import MPCProblem
+
+    if solver is None:
+        return
+    linear = isinstance(sc.problem, MPCProblem)
+    if linear and solver not in SOLVERS:
+        raise ConfigurationError(
+            f"--solver: {solver} solves nonlinear scenarios; '{sc.name}' is linear (a QP):"
+            f" choose {', '.join(sorted(SOLVERS))}"
+        )
+    if not linear and solver in SOLVERS:
+        raise ConfigurationError(
+            f"--solver: {solver} is a QP solver; '{sc.name}' is nonlinear (an NLP): choose ipopt"
+        )
+
+
+def solver_arg(p: argparse.ArgumentParser) -> None:
+    """Add ``--solver`` (a QP solver for linear scenarios, ipopt for nonlinear ones)."""
+    from chmpc.linear.backends.registry import SOLVERS
+
+    p.add_argument(
+        "--solver",
+        choices=[*sorted(SOLVERS), "ipopt"],
+        help=f"solver: {', '.join(sorted(SOLVERS))} for a linear scenario (a QP), ipopt for a"
+        " nonlinear one (an NLP); default: the scenario's",
+    )

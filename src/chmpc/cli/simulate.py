@@ -5,8 +5,16 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, TextIO
 
-from chmpc.cli.args import PY_TRUST, fmt, out_path, positive_int, scenario_args, write_json
-from chmpc.linear.backends.registry import SOLVERS
+from chmpc.cli.args import (
+    PY_TRUST,
+    check_solver,
+    fmt,
+    out_path,
+    positive_int,
+    scenario_args,
+    solver_arg,
+    write_json,
+)
 
 __all__ = ["add_parsers"]
 
@@ -21,30 +29,11 @@ def _cmd_scenarios(args, out: TextIO, info: TextIO) -> int:
     return 0
 
 
-def _check_solver(sc, solver: str | None) -> None:
-    """A QP solver for a linear scenario, ipopt for a nonlinear one (one-line error otherwise)."""
-    from chmpc.errors import ConfigurationError
-    from chmpc.model.problem import MPCProblem
-
-    if solver is None:
-        return
-    linear = isinstance(sc.problem, MPCProblem)
-    if linear and solver not in SOLVERS:
-        raise ConfigurationError(
-            f"--solver: {solver} solves nonlinear scenarios; '{sc.name}' is linear (a QP):"
-            f" choose {', '.join(sorted(SOLVERS))}"
-        )
-    if not linear and solver in SOLVERS:
-        raise ConfigurationError(
-            f"--solver: {solver} is a QP solver; '{sc.name}' is nonlinear (an NLP): choose ipopt"
-        )
-
-
 def _cmd_simulate(args, out: TextIO, info: TextIO) -> int:
     from chmpc.scenarios.loader import load_scenario
 
     sc = load_scenario(args.scenario)
-    _check_solver(sc, args.solver)
+    check_solver(sc, args.solver)
     N = args.horizon
     M = args.constraint_horizon
     if M is not None and N is None and M > sc.problem.N:
@@ -92,12 +81,7 @@ def add_parsers(sub: Any) -> None:
     s.add_argument(
         "--steps", type=positive_int, metavar="T", help="step limit (default: the scenario's)"
     )
-    s.add_argument(
-        "--solver",
-        choices=[*sorted(SOLVERS), "ipopt"],
-        help=f"solver: {', '.join(sorted(SOLVERS))} for a linear scenario (a QP), ipopt for a"
-        " nonlinear one (an NLP); default: the scenario's",
-    )
+    solver_arg(s)
     s.add_argument(
         "--on-infeasible",
         choices=["raise", "stop", "shifted"],

@@ -7,6 +7,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from chmpc._validation import as_float_array, check_psd, weight_matrix
+from chmpc.errors import ConfigurationError
 
 __all__ = ["QuadraticCost"]
 
@@ -40,6 +41,9 @@ class QuadraticCost:
         R = as_float_array("R", self.R)
         nq = Q.shape[0] if Q.ndim >= 1 else 1
         nr = R.shape[0] if R.ndim >= 1 else 1
+        for key, n in (("Q", nq), ("R", nr)):
+            if n < 1:
+                raise ConfigurationError(f"{key}: the weight is empty")
         Q = check_psd("Q", weight_matrix("Q", Q, nq), definite=False)
         R = check_psd("R", weight_matrix("R", R, nr), definite=True)
         P = None
