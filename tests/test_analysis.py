@@ -24,6 +24,9 @@ import math
 import cvxpy as cp
 import numpy as np
 import pytest
+from helpers import lq_riccati as _riccati
+from helpers import random_certificate_case as random_case
+from helpers import trajectory_counterexample
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 from scipy.optimize import brentq
@@ -83,60 +86,6 @@ def _r_ref(beta):
     with decimal.localcontext(decimal.Context(prec=50)):
         b = decimal.Decimal(beta)
         return float(((b + 1).ln() + b.ln()) / ((b + 1).ln() - b.ln()))
-
-
-def _riccati(A, B, Q, R, N, x0):
-    """Unconstrained N-step LQ value and first input by the backward Riccati recursion."""
-    P, K = np.zeros_like(Q), None
-    for _ in range(N):
-        K = np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A)
-        P = Q + A.T @ P @ A - A.T @ P @ B @ K
-        P = 0.5 * (P + P.T)
-    return float(x0 @ P @ x0), -K @ x0
-
-
-def random_case(seed, group_horizons=False):
-    """A seeded random problem and start.
-
-    n in 2..4, m in 1..2, A scaled to spectral radius in [0.5, 1.1], Q PSD (singular for every
-    fourth seed), R diagonal PD, an input box near the unconstrained first input, a state polytope
-    and one or two affine CBFs that contain x0 and that the way to the origin decreases
-    (so that they are often active); N in 3..8, M in 1..N-1.  With ``group_horizons`` each
-    state group may get its own horizon.
-    """
-    rng = np.random.default_rng(seed)
-    n, m = int(rng.integers(2, 5)), int(rng.integers(1, 3))
-    A = rng.normal(size=(n, n))
-    A *= rng.uniform(0.5, 1.1) / max(np.abs(np.linalg.eigvals(A)).max(), 1e-9)
-    B = rng.normal(size=(n, m))
-    L = rng.normal(size=(n, n))
-    singular = seed % 4 == 0
-    if singular:
-        L[:, -1] = 0.0
-    Q = L @ L.T / n + (0.0 if singular else 0.1) * np.eye(n)
-    R = np.diag(rng.uniform(0.1, 2.0, size=m))
-    N = int(rng.integers(3, 9))
-    M = int(rng.integers(1, N))
-    x0 = rng.normal(size=n)
-    x0 *= rng.uniform(0.8, 2.0) / np.linalg.norm(x0)
-    _, u_free = _riccati(A, B, Q, R, N, x0)
-    ub = np.maximum(np.abs(u_free) * rng.uniform(0.5, 2.0, size=m), 0.1)
-    p = int(rng.integers(2, 4))
-    H = rng.normal(size=(p, n))
-    H /= np.linalg.norm(H, axis=1, keepdims=True)
-    h = np.maximum(H @ x0, 0.0) + rng.uniform(0.05, 1.0, size=p)
-    hor = (lambda: int(rng.integers(0, N + 1))) if group_horizons else (lambda: None)
-    polys = (StatePolytope(H, h, horizon=hor(), name="poly"),)
-    bars = []
-    for j in range(int(rng.integers(1, 3))):
-        c = rng.normal(size=n)
-        c /= np.linalg.norm(c)
-        if c @ x0 < 0:
-            c = -c
-        d, gamma = float(rng.uniform(0.05, 0.4)), float(rng.uniform(0.1, 0.6))
-        bars.append(AffineCBF(c, d, gamma, horizon=hor(), name=f"b{j + 1}"))
-    cons = Constraints(InputBox(-ub, ub), (), polys, tuple(bars))
-    return MPCProblem(LinearSystem(A, B), QuadraticCost(Q, R), cons, N, M), x0
 
 
 @functools.cache
@@ -420,20 +369,28 @@ def test_theorem1_bound_on_random_closed_loops():
     for seed, ctrl, x0, res, cert in loops:
         N, M = ctrl.N, ctrl.M
         Q, R = ctrl.cost.Q, ctrl.cost.R
-        assert (cert.N, cert.M, cert.N_tilde) == (N, M, N - M)
-        assert cert.beta_matrix.shape == (M + 1, res.T)
+        assert (cert.N, cert.M, cert.samples) == (N, M, "proof")
+        # one horizon for every group: the admissible M' are 1 .. min(M, N-1)
+        assert cert.admissible.values == tuple(range(1, min(M, N - 1) + 1))
+        assert cert.N_tilde == N - cert.M_eff
+        assert cert.beta_matrix.shape == (cert.M_eff + 1, res.T)
         # J and V_N(x0) are the closed loop's, recomputed from scratch
         J = sum(_stage(Q, R, res.states[k], res.inputs[k]) for k in range(res.T))
         assert cert.J == pytest.approx(J, rel=1e-12)
         assert cert.V_N0 == pytest.approx(ctrl.solve(x0).value, rel=1e-10)
         if cert.beta is not None:
-            assert cert.alpha == alpha_from_beta(cert.beta, M)
+            assert cert.alpha == alpha_from_beta(cert.beta, cert.M_eff)
+        # the reported M' is the admissible one with the largest alpha
+        usable = [c for c in cert.candidates if not (c["uncovered"] or c["failed"])]
+        if usable and cert.alpha is not None:
+            assert cert.alpha == max(c["alpha"] for c in usable)
         expect = (
             N >= 2
-            and 1 <= M <= N - 1
+            and M >= 1
             and cert.beta is not None
             and cert.alpha > 0
             and cert.hypotheses["values computed"]
+            and cert.uncovered == 0
         )
         assert cert.theorem_applies == expect
         if cert.theorem_applies:
@@ -452,38 +409,7 @@ def test_theorem1_bound_on_random_closed_loops():
     assert certified < len(loops)
 
 
-def _counterexample():
-    """A loop with alpha > 0 along it but alpha J > V_N(x0): found by a seeded random search."""
-    A = np.array(
-        [
-            [0.051, -0.272, 0.31, 0.311],
-            [0.096, 0.113, 0.036, -0.142],
-            [0.02, -0.234, -0.125, 0.148],
-            [0.02, -0.092, 0.045, -0.213],
-        ]
-    )
-    B = np.array([[0.656], [0.408], [-0.831], [-0.261]])
-    Q = np.array(
-        [
-            [0.749, -0.411, -0.363, 0.485],
-            [-0.411, 0.408, 0.113, -0.17],
-            [-0.363, 0.113, 0.946, -1.048],
-            [0.485, -0.17, -1.048, 1.406],
-        ]
-    )
-    H = np.array(
-        [[0.163, -0.69, 0.678, -0.192], [-0.73, -0.608, 0.048, 0.309], [0.19, -0.541, 0.694, 0.435]]
-    )
-    cons = Constraints(
-        InputBox([-1.774], [1.774]),
-        (),
-        (StatePolytope(H, [1.653, 1.035, 1.558]),),
-        (AffineCBF([0.63, 0.0, 0.294, 0.719], 0.148, 0.102),),
-    )
-    ctrl = ConstraintHorizonMPC(LinearSystem(A, B), QuadraticCost(Q, [[0.981]]), cons, N=4, M=2)
-    x0 = np.array([0.517, -1.261, 0.035, 0.026])
-    res = simulate(ctrl, x0, max_steps=300)
-    return ctrl, res
+_counterexample = trajectory_counterexample
 
 
 def test_trajectory_certificate_is_sound():
@@ -594,9 +520,10 @@ def test_beta_matrix_brute_force(name):
     assert res.J > 1.2 * free.J
 
     tol_rel = 1e-4  # large, so that a few entries are excluded
-    cert = analyze(ctrl, res, denominator_tol=tol_rel, samples="trajectory")
+    cert = analyze(ctrl, res, denominator_tol=tol_rel, samples="trajectory", M_eff=M)
     tol_abs = tol_rel * res.open_loop_value
     assert cert.denominator_tol == pytest.approx(tol_abs, rel=1e-12)
+    assert cert.M_eff == M and not cert.is_certificate
 
     Nt = N - M
     tails = {n: _CvxTail(A, B, Q, R, n, max(0, n - Nt), ub, poly, cbf) for n in range(Nt, N + 1)}
@@ -611,37 +538,40 @@ def test_beta_matrix_brute_force(name):
         for r in range(1, M + 1):
             ref[r, k], den[r, k] = V[Nt + r] / L[Nt + r] - 1, L[Nt + r]
 
-    # the exclusions are exactly the entries with a denominator below the tolerance
+    # the entries not taken from the solver are exactly those below the tolerance
     assert not np.any(np.abs(np.log(den / tol_abs)) < 0.01), "ambiguous denominators"
     tiny = den < tol_abs
     assert tiny.any() and not tiny.all()
-    excluded = ~np.isfinite(cert.beta_matrix)
-    np.testing.assert_array_equal(excluded, tiny)
-    assert {(e["row"], e["sample"]) for e in cert.excluded} == set(
-        zip(*np.nonzero(tiny), strict=True)
-    )
+    how = np.full(tiny.shape, "solver", dtype=object)
+    for e in cert.excluded:
+        how[e["row"], e["sample"]] = e["how"]
+    np.testing.assert_array_equal(how != "solver", tiny)
     assert len(cert.excluded) == int(tiny.sum())
-    assert all("below tolerance" in e["reason"] for e in cert.excluded)
-    # entry by entry
-    ok = ~excluded
+    assert cert.excluded_samples == int(tiny.any(axis=0).sum())
+    assert all(e["how"] in ("closed form", "uncovered", "trivial") for e in cert.excluded)
+    # near the origin no constraint is active: every such entry is evaluated in closed form
+    assert (how[tiny] == "closed form").all() and cert.uncovered == 0
+    # entry by entry: from the solver, and in closed form (exact where nothing is active)
+    ok = ~tiny
     np.testing.assert_allclose(cert.beta_matrix[ok], ref[ok], rtol=1e-5, atol=1e-9)
+    np.testing.assert_allclose(cert.beta_matrix[tiny], ref[tiny], rtol=1e-4, atol=1e-7)
 
     # beta, its position, the row maxima, alpha, r, the horizon and the bound
-    beta = float(np.max(ref[ok]))
+    beta = float(np.max(ref))
     assert cert.beta == pytest.approx(beta, rel=1e-5)
     assert cert.beta == np.nanmax(cert.beta_matrix)
     assert cert.beta_matrix[cert.beta_argmax] == cert.beta
     for r in range(M + 1):
-        assert cert.beta_rows_max[r] == pytest.approx(np.max(ref[r][ok[r]]), rel=1e-5)
+        assert cert.beta_rows_max[r] == pytest.approx(np.max(ref[r]), rel=1e-5)
     assert cert.alpha == pytest.approx(_alpha_ref(beta, M), rel=1e-4, abs=1e-6)
     h, r = stability_constraint_horizon(cert.beta)
     assert (cert.stability_constraint_horizon, cert.r) == (h, r)
 
-    # the certificate with the predicted states: same trajectory part, and the predicted part
-    # entry by entry against the same brute force, at states checked through the Bellman chain
-    full = analyze(ctrl, res, denominator_tol=tol_rel)
-    np.testing.assert_array_equal(np.isfinite(full.beta_matrix), np.isfinite(cert.beta_matrix))
-    np.testing.assert_allclose(full.beta_matrix[ok], cert.beta_matrix[ok], rtol=1e-12)
+    # with the predicted states: the same trajectory part, and the predicted part entry by
+    # entry against the same brute force, at states checked through the Bellman chain
+    full = analyze(ctrl, res, denominator_tol=tol_rel, samples="predicted", M_eff=M)
+    assert full.is_certificate
+    np.testing.assert_allclose(full.beta_matrix, cert.beta_matrix, rtol=1e-12)
     Z = full.predicted_states
     assert Z.shape == (1 + res.T * (M - 1), sysm.n_x)
     ev = ValueFunctionEvaluator(ctrl)
@@ -664,7 +594,9 @@ def test_beta_matrix_brute_force(name):
     okp = np.isfinite(full.predicted_beta_matrix) & np.isfinite(refp)
     assert okp.sum() > 0.5 * np.isfinite(refp).sum()
     np.testing.assert_allclose(full.predicted_beta_matrix[okp], refp[okp], rtol=1e-5, atol=1e-9)
-    assert full.beta == pytest.approx(max(beta, float(np.nanmax(refp))), rel=1e-5)
+    both = np.hstack([full.beta_matrix, full.predicted_beta_matrix])
+    assert full.beta == np.nanmax(both)
+    assert full.beta >= max(beta, float(np.nanmax(refp))) * (1 - 1e-5)
     assert cert.r == pytest.approx(_r_ref(beta), rel=1e-5)
     if name == "stable-2state":
         assert cert.alpha > 0 and cert.theorem_applies
@@ -673,15 +605,15 @@ def test_beta_matrix_brute_force(name):
     else:
         assert cert.alpha <= 0 and not cert.theorem_applies
         assert cert.bound is None and "alpha" in cert.bound_reason
-    assert cert.row_labels[0] == f"V_{Nt + 1}/V_{Nt} - 1"
+    assert cert.row_labels[0] == f"7a: V_{Nt + 1}/V_{Nt} - 1"
     assert len(cert.row_labels) == M + 1
 
     # analyze_states over the same states reproduces the matrix (V_N is largest at x(0))
     assert int(np.argmax(res.values)) == 0
     cs = analyze_states(ctrl, res.states[: res.T], denominator_tol=tol_rel)
     assert cs.denominator_tol == pytest.approx(cert.denominator_tol, rel=1e-9)
-    np.testing.assert_array_equal(np.isfinite(cs.beta_matrix), np.isfinite(cert.beta_matrix))
-    np.testing.assert_allclose(cs.beta_matrix[ok], cert.beta_matrix[ok], rtol=1e-9, atol=1e-12)
+    assert cs.M_eff == M and cs.samples == "states" and not cs.is_certificate
+    np.testing.assert_allclose(cs.beta_matrix, cert.beta_matrix, rtol=1e-9, atol=1e-12)
     assert cs.beta == pytest.approx(cert.beta, rel=1e-9)
     assert cs.J is None and cs.V_N0 is None and cs.bound is None and cs.alpha_J_le_VN is None
     d = cert.to_dict()
@@ -700,36 +632,43 @@ def _paper_like(N, M):
     return ctrl, simulate(ctrl, sc.x0, max_steps=200)
 
 
-def test_M_equal_N_theorem_does_not_apply():
+def test_M_equal_N_is_certified_with_N_tilde_at_least_one():
+    """M = N: Theorem 1 holds with any Ñ' >= 1 (the Grüne-Rantzer setting at Ñ' = 1)."""
+    ctrl, res = _paper_like(20, 20)
+    cert = analyze(ctrl, res)
+    assert cert.admissible.values == tuple(range(1, 20))
+    assert "M = N is certified" in cert.admissible.reason
+    assert cert.theorem_applies and 1 <= cert.N_tilde <= 19
+    assert cert.alpha == max(c["alpha"] for c in cert.candidates)
+    assert cert.alpha * res.J <= res.open_loop_value * (1 + 1e-9)
+    # the same loop as M = 19 (the constraints are never active in paper-certificate), and the
+    # same certificate: Ñ' = 1 is admissible for both
+    c19 = analyze(*_paper_like(20, 19))
+    assert c19.alpha == pytest.approx(cert.alpha, rel=1e-9)
+    # a short horizon: M = N = 6 with Ñ' >= 1
     ctrl, res = _paper_like(6, 6)
     cert = analyze(ctrl, res)
-    assert cert.N_tilde == 0 and cert.beta_matrix.shape == (7, res.T)
-    assert not cert.theorem_applies
-    assert cert.hypotheses["1 <= M <= N-1"] is False
-    assert np.isnan(cert.beta_matrix[0]).all()
-    row0 = [e for e in cert.excluded if e["row"] == 0]
-    assert len(row0) == res.T and all("M = N" in e["reason"] for e in row0)
-    assert cert.bound is None and "1 <= M <= N-1" in cert.bound_reason
-    # rows 1..M are still computed: row M is V_N/l(x, mu_N) - 1 along the loop
+    assert cert.admissible.values == (1, 2, 3, 4, 5)
+    assert cert.M_eff in cert.admissible.values and cert.N_tilde == 6 - cert.M_eff
     k = 0
     VN, l0 = res.values[k], ctrl.cost.stage(res.states[k], res.inputs[k])
-    assert cert.beta_matrix[6, k] == pytest.approx(VN / l0 - 1, rel=1e-9)
+    assert cert.beta_matrix[0, k] == pytest.approx(VN / l0 - 1, rel=1e-9)  # 7b, n = N at x(0)
 
 
 def test_M_zero_and_N_one():
     ctrl, res = _paper_like(6, 0)
     cert = analyze(ctrl, res)
     assert not cert.theorem_applies and cert.beta is None and cert.alpha is None
-    assert cert.bound is None and "1 <= M <= N-1" in cert.bound_reason
-    assert np.isnan(cert.beta_matrix).all() and len(cert.excluded) == res.T
+    assert cert.M_eff is None and cert.admissible.values == ()
+    assert cert.bound is None and "M = 0" in cert.bound_reason
     json.dumps(cert.to_dict(), allow_nan=False)
-    # N = 1, M = 1: V_1 = l(x, mu_1), so every usable entry of row 1 is 0
+    # the a-posteriori estimate needs no assumption and is still given
+    assert cert.a_posteriori is not None and cert.a_posteriori.alpha is not None
+    # N = 1, M = 1: Theorem 1 needs N >= 2
     ctrl, res = _paper_like(1, 1)
     cert = analyze(ctrl, res)
     assert not cert.theorem_applies and cert.hypotheses["N >= 2"] is False
     assert "N >= 2" in cert.bound_reason
-    row1 = cert.beta_matrix[1][np.isfinite(cert.beta_matrix[1])]
-    assert row1.size and np.allclose(row1, 0.0, atol=1e-9)
     # N = 1, M = 0
     ctrl, res = _paper_like(1, 0)
     cert = analyze(ctrl, res)
@@ -832,9 +771,9 @@ def reproduced(tmp_path_factory):
 
 
 def _paper_part_names():
-    """The files of Table 1, Fig. 2 and Fig. 3 for both parameter sets."""
+    """The files of Table 1, Fig. 2 and Fig. 3 for the three parameter sets."""
     names = set()
-    for key in ("paper", "paper-certificate"):
+    for key in ("paper", "paper-certificate", "paper-terminal"):
         names |= {f"table1_{key}.csv", f"table1_{key}.json"}
         for fig in ("fig2", "fig3"):
             names |= {f"{fig}_{key}.{ext}" for ext in ("png", "svg", "csv", "json")}
@@ -893,12 +832,82 @@ def test_reproduce_report(reproduced):
     )
     for name in ("table1_paper.csv", "fig2_paper-certificate.png", "fig3_paper.png"):
         assert name in text
-    # every failed claim check is listed under "Where the results differ"
+    # every claim that fails or was not checked is listed under "Where the results differ"
     tail = text.split("Where the results differ", 1)[1]
     for key, checks in res.checks.items():
         for c in checks:
-            if not c["holds"]:
+            if c["verdict"] != "holds":
                 assert c["claim"] in tail, (key, c["claim"])
+        n = {v: sum(c["verdict"] == v for c in checks) for v in ("holds", "fails", "not checked")}
+        summary = f"{n['holds']} hold, {n['fails']} fail, {n['not checked']} not checked"
+        assert summary in text, (key, summary)
+
+
+def test_reproduce_a_vacuous_claim_is_not_checked(reproduced):
+    """With `paper`, alpha <= 0 for every M: Theorem 1 claims nothing there."""
+    res, _ = reproduced
+    assert all(r["alpha"] <= 0 for r in res.fig2["paper"]["rows"])
+    by = {c["claim"]: c for c in res.checks["paper"]}
+    theorem = by["Theorem 1 holds numerically: alpha J <= V_N(x0) whenever alpha > 0"]
+    assert theorem["verdict"] == "not checked" and theorem["holds"] is None
+    for claim in (
+        "the bound improves monotonically in M (M = 8 .. 19)",
+        "the bound is reasonably tight (within 10% of J at the largest M)",
+    ):
+        assert by[claim]["verdict"] == "not checked", claim
+
+
+def test_reproduce_progress_counts_every_closed_loop(reproduced):
+    """The bar's total is every closed loop of every part, comparison and gamma sweep included."""
+    res, _ = reproduced
+    p = res.progress
+    n_table = sum(len(t["rows"]) for t in res.table1.values())
+    n_fig = sum(len(f["rows"]) for f in res.fig2.values()) + sum(
+        len(f["runs"]) for f in res.fig3.values()
+    )
+    n_cmp = len(res.comparison.rows) + 2 * len(res.comparison.gamma_sweep["gamma"])
+    assert p["closed_loops"] == p["closed_loops_planned"] == n_table + n_fig + n_cmp
+    assert p["work"] == p["work_planned"]
+
+
+def test_reproduce_paper_terminal(reproduced):
+    """The issue's numbers: J(M=1) and J(M>=3) of `paper-terminal` for N = 6, 13, 20."""
+    res, _ = reproduced
+    J = {(r["N"], r["M"]): r["J"] for r in res.table1["paper-terminal"]["rows"]}
+    for N, j1, j3 in ((6, 141.5, 128.0), (13, 141.0, 127.5), (20, 140.9, 127.3)):
+        assert round(J[N, 1], 1) == j1 and all(
+            round(J[N, m], 1) == j3 for m in (3, 5, 7, 9) if m < N
+        ), N
+    by = {c["claim"]: c["verdict"] for c in res.checks["paper-terminal"]}
+    assert by["M = 1 is 10-13% costlier than M >= 3"] == "holds"
+    assert by["J is almost flat in N for M >= 3 (spread below 5%)"] == "holds"
+    text = (res.out / "report.md").read_text()
+    section = text.split("## Parameter set `paper-terminal`", 1)[1].split("\n## ", 1)[0]
+    assert "terminal weight P" in section
+    assert (
+        "uses no terminal cost" in section and "hypothesis about the paper's experiments" in section
+    )
+
+
+def test_reproduce_says_why_the_unconstrained_column_costs_more(reproduced):
+    res, _ = reproduced
+    J = {(r["N"], r["M"]): r for r in res.table1["paper"]["rows"]}
+    assert J[6, 0]["J"] > max(J[6, m]["J"] for m in (1, 3, 5))
+    assert J[6, 0]["max_abs_input"] < 2.0  # the inputs do not saturate
+    text = (res.out / "report.md").read_text()
+    section = text.split("## Parameter set `paper`", 1)[1].split("\n## ", 1)[0]
+    assert f"At N = 6 the unconstrained loop costs more (J = {J[6, 0]['J']:.4f})" in section
+    assert "not input saturation" in section
+    other = text.split("## Parameter set `paper-certificate`", 1)[1].split("\n## ", 1)[0]
+    assert "the unconstrained loop costs more" not in other  # equal columns there
+
+
+def test_reproduce_gamma_table_says_why_a_cell_is_empty(reproduced):
+    res, _ = reproduced
+    text = (res.out / "report.md").read_text()
+    gamma = text.split("Gamma sweep", 1)[1]
+    assert "| 0.5 | infeasible at step 0 | – | – |" in gamma
+    assert "A cell is" in gamma and "infeasible at step k" in gamma
 
 
 def test_reproduce_paper_parts_are_deterministic(reproduced):

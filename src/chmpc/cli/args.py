@@ -4,10 +4,30 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 from pathlib import Path
 from typing import Any, TextIO
 
-__all__ = ["Parser", "fmt", "nonneg_int", "one_line", "positive_int", "scenario_args", "write_json"]
+__all__ = [
+    "PY_TRUST",
+    "Parser",
+    "check_solver",
+    "finite_float",
+    "fmt",
+    "nonneg_int",
+    "one_line",
+    "out_path",
+    "positive_int",
+    "scenario_args",
+    "solver_arg",
+    "write_json",
+]
+
+PY_TRUST = (
+    "A .py scenario file is imported: its code runs with your rights, as any Python program"
+    " does. Only run files you trust."
+)
+"""The trust note of Python scenario files (``--help`` of the commands that take them)."""
 
 
 class Parser(argparse.ArgumentParser):
@@ -20,7 +40,10 @@ class Parser(argparse.ArgumentParser):
 def scenario_args(p: argparse.ArgumentParser, several_M: bool = False) -> None:
     """Add the positional SCENARIO and the ``-N`` / ``-M`` options to ``p``."""
     p.add_argument(
-        "scenario", metavar="SCENARIO", help="a scenario file (.toml) or a built-in name"
+        "scenario",
+        metavar="SCENARIO",
+        help="a scenario: a TOML file (.toml), a Python file (.py) with scenario() (imported:"
+        " only files you trust), or a built-in name (chmpc scenarios)",
     )
     p.add_argument("-N", "--horizon", type=positive_int, metavar="N", help="prediction horizon")
     p.add_argument(
@@ -57,6 +80,24 @@ def nonneg_int(text: str) -> int:
     return v
 
 
+def finite_float(text: str) -> float:
+    """Argument type: a finite number (no nan, no inf)."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return v
+
+
+def out_path(text: str) -> str:
+    """Argument type: a file or folder path to write (not empty)."""
+    if not text.strip():
+        raise argparse.ArgumentTypeError("expected a path, got an empty string")
+    return text
+
+
 def write_json(doc: dict[str, Any], target: str | None, stdout: TextIO) -> None:
     """Write ``doc`` as JSON to the file ``target`` (``'-'``: ``stdout``; ``None``: nowhere)."""
     if target is None:
@@ -77,3 +118,35 @@ def fmt(v: float | None, spec: str = ".6g") -> str:
 def one_line(exc: BaseException) -> str:
     """An exception's message on one line (for ``chmpc: error: ...``)."""
     return " ".join(str(exc).split())
+
+
+def check_solver(sc, solver: str | None) -> None:
+    """A QP solver for a linear scenario, ipopt for a nonlinear one (one-line error otherwise)."""
+    from chmpc.errors import ConfigurationError
+    from chmpc.linear.backends.registry import SOLVERS
+    from chmpc.model.problem import MPCProblem
+
+    if solver is None:
+        return
+    linear = isinstance(sc.problem, MPCProblem)
+    if linear and solver not in SOLVERS:
+        raise ConfigurationError(
+            f"--solver: {solver} solves nonlinear scenarios; '{sc.name}' is linear (a QP):"
+            f" choose {', '.join(sorted(SOLVERS))}"
+        )
+    if not linear and solver in SOLVERS:
+        raise ConfigurationError(
+            f"--solver: {solver} is a QP solver; '{sc.name}' is nonlinear (an NLP): choose ipopt"
+        )
+
+
+def solver_arg(p: argparse.ArgumentParser) -> None:
+    """Add ``--solver`` (a QP solver for linear scenarios, ipopt for nonlinear ones)."""
+    from chmpc.linear.backends.registry import SOLVERS
+
+    p.add_argument(
+        "--solver",
+        choices=[*sorted(SOLVERS), "ipopt"],
+        help=f"solver: {', '.join(sorted(SOLVERS))} for a linear scenario (a QP), ipopt for a"
+        " nonlinear one (an NLP); default: the scenario's",
+    )

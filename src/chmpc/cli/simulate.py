@@ -5,8 +5,16 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, TextIO
 
-from chmpc.cli.args import fmt, positive_int, scenario_args, write_json
-from chmpc.linear.backends.registry import SOLVERS
+from chmpc.cli.args import (
+    PY_TRUST,
+    check_solver,
+    fmt,
+    out_path,
+    positive_int,
+    scenario_args,
+    solver_arg,
+    write_json,
+)
 
 __all__ = ["add_parsers"]
 
@@ -14,8 +22,10 @@ __all__ = ["add_parsers"]
 def _cmd_scenarios(args, out: TextIO, info: TextIO) -> int:
     from chmpc.scenarios.builtin import builtin_scenarios
 
-    for name, desc in builtin_scenarios().items():
-        out.write(f"{name:12s} {desc}\n")
+    scs = builtin_scenarios()
+    width = max(map(len, scs), default=0)
+    for name, desc in scs.items():
+        out.write(f"{name:{width}s}  {desc}\n")
     return 0
 
 
@@ -28,6 +38,7 @@ def _cmd_simulate(args, out: TextIO, info: TextIO) -> int:
     from chmpc.scenarios.loader import load_scenario
 
     sc = load_scenario(args.scenario)
+    check_solver(sc, args.solver)
     N = args.horizon
     M = args.constraint_horizon
     if M is not None and N is None and M > sc.problem.N:
@@ -36,17 +47,21 @@ def _cmd_simulate(args, out: TextIO, info: TextIO) -> int:
         N, M, solver=args.solver, max_steps=args.steps, on_infeasible=args.on_infeasible
     )
     doc = {"scenario": sc.name, **res.to_dict()}
+    margin = None if res.max_state_violation is None else -res.max_state_violation
     info.write(
         f"scenario {sc.name}: N={res.N} M={res.M} solver={res.solver}\n"
         f"  status {res.status} after {res.T} steps (converged: {res.converged})\n"
-        f"  closed-loop cost J = {fmt(res.J)}   V_N(x0) = {fmt(res.open_loop_value)}\n"
+        f"  closed-loop cost J = {fmt(res.J if res.T else None)}"
+        f"   V_N(x0) = {fmt(res.open_loop_value)}\n"
         f"  smallest barrier value {fmt(res.min_barrier)}"
-        f"   largest state-constraint violation {fmt(res.max_state_violation)}\n"
+        f"   smallest state-constraint margin {fmt(margin)} (>= 0: satisfied)\n"
         f"  solve time median {_us(res.solve_time_median)}, p90 {_us(res.solve_time_p90)}\n"
     )
     if getattr(res, "extras", {}).get("solver_note"):
         info.write(f"  {res.extras['solver_note']}\n")
-    if res.failure is not None:
+    if res.failure is not None and res.status == "diverged":
+        info.write(f"  stopped: the state diverged at step {res.failure['step']}\n")
+    elif res.failure is not None:
         info.write(
             f"  stopped: solve failed at step {res.failure['step']} ({res.failure['status']})\n"
         )
@@ -66,25 +81,31 @@ def add_parsers(sub: Any) -> None:
     sc = sub.add_parser("scenarios", help="list the built-in scenarios")
     sc.set_defaults(handler=_cmd_scenarios)
 
-    s = sub.add_parser("simulate", help="run one closed loop")
+    s = sub.add_parser(
+        "simulate",
+        help="run one closed loop",
+        description="Run one closed loop of a scenario and summarise it. " + PY_TRUST,
+    )
     scenario_args(s)
     s.add_argument(
         "--steps", type=positive_int, metavar="T", help="step limit (default: the scenario's)"
     )
-    s.add_argument(
-        "--solver",
-        choices=[*sorted(SOLVERS), "ipopt"],
-        help="solver (default: the scenario's, else daqp; ipopt for nonlinear scenarios)",
-    )
+    solver_arg(s)
     s.add_argument(
         "--on-infeasible",
         choices=["raise", "stop", "shifted"],
         help="policy for a failed solve (default: the scenario's, else raise)",
     )
     s.add_argument(
-        "--json", metavar="FILE", help="write the result as JSON to FILE ('-' for standard output)"
+        "--json",
+        type=out_path,
+        metavar="FILE",
+        help="write the result as JSON to FILE ('-' for standard output)",
     )
     s.add_argument(
-        "--out", metavar="DIR", help="write result.json, trajectory.csv and trajectory.png to DIR"
+        "--out",
+        type=out_path,
+        metavar="DIR",
+        help="write result.json, trajectory.csv and trajectory.png to DIR",
     )
     s.set_defaults(handler=_cmd_simulate)

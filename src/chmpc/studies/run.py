@@ -160,6 +160,7 @@ def run_sweep(
     stream: TextIO | None = None,
     keep_results: bool = False,
     dask_processes: bool = True,
+    wait: float | None = 0.0,
 ) -> SweepReport:
     """Run a sweep, committing each finished task to the store; skip what is stored already.
 
@@ -185,6 +186,10 @@ def run_sweep(
         Return every stored result in ``SweepReport.results``.
     dask_processes : bool
         LocalCluster with worker processes (default) or threads in this process.
+    wait : float or None
+        A store has one writer at a time: seconds to wait for another process that writes
+        to ``db`` (``0``, the default: fail at once; ``None``: wait as long as it takes).
+        The counts in the report are taken after the wait, so they are true.
 
     Returns
     -------
@@ -193,7 +198,8 @@ def run_sweep(
     Raises
     ------
     StoreError
-        If ``db`` is not a chmpc store or belongs to another sweep.
+        If ``db`` is not a chmpc store, belongs to another sweep, or another process is
+        writing to it (and ``wait`` ran out).
     SweepInterrupted
         (a ``KeyboardInterrupt``) on Ctrl-C, after committing what had arrived; the store
         records the run as interrupted.
@@ -203,7 +209,15 @@ def run_sweep(
     t_start = time.perf_counter()
     plan = spec if isinstance(spec, SweepPlan) else plan_sweep(spec)
     sp = plan.spec
-    store = ResultStore.open(":memory:" if db is None else db, plan.spec_hash, plan.meta())
+
+    def waiting(lock) -> None:
+        (stream or sys.stderr).write(
+            f"chmpc: waiting for another process to finish writing {db} (lock {lock})\n"
+        )
+
+    store = ResultStore.open(
+        ":memory:" if db is None else db, plan.spec_hash, plan.meta(), wait=wait, on_wait=waiting
+    )
     try:
         done = store.done_keys()
         pending = [p for p in plan.points if p.key not in done]
@@ -235,16 +249,20 @@ def run_sweep(
         interrupted = False
         status = "interrupted"
         run = None
-        bar = tqdm(
-            total=len(pending),
-            unit="pt",
-            desc=sp.name,
-            file=stream or sys.stderr,
-            disable=not progress or not pending,
-            smoothing=0.05,
-            mininterval=0.5,
-            dynamic_ncols=True,
-        )
+
+        def new_bar(show: bool):
+            return tqdm(
+                total=len(pending),
+                unit="pt",
+                desc=sp.name,
+                file=stream or sys.stderr,
+                disable=not show,
+                smoothing=0.05,
+                mininterval=0.5,
+                dynamic_ncols=True,
+            )
+
+        bar = new_bar(False)  # shown once the workers are up (a failed start prints one line)
         t1 = time.perf_counter()
 
         def report() -> SweepReport:
@@ -284,6 +302,7 @@ def run_sweep(
             if tasks:
                 t0 = time.perf_counter()
                 ex.start()
+                bar = new_bar(progress and bool(pending))
                 startup = time.perf_counter() - t0
                 run = store.start_run(ex.name, ex.workers, size, len(pending))
                 t1 = time.perf_counter()
@@ -292,7 +311,7 @@ def run_sweep(
                     done_tasks.append(i)
                     compute_s += rec.compute_seconds
                     for r in rec.results:
-                        s = r.status or "no closed loop"
+                        s = r.status or "state values only"
                         counts[s] = counts.get(s, 0) + 1
                         closed += r.status is not None and r.status != "error"
                         solves += r.solves
