@@ -88,6 +88,7 @@ AGREE_TOL = 1e-5
 # --------------------------------------------------------------------------- environment
 def env_info() -> dict:
     info = {
+        "load_average": [round(v, 2) for v in os.getloadavg()],
         "python": sys.version.split()[0],
         "platform": platform.platform(),
         "machine": platform.machine(),
@@ -327,7 +328,9 @@ def method_bare_qpmad(problem: MPCProblem, states: np.ndarray) -> Method:
             raise RuntimeError(f"bare qpmad: {ret} at state {k}")
         return t1 - t0, z[:m].copy(), NAN
 
-    return Method("bare_qpmad", states, make, step)
+    meth = Method("bare_qpmad", states, make, step)
+    meth.arrays = {"H": Hfac, "lb": lb, "ub": ub, "G": G, "alb": alb}  # for the bare loop
+    return meth
 
 
 def method_simulate(scenario, problem: MPCProblem, solver: str, states: np.ndarray) -> Method:
@@ -352,16 +355,53 @@ def method_simulate(scenario, problem: MPCProblem, solver: str, states: np.ndarr
 
 
 def method_bare_loop(problem: MPCProblem, solver: str, states: np.ndarray) -> Method:
-    """The floor of a closed loop: a Python loop of the bare solver call over the states."""
+    """The floor of a closed loop: a plain Python loop of the bare solver call over the states.
+
+    The timed loop does nothing but the calls (vectors precomputed); the first inputs are
+    collected afterwards, untimed, from a second model on the same states.
+    """
     inner = (method_bare_daqp if solver == "daqp" else method_bare_qpmad)(problem, states)
+    qp = CondensedQP(problem)
     perf = time.perf_counter
     T = len(states)
+    if solver == "daqp":
+        big = 1e30
+        hi = [] if qp.ub is None else [np.minimum(qp.ub, big)]
+        args = [
+            (np.ascontiguousarray(qp.F @ x), np.concatenate(hi + [qp.w + qp.E @ x])) for x in states
+        ]
+
+        def loop(model):
+            upd, slv = model.update, model.solve
+            t0 = perf()
+            for f, bu in args:
+                upd(f=f, bupper=bu)
+                slv()
+            return perf() - t0
+
+    else:
+        hs = [np.ascontiguousarray(qp.F @ x) for x in states]
+        aubs = [np.ascontiguousarray(qp.w + qp.E @ x) for x in states] if qp.n_rows else None
+
+        def loop(obj):
+            solver_, params, z = obj
+            a = inner.arrays
+            H, lb, ub, G, alb = a["H"], a["lb"], a["ub"], a["G"], a["alb"]
+            qsolve = solver_.solve
+            t0 = perf()
+            if aubs is None:
+                for h in hs:
+                    qsolve(z, H, h, lb, ub, None, None, None, params)
+            else:
+                for h, aub in zip(hs, aubs, strict=True):
+                    qsolve(z, H, h, lb, ub, G, alb, aub, params)
+            return perf() - t0
 
     def step(obj):
-        one = inner.step
-        t0 = perf()
-        U0 = [one(obj, k)[1] for k in range(T)]  # each call also times itself (negligible)
-        return perf() - t0, U0
+        elapsed = loop(obj)
+        check = inner.make()
+        U0 = [inner.step(check, k)[1] for k in range(T)]  # untimed: the first inputs
+        return elapsed, U0
 
     return LoopMethod(f"bare_loop_{solver}", states, inner.make, step)
 
@@ -725,6 +765,7 @@ def main(argv=None) -> int:
     t_start = time.perf_counter()
     env = env_info()
     log("chmpc solve-time benchmark (scenario 'paper'); python bench/bench_solve.py")
+    log(f"  load average at the start {' '.join(f'{v:.2f}' for v in env['load_average'])}")
     log("  " + ", ".join(f"{k}={v}" for k, v in env.items() if k != "blas"))
     for b in env.get("blas", []):
         log(f"  BLAS: {b}")

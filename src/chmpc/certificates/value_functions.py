@@ -30,7 +30,7 @@ from chmpc.model.cost import QuadraticCost
 from chmpc.model.problem import MPCProblem
 from chmpc.model.systems import MAX_STATE_MAGNITUDE
 
-__all__ = ["ValueFunctions", "ValueTable", "ValueFunctionEvaluator", "value_functions"]
+__all__ = ["ValueFunctions", "ValueFunctionBatch", "ValueFunctionEvaluator", "value_functions"]
 
 #: :meth:`ValueFunctionEvaluator.evaluate` reads ahead 16 rows of a larger array at first, then
 #: twice as many each time the caller walks on past the rows read (at most READ_AHEAD), so that
@@ -99,7 +99,7 @@ class ValueFunctions:
 
 
 @dataclass(frozen=True)
-class ValueTable:
+class ValueFunctionBatch:
     """``V_n`` at many states: row ``i`` of each array is ``ns[i]``, column ``k`` is ``states[k]``.
 
     Attributes
@@ -250,7 +250,7 @@ class ValueFunctionEvaluator:
             mu[n] = col[3][i].copy() if st is _OPT and n else None
         return ValueFunctions(x, ns, V, mu, stage, status)
 
-    def evaluate_many(self, states, ns=None) -> ValueTable:
+    def evaluate_many(self, states, ns=None) -> ValueFunctionBatch:
         """Evaluate ``V_n`` at every row of ``states`` (K, n_x) for ``n`` in ``ns`` (default all).
 
         Each tail problem solves the states in the order given, warm-started from the
@@ -258,7 +258,7 @@ class ValueFunctionEvaluator:
 
         Returns
         -------
-        ValueTable
+        ValueFunctionBatch
         """
         X = as_float_array("states", states, "array")
         n_x = self.problem.n_x
@@ -272,7 +272,7 @@ class ValueFunctionEvaluator:
             raise ConfigurationError(f"states: an entry is beyond {MAX_STATE_MAGNITUDE:g}")
         return self._table(np.ascontiguousarray(X), self._ns(ns))
 
-    def _table(self, X: np.ndarray, ns: tuple[int, ...]) -> ValueTable:
+    def _table(self, X: np.ndarray, ns: tuple[int, ...]) -> ValueFunctionBatch:
         K, m = X.shape[0], self.problem.n_u
         cost = self.problem.cost
         V = np.full((len(ns), K), np.nan)
@@ -308,7 +308,7 @@ class ValueFunctionEvaluator:
             else:
                 ok = [s is SolveStatus.OPTIMAL for s in st]
                 stage[i] = [cost.stage(X[k], mu[i, k]) if ok[k] else np.nan for k in range(K)]
-        return ValueTable(X, ns, V, mu, stage, tuple(status), solves)
+        return ValueFunctionBatch(X, ns, V, mu, stage, tuple(status), solves)
 
 
 def value_functions(problem: MPCProblem | ConstraintHorizonMPC, x, ns=None) -> ValueFunctions:

@@ -88,9 +88,11 @@ class SolveKernel:
         r = chk.C.shape[0]
         self._r = r
         self._C = np.ascontiguousarray(chk.C)
+        # divergence rows x_i - bound <= 0 and -x_i - bound <= 0 (the bound is set per loop)
         CL = np.zeros((r + 2 * n, 1 + n + nv))
         CL[:r] = chk.C
-        CL[r:, 0] = -1.0
+        CL[r : r + n, 1 : 1 + n] = np.eye(n)
+        CL[r + n :, 1 : 1 + n] = -np.eye(n)
         self._CL = CL
         self._res = np.zeros(r)
         self._res_loop = np.zeros(r + 2 * n)
@@ -276,10 +278,8 @@ class SolveKernel:
         """Start a closed loop of the nominal model at ``x0`` (see :mod:`chmpc.control.stepper`)."""
         n, m, nv, r = self.n_x, self.n_u, self.n_var, self._r
         W, buf, x, z = self._W, self._buf, self.x, self.U
-        self._bound = bound = divergence_bound(x0)
-        CL = self._CL
-        CL[r : r + n, 1 : 1 + n] = np.eye(n) / bound
-        CL[r + n :, 1 : 1 + n] = -np.eye(n) / bound
+        self._bound = divergence_bound(x0)
+        self._CL[r:, 0] = -self._bound
         x[:] = x0
         np.dot(self._K1, W[: 1 + n], out=buf[2 * n + m :])
         run, check, dot, perf = self._run, self._check_loop, np.dot, time.perf_counter
