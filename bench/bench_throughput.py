@@ -76,6 +76,22 @@ def _bare_model(backend: DAQPBackend):
     return model, m, np.zeros(m, dtype=np.int32)
 
 
+def _replay(runs) -> float:
+    """Seconds of bare update + solve calls over ``runs``: (model, sense0 or None, fs, bus)."""
+    gc.disable()
+    try:
+        t0 = time.perf_counter()
+        for model, sense0, fs, bus in runs:
+            if sense0 is not None:
+                model.update(sense=sense0.copy())  # a cold start, as the sweep's worker
+            for f, bu in zip(fs, bus, strict=True):
+                model.update(f=f, bupper=bu)
+                model.solve()
+        return time.perf_counter() - t0
+    finally:
+        gc.enable()
+
+
 def _data(backend, X: np.ndarray) -> tuple[list, list]:
     """The solver's (f, bupper) for each row of X, precomputed."""
     P = np.hstack([np.ones((len(X), 1)), X])
@@ -111,19 +127,11 @@ def sweep_case():
         return time.perf_counter() - t0, rep.compute_seconds, rep.solves
 
     def run_bare():
-        gc.disable()
-        try:
-            t0 = time.perf_counter()
-            for s, fs, bus in data:
-                model, m, sense0 = models[s]
-                if m:
-                    model.update(sense=sense0.copy())  # cold start per loop, as the worker
-                for f, bu in zip(fs, bus, strict=True):
-                    model.update(f=f, bupper=bu)
-                    model.solve()
-            return time.perf_counter() - t0
-        finally:
-            gc.enable()
+        runs = []
+        for s, fs, bus in data:
+            model, m, sense0 = models[s]
+            runs.append((model, sense0 if m else None, fs, bus))
+        return _replay(runs)
 
     return plan, solves, run_chmpc, run_bare
 
@@ -175,17 +183,7 @@ def analyze_case():
         return time.perf_counter() - t0, out.solves
 
     def run_bare():
-        models = [(_bare_model(be), fs, bus) for be, fs, bus in replay]
-        gc.disable()
-        try:
-            t0 = time.perf_counter()
-            for (model, _, _), fs, bus in models:
-                for f, bu in zip(fs, bus, strict=True):
-                    model.update(f=f, bupper=bu)
-                    model.solve()
-            return time.perf_counter() - t0
-        finally:
-            gc.enable()
+        return _replay([(_bare_model(be)[0], None, fs, bus) for be, fs, bus in replay])
 
     return cl, cert, made, run_chmpc, run_bare
 

@@ -396,3 +396,20 @@ def trajectory_counterexample():
     x0 = np.array([0.517, -1.261, 0.035, 0.026])
     res = chmpc.simulate(ctrl, x0, max_steps=300)
     return ctrl, res
+
+
+# ---------------------------------------------------------------------------------------------
+# the command line
+# ---------------------------------------------------------------------------------------------
+
+
+def run_cli(capsys, *argv):
+    """Run ``chmpc ARGV`` in-process; return (exit status, stdout, stderr)."""
+    from chmpc.cli import main
+
+    try:
+        rc = main([str(a) for a in argv])
+    except SystemExit as exc:  # argparse errors exit through SystemExit(2)
+        rc = exc.code
+    out, err = capsys.readouterr()
+    return rc, out, err

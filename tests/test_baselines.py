@@ -29,6 +29,7 @@ from helpers import (
     paper_barriers,
     random_constrained_problem,
     random_system,
+    run_cli,
 )
 from scipy.linalg import solve_discrete_are
 
@@ -49,7 +50,6 @@ from chmpc import (
 )
 from chmpc.baselines import CLFCBFQP, CBFQPFilter, DistanceConstraintMPC, full_horizon_mpc_cbf
 from chmpc.baselines.compare import Comparison, compare, gamma_sweep
-from chmpc.cli import main
 from chmpc.control.protocol import Controller
 from chmpc.reports.comparison import comparison_markdown
 from chmpc.scenarios.loader import load_scenario
@@ -1185,15 +1185,6 @@ def test_gamma_sweep_agrees_with_the_comparison_and_own_runs(sweep, comparison):
 # ---------------------------------------------------------------------------------------------
 # 5. the command line
 # ---------------------------------------------------------------------------------------------
-
-
-def run_cli(capsys, *argv):
-    try:
-        rc = main([str(a) for a in argv])
-    except SystemExit as exc:
-        rc = exc.code
-    out, err = capsys.readouterr()
-    return rc, out, err
 
 
 def test_cli_compare_json_to_stdout(capsys, comparison):

@@ -17,10 +17,10 @@ import sys
 
 import numpy as np
 import pytest
+from helpers import run_cli
 
 from chmpc.certificates.analysis import analyze
 from chmpc.certificates.theorem1 import alpha_from_beta
-from chmpc.cli import main
 from chmpc.scenarios.builtin import builtin_scenarios
 from chmpc.scenarios.loader import load_scenario
 
@@ -57,16 +57,6 @@ ANALYZE_KEYS = {
     "bracket",
 }
 TIMING_KEYS = {"solve_time_median_s", "solve_time_p90_s"}
-
-
-def run_cli(capsys, *argv):
-    """Run ``chmpc ARGV`` in-process; return (exit status, stdout, stderr)."""
-    try:
-        rc = main([str(a) for a in argv])
-    except SystemExit as exc:  # argparse errors exit through SystemExit(2)
-        rc = exc.code
-    out, err = capsys.readouterr()
-    return rc, out, err
 
 
 def _paper_dynamics(dt):

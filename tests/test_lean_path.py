@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from helpers import random_constrained_problem, random_cost, random_system
+from helpers import random_constrained_problem, random_cost, random_system, run_cli
 
 import chmpc
 from chmpc import (
@@ -33,7 +33,6 @@ from chmpc import (
     simulate,
 )
 from chmpc.certificates.value_functions import ValueFunctionEvaluator
-from chmpc.cli import main
 from chmpc.errors import ConfigurationError
 from chmpc.linear import sizes
 from chmpc.linear.check import CHECK_TOL, CondensedCheck
@@ -493,15 +492,6 @@ def _scenario(tmp_path, **kw) -> str:
     return str(path)
 
 
-def _cli(capsys, *argv):
-    try:
-        rc = main([str(a) for a in argv])
-    except SystemExit as exc:
-        rc = exc.code
-    out, err = capsys.readouterr()
-    return rc, out, err
-
-
 @pytest.mark.parametrize(
     ("kw", "argv", "message"),
     [
@@ -526,7 +516,7 @@ def _cli(capsys, *argv):
 def test_cli_bad_models_are_one_line(tmp_path, capsys, kw, argv, message):
     with warnings.catch_warnings():
         warnings.simplefilter("error", RuntimeWarning)
-        rc, out, err = _cli(capsys, "simulate", _scenario(tmp_path, **kw), *argv)
+        rc, out, err = run_cli(capsys, "simulate", _scenario(tmp_path, **kw), *argv)
     assert rc == 2 and err.count("\n") == 1 and "Warning" not in err
     assert err.startswith("chmpc: error: ")
     import re
@@ -545,7 +535,7 @@ def test_cli_bad_models_are_one_line(tmp_path, capsys, kw, argv, message):
 )
 def test_cli_valid_edge_models_run(tmp_path, capsys, kw, check):
     out_json = tmp_path / "r.json"
-    rc, out, err = _cli(
+    rc, out, err = run_cli(
         capsys, "simulate", _scenario(tmp_path, **kw), "--steps", "20", "--json", out_json
     )
     assert rc == 0, err
@@ -555,7 +545,7 @@ def test_cli_valid_edge_models_run(tmp_path, capsys, kw, check):
 
 def test_cli_prints_a_dash_where_no_solve_time_was_measured(tmp_path, capsys):
     path = _scenario(tmp_path, x0="-0.9, -5.0", extra="")  # the wall cannot hold at step 0
-    rc, out, err = _cli(capsys, "simulate", path, "--on-infeasible", "stop")
+    rc, out, err = run_cli(capsys, "simulate", path, "--on-infeasible", "stop")
     assert rc == 0, err
     assert "after 0 steps" in out and "solve time median -, p90 -" in out and "nan" not in out
 
