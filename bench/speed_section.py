@@ -92,17 +92,17 @@ Issue 12's targets (one closed-loop step within 1.3x of the bare solver call):
 
 {chr(10).join(targets)}
 
-The step's own work, the difference of the first two columns (the solution check, the
-advance product and stage cost, the records), is {own} µs at N = {ns}; where the bare call
-takes only a few µs that is what keeps the ratio above 1.3x (the profile, before and after,
-is in `bench/README.md`).
+chmpc's own work per step, the difference of the first two columns (the solution check, the
+advance product and stage cost, the records, and the loop's set-up and result spread over its
+steps), is {own} µs at N = {ns}; where the bare call takes only a few µs that is what keeps
+the ratio above 1.3x (the profile, before and after, is in `bench/README.md`).
 
 Many solves (`python bench/bench_throughput.py --repeats 5`, load average {tload} at the start):
 
 * sweep `examples/sweep_paper.toml`, serial: {sw["loops"]} closed loops, {sw["solves"]} QP
   solves in {sw["wall_s"]:.2f} s, {sw["solves_per_s"]:.0f} solves/s end to end; a bare DAQP
   loop over the same states makes {sw["bare_solves_per_s"]:.0f}/s: {sw["ratio"]:.2f}x (target
-  1.5x, **{"met" if sw["met"] else "not met"}**; {env.get("cpu", "CPU")}).
+  1.5x, **{"met" if sw["met"] else "not met"}**).
 * `analyze` on `paper-certificate` (N = 20, M = 10): {an["solves"]} QP solves,
   {an["solves_per_step"]:.1f} per closed-loop step, {1e3 * an["wall_s"]:.1f} ms:
   {an["us_per_solve"]:.1f} µs per solve against {an["bare_us_per_solve"]:.1f} µs for a bare
