@@ -10,7 +10,7 @@ import numpy as np
 from chmpc._validation import finite_or_none
 from chmpc.control.status import SolveStatus
 
-__all__ = ["ClosedLoopResult"]
+__all__ = ["ClosedLoopResult", "deferred_values"]
 
 
 @dataclass(frozen=True)
@@ -32,8 +32,12 @@ class ClosedLoopResult:
     shifted : ndarray of bool (T,)
         Steps whose input came from a previous plan.
     values : ndarray (T,)
-        ``V_N(x(k))`` where the solve succeeded, NaN where it did not (shifted steps).
+        ``V_N(x(k))`` where the solve succeeded, NaN where it did not (shifted steps).  A
+        closed loop may compute them on first access (:func:`deferred_values`).
     solve_times, iterations : ndarray (T,)
+        Per applied step: the solver call's wall time in seconds (on the lean path of
+        ``ConstraintHorizonMPC`` the data were formed by the previous step's product) and
+        its iterations.
     barrier_values : ndarray (T+1, n_barriers)
         ``h_j(x(k))`` for every barrier of the controller's constraints.
     barrier_names : tuple of str
@@ -46,12 +50,15 @@ class ClosedLoopResult:
     T : int
         Number of applied steps.
     status : str
-        ``"ok"`` (converged), ``"infeasible"`` (stopped on a failed solve) or
-        ``"max_steps"`` (not converged within the step limit).
+        ``"ok"`` (converged), ``"infeasible"`` (stopped on a failed solve),
+        ``"diverged"`` (stopped at a state beyond the divergence bound, see
+        :func:`~chmpc.simulation.simulate`) or ``"max_steps"`` (not converged within the step
+        limit).
     open_loop_value : float or None
         ``V_N(x(0))`` (``None`` if the first solve failed).
     failure : dict or None
-        When the loop stopped on a failed solve: ``step``, ``state`` and ``status``.
+        When the loop stopped on a failed solve or a diverged state: ``step``, ``state`` and
+        ``status`` (the solve's status, or ``"diverged"``).
     controller, solver : str
     N, M : int or None
     tol : float
@@ -87,14 +94,14 @@ class ClosedLoopResult:
     extras: dict = field(default_factory=dict)
 
     @property
-    def solve_time_median(self) -> float:
-        """Median solve time in seconds (NaN for an empty loop)."""
-        return float(np.median(self.solve_times)) if self.T else float("nan")
+    def solve_time_median(self) -> float | None:
+        """Median solve time in seconds (``None`` when no step was applied: nothing measured)."""
+        return float(np.median(self.solve_times)) if self.T else None
 
     @property
-    def solve_time_p90(self) -> float:
-        """90th percentile of the solve time in seconds."""
-        return float(np.percentile(self.solve_times, 90)) if self.T else float("nan")
+    def solve_time_p90(self) -> float | None:
+        """90th percentile of the solve time in seconds (``None`` when no step was applied)."""
+        return float(np.percentile(self.solve_times, 90)) if self.T else None
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict (the schema of ``chmpc simulate --json``)."""
@@ -129,3 +136,39 @@ class ClosedLoopResult:
             "solve_time_p90_s": finite_or_none(self.solve_time_p90),
             "iterations_total": int(self.iterations.sum()),
         }
+
+
+class _DeferredValues(ClosedLoopResult):
+    """A :class:`ClosedLoopResult` whose ``values`` are computed on first access.
+
+    A closed loop whose backend does not report the QP's objective (qpmad) would otherwise
+    pay an ``Nm x Nm`` product per step for values that most studies never read.  It is a
+    ``ClosedLoopResult`` in every respect; the property caches its array in the instance.
+    """
+
+    @property
+    def values(self) -> np.ndarray:  # type: ignore[override]
+        """``V_N(x(k))`` (computed on first access)."""
+        d = self.__dict__
+        if "_values" not in d:
+            d["_values"] = d.pop("_values_fn")()
+        return d["_values"]
+
+    @values.setter
+    def values(self, v) -> None:  # used by the dataclass __init__ (dataclasses.replace)
+        if callable(v):
+            self.__dict__.pop("_values", None)
+            self.__dict__["_values_fn"] = v
+        else:
+            self.__dict__["_values"] = v
+
+    def __getstate__(self) -> dict:
+        """Pickle and copy with the values computed (the function is not picklable)."""
+        self.values  # noqa: B018 - computes and caches them
+        return dict(self.__dict__)
+
+
+def deferred_values(**fields: Any) -> ClosedLoopResult:
+    """A :class:`ClosedLoopResult` from its fields; ``values`` may be a function computing them."""
+    cls = _DeferredValues if callable(fields["values"]) else ClosedLoopResult
+    return cls(**fields)
