@@ -413,3 +413,265 @@ def run_cli(capsys, *argv):
         rc = exc.code
     out, err = capsys.readouterr()
     return rc, out, err
+
+
+# ---------------------------------------------------------------------------------------------
+# independent reference with the issue-11 features (written from docs/tracking.md,
+# input_rates.md, soft_constraints.md, outputs.md, terminal.md)
+# ---------------------------------------------------------------------------------------------
+
+SOFT_L2_FLOOR = 1e-6  # docs/soft_constraints.md: a pure L1 group gets l2 = 1e-6 in the QP
+
+
+@dataclass
+class RefMPCX:
+    """MPC with targets, outputs, rates, soft groups and terminal sets, in CVXPY + Clarabel.
+
+    Stage ``i = 0 .. N-1``: ``(x - xt_i)'Q(x - xt_i) + (u - ut_i)'R(u - ut_i) +
+    (y - yt_i)'Qy(y - yt_i) + du'Rdu du`` with ``y = C x + D u``, ``yt_i = C xt_i + D ut_i``,
+    ``du = u(i) - u(i-1)`` and ``u(-1) = u_prev``; terminal ``(x(N) - xt_N)'P(x(N) - xt_N)``.
+    Constraints, each with an optional soft penalty ``(l1, l2)``:
+
+    * ``box``, ``rate_box`` ``(lo, hi)``: at every step (``du``);
+    * ``polys`` ``(H, h, hor, soft)``: ``H x(i) <= h``, ``i = 1 .. hor``;
+    * ``cbfs`` ``(c, d, gamma, hor, soft)``: ``h(x(i+1)) >= (1 - gamma) h(x(i))``, ``i < hor``;
+    * ``out_polys`` ``(H, h, hor, soft)``: ``H y(i) <= h``, ``i = 1 .. hor``;
+    * ``terminal`` ``(H, h)``: ``H x(N) <= h``.
+
+    Targets per solve: ``targets`` is an (N+1, n+m) array of ``[xt_i; ut_i]`` (default zero).
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    Q: np.ndarray
+    R: np.ndarray
+    N: int
+    P: np.ndarray | None = None
+    C: np.ndarray | None = None
+    D: np.ndarray | None = None
+    Qy: np.ndarray | None = None
+    Rdu: np.ndarray | None = None
+    box: tuple | None = None
+    rate_box: tuple | None = None
+    polys: list = field(default_factory=list)
+    cbfs: list = field(default_factory=list)
+    out_polys: list = field(default_factory=list)
+    terminal: list = field(default_factory=list)
+
+    def __post_init__(self):
+        n, m = self.B.shape
+        N = self.N
+        x = cp.Variable((N + 1, n))
+        u = cp.Variable((N, m))
+        self.x0 = cp.Parameter(n)
+        self.up = cp.Parameter(m)
+        self.T = cp.Parameter((N + 1, n + m))
+        cons = [x[0] == self.x0]
+        cons += [x[i + 1] == self.A @ x[i] + self.B @ u[i] for i in range(N)]
+        obj = 0
+        slacks = []
+        self.rows = {}  # (kind, index) -> the hard constraints of that group (for duals)
+        where = [None]
+
+        def soft_row(expr, bound, soft):
+            """expr <= bound, or expr <= bound + s with a penalty."""
+            nonlocal obj
+            if soft is None:
+                c = expr <= bound
+                cons.append(c)
+                self.rows.setdefault(where[0], []).append(c)
+                return
+            s = cp.Variable(expr.shape if expr.shape else ())
+            l1, l2 = soft
+            l2 = max(l2, SOFT_L2_FLOOR)
+            cons.append(s >= 0)
+            cons.append(expr <= bound + s)
+            obj = obj + l1 * cp.sum(s) + l2 * cp.sum_squares(s)
+            slacks.append((s, l1, l2))
+
+        C = self.C if self.C is not None else np.zeros((0, n))
+        D = self.D if self.D is not None else np.zeros((C.shape[0], m))
+
+        def y(i):  # y(N) = C x(N): no input at step N (chmpc needs D = 0 there)
+            return C @ x[i] + D @ u[i] if i < N else C @ x[N]
+
+        if self.box is not None:
+            lo, hi = (np.asarray(v, float) for v in self.box)
+            for i in range(N):
+                for j in range(m):
+                    if np.isfinite(lo[j]):
+                        cons.append(u[i, j] >= lo[j])
+                    if np.isfinite(hi[j]):
+                        cons.append(u[i, j] <= hi[j])
+        if self.rate_box is not None:
+            lo, hi = (np.asarray(v, float) for v in self.rate_box)
+            for i in range(N):
+                du = u[i] - (self.up if i == 0 else u[i - 1])
+                for j in range(m):
+                    if np.isfinite(lo[j]):
+                        cons.append(du[j] >= lo[j])
+                    if np.isfinite(hi[j]):
+                        cons.append(du[j] <= hi[j])
+        for j, (H, h, hor, soft) in enumerate(self.polys):
+            where[0] = ("poly", j)
+            for i in range(1, hor + 1):
+                soft_row(np.asarray(H) @ x[i], np.asarray(h, float), soft)
+        for j, (c, d, gamma, hor, soft) in enumerate(self.cbfs):
+            where[0] = ("cbf", j)
+            c = np.asarray(c, float)
+            for i in range(hor):
+                soft_row((1.0 - gamma) * (c @ x[i] + d) - (c @ x[i + 1] + d), 0.0, soft)
+        for j, (H, h, hor, soft) in enumerate(self.out_polys):
+            where[0] = ("out", j)
+            for i in range(1, hor + 1):
+                soft_row(np.asarray(H) @ y(i), np.asarray(h, float), soft)
+        for H, h in self.terminal:
+            cons.append(np.asarray(H) @ x[N] <= np.asarray(h, float))
+        # the stage costs expanded so that the problem is DPP (compiled once): for a target t,
+        # (v - t)'W(v - t) = v'Wv - 2 (W t)'v + t'Wt; the constants t'Wt are left out of the
+        # objective and the value is recomputed from the solution (value_of)
+        sym = lambda M: 0.5 * (M + M.T)  # noqa: E731
+        Qs, Rs = sym(self.Q), sym(self.R)
+        for i in range(N):
+            xt, ut = self.T[i, :n], self.T[i, n:]
+            obj = obj + cp.quad_form(x[i], Qs) - 2 * (Qs @ xt) @ x[i]
+            obj = obj + cp.quad_form(u[i], Rs) - 2 * (Rs @ ut) @ u[i]
+            if self.Qy is not None:
+                Qys = sym(self.Qy)
+                yv, yt = y(i), C @ xt + D @ ut
+                obj = obj + cp.quad_form(yv, Qys) - 2 * (Qys @ yt) @ yv
+            if self.Rdu is not None:
+                Ss = sym(self.Rdu)
+                if i == 0:
+                    obj = obj + cp.quad_form(u[0], Ss) - 2 * (Ss @ self.up) @ u[0]
+                else:
+                    obj = obj + cp.quad_form(u[i] - u[i - 1], Ss)
+        if self.P is not None:
+            Ps = sym(self.P)
+            obj = obj + cp.quad_form(x[N], Ps) - 2 * (Ps @ self.T[N, :n]) @ x[N]
+        self._x, self._u, self._slacks = x, u, slacks
+        self._soft_weights = []
+        self.prob = cp.Problem(cp.Minimize(obj), cons)
+
+    def solve(self, x0, u_prev=None, targets=None) -> RefSolution:
+        n, m = self.B.shape
+        self.x0.value = np.asarray(x0, float)
+        self.up.value = np.zeros(m) if u_prev is None else np.asarray(u_prev, float)
+        T = np.zeros((self.N + 1, n + m)) if targets is None else np.asarray(targets, float)
+        self.T.value = T
+        try:
+            self.prob.solve(solver=cp.CLARABEL, **CLARABEL_OPTS)
+        except cp.error.SolverError:  # pragma: no cover - reported as a failure
+            return RefSolution("solver_error")
+        st = self.prob.status
+        if st in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
+            return RefSolution("infeasible")
+        if st != cp.OPTIMAL:  # pragma: no cover
+            return RefSolution(str(st))
+        U, X = np.array(self._u.value), np.array(self._x.value)
+        slack = [np.atleast_1d(np.array(s.value, dtype=float)) for s, _, _ in self._slacks]
+        sol = RefSolution("optimal", None, U, X)
+        sol.value = self.value_of(X, U, self.up.value, T, slack)
+        sol.slacks = slack
+        sol.duals = {
+            k: np.concatenate([np.atleast_1d(c.dual_value) for c in v])
+            for k, v in self.rows.items()
+        }
+        return sol
+
+    @classmethod
+    def from_problem(cls, problem, soft=None):
+        """Read a chmpc problem's data; ``soft``: {group name: (l1, l2)} (default: the groups')."""
+        sysm, cost, cons = problem.system, problem.cost, problem.constraints
+        ph, bh, oh = cons.split(problem.horizons)
+
+        def sw(g):
+            if soft is not None:
+                return soft.get(g.name)
+            return None if g.soft is None else (g.soft.l1, g.soft.l2)
+
+        o = problem.outputs
+        return cls(
+            sysm.A,
+            sysm.B,
+            cost.Q,
+            cost.R,
+            problem.N,
+            P=cost.P,
+            C=None if o is None else o.C,
+            D=None if o is None else o.D,
+            Qy=cost.Qy,
+            Rdu=cost.Rdu,
+            box=None if cons.inputs is None else (cons.inputs.lower, cons.inputs.upper),
+            rate_box=None
+            if cons.input_rates is None
+            else (cons.input_rates.lower, cons.input_rates.upper),
+            polys=[(g.H, g.h, h, sw(g)) for g, h in zip(cons.state_polytopes, ph, strict=True)],
+            cbfs=[(g.c, g.d, g.gamma, h, sw(g)) for g, h in zip(cons.barriers, bh, strict=True)],
+            out_polys=[
+                (g.H, g.h, h, sw(g)) for g, h in zip(cons.output_polytopes, oh, strict=True)
+            ],
+            terminal=[(g.H, g.h) for g in cons.terminal_polytopes],
+        )
+
+    def value_of(self, X, U, u_prev, T, slacks=()) -> float:
+        """The documented cost of a solution: stages, terminal, soft penalties."""
+        n = self.A.shape[0]
+        v = sum(self.stage(X[i], U[i], u_prev if i == 0 else U[i - 1], T[i]) for i in range(self.N))
+        if self.P is not None:
+            e = X[self.N] - T[self.N, :n]
+            v += float(e @ self.P @ e)
+        for (_, l1, l2), s in zip(self._slacks, slacks, strict=True):
+            v += float(l1 * s.sum() + l2 * (s * s).sum())
+        return float(v)
+
+    def stage(self, x, u, u_prev, target) -> float:
+        """The documented stage cost at one closed-loop step."""
+        n = self.A.shape[0]
+        ex, eu = x - target[:n], u - target[n:]
+        out = float(ex @ self.Q @ ex + eu @ self.R @ eu)
+        if self.Qy is not None:
+            D = self.D if self.D is not None else np.zeros((self.C.shape[0], self.B.shape[1]))
+            ey = self.C @ ex + D @ eu
+            out += float(ey @ self.Qy @ ey)
+        if self.Rdu is not None:
+            du = u - u_prev
+            out += float(du @ self.Rdu @ du)
+        return out
+
+
+def ref_steady_state(A, B, C, D, r):
+    """The least-norm ``[x_s; u_s]`` with ``(A - I) x + B u = 0``, ``C x + D u = r`` (CVXPY)."""
+    n, m = B.shape
+    z = cp.Variable(n + m)
+    cons = [(A - np.eye(n)) @ z[:n] + B @ z[n:] == 0, C @ z[:n] + D @ z[n:] == r]
+    cp.Problem(cp.Minimize(cp.sum_squares(z)), cons).solve(solver=cp.CLARABEL, **CLARABEL_OPTS)
+    return np.array(z.value)
+
+
+def ref_closed_loop_x(ref: RefMPCX, x0, u_prev, targets_at, max_steps, tol):
+    """Receding-horizon loop of :class:`RefMPCX`; ``targets_at(k)`` gives the (N+1, n+m) targets.
+
+    The loop stops as ``chmpc.simulate`` documents (stage cost <= tol, or the step limit).
+    Returns ``(X, U, J, status)``.
+    """
+    A, B = ref.A, ref.B
+    n, m = B.shape
+    x, up = np.asarray(x0, float), np.asarray(u_prev, float)
+    X, U, J = [x], [], 0.0
+    for k in range(max_steps):
+        T = targets_at(k)
+        T = np.zeros((ref.N + 1, n + m)) if T is None else T
+        sol = ref.solve(x, up, T)
+        if not sol.ok:
+            return np.array(X), np.array(U).reshape(-1, B.shape[1]), J, "infeasible"
+        u = sol.inputs[0]
+        lk = ref.stage(x, u, up, T[0])
+        J += lk
+        x = A @ x + B @ u
+        up = u
+        X.append(x)
+        U.append(u)
+        if lk <= tol:
+            return np.array(X), np.array(U), J, "ok"
+    return np.array(X), np.array(U), J, "max_steps"

@@ -23,6 +23,7 @@ from chmpc.certificates.beta import DENOMINATOR_TOL, RatioEvaluator, ValueTable
 from chmpc.certificates.bracket import OptimalityBracket, optimality_bracket
 from chmpc.certificates.horizons import AdmissibleHorizons, admissible_horizons
 from chmpc.certificates.proof_set import ProofSetData, evaluate_proof_set
+from chmpc.certificates.scope import certificate_scope
 from chmpc.certificates.theorem1 import (
     alpha_from_beta,
     beta_threshold,
@@ -554,6 +555,11 @@ def analyze(
     **Bracket** (``bracket=True``): ``V_N^full(x0) <= V_inf(x0)`` and the certified bound
     ``J / V_N^full(x0)`` on the loop's suboptimality (one extra solve).
 
+    **Features** (:mod:`chmpc.certificates.scope`): with soft groups or a reference trajectory
+    no certificate is claimed, with input rates or a feedthrough output polytope not
+    Theorem 1 (and not the bracket for the latter); each one not claimed says why in its
+    reason (``bound_reason`` for Theorem 1).
+
     Parameters
     ----------
     controller : ConstraintHorizonMPC or NonlinearMPC
@@ -582,7 +588,10 @@ def analyze(
         raise ConfigurationError(f"denominator_tol: must be >= 0, got {tol}")
     ev = ValueFunctionEvaluator(controller)
     prob, N, T = ev.problem, controller.N, closed_loop.T
+    scope = certificate_scope(prob)
     adm = admissible_horizons(prob)
+    if scope.theorem1:  # a feature outside the theorem's hypotheses: no M' is admissible
+        adm = AdmissibleHorizons(prob.N, prob.M, 0, scope.theorem1)
     if M_eff is not None:
         M_eff = as_int("M_eff", M_eff, 1)
         if M_eff not in adm.values:
@@ -640,16 +649,24 @@ def analyze(
                         cands[-1].failed += 1
                 extra["beta_argmax_set"] = "predicted"
                 extra["predicted_states"] = Z
-    if T and (a_posteriori or samples != "proof"):
+    if T and (a_posteriori or samples != "proof") and not scope.a_posteriori:
         if V_N_final is None:
-            sol = ev.tail(N).solve(closed_loop.states[T])
+            # with input rates V_N(x(T)) is the value at (x(T), u(-1) = u(T-1))
+            kw = {"u_prev": closed_loop.inputs[T - 1]} if getattr(prob, "has_rates", False) else {}
+            sol = ev.tail(N).solve(closed_loop.states[T], **kw)
             solves += 1
             V_N_final = float(sol.value) if sol.ok else math.inf
     if a_posteriori and T:
-        extra["a_posteriori"] = a_posteriori_bound(closed_loop, V_N_final)
+        if scope.a_posteriori:
+            extra["a_posteriori"] = _refused_a_posteriori(closed_loop, scope.a_posteriori)
+        else:
+            extra["a_posteriori"] = a_posteriori_bound(closed_loop, V_N_final)
     if bracket and T:
-        extra["bracket"] = optimality_bracket(ev, closed_loop)
-        solves += extra["bracket"].solves
+        if scope.bracket:
+            extra["bracket"] = _refused_bracket(prob, closed_loop, scope.bracket)
+        else:
+            extra["bracket"] = optimality_bracket(ev, closed_loop)
+            solves += extra["bracket"].solves
     cert = _assemble(ev, adm, cands, samples, tol_abs, solves, J, V0, M_eff, **extra)
     if samples == "predicted" and cert.beta_matrix.shape[1] > T:
         excl = [e for e in cert.excluded if e["sample"] < T]
@@ -671,6 +688,22 @@ def analyze(
             ],
         )
     return cert
+
+
+def _refused_a_posteriori(closed_loop, reason: str) -> APosterioriBound:
+    """The a-posteriori entry of a problem it is not claimed for (``reason`` says why)."""
+    T = closed_loop.T
+    return APosterioriBound(
+        None, None, np.full(T, np.nan), None, False, reason, closed_loop.J,
+        closed_loop.open_loop_value, None,
+    )  # fmt: skip
+
+
+def _refused_bracket(prob, closed_loop, reason: str) -> OptimalityBracket:
+    """The bracket entry of a problem it is not claimed for (``reason`` says why)."""
+    groups = tuple(g.name for g in prob.constraints.state_groups)
+    J = closed_loop.J if closed_loop.T else None
+    return OptimalityBracket(None, J, None, False, reason, prob.N, groups, solves=0)
 
 
 def analyze_states(
@@ -705,6 +738,9 @@ def analyze_states(
         raise ConfigurationError("states: contains NaN or inf")
     tol = as_scalar("denominator_tol", denominator_tol)
     adm = admissible_horizons(prob)
+    scope = certificate_scope(prob)
+    if scope.theorem1:
+        adm = AdmissibleHorizons(prob.N, prob.M, 0, scope.theorem1)
     N = prob.N
     if not adm.applicable:
         return _assemble(ev, adm, [], "states", 0.0, 0, None, None)

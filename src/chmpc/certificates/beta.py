@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from chmpc.certificates.near_origin import UnconstrainedTails
-from chmpc.certificates.value_functions import ValueFunctionEvaluator
+from chmpc.certificates.value_functions import ValueFunctionEvaluator, stage_cost_of
 
 __all__ = ["DENOMINATOR_TOL", "ValueTable", "RatioEvaluator", "HOW"]
 
@@ -95,7 +95,7 @@ class ValueTable:
         closed loop) are used where finite instead of solving the N-step problem again.
         """
         N = ev.problem.N
-        cost = ev.problem.cost
+        cost = stage_cost_of(ev.problem)
         ns = tuple(ns)
         S = states.shape[0]
         V = np.full((S, len(ns)), np.nan)
@@ -138,7 +138,7 @@ class RatioEvaluator:
         self.tol_abs = tol_abs
         prob = ev.problem
         linear = hasattr(ev.controller, "qp") and hasattr(prob.system, "A")
-        self.tails = UnconstrainedTails(prob) if linear else None
+        self.tails = UnconstrainedTails(prob, stage_cost_of(prob)) if linear else None
 
     def _feasible(self, x: np.ndarray, n: int) -> bool:
         if n == 0:
@@ -155,7 +155,7 @@ class RatioEvaluator:
             return math.inf, "failed"
         if den >= self.tol_abs and den > 0:
             return num / den - 1.0, "solver"
-        if not np.any(x):
+        if (self.tails.at_target(x)) if self.tails is not None else not np.any(x):
             return 0.0, "trivial"
         if self.tails is not None:
             if kind == "7b" and self._feasible(x, n):

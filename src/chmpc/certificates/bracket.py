@@ -71,29 +71,31 @@ class OptimalityBracket:
 def fully_constrained(problem):
     """The problem with every group of ``M_g >= 1`` on all ``N`` steps and no terminal weight.
 
-    Groups with ``M_g = 0`` are dropped (the MPC never enforces them).  Works for linear and
-    nonlinear problems (any problem type built as ``type(problem)(system, cost, constraints,
-    N, M)``).
+    Groups with ``M_g = 0`` are dropped (the MPC never enforces them), and so are terminal
+    polytopes (the closed loop is not held to them; truncating an infinite sequence does not
+    end in them).  The reference and its target stay.  Works for linear and nonlinear
+    problems (dataclasses with the fields ``cost``, ``constraints``, ``N`` and ``M``).
     """
     c, N = problem.constraints, problem.N
-    k = len(c.state_polytopes)
+    ph, bh, oh = c.split(problem.horizons)
     polys = tuple(
-        replace(g, horizon=N)
-        for g, h in zip(c.state_polytopes, problem.horizons[:k], strict=True)
-        if h >= 1
+        replace(g, horizon=N) for g, h in zip(c.state_polytopes, ph, strict=True) if h >= 1
     )
-    bars = tuple(
-        replace(g, horizon=N)
-        for g, h in zip(c.barriers, problem.horizons[k:], strict=True)
-        if h >= 1
+    bars = tuple(replace(g, horizon=N) for g, h in zip(c.barriers, bh, strict=True) if h >= 1)
+    outputs = getattr(problem, "outputs", None)
+    top = N - 1 if outputs is not None and outputs.has_feedthrough else N  # y(N) needs u(N)
+    outs = tuple(
+        replace(g, horizon=top) for g, h in zip(c.output_polytopes, oh, strict=True) if h >= 1
     )
-    cons = type(c)(c.inputs, c.input_polytopes, polys, bars)
+    cons = replace(
+        c, state_polytopes=polys, barriers=bars, output_polytopes=outs, terminal_polytopes=()
+    )
     cost = problem.cost
-    if getattr(cost, "P", None) is not None:
-        cost = replace(cost, P=None)
+    if hasattr(cost, "without_terminal"):
+        cost = cost.without_terminal()
     elif getattr(cost, "terminal_function", None) is not None:
         cost = replace(cost, terminal_function=None)
-    return type(problem)(problem.system, cost, cons, N, N)
+    return replace(problem, cost=cost, constraints=cons, N=N, M=N)
 
 
 def optimality_bracket(ev: ValueFunctionEvaluator, closed_loop) -> OptimalityBracket:
@@ -112,9 +114,11 @@ def optimality_bracket(ev: ValueFunctionEvaluator, closed_loop) -> OptimalityBra
     full = fully_constrained(prob)
     groups = tuple(g.name for g in full.constraints.state_groups)
     J = closed_loop.J if closed_loop.T else None
-    sol = ValueFunctionEvaluator(full, ev.solver or None, ev.solver_options).controller.solve(
-        closed_loop.states[0]
-    )
+    ctrl = ValueFunctionEvaluator(full, ev.solver or None, ev.solver_options).controller
+    if getattr(prob, "has_rates", False):  # V_inf from (x(0), u(-1)): the loop's first u_prev
+        sol = ctrl.solve(closed_loop.states[0], u_prev=ev.controller.u_prev0)
+    else:
+        sol = ctrl.solve(closed_loop.states[0])
     if not sol.ok:
         return OptimalityBracket(
             None,

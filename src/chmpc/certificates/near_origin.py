@@ -11,6 +11,10 @@ ratios are then quotients of quadratic forms, which are exact at ``x / |x|``: no
 Over a neighbourhood of the origin where no constraint is active the suprema of the ratios
 are the generalized eigenvalues of ``(P_n, Q + K_n' R K_n)`` (condition 7b) and
 ``(P_{n+1}, P_n)`` (7a); :func:`UnconstrainedTails.limit_ratios` returns them.
+
+With a set-point the same holds about its target ``x_s`` (``V_n(x) = e'P_n e`` with
+``e = x - x_s``), and with output weights the stage cost has the cross weight ``N`` (the
+Riccati step ``K = (R + B'PB)^{-1}(B'PA + N')``, ``P+ = Q + A'PA - (A'PB + N) K``).
 """
 
 from __future__ import annotations
@@ -31,38 +35,61 @@ class UnconstrainedTails:
     ----------
     problem : MPCProblem
         A linear problem (``system.A``, ``system.B``, ``cost.Q``, ``cost.R``, ``cost.P``).
+    cost : QuadraticCost or StageCost, optional
+        The stage cost (default ``problem.cost``); a ``StageCost`` brings its cross weight
+        ``N`` and target ``x_s``.
     """
 
-    def __init__(self, problem):
+    def __init__(self, problem, cost=None):
         A, B = problem.system.A, problem.system.B
-        Q, R = problem.cost.Q, problem.cost.R
-        P = np.zeros_like(Q) if problem.cost.P is None else np.array(problem.cost.P)
-        self.Q, self.R = Q, R
+        cost = problem.cost if cost is None else cost
+        Q, R = cost.Q, cost.R
+        Nc = getattr(cost, "N", None)
+        Nc = None if Nc is None or not np.any(Nc) else Nc
+        P = np.zeros_like(Q) if cost.P is None else np.array(cost.P)
+        self.Q, self.R, self.N = Q, R, Nc
+        xs = getattr(cost, "x_s", None)
+        self.x_s = np.zeros(Q.shape[0]) if xs is None else np.asarray(xs, dtype=float)
         self.P = [P]
         self.K: list[np.ndarray | None] = [None]
         for _ in range(problem.N):
             S = R + B.T @ P @ B
-            K = np.linalg.solve(S, B.T @ P @ A)
-            P = Q + A.T @ P @ (A - B @ K)
+            if Nc is None:
+                K = np.linalg.solve(S, B.T @ P @ A)
+                P = Q + A.T @ P @ (A - B @ K)
+            else:
+                K = np.linalg.solve(S, B.T @ P @ A + Nc.T)
+                P = Q + A.T @ P @ A - (A.T @ P @ B + Nc) @ K
             P = 0.5 * (P + P.T)
             self.P.append(P)
             self.K.append(K)
 
     def stage_matrix(self, n: int) -> np.ndarray:
-        """``Q + K_n' R K_n``: the stage cost ``l(x, mu_n(x))`` as a quadratic form."""
+        """``Q + K_n' R K_n`` (``- N K_n - K_n' N'``): ``l(x, mu_n(x))`` as a quadratic form."""
         K = self.K[n]
-        return self.Q + K.T @ self.R @ K
+        if self.N is None:
+            return self.Q + K.T @ self.R @ K
+        M = self.Q - self.N @ K - K.T @ self.N.T + K.T @ self.R @ K
+        return 0.5 * (M + M.T)
+
+    def _direction(self, x: np.ndarray) -> np.ndarray:
+        e = x - self.x_s
+        return e / np.linalg.norm(e)
 
     def ratio_7b(self, x: np.ndarray, n: int) -> float:
         """``V_n(x) / l(x, mu_n(x))`` of the unconstrained tail at ``x`` (``inf`` if l = 0 < V)."""
-        d = x / np.linalg.norm(x)
+        d = self._direction(x)
         num, den = float(d @ self.P[n] @ d), float(d @ self.stage_matrix(n) @ d)
         return _quotient(num, den)
 
     def ratio_7a(self, x: np.ndarray, n: int) -> float:
         """``V_{n+1}(x) / V_n(x)`` of the unconstrained tails at ``x``."""
-        d = x / np.linalg.norm(x)
+        d = self._direction(x)
         return _quotient(float(d @ self.P[n + 1] @ d), float(d @ self.P[n] @ d))
+
+    def at_target(self, x: np.ndarray) -> bool:
+        """Whether ``x`` is the target (the origin without a set-point)."""
+        return not np.any(x - self.x_s)
 
     def limit_ratios(self, n: int) -> tuple[float, float]:
         """Suprema over directions: ``(lambda_max(P_n, Q + K_n'RK_n), lambda_max(P_{n+1}, P_n))``.
@@ -80,13 +107,18 @@ class UnconstrainedTails:
         Then it is the constrained optimum (the constraints are not active at ``x``).
         """
         qp = controller.qp
-        U = -np.linalg.solve(qp.H, qp.F @ x)
+        if qp.layout.plain:
+            f, rhs_w, rhs_x = qp.F @ x, qp.w, qp.E @ x
+        else:  # a set-point: theta = [1; x; rho]
+            th = controller.theta(x)
+            f, rhs_w, rhs_x = qp.Fp @ th, qp.Ep[:, 0], qp.Ep[:, 1:] @ th[1:]
+        U = -np.linalg.solve(qp.H, f)
         scale = _FEAS_TOL * (1.0 + float(np.abs(U).max(initial=0.0)))
         if qp.lb is not None and ((U < qp.lb - scale).any() or (U > qp.ub + scale).any()):
             return False
         if qp.n_rows:
-            slack = qp.G @ U - qp.w - qp.E @ x
-            tol = _FEAS_TOL * (1.0 + np.abs(qp.w) + np.abs(qp.E @ x) + np.abs(qp.G @ U))
+            slack = qp.G @ U - rhs_w - rhs_x
+            tol = _FEAS_TOL * (1.0 + np.abs(rhs_w) + np.abs(rhs_x) + np.abs(qp.G @ U))
             if (slack > tol).any():
                 return False
         return True

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from chmpc.certificates.beta import RatioEvaluator
-from chmpc.certificates.value_functions import ValueFunctionEvaluator
+from chmpc.certificates.value_functions import ValueFunctionEvaluator, stage_cost_of
 
 __all__ = ["ProofSetData", "evaluate_proof_set"]
 
@@ -88,7 +88,7 @@ def evaluate_proof_set(
     ProofSetData
     """
     prob = ev.problem
-    N, n_x, cost = prob.N, prob.n_x, prob.cost
+    N, n_x, cost = prob.N, prob.n_x, stage_cost_of(prob)
     T = closed_loop.T
     X = closed_loop.states
     loop_7b = np.full(T, np.nan)

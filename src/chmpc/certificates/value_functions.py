@@ -26,11 +26,17 @@ from chmpc._validation import as_float_array
 from chmpc.control.status import SolveStatus
 from chmpc.errors import ConfigurationError
 from chmpc.linear.controller import ConstraintHorizonMPC
-from chmpc.model.cost import QuadraticCost
+from chmpc.model.cost import QuadraticCost, StageCost
 from chmpc.model.problem import MPCProblem
 from chmpc.model.systems import MAX_STATE_MAGNITUDE
 
-__all__ = ["ValueFunctions", "ValueFunctionBatch", "ValueFunctionEvaluator", "value_functions"]
+__all__ = [
+    "ValueFunctions",
+    "ValueFunctionBatch",
+    "ValueFunctionEvaluator",
+    "stage_cost_of",
+    "value_functions",
+]
 
 #: :meth:`ValueFunctionEvaluator.evaluate` reads ahead 16 rows of a larger array at first, then
 #: twice as many each time the caller walks on past the rows read (at most READ_AHEAD), so that
@@ -39,6 +45,38 @@ READ_AHEAD = 1024
 _FIRST_READ = 16
 
 _OPT = SolveStatus.OPTIMAL
+
+
+def stage_cost_of(problem):
+    """The stage cost ``l`` the certificates use: ``problem.stage_cost`` where the problem has one.
+
+    For a linear problem with a set-point, output or rate weights that is
+    :class:`~chmpc.model.cost.StageCost` (about the set-point's target, output weights folded
+    in); otherwise the problem's cost (``x'Qx + u'Ru`` for a plain quadratic cost).
+    """
+    cost = problem.cost
+    plain = (
+        getattr(problem, "target", None) is None
+        and getattr(cost, "Qy", None) is None
+        and getattr(cost, "Rdu", None) is None
+    )
+    if not plain and getattr(type(problem), "stage_cost", None) is not None:
+        return problem.stage_cost
+    return cost
+
+
+def _check_evaluable(problem) -> None:
+    """Value functions ``V_n(x)`` need a problem whose solves depend on ``x`` alone."""
+    if getattr(problem, "has_rates", False):
+        raise ConfigurationError(
+            "problem: with input rates V_n depends on (x, u(-1)); chmpc evaluates V_n(x) of"
+            " problems without input rates"
+        )
+    if getattr(problem, "time_varying", False):
+        raise ConfigurationError(
+            "problem: with a reference trajectory V_n depends on the step k; chmpc evaluates"
+            " V_n(x) of time-invariant problems"
+        )
 
 
 def _row_of(x) -> tuple[np.ndarray | None, int]:
@@ -273,8 +311,9 @@ class ValueFunctionEvaluator:
         return self._table(np.ascontiguousarray(X), self._ns(ns))
 
     def _table(self, X: np.ndarray, ns: tuple[int, ...]) -> ValueFunctionBatch:
+        _check_evaluable(self.problem)
         K, m = X.shape[0], self.problem.n_u
-        cost = self.problem.cost
+        cost = stage_cost_of(self.problem)
         V = np.full((len(ns), K), np.nan)
         mu = np.full((len(ns), K, m), np.nan)
         stage = np.full((len(ns), K), np.nan)
@@ -305,6 +344,11 @@ class ValueFunctionEvaluator:
             status.append(st)
             if quadratic:
                 stage[i] = xQx + np.einsum("ij,ij->i", mu[i] @ cost.R, mu[i])
+            elif isinstance(cost, StageCost):
+                ok = np.isfinite(mu[i]).all(axis=1)
+                stage[i] = np.nan
+                if ok.any():
+                    stage[i, ok] = cost.stage_many(X[ok], mu[i][ok])
             else:
                 ok = [s is SolveStatus.OPTIMAL for s in st]
                 stage[i] = [cost.stage(X[k], mu[i, k]) if ok[k] else np.nan for k in range(K)]

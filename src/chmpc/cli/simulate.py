@@ -59,6 +59,7 @@ def _cmd_simulate(args, out: TextIO, info: TextIO) -> int:
     )
     if getattr(res, "extras", {}).get("solver_note"):
         info.write(f"  {res.extras['solver_note']}\n")
+    info.write(feature_summary(res))
     if res.failure is not None and res.status == "diverged":
         info.write(f"  stopped: the state diverged at step {res.failure['step']}\n")
     elif res.failure is not None:
@@ -74,6 +75,31 @@ def _cmd_simulate(args, out: TextIO, info: TextIO) -> int:
         paths = write_closed_loop(res, sc, Path(args.out), doc)
         info.write("  wrote " + ", ".join(str(p) for p in paths) + "\n")
     return 0
+
+
+def feature_summary(res) -> str:
+    """Lines on the tracking error, the steady state and the soft groups of a closed loop."""
+    lines = []
+    ss = res.steady_state
+    if ss is not None and not ss.exact:
+        lines.append(f"  set-point not reached exactly: {ss.note}")
+    if res.tracking_error is not None:
+        what = "outputs" if res.outputs is not None else "states"
+        names = res.output_names if res.outputs is not None else res.state_names
+        lines.append(
+            f"  tracking error ({what} {', '.join(names)}): rms {fmt(res.tracking_error_rms)},"
+            f" largest {fmt(res.tracking_error_max)}, at the last step {fmt(res.tracking_error_final)}"
+        )
+    for name, g in res.soft.items():
+        slack = g["slack"]
+        top = float(max((v for v in slack if v == v), default=float("nan")))
+        viol = g["max_violation"]
+        kept = "kept" if viol is not None and viol <= 1e-9 else "violated"
+        lines.append(
+            f"  soft '{name}': largest slack {fmt(top if top == top else None)}, largest"
+            f" violation along the loop {fmt(viol)} ({kept})"
+        )
+    return "".join(line + "\n" for line in lines)
 
 
 def add_parsers(sub: Any) -> None:

@@ -61,7 +61,9 @@ class StepRecords(NamedTuple):
     ``states`` has ``T + 1`` rows (the last one is the state after the last step, or the state
     at which the loop stopped); ``values`` is NaN on steps that applied a shifted input, and
     may be a function that computes that array (called when someone reads the values);
-    ``value0`` is ``V_N(x(0))`` when the first solve succeeded (else None).
+    ``value0`` is ``V_N(x(0))`` when the first solve succeeded (else None); ``slacks`` are the
+    slacks of the soft groups of each step's solution (T, n_slack), NaN rows on shifted steps
+    (``None`` without soft groups).
     """
 
     states: np.ndarray
@@ -73,6 +75,7 @@ class StepRecords(NamedTuple):
     statuses: tuple[SolveStatus, ...]
     step_info: tuple[dict, ...]
     value0: float | None = None
+    slacks: np.ndarray | None = None
 
 
 class LoopSteps(NamedTuple):

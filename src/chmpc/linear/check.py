@@ -7,13 +7,14 @@ formulation the backend solved, at a fixed tolerance, and reports a violation as
 
 * a general row ``a'z <= b + c'x`` passes when
   ``(a'z - b - c'x) / s <= CHECK_TOL * max(1, |x|_inf, |z|_inf)`` with
-  ``s = max(1, |a|_inf, |c|_inf, |b|)`` (in floating point a residual is only small relative
+  ``s = max(1, |a|_inf, |c|_inf, |b|)`` (with input rates ``x`` here is ``[x; u(-1)]``) (in floating point a residual is only small relative
   to the magnitudes it is formed from; at states and inputs of order one the factor is 1);
 * a bound ``lo <= z_j <= hi`` of the input box passes when it holds to
   ``CHECK_TOL * max(1, |bound|)``;
 * a NaN anywhere fails (reported as a numerical error).
 
-The dense backends check ``G U <= w + E x0`` and the input box of the condensed QP with one
+The dense backends check ``G z <= Ep theta`` (``G U <= w + E x0`` without rates and reference)
+and the bounds of the condensed QP (the input box, and ``s >= 0`` for slacks) with one
 product and two reductions (on the lean path that product is shared with the step's other
 work, see :mod:`chmpc.linear.kernel`); OSQP checks every row of the sparse QP, dynamics
 included.
@@ -45,12 +46,14 @@ def _row_scale(*blocks: np.ndarray) -> np.ndarray:
 
 
 class CondensedCheck:
-    """The check of a condensed-QP solution ``U`` at ``x0`` (see the module docstring).
+    """The check of a condensed-QP solution ``z`` at the parameters ``q`` (see the module docstring).
+
+    ``q = theta[1:] = [x0; u_prev; rho]`` (``x0`` alone without rates and reference).
 
     Attributes
     ----------
-    C : ndarray (r, 1 + n + Nm)
-        Scaled residuals of the general rows: ``C @ [1; x0; U] = (G U - w - E x0) / s``.
+    C : ndarray (r, n_theta + nv)
+        Scaled residuals of the general rows: ``C @ [1; q; z] = (G z - Ep theta) / s``.
     uniform : bool
         Whether the input box has one lower and one upper bound for all entries of ``U``; then
         ``hi`` and ``lo`` are floats (the thresholds of the largest and smallest entry), else
@@ -59,8 +62,9 @@ class CondensedCheck:
     """
 
     def __init__(self, qp: CondensedQP):
-        s = _row_scale(qp.G, qp.E, qp.w)
-        self.C = np.hstack([-qp.w[:, None], -qp.E, qp.G]) / s[:, None]
+        s = _row_scale(qp.G, qp.Ep)
+        self.C = np.hstack([-qp.Ep, qp.G]) / s[:, None]
+        self._nq = qp.layout.n_x + qp.layout.n_up  # the entries of q in the magnitude
         self.has_box = qp.lb is not None
         if qp.lb is None:
             self.uniform, self.hi, self.lo = True, np.inf, -np.inf
@@ -73,12 +77,16 @@ class CondensedCheck:
         self.hi, self.lo = (float(hi[0]), float(lo[0])) if self.uniform else (hi, lo)
 
     def violation(self, x0: np.ndarray, U: np.ndarray) -> float:
-        """The largest scaled residual (``<= CHECK_TOL`` passes; NaN when ``U`` has a NaN)."""
+        """The largest scaled residual (``<= CHECK_TOL`` passes; NaN when ``U`` has a NaN).
+
+        ``x0``: the parameters ``q = theta[1:]``; ``U``: the solution ``z``.
+        """
         if not np.isfinite(U).all():
             return float("nan")
         out = [0.0]
         if self.C.shape[0]:
-            mag = max(1.0, float(np.abs(x0).max(initial=0.0)), float(np.abs(U).max(initial=0.0)))
+            q = np.abs(x0[: self._nq])
+            mag = max(1.0, float(q.max(initial=0.0)), float(np.abs(U).max(initial=0.0)))
             out.append(float((self.C @ np.concatenate([[1.0], x0, U])).max()) / mag)
         if self.has_box:
             with np.errstate(invalid="ignore"):  # inf - inf where a side is unbounded
@@ -92,7 +100,7 @@ class CondensedCheck:
         return bool(self.violation(x0, U) <= CHECK_TOL)
 
     def codes(self, X: np.ndarray, Z: np.ndarray) -> np.ndarray:
-        """Check many solutions at once: rows ``Z[k]`` at states ``X[k]``.
+        """Check many solutions at once: rows ``Z[k]`` at parameters ``X[k]`` (``q`` of each).
 
         Returns the status codes per row: 0 passes, 3 a NaN (numerical error), 4 a violation.
         """
@@ -102,7 +110,8 @@ class CondensedCheck:
             if self.C.shape[0]:
                 n = X.shape[1]
                 R = Z @ self.C[:, 1 + n :].T + X @ self.C[:, 1 : 1 + n].T + self.C[:, 0]
-                mag = np.maximum(1.0, np.maximum(np.abs(X).max(axis=1), np.abs(Z).max(axis=1)))
+                Xm = np.abs(X[:, : self._nq])
+                mag = np.maximum(1.0, np.maximum(Xm.max(axis=1), np.abs(Z).max(axis=1)))
                 bad |= ~(R.max(axis=1) <= CHECK_TOL * mag)
             if self.has_box:
                 bad |= ~((Z <= self.hi).all(axis=1) & (Z >= self.lo).all(axis=1))
@@ -126,10 +135,14 @@ class SparseCheck:
         self._A, self._inv_s = A, 1.0 / s
 
     def violation(self, x0: np.ndarray, z: np.ndarray) -> float:
-        """The largest scaled residual (``<= CHECK_TOL`` passes; NaN when ``z`` has a NaN)."""
+        """The largest scaled residual (``<= CHECK_TOL`` passes; NaN when ``z`` has a NaN).
+
+        ``x0``: ``q = [x0; u(-1)]`` with input rates, else the state.
+        """
         if not np.isfinite(z).all():
             return float("nan")
-        lo, hi = self.qp.bounds(x0)
+        n = self.qp.problem.n_x
+        lo, hi = self.qp.bounds(x0[:n], x0[n:] if x0.shape[0] > n else None)
         Az = self._A @ z
         with np.errstate(invalid="ignore"):
             up = np.where(np.isfinite(hi), (Az - hi) * self._inv_s, -np.inf)

@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import time
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
 
-from chmpc._validation import as_float_array
+from chmpc._validation import as_float_array, as_int, as_vector
 from chmpc.control.controller import MPCControllerBase
 from chmpc.control.solution import Solution, SolveBatch
 from chmpc.control.status import STATUS_OF_CODE, SolveStatus
@@ -17,8 +18,10 @@ from chmpc.linear.condensed import CondensedQP
 from chmpc.linear.kernel import SolveKernel
 from chmpc.linear.sizes import SPARSE_SOLVERS, choose_solver
 from chmpc.model.constraints import Constraints
-from chmpc.model.cost import QuadraticCost
+from chmpc.model.cost import QuadraticCost, StageCost
+from chmpc.model.outputs import OutputModel
 from chmpc.model.problem import MPCProblem
+from chmpc.model.reference import Reference, ReferenceTrajectory
 from chmpc.model.systems import MAX_STATE_MAGNITUDE, LinearSystem
 
 __all__ = ["ConstraintHorizonMPC"]
@@ -51,7 +54,21 @@ class _MPCSolution(Solution):
     """
 
     @classmethod
-    def _make(cls, x, U, inputs, fval, iterations, elapsed, solver, raw_status, qp, z=None):
+    def _make(
+        cls,
+        x,
+        U,
+        inputs,
+        fval,
+        iterations,
+        elapsed,
+        solver,
+        raw_status,
+        qp,
+        z=None,
+        theta=None,
+        info=None,
+    ):
         # U is a fresh array, so u and inputs may be views of it
         self = object.__new__(cls)
         self.__dict__.update(
@@ -62,8 +79,8 @@ class _MPCSolution(Solution):
             solve_time=elapsed,
             solver=solver,
             raw_status=raw_status,
-            info={},
-            _lazy=(x, U, fval, qp, z),
+            info={} if info is None else info,
+            _lazy=(x, U, fval, qp, z, theta),
         )
         return self
 
@@ -72,7 +89,7 @@ class _MPCSolution(Solution):
         """Predicted states ``x(0) .. x(N)`` (computed on first access)."""
         d = self.__dict__
         if "_states" not in d:
-            x, U, _, qp, z = d["_lazy"]
+            x, U, _, qp, z, _ = d["_lazy"]
             d["_states"] = qp.predict(x, U) if z is None else qp.states_of(x, z)
         return d["_states"]
 
@@ -85,11 +102,15 @@ class _MPCSolution(Solution):
         """``V_N(x)``, constant term included (computed on first access)."""
         d = self.__dict__
         if "_value" not in d:
-            x, U, fval, qp, z = d["_lazy"]
+            x, U, fval, qp, z, theta = d["_lazy"]
             if z is not None:
-                d["_value"] = qp.value(x, z)
+                d["_value"] = qp.value(x, z, theta)
+            elif fval is None:
+                d["_value"] = qp.value(x, U, theta)
+            elif theta is None:
+                d["_value"] = float(fval + x @ qp.Y @ x)
             else:
-                d["_value"] = qp.value(x, U) if fval is None else float(fval + x @ qp.Y @ x)
+                d["_value"] = float(fval + theta @ qp.Yp @ theta)
         return d["_value"]
 
     @value.setter
@@ -110,7 +131,8 @@ class ConstraintHorizonMPC(MPCControllerBase):
     system : LinearSystem
     cost : QuadraticCost
     constraints : Constraints, optional
-        Input box / polytopes (all steps), state polytopes and CBFs (on the constraint horizon).
+        Input box / polytopes / rate box (all steps), state and output polytopes and CBFs (on
+        the constraint horizon), terminal polytopes (on ``x(N)``).
     N : int
         Prediction horizon, ``N >= 1``.
     M : int, optional
@@ -122,6 +144,14 @@ class ConstraintHorizonMPC(MPCControllerBase):
         so).  A horizon that cannot fit in memory raises before anything is built.
     solver_options : dict, optional
         Backend settings (unknown names raise).
+    outputs : OutputModel, optional
+        ``y = C x + D u`` (``docs/outputs.md``).
+    reference : Reference or ReferenceTrajectory, optional
+        What to track (``docs/tracking.md``); default: regulate to the origin.
+    u_prev : array_like (m,), optional
+        ``u(-1)``, the input applied before the first solve, for input rates
+        (``docs/input_rates.md``).  Default: the target input ``u_s`` of the reference at
+        step 0 (zero without a reference).
 
     Attributes
     ----------
@@ -129,6 +159,13 @@ class ConstraintHorizonMPC(MPCControllerBase):
         The backend that is used.
     solver_note : str
         Why chmpc chose that backend, when it was not the default (else empty).
+    u_prev0 : ndarray (m,)
+        ``u(-1)`` of the first step (what :meth:`reset` restores and closed loops start from).
+    u_prev : ndarray (m,)
+        The controller's memory of the last input it returned (``u(-1)`` of the next
+        :meth:`solve`).
+    clock : int
+        The step index of the next :meth:`solve` (reference trajectories; :meth:`reset` sets 0).
 
     Examples
     --------
@@ -149,22 +186,30 @@ class ConstraintHorizonMPC(MPCControllerBase):
         M: int | None = None,
         solver: str | None = None,
         solver_options: dict[str, Any] | None = None,
+        *,
+        outputs: OutputModel | None = None,
+        reference: Reference | ReferenceTrajectory | None = None,
+        u_prev=None,
     ):
-        problem = MPCProblem(system, cost, constraints, N, M)
-        self._init(problem, solver, solver_options)
+        problem = MPCProblem(system, cost, constraints, N, M, outputs=outputs, reference=reference)
+        self._init(problem, solver, solver_options, u_prev)
 
     @classmethod
     def from_problem(
-        cls, problem: MPCProblem, solver: str | None = None, solver_options: dict | None = None
+        cls,
+        problem: MPCProblem,
+        solver: str | None = None,
+        solver_options: dict | None = None,
+        u_prev=None,
     ) -> ConstraintHorizonMPC:
         """Build a controller for an existing :class:`MPCProblem` (``solver`` as in the class)."""
         if not isinstance(problem, MPCProblem):
             raise ConfigurationError(f"problem: expected MPCProblem, got {type(problem).__name__}")
         self = cls.__new__(cls)
-        self._init(problem, solver, solver_options)
+        self._init(problem, solver, solver_options, u_prev)
         return self
 
-    def _init(self, problem: MPCProblem, solver: str | None, solver_options) -> None:
+    def _init(self, problem: MPCProblem, solver: str | None, solver_options, u_prev=None) -> None:
         options = dict(solver_options or {})
         solver, note = choose_solver(problem, solver, options)
         self.problem = problem
@@ -173,6 +218,11 @@ class ConstraintHorizonMPC(MPCControllerBase):
         self.solver_options = options
         self._shape = (problem.N, problem.n_u)
         self._check_state = problem.system.check_state  # hot path: no property chain per solve
+        # u(-1) and the clock matter only with input rates / a trajectory: ``_params`` says so
+        self._params = problem.has_rates or problem.time_varying
+        self.u_prev0 = self._initial_u_prev(u_prev)
+        self.u_prev = self.u_prev0.copy()
+        self.clock = 0
         if solver in SPARSE_SOLVERS:
             self._backend = SOLVERS[solver](problem, options)
             self.qp = self._backend.qp
@@ -182,44 +232,170 @@ class ConstraintHorizonMPC(MPCControllerBase):
         self._backend = SOLVERS[solver](problem, options, qp=self.qp)
         self._kernel = SolveKernel(self.qp, self._backend)
         self._solve_at = self._kernel.solve_at
+        self._plain = self.qp.layout.plain and self.qp.n_var == self.qp.n_inputs
+        if problem.target is not None:  # a set-point: its target pair stays in the kernel
+            self._kernel.set_params(self.u_prev0, self._rho(0))
+
+    # ------------------------------------------------------------------ parameters
+    def _initial_u_prev(self, u_prev) -> np.ndarray:
+        prob = self.problem
+        m = prob.n_u
+        if u_prev is not None:
+            return as_vector("u_prev", u_prev, m)
+        if prob.target is not None:
+            return np.array(prob.target.u_s, dtype=float)
+        if prob.time_varying:
+            return np.array(prob.target_map[prob.n_x :] @ prob.reference.at(0), dtype=float)
+        return np.zeros(m)
+
+    def _rho(self, k: int) -> np.ndarray | None:
+        """The reference part of theta at step ``k`` (``None`` without a reference)."""
+        prob = self.problem
+        if prob.target is not None:
+            return np.concatenate([prob.target.x_s, prob.target.u_s])
+        if prob.time_varying:
+            return prob.reference.stack(k, prob.N + 1).reshape(-1)
+        return None
+
+    def theta(self, x, u_prev=None, k: int | None = None) -> np.ndarray:
+        """The QP's parameter vector ``[1; x; u_prev; rho]`` at ``x`` (defaults: the memory)."""
+        up = self.u_prev if u_prev is None else as_vector("u_prev", u_prev, self.problem.n_u)
+        k = self.clock if k is None else as_int("k", k, 0)
+        return self.qp.theta(np.asarray(x, float), up, self._rho(k))
+
+    def _resolve(self, u_prev, k) -> tuple[np.ndarray, int]:
+        up = self.u_prev if u_prev is None else as_vector("u_prev", u_prev, self.problem.n_u)
+        k = self.clock if k is None else as_int("k", k, 0)
+        return up, k
+
+    def stage_cost(self, x, u, u_prev=None, k: int = 0) -> float:
+        """``l(x, u)`` at step ``k`` (about the reference's target; with the rate term)."""
+        prob = self.problem
+        if prob.time_varying:
+            t = prob.target_map @ prob.reference.at(k)
+            Qe, Re, Ne = prob.weights
+            sc = StageCost(Qe, Re, Ne, prob.cost.Rdu, prob.cost.P, t[: prob.n_x], t[prob.n_x :])
+        else:
+            sc = prob.stage_cost
+        if sc.S is not None:
+            u_prev = self.u_prev0 if u_prev is None else u_prev
+        return sc.stage(x, u, u_prev)
+
+    def set_reference(self, reference: Reference) -> None:
+        """Track another set-point (same kind and size) without rebuilding the QP."""
+        prob = self.problem
+        if prob.target is None or not isinstance(reference, Reference):
+            raise ConfigurationError(
+                "reference: set_reference changes a set-point of a controller built with one;"
+                " build a new controller for another kind of reference"
+            )
+        new = replace(prob, reference=reference, target=None)
+        self.problem = new
+        if self._kernel is not None:
+            self._kernel.set_params(self.u_prev, self._rho(0))
+        else:
+            self._backend.problem = new
+
+    # ------------------------------------------------------------------ solves
+    @property
+    def has_parameters(self) -> bool:
+        """Whether a solve depends on ``u_prev`` (input rates) or ``k`` (a reference trajectory)."""
+        return self._params
 
     @property
     def name(self) -> str:
         """Short label, e.g. ``"MPC-CBF N=20 M=5"``."""
         return f"MPC-CBF N={self.N} M={self.M}"
 
-    def solve(self, x) -> Solution:
+    def solve(self, x, *, u_prev=None, k: int | None = None) -> Solution:
         """Solve the MPC problem at state ``x``.
 
         Parameters
         ----------
         x : array_like, shape (n,)
             Measured state (finite).
+        u_prev : array_like (m,), optional
+            ``u(-1)``, the input applied before ``x`` (input rates); default: the controller's
+            memory :attr:`u_prev` (the last input it returned, :attr:`u_prev0` after
+            :meth:`reset`).
+        k : int, optional
+            The step index of ``x`` (reference trajectories); default :attr:`clock`.
 
         Returns
         -------
         Solution
             With ``status`` and, when optimal, the first input, the input sequence, the
             predicted states and ``V_N(x)``.  A solution that fails chmpc's check against the
-            constraints has status ``constraint_violation`` and no inputs.
+            constraints has status ``constraint_violation`` and no inputs.  With soft groups
+            ``info["slack"]`` maps each group's name to its slacks (steps x rows) and
+            ``info["max_slack"]`` is the largest.  After the solve the controller remembers
+            ``u`` as :attr:`u_prev` (when optimal) and ``k + 1`` as :attr:`clock`.
         """
         x = self._check_state(x, "x")
+        if self._params:
+            up, k = self._resolve(u_prev, k)
         t0 = time.perf_counter()
         if self._kernel is None:
-            return self._solve_sparse(x, t0)
+            theta = None
+            if not self.qp.layout.plain:
+                theta = self.theta(x, up, k) if self._params else self.theta(x)
+            sol = self._solve_sparse(x, t0, theta)
+        else:
+            if self._params:
+                self._kernel.set_params(up, self._rho(k) if self.problem.time_varying else None)
+            sol = self._solve_condensed(x, t0)
+        if self._params:
+            self.clock = k + 1
+            if sol.ok:
+                self.u_prev = np.array(sol.u, dtype=float)
+        return sol
+
+    def _solve_condensed(self, x: np.ndarray, t0: float) -> Solution:
         code, fval, iterations, text = self._solve_at(x)
         elapsed = time.perf_counter() - t0
         if code == 0:
-            U = self._kernel.U.copy()
+            kern = self._kernel
+            if self._plain:
+                U = kern.U.copy()
+                return _MPCSolution._make(
+                    x,
+                    U,
+                    U.reshape(self._shape),
+                    fval,
+                    iterations,
+                    elapsed,
+                    self.solver,
+                    text,
+                    self.qp,
+                )
+            z = kern.U.copy()
+            info = self._soft_info(z)
             return _MPCSolution._make(
-                x, U, U.reshape(self._shape), fval, iterations, elapsed, self.solver, text, self.qp
+                x,
+                z,
+                z[: self.qp.n_inputs].reshape(self._shape),
+                fval,
+                iterations,
+                elapsed,
+                self.solver,
+                text,
+                self.qp,
+                theta=kern.theta(),
+                info=info,
             )
         return Solution(
             STATUS_OF_CODE[code], None, None, None, None, iterations, elapsed, self.solver, text
         )
 
-    def _solve_sparse(self, x: np.ndarray, t0: float) -> Solution:
-        res = self._backend.solve(x)
+    def _soft_info(self, z: np.ndarray) -> dict:
+        blocks = self.qp.soft_blocks
+        if not blocks:
+            return {}
+        slack = {b.name: b.of(z).copy() for b in blocks}
+        return {"slack": slack, "max_slack": max(float(v.max()) for v in slack.values())}
+
+    def _solve_sparse(self, x: np.ndarray, t0: float, theta=None) -> Solution:
+        res = self._backend.solve(x) if theta is None else self._backend.solve(x, theta)
         elapsed = time.perf_counter() - t0
         if res.status is SolveStatus.OPTIMAL:
             U = np.array(res.U, dtype=float)
@@ -234,24 +410,42 @@ class ConstraintHorizonMPC(MPCControllerBase):
                 res.raw_status,
                 self.qp,
                 res.z,
+                theta,
+                self._sparse_soft_info(res.z),
             )
         return Solution(
             res.status, None, None, None, None, res.iterations, elapsed, self.solver, res.raw_status
         )
 
-    def solve_many(self, states) -> SolveBatch:
+    def _sparse_soft_info(self, z) -> dict:
+        blocks = getattr(self.qp, "soft_blocks", ())
+        if not blocks or z is None:
+            return {}
+        slack = {b.name: b.of(z).copy() for b in blocks}
+        return {"slack": slack, "max_slack": max(float(v.max()) for v in slack.values())}
+
+    def solve_many(self, states, *, u_prev=None, k: int | None = None) -> SolveBatch:
         """Solve at each row of ``states`` (K, n) in order; warm starts follow that order.
 
         On the lean path (DAQP, qpmad) the data of all states come from one product and the
         solutions are checked and valued in one pass; results equal those of :meth:`solve`
-        state by state.
+        state by state.  Every state is solved with the same ``u_prev`` and ``k`` (defaults:
+        the memory, see :meth:`solve`), and the memory is left as it is.
 
         Returns
         -------
         SolveBatch
         """
         X = _check_states(self.problem.system, states)
-        if self._kernel is None:
+        if self._params:
+            up, k = self._resolve(u_prev, k)
+            if self._kernel is None:
+                out = [self._solve_sparse(x, 0.0, self.theta(x, up, k)) for x in X]
+                return _batch(out, self.problem.n_u)
+            self._kernel.set_params(up, self._rho(k) if self.problem.time_varying else None)
+        elif self._kernel is None:
+            return super().solve_many(X)
+        if self._kernel is None:  # pragma: no cover - handled above
             return super().solve_many(X)
         codes, values, Z, iters, times = self._kernel.solve_many(X)
         status = tuple(STATUS_OF_CODE[c] for c in codes.tolist())
@@ -260,9 +454,17 @@ class ConstraintHorizonMPC(MPCControllerBase):
     def closed_loop_stepper(self) -> SolveKernel | None:
         """The lean closed loop of this controller (``None`` for the sparse backend).
 
-        See :mod:`chmpc.control.stepper`; :func:`chmpc.simulation.simulate` uses it.
+        See :mod:`chmpc.control.stepper`; :func:`chmpc.simulation.simulate` uses it.  A loop
+        starts at step 0 from ``u(-1) = u_prev0``.
         """
-        return self._kernel
+        kern = self._kernel
+        if kern is not None:
+            kern.loop_u_prev = self.u_prev0
+            ref = self.problem.reference
+            kern.loop_reference = ref.stack if self.problem.time_varying else None
+            if self.problem.target is not None:
+                kern.set_params(self.u_prev0, self._rho(0))
+        return kern
 
     def tail_controller(self, n: int) -> ConstraintHorizonMPC:
         """A new controller for the ``n``-step tail problem that defines ``V_n`` (same solver).
@@ -272,18 +474,34 @@ class ConstraintHorizonMPC(MPCControllerBase):
         ``system.check_state``), ``solve`` and ``tail_controller`` can be analysed.
         """
         return ConstraintHorizonMPC.from_problem(
-            self.problem.tail(n), self.solver, self.solver_options
+            self.problem.tail(n), self.solver, self.solver_options, self.u_prev0
         )
 
     def with_solver(self, solver: str, solver_options: dict | None = None) -> ConstraintHorizonMPC:
         """The same problem with another solver."""
-        return ConstraintHorizonMPC.from_problem(self.problem, solver, solver_options)
+        return ConstraintHorizonMPC.from_problem(self.problem, solver, solver_options, self.u_prev0)
 
     def reset(self) -> None:
-        """Forget warm-start information (the next solve starts cold)."""
+        """Forget warm-start information (the next solve starts cold), ``u_prev`` and the clock.
+
+        ``u_prev`` returns to :attr:`u_prev0` and :attr:`clock` to 0.
+        """
         self._backend.reset()
+        self.u_prev = self.u_prev0.copy()
+        self.clock = 0
 
     def __repr__(self) -> str:
         return (
             f"ConstraintHorizonMPC(N={self.N}, M={self.M}, solver={self.solver!r}, {self.system!r})"
         )
+
+
+def _batch(sols, m: int) -> SolveBatch:
+    K = len(sols)
+    value, u = np.full(K, np.nan), np.full((K, m), np.nan)
+    its, times = np.zeros(K, dtype=int), np.zeros(K)
+    for i, sol in enumerate(sols):
+        its[i], times[i] = sol.iterations, sol.solve_time
+        if sol.ok:
+            value[i], u[i] = sol.value, sol.u
+    return SolveBatch(tuple(s.status for s in sols), value, u, its, times)

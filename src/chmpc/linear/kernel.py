@@ -20,10 +20,19 @@ one product ``[x+; L v; data(x+)] = SA @ [1; x; u]`` that advances the nominal m
 the stage cost ``v'(L v)`` and the next step's data; one row of records is copied.  Values,
 statuses and the typed result are formed once per loop (:meth:`LoopSteps.finish`).
 
-Extending the parameter vector (e.g. ``[1; x; u_prev; r]`` for input rates and tracking)
-means more columns in ``data_map`` and in the step product; a plant other than the model
-replaces ``x+`` and then forms the data with ``K1 @ p`` as :meth:`SolveKernel.solve_at`
-does.  A kernel serves one loop or solve at a time (it is a controller's workspace).
+With input rates or a reference the parameter vector is longer (issue 11): the kernel
+keeps ``W = [rho | 1 | x | u_prev | z]`` (``z = [U; s]``, the slacks of soft groups after
+the inputs), so that the parameter vector ``[rho; 1; x; u_prev]``, the check's vector
+``[1; x; u_prev; z]`` and the step product's ``[rho; 1; x; u_prev; u]`` are contiguous slices
+of it; the step product then also gives the next step's data with ``u_prev = u`` and the
+reference moved on one step, and the stage cost is ``w'(L w)`` of that same vector.  After
+the product the step copies ``u`` into ``u_prev`` and, for a trajectory, the next preview
+into ``rho`` (which holds one block more than the QP reads).  Without rates and reference
+``W = [1 | x | U]`` and every product is exactly the one described above.
+
+A plant other than the model replaces ``x+`` and then forms the data with ``K1 @ p`` as
+:meth:`SolveKernel.solve_at` does.  A kernel serves one loop or solve at a time (it is a
+controller's workspace).
 """
 
 from __future__ import annotations
@@ -61,36 +70,71 @@ class SolveKernel:
         prob = qp.problem
         n, m, nv = prob.n_x, prob.n_u, qp.n_var
         A, B = prob.system.A, prob.system.B
-        Q, R = prob.cost.Q, prob.cost.R
         self.qp, self.backend = qp, backend
         self.n_x, self.n_u, self.n_var = n, m, nv
+        lay = qp.layout
+        self.plain = lay.plain and nv == qp.n_inputs  # theta = [1; x], no slacks
+        self.layout = lay
+        # rho slot: a trajectory keeps one block more (the next step's last one)
+        self._n_rho = nr = lay.n_rho + (lay.block if lay.rho_blocks > 1 else 0)
+        self._n_up = nup = lay.n_up
+        np_ = nr + 1 + n + nup  # the parameter vector in W order: [rho; 1; x; u_prev]
+        self._n_p = np_
         dmap = backend.data_map
         d = dmap.shape[0]
-        self._W = W = np.zeros(1 + n + nv)
-        W[0] = 1.0
-        self.x, self.U = W[1 : 1 + n], W[1 + n :]
-        self._buf = buf = np.zeros(2 * n + m + d + n)
-        self._data = buf[2 * n + m : 2 * n + m + d]
-        self._Yx = buf[2 * n + m + d :]
-        # [data; Y x] = K1 @ [1; x]
-        Yrows = np.hstack([np.zeros((n, 1)), qp.Y])
-        self._K1 = np.ascontiguousarray(np.vstack([dmap, Yrows]))
-        # [x+; L v; data(x+)] = SA @ [1; x; u]
-        c, K = dmap[:, :1], dmap[:, 1:]
-        SA = np.zeros((2 * n + m + d, 1 + n + m))
-        SA[:n, 1 : 1 + n], SA[:n, 1 + n :] = A, B
-        SA[n : 2 * n, 1 : 1 + n], SA[2 * n : 2 * n + m, 1 + n :] = Q, R
-        SA[2 * n + m :, :1], SA[2 * n + m :, 1 : 1 + n] = c, K @ A
-        SA[2 * n + m :, 1 + n :] = K @ B
+        self._W = W = np.zeros(np_ + nv)
+        W[nr] = 1.0
+        self.x, self.U = W[nr + 1 : nr + 1 + n], W[np_:]
+        self.u_prev, self.rho = W[nr + 1 + n : np_], W[:nr]
+        self._perm = self._theta_columns()
+        if self.plain:
+            Yrows = np.hstack([np.zeros((n, 1)), qp.Y])  # Y x
+            nY, v_len = n, n + m
+        else:
+            Yrows = self._reorder(qp.Yp)  # Yp theta, in W order
+            nY, v_len = np_, np_ + m
+        self._buf = buf = np.zeros(n + v_len + d + nY)
+        self._data = buf[n + v_len : n + v_len + d]
+        self._Yx = buf[n + v_len + d :]
+        # [data; Y x] = K1 @ [1; x]  (generally [data; Yp theta] = K1 @ [rho; 1; x; u_prev])
+        K1 = np.zeros((d + nY, np_))
+        K1[:d] = self._columns(dmap)
+        K1[d:] = Yrows
+        self._K1 = np.ascontiguousarray(K1)
+        # [x+; L v; data(x+)] = SA @ [1; x; u]  (generally @ [rho; 1; x; u_prev; u])
+        SA = np.zeros((n + v_len + d, np_ + m))
+        xs, us = slice(nr + 1, nr + 1 + n), slice(np_, np_ + m)
+        SA[:n, xs], SA[:n, us] = A, B
+        Kd = K1[:d]
+        if self.plain:
+            Q, R, Nc = prob.weights  # the cost's Q, R themselves without output weights
+            SA[n : 2 * n, xs], SA[2 * n : 2 * n + m, us] = Q, R
+            if np.any(Nc):  # the cross weight C'QyD of an output weight with a feedthrough
+                SA[n : 2 * n, us], SA[2 * n : 2 * n + m, xs] = Nc, Nc.T
+        else:
+            SA[n : n + v_len] = self._stage_matrix()
+        c, K = Kd[:, nr : nr + 1], Kd[:, xs]
+        out = slice(n + v_len, n + v_len + d)
+        SA[out, nr : nr + 1], SA[out, xs] = c, K @ A
+        SA[out, us] = K @ B
+        if nup:  # the next step's u_prev is this step's u
+            SA[out, us] += Kd[:, nr + 1 + n : np_]
+        if nr and lay.rho_blocks == 1:  # a set-point: the same target next step
+            SA[out, :nr] = Kd[:, :nr]
+        elif nr:  # a trajectory: block j + 1 of this step's slot is block j of the next
+            SA[out, lay.block : nr] = Kd[:, : nr - lay.block]
         self._SA = SA
+        self._v_len = v_len
         # the check: scaled general rows, then 2n divergence rows (coefficients set per loop)
         chk = backend.check
         r = chk.C.shape[0]
         self._r = r
-        self._C = np.ascontiguousarray(chk.C)
+        self._C = np.ascontiguousarray(self._check_columns(chk.C))
+        self._Wc = W if nr == 0 else W[nr:]  # [1; x; u_prev; z]
+        nc = self._Wc.shape[0]
         # divergence rows x_i - bound <= 0 and -x_i - bound <= 0 (the bound is set per loop)
-        CL = np.zeros((r + 2 * n, 1 + n + nv))
-        CL[:r] = chk.C
+        CL = np.zeros((r + 2 * n, nc))
+        CL[:r] = self._C
         CL[r : r + n, 1 : 1 + n] = np.eye(n)
         CL[r + n :, 1 : 1 + n] = -np.eye(n)
         self._CL = CL
@@ -103,6 +147,74 @@ class SolveKernel:
         self._check = self._make_check(self._C, self._res, loop=False)
         self._check_loop = self._make_check(self._CL, self._res_loop, loop=True)
         self.solve_at = self._make_solve_at()
+        # what a closed loop starts from (set by the controller before each loop)
+        self.loop_u_prev: np.ndarray | None = None
+        self.loop_reference = None  # callable(start, count) -> (count, p) rows of r
+
+    # ------------------------------------------------------------------ parameter layout
+    def _theta_columns(self) -> np.ndarray:
+        """Index of each entry of the W-order parameter vector in the QP's theta."""
+        lay = self.layout
+        nr_qp = lay.n_rho
+        rho = np.arange(lay.rho.start, lay.rho.stop)
+        if self._n_rho > nr_qp:  # the trajectory slot's extra block: no theta column
+            rho = np.concatenate([rho, np.full(self._n_rho - nr_qp, -1)])
+        return np.concatenate(
+            [
+                rho,
+                [0],
+                np.arange(lay.x.start, lay.x.stop),
+                np.arange(lay.up.start, lay.up.stop),
+            ]
+        ).astype(int)
+
+    def _columns(self, M: np.ndarray) -> np.ndarray:
+        """The columns of a map over theta, in W order (zeros for the extra block)."""
+        perm = self._perm
+        out = np.zeros((M.shape[0], perm.shape[0]))
+        ok = perm >= 0
+        out[:, ok] = M[:, perm[ok]]
+        return out
+
+    def _reorder(self, Yp: np.ndarray) -> np.ndarray:
+        """``Yp`` over the W-order parameter vector."""
+        return self._columns(self._columns(Yp).T).T
+
+    def _check_columns(self, C: np.ndarray) -> np.ndarray:
+        """The check's columns over ``[1; x; u_prev; z]`` (its rho columns are zero)."""
+        lay = self.layout
+        if lay.n_rho and np.any(C[:, lay.rho]):
+            raise AssertionError("constraint rows depend on the reference")  # never: absolute
+        keep = np.r_[0, np.arange(lay.x.start, lay.up.stop), np.arange(lay.size, C.shape[1])]
+        return C[:, keep]
+
+    def _stage_matrix(self) -> np.ndarray:
+        """``L`` with ``l(x, u) = w'(L w)`` over the step vector ``w = [rho; 1; x; u_prev; u]``."""
+        prob, lay = self.qp.problem, self.layout
+        n, m, nr, np_ = self.n_x, self.n_u, self._n_rho, self._n_p
+        Qe, Re, Ne = prob.weights
+        dev = np.zeros((n + m, np_ + m))  # [x - x_t; u - u_t]
+        dev[:n, nr + 1 : nr + 1 + n] = np.eye(n)
+        dev[n:, np_:] = np.eye(m)
+        if lay.rho_blocks == 1:
+            dev[:, :nr] -= np.eye(n + m)
+        elif lay.rho_blocks > 1:
+            dev[:, : lay.block] -= prob.target_map  # this step's target: block 0
+        W = np.block([[Qe, Ne], [Ne.T, Re]])
+        L = dev.T @ W @ dev
+        if prob.cost.Rdu is not None:
+            du = np.zeros((m, np_ + m))
+            du[:, np_:] = np.eye(m)
+            du[:, nr + 1 + n : np_] = -np.eye(m)
+            L += du.T @ prob.cost.Rdu @ du
+        return 0.5 * (L + L.T)
+
+    def set_params(self, u_prev: np.ndarray | None, rho: np.ndarray | None) -> None:
+        """Write ``u(-1)`` and the reference part for the next :meth:`solve_at` (``None``: keep)."""
+        if self._n_up and u_prev is not None:
+            self.u_prev[:] = u_prev
+        if self._n_rho and rho is not None:
+            self.rho[: self.layout.n_rho] = rho
 
     # ------------------------------------------------------------------ the check
     def _make_check(self, C, res, loop: bool):
@@ -112,7 +224,7 @@ class SolveKernel:
         plain tolerance goes to :meth:`_rows_slow` (NaN, divergence, the magnitude-relative
         tolerance of :mod:`chmpc.linear.check`).
         """
-        W, z, dot, tol = self._W, self.U, np.dot, CHECK_TOL
+        W, z, dot, tol = self._Wc, self.U, np.dot, CHECK_TOL
         has_box, uniform, hi, lo = self._box
         rows = C.shape[0] > 0
         classify = self._classify_loop if loop else self._classify
@@ -180,6 +292,8 @@ class SolveKernel:
             return 3
         r = res[: self._r]
         scale = max(1.0, float(np.abs(self.x).max()), float(np.abs(self.U).max()))
+        if self._n_up:
+            scale = max(scale, float(np.abs(self.u_prev).max()))
         return 0 if not r.size or float(r.max()) <= CHECK_TOL * scale else 4
 
     def _rows_slow_loop(self, res: np.ndarray) -> int:
@@ -199,8 +313,8 @@ class SolveKernel:
 
     # ------------------------------------------------------------------ one state
     def _make_solve_at(self):
-        x, dot, K1, p = self.x, np.dot, self._K1, self._W[: 1 + self.n_x]
-        out = self._buf[2 * self.n_x + self.n_u :]
+        x, dot, K1, p = self.x, np.dot, self._K1, self._W[: self._n_p]
+        out = self._buf[self.n_x + self._v_len :]
         run, check = self._run, self._check
 
         def solve_at(state: np.ndarray) -> tuple[int, float | None, int, str]:
@@ -217,12 +331,25 @@ class SolveKernel:
         return solve_at
 
     def _violation_text(self) -> str:
-        viol = self.backend.check.violation(self.x.copy(), self.U.copy())
+        viol = self.backend.check.violation(self._q(), self.U.copy())
         return f" (solution check: scaled violation {viol:.3g} > {CHECK_TOL:g})"
+
+    def _q(self) -> np.ndarray:
+        """The check's parameters ``q = theta[1:]`` of the last solve (a copy)."""
+        if self.plain:
+            return self.x.copy()
+        return self.theta()[1:]
+
+    def theta(self) -> np.ndarray:
+        """The QP's ``theta = [1; x; u_prev; rho]`` of the last solve (a copy)."""
+        th = np.zeros(self.layout.size)
+        ok = self._perm >= 0
+        th[self._perm[ok]] = self._W[: self._n_p][ok]
+        return th
 
     def value(self, fval: float | None) -> float:
         """``V_N`` at the last solved state, constant term included (after :meth:`solve_at`)."""
-        xYx = float(self.x.dot(self._Yx))
+        xYx = float((self.x if self.plain else self._W[: self._n_p]).dot(self._Yx))
         if fval is not None:
             return float(fval) + xYx
         z = self.U
@@ -235,10 +362,21 @@ class SolveKernel:
         The data of all states come from one product; per state the loop copies one data
         row and calls the solver; the solutions are checked, and the values and first inputs
         formed, for all states at once.  Returns ``(codes, values, Z, iterations, times)``.
+        With input rates or a reference every state has the ``u(-1)`` and reference last set
+        by :meth:`set_params`.
         """
         K, n, d = X.shape[0], self.n_x, self._data.size
-        P = np.empty((K, 1 + n))
-        P[:, 0], P[:, 1:] = 1.0, X
+        if self.plain:
+            P = np.empty((K, 1 + n))
+            P[:, 0], P[:, 1:] = 1.0, X
+            Qc = X
+        else:
+            nr = self._n_rho
+            P = np.tile(self._W[: self._n_p], (K, 1))
+            P[:, nr + 1 : nr + 1 + n] = X
+            Qc = np.empty((K, self.layout.size - 1))  # q = theta[1:] of each state
+            sel = self._perm > 0  # theta column 0 is the constant 1; -1: the extra block
+            Qc[:, self._perm[sel] - 1] = P[:, sel]
         D = P @ self._K1.T  # rows [data; Y x]
         Dd = np.ascontiguousarray(D[:, :d])
         Z = np.zeros((K, self.n_var))
@@ -261,9 +399,9 @@ class SolveKernel:
         fvals, iters, times = np.array(fvals), np.array(iters, dtype=int), np.array(times)
         ok = codes == 0
         if ok.any():
-            codes[ok] = self.backend.check.codes(X[ok], Z[ok])
+            codes[ok] = self.backend.check.codes(Qc[ok], Z[ok])
         ok = codes == 0
-        xYx = np.einsum("ij,ij->i", X, D[:, d:])
+        xYx = np.einsum("ij,ij->i", X if self.plain else P, D[:, d:])
         if self.backend.reports_fval:
             values = fvals + xYx
         else:
@@ -275,20 +413,33 @@ class SolveKernel:
 
     # ------------------------------------------------------------------ closed loops
     def start(self, x0: np.ndarray, capacity: int, keep_plan: bool) -> LoopSteps:
-        """Start a closed loop of the nominal model at ``x0`` (see :mod:`chmpc.control.stepper`)."""
+        """Start a closed loop of the nominal model at ``x0`` (see :mod:`chmpc.control.stepper`).
+
+        With input rates the loop starts from ``u(-1) = loop_u_prev``; with a reference
+        trajectory its preview starts at ``r(0)`` (``loop_reference``): the controller sets both
+        (:meth:`~chmpc.linear.controller.ConstraintHorizonMPC.closed_loop_stepper`).
+        """
         n, m, nv, r = self.n_x, self.n_u, self.n_var, self._r
         W, buf, x, z = self._W, self._buf, self.x, self.U
+        np_, vl = self._n_p, self._v_len
         self._bound = divergence_bound(x0)
         self._CL[r:, 0] = -self._bound
         x[:] = x0
-        np.dot(self._K1, W[: 1 + n], out=buf[2 * n + m :])
+        ref_flat = None if self.plain else self._loop_params(capacity)
+        np.dot(self._K1, W[:np_], out=buf[n + vl :])
         run, check, dot, perf = self._run, self._check_loop, np.dot, time.perf_counter
-        SA, w1, sa_out = self._SA, W[: 1 + n + m], buf[: 2 * n + m + self._data.size]
-        v, Lv, xp, u = W[1 : 1 + n + m], buf[n : 2 * n + m], buf[:n], W[1 + n : 1 + n + m]
+        SA, w1, sa_out = self._SA, W[: np_ + m], buf[: n + vl + self._data.size]
+        if self.plain:
+            v, Lv = W[1 : 1 + n + m], buf[n : 2 * n + m]
+        else:
+            v, Lv = w1, buf[n : n + vl]
+        xp, u = buf[:n], W[np_ : np_ + m]
         fval_kind = self.backend.reports_fval
-        rec = np.empty((capacity, n + m))
+        rec = np.empty((capacity, v.shape[0]))
         codes = np.zeros(capacity, dtype=np.int8)
         sols = None if fval_kind else np.empty((capacity, nv))
+        nu = self.qp.n_inputs
+        srec = np.empty((capacity, nv - nu)) if nv > nu else None
         stage, times, iters, fvals = [], [], [], []  # appends are cheaper than array stores
         add_stage, add_time, add_iter, add_fval = (
             stage.append,
@@ -325,26 +476,60 @@ class SolveKernel:
 
         def shift(k: int) -> bool:
             pos = state["plan_pos"]
-            if plan is None or pos < 0 or pos * m >= nv:
+            if plan is None or pos < 0 or (pos + 1) * m > nu:
                 return False
             u[:] = plan[pos * m : (pos + 1) * m]
             state["plan_pos"] = pos + 1
             return True
 
-        def advance(k: int) -> float:
-            dot(SA, w1, out=sa_out)
-            lk = v.dot(Lv)
-            rec[k] = v
-            add_stage(lk)
-            x[:] = xp
-            return lk
+        if self.plain:
+
+            def advance(k: int) -> float:
+                dot(SA, w1, out=sa_out)
+                lk = v.dot(Lv)
+                rec[k] = v
+                add_stage(lk)
+                x[:] = xp
+                return lk
+
+        else:  # u(-1) follows the applied input, a trajectory's preview moves on one step
+            up, rho, nup, nr, p = self.u_prev, self.rho, self._n_up, self._n_rho, self.layout.block
+
+            def advance(k: int) -> float:
+                dot(SA, w1, out=sa_out)
+                lk = v.dot(Lv)
+                rec[k] = v
+                add_stage(lk)
+                if srec is not None:
+                    srec[k] = z[nu:]
+                x[:] = xp
+                if nup:
+                    up[:] = u
+                if ref_flat is not None:
+                    rho[:] = ref_flat[(k + 1) * p : (k + 1) * p + nr]
+                return lk
 
         def finish(T: int) -> StepRecords:
-            return self._records(T, rec, stage, times, iters, codes, fvals, sols)
+            return self._records(T, rec, stage, times, iters, codes, fvals, sols, srec)
 
         return LoopSteps(solve, shift, advance, lambda: x.copy(), finish)
 
-    def _records(self, T, rec, stage, times, iters, codes, fvals, sols) -> StepRecords:
+    # ------------------------------------------------------------------ loops with parameters
+    def _loop_params(self, capacity: int) -> np.ndarray | None:
+        """Set ``u(-1)`` and the reference slot for a loop; the trajectory's rows, flat."""
+        if self._n_up:
+            self.u_prev[:] = 0.0 if self.loop_u_prev is None else self.loop_u_prev
+        lay = self.layout
+        if lay.rho_blocks <= 1:
+            return None
+        rows = self.loop_reference(0, capacity + lay.rho_blocks + 1)
+        flat = np.ascontiguousarray(rows, dtype=float).reshape(-1)
+        self.rho[:] = flat[: self._n_rho]
+        return flat
+
+    def _records(self, T, rec, stage, times, iters, codes, fvals, sols, srec) -> StepRecords:
+        if not self.plain:
+            return self._records_params(T, rec, stage, times, iters, codes, fvals, sols, srec)
         n, qp = self.n_x, self.qp
         X = np.empty((T + 1, n))
         X[:T] = rec[:T, :n]
@@ -378,4 +563,55 @@ class SolveKernel:
             statuses,
             tuple({} for _ in range(T)),
             value0,
+        )
+
+    def _records_params(self, T, rec, stage, times, iters, codes, fvals, sols, srec):
+        """:meth:`_records` of a loop whose records are ``[rho; 1; x; u_prev; u]`` per step."""
+        n, m, np_, nr, qp = self.n_x, self.n_u, self._n_p, self._n_rho, self.qp
+        X = np.empty((T + 1, n))
+        X[:T] = rec[:T, nr + 1 : nr + 1 + n]
+        X[T] = self.x
+        P = rec[:T, :np_]  # the parameter vector of each step, W order
+        ok = codes[:T] == 0
+        d = self._data.size
+        Yrows = self._K1[d:]
+        if sols is None:
+            values = np.full(T, np.nan)
+            Ps = P[ok]
+            values[ok] = np.array(fvals[:T], dtype=float)[ok] + np.einsum(
+                "ij,ij->i", Ps @ Yrows.T, Ps
+            )
+            value0 = float(values[0]) if T and ok[0] else None
+        else:
+            sols = sols[:T].copy()
+            Kf = self._K1[self.backend.f_slice]
+
+            def values() -> np.ndarray:
+                V = np.full(T, np.nan)
+                Ps, Z = P[ok], sols[ok]
+                V[ok] = np.einsum("ij,ij->i", 0.5 * (Z @ qp.H) + Ps @ Kf.T, Z) + np.einsum(
+                    "ij,ij->i", Ps @ Yrows.T, Ps
+                )
+                return V
+
+            value0 = None
+            if T and ok[0]:
+                z0, p0 = sols[0], P[0]
+                value0 = float(0.5 * z0 @ qp.H @ z0 + (Kf @ p0) @ z0 + p0 @ Yrows @ p0)
+        slacks = None
+        if srec is not None:
+            slacks = srec[:T].copy()
+            slacks[~ok] = np.nan  # a shifted step made no new plan
+        statuses = tuple(STATUS_OF_CODE[c] for c in codes[:T].tolist())
+        return StepRecords(
+            X,
+            rec[:T, np_ : np_ + m].copy(),
+            np.array(stage[:T], dtype=float),
+            values,
+            np.array(times[:T], dtype=float),
+            np.array(iters[:T], dtype=int),
+            statuses,
+            tuple({} for _ in range(T)),
+            value0,
+            slacks,
         )

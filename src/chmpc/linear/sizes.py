@@ -17,7 +17,7 @@ import os
 
 from chmpc.errors import ConfigurationError
 from chmpc.linear.backends.registry import DEFAULT_SOLVER, SOLVERS
-from chmpc.linear.condensed import condensed_bytes
+from chmpc.linear.condensed import condensed_bytes, theta_layout
 from chmpc.linear.sparse import sparse_bytes
 from chmpc.model.problem import MPCProblem
 
@@ -40,19 +40,25 @@ def memory_limit() -> int:
         return _FALLBACK_MEMORY
 
 
-def _rows(problem: MPCProblem) -> tuple[int, int]:
-    """General rows of the condensed QP, and constraint rows per step of the sparse QP."""
+def _rows(problem: MPCProblem) -> tuple[int, int, int]:
+    """General rows of the condensed QP, constraint rows per step of the sparse QP, and slacks."""
     cons, N = problem.constraints, problem.N
-    k = len(cons.state_polytopes)
+    ph, bh, oh = cons.split(problem.horizons)
     per_step = sum(p.G.shape[0] for p in cons.input_polytopes)
+    if cons.input_rates is not None:
+        per_step += 2 * problem.n_u
     rows = N * per_step
-    for poly, hor in zip(cons.state_polytopes, problem.horizons[:k], strict=True):
+    slacks = 0
+    for poly, hor in zip(cons.state_polytopes + cons.output_polytopes, ph + oh, strict=True):
         rows += hor * poly.H.shape[0]
         per_step += poly.H.shape[0]
-    for _, hor in zip(cons.barriers, problem.horizons[k:], strict=True):
+        slacks += hor * poly.H.shape[0] if poly.soft is not None else 0
+    for bar, hor in zip(cons.barriers, bh, strict=True):
         rows += hor
         per_step += 1
-    return rows, per_step
+        slacks += hor if bar.soft is not None else 0
+    rows += sum(t.H.shape[0] for t in cons.terminal_polytopes)
+    return rows, per_step, slacks
 
 
 def _gib(b: int) -> str:
@@ -85,8 +91,8 @@ def choose_solver(problem: MPCProblem, solver: str | None, options: dict | None)
             f"solver: unknown solver {solver!r} (choose from {', '.join(sorted(SOLVERS))})"
         )
     N, n, m = problem.N, problem.n_x, problem.n_u
-    rows, per_step = _rows(problem)
-    n_var = N * m
+    rows, per_step, slacks = _rows(problem)
+    n_var = N * m + slacks
     note = ""
     if solver is None:
         solver = DEFAULT_SOLVER
@@ -96,10 +102,11 @@ def choose_solver(problem: MPCProblem, solver: str | None, options: dict | None)
                 f"solver osqp (sparse QP) chosen for N = {N}: the condensed QP would have "
                 f"{n_var} variables (> {CONDENSED_MAX_VARIABLES}); pass a solver to override"
             )
+    n_theta = theta_layout(problem).size
     need = (
         sparse_bytes(n, m, N, per_step)
         if solver in SPARSE_SOLVERS
-        else condensed_bytes(n, m, N, rows)
+        else condensed_bytes(n, m, N, rows, n_theta, slacks)
     )
     limit = memory_limit()
     if need > limit:

@@ -1,8 +1,11 @@
 """The sparse (states kept) QP of a linear constraint-horizon MPC, built once.
 
-``z = [U; x(1); ..; x(N)]`` with the dynamics as equality rows and bounds
-``l0 + Lx x0 <= A z <= u0 + Ux x0``: for long horizons and independent cross-checks.  The
-matrices are assembled from index arrays, so memory and time grow linearly with ``N``.
+``z = [U; x(1); ..; x(N); s]`` (``s``: the slacks of soft groups, none by default) with the
+dynamics as equality rows and bounds ``l0 + Lx q <= A z <= u0 + Ux q``, where
+``q = [x0; u(-1)]`` (``x0`` alone without input rates); the linear term is ``q(theta)``
+(zero without a reference, rates or soft groups).  For long horizons and independent
+cross-checks.  The matrices are assembled from index arrays, so memory and time grow
+linearly with ``N``.
 """
 
 from __future__ import annotations
@@ -10,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+from chmpc.linear.condensed import soft_blocks, theta_layout
 from chmpc.model.problem import MPCProblem
 
 __all__ = ["SparseQP", "sparse_bytes"]
@@ -42,8 +46,9 @@ def _tiled(block: np.ndarray, count: int, row0: int, row_step: int, col0: int, c
 class SparseQP:
     """The sparse (states kept) QP of an :class:`~chmpc.model.problem.MPCProblem`.
 
-    Decision variable ``z = [u(0); ..; u(N-1); x(1); ..; x(N)]``; cost ``0.5 z'Pz + x0'Qx0``;
-    constraints ``l0 + Lx x0 <= A z <= u0 + Ux x0`` (equality rows have ``l = u``).
+    Decision variable ``z = [u(0); ..; u(N-1); x(1); ..; x(N); s]``; cost
+    ``0.5 z'Pz + q(theta)'z + c(theta)``; constraints ``l0 + Lx q <= A z <= u0 + Ux q``
+    (equality rows have ``l = u``), with ``q = [x0; u(-1)]``.
 
     Attributes
     ----------
@@ -51,7 +56,13 @@ class SparseQP:
     A : scipy.sparse.csc_matrix
     l0, u0 : ndarray
     Lx, Ux : ndarray
-        Dense (rows, n) maps from ``x0`` to the bounds (mostly zero).
+        Dense (rows, n_q) maps from ``q`` to the bounds (mostly zero).
+    q : ndarray
+        The linear term without a reference or rates (the slacks' L1 weights, else zero).
+    Qp : scipy.sparse.csr_matrix or None
+        ``q(theta) = Qp @ theta`` (``None`` when the linear term is the constant ``q``).
+    layout : ThetaLayout
+    soft_blocks : tuple of SoftBlock
     """
 
     def __init__(self, problem: MPCProblem):
@@ -60,17 +71,45 @@ class SparseQP:
         A, B, N = sysm.A, sysm.B, problem.N
         n, m = sysm.n_x, sysm.n_u
         nu, nx = N * m, N * n
-        self.n_var = nu + nx
+        self.n_inputs = nu
+        self.layout = lay = theta_layout(problem)
+        self.soft_blocks = blocks = soft_blocks(problem, nu + nx)
+        ns = sum(b.size for b in blocks)
+        self.n_var = nu + nx + ns
+        Qe, Re, Ne = problem.weights
         P_term = np.zeros((n, n)) if cost.P is None else cost.P
-        blocks = [sp.kron(sp.identity(N), sp.csr_matrix(cost.R))]
+        blocks_P = [sp.kron(sp.identity(N), sp.csr_matrix(Re))]
         if N > 1:
-            blocks.append(sp.kron(sp.identity(N - 1), sp.csr_matrix(cost.Q)))
-        blocks.append(sp.csr_matrix(P_term))
-        self.P = (2.0 * sp.block_diag(blocks, format="csc")).tocsc()
+            blocks_P.append(sp.kron(sp.identity(N - 1), sp.csr_matrix(Qe)))
+        blocks_P.append(sp.csr_matrix(P_term))
+        if ns:
+            blocks_P.append(sp.diags(np.concatenate([np.full(b.size, b.l2) for b in blocks])))
+        P = 2.0 * sp.block_diag(blocks_P, format="csc")
+        extra = []
+        if np.any(Ne) and N > 1:  # 2 x(i)'Ne u(i), i = 1 .. N-1 (x(0) is a parameter)
+            r, c, v = _tiled(2.0 * Ne, N - 1, nu, n, m, m)  # rows x(i), columns u(i)
+            extra.append(sp.csc_matrix((v, (r, c)), shape=P.shape))
+            extra.append(sp.csc_matrix((v, (c, r)), shape=P.shape))
+        if cost.Rdu is not None:
+            S = cost.Rdu
+            d = np.full(N, 4.0)
+            d[-1] = 2.0
+            extra.append(sp.kron(sp.diags(d), sp.csr_matrix(S)))
+            if N > 1:
+                off = sp.kron(sp.diags(np.ones(N - 1), -1), sp.csr_matrix(-2.0 * S))
+                extra += [off, off.T]
+            extra = [
+                e if e.shape == P.shape else sp.block_diag([e, sp.csc_matrix((nx + ns, nx + ns))])
+                for e in extra
+            ]
+        for e in extra:
+            P = P + e
+        self.P = P.tocsc()
         self.P.eliminate_zeros()
 
         rows, cols, vals = [], [], []
-        lo, hi, lo_x, hi_x = [], [], {}, {}  # lo_x / hi_x: row -> (n,) coefficient of x0
+        n_q = n + lay.n_up
+        lo, hi, lo_x, hi_x = [], [], {}, {}  # lo_x / hi_x: row -> (n_q,) coefficient of q
         r0 = 0
 
         def put(entries):
@@ -86,7 +125,9 @@ class SparseQP:
         lo.append(np.zeros(nx))
         hi.append(np.zeros(nx))
         for a in range(n):
-            lo_x[a] = hi_x[a] = A[a]
+            coef = np.zeros(n_q)
+            coef[:n] = A[a]
+            lo_x[a] = hi_x[a] = coef
         r0 = nx
         if cons.inputs is not None:
             put(_tiled(np.eye(m), N, r0, m, 0, m))
@@ -99,15 +140,40 @@ class SparseQP:
             lo.append(np.full(N * p, -np.inf))
             hi.append(np.tile(poly.g, N).astype(float))
             r0 += N * p
-        n_poly = len(cons.state_polytopes)
-        for poly, hor in zip(cons.state_polytopes, problem.horizons[:n_poly], strict=True):
+        if cons.input_rates is not None:  # lower <= u(i) - u(i-1) <= upper, u(-1) in q
+            put(_tiled(np.eye(m), N, r0, m, 0, m))
+            if N > 1:
+                put(_tiled(-np.eye(m), N - 1, r0 + m, m, 0, m))
+            lo.append(np.tile(cons.input_rates.lower, N).astype(float))
+            hi.append(np.tile(cons.input_rates.upper, N).astype(float))
+            for j in range(m):
+                coef = np.zeros(n_q)
+                coef[n + j] = 1.0
+                lo_x[r0 + j] = hi_x[r0 + j] = coef
+            r0 += nu
+        soft_col = {b.name: b for b in blocks}
+
+        def slack(group, first_row: int, count: int, sign: float) -> None:
+            b = soft_col.get(group.name) if getattr(group, "soft", None) is not None else None
+            if b is not None and count:
+                put(
+                    (
+                        np.arange(first_row, first_row + count),
+                        np.arange(b.start, b.start + count),
+                        np.full(count, sign),
+                    )
+                )
+
+        ph, bh, oh = cons.split(problem.horizons)
+        for poly, hor in zip(cons.state_polytopes, ph, strict=True):
             p = poly.H.shape[0]
             if hor:
                 put(_tiled(poly.H, hor, r0, p, nu, n))
+            slack(poly, r0, hor * p, -1.0)
             lo.append(np.full(hor * p, -np.inf))
             hi.append(np.tile(poly.h, hor).astype(float))
             r0 += hor * p
-        for bar, hor in zip(cons.barriers, problem.horizons[n_poly:], strict=True):
+        for bar, hor in zip(cons.barriers, bh, strict=True):
             keep = 1.0 - bar.gamma
             # c x(i+1) - (1 - gamma) c x(i) >= -gamma d, i = 0 .. hor-1 (x(0) = x0 in the bound)
             if hor:
@@ -115,25 +181,114 @@ class SparseQP:
             if hor > 1:
                 put(_tiled(-keep * bar.c[None, :], hor - 1, r0 + 1, 1, nu, n))
             if hor:
-                lo_x[r0] = keep * bar.c
+                coef = np.zeros(n_q)
+                coef[:n] = keep * bar.c
+                lo_x[r0] = coef
+            slack(bar, r0, hor, 1.0)
             lo.append(np.full(hor, -bar.gamma * bar.d))
             hi.append(np.full(hor, np.inf))
             r0 += hor
+        if cons.output_polytopes:
+            C, D = problem.outputs.C, problem.outputs.D_matrix(m)
+        for poly, hor in zip(cons.output_polytopes, oh, strict=True):
+            p = poly.H.shape[0]
+            if hor:  # H (C x(i) + D u(i)) <= h, i = 1 .. hor (hor <= N - 1 when D != 0)
+                put(_tiled(poly.H @ C, hor, r0, p, nu, n))
+                if np.any(D):
+                    put(_tiled(poly.H @ D, hor, r0, p, m, m))
+            slack(poly, r0, hor * p, -1.0)
+            lo.append(np.full(hor * p, -np.inf))
+            hi.append(np.tile(poly.h, hor).astype(float))
+            r0 += hor * p
+        for term in cons.terminal_polytopes:  # H x(N) <= h
+            q = term.H.shape[0]
+            put(_tiled(term.H, 1, r0, q, nu + (N - 1) * n, n))
+            lo.append(np.full(q, -np.inf))
+            hi.append(term.h.astype(float))
+            r0 += q
+        if ns:  # s >= 0
+            put(_tiled(np.eye(ns), 1, r0, ns, nu + nx, ns))
+            lo.append(np.zeros(ns))
+            hi.append(np.full(ns, np.inf))
+            r0 += ns
         self.A = sp.csc_matrix(
             (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
             shape=(r0, self.n_var),
         )
         self.l0, self.u0 = np.concatenate(lo), np.concatenate(hi)
-        self.Lx, self.Ux = np.zeros((r0, n)), np.zeros((r0, n))
+        self.Lx, self.Ux = np.zeros((r0, n_q)), np.zeros((r0, n_q))
         for r, coef in lo_x.items():
             self.Lx[r] = coef
         for r, coef in hi_x.items():
             self.Ux[r] = coef
         self.q = np.zeros(self.n_var)
+        col = nu + nx
+        for b in blocks:
+            self.q[col : col + b.size] = b.l1
+            col += b.size
+        # the linear term depends on theta with rates, a reference or a cross weight C'QyD
+        self.Qp = None if lay.plain and not np.any(Ne) else self._linear_map()
 
-    def bounds(self, x0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Return the constraint bounds ``(l, u)`` at ``x0``."""
-        return self.l0 + self.Lx @ x0, self.u0 + self.Ux @ x0
+    def _linear_map(self):
+        """``q(theta) = Qp @ theta`` (sparse): targets, ``x0`` cross term and ``u(-1)``."""
+        prob, lay = self.problem, self.layout
+        N, n, m = prob.N, prob.n_x, prob.n_u
+        nu = N * m
+        Qe, Re, Ne = prob.weights
+        P = prob.cost.P
+        nt = lay.size
+        Q = sp.lil_matrix((self.n_var, nt))
+        Q[:, 0] = self.q[:, None]
+        Q[:m, lay.x] = 2.0 * Ne.T  # 2 x0'Ne u(0)
+        if prob.cost.Rdu is not None:
+            Q[:m, lay.up] = -2.0 * prob.cost.Rdu
+        if lay.n_rho:
+            Mq = -2.0 * np.hstack([Qe, Ne])
+            Mu = -2.0 * np.hstack([Ne.T, Re])
+            MN = -2.0 * np.hstack([np.zeros((n, n)) if P is None else P, np.zeros((n, m))])
+            for i in range(N + 1):
+                T = self._target_cols(i)  # (n + m) x nt selection of t_i from theta
+                if i < N:
+                    Q[i * m : (i + 1) * m, :] += sp.csr_matrix(Mu @ T)
+                if 1 <= i < N:
+                    Q[nu + (i - 1) * n : nu + i * n, :] += sp.csr_matrix(Mq @ T)
+                if i == N:
+                    Q[nu + (N - 1) * n : nu + N * n, :] += sp.csr_matrix(MN @ T)
+        return Q.tocsr()
+
+    def _target_cols(self, i: int) -> np.ndarray:
+        """``t_i = T @ theta``: the target pair of stage ``i`` as a map from theta."""
+        prob, lay = self.problem, self.layout
+        t = prob.n_x + prob.n_u
+        T = np.zeros((t, lay.size))
+        r0 = lay.rho.start
+        if lay.rho_blocks == 1:
+            T[:, r0 : r0 + t] = np.eye(t)
+        else:
+            p = lay.block
+            T[:, r0 + i * p : r0 + (i + 1) * p] = prob.target_map
+        return T
+
+    def bounds(self, x0: np.ndarray, u_prev: np.ndarray | None = None):
+        """Return the constraint bounds ``(l, u)`` at ``x0`` (and ``u(-1)`` with input rates)."""
+        q = x0 if not self.layout.n_up else np.concatenate([x0, u_prev])
+        return self.l0 + self.Lx @ q, self.u0 + self.Ux @ q
+
+    def linear(self, x0: np.ndarray, theta: np.ndarray | None = None) -> np.ndarray:
+        """The linear term at ``theta`` (default ``[1; x0]``; the constant ``q`` when it is one)."""
+        if self.Qp is None:
+            return self.q
+        if theta is None:
+            theta = np.concatenate([[1.0], x0])
+        return self.Qp @ theta
+
+    def theta(self, x0: np.ndarray, u_prev: np.ndarray | None = None, rho=None) -> np.ndarray:
+        """``theta = [1; x0; u_prev; rho]`` (see :class:`~chmpc.linear.condensed.ThetaLayout`)."""
+        return self.layout.theta(x0, u_prev, rho)
+
+    def slacks(self, z: np.ndarray) -> dict[str, np.ndarray]:
+        """The slacks of each soft group in ``z``: name -> (steps, rows) array."""
+        return {b.name: b.of(z) for b in self.soft_blocks}
 
     def inputs_of(self, z: np.ndarray) -> np.ndarray:
         """Return the flat input sequence ``U`` contained in ``z``."""
@@ -142,11 +297,33 @@ class SparseQP:
     def states_of(self, x0: np.ndarray, z: np.ndarray) -> np.ndarray:
         """Return the predicted states ``x(0) .. x(N)`` contained in ``z`` (an (N+1, n) array)."""
         N, n = self.problem.N, self.problem.n_x
+        nu = N * self.problem.n_u
         X = np.empty((N + 1, n))
         X[0] = x0
-        X[1:] = z[N * self.problem.n_u :].reshape(N, n)
+        X[1:] = z[nu : nu + N * n].reshape(N, n)
         return X
 
-    def value(self, x0: np.ndarray, z: np.ndarray) -> float:
-        """Return the true cost ``0.5 z'Pz + x0'Qx0`` of ``z`` from ``x0``."""
-        return float(0.5 * z @ (self.P @ z) + x0 @ self.problem.cost.Q @ x0)
+    def value(self, x0: np.ndarray, z: np.ndarray, theta: np.ndarray | None = None) -> float:
+        """Return the true cost of ``z`` from ``x0`` (``theta``: with rates or a reference)."""
+        base = float(0.5 * z @ (self.P @ z) + self.linear(x0, theta) @ z)
+        prob = self.problem
+        if theta is None or self.layout.plain:
+            return base + float(x0 @ prob.weights[0] @ x0)
+        lay = self.layout
+        Qe, Re, Ne = prob.weights
+        n = prob.n_x
+        W = np.block([[Qe, Ne], [Ne.T, Re]])
+        const = 0.0
+        for i in range(prob.N + 1):
+            t = self._target_cols(i) @ theta if lay.n_rho else np.zeros(n + prob.n_u)
+            if i == 0:
+                e = np.concatenate([x0, np.zeros(prob.n_u)]) - t
+                const += float(e @ W @ e)
+            elif i < prob.N:
+                const += float(t @ W @ t)
+            elif prob.cost.P is not None:
+                const += float(t[:n] @ prob.cost.P @ t[:n])
+        if prob.cost.Rdu is not None:
+            up = theta[lay.up]
+            const += float(up @ prob.cost.Rdu @ up)
+        return base + const

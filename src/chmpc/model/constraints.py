@@ -2,13 +2,17 @@
 
 Index convention (``shared/notes/conventions.md``): with constraint horizon ``M``,
 
-* input constraints hold at every step ``i = 0 .. N-1``;
+* input constraints hold at every step ``i = 0 .. N-1`` (input boxes and polytopes, and the
+  input-rate box of :mod:`chmpc.model.rates`);
 * a state polytope ``H x <= h`` holds on the successor states ``x(1) .. x(M)``;
 * an affine CBF ``h(x) = c.x + d`` imposes ``h(x(i+1)) >= (1 - gamma) h(x(i))`` for
-  ``i = 0 .. M-1`` (so it also couples to the measured state ``x(0)``).
+  ``i = 0 .. M-1`` (so it also couples to the measured state ``x(0)``);
+* an output polytope (:mod:`chmpc.model.outputs`) holds on ``y(1) .. y(M)``;
+* a terminal polytope (:mod:`chmpc.model.terminal`) holds on ``x(N)`` only.
 
-Each state group (polytope or barrier) may carry its own ``horizon``; ``None`` means "the
-problem's constraint horizon M".  This allows several constraint horizons in one problem.
+Each state group (state polytope, barrier or output polytope) may carry its own ``horizon``;
+``None`` means "the problem's constraint horizon M".  This allows several constraint horizons
+in one problem.  Each may be soft (:mod:`chmpc.model.soft`).
 """
 
 from __future__ import annotations
@@ -19,8 +23,19 @@ import numpy as np
 
 from chmpc._validation import as_int, as_matrix, as_scalar, as_vector
 from chmpc.errors import ConfigurationError
+from chmpc.model.outputs import OutputPolytope
+from chmpc.model.rates import InputRateBox
+from chmpc.model.soft import Soft, as_soft
+from chmpc.model.terminal import TerminalPolytope
 
-__all__ = ["InputBox", "InputPolytope", "StatePolytope", "AffineCBF", "Constraints"]
+__all__ = [
+    "InputBox",
+    "InputPolytope",
+    "StatePolytope",
+    "AffineCBF",
+    "Constraints",
+    "check_unique_names",
+]
 
 
 def _frozen(arr: np.ndarray) -> np.ndarray:
@@ -83,12 +98,15 @@ class StatePolytope:
         This group's own constraint horizon; ``None`` uses the problem's ``M``.
     name : str
         Label used in messages and results.
+    soft : Soft or dict, optional
+        Make the group soft: one slack per row and step (see :mod:`chmpc.model.soft`).
     """
 
     H: np.ndarray
     h: np.ndarray
     horizon: int | None = None
     name: str = "state_polytope"
+    soft: Soft | None = None
 
     def __post_init__(self) -> None:
         H = as_matrix(f"{self.name}.H", self.H)
@@ -97,6 +115,7 @@ class StatePolytope:
         object.__setattr__(self, "h", _frozen(h))
         if self.horizon is not None:
             object.__setattr__(self, "horizon", as_int(f"{self.name}.horizon", self.horizon, 0))
+        object.__setattr__(self, "soft", as_soft(self.soft, f"{self.name}.soft"))
 
     @property
     def n_x(self) -> int:
@@ -125,6 +144,8 @@ class AffineCBF:
         This barrier's own constraint horizon; ``None`` uses the problem's ``M``.
     name : str
         Label used in messages and results (e.g. ``"h1"``).
+    soft : Soft or dict, optional
+        Make the condition soft: one slack per step (see :mod:`chmpc.model.soft`).
     """
 
     c: np.ndarray
@@ -132,6 +153,7 @@ class AffineCBF:
     gamma: float
     horizon: int | None = None
     name: str = "h"
+    soft: Soft | None = None
 
     def __post_init__(self) -> None:
         c = as_vector(f"{self.name}.c", self.c)
@@ -144,6 +166,7 @@ class AffineCBF:
         object.__setattr__(self, "gamma", gamma)
         if self.horizon is not None:
             object.__setattr__(self, "horizon", as_int(f"{self.name}.horizon", self.horizon, 0))
+        object.__setattr__(self, "soft", as_soft(self.soft, f"{self.name}.soft"))
 
     @property
     def n_x(self) -> int:
@@ -171,18 +194,29 @@ class Constraints:
         State sets on the constraint horizon.
     barriers : sequence of AffineCBF
         Discrete-time CBF conditions on the constraint horizon.
+    output_polytopes : sequence of OutputPolytope
+        Output sets on the constraint horizon (``y(1) .. y(M_g)``; needs an output model).
+    terminal_polytopes : sequence of TerminalPolytope
+        Sets on the last predicted state ``x(N)``.
+    input_rates : InputRateBox, optional
+        Bounds on ``u(i) - u(i-1)`` at every step (``u(-1)``: the previously applied input).
     """
 
     inputs: InputBox | None = None
     input_polytopes: tuple[InputPolytope, ...] = field(default_factory=tuple)
     state_polytopes: tuple[StatePolytope, ...] = field(default_factory=tuple)
     barriers: tuple[AffineCBF, ...] = field(default_factory=tuple)
+    output_polytopes: tuple[OutputPolytope, ...] = field(default_factory=tuple)
+    terminal_polytopes: tuple[TerminalPolytope, ...] = field(default_factory=tuple)
+    input_rates: InputRateBox | None = None
 
     def __post_init__(self) -> None:
         for attr, kind in (
             ("input_polytopes", InputPolytope),
             ("state_polytopes", StatePolytope),
             ("barriers", AffineCBF),
+            ("output_polytopes", OutputPolytope),
+            ("terminal_polytopes", TerminalPolytope),
         ):
             groups = tuple(getattr(self, attr))
             for g in groups:
@@ -193,24 +227,51 @@ class Constraints:
             object.__setattr__(self, attr, groups)
         if self.inputs is not None and not isinstance(self.inputs, InputBox):
             raise ConfigurationError(f"inputs: expected InputBox, got {type(self.inputs).__name__}")
+        if self.input_rates is not None and not isinstance(self.input_rates, InputRateBox):
+            raise ConfigurationError(
+                f"input_rates: expected InputRateBox, got {type(self.input_rates).__name__}"
+            )
+        check_unique_names(self)
 
     @property
-    def state_groups(self) -> tuple[StatePolytope | AffineCBF, ...]:
-        """State polytopes then barriers: the groups that a constraint horizon applies to."""
-        return self.state_polytopes + self.barriers
+    def state_groups(self) -> tuple:
+        """The groups that a constraint horizon applies to: state polytopes, barriers, outputs.
 
-    def check_dimensions(self, n_x: int, n_u: int) -> None:
-        """Raise :class:`ConfigurationError` if any group does not fit an (n_x, n_u) system."""
+        The resolved ``horizons`` of a problem follow this order.
+        """
+        return self.state_polytopes + self.barriers + self.output_polytopes
+
+    def split(self, horizons) -> tuple[tuple, tuple, tuple]:
+        """``horizons`` (in the order of :attr:`state_groups`) split into polytopes, barriers, outputs."""
+        k, b = len(self.state_polytopes), len(self.barriers)
+        h = tuple(horizons)
+        return h[:k], h[k : k + b], h[k + b :]
+
+    @property
+    def soft_groups(self) -> tuple:
+        """The state groups that are soft, in the order of :attr:`state_groups`."""
+        return tuple(g for g in self.state_groups if getattr(g, "soft", None) is not None)
+
+    def check_dimensions(self, n_x: int, n_u: int, n_y: int | None = None) -> None:
+        """Raise :class:`ConfigurationError` if any group does not fit an (n_x, n_u) system.
+
+        ``n_y``: the number of outputs (``None``: no output model, so no output polytope).
+        """
         if self.inputs is not None and self.inputs.n_u != n_u:
             raise ConfigurationError(
                 f"inputs: bounds have length {self.inputs.n_u}, the system has {n_u} inputs"
+            )
+        if self.input_rates is not None and self.input_rates.n_u != n_u:
+            raise ConfigurationError(
+                f"input_rates: bounds have length {self.input_rates.n_u}, the system has"
+                f" {n_u} inputs"
             )
         for p in self.input_polytopes:
             if p.G.shape[1] != n_u:
                 raise ConfigurationError(
                     f"{p.name}.G: has {p.G.shape[1]} columns, the system has {n_u} inputs"
                 )
-        for s in self.state_polytopes:
+        for s in self.state_polytopes + self.terminal_polytopes:
             if s.n_x != n_x:
                 raise ConfigurationError(
                     f"{s.name}.H: has {s.n_x} columns, the system has {n_x} states"
@@ -219,6 +280,15 @@ class Constraints:
             if b.n_x != n_x:
                 raise ConfigurationError(
                     f"{b.name}.c: has length {b.n_x}, the system has {n_x} states"
+                )
+        for o in self.output_polytopes:
+            if n_y is None:
+                raise ConfigurationError(
+                    f"{o.name}: an output polytope needs an output model (outputs=OutputModel(C, D))"
+                )
+            if o.n_y != n_y:
+                raise ConfigurationError(
+                    f"{o.name}.H: has {o.n_y} columns, the output model has {n_y} outputs"
                 )
 
     def barrier_values(self, X: np.ndarray) -> np.ndarray:
@@ -236,3 +306,13 @@ class Constraints:
         if not self.state_polytopes:
             return np.full(X.shape[0], -np.inf)
         return np.max([s.violation(X) for s in self.state_polytopes], axis=0)
+
+
+def check_unique_names(constraints) -> None:
+    """Raise :class:`ConfigurationError` if two soft groups share a name (results key them by name)."""
+    names = [g.name for g in constraints.state_groups if getattr(g, "soft", None) is not None]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise ConfigurationError(
+            f"{dup[0]}: two soft groups have this name; results report slacks by group name"
+        )

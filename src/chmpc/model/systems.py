@@ -35,6 +35,9 @@ class LinearSystem:
         Input matrix.
     dt : float, optional
         Sampling time in seconds, kept for plots and reports (not used by the dynamics).
+    state_names, input_names : sequence of str, optional
+        Names for results and figures (default: none given; results then say ``x1 ..``,
+        ``u1 ..``).
 
     Raises
     ------
@@ -47,6 +50,8 @@ class LinearSystem:
     dt: float | None = None
     n_x: int = field(init=False)
     n_u: int = field(init=False)
+    state_names: tuple[str, ...] = ()
+    input_names: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         A = as_matrix("A", self.A)
@@ -65,6 +70,8 @@ class LinearSystem:
         object.__setattr__(self, "dt", dt)
         object.__setattr__(self, "n_x", A.shape[0])
         object.__setattr__(self, "n_u", B.shape[1])
+        object.__setattr__(self, "state_names", _names(self.state_names, A.shape[0], "state_names"))
+        object.__setattr__(self, "input_names", _names(self.input_names, B.shape[1], "input_names"))
 
     @classmethod
     def from_continuous(cls, Ac, Bc, dt: float) -> LinearSystem:
@@ -178,6 +185,18 @@ class LinearSystem:
     def __repr__(self) -> str:
         dt = "" if self.dt is None else f", dt={self.dt:g}"
         return f"LinearSystem(n_x={self.n_x}, n_u={self.n_u}{dt})"
+
+
+def _names(value, size: int, key: str) -> tuple[str, ...]:
+    """``()`` or ``size`` non-empty strings."""
+    if value is None or (not isinstance(value, str) and len(value) == 0):
+        return ()
+    if isinstance(value, str):
+        raise ConfigurationError(f"{key}: expected a sequence of {size} strings, got a string")
+    names = tuple(value)
+    if len(names) != size or not all(isinstance(v, str) and v.strip() for v in names):
+        raise ConfigurationError(f"{key}: expected {size} non-empty strings, got {value!r}")
+    return names
 
 
 def double_integrator(dims: int = 2, dt: float = 0.2) -> LinearSystem:

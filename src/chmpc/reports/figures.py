@@ -12,7 +12,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
 from chmpc.model.constraints import Constraints  # noqa: E402
-from chmpc.reports.labels import input_labels, state_labels, time_label  # noqa: E402
+from chmpc.reports.labels import input_labels, output_labels, state_labels, time_label  # noqa: E402
 from chmpc.simulation.result import ClosedLoopResult  # noqa: E402
 
 __all__ = [
@@ -163,22 +163,27 @@ def plot_plane(
 def plot_closed_loop(res: ClosedLoopResult, scenario=None):
     """Return a figure of one closed loop: path (or states), inputs and barrier values.
 
+    With outputs a fourth panel shows them, with the reference dashed where there is one.
+
     Parameters
     ----------
     res : ClosedLoopResult
     scenario : Scenario, optional
-        Supplies state/input names and units and the constraints for the safe-set shading.
+        Supplies state/input/output names and units and the constraints for the safe-set
+        shading (without one the result's names are used).
 
     Returns
     -------
     matplotlib.figure.Figure
     """
     cons = scenario.problem.constraints if scenario is not None else None
-    sn = state_labels(scenario, res.states.shape[1])
-    un = input_labels(scenario, res.inputs.shape[1])
+    named = scenario if scenario is not None else res
+    sn = state_labels(named, res.states.shape[1])
+    un = input_labels(named, res.inputs.shape[1])
     dt = getattr(getattr(scenario, "system", None), "dt", None) if scenario is not None else None
     t = (lambda k: np.arange(k) * dt) if dt else np.arange
-    fig, axes = plt.subplots(1, 3, figsize=(13, 4), layout="constrained")
+    panels = 4 if res.outputs is not None or res.reference is not None else 3
+    fig, axes = plt.subplots(1, panels, figsize=(4.4 * panels, 4), layout="constrained")
     if cons is not None and res.states.shape[1] >= 2:
         plot_plane(axes[0], [res], [res.controller], cons, sn[:2])
     else:
@@ -201,9 +206,29 @@ def plot_closed_loop(res: ClosedLoopResult, scenario=None):
         axes[2].semilogy(t(res.T), np.maximum(res.stage_costs, 1e-300))
         axes[2].set_title("stage cost")
     axes[2].set_xlabel(time_label(dt))
+    if panels == 4:
+        _plot_tracking(axes[3], res, named, t, dt)
     J = "-" if res.J is None else f"{res.J:.6g}"
     fig.suptitle(f"{res.controller}: J = {J}, status {res.status}, T = {res.T}")
     return fig
+
+
+def _plot_tracking(ax, res: ClosedLoopResult, named, t, dt) -> None:
+    """Outputs (or the tracked states) at the applied steps, the reference dashed."""
+    if res.outputs is not None:
+        Y, labels, what = res.outputs, output_labels(named, res.outputs.shape[1]), "outputs"
+    else:
+        Y, labels, what = res.states[: res.T], state_labels(named, res.states.shape[1]), "states"
+    for i in range(Y.shape[1]):
+        (line,) = ax.plot(t(res.T), Y[:, i], label=labels[i])
+        if res.reference is not None and res.reference.shape[1] == Y.shape[1]:
+            ax.plot(t(res.T), res.reference[:, i], ls="--", color=line.get_color(), lw=1.0)
+    title = what if res.reference is None else f"{what} (reference dashed)"
+    if res.tracking_error_final is not None:
+        title += f"; final |e| = {res.tracking_error_final:.3g}"
+    ax.set_title(title, fontsize=9)
+    ax.set_xlabel(time_label(dt))
+    ax.legend(fontsize=8)
 
 
 CERTIFICATE_SERIES = {

@@ -62,6 +62,22 @@ def write_csv(path: Path, header: list[str], rows) -> Path:
     return path
 
 
+def _feature_columns(res: ClosedLoopResult) -> list[tuple[str, Any]]:
+    """CSV columns of the outputs, the reference, the tracking error and the soft slacks."""
+    cols: list[tuple[str, Any]] = []
+    if res.outputs is not None:
+        cols += [(f"y_{name}", res.outputs[:, i]) for i, name in enumerate(res.output_names)]
+    if res.reference is not None:
+        what = res.output_names if res.outputs is not None else res.state_names
+        names = list(what) if len(what) == res.reference.shape[1] else []
+        names = names or [f"r{i + 1}" for i in range(res.reference.shape[1])]
+        cols += [(f"ref_{nm}", res.reference[:, i]) for i, nm in enumerate(names)]
+        cols += [(f"err_{nm}", res.tracking_error[:, i]) for i, nm in enumerate(names)]
+    for name, g in res.soft.items():
+        cols.append((f"slack_{name}", ["" if v != v else v for v in g["slack"]]))
+    return cols
+
+
 def write_closed_loop(
     res: ClosedLoopResult, scenario, out: Path, doc: dict[str, Any] | None = None
 ) -> list[Path]:
@@ -88,11 +104,14 @@ def write_closed_loop(
     p.write_text(json.dumps(doc or res.to_dict(), indent=2, allow_nan=False) + "\n")
     paths.append(p)
     header = ["k", *scenario.state_names, *scenario.input_names, "stage_cost", *res.barrier_names]
+    extra = _feature_columns(res)
+    header += [name for name, _ in extra]
     rows = []
     for k in range(res.T + 1):
         u = list(res.inputs[k]) if k < res.T else [""] * res.inputs.shape[1]
         lk = res.stage_costs[k] if k < res.T else ""
-        rows.append([k, *res.states[k], *u, lk, *res.barrier_values[k]])
+        more = [col[k] if k < res.T else "" for _, col in extra]
+        rows.append([k, *res.states[k], *u, lk, *res.barrier_values[k], *more])
     paths.append(write_csv(out / "trajectory.csv", header, rows))
     from chmpc.reports.figures import plot_closed_loop
 

@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-__all__ = ["axis_label", "input_labels", "state_labels", "time_label"]
+__all__ = ["axis_label", "input_labels", "output_labels", "state_labels", "time_label"]
 
 
 def axis_label(name: str, unit: str = "") -> str:
@@ -27,6 +27,13 @@ def input_labels(scenario, n: int = 0) -> list[str]:
     """Axis labels of the inputs of ``scenario`` (names and, where given, units)."""
     return _labels(
         getattr(scenario, "input_names", ()), getattr(scenario, "input_units", ()), "u", n
+    )
+
+
+def output_labels(scenario, n: int = 0) -> list[str]:
+    """Axis labels of the outputs of ``scenario`` (or a closed-loop result): names and units."""
+    return _labels(
+        getattr(scenario, "output_names", ()), getattr(scenario, "output_units", ()), "y", n
     )
 
 

@@ -1,26 +1,39 @@
-"""TOML scenario files (schema version 1): every key validated, errors name the key."""
+"""TOML scenario files (schema version 2; version 1 still read): every key validated.
+
+Errors name the key.  Version 2 (issue 11) adds outputs, references, output and rate
+weights, ``P = "dare"``, input-rate boxes, output and terminal polytopes, soft groups and
+``simulation.u_prev`` (:data:`V2_KEYS`); a file that says ``version = 1`` may not use them.
+A file without ``version`` is read as the latest version (version 2 contains version 1).
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from chmpc._validation import as_vector
 from chmpc.errors import ConfigurationError, ScenarioError
 from chmpc.linear.backends.registry import DEFAULT_SOLVER, SOLVERS
 from chmpc.linear.controller import ConstraintHorizonMPC
 from chmpc.model.constraints import AffineCBF, Constraints, InputBox, InputPolytope, StatePolytope
 from chmpc.model.cost import QuadraticCost
+from chmpc.model.outputs import OutputModel, OutputPolytope
 from chmpc.model.problem import MPCProblem
+from chmpc.model.rates import InputRateBox
+from chmpc.model.reference import Reference, ReferenceTrajectory
+from chmpc.model.soft import as_soft
 from chmpc.model.systems import LinearSystem
+from chmpc.model.terminal import TerminalPolytope
 from chmpc.scenarios.runner import ScenarioRunner
 from chmpc.simulation.closed_loop import DEFAULT_TOL, InfeasiblePolicy
 
-__all__ = ["SCHEMA_VERSION", "Scenario", "scenario_from_dict"]
+__all__ = ["SCHEMA_VERSION", "SCHEMA_VERSIONS", "V2_KEYS", "Scenario", "scenario_from_dict"]
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+SCHEMA_VERSIONS = (1, 2)
 _TOP = {
     "version",
     "name",
@@ -60,6 +73,35 @@ _SECTIONS: dict[str, set[str]] = {
 }
 
 
+# -- schema version 2, issue 11 (MPC features): new tables and new keys of version-1 tables --
+_V2_TOP = {"outputs", "reference", "input_rates", "output_constraints", "terminal_constraints"}
+_V2_SECTIONS: dict[str, set[str]] = {
+    "outputs": {"C", "D", "names", "units"},
+    "reference": {"target", "trajectory", "kind", "on_unreachable"},
+    "input_rates": {"lower", "upper"},
+    "output_constraints": {"name", "H", "h", "horizon", "soft"},
+    "terminal_constraints": {"name", "H", "h"},
+}
+_V2_KEYS_OF: dict[str, set[str]] = {
+    "cost": {"Qy", "Rdu"},
+    "state_constraints": {"soft"},
+    "barriers": {"soft"},
+    "simulation": {"u_prev"},
+}
+#: Every key that version 2 added (``table.key`` or a table's name).
+V2_KEYS = frozenset(_V2_TOP | {f"{t}.{k}" for t, ks in _V2_KEYS_OF.items() for k in ks})
+_TOP |= _V2_TOP
+_SECTIONS.update(_V2_SECTIONS)
+for _t, _ks in _V2_KEYS_OF.items():
+    _SECTIONS[_t] = _SECTIONS[_t] | _ks
+_ARRAYS_OF_TABLES = (
+    "input_polytopes",
+    "state_constraints",
+    "barriers",
+    "output_constraints",
+    "terminal_constraints",
+)
+
 _REQUIRED = ("system", "cost", "horizon")
 
 
@@ -86,6 +128,11 @@ class Scenario(ScenarioRunner):
         File path or ``"builtin:NAME"``.
     state_units, input_units : tuple of str
         Units of the states and inputs for axis labels (``"m"``, ``"m/s"``; empty: none given).
+    u_prev : ndarray or None
+        ``u(-1)`` of the simulation's first step (input rates; ``None``: the controller's
+        default, the target input).
+    version : int
+        The schema version the file was read as.
     """
 
     name: str
@@ -102,6 +149,20 @@ class Scenario(ScenarioRunner):
     source: str = ""
     state_units: tuple[str, ...] = ()
     input_units: tuple[str, ...] = ()
+    u_prev: np.ndarray | None = None
+    version: int = SCHEMA_VERSION
+
+    @property
+    def output_names(self) -> tuple[str, ...]:
+        """The output names (empty without an output model)."""
+        o = self.problem.outputs
+        return () if o is None else tuple(o.names)
+
+    @property
+    def output_units(self) -> tuple[str, ...]:
+        """The output units (empty where none are given)."""
+        o = self.problem.outputs
+        return () if o is None else tuple(o.units)
 
     @property
     def system(self) -> LinearSystem:
@@ -126,7 +187,7 @@ class Scenario(ScenarioRunner):
             else (solver_options or {})
         )
         return ConstraintHorizonMPC.from_problem(
-            self.make_problem(N, M), solver or self.solver, opts
+            self.make_problem(N, M), solver or self.solver, opts, self.u_prev
         )
 
 
@@ -198,28 +259,21 @@ def _number(value: Any, key: str) -> float:
 
 def _build(data: dict[str, Any], source: str) -> Scenario:
     _check_keys(data, _TOP, "")
-    version = data.get("version", SCHEMA_VERSION)
-    if isinstance(version, bool) or not isinstance(version, int):  # True == 1 == 1.0
-        raise ScenarioError(
-            f"version: expected the integer {SCHEMA_VERSION}, got {type(version).__name__}"
-            f" {version!r}"
-        )
-    if version != SCHEMA_VERSION:
-        raise ScenarioError(
-            f"version: unsupported schema version {version!r} (this chmpc reads {SCHEMA_VERSION})"
-        )
+    version = _version(data)
     for req in _REQUIRED:
         if req not in data:
             raise ScenarioError(f"{req}: missing required table [{req}]")
     for sec, allowed in _SECTIONS.items():
         if sec not in data:
             continue
-        if sec in ("input_polytopes", "state_constraints", "barriers"):
+        if sec in _ARRAYS_OF_TABLES:
             _typed(data[sec], sec, (list,), f"an array of tables [[{sec}]]")
             for i, item in enumerate(data[sec]):
                 _check_keys(item, allowed, f"{sec}[{i}]")
         else:
             _check_keys(data[sec], allowed, sec)
+    if version == 1:
+        _only_v1(data)
 
     name = _label(data.get("name", Path(source).stem), "name")
     description = str(_typed(data.get("description", ""), "description", (str,), "a string"))
@@ -256,6 +310,7 @@ def _build(data: dict[str, Any], source: str) -> Scenario:
     input_names = _names(sysd.get("input_names"), m, "system.input_names", "u")
     state_units = _names(sysd.get("state_units"), n, "system.state_units", None)
     input_units = _names(sysd.get("input_units"), m, "system.input_units", None)
+    system = replace(system, state_names=state_names, input_names=input_names)
 
     costd = data["cost"]
     for k in ("Q", "R"):
@@ -266,7 +321,9 @@ def _build(data: dict[str, Any], source: str) -> Scenario:
         lambda: QuadraticCost(
             _array(costd["Q"], "cost.Q"),
             _array(costd["R"], "cost.R"),
-            _array(costd["P"], "cost.P") if "P" in costd else None,
+            _terminal_weight(costd),
+            _array(costd["Qy"], "cost.Qy") if "Qy" in costd else None,
+            _array(costd["Rdu"], "cost.Rdu") if "Rdu" in costd else None,
         ),
     )
     # Dimensions are checked per section here, so that a mismatch names its own key (the
@@ -308,6 +365,7 @@ def _build(data: dict[str, Any], source: str) -> Scenario:
                 _array(_req(t, "h", f"state_constraints[{i}]"), f"state_constraints[{i}].h"),
                 horizon=_int_or_none(t.get("horizon"), f"state_constraints[{i}].horizon"),
                 name=_label(t.get("name", f"state{i + 1}"), f"state_constraints[{i}].name"),
+                soft=_soft(t, f"state_constraints[{i}]"),
             ),
         )
         for i, t in enumerate(data.get("state_constraints", []))
@@ -321,6 +379,7 @@ def _build(data: dict[str, Any], source: str) -> Scenario:
                 _number(_req(t, "gamma", f"barriers[{i}]"), f"barriers[{i}].gamma"),
                 horizon=_int_or_none(t.get("horizon"), f"barriers[{i}].horizon"),
                 name=_label(t.get("name", f"h{i + 1}"), f"barriers[{i}].name"),
+                soft=_soft(t, f"barriers[{i}]"),
             ),
         )
         for i, t in enumerate(data.get("barriers", []))
@@ -334,20 +393,30 @@ def _build(data: dict[str, Any], source: str) -> Scenario:
     groups += [(f"barriers[{i}]", Constraints(barriers=(g,))) for i, g in enumerate(bars)]
     for where, one in groups:
         _named(where, lambda one=one: one.check_dimensions(n, m))
-    constraints = Constraints(box, ipolys, spolys, bars)
+    outputs = _outputs(data, n, m)
+    v2 = _v2_constraints(data, n, m, outputs)
+    constraints = Constraints(box, ipolys, spolys, bars, **v2)
+    _named("", lambda: constraints)  # soft names: one error per duplicate
 
     hor = data["horizon"]
     if "N" not in hor:
         raise ScenarioError("horizon.N: missing")
     N = _int_or_none(hor["N"], "horizon.N")
     M = _int_or_none(hor.get("M"), "horizon.M")
-    problem = _named("horizon", lambda: MPCProblem(system, cost, constraints, N, M))
+    reference = _reference(data)
+    problem = _problem(system, cost, constraints, N, M, outputs, reference)
 
     simd = data.get("simulation", {})
     x0 = None
     if "x0" in simd:
         x0 = _named(
             "simulation", lambda: system.check_state(_array(simd["x0"], "simulation.x0"), "x0")
+        )
+    u_prev = None
+    if "u_prev" in simd:
+        u_prev = _named(
+            "simulation",
+            lambda: as_vector("u_prev", _array(simd["u_prev"], "simulation.u_prev"), m),
         )
     max_steps = _int_or_none(simd.get("max_steps", 200), "simulation.max_steps")
     if max_steps < 1:
@@ -394,7 +463,181 @@ def _build(data: dict[str, Any], source: str) -> Scenario:
         source,
         state_units,
         input_units,
+        u_prev,
+        version,
     )
+
+
+# ------------------------------------------------------------------------------------------
+# schema version 2 (issue 11: outputs, references, rates, soft and terminal constraints)
+# ------------------------------------------------------------------------------------------
+
+
+def _version(data: dict) -> int:
+    version = data.get("version", SCHEMA_VERSION)
+    if isinstance(version, bool) or not isinstance(version, int):  # True == 1 == 1.0
+        raise ScenarioError(
+            f"version: expected the integer 1 or {SCHEMA_VERSION}, got {type(version).__name__}"
+            f" {version!r}"
+        )
+    if version not in SCHEMA_VERSIONS:
+        raise ScenarioError(
+            f"version: unsupported schema version {version!r} (this chmpc reads"
+            f" {', '.join(map(str, SCHEMA_VERSIONS))})"
+        )
+    return version
+
+
+def _only_v1(data: dict) -> None:
+    """A file that says ``version = 1`` uses no key of version 2."""
+    for key in sorted(_V2_TOP):
+        if key in data:
+            raise ScenarioError(f"{key}: needs version = 2 (this file says version = 1)")
+    for table, keys in sorted(_V2_KEYS_OF.items()):
+        items = data.get(table)
+        if items is None:
+            continue
+        rows = items if isinstance(items, list) else [items]
+        for i, item in enumerate(rows):
+            for k in sorted(keys & set(item)):
+                where = f"{table}[{i}].{k}" if isinstance(items, list) else f"{table}.{k}"
+                raise ScenarioError(f"{where}: needs version = 2 (this file says version = 1)")
+
+
+def _terminal_weight(costd: dict):
+    if "P" not in costd:
+        return None
+    P = costd["P"]
+    if isinstance(P, str):
+        if P != "dare":
+            raise ScenarioError(f"cost.P: expected a matrix, a diagonal or 'dare', got {P!r}")
+        return P
+    return _array(P, "cost.P")
+
+
+def _soft(table: dict, where: str):
+    if "soft" not in table:
+        return None
+    soft = _typed(table["soft"], f"{where}.soft", (dict,), "a table {l1 = .., l2 = ..}")
+    for k, v in soft.items():
+        if k in ("l1", "l2"):
+            _number(v, f"{where}.soft.{k}")
+    return _named(f"{where}.soft", lambda: as_soft(soft, f"{where}.soft"))
+
+
+def _outputs(data: dict, n: int, m: int) -> OutputModel | None:
+    if "outputs" not in data:
+        return None
+    od = data["outputs"]
+    if "C" not in od:
+        raise ScenarioError("outputs.C: missing")
+    C = _array(od["C"], "outputs.C")
+    D = _array(od["D"], "outputs.D") if "D" in od else None
+    p = len(C)
+    names = _names(od.get("names"), p, "outputs.names", "y")
+    units = _names(od.get("units"), p, "outputs.units", None)
+    out = _named("outputs", lambda: OutputModel(C, D, names, units))
+    _named("outputs", lambda: out.check_dimensions(n, m))
+    return out
+
+
+def _v2_constraints(data: dict, n: int, m: int, outputs) -> dict[str, Any]:
+    """The version-2 constraint groups as keyword arguments of :class:`Constraints`."""
+    out: dict[str, Any] = {}
+    if "input_rates" in data:
+        rd = data["input_rates"]
+        lo = _array(rd["lower"], "input_rates.lower") if "lower" in rd else None
+        hi = _array(rd["upper"], "input_rates.upper") if "upper" in rd else None
+        size = len(lo) if lo is not None else len(hi) if hi is not None else m
+        lo = [-np.inf] * size if lo is None else lo
+        hi = [np.inf] * size if hi is None else hi
+        rates = _named("input_rates", lambda: InputRateBox(lo, hi))
+        if rates.n_u != m:
+            key = "input_rates.lower" if "lower" in rd else "input_rates.upper"
+            raise ScenarioError(f"{key}: has length {rates.n_u}, the system has {m} inputs")
+        out["input_rates"] = rates
+    opolys = []
+    for i, t in enumerate(data.get("output_constraints", [])):
+        where = f"output_constraints[{i}]"
+        g = _named(
+            where,
+            lambda t=t, where=where, i=i: OutputPolytope(
+                _array(_req(t, "H", where), f"{where}.H"),
+                _array(_req(t, "h", where), f"{where}.h"),
+                horizon=_int_or_none(t.get("horizon"), f"{where}.horizon"),
+                name=_label(t.get("name", f"output{i + 1}"), f"{where}.name"),
+                soft=_soft(t, where),
+            ),
+        )
+        if outputs is None:
+            raise ScenarioError(f"{where}: an output constraint needs an [outputs] table")
+        if g.n_y != outputs.n_y:
+            raise ScenarioError(
+                f"{where}.H: has {g.n_y} columns, [outputs] has {outputs.n_y} outputs"
+            )
+        opolys.append(g)
+    out["output_polytopes"] = tuple(opolys)
+    terms = []
+    for i, t in enumerate(data.get("terminal_constraints", [])):
+        where = f"terminal_constraints[{i}]"
+        g = _named(
+            where,
+            lambda t=t, where=where, i=i: TerminalPolytope(
+                _array(_req(t, "H", where), f"{where}.H"),
+                _array(_req(t, "h", where), f"{where}.h"),
+                name=_label(t.get("name", f"terminal{i + 1}"), f"{where}.name"),
+            ),
+        )
+        if g.n_x != n:
+            raise ScenarioError(f"{where}.H: has {g.n_x} columns, the system has {n} states")
+        terms.append(g)
+    out["terminal_polytopes"] = tuple(terms)
+    return out
+
+
+def _reference(data: dict):
+    if "reference" not in data:
+        return None
+    rd = data["reference"]
+    has_t, has_r = "target" in rd, "trajectory" in rd
+    if has_t == has_r:
+        raise ScenarioError(
+            "reference: give either target (a set-point) or trajectory (rows r(0), r(1), ..),"
+            " not both"
+            if has_t
+            else "reference.target: missing (or give reference.trajectory)"
+        )
+    kind = rd.get("kind")
+    if kind is not None:
+        _typed(kind, "reference.kind", (str,), "a string")
+    if has_t:
+        policy = _typed(
+            rd.get("on_unreachable", "error"), "reference.on_unreachable", (str,), "a string"
+        )
+        target = _array(rd["target"], "reference.target")
+        return _named("reference", lambda: Reference(target, kind, policy))
+    if "on_unreachable" in rd:
+        raise ScenarioError(
+            "reference.on_unreachable: applies to a set-point (target), not to a trajectory"
+        )
+    rows = _array(rd["trajectory"], "reference.trajectory")
+    return _named("reference", lambda: ReferenceTrajectory(rows, kind))
+
+
+def _problem(system, cost, constraints, N, M, outputs, reference) -> MPCProblem:
+    """The problem; an error names its scenario key (``cost.P``, ``reference.target``, ..)."""
+    try:
+        return MPCProblem(system, cost, constraints, N, M, outputs=outputs, reference=reference)
+    except ScenarioError:
+        raise
+    except ConfigurationError as exc:
+        msg = str(exc)
+        head = msg.split(":", 1)[0]
+        if head.startswith(("reference.", "outputs.", "cost.")):
+            raise ScenarioError(msg) from None
+        if head in ("Qy", "Rdu", "R", "P", "Q"):
+            raise ScenarioError(f"cost.{msg}") from None
+        raise ScenarioError(msg if msg.startswith("horizon") else f"horizon.{msg}") from None
 
 
 def _req(table: dict, key: str, where: str) -> Any:

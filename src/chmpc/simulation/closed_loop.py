@@ -11,6 +11,7 @@ from chmpc.control.protocol import Controller
 from chmpc.control.status import STATUS_OF_CODE, SolveStatus
 from chmpc.control.stepper import DIVERGED, StepRecords
 from chmpc.errors import ConfigurationError, InfeasibleError
+from chmpc.simulation.features import feature_fields
 from chmpc.simulation.result import ClosedLoopResult, deferred_values
 from chmpc.simulation.steppers import SolutionStepper
 
@@ -180,4 +181,5 @@ def _result(
         tol=tol,
         step_info=rec.step_info,
         extras={"solver_note": note} if (note := getattr(controller, "solver_note", "")) else {},
+        **feature_fields(controller, rec, T),
     )

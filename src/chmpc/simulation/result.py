@@ -65,6 +65,21 @@ class ClosedLoopResult:
     step_info : tuple of dict
         Per applied step, the controller's ``Solution.info`` (e.g. slack use); empty dicts
         for controllers that report nothing.
+    state_names, input_names : tuple of str
+        From the system (``x1 ..``, ``u1 ..`` when it names none).
+    outputs : ndarray (T, p) or None
+        ``y(k) = C x(k) + D u(k)`` at the applied steps (``None`` without an output model).
+    output_names : tuple of str
+    reference : ndarray (T, n_r) or None
+        The reference ``r(k)`` at each applied step (``None`` without one).
+    tracking_error : ndarray (T, n_r) or None
+        ``y(k) - r(k)`` (output reference) or ``x(k) - r(k)`` (state reference).
+    steady_state : SteadyState or None
+        The target pair of a set-point (its ``note`` says when it is not the set-point).
+    soft : dict
+        Per soft group name: ``slack`` (T,), the largest slack of each step's solution (NaN
+        on shifted steps), and ``max_violation``, the largest violation the closed loop
+        realised (``<= 0``: kept); see :mod:`chmpc.simulation.features`.
     """
 
     states: np.ndarray
@@ -92,6 +107,33 @@ class ClosedLoopResult:
     tol: float
     step_info: tuple[dict, ...] = ()
     extras: dict = field(default_factory=dict)
+    # -- issue 11: names, outputs, tracking, soft groups (chmpc.simulation.features) --
+    state_names: tuple[str, ...] = ()
+    input_names: tuple[str, ...] = ()
+    outputs: np.ndarray | None = None
+    output_names: tuple[str, ...] = ()
+    reference: np.ndarray | None = None
+    tracking_error: np.ndarray | None = None
+    steady_state: Any = None
+    soft: dict = field(default_factory=dict)
+
+    @property
+    def tracking_error_rms(self) -> float | None:
+        """Root mean square of the tracking error over the steps and components (``None``: none)."""
+        e = self.tracking_error
+        return None if e is None or not e.size else float(np.sqrt(np.mean(e * e)))
+
+    @property
+    def tracking_error_max(self) -> float | None:
+        """Largest absolute tracking error (``None`` without a reference or an applied step)."""
+        e = self.tracking_error
+        return None if e is None or not e.size else float(np.abs(e).max())
+
+    @property
+    def tracking_error_final(self) -> float | None:
+        """``|e(T-1)|_inf``: the tracking error at the last applied step."""
+        e = self.tracking_error
+        return None if e is None or not e.size else float(np.abs(e[-1]).max())
 
     @property
     def solve_time_median(self) -> float | None:
@@ -135,7 +177,38 @@ class ClosedLoopResult:
             "solve_time_median_s": finite_or_none(self.solve_time_median),
             "solve_time_p90_s": finite_or_none(self.solve_time_p90),
             "iterations_total": int(self.iterations.sum()),
+            **self._feature_dict(),
         }
+
+    def _feature_dict(self) -> dict[str, Any]:
+        """The issue-11 keys of :meth:`to_dict` (names always; the rest when present)."""
+        out: dict[str, Any] = {
+            "state_names": list(self.state_names),
+            "input_names": list(self.input_names),
+        }
+        if self.outputs is not None:
+            out["output_names"] = list(self.output_names)
+            out["outputs"] = self.outputs.tolist()
+        if self.reference is not None:
+            out["reference"] = self.reference.tolist()
+            out["tracking_error"] = self.tracking_error.tolist()
+            out["tracking_error_rms"] = finite_or_none(self.tracking_error_rms)
+            out["tracking_error_max"] = finite_or_none(self.tracking_error_max)
+            out["tracking_error_final"] = finite_or_none(self.tracking_error_final)
+        if self.steady_state is not None:
+            out["steady_state"] = self.steady_state.to_dict()
+        if self.soft:
+            out["soft"] = {
+                name: {
+                    "slack": [finite_or_none(v) for v in g["slack"]],
+                    "max_slack": finite_or_none(
+                        np.nanmax(g["slack"]) if np.isfinite(g["slack"]).any() else None
+                    ),
+                    "max_violation": finite_or_none(g["max_violation"]),
+                }
+                for name, g in self.soft.items()
+            }
+        return out
 
 
 class _DeferredValues(ClosedLoopResult):

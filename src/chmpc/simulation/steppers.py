@@ -31,11 +31,18 @@ class SolutionStepper:
         self.controller = controller
 
     def start(self, x0: np.ndarray, capacity: int, keep_plan: bool) -> LoopSteps:
-        """Start a loop at ``x0`` (see :class:`~chmpc.control.stepper.Stepper`)."""
+        """Start a loop at ``x0`` (see :class:`~chmpc.control.stepper.Stepper`).
+
+        An MPC controller with input rates or a reference trajectory is solved with
+        ``u_prev`` (the previously applied input, ``controller.u_prev0`` at step 0) and the
+        step ``k``; the stage cost is the controller's own (``controller.stage_cost``).
+        """
         ctrl = self.controller
-        system, cost, solve_at = ctrl.system, ctrl.cost, ctrl.solve
+        system, cost = ctrl.system, ctrl.cost
+        solve_at, stage_of = _solve_and_stage(ctrl, cost)
         bound = divergence_bound(x0)
         cur = {"x": np.array(x0, dtype=float), "u": None, "plan": None, "pos": 0}
+        cur["u_prev"] = np.array(getattr(ctrl, "u_prev0", np.zeros(system.n_u)), dtype=float)
         states, inputs, stage, values = [], [], [], []
         times, iters, statuses, infos = [], [], [], []
 
@@ -43,7 +50,7 @@ class SolutionStepper:
             x = cur["x"]
             if not float(np.abs(x).max(initial=0.0)) <= bound:
                 return DIVERGED
-            sol = solve_at(x)
+            sol = solve_at(x, cur["u_prev"], k)
             times.append(sol.solve_time)
             iters.append(sol.iterations)
             statuses.append(sol.status)
@@ -66,7 +73,8 @@ class SolutionStepper:
 
         def advance(k: int) -> float:
             x, u = cur["x"], cur["u"]
-            lk = cost.stage(x, u)
+            lk = stage_of(x, u, cur["u_prev"], k)
+            cur["u_prev"] = np.asarray(u, dtype=float)
             states.append(x)
             inputs.append(np.asarray(u, dtype=float))
             stage.append(lk)
@@ -89,3 +97,35 @@ class SolutionStepper:
             )
 
         return LoopSteps(solve, shift, advance, lambda: np.array(cur["x"]), finish)
+
+
+def _solve_and_stage(ctrl, cost):
+    """``solve(x, u_prev, k)`` and ``stage(x, u, u_prev, k)`` of a controller.
+
+    MPC controllers with input rates or a reference trajectory (``has_parameters``) are solved
+    at the loop's ``u_prev`` and ``k``; a controller with ``stage_cost`` (chmpc's MPC) gives
+    its own stage cost, any other the cost's ``l(x, u)``.
+    """
+    solve = ctrl.solve
+    if getattr(ctrl, "has_parameters", False):
+
+        def solve_at(x, u_prev, k):
+            return solve(x, u_prev=u_prev, k=k)
+
+    else:
+
+        def solve_at(x, u_prev, k):
+            return solve(x)
+
+    own = getattr(ctrl, "stage_cost", None)
+    if callable(own):
+
+        def stage(x, u, u_prev, k):
+            return own(x, u, u_prev, k)
+
+    else:
+
+        def stage(x, u, u_prev, k):
+            return cost.stage(x, u)
+
+    return solve_at, stage

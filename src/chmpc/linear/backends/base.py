@@ -132,8 +132,9 @@ class _CondensedBackend(Backend):
     """Shared set-up of the backends that solve the condensed QP (DAQP, qpmad).
 
     The solver reads one *data vector* (its linear term and right-hand sides, in its own
-    layout) that is ``data_map @ [1; x0]``, one product: :attr:`data_map` has one row per entry
-    and the columns ``[1, x0]`` (a later parameter vector may append more columns).
+    layout) that is ``data_map @ theta``, one product: :attr:`data_map` has one row per entry
+    and the columns of ``theta = [1; x0; u_prev; rho]`` (``[1; x0]`` without input rates and
+    reference, see :class:`~chmpc.linear.condensed.ThetaLayout`).
     :meth:`bind` returns the solver's lowest-overhead call over two buffers that the caller
     owns: it reads the data vector and writes the solution ``U`` in place.  chmpc's lean path
     (:mod:`chmpc.linear.kernel`) owns those buffers and checks every solution;
@@ -141,7 +142,7 @@ class _CondensedBackend(Backend):
 
     Attributes
     ----------
-    data_map : ndarray (d, 1 + n)
+    data_map : ndarray (d, n_theta)
     f_slice : slice
         Where the linear term ``f = F x0`` lies in the data vector.
     check : CondensedCheck
@@ -169,19 +170,25 @@ class _CondensedBackend(Backend):
         (``Solution.raw_status``).
         """
 
-    def solve(self, x0: np.ndarray) -> BackendResult:
-        """Solve at the measured state ``x0`` (warm-started); the solution is checked."""
+    def solve(self, x0: np.ndarray, theta: np.ndarray | None = None) -> BackendResult:
+        """Solve at the measured state ``x0`` (warm-started); the solution is checked.
+
+        ``theta``: the whole parameter vector (default ``[1; x0]``, without rates and reference).
+        """
         if self._own is None:
-            p = np.zeros(1 + self.problem.n_x)
+            p = np.zeros(self.data_map.shape[1])
             p[0] = 1.0
             data, z = self.data_map @ p, np.zeros(self.qp.n_var)
             self._own = (p, data, z, self.bind(data, z))
         p, data, z, run = self._own
-        p[1:] = x0
+        if theta is None:
+            p[1 : 1 + x0.shape[0]] = x0
+        else:
+            p[:] = theta
         np.dot(self.data_map, p, out=data)
         code, fval, iterations, text = run()
         if code == 0:
-            viol = self.check.violation(x0, z)
+            viol = self.check.violation(p[1:], z)
             if not viol <= CHECK_TOL:
                 code = 3 if viol != viol else 4  # NaN: a numerical error
                 text += f" (solution check: scaled violation {viol:.3g} > {CHECK_TOL:g})"

@@ -25,7 +25,7 @@ class DAQPBackend(_CondensedBackend):
     """DAQP on the condensed QP (see module docstring).
 
     Data vector ``[bupper; f]``: the upper bounds of the box rows and of the general rows
-    (``ub`` and ``w + E x0``), then the linear term ``F x0``.
+    (``ub`` and ``Ep theta``), then the linear term ``Fp theta``.
     """
 
     name = "daqp"
@@ -50,18 +50,16 @@ class DAQPBackend(_CondensedBackend):
         import daqp
 
         qp = self.qp
+        # DAQP's objective value is off by up to ~1e-6 with the slacks' small quadratic weight
+        # (its proximal regularisation): values are then formed from the solution instead
+        self.reports_fval = qp.n_var == qp.n_inputs
         nb, r = (0 if qp.lb is None else qp.n_var), qp.n_rows
-        n = problem.n_x
+        nt = qp.layout.size
         self._m = nb + r
-        # data = data_map @ [1; x0] with data_map = [[ub, 0]; [w, E]; [0, F]]
+        # data = data_map @ theta with data_map = [[ub, 0]; Ep; Fp] (theta = [1; x0] plainly:
+        # [[ub, 0]; [w, E]; [0, F]])
         ub = np.zeros(0) if qp.ub is None else np.minimum(qp.ub, _BIG)
-        self.data_map = np.vstack(
-            [
-                np.hstack([ub[:, None], np.zeros((nb, n))]),
-                np.hstack([qp.w[:, None], qp.E]),
-                np.hstack([np.zeros((qp.n_var, 1)), qp.F]),
-            ]
-        )
+        self.data_map = np.vstack([np.hstack([ub[:, None], np.zeros((nb, nt - 1))]), qp.Ep, qp.Fp])
         self.f_slice = slice(self._m, self._m + qp.n_var)
         bl = np.concatenate(
             [np.zeros(0) if qp.lb is None else np.maximum(qp.lb, -_BIG), np.full(r, -_BIG)]
@@ -91,6 +89,18 @@ class DAQPBackend(_CondensedBackend):
 
     def bind(self, data, z):
         """DAQP's update + solve over ``data`` (``[bupper; f]``), solution copied into ``z``."""
+        if not self.reports_fval:
+            run_fval = self._bind_plain(data, z)
+
+            def run_no_fval():
+                code, _, it, text = run_fval()
+                return code, None, it, text
+
+            return run_no_fval
+        return self._bind_plain(data, z)
+
+    def _bind_plain(self, data, z):
+        """The bound solve, returning DAQP's objective value."""
         f_view, bu_view = data[self._m :], data[: self._m]
         upd, slv = self._model.update, self._model.solve
         code_of = _CODE.get

@@ -74,7 +74,8 @@ class OSQPBackend(Backend):
         self.qp = qp if qp is not None and qp.problem is problem else SparseQP(problem)
         qp = self.qp
         self.check = SparseCheck(qp)
-        lo, hi = qp.bounds(np.zeros(problem.n_x))
+        lo, hi = qp.bounds(np.zeros(problem.n_x), np.zeros(problem.n_u))
+        self._q = qp.q
         self._prob = osqp.OSQP()
         self._prob.setup(qp.P, qp.q, qp.A, lo, hi, verbose=False, **self.options)
         self._rho0 = float(self._prob.settings.rho)
@@ -88,10 +89,19 @@ class OSQPBackend(Backend):
             }
         )
 
-    def solve(self, x0):
-        """Solve at the measured state ``x0`` (warm-started); see :meth:`Backend.solve`."""
-        lo, hi = self.qp.bounds(x0)
-        self._prob.update(l=lo, u=hi)
+    def solve(self, x0, theta=None):
+        """Solve at the measured state ``x0`` (warm-started); see :meth:`Backend.solve`.
+
+        ``theta``: the whole parameter vector with input rates or a reference (else ``None``).
+        """
+        qp = self.qp
+        up = None if theta is None or not qp.layout.n_up else theta[qp.layout.up]
+        lo, hi = qp.bounds(x0, up)
+        if qp.Qp is None:
+            self._prob.update(l=lo, u=hi)
+        else:
+            self._q = qp.linear(x0, theta)
+            self._prob.update(q=self._q, l=lo, u=hi)
         res = self._prob.solve()
         if res.info.status_val in self._retry_on:
             out = self._retry(res, lo, hi)
@@ -101,7 +111,7 @@ class OSQPBackend(Backend):
         if out.status is not SolveStatus.OPTIMAL:
             return out
         z = np.array(res.x if out.z is None else out.z, dtype=float)
-        viol = self.check.violation(x0, z)
+        viol = self.check.violation(x0 if up is None else np.concatenate([x0, up]), z)
         if not viol <= CHECK_TOL:
             status = (
                 SolveStatus.NUMERICAL_ERROR if viol != viol else SolveStatus.CONSTRAINT_VIOLATION
@@ -158,14 +168,14 @@ class OSQPBackend(Backend):
         if prim > eps_abs + eps_rel * float(np.abs(Az).max(initial=0.0)):
             return False
         y = np.where(((y > 0) & np.isinf(hi)) | ((y < 0) & np.isinf(lo)), 0.0, y)
-        Pz, Aty = qp.P @ z, qp.A.T @ y
-        dual = float(np.abs(Pz + qp.q + Aty).max(initial=0.0))
-        scale = max(float(np.abs(v).max(initial=0.0)) for v in (Pz, Aty, qp.q))
+        Pz, Aty, q = qp.P @ z, qp.A.T @ y, self._q
+        dual = float(np.abs(Pz + q + Aty).max(initial=0.0))
+        scale = max(float(np.abs(v).max(initial=0.0)) for v in (Pz, Aty, q))
         if dual > eps_abs + eps_rel * scale:
             return False
         up, dn = y > 0, y < 0
         support = float(hi[up] @ y[up] + lo[dn] @ y[dn])
-        quad, lin = float(z @ Pz), float(qp.q @ z)
+        quad, lin = float(z @ Pz), float(q @ z)
         gap = quad + lin + support  # primal objective minus dual objective
         return abs(gap) <= eps_abs + eps_rel * max(abs(quad), abs(lin), abs(support))
 

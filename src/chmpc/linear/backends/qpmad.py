@@ -17,8 +17,8 @@ __all__ = ["QPMADBackend"]
 class QPMADBackend(_CondensedBackend):
     """qpmad on the condensed QP, reusing the inverted Cholesky factor of the Hessian.
 
-    Data vector ``[h; Aub]``: the linear term ``F x0``, then the upper bounds ``w + E x0`` of
-    the general rows.  qpmad writes its solution into the buffer it is given (and does not
+    Data vector ``[h; Aub]``: the linear term ``Fp theta``, then the upper bounds ``Ep theta``
+    of the general rows.  qpmad writes its solution into the buffer it is given (and does not
     read it: it has no primal warm start).
     """
 
@@ -53,13 +53,8 @@ class QPMADBackend(_CondensedBackend):
         self._Alb = np.full(r, -np.inf) if r else None
         self._lb = None if qp.lb is None else np.ascontiguousarray(qp.lb)
         self._ub = None if qp.ub is None else np.ascontiguousarray(qp.ub)
-        # data = data_map @ [1; x0] = [h; Aub] with h = F x0, Aub = w + E x0
-        self.data_map = np.vstack(
-            [
-                np.hstack([np.zeros((qp.n_var, 1)), qp.F]),
-                np.hstack([qp.w[:, None], qp.E]),
-            ]
-        )
+        # data = data_map @ theta = [h; Aub] with h = Fp theta, Aub = Ep theta
+        self.data_map = np.vstack([qp.Fp, qp.Ep])
         self.f_slice = slice(0, qp.n_var)
         self._nv = qp.n_var
 

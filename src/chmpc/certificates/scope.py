@@ -1,0 +1,103 @@
+"""Which certificates chmpc claims for a problem with the issue-11 features, and why not.
+
+What stays valid (``docs/theory.md``, "Certificates and the MPC features"):
+
+* **terminal weight** ``P`` (a matrix or ``"dare"``) and **terminal polytopes**: every tail
+  problem keeps them (``V_0(x) = x'Px``, infinite outside the terminal set), so Bellman's
+  recursion and the proof's suboptimality step hold; all three certificates apply (the
+  bracket drops both, which only lowers ``V_N^full``);
+* **set-points** (an equilibrium ``(x_s, u_s)`` of the model): in the deviation coordinates
+  ``x - x_s``, ``u - u_s`` the problem is a regulation problem with ``l >= 0`` and
+  ``l(x_s, u_s) = 0``; all three apply, with the stage cost of ``MPCProblem.stage_cost``;
+* **outputs** and output weights: ``l`` gains ``(y - y_s)'Qy(y - y_s) >= 0`` (a cross term
+  when ``D != 0``); output polytopes with ``D = 0`` are state polytopes ``H C x <= h``.
+
+What chmpc does not claim (this module's reasons, tested):
+
+* **soft groups**: the certificates are for hard constraints only (a soft group may be
+  violated at a price): none is claimed;
+* **input rates**: ``V_N`` is a function of ``(x, u(-1))``, and the proof's value-function
+  recursion must run on that augmented state, which chmpc's value functions (of ``x``) do not:
+  Theorem 1 is not claimed.  The a-posteriori bound (values along the loop, ``V_N`` at
+  ``(x(T), u(T-1))``) and the bracket (from ``(x(0), u(-1))``) are;
+* **reference trajectories**: the problem changes with the step ``k``; Theorem 1 is for a
+  time-invariant problem, and a loop that follows a moving reference has no finite
+  infinite-horizon cost: none is claimed;
+* **output polytopes with a feedthrough** ``D != 0``: ``y(i)`` involves the planned ``u(i)``,
+  so the tail problem started at ``x(1)`` does not keep the constraint the longer problem
+  put on ``(x(1), u(1))``: the suboptimality step of the proof fails, and the loop's own
+  outputs ``y(k)`` are not constrained (the bracket's ``V_inf``).  The a-posteriori bound
+  still applies.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+__all__ = ["CertificateScope", "certificate_scope"]
+
+
+@dataclass(frozen=True)
+class CertificateScope:
+    """Why a certificate is not claimed for a problem (empty: it is).
+
+    Attributes
+    ----------
+    theorem1, a_posteriori, bracket : str
+    """
+
+    theorem1: str = ""
+    a_posteriori: str = ""
+    bracket: str = ""
+
+    @property
+    def any_refused(self) -> bool:
+        """Whether some certificate is not claimed."""
+        return bool(self.theorem1 or self.a_posteriori or self.bracket)
+
+
+def _names(groups) -> str:
+    return ", ".join(f"'{g.name}'" for g in groups)
+
+
+def certificate_scope(problem) -> CertificateScope:
+    """The certificates chmpc claims for ``problem`` (linear or nonlinear), see the module doc."""
+    cons = problem.constraints
+    soft = tuple(getattr(cons, "soft_groups", ()))
+    if soft:
+        why = (
+            f"soft constraint group(s) {_names(soft)}: chmpc's certificates apply to hard"
+            " constraints only (a soft group may be violated at a price, so the problem is not"
+            " the one the certificates are about); none is claimed"
+        )
+        return CertificateScope(why, why, why)
+    if getattr(problem, "time_varying", False):
+        why = (
+            "a reference trajectory makes the problem change with the step k (V_N depends on"
+            " k); Theorem 1 is for a time-invariant problem, and a loop that follows a moving"
+            " reference has no finite infinite-horizon cost; none is claimed"
+        )
+        return CertificateScope(why, why, why)
+    thm = brk = ""
+    if getattr(problem, "has_rates", False):
+        thm = (
+            "input rates: V_N is a function of (x, u(-1)) and the proof's value-function"
+            " recursion must run on that augmented state, which chmpc's value functions (of x"
+            " alone) do not; Theorem 1 is not claimed (the a-posteriori bound and the bracket"
+            " are)"
+        )
+    outputs = getattr(problem, "outputs", None)
+    if outputs is not None and outputs.has_feedthrough:
+        groups = getattr(cons, "output_polytopes", ())
+        _, _, oh = cons.split(problem.horizons)
+        active = [g for g, h in zip(groups, oh, strict=True) if h >= 1]
+        if active:
+            why = (
+                f"output polytope(s) {_names(active)} with a feedthrough D != 0: y(i) involves"
+                " the planned input u(i), so the tail problem from x(1) does not keep the"
+                " constraint on (x(1), u(1)) (the proof's suboptimality step fails) and the"
+                " loop's outputs y(k) are not constrained"
+            )
+            thm = thm or why + "; Theorem 1 is not claimed"
+            brk = why + "; the bracket is not claimed"
+    return CertificateScope(thm, "", brk)
