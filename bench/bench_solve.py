@@ -26,6 +26,14 @@ What is timed, per solve, on the same sequence of closed-loop states:
   ``cp.Parameter`` for x0, DPP so it is compiled once); timed is ``prob.solve(...)`` only with
   ``warm_start=True``.  OSQP through CVXPY at eps 1e-6, polished.
 
+Issue 11 (MPC features): ``ctrl daqp +feat`` / ``ctrl qpmad +feat`` / ``sim daqp +feat`` are the
+same calls on the same problem with tracking and input rates on: the positions as outputs, a
+set-point (0.3, 0.2) with output weight 10 I, the rate weight Rdu = R and a rate box
+|du| <= 1.5, replayed along that problem's own closed loop (from the same x0, u(-1) = 0); at
+N = 20 also ``ctrl daqp +rate w.`` (tracking and the rate weight, no rate box).  The ratio
+``ctrl_daqp+feat/ctrl_daqp`` is the target of issue 11 (<= 1.5x at N = 20); the rate box
+adds 4N general rows to the QP.
+
 The states are those of one ``chmpc.simulate`` run with the default backend (x0 and M from the
 scenario file, M = min(5, N)).  Each repeat replays the whole trajectory in order, on freshly
 set-up chmpc controllers / DAQP / qpmad / OSQP objects (so the warm start evolves as in the
@@ -75,6 +83,11 @@ TARGETS = {  # name: (ratio key, comparison, threshold), checked at N = TARGET_N
     "controller/bare daqp <= 2x": ("ctrl_daqp/bare_daqp", "<=", 2.0),
     "CVXPY+Clarabel/controller >= 100x": ("cvxpy_clarabel/ctrl_daqp", ">=", 100.0),
     "OSQP direct/controller >= 10x": ("osqp_direct/ctrl_daqp", ">=", 10.0),
+}
+# issue 11: the controller with tracking and input rates on within 1.5x of it without, at N = 20
+FEATURE_TARGETS = {
+    "ctrl daqp tracking+rates/ctrl daqp <= 1.5x": ("ctrl_daqp+feat/ctrl_daqp", 1.5),
+    "ctrl qpmad tracking+rates/ctrl qpmad <= 1.5x": ("ctrl_qpmad+feat/ctrl_qpmad", 1.5),
 }
 # issue 12: one closed-loop step of simulate within 1.3x of the bare solver call, at every N
 LOOP_TARGETS = {
@@ -228,7 +241,26 @@ def run_interleaved(methods: list[Method], repeats: int, warmup: int = 1) -> Non
 NAN = float("nan")
 
 
-def method_controller(problem: MPCProblem, solver: str, states: np.ndarray) -> Method:
+def feature_problem(problem: MPCProblem, box: bool = True) -> MPCProblem:
+    """The paper problem with tracking and input rates on (see the module docstring)."""
+    from dataclasses import replace
+
+    from chmpc.model import InputRateBox, OutputModel, QuadraticCost, Reference
+
+    c = problem.cost
+    cost = QuadraticCost(c.Q, c.R, c.P, Qy=[10.0, 10.0], Rdu=c.R)
+    cons = problem.constraints
+    if box:
+        cons = replace(cons, input_rates=InputRateBox([-1.5, -1.5], [1.5, 1.5]))
+    out = OutputModel([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]], names=("px", "py"))
+    return replace(
+        problem, cost=cost, constraints=cons, outputs=out, reference=Reference([0.3, 0.2])
+    )
+
+
+def method_controller(
+    problem: MPCProblem, solver: str, states: np.ndarray, suffix: str = ""
+) -> Method:
     perf = time.perf_counter
     info = {"iterations": np.zeros(len(states), dtype=int)}
     iters = info["iterations"]
@@ -247,7 +279,7 @@ def method_controller(problem: MPCProblem, solver: str, states: np.ndarray) -> M
         iters[k] = sol.iterations
         return t1 - t0, u, sol.solve_time
 
-    return Method(f"ctrl_{solver}", states, make, step, info)
+    return Method(f"ctrl_{solver}{suffix}", states, make, step, info)
 
 
 def method_bare_daqp(problem: MPCProblem, states: np.ndarray) -> Method:
@@ -333,7 +365,9 @@ def method_bare_qpmad(problem: MPCProblem, states: np.ndarray) -> Method:
     return meth
 
 
-def method_simulate(scenario, problem: MPCProblem, solver: str, states: np.ndarray) -> Method:
+def method_simulate(
+    scenario, problem: MPCProblem, solver: str, states: np.ndarray, suffix: str = ""
+) -> Method:
     """One closed-loop step of ``simulate``: the whole call divided by its steps."""
     from chmpc import simulate
 
@@ -351,7 +385,7 @@ def method_simulate(scenario, problem: MPCProblem, solver: str, states: np.ndarr
             raise RuntimeError(f"simulate {solver}: {res.T} steps, expected {T}")
         return t1 - t0, res.inputs
 
-    return LoopMethod(f"sim_{solver}", states, make, step)
+    return LoopMethod(f"sim_{solver}{suffix}", states, make, step)
 
 
 def method_bare_loop(problem: MPCProblem, solver: str, states: np.ndarray) -> Method:
@@ -581,6 +615,22 @@ def bench_horizon(scenario, N: int, repeats: int, cvxpy_states: int | None, log)
         ]
     if have("osqp"):
         methods.append(method_osqp_direct(problem, states))
+    # issue 11: tracking and input rates on, along that problem's own closed loop
+    feat = feature_problem(problem)
+    cl_f = chmpc.simulate(ConstraintHorizonMPC.from_problem(feat), scenario.x0, scenario.max_steps)
+    st_f = cl_f.states[: cl_f.T]
+    methods += [
+        method_controller(feat, "daqp", st_f, "+feat"),
+        method_simulate(scenario, feat, "daqp", st_f, "+feat"),
+    ]
+    if have("pyqpmad"):
+        methods.append(method_controller(feat, "qpmad", st_f, "+feat"))
+    if N == TARGET_N:
+        feat_w = feature_problem(problem, box=False)
+        cl_w = chmpc.simulate(
+            ConstraintHorizonMPC.from_problem(feat_w), scenario.x0, scenario.max_steps
+        )
+        methods.append(method_controller(feat_w, "daqp", cl_w.states[: cl_w.T], "+ratew"))
     n_cvx = T if cvxpy_states is None else min(T, cvxpy_states)
     if have("cvxpy"):
         import cvxpy as cp
@@ -592,6 +642,9 @@ def bench_horizon(scenario, N: int, repeats: int, cvxpy_states: int | None, log)
     res = {meth.name: meth for meth in methods}
 
     ref = res["ctrl_daqp"].U0
+    feat_ref = {"+feat": res["ctrl_daqp+feat"].U0}
+    if "ctrl_daqp+ratew" in res:
+        feat_ref["+ratew"] = res["ctrl_daqp+ratew"].U0
     out = {
         "N": N,
         "M": problem.M,
@@ -606,10 +659,11 @@ def bench_horizon(scenario, N: int, repeats: int, cvxpy_states: int | None, log)
     }
     for name, r in res.items():
         k = len(r.U0)
+        base = next((feat_ref[sfx] for sfx in feat_ref if name.endswith(sfx)), ref)
         d = {
             **stats(r.times),
             "n_states": k,
-            "max_abs_du0": float(np.abs(r.U0 - ref[:k]).max()),
+            "max_abs_du0": float(np.abs(r.U0 - base[:k]).max()),
         }
         if name.startswith("ctrl_"):
             d["solve_time_field"] = stats(r.inner_times)
@@ -618,7 +672,7 @@ def bench_horizon(scenario, N: int, repeats: int, cvxpy_states: int | None, log)
                 d["iterations_mean"], d["iterations_max"] = float(val.mean()), int(val.max())
             else:
                 d[key] = val
-        if k < T:  # the controller on the same subset, for a fair ratio
+        if k < T and "+" not in name:  # the controller on the same subset, for a fair ratio
             d["ctrl_daqp_same_states"] = stats(res["ctrl_daqp"].times[:, :k])
         out["methods"][name] = d
 
@@ -633,11 +687,8 @@ def bench_horizon(scenario, N: int, repeats: int, cvxpy_states: int | None, log)
     def ratio(a, b, q="median_us"):
         if a not in meth or b not in meth:
             return None
-        den = (
-            meth[b]
-            if meth[a]["n_states"] == meth[b]["n_states"]
-            else meth[a]["ctrl_daqp_same_states"]
-        )
+        same = meth[a]["n_states"] == meth[b]["n_states"] or "+" in a  # features: own loop
+        den = meth[b] if same else meth[a]["ctrl_daqp_same_states"]
         return per_repeat_ratio(meth[a], den, q)
 
     ratios = {}
@@ -651,6 +702,10 @@ def bench_horizon(scenario, N: int, repeats: int, cvxpy_states: int | None, log)
         ("osqp_direct", "ctrl_daqp"),
         ("ctrl_qpmad", "ctrl_daqp"),
         ("bare_qpmad", "bare_daqp"),
+        ("ctrl_daqp+feat", "ctrl_daqp"),
+        ("ctrl_qpmad+feat", "ctrl_qpmad"),
+        ("sim_daqp+feat", "sim_daqp"),
+        ("ctrl_daqp+ratew", "ctrl_daqp"),
     ]:
         r_med, r_p90 = ratio(a, b), ratio(a, b, "p90_us")
         if r_med is not None:
@@ -680,6 +735,10 @@ LABELS = {
     "osqp_direct": "OSQP direct  bounds + update + solve, eps 1e-6",
     "cvxpy_clarabel": "CVXPY+Clarabel  prob.solve",
     "cvxpy_osqp": "CVXPY+OSQP      prob.solve, eps 1e-6",
+    "ctrl_daqp+feat": "ctrl daqp +feat  tracking + rates (weight, box)",
+    "ctrl_qpmad+feat": "ctrl qpmad +feat tracking + rates (weight, box)",
+    "sim_daqp+feat": "sim daqp +feat   simulate(...) / T, tracking + rates",
+    "ctrl_daqp+ratew": "ctrl daqp +rate w. tracking + rate weight, no box",
 }
 
 
@@ -815,6 +874,26 @@ def main(argv=None) -> int:
             loop_summary[f"{label} at N = {N}"] = {"ratio": v, "met": v <= thr}
             log(f"  {label} at N = {N:>3s}: {v:6.2f}x  {'MET' if v <= thr else 'MISSED'}")
     summary.update(loop_summary)
+    key = str(TARGET_N)
+    if key in results["horizons"]:
+        rat = results["horizons"][key]["ratios"]
+        meths = results["horizons"][key]["methods"]
+        log(f"\nIssue 11 targets at N = {TARGET_N} (median of the per-repeat ratios, this run):")
+        for label, (rk, thr) in FEATURE_TARGETS.items():
+            if rk not in rat:
+                continue
+            v = rat[rk]["median"]
+            summary[label] = {"ratio": v, "met": v <= thr}
+            log(f"  {label:44s} {v:6.2f}x  {'MET' if v <= thr else 'MISSED'}")
+        for rk in ("ctrl_daqp+ratew/ctrl_daqp", "sim_daqp+feat/sim_daqp"):
+            if rk in rat:
+                log(f"  (for information) {rk:34s} {rat[rk]['median']:6.2f}x")
+        if "ctrl_daqp+feat" in meths:
+            f, b = meths["ctrl_daqp+feat"], meths["ctrl_daqp"]
+            log(
+                f"  iterations mean: with the features {f['iterations_mean']:.2f}, without"
+                f" {b['iterations_mean']:.2f}"
+            )
     log(
         f"  memory: ConstraintHorizonMPC(N=80) construction peak {mem['peak_MB']:.2f} MB "
         f"< {MEM_LIMIT_MB:g} MB  {'MET' if mem['ok'] else 'MISSED'}"

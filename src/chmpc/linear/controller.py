@@ -99,18 +99,23 @@ class _MPCSolution(Solution):
 
     @property
     def value(self) -> float:  # type: ignore[override]
-        """``V_N(x)``, constant term included (computed on first access)."""
+        """``V_N(x)``, constant term included (computed on first access).
+
+        ``theta`` in ``_lazy`` is the sparse QP's parameter vector, or for the condensed QP with
+        rates, a reference or slacks the pair ``(theta' Yp theta, f)`` the kernel formed.
+        """
         d = self.__dict__
         if "_value" not in d:
             x, U, fval, qp, z, theta = d["_lazy"]
             if z is not None:
                 d["_value"] = qp.value(x, z, theta)
-            elif fval is None:
-                d["_value"] = qp.value(x, U, theta)
             elif theta is None:
-                d["_value"] = float(fval + x @ qp.Y @ x)
+                d["_value"] = qp.value(x, U) if fval is None else float(fval + x @ qp.Y @ x)
             else:
-                d["_value"] = float(fval + theta @ qp.Yp @ theta)
+                const, f = theta
+                if fval is None:
+                    fval = 0.5 * U @ (qp.H @ U) + f @ U
+                d["_value"] = float(fval + const)
         return d["_value"]
 
     @value.setter
@@ -223,6 +228,7 @@ class ConstraintHorizonMPC(MPCControllerBase):
         self.u_prev0 = self._initial_u_prev(u_prev)
         self.u_prev = self.u_prev0.copy()
         self.clock = 0
+        self._fast = False
         if solver in SPARSE_SOLVERS:
             self._backend = SOLVERS[solver](problem, options)
             self.qp = self._backend.qp
@@ -232,7 +238,7 @@ class ConstraintHorizonMPC(MPCControllerBase):
         self._backend = SOLVERS[solver](problem, options, qp=self.qp)
         self._kernel = SolveKernel(self.qp, self._backend)
         self._solve_at = self._kernel.solve_at
-        self._plain = self.qp.layout.plain and self.qp.n_var == self.qp.n_inputs
+        self._fast = self.qp.layout.plain and self.qp.n_var == self.qp.n_inputs
         if problem.target is not None:  # a set-point: its target pair stays in the kernel
             self._kernel.set_params(self.u_prev0, self._rho(0))
 
@@ -332,9 +338,32 @@ class ConstraintHorizonMPC(MPCControllerBase):
             ``u`` as :attr:`u_prev` (when optimal) and ``k + 1`` as :attr:`clock`.
         """
         x = self._check_state(x, "x")
+        t0 = time.perf_counter()
+        if self._fast:  # the condensed QP with theta = [1; x] and no slacks: the lean path
+            code, fval, iterations, text = self._solve_at(x)
+            elapsed = time.perf_counter() - t0
+            if code == 0:
+                U = self._kernel.U.copy()
+                return _MPCSolution._make(
+                    x,
+                    U,
+                    U.reshape(self._shape),
+                    fval,
+                    iterations,
+                    elapsed,
+                    self.solver,
+                    text,
+                    self.qp,
+                )
+            return Solution(
+                STATUS_OF_CODE[code], None, None, None, None, iterations, elapsed, self.solver, text
+            )
+        return self._solve_general(x, u_prev, k, t0)
+
+    def _solve_general(self, x: np.ndarray, u_prev, k, t0: float) -> Solution:
+        """:meth:`solve` with input rates, a reference, slacks or the sparse QP."""
         if self._params:
             up, k = self._resolve(u_prev, k)
-        t0 = time.perf_counter()
         if self._kernel is None:
             theta = None
             if not self.qp.layout.plain:
@@ -355,21 +384,8 @@ class ConstraintHorizonMPC(MPCControllerBase):
         elapsed = time.perf_counter() - t0
         if code == 0:
             kern = self._kernel
-            if self._plain:
-                U = kern.U.copy()
-                return _MPCSolution._make(
-                    x,
-                    U,
-                    U.reshape(self._shape),
-                    fval,
-                    iterations,
-                    elapsed,
-                    self.solver,
-                    text,
-                    self.qp,
-                )
             z = kern.U.copy()
-            info = self._soft_info(z)
+            info = self._soft_info(z) if self.qp.soft_blocks else {}
             return _MPCSolution._make(
                 x,
                 z,
@@ -380,7 +396,7 @@ class ConstraintHorizonMPC(MPCControllerBase):
                 self.solver,
                 text,
                 self.qp,
-                theta=kern.theta(),
+                theta=kern.value_parts(fval is None),
                 info=info,
             )
         return Solution(

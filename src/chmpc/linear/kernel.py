@@ -347,6 +347,11 @@ class SolveKernel:
         th[self._perm[ok]] = self._W[: self._n_p][ok]
         return th
 
+    def value_parts(self, need_f: bool) -> tuple[float, np.ndarray | None]:
+        """``(theta' Yp theta, f)`` of the last solve (``f`` copied only when ``need_f``)."""
+        const = float(self._W[: self._n_p].dot(self._Yx))
+        return const, (self._data[self.backend.f_slice].copy() if need_f else None)
+
     def value(self, fval: float | None) -> float:
         """``V_N`` at the last solved state, constant term included (after :meth:`solve_at`)."""
         xYx = float((self.x if self.plain else self._W[: self._n_p]).dot(self._Yx))
