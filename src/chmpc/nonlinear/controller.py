@@ -8,23 +8,26 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
+from chmpc._validation import as_vector
 from chmpc.control.controller import MPCControllerBase
 from chmpc.control.solution import Solution
 from chmpc.control.status import SolveStatus
 from chmpc.errors import ConfigurationError
 from chmpc.model.constraints import Constraints
-from chmpc.model.cost import QuadraticCost
+from chmpc.model.cost import QuadraticCost, StageCost
+from chmpc.model.outputs import OutputModel
 from chmpc.model.problem import MPCProblem
+from chmpc.model.reference import Reference
 from chmpc.model.systems import LinearSystem
 from chmpc.nonlinear._casadi import _casadi, _casadi_error, _eval_time, _first_line, _iterations
 from chmpc.nonlinear.barriers import NonlinearCBF, _barrier_expression
 from chmpc.nonlinear.constraints import NonlinearConstraints
-from chmpc.nonlinear.cost import NonlinearCost, _stage_expression, _terminal_expression
+from chmpc.nonlinear.cost import NonlinearCost, _stage_function, _terminal_function
 from chmpc.nonlinear.problem import NonlinearProblem
 from chmpc.nonlinear.system import NonlinearSystem
 
@@ -148,9 +151,15 @@ class NonlinearMPC(MPCControllerBase):
         M: int | None = None,
         solver: str = "ipopt",
         solver_options: dict[str, Any] | None = None,
+        *,
+        outputs: OutputModel | None = None,
+        reference: Reference | None = None,
+        u_prev=None,
     ):
-        problem = NonlinearProblem(system, cost, constraints, N, M)
-        self._init(problem, solver, solver_options)
+        problem = NonlinearProblem(
+            system, cost, constraints, N, M, outputs=outputs, reference=reference
+        )
+        self._init(problem, solver, solver_options, u_prev)
 
     @classmethod
     def from_problem(
@@ -158,6 +167,7 @@ class NonlinearMPC(MPCControllerBase):
         problem: NonlinearProblem | MPCProblem,
         solver: str = "ipopt",
         solver_options: dict[str, Any] | None = None,
+        u_prev=None,
     ) -> NonlinearMPC:
         """Build a controller for an existing problem (a core ``MPCProblem`` is converted)."""
         if isinstance(problem, MPCProblem):
@@ -167,12 +177,12 @@ class NonlinearMPC(MPCControllerBase):
                 f"problem: expected NonlinearProblem, got {type(problem).__name__}"
             )
         self = cls.__new__(cls)
-        self._init(problem, solver, solver_options)
+        self._init(problem, solver, solver_options, u_prev)
         return self
 
     # -- set-up ------------------------------------------------------------------------------
 
-    def _init(self, problem: NonlinearProblem, solver: str, solver_options) -> None:
+    def _init(self, problem: NonlinearProblem, solver: str, solver_options, u_prev=None) -> None:
         if solver != "ipopt":
             raise ConfigurationError(
                 f"solver: unknown NLP solver {solver!r} (NonlinearMPC supports 'ipopt')"
@@ -222,6 +232,15 @@ class NonlinearMPC(MPCControllerBase):
         self._warm = warm
         self._ipopt_options = ipopt
         self._nlpsol_extra = dict(extra)
+        m = problem.n_u
+        if u_prev is not None:
+            self.u_prev0 = as_vector("u_prev", u_prev, m)
+        elif problem.target is not None:
+            self.u_prev0 = np.array(problem.target.u_s, dtype=float)
+        else:
+            self.u_prev0 = np.zeros(m)
+        self.u_prev = self.u_prev0.copy()
+        self.clock = 0
         self._build()
         self._prev: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray] | None = None
         self._shift_maps: dict[int, tuple[np.ndarray, np.ndarray]] = {}
@@ -238,9 +257,13 @@ class NonlinearMPC(MPCControllerBase):
             funcs += [f for f in (cost.stage_function, cost.terminal_function) if f is not None]
         funcs += [b.h for b in cons.barriers if isinstance(b, NonlinearCBF)]
         sym = ca.SX if all(f.is_a("SXFunction") for f in funcs) else ca.MX
-        p = sym.sym("x0", n)
+        px0 = sym.sym("x0", n)
+        pup = sym.sym("u_prev", m) if prob.has_rates else None
+        pt = sym.sym("target", n + m) if prob.target is not None else None
+        p = ca.vertcat(*[v for v in (px0, pup, pt) if v is not None])
+        self._n_p = int(p.shape[0])
         U = [sym.sym(f"u{i}", m) for i in range(N)]
-        X = [p] + [sym.sym(f"x{i + 1}", n) for i in range(N)]
+        X = [px0] + [sym.sym(f"x{i + 1}", n) for i in range(N)]
         w: list = []
         var_keys: list[tuple] = []
         for i in range(N):
@@ -248,17 +271,27 @@ class NonlinearMPC(MPCControllerBase):
             var_keys += [("u", i, j) for j in range(m)]
             w.append(X[i + 1])
             var_keys += [("x", i + 1, j) for j in range(n)]
-        k_poly = len(cons.state_polytopes)
-        hor_poly, hor_bar = prob.horizons[:k_poly], prob.horizons[k_poly:]
+        hor_poly, hor_bar, hor_out = cons.split(prob.horizons)
         bars = cons.barriers
         hvals = [None] * len(bars)  # h_j(x(i)) of the previous step, reused for the next row
         g: list = []
         lbg: list[np.ndarray] = []
         ubg: list[np.ndarray] = []
         row_keys: list[tuple] = []
+        slacks: list = []  # (symbol, key prefix, step, rows, soft): appended to w at the end
+        stage = _stage_function(prob, pup, pt)
+
+        def soft_var(group, tag: str, step: int, rows: int):
+            """A slack vector for a soft group's rows at one step (``None`` when hard)."""
+            if getattr(group, "soft", None) is None:
+                return None
+            sv = sym.sym(f"s_{tag}_{step}", rows)
+            slacks.append((sv, tag, step, rows, group.soft))
+            return sv
+
         obj = 0
         for i in range(N):
-            obj = obj + _stage_expression(cost, X[i], U[i])
+            obj = obj + stage(X[i], U[i], U[i - 1] if i else pup)
             g.append(sysm.f(X[i], U[i]) - X[i + 1])
             lbg.append(np.zeros(n))
             ubg.append(np.zeros(n))
@@ -268,24 +301,64 @@ class NonlinearMPC(MPCControllerBase):
                 lbg.append(np.full(ip.g.shape[0], -np.inf))
                 ubg.append(np.asarray(ip.g, float))
                 row_keys += [("ipoly", q, i, r) for r in range(ip.g.shape[0])]
+            if cons.input_rates is not None:  # lower <= u(i) - u(i-1) <= upper
+                g.append(U[i] - (U[i - 1] if i else pup))
+                lbg.append(np.asarray(cons.input_rates.lower, float))
+                ubg.append(np.asarray(cons.input_rates.upper, float))
+                row_keys += [("rate", 0, i, j) for j in range(m)]
             for q, (sp, hq) in enumerate(zip(cons.state_polytopes, hor_poly, strict=True)):
                 if i + 1 <= hq:
-                    g.append(ca.mtimes(ca.DM(sp.H), X[i + 1]))
-                    lbg.append(np.full(sp.h.shape[0], -np.inf))
+                    rows = sp.h.shape[0]
+                    sv = soft_var(sp, f"p{q}", i + 1, rows)
+                    e = ca.mtimes(ca.DM(sp.H), X[i + 1])
+                    g.append(e if sv is None else e - sv)
+                    lbg.append(np.full(rows, -np.inf))
                     ubg.append(np.asarray(sp.h, float))
-                    row_keys += [("poly", q, i + 1, r) for r in range(sp.h.shape[0])]
+                    row_keys += [("poly", q, i + 1, r) for r in range(rows)]
             for q, (b, hq) in enumerate(zip(bars, hor_bar, strict=True)):
                 if i < hq:
                     h_i = hvals[q] if hvals[q] is not None else _barrier_expression(b, X[i])
                     h_next = _barrier_expression(b, X[i + 1])
                     hvals[q] = h_next
-                    g.append(h_next - (1.0 - b.gamma) * h_i)
+                    sv = soft_var(b, f"b{q}", i, 1)
+                    e = h_next - (1.0 - b.gamma) * h_i
+                    g.append(e if sv is None else e + sv)
                     lbg.append(np.zeros(1))
                     ubg.append(np.full(1, np.inf))
                     row_keys.append(("cbf", q, i))
-        term = _terminal_expression(cost, X[N])
+            for q, (op, hq) in enumerate(zip(cons.output_polytopes, hor_out, strict=True)):
+                if i + 1 <= hq:  # y(i+1) = C x(i+1) + D u(i+1) (u(N) does not exist: D = 0)
+                    o = prob.outputs
+                    y = ca.mtimes(ca.DM(o.C), X[i + 1])
+                    if o.has_feedthrough:
+                        y = y + ca.mtimes(ca.DM(o.D), U[i + 1])
+                    rows = op.h.shape[0]
+                    sv = soft_var(op, f"o{q}", i + 1, rows)
+                    e = ca.mtimes(ca.DM(op.H), y)
+                    g.append(e if sv is None else e - sv)
+                    lbg.append(np.full(rows, -np.inf))
+                    ubg.append(np.asarray(op.h, float))
+                    row_keys += [("opoly", q, i + 1, r) for r in range(rows)]
+        for q, tp in enumerate(cons.terminal_polytopes):  # H x(N) <= h
+            g.append(ca.mtimes(ca.DM(tp.H), X[N]))
+            lbg.append(np.full(tp.h.shape[0], -np.inf))
+            ubg.append(np.asarray(tp.h, float))
+            row_keys += [("term", q, N, r) for r in range(tp.h.shape[0])]
+        term = _terminal_function(prob, pt)(X[N])
         if term is not None:
             obj = obj + term
+        # the slacks after every input and state: per group name its indices in w (steps x rows)
+        groups = {f"p{q}": g for q, g in enumerate(cons.state_polytopes)}
+        groups |= {f"b{q}": g for q, g in enumerate(bars)}
+        groups |= {f"o{q}": g for q, g in enumerate(cons.output_polytopes)}
+        self._slack_index: dict[str, list[np.ndarray]] = {}
+        pos = N * (n + m)
+        for sv, tag, step, rows, soft in slacks:
+            obj = obj + soft.l1 * ca.sum1(sv) + soft.l2_qp * ca.sumsqr(sv)
+            w.append(sv)
+            var_keys += [("s", tag, step, r) for r in range(rows)]
+            self._slack_index.setdefault(groups[tag].name, []).append(np.arange(pos, pos + rows))
+            pos += rows
         wv = ca.vertcat(*w)
         gv = ca.vertcat(*g) if g else sym(0, 1)
         nlp = {"x": wv, "p": p, "f": obj, "g": gv}
@@ -313,6 +386,10 @@ class NonlinearMPC(MPCControllerBase):
         self._lbg = np.concatenate(lbg) if lbg else np.zeros(0)
         self._ubg = np.concatenate(ubg) if ubg else np.zeros(0)
         lbx, ubx = np.full(nv, -np.inf), np.full(nv, np.inf)
+        ns = sum(r for _, _, _, r, _ in slacks)
+        if ns:
+            lbx[nv - ns :] = 0.0  # s >= 0
+        self._n_slack = ns
         stride = n + m
         self._idx_u = (np.arange(N)[:, None] * stride + np.arange(m)[None, :]).astype(np.intp)
         self._idx_x = (np.arange(N)[:, None] * stride + m + np.arange(n)[None, :]).astype(np.intp)
@@ -391,7 +468,7 @@ class NonlinearMPC(MPCControllerBase):
     ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, str]:
         N = self.N
         prev = self._prev
-        w0 = np.empty(self._nv)
+        w0 = np.zeros(self._nv)  # slacks start at zero
         if prev is None or self._warm == "cold":
             U = np.tile(self._u_cold, (N, 1))
             X = self._rollout(x, U)
@@ -425,18 +502,64 @@ class NonlinearMPC(MPCControllerBase):
         return w0, lx, lg, f"shift {s}"
 
     def reset(self) -> None:
-        """Forget the warm start (the next solve starts from the zero-input rollout)."""
+        """Forget the warm start (the next solve starts from the zero-input rollout).
+
+        ``u_prev`` returns to :attr:`u_prev0` and :attr:`clock` to 0.
+        """
+        self._prev = None
+        self.u_prev = self.u_prev0.copy()
+        self.clock = 0
+
+    @property
+    def has_parameters(self) -> bool:
+        """Whether a solve depends on ``u_prev`` (input rates)."""
+        return self.problem.has_rates
+
+    def _params(self, x: np.ndarray, u_prev) -> np.ndarray:
+        """The NLP's parameter vector ``[x0; u_prev; x_s; u_s]`` (the parts the problem has)."""
+        parts = [x]
+        if self.problem.has_rates:
+            up = self.u_prev if u_prev is None else as_vector("u_prev", u_prev, self.problem.n_u)
+            parts.append(up)
+        t = self.problem.target
+        if t is not None:
+            parts += [t.x_s, t.u_s]
+        return np.concatenate(parts) if len(parts) > 1 else x
+
+    def stage_cost(self, x, u, u_prev=None, k: int = 0) -> float:
+        """``l(x, u)`` (about the set-point's target; with the rate term, ``u_prev``)."""
+        sc = self.problem.stage_cost
+        if isinstance(sc, StageCost):
+            if sc.S is not None and u_prev is None:
+                u_prev = self.u_prev0
+            return sc.stage(x, u, u_prev)
+        return sc.stage(x, u)
+
+    def set_reference(self, reference: Reference) -> None:
+        """Track another set-point (same kind and size) without rebuilding the NLP."""
+        prob = self.problem
+        if prob.target is None or not isinstance(reference, Reference):
+            raise ConfigurationError(
+                "reference: set_reference changes a set-point of a controller built with one"
+            )
+        self.problem = replace(prob, reference=reference, target=None)
         self._prev = None
 
     # -- solve -------------------------------------------------------------------------------
 
-    def solve(self, x) -> Solution:
+    def solve(self, x, *, u_prev=None, k: int | None = None) -> Solution:
         """Solve the NMPC problem at state ``x``.
 
         Parameters
         ----------
         x : array_like, shape (n,)
             Measured state (finite).
+        u_prev : array_like (m,), optional
+            ``u(-1)`` with input rates; default the controller's memory :attr:`u_prev` (the
+            last input it returned, :attr:`u_prev0` after :meth:`reset`).
+        k : int, optional
+            The step index (kept for the controllers' common interface: the NLP path has
+            no reference trajectories); the clock advances by one per solve.
 
         Returns
         -------
@@ -452,10 +575,12 @@ class NonlinearMPC(MPCControllerBase):
             time of the whole call.
         """
         x = self.system.check_state(x, "x")
+        p = self._params(x, u_prev)
+        self.clock = (self.clock if k is None else int(k)) + 1
         t0 = time.perf_counter()
         w0, lx0, lg0, how = self._initial_guess(x)
         t_call = time.perf_counter()
-        res, raw, stats = self._call(x, w0, lx0, lg0)
+        res, raw, stats = self._call(p, w0, lx0, lg0)
         t_call = time.perf_counter() - t_call
         iters = _iterations(stats)
         t_ipopt = float(stats.get("t_wall_total", 0.0) or 0.0)
@@ -466,7 +591,7 @@ class NonlinearMPC(MPCControllerBase):
             self._prev = None
             w0, lx0, lg0, _ = self._initial_guess(x)
             t1 = time.perf_counter()
-            res, raw2, stats = self._call(x, w0, lx0, lg0)
+            res, raw2, stats = self._call(p, w0, lx0, lg0)
             t_call += time.perf_counter() - t1
             raw = f"{raw2} (retried cold after {raw})"
             iters += _iterations(stats)
@@ -506,6 +631,15 @@ class NonlinearMPC(MPCControllerBase):
         if not (np.isfinite(lam_x).all() and np.isfinite(lam_g).all()):
             lam_x, lam_g = np.zeros_like(lam_x), np.zeros_like(lam_g)
         self._prev = (wopt, lam_x, lam_g, X, U)
+        if self._slack_index:
+            slack = {
+                name: np.array([wopt[ix] for ix in parts])
+                for name, parts in self._slack_index.items()
+            }
+            info["slack"] = slack
+            info["max_slack"] = max(float(v.max()) for v in slack.values())
+        if self.problem.has_rates:
+            self.u_prev = U[0].copy()
         elapsed = time.perf_counter() - t0
         return Solution(
             SolveStatus.OPTIMAL, U[0].copy(), U, X, fval, iters, elapsed, self.solver, raw, info
@@ -517,13 +651,13 @@ class NonlinearMPC(MPCControllerBase):
             return SolveStatus.NUMERICAL_ERROR
         return status
 
-    def _call(self, x, w0, lx0, lg0) -> tuple[dict | None, str, dict]:
-        """One IPOPT call; returns ``(result or None, return status or error text, stats)``.
+    def _call(self, p, w0, lx0, lg0) -> tuple[dict | None, str, dict]:
+        """One IPOPT call at the parameters ``p``; returns ``(result or None, status, stats)``.
 
         With multipliers (a warm start) the call goes to the warm-start IPOPT instance.
         """
         solver = self._solver_for(lx0 is not None)
-        args: dict[str, Any] = {"x0": w0, "p": x, **self._bounds_dm}
+        args: dict[str, Any] = {"x0": w0, "p": p, **self._bounds_dm}
         if lx0 is not None:
             args["lam_x0"] = lx0
             args["lam_g0"] = lg0
@@ -538,18 +672,20 @@ class NonlinearMPC(MPCControllerBase):
 
     def tail_controller(self, n: int) -> NonlinearMPC:
         """A new controller for the ``n``-step tail problem that defines ``V_n`` (same solver settings)."""
-        return NonlinearMPC.from_problem(self.problem.tail(n), self.solver, self.solver_options)
+        return NonlinearMPC.from_problem(
+            self.problem.tail(n), self.solver, self.solver_options, self.u_prev0
+        )
 
     def with_solver(
         self, solver: str = "ipopt", solver_options: dict[str, Any] | None = None
     ) -> NonlinearMPC:
         """The same problem with other solver settings."""
-        return NonlinearMPC.from_problem(self.problem, solver, solver_options)
+        return NonlinearMPC.from_problem(self.problem, solver, solver_options, self.u_prev0)
 
     def with_horizons(self, N: int | None = None, M: int | None = None) -> NonlinearMPC:
         """The same controller settings for another ``N`` and/or ``M``."""
         return NonlinearMPC.from_problem(
-            self.problem.with_horizons(N, M), self.solver, self.solver_options
+            self.problem.with_horizons(N, M), self.solver, self.solver_options, self.u_prev0
         )
 
     def __repr__(self) -> str:

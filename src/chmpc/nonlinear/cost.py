@@ -5,6 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+import numpy as np
+
 from chmpc._validation import as_int
 from chmpc.model.cost import QuadraticCost
 from chmpc.nonlinear._casadi import _as_function, _casadi, _in_sizes
@@ -68,3 +70,47 @@ def _terminal_expression(cost, x):
     if isinstance(cost, QuadraticCost):
         return None if cost.P is None else ca.dot(x, ca.mtimes(ca.DM(cost.P), x))
     return None if cost.terminal_function is None else cost.terminal_function(x)
+
+
+def _stage_function(problem, u_prev, target):
+    """``(x, u, u_prev) -> l``: about the set-point's target, with output and rate weights.
+
+    Without those the plain ``x'Qx + u'Ru`` (or a NonlinearCost's own function);
+    ``u_prev`` and ``target`` are the NLP's parameter symbols (``None`` where there are none).
+    """
+    cost = problem.cost
+    plain = target is None and getattr(cost, "Qy", None) is None
+    plain = plain and getattr(cost, "Rdu", None) is None
+    if not isinstance(cost, QuadraticCost) or plain:
+        return lambda x, u, up: _stage_expression(cost, x, u)
+    ca = _casadi()
+    Qe, Re, Ne = (ca.DM(a) for a in problem.weights)
+    S = None if cost.Rdu is None else ca.DM(cost.Rdu)
+    n = problem.n_x
+    cross = bool(np.any(problem.weights[2]))
+
+    def stage(x, u, up):
+        e = x if target is None else x - target[:n]
+        w = u if target is None else u - target[n:]
+        out = ca.dot(e, ca.mtimes(Qe, e)) + ca.dot(w, ca.mtimes(Re, w))
+        if cross:
+            out = out + 2 * ca.dot(e, ca.mtimes(Ne, w))
+        if S is not None:
+            du = u - up
+            out = out + ca.dot(du, ca.mtimes(S, du))
+        return out
+
+    return stage
+
+
+def _terminal_function(problem, target):
+    """``x -> l_f(x(N))`` (or ``None``): ``(x - x_s)'P(x - x_s)`` about the target."""
+    cost = problem.cost
+    if not isinstance(cost, QuadraticCost) or target is None:
+        return lambda x: _terminal_expression(cost, x)
+    if cost.P is None:
+        return lambda x: None
+    ca = _casadi()
+    P = ca.DM(cost.P)
+    n = problem.n_x
+    return lambda x: ca.dot(x - target[:n], ca.mtimes(P, x - target[:n]))
