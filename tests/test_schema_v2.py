@@ -304,3 +304,24 @@ def test_builtin_tracking_scenario(capsys):
     assert res.status == "ok" and res.tracking_error_final < 1e-4
     du = np.diff(np.vstack([sc.u_prev, res.inputs]), axis=0)
     assert np.abs(du).max() <= 0.5 + 1e-7
+
+
+def test_the_docs_v2_example_is_a_valid_part_of_a_scenario():
+    """docs/scenarios.md: the version-2 block, merged into the page's first example, runs."""
+    from pathlib import Path
+
+    from chmpc.scenarios.toml_file import parse_toml
+    from chmpc.scenarios.toml_scenario import scenario_from_dict
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "scenarios.md").read_text()
+    blocks = re.findall(r"```toml\n(.*?)```", doc, re.S)
+    base, v2 = parse_toml(blocks[0], "docs"), parse_toml(blocks[1], "docs")
+    for key, val in v2.items():
+        if isinstance(val, dict) and isinstance(base.get(key), dict):
+            base[key] = {**base[key], **val}
+        else:
+            base[key] = val
+    base.pop("barriers")  # the wall of the first example is beyond the set-point
+    sc = scenario_from_dict(base, "docs/scenarios.md")
+    assert sc.version == 2 and set(sc.problem.features) >= {"set-point", "input rates", "outputs"}
+    assert sc.simulate().T > 0

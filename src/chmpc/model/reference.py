@@ -349,7 +349,7 @@ def steady_state(problem, reference: Reference, kind: str) -> SteadyState:
     Z = _equilibria(A, B)
     TZ = T @ Z
     w = np.linalg.lstsq(TZ, r, rcond=None)[0] if Z.shape[1] else np.zeros(0)
-    z = Z @ w
+    z = _clean(Z @ w)
     offset = float(np.linalg.norm(T @ z - r))
     reached = offset <= REACH_TOL * max(1.0, float(np.linalg.norm(r)))
     rows = _admissible_rows(problem)
@@ -372,6 +372,7 @@ def steady_state(problem, reference: Reference, kind: str) -> SteadyState:
             " steady state nearest to it"
         )
     z = _nearest(TZ, Z, r, rows)
+    z = None if z is None else _clean(z)
     if z is None:
         raise ConfigurationError(
             f"reference.target: {why}, and no steady state satisfies every constraint"
@@ -380,6 +381,13 @@ def steady_state(problem, reference: Reference, kind: str) -> SteadyState:
     offset = float(np.linalg.norm(y - r))
     note = f"{why}; tracking the admissible steady state nearest to it: {what} {_fmt(y)}"
     return SteadyState(z[:n], z[n:], y, r.copy(), False, offset, note)
+
+
+def _clean(z: np.ndarray) -> np.ndarray:
+    """``z`` with entries below ``1e-14 max(1, |z|_inf)`` (rounding in the null space) set to 0."""
+    z = np.array(z, dtype=float)
+    z[np.abs(z) < 1e-14 * max(1.0, float(np.abs(z).max(initial=0.0)))] = 0.0
+    return z
 
 
 def _nearest(TZ: np.ndarray, Z: np.ndarray, r: np.ndarray, rows: Sequence[_Row]):

@@ -1,0 +1,63 @@
+"""The examples of the feature pages (docs/tracking.md, input_rates.md, soft_constraints.md,
+outputs.md, terminal.md) run, and do what their comments say."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+DOCS = Path(__file__).resolve().parents[1] / "docs"
+
+
+def _run(page: str) -> dict:
+    text = (DOCS / page).read_text()
+    blocks = re.findall(r"```python\n(.*?)```", text, re.S)
+    assert blocks, page
+    ns: dict = {}
+    exec(compile(blocks[0], str(DOCS / page), "exec"), ns)  # noqa: S102 - our own docs
+    return ns
+
+
+def test_tracking_page(capsys):
+    ns = _run("tracking.md")
+    np.testing.assert_array_equal(ns["mpc"].problem.target.x_s, [-0.3, 0.0])  # after set_reference
+    assert ns["loop"].status == "ok" and ns["loop"].tracking_error_final < 1e-4
+    assert "[0.8 0. ] [0.]" in capsys.readouterr().out
+
+
+def test_input_rates_page():
+    ns = _run("input_rates.md")
+    loop = ns["loop"]
+    assert loop.status == "ok"
+    du = np.diff(np.vstack([[0.0], loop.inputs]), axis=0)
+    assert np.abs(du).max() <= 0.2 + 1e-9
+    np.testing.assert_array_equal(ns["mpc"].u_prev, [0.0])  # reset()
+
+
+def test_soft_constraints_page():
+    ns = _run("soft_constraints.md")
+    assert ns["sol"].ok and ns["sol"].info["max_slack"] > 0
+    assert ns["loop"].soft["wall"]["max_violation"] > 0
+
+
+def test_outputs_page():
+    ns = _run("outputs.md")
+    loop = ns["loop"]
+    assert loop.output_names == ("height",) and loop.state_names == ("p", "v")
+    np.testing.assert_allclose(loop.outputs[:, 0], loop.states[:-1, 0])
+
+
+@pytest.mark.filterwarnings("ignore")
+def test_terminal_page():
+    ns = _run("terminal.md")
+    import scipy.linalg as sla
+
+    mpc = ns["mpc"]
+    A, B = mpc.system.A, mpc.system.B
+    np.testing.assert_allclose(
+        mpc.problem.cost.P, sla.solve_discrete_are(A, B, np.diag([1.0, 0.1]), np.eye(1))
+    )
+    assert np.abs(ns["sol"].states[-1]).max() <= 0.05 + 1e-9
