@@ -134,6 +134,21 @@ class RefSolution:
         return self.status == "optimal"
 
 
+def box_constraints(box, vectors) -> list:
+    """``lo <= v <= hi`` for each CVXPY vector ``v`` (``box = (lo, hi)``; infinite sides left out)."""
+    if box is None:
+        return []
+    lo, hi = (np.asarray(b, float) for b in box)
+    out = []
+    for v in vectors:
+        for j in range(lo.shape[0]):
+            if np.isfinite(lo[j]):
+                out.append(v[j] >= lo[j])
+            if np.isfinite(hi[j]):
+                out.append(v[j] <= hi[j])
+    return out
+
+
 @dataclass
 class RefMPC:
     """MPC written directly from the conventions note, in CVXPY (states are variables).
@@ -170,14 +185,7 @@ class RefMPC:
         self.x0 = cp.Parameter(n)
         cons = [x[0] == self.x0]
         cons += [x[i + 1] == self.A @ x[i] + self.B @ u[i] for i in range(N)]
-        if self.box is not None:
-            lo, hi = (np.asarray(v, float) for v in self.box)
-            for i in range(N):
-                for j in range(m):
-                    if np.isfinite(lo[j]):
-                        cons.append(u[i, j] >= lo[j])
-                    if np.isfinite(hi[j]):
-                        cons.append(u[i, j] <= hi[j])
+        cons += box_constraints(self.box, [u[i] for i in range(N)])
         for H, h, hor in self.polys:
             for i in range(1, hor + 1):
                 cons.append(np.asarray(H) @ x[i] <= np.asarray(h))
@@ -495,23 +503,9 @@ class RefMPCX:
         def y(i):  # y(N) = C x(N): no input at step N (chmpc needs D = 0 there)
             return C @ x[i] + D @ u[i] if i < N else C @ x[N]
 
-        if self.box is not None:
-            lo, hi = (np.asarray(v, float) for v in self.box)
-            for i in range(N):
-                for j in range(m):
-                    if np.isfinite(lo[j]):
-                        cons.append(u[i, j] >= lo[j])
-                    if np.isfinite(hi[j]):
-                        cons.append(u[i, j] <= hi[j])
-        if self.rate_box is not None:
-            lo, hi = (np.asarray(v, float) for v in self.rate_box)
-            for i in range(N):
-                du = u[i] - (self.up if i == 0 else u[i - 1])
-                for j in range(m):
-                    if np.isfinite(lo[j]):
-                        cons.append(du[j] >= lo[j])
-                    if np.isfinite(hi[j]):
-                        cons.append(du[j] <= hi[j])
+        cons += box_constraints(self.box, [u[i] for i in range(N)])
+        du = [u[i] - (self.up if i == 0 else u[i - 1]) for i in range(N)]
+        cons += box_constraints(self.rate_box, du)
         for j, (H, h, hor, soft) in enumerate(self.polys):
             where[0] = ("poly", j)
             for i in range(1, hor + 1):

@@ -325,3 +325,47 @@ def test_the_docs_v2_example_is_a_valid_part_of_a_scenario():
     sc = scenario_from_dict(base, "docs/scenarios.md")
     assert sc.version == 2 and set(sc.problem.features) >= {"set-point", "input rates", "outputs"}
     assert sc.simulate().T > 0
+
+
+def test_compare_refuses_what_the_baselines_cannot_do(capsys):
+    rc, out, err = run_cli(capsys, "compare", "tracking")
+    assert rc == 2 and out == ""
+    assert err.startswith("chmpc: error: scenario: compare runs the paper's baselines")
+    assert "set-point, input rates, outputs" in err and len(err.strip().splitlines()) == 1
+
+
+def test_sweep_of_a_feature_scenario(tmp_path):
+    """A sweep over the built-in tracking scenario: the gamma override keeps the features."""
+    from chmpc.studies.run import run_sweep
+    from chmpc.studies.spec import load_sweep_spec
+
+    spec = write(tmp_path, """\
+version = 1
+name = "tracking-sweep"
+[scenario]
+name = "tracking"
+[grid]
+N = [10]
+M = [3]
+gamma = [0.5]
+[[initial_states]]
+kind = "list"
+states = [[-0.8, 0.6, 0.0, 0.0], [0.0, 0.0, 0.0, 0.0]]
+[compute]
+certificate = true
+""", "spec.toml")  # fmt: skip
+    rep = run_sweep(load_sweep_spec(spec), tmp_path / "s.db", workers=1, progress=False,
+                    keep_results=True)  # fmt: skip
+    assert rep.points_computed == 2
+    sc = load_scenario("tracking")
+    from dataclasses import replace
+
+    from chmpc.baselines.mpc_variants import with_gamma
+
+    prob = replace(sc.problem.with_horizons(10, 3), constraints=with_gamma(
+        sc.problem.constraints, 0.5))  # fmt: skip
+    ctrl = chmpc.ConstraintHorizonMPC.from_problem(prob, u_prev=sc.u_prev)
+    for r in rep.results:
+        cl = chmpc.simulate(ctrl, np.array(r.x0), sc.max_steps, sc.tol, "stop")
+        assert (r.status, r.T, r.J) == (cl.status, cl.T, cl.J)
+        assert r.cert_theorem_applies is False and "input rates" in r.cert_bound_reason

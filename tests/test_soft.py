@@ -46,6 +46,18 @@ def _soften(problem: MPCProblem, weights: dict) -> MPCProblem:
     return replace(problem, constraints=replace(c, state_polytopes=polys, barriers=bars))
 
 
+def _multipliers(prob: MPCProblem, hard) -> dict[str, float]:
+    """The largest multiplier of each state group's rows in the hard problem (CVXPY's duals)."""
+    c = prob.constraints
+    kinds = [("poly", j) for j in range(len(c.state_polytopes))]
+    kinds += [("cbf", j) for j in range(len(c.barriers))]
+    out = {}
+    for g, k in zip(c.state_groups, kinds, strict=True):
+        d = hard.duals.get(k)
+        out[g.name] = float(d.max()) if d is not None and d.size else 0.0
+    return out
+
+
 def _active_case(seed):
     """A random problem and a state at which some state group is active (or None)."""
     prob, x0 = random_constrained_problem(seed)
@@ -66,15 +78,9 @@ def test_exact_penalty_returns_the_hard_solution(seed, factor):
     if case is None:
         return
     prob, x0, _, hard = case
-    names = [g.name for g in prob.constraints.state_groups]
-    kinds = [("poly", j) for j in range(len(prob.constraints.state_polytopes))]
-    kinds += [("cbf", j) for j in range(len(prob.constraints.barriers))]
-    lam = {
-        name: float(hard.duals[k].max()) if hard.duals.get(k) is not None else 0.0
-        for name, k in zip(names, kinds, strict=True)
-    }
+    lam = _multipliers(prob, hard)
     # every group soft, each with an L1 weight above its threshold (and some L2)
-    weights = {n: Soft(l1=factor * lam[n] + 1e-3, l2=0.5) for n in names}
+    weights = {n: Soft(l1=factor * v + 1e-3, l2=0.5) for n, v in lam.items()}
     soft = chmpc.ConstraintHorizonMPC.from_problem(_soften(prob, weights))
     s = soft.solve(x0)
     assert s.ok
@@ -92,10 +98,7 @@ def test_penalty_below_the_threshold_is_not_exact():
         if case is None:
             continue
         prob, x0, _, hard = case
-        names = [g.name for g in prob.constraints.state_groups]
-        kinds = [("poly", j) for j in range(len(prob.constraints.state_polytopes))]
-        kinds += [("cbf", j) for j in range(len(prob.constraints.barriers))]
-        lam = {n: float(hard.duals[k].max()) for n, k in zip(names, kinds, strict=True)}
+        lam = _multipliers(prob, hard)
         top = max(lam, key=lam.get)
         s = chmpc.ConstraintHorizonMPC.from_problem(
             _soften(prob, {top: Soft(l1=0.5 * lam[top])})

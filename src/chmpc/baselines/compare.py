@@ -155,6 +155,13 @@ def compare(
         raise ConfigurationError(
             f"scenario: compare needs a linear problem; '{scenario.name}' is {type(prob).__name__}"
         )
+    beyond = [f for f in prob.features if not f.startswith("terminal weight")]
+    if beyond:
+        raise ConfigurationError(
+            f"scenario: compare runs the paper's baselines (the CBF-QP filter and the CLF-CBF"
+            f" programs regulate to the origin with hard constraints); '{scenario.name}' uses"
+            f" {', '.join(beyond)}, which they do not have"
+        )
     N = prob.N if N is None else int(N)
     Ms = (min(prob.M, N),) if not Ms else tuple(int(m) for m in Ms)
     for m in Ms:

@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 from chmpc.linear.controller import ConstraintHorizonMPC
-from chmpc.model.constraints import AffineCBF, Constraints, StatePolytope
+from chmpc.model.constraints import Constraints, StatePolytope
 from chmpc.model.cost import QuadraticCost
 from chmpc.model.systems import LinearSystem
 
@@ -27,9 +29,7 @@ def _distance_constraints(constraints: Constraints) -> Constraints:
         StatePolytope(-b.c[None, :], [b.d], horizon=b.horizon, name=f"{b.name}>=0")
         for b in constraints.barriers
     )
-    return Constraints(
-        constraints.inputs, constraints.input_polytopes, constraints.state_polytopes + polys, ()
-    )
+    return replace(constraints, state_polytopes=constraints.state_polytopes + polys, barriers=())
 
 
 class DistanceConstraintMPC(ConstraintHorizonMPC):
@@ -80,9 +80,5 @@ class DistanceConstraintMPC(ConstraintHorizonMPC):
 
 def with_gamma(constraints: Constraints, gamma: float) -> Constraints:
     """Return ``constraints`` with every CBF's ``gamma`` replaced."""
-    bars = tuple(
-        AffineCBF(b.c, b.d, gamma, horizon=b.horizon, name=b.name) for b in constraints.barriers
-    )
-    return Constraints(
-        constraints.inputs, constraints.input_polytopes, constraints.state_polytopes, bars
-    )
+    bars = tuple(replace(b, gamma=gamma) for b in constraints.barriers)
+    return replace(constraints, barriers=bars)

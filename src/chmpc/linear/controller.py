@@ -18,10 +18,10 @@ from chmpc.linear.condensed import CondensedQP
 from chmpc.linear.kernel import SolveKernel
 from chmpc.linear.sizes import SPARSE_SOLVERS, choose_solver
 from chmpc.model.constraints import Constraints
-from chmpc.model.cost import QuadraticCost, StageCost
+from chmpc.model.cost import QuadraticCost
 from chmpc.model.outputs import OutputModel
-from chmpc.model.problem import MPCProblem
-from chmpc.model.reference import Reference, ReferenceTrajectory
+from chmpc.model.problem import MPCProblem, stage_cost_about
+from chmpc.model.reference import Reference, ReferenceTrajectory, SteadyState
 from chmpc.model.systems import MAX_STATE_MAGNITUDE, LinearSystem
 
 __all__ = ["ConstraintHorizonMPC"]
@@ -277,10 +277,11 @@ class ConstraintHorizonMPC(MPCControllerBase):
     def stage_cost(self, x, u, u_prev=None, k: int = 0) -> float:
         """``l(x, u)`` at step ``k`` (about the reference's target; with the rate term)."""
         prob = self.problem
-        if prob.time_varying:
+        if prob.time_varying:  # the target pair of r(k)
             t = prob.target_map @ prob.reference.at(k)
-            Qe, Re, Ne = prob.weights
-            sc = StageCost(Qe, Re, Ne, prob.cost.Rdu, prob.cost.P, t[: prob.n_x], t[prob.n_x :])
+            n = prob.n_x
+            pair = SteadyState(t[:n], t[n:], t[:0], t[:0], False, 0.0)
+            sc = stage_cost_about(prob, pair)
         else:
             sc = prob.stage_cost
         if sc.S is not None:
@@ -403,9 +404,10 @@ class ConstraintHorizonMPC(MPCControllerBase):
             STATUS_OF_CODE[code], None, None, None, None, iterations, elapsed, self.solver, text
         )
 
-    def _soft_info(self, z: np.ndarray) -> dict:
-        blocks = self.qp.soft_blocks
-        if not blocks:
+    def _soft_info(self, z: np.ndarray | None) -> dict:
+        """``Solution.info`` of the soft groups: each one's slacks, and the largest."""
+        blocks = getattr(self.qp, "soft_blocks", ())
+        if not blocks or z is None:
             return {}
         slack = {b.name: b.of(z).copy() for b in blocks}
         return {"slack": slack, "max_slack": max(float(v.max()) for v in slack.values())}
@@ -427,18 +429,11 @@ class ConstraintHorizonMPC(MPCControllerBase):
                 self.qp,
                 res.z,
                 theta,
-                self._sparse_soft_info(res.z),
+                self._soft_info(res.z),
             )
         return Solution(
             res.status, None, None, None, None, res.iterations, elapsed, self.solver, res.raw_status
         )
-
-    def _sparse_soft_info(self, z) -> dict:
-        blocks = getattr(self.qp, "soft_blocks", ())
-        if not blocks or z is None:
-            return {}
-        slack = {b.name: b.of(z).copy() for b in blocks}
-        return {"slack": slack, "max_slack": max(float(v.max()) for v in slack.values())}
 
     def solve_many(self, states, *, u_prev=None, k: int | None = None) -> SolveBatch:
         """Solve at each row of ``states`` (K, n) in order; warm starts follow that order.

@@ -557,18 +557,7 @@ class SolveKernel:
                 return V
 
             value0 = qp.value(X[0], sols[0]) if T and ok[0] else None
-        statuses = tuple(STATUS_OF_CODE[c] for c in codes[:T].tolist())
-        return StepRecords(
-            X,
-            rec[:T, n:].copy(),
-            np.array(stage[:T], dtype=float),
-            values,
-            np.array(times[:T], dtype=float),
-            np.array(iters[:T], dtype=int),
-            statuses,
-            tuple({} for _ in range(T)),
-            value0,
-        )
+        return _step_records(T, X, rec[:T, n:], stage, values, times, iters, codes, value0)
 
     def _records_params(self, T, rec, stage, times, iters, codes, fvals, sols, srec):
         """:meth:`_records` of a loop whose records are ``[rho; 1; x; u_prev; u]`` per step."""
@@ -607,16 +596,22 @@ class SolveKernel:
         if srec is not None:
             slacks = srec[:T].copy()
             slacks[~ok] = np.nan  # a shifted step made no new plan
-        statuses = tuple(STATUS_OF_CODE[c] for c in codes[:T].tolist())
-        return StepRecords(
-            X,
-            rec[:T, np_ : np_ + m].copy(),
-            np.array(stage[:T], dtype=float),
-            values,
-            np.array(times[:T], dtype=float),
-            np.array(iters[:T], dtype=int),
-            statuses,
-            tuple({} for _ in range(T)),
-            value0,
-            slacks,
-        )
+        U = rec[:T, np_ : np_ + m]
+        return _step_records(T, X, U, stage, values, times, iters, codes, value0, slacks)
+
+
+def _step_records(T, X, U, stage, values, times, iters, codes, value0, slacks=None):
+    """The :class:`StepRecords` of ``T`` applied steps from the loop's buffers."""
+    statuses = tuple(STATUS_OF_CODE[c] for c in codes[:T].tolist())
+    return StepRecords(
+        X,
+        U.copy(),
+        np.array(stage[:T], dtype=float),
+        values,
+        np.array(times[:T], dtype=float),
+        np.array(iters[:T], dtype=int),
+        statuses,
+        tuple({} for _ in range(T)),
+        value0,
+        slacks,
+    )

@@ -23,6 +23,7 @@ import numpy as np
 
 from chmpc._validation import as_int, as_matrix, as_scalar, as_vector
 from chmpc.errors import ConfigurationError
+from chmpc.model._polytope import HalfSpaces
 from chmpc.model.outputs import OutputPolytope
 from chmpc.model.rates import InputRateBox
 from chmpc.model.soft import Soft, as_soft
@@ -87,7 +88,7 @@ class InputPolytope:
 
 
 @dataclass(frozen=True, eq=False)
-class StatePolytope:
+class StatePolytope(HalfSpaces):
     """A state set ``H x <= h`` imposed on ``x(1) .. x(horizon)``.
 
     Parameters
@@ -109,22 +110,12 @@ class StatePolytope:
     soft: Soft | None = None
 
     def __post_init__(self) -> None:
-        H = as_matrix(f"{self.name}.H", self.H)
-        h = as_vector(f"{self.name}.h", self.h, H.shape[0])
-        object.__setattr__(self, "H", _frozen(H))
-        object.__setattr__(self, "h", _frozen(h))
-        if self.horizon is not None:
-            object.__setattr__(self, "horizon", as_int(f"{self.name}.horizon", self.horizon, 0))
-        object.__setattr__(self, "soft", as_soft(self.soft, f"{self.name}.soft"))
+        self._check()
 
     @property
     def n_x(self) -> int:
         """State dimension."""
         return self.H.shape[1]
-
-    def violation(self, X: np.ndarray) -> np.ndarray:
-        """Largest violation ``max(H x - h)`` for each row of ``X`` (<= 0 means inside)."""
-        return (np.atleast_2d(X) @ self.H.T - self.h).max(axis=1)
 
 
 @dataclass(frozen=True, eq=False)

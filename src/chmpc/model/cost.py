@@ -23,8 +23,22 @@ def _size(arr: np.ndarray) -> int:
     return arr.shape[0] if arr.ndim >= 1 else 1
 
 
+class _Dims:
+    """``n_x`` and ``n_u`` of a cost with the weights ``Q`` and ``R``."""
+
+    @property
+    def n_x(self) -> int:
+        """State dimension."""
+        return self.Q.shape[0]
+
+    @property
+    def n_u(self) -> int:
+        """Input dimension."""
+        return self.R.shape[0]
+
+
 @dataclass(frozen=True, eq=False)
-class QuadraticCost:
+class QuadraticCost(_Dims):
     """Quadratic stage cost ``x'Qx + u'Ru`` with optional terminal, output and rate weights.
 
     Parameters
@@ -102,16 +116,6 @@ class QuadraticCost:
         object.__setattr__(self, "terminal_rule", rule)
 
     @property
-    def n_x(self) -> int:
-        """State dimension."""
-        return self.Q.shape[0]
-
-    @property
-    def n_u(self) -> int:
-        """Input dimension."""
-        return self.R.shape[0]
-
-    @property
     def unresolved(self) -> bool:
         """Whether ``P = "dare"`` still waits for a problem to compute it."""
         return self.terminal_rule == "dare" and self.P is None
@@ -147,7 +151,7 @@ class QuadraticCost:
 
 
 @dataclass(frozen=True, eq=False)
-class StageCost:
+class StageCost(_Dims):
     """The stage cost a linear problem minimises, in deviation from its target.
 
     ``l(x, u) = e'Q e + 2 e'N w + w'R w (+ du'S du)`` with ``e = x - x_s``, ``w = u - u_s`` and
@@ -171,16 +175,6 @@ class StageCost:
     P: np.ndarray | None
     x_s: np.ndarray
     u_s: np.ndarray
-
-    @property
-    def n_x(self) -> int:
-        """State dimension."""
-        return self.Q.shape[0]
-
-    @property
-    def n_u(self) -> int:
-        """Input dimension."""
-        return self.R.shape[0]
 
     @property
     def W(self) -> np.ndarray:

@@ -17,16 +17,12 @@ from typing import Any
 
 import numpy as np
 
-from chmpc._validation import as_int, as_matrix, as_vector
+from chmpc._validation import as_matrix
 from chmpc.errors import ConfigurationError
-from chmpc.model.soft import Soft, as_soft
+from chmpc.model._polytope import HalfSpaces, frozen
+from chmpc.model.soft import Soft
 
 __all__ = ["OutputModel", "OutputPolytope"]
-
-
-def _frozen(arr: np.ndarray) -> np.ndarray:
-    arr.setflags(write=False)
-    return arr
 
 
 def _name_tuple(value: Any, size: int, key: str) -> tuple[str, ...]:
@@ -64,8 +60,8 @@ class OutputModel:
             raise ConfigurationError("outputs.C: the output model needs at least one output")
         D = None
         if self.D is not None:
-            D = _frozen(as_matrix("outputs.D", self.D, (C.shape[0], None)))
-        object.__setattr__(self, "C", _frozen(C))
+            D = frozen(as_matrix("outputs.D", self.D, (C.shape[0], None)))
+        object.__setattr__(self, "C", frozen(C))
         object.__setattr__(self, "D", D)
         names = _name_tuple(self.names, C.shape[0], "outputs.names")
         object.__setattr__(self, "names", names or tuple(f"y{i + 1}" for i in range(C.shape[0])))
@@ -114,7 +110,7 @@ class OutputModel:
 
 
 @dataclass(frozen=True, eq=False)
-class OutputPolytope:
+class OutputPolytope(HalfSpaces):
     """An output set ``H y <= h`` on the outputs ``y(1) .. y(horizon)`` of the successor states.
 
     Parameters
@@ -136,19 +132,9 @@ class OutputPolytope:
     soft: Soft | None = field(default=None)
 
     def __post_init__(self) -> None:
-        H = as_matrix(f"{self.name}.H", self.H)
-        h = as_vector(f"{self.name}.h", self.h, H.shape[0])
-        object.__setattr__(self, "H", _frozen(H))
-        object.__setattr__(self, "h", _frozen(h))
-        if self.horizon is not None:
-            object.__setattr__(self, "horizon", as_int(f"{self.name}.horizon", self.horizon, 0))
-        object.__setattr__(self, "soft", as_soft(self.soft, f"{self.name}.soft"))
+        self._check()
 
     @property
     def n_y(self) -> int:
         """Output dimension."""
         return self.H.shape[1]
-
-    def violation(self, Y: np.ndarray) -> np.ndarray:
-        """Largest violation ``max(H y - h)`` for each row of ``Y`` (<= 0 means inside)."""
-        return (np.atleast_2d(Y) @ self.H.T - self.h).max(axis=1)

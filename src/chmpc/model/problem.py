@@ -138,6 +138,11 @@ class ProblemBase:
         outputs = getattr(self, "outputs", None)
         return None if outputs is None else outputs.n_y
 
+    @property
+    def reference_kind(self) -> str | None:
+        """``"output"`` or ``"state"`` (``None`` without a reference)."""
+        return reference_kind(getattr(self, "reference", None), getattr(self, "outputs", None))
+
 
 @dataclass(frozen=True, eq=False)
 class MPCProblem(ProblemBase):
@@ -235,11 +240,6 @@ class MPCProblem(ProblemBase):
         return effective_weights(self.cost, self.outputs, self.n_u)
 
     @property
-    def reference_kind(self) -> str | None:
-        """``"output"`` or ``"state"`` (``None`` without a reference)."""
-        return reference_kind(self.reference, self.outputs)
-
-    @property
     def time_varying(self) -> bool:
         """Whether the reference is a trajectory (the problem changes with the step ``k``)."""
         return isinstance(self.reference, ReferenceTrajectory)
@@ -276,12 +276,7 @@ class MPCProblem(ProblemBase):
             raise ConfigurationError(
                 "reference: a trajectory's stage cost changes with the step k (no single l(x, u))"
             )
-        Qe, Re, Ne = self.weights
-        n, m = self.n_x, self.n_u
-        xs = np.zeros(n) if self.target is None else self.target.x_s
-        us = np.zeros(m) if self.target is None else self.target.u_s
-        P = self.cost.P
-        return StageCost(Qe, Re, Ne, self.cost.Rdu, P, xs, us)
+        return stage_cost_about(self)
 
     @property
     def features(self) -> tuple[str, ...]:
@@ -305,6 +300,15 @@ class MPCProblem(ProblemBase):
 # ------------------------------------------------------------------------------------------
 # checks shared with the nonlinear problem
 # ------------------------------------------------------------------------------------------
+
+
+def stage_cost_about(problem, target: SteadyState | None = None) -> StageCost:
+    """The :class:`StageCost` of a problem with a QuadraticCost, about ``target`` (its own)."""
+    t = problem.target if target is None else target
+    Qe, Re, Ne = problem.weights
+    xs = np.zeros(problem.n_x) if t is None else t.x_s
+    us = np.zeros(problem.n_u) if t is None else t.u_s
+    return StageCost(Qe, Re, Ne, problem.cost.Rdu, problem.cost.P, xs, us)
 
 
 def check_outputs(outputs, cost, n_x: int, n_u: int) -> OutputModel | None:

@@ -17,19 +17,14 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg as sla
 
-from chmpc._validation import as_matrix, as_vector
 from chmpc.errors import ConfigurationError
+from chmpc.model._polytope import HalfSpaces
 
 __all__ = ["TerminalPolytope", "dare_weight"]
 
 
-def _frozen(arr: np.ndarray) -> np.ndarray:
-    arr.setflags(write=False)
-    return arr
-
-
 @dataclass(frozen=True, eq=False)
-class TerminalPolytope:
+class TerminalPolytope(HalfSpaces):
     """A terminal set ``H x(N) <= h`` on the last predicted state (absolute coordinates).
 
     Parameters
@@ -45,19 +40,12 @@ class TerminalPolytope:
     name: str = "terminal"
 
     def __post_init__(self) -> None:
-        H = as_matrix(f"{self.name}.H", self.H)
-        h = as_vector(f"{self.name}.h", self.h, H.shape[0])
-        object.__setattr__(self, "H", _frozen(H))
-        object.__setattr__(self, "h", _frozen(h))
+        self._check()
 
     @property
     def n_x(self) -> int:
         """State dimension."""
         return self.H.shape[1]
-
-    def violation(self, X: np.ndarray) -> np.ndarray:
-        """Largest violation ``max(H x - h)`` for each row of ``X`` (<= 0 means inside)."""
-        return (np.atleast_2d(X) @ self.H.T - self.h).max(axis=1)
 
 
 def dare_weight(A: np.ndarray, B: np.ndarray, Q: np.ndarray, R: np.ndarray, S=None) -> np.ndarray:

@@ -5,10 +5,8 @@ from __future__ import annotations
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 
-import numpy as np
-
 from chmpc.errors import ConfigurationError
-from chmpc.model.cost import QuadraticCost, StageCost
+from chmpc.model.cost import QuadraticCost
 from chmpc.model.outputs import OutputModel
 from chmpc.model.problem import (
     MPCProblem,
@@ -20,8 +18,8 @@ from chmpc.model.problem import (
     check_reference,
     check_target,
     effective_weights,
-    reference_kind,
     resolve_horizons,
+    stage_cost_about,
 )
 from chmpc.model.reference import Reference, ReferenceTrajectory, SteadyState
 from chmpc.model.systems import LinearSystem
@@ -152,11 +150,6 @@ class NonlinearProblem(ProblemBase):
         return effective_weights(self.cost, self.outputs, self.n_u)
 
     @property
-    def reference_kind(self) -> str | None:
-        """``"output"`` or ``"state"`` (``None`` without a reference)."""
-        return reference_kind(self.reference, self.outputs)
-
-    @property
     def time_varying(self) -> bool:
         """``False``: the NLP path tracks set-points only."""
         return False
@@ -170,14 +163,9 @@ class NonlinearProblem(ProblemBase):
     @property
     def stage_cost(self):
         """The stage cost minimised (about the set-point's target); a NonlinearCost as it is."""
-        cost = self.cost
-        if not isinstance(cost, QuadraticCost):
-            return cost
-        Qe, Re, Ne = self.weights
-        n, m = self.n_x, self.n_u
-        xs = np.zeros(n) if self.target is None else self.target.x_s
-        us = np.zeros(m) if self.target is None else self.target.u_s
-        return StageCost(Qe, Re, Ne, cost.Rdu, cost.P, xs, us)
+        if not isinstance(self.cost, QuadraticCost):
+            return self.cost
+        return stage_cost_about(self)
 
     @classmethod
     def from_linear(cls, problem: MPCProblem) -> NonlinearProblem:

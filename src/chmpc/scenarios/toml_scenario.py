@@ -333,19 +333,7 @@ def _build(data: dict[str, Any], source: str) -> Scenario:
     if cost.n_u != m:
         raise ScenarioError(f"cost.R: is {cost.n_u}x{cost.n_u}, the system has {m} inputs")
 
-    box = None
-    if "inputs" in data:
-        ind = data["inputs"]
-        lo = _array(ind["lower"], "inputs.lower") if "lower" in ind else None
-        hi = _array(ind["upper"], "inputs.upper") if "upper" in ind else None
-        # an omitted side is unbounded, with the length of the given side (or m)
-        size = len(lo) if lo is not None else len(hi) if hi is not None else m
-        lo = [-np.inf] * size if lo is None else lo
-        hi = [np.inf] * size if hi is None else hi
-        box = _named("inputs", lambda: InputBox(lo, hi))
-        if box.n_u != m:
-            key = "inputs.lower" if "lower" in ind else "inputs.upper"
-            raise ScenarioError(f"{key}: has length {box.n_u}, the system has {m} inputs")
+    box = _bounds(data, "inputs", InputBox, m)
     ipolys = tuple(
         _named(
             f"input_polytopes[{i}]",
@@ -545,17 +533,7 @@ def _v2_constraints(data: dict, n: int, m: int, outputs) -> dict[str, Any]:
     """The version-2 constraint groups as keyword arguments of :class:`Constraints`."""
     out: dict[str, Any] = {}
     if "input_rates" in data:
-        rd = data["input_rates"]
-        lo = _array(rd["lower"], "input_rates.lower") if "lower" in rd else None
-        hi = _array(rd["upper"], "input_rates.upper") if "upper" in rd else None
-        size = len(lo) if lo is not None else len(hi) if hi is not None else m
-        lo = [-np.inf] * size if lo is None else lo
-        hi = [np.inf] * size if hi is None else hi
-        rates = _named("input_rates", lambda: InputRateBox(lo, hi))
-        if rates.n_u != m:
-            key = "input_rates.lower" if "lower" in rd else "input_rates.upper"
-            raise ScenarioError(f"{key}: has length {rates.n_u}, the system has {m} inputs")
-        out["input_rates"] = rates
+        out["input_rates"] = _bounds(data, "input_rates", InputRateBox, m)
     opolys = []
     for i, t in enumerate(data.get("output_constraints", [])):
         where = f"output_constraints[{i}]"
@@ -638,6 +616,24 @@ def _problem(system, cost, constraints, N, M, outputs, reference) -> MPCProblem:
         if head in ("Qy", "Rdu", "R", "P", "Q"):
             raise ScenarioError(f"cost.{msg}") from None
         raise ScenarioError(msg if msg.startswith("horizon") else f"horizon.{msg}") from None
+
+
+def _bounds(data: dict, table: str, kind, m: int):
+    """``[inputs]`` or ``[input_rates]``: ``lower``/``upper``, an omitted side unbounded."""
+    if table not in data:
+        return None
+    t = data[table]
+    lo = _array(t["lower"], f"{table}.lower") if "lower" in t else None
+    hi = _array(t["upper"], f"{table}.upper") if "upper" in t else None
+    # an omitted side is unbounded, with the length of the given side (or m)
+    size = len(lo) if lo is not None else len(hi) if hi is not None else m
+    lo = [-np.inf] * size if lo is None else lo
+    hi = [np.inf] * size if hi is None else hi
+    box = _named(table, lambda: kind(lo, hi))
+    if box.n_u != m:
+        key = f"{table}.lower" if "lower" in t else f"{table}.upper"
+        raise ScenarioError(f"{key}: has length {box.n_u}, the system has {m} inputs")
+    return box
 
 
 def _req(table: dict, key: str, where: str) -> Any:

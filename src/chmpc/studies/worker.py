@@ -21,13 +21,13 @@ _SCENARIO_CACHE: dict[str, Any] = {}
 
 
 def _problem(sc, N: int, M: int, gamma: float | None):
-    from chmpc.model.problem import MPCProblem
+    from dataclasses import replace
 
     prob = sc.problem.with_horizons(N, M)
-    if gamma is not None:
+    if gamma is not None:  # (replace keeps outputs, the reference and its target)
         from chmpc.baselines.mpc_variants import with_gamma
 
-        prob = MPCProblem(prob.system, prob.cost, with_gamma(prob.constraints, gamma), N, M)
+        prob = replace(prob, constraints=with_gamma(prob.constraints, gamma))
     return prob
 
 
@@ -100,6 +100,7 @@ def run_chunk(payload: dict) -> TaskRecord:
                 _problem(sc, params["N"], params["M"], params["gamma"]),
                 params["solver"],
                 params["solver_options"],
+                getattr(sc, "u_prev", None),
             )
             controllers[ckey] = ctrl
             build += time.perf_counter() - tb
