@@ -102,7 +102,7 @@ class _MPCSolution(Solution):
         """``V_N(x)``, constant term included (computed on first access).
 
         ``theta`` in ``_lazy`` is the sparse QP's parameter vector, or for the condensed QP with
-        rates, a reference or slacks the pair ``(theta' Yp theta, f)`` the kernel formed.
+        rates, a reference or slacks ``(kernel, its parameters, f)`` of that solve.
         """
         d = self.__dict__
         if "_value" not in d:
@@ -112,10 +112,10 @@ class _MPCSolution(Solution):
             elif theta is None:
                 d["_value"] = qp.value(x, U) if fval is None else float(fval + x @ qp.Y @ x)
             else:
-                const, f = theta
+                kern, p, f = theta
                 if fval is None:
                     fval = 0.5 * U @ (qp.H @ U) + f @ U
-                d["_value"] = float(fval + const)
+                d["_value"] = float(fval) + kern.constant(p)
         return d["_value"]
 
     @value.setter
@@ -225,10 +225,12 @@ class ConstraintHorizonMPC(MPCControllerBase):
         self._check_state = problem.system.check_state  # hot path: no property chain per solve
         # u(-1) and the clock matter only with input rates / a trajectory: ``_params`` says so
         self._params = problem.has_rates or problem.time_varying
+        self._tv = problem.time_varying
         self.u_prev0 = self._initial_u_prev(u_prev)
         self.u_prev = self.u_prev0.copy()
         self.clock = 0
         self._fast = False
+        self._up_slot = None
         if solver in SPARSE_SOLVERS:
             self._backend = SOLVERS[solver](problem, options)
             self.qp = self._backend.qp
@@ -239,6 +241,8 @@ class ConstraintHorizonMPC(MPCControllerBase):
         self._kernel = SolveKernel(self.qp, self._backend)
         self._solve_at = self._kernel.solve_at
         self._fast = self.qp.layout.plain and self.qp.n_var == self.qp.n_inputs
+        self._n_in, self._soft = self.qp.n_inputs, bool(self.qp.soft_blocks)
+        self._up_slot = self._kernel.u_prev if problem.has_rates else None
         if problem.target is not None:  # a set-point: its target pair stays in the kernel
             self._kernel.set_params(self.u_prev0, self._rho(0))
 
@@ -363,46 +367,50 @@ class ConstraintHorizonMPC(MPCControllerBase):
 
     def _solve_general(self, x: np.ndarray, u_prev, k, t0: float) -> Solution:
         """:meth:`solve` with input rates, a reference, slacks or the sparse QP."""
-        if self._params:
-            up, k = self._resolve(u_prev, k)
-        if self._kernel is None:
+        params = self._params
+        if params:
+            up = self.u_prev if u_prev is None else as_vector("u_prev", u_prev, self._shape[1])
+            k = self.clock if k is None else as_int("k", k, 0)
+        kern = self._kernel
+        if kern is None:
             theta = None
             if not self.qp.layout.plain:
-                theta = self.theta(x, up, k) if self._params else self.theta(x)
+                theta = self.theta(x, up, k) if params else self.theta(x)
             sol = self._solve_sparse(x, t0, theta)
-        else:
-            if self._params:
-                self._kernel.set_params(up, self._rho(k) if self.problem.time_varying else None)
-            sol = self._solve_condensed(x, t0)
-        if self._params:
+            if params:
+                self.clock = k + 1
+                if sol.ok:
+                    self.u_prev = sol.u
+            return sol
+        if params:
+            if self._up_slot is not None:
+                self._up_slot[:] = up
+            if self._tv:
+                kern.set_params(None, self._rho(k))
             self.clock = k + 1
-            if sol.ok:
-                self.u_prev = np.array(sol.u, dtype=float)
-        return sol
-
-    def _solve_condensed(self, x: np.ndarray, t0: float) -> Solution:
         code, fval, iterations, text = self._solve_at(x)
         elapsed = time.perf_counter() - t0
-        if code == 0:
-            kern = self._kernel
-            z = kern.U.copy()
-            info = self._soft_info(z) if self.qp.soft_blocks else {}
-            return _MPCSolution._make(
-                x,
-                z,
-                z[: self.qp.n_inputs].reshape(self._shape),
-                fval,
-                iterations,
-                elapsed,
-                self.solver,
-                text,
-                self.qp,
-                theta=kern.value_parts(fval is None),
-                info=info,
+        if code:
+            return Solution(
+                STATUS_OF_CODE[code], None, None, None, None, iterations, elapsed, self.solver, text
             )
-        return Solution(
-            STATUS_OF_CODE[code], None, None, None, None, iterations, elapsed, self.solver, text
+        z = kern.U.copy()
+        sol = _MPCSolution._make(
+            x,
+            z,
+            z[: self._n_in].reshape(self._shape),
+            fval,
+            iterations,
+            elapsed,
+            self.solver,
+            text,
+            self.qp,
+            theta=(kern, kern.params_copy(), None if fval is not None else kern.f_copy()),
+            info=self._soft_info(z) if self._soft else {},
         )
+        if params:
+            self.u_prev = sol.u  # a view of this solve's own copy of the solution
+        return sol
 
     def _soft_info(self, z: np.ndarray | None) -> dict:
         """``Solution.info`` of the soft groups: each one's slacks, and the largest."""

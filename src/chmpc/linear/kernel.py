@@ -347,10 +347,18 @@ class SolveKernel:
         th[self._perm[ok]] = self._W[: self._n_p][ok]
         return th
 
-    def value_parts(self, need_f: bool) -> tuple[float, np.ndarray | None]:
-        """``(theta' Yp theta, f)`` of the last solve (``f`` copied only when ``need_f``)."""
-        const = float(self._W[: self._n_p].dot(self._Yx))
-        return const, (self._data[self.backend.f_slice].copy() if need_f else None)
+    def params_copy(self) -> np.ndarray:
+        """A copy of the last solve's parameter vector ``[rho; 1; x; u_prev]`` (W order)."""
+        return self._W[: self._n_p].copy()
+
+    def f_copy(self) -> np.ndarray:
+        """A copy of the last solve's linear term ``f``."""
+        return self._data[self.backend.f_slice].copy()
+
+    def constant(self, p: np.ndarray) -> float:
+        """``theta' Yp theta`` of a parameter vector ``p`` in W order (see :meth:`params_copy`)."""
+        Y = self._K1[self._data.size :]
+        return float(p @ (Y @ p))
 
     def value(self, fval: float | None) -> float:
         """``V_N`` at the last solved state, constant term included (after :meth:`solve_at`)."""
