@@ -128,3 +128,31 @@ def test_nmpc_u_prev_memory():
     assert rel_err(s1.value, qp.solve([1.0, 0.0], u_prev=[0.3]).value) < 1e-7
     nl.reset()
     np.testing.assert_array_equal(nl.u_prev, [0.3])
+
+
+def test_soft_nonlinear_cbf():
+    """A soft ring h = 1 - p^2: too fast to stay inside, the NMPC uses slack and says so."""
+    from chmpc.nonlinear import NonlinearCBF, NonlinearConstraints
+
+    x = ca.SX.sym("x", 2)
+    ring = NonlinearCBF(1.0 - x[0] ** 2, 0.5, x=x, name="ring", soft=Soft(l1=5.0))
+    cons = NonlinearConstraints(inputs=InputBox([-1], [1]), barriers=(ring,))
+    mpc = NonlinearMPC(DI, QuadraticCost([1, 0.1], [0.1]), cons, N=8, M=3)
+    fast = mpc.solve([0.9, 1.5])
+    assert fast.ok and fast.info["max_slack"] > 0.1 and fast.info["slack"]["ring"].shape == (3, 1)
+    hard = NonlinearMPC(
+        DI,
+        QuadraticCost([1, 0.1], [0.1]),
+        NonlinearConstraints(
+            inputs=InputBox([-1], [1]), barriers=(NonlinearCBF(1.0 - x[0] ** 2, 0.5, x=x),)
+        ),
+        N=8,
+        M=3,
+    )
+    assert not hard.solve([0.9, 1.5]).ok
+    slow = mpc.solve([0.0, 0.2])
+    assert slow.ok and slow.info["max_slack"] < 1e-7  # inside and slow: the hard solution
+    res = chmpc.simulate(mpc, [0.9, 1.5], 60)
+    assert res.soft["ring"]["max_violation"] > 0
+    with pytest.raises(ConfigurationError, match=r"^ring\.soft: a soft group needs"):
+        NonlinearCBF(1.0 - x[0] ** 2, 0.5, x=x, name="ring", soft={"l1": 0.0})

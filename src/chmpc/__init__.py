@@ -18,8 +18,13 @@ from chmpc.linear.backends.registry import SOLVERS
 from chmpc.linear.controller import ConstraintHorizonMPC
 from chmpc.model.constraints import AffineCBF, Constraints, InputBox, InputPolytope, StatePolytope
 from chmpc.model.cost import QuadraticCost
+from chmpc.model.outputs import OutputModel, OutputPolytope
 from chmpc.model.problem import MPCProblem
+from chmpc.model.rates import InputRateBox
+from chmpc.model.reference import Reference, ReferenceTrajectory
+from chmpc.model.soft import Soft
 from chmpc.model.systems import LinearSystem, double_integrator
+from chmpc.model.terminal import TerminalPolytope
 from chmpc.simulation.closed_loop import InfeasiblePolicy, simulate
 from chmpc.simulation.result import ClosedLoopResult
 
@@ -34,14 +39,21 @@ __all__ = [
     "InfeasiblePolicy",
     "InputBox",
     "InputPolytope",
+    "InputRateBox",
     "LinearSystem",
     "MPCProblem",
+    "OutputModel",
+    "OutputPolytope",
     "QuadraticCost",
+    "Reference",
+    "ReferenceTrajectory",
     "SOLVERS",
     "ScenarioError",
+    "Soft",
     "Solution",
     "SolveStatus",
     "StatePolytope",
+    "TerminalPolytope",
     "double_integrator",
     "simulate",
     "__version__",

@@ -10,6 +10,7 @@ import numpy as np
 from chmpc._validation import as_int, as_scalar, as_vector
 from chmpc.errors import ConfigurationError
 from chmpc.model.constraints import AffineCBF
+from chmpc.model.soft import Soft, as_soft
 from chmpc.nonlinear._casadi import _as_function, _casadi, _in_sizes
 
 __all__ = ["NonlinearCBF", "Barrier"]
@@ -56,6 +57,7 @@ class NonlinearCBF:
     x: Any = field(default=None, repr=False)
     n_x: int | None = None
     depends_on: tuple[int, ...] = field(init=False, default=())
+    soft: Soft | None = None
 
     def __post_init__(self) -> None:
         ca = _casadi()
@@ -73,6 +75,7 @@ class NonlinearCBF:
         object.__setattr__(self, "x", None)
         object.__setattr__(self, "n_x", n_x)
         object.__setattr__(self, "gamma", gamma)
+        object.__setattr__(self, "soft", as_soft(self.soft, f"{self.name}.soft"))
         object.__setattr__(self, "depends_on", tuple(sorted(set(int(c) for c in cols))))
 
     @classmethod

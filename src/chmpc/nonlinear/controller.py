@@ -54,12 +54,14 @@ class NLPInfo:
     Attributes
     ----------
     n_variables : int
-        ``N (n_u + n_x)`` (inputs and the predicted states ``x(1) .. x(N)``).
+        ``N (n_u + n_x)`` (inputs and the predicted states ``x(1) .. x(N)``), plus the slacks of
+        soft groups.
     n_constraints : int
         Rows of ``g``: the dynamics, the state polytopes and CBFs on their horizons, and the
         input polytopes.
     n_parameters : int
-        ``n_x`` (the measured state).
+        ``n_x`` (the measured state), plus ``n_u`` with input rates (``u(-1)``) and ``n_x + n_u``
+        with a set-point (its target pair).
     build_time : float
         Seconds spent building the expressions and the IPOPT instance(s) (derivatives
         included).
@@ -411,7 +413,12 @@ class NonlinearMPC(MPCControllerBase):
         self._var_keys = var_keys
         self._row_keys = row_keys
         self.nlp_info = NLPInfo(
-            nv, self._ng, n, time.perf_counter() - t0, "SX" if sym is ca.SX else "MX", t_warm
+            nv,
+            self._ng,
+            self._n_p,
+            time.perf_counter() - t0,
+            "SX" if sym is ca.SX else "MX",
+            t_warm,
         )
 
     def _make_solver(self, opts: dict):
