@@ -13,8 +13,6 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 from helpers import RefMPCX, random_constrained_problem, random_system, ref_closed_loop_x, rel_err
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
 
 import chmpc
 from chmpc.certificates import analyze
@@ -240,34 +238,31 @@ def test_terminal_polytope_stays_in_tails_and_leaves_the_bracket():
             TerminalPolytope([[1.0]], [1.0], name="Xf"),)), N=3)  # fmt: skip
 
 
-@settings(max_examples=10, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(seed=st.integers(0, 5_000), dare=st.booleans())
-def test_terminal_ingredients_keep_claimed_bounds_true(seed, dare):
-    """Theorem 1 with V_0 = x'Px and a terminal set: a claimed bound holds for the loop."""
-    prob, x0 = random_constrained_problem(seed)
-    cost = prob.cost
-    if dare:
-        cost = QuadraticCost(cost.Q, cost.R, P="dare")
-    n = prob.n_x
-    term = TerminalPolytope(np.vstack([np.eye(n), -np.eye(n)]), np.full(2 * n, 0.5))
-    cons = Constraints(
-        prob.constraints.inputs,
-        (),
-        prob.constraints.state_polytopes,
-        prob.constraints.barriers,
-        terminal_polytopes=(term,),
-    )
-    try:
-        mpc = chmpc.ConstraintHorizonMPC(prob.system, cost, cons, N=prob.N, M=prob.M)
-    except ConfigurationError:  # no stabilising DARE solution for this draw
-        return
-    res = chmpc.simulate(mpc, x0, 300, on_infeasible="stop")
-    if res.T == 0:
-        return
-    cert = analyze(mpc, res)
-    if cert.theorem_applies:
-        assert cert.alpha * res.J <= res.open_loop_value * (1 + 1e-7) + 1e-9
-    if cert.a_posteriori.applies:
-        assert cert.a_posteriori.alpha * res.J <= res.open_loop_value * (1 + 1e-7) + 1e-9
-    if cert.bracket.applies:
-        assert cert.bracket.V_full <= res.J * (1 + 1e-7) + 1e-9
+def test_terminal_ingredients_keep_claimed_bounds_true():
+    """Theorem 1 with V_0 = x'Px and a terminal set: a claimed bound holds for the loop (over
+    random problems, with and without P = "dare"), and it is claimed for some of them."""
+    from test_tracking import _claims_hold
+
+    claimed = np.zeros(3, dtype=int)
+    for seed in range(24):
+        prob, x0 = random_constrained_problem(seed)
+        cost = prob.cost
+        if seed % 2:
+            cost = QuadraticCost(cost.Q, cost.R, P="dare")
+        n = prob.n_x
+        term = TerminalPolytope(np.vstack([np.eye(n), -np.eye(n)]), np.full(2 * n, 0.5))
+        cons = Constraints(
+            prob.constraints.inputs,
+            (),
+            prob.constraints.state_polytopes,
+            prob.constraints.barriers,
+            terminal_polytopes=(term,),
+        )
+        try:
+            mpc = chmpc.ConstraintHorizonMPC(prob.system, cost, cons, N=prob.N, M=prob.M)
+        except ConfigurationError:  # no stabilising DARE solution for this draw
+            continue
+        res = chmpc.simulate(mpc, x0, 300, on_infeasible="stop")
+        if res.T:
+            claimed += _claims_hold(mpc, res)
+    assert claimed[0] >= 3 and claimed[1] >= 6 and claimed[2] >= 6, claimed

@@ -369,3 +369,9 @@ certificate = true
         cl = chmpc.simulate(ctrl, np.array(r.x0), sc.max_steps, sc.tol, "stop")
         assert (r.status, r.T, r.J) == (cl.status, cl.T, cl.J)
         assert r.cert_theorem_applies is False and "input rates" in r.cert_bound_reason
+
+
+def test_two_soft_groups_of_one_name(tmp_path):
+    text = edit('name = "floor"', 'name = "speed"')
+    with pytest.raises(ScenarioError, match=r"^speed: two soft groups have this name"):
+        load_scenario(write(tmp_path, text))

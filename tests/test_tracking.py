@@ -19,8 +19,6 @@ from helpers import (
     ref_steady_state,
     rel_err,
 )
-from hypothesis import HealthCheck, given, settings
-from hypothesis import strategies as st
 
 import chmpc
 from chmpc.certificates import analyze
@@ -260,10 +258,8 @@ def test_unreachable_target_in_results():
 # ---------------------------------------------------------------------------------------------
 
 
-@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
-@given(seed=st.integers(0, 10_000))
-def test_set_point_certificates_hold_when_claimed(seed):
-    """In deviation coordinates the theory applies: every claimed bound holds for the loop."""
+def _set_point_loop(seed):
+    """A random set-point problem and its closed loop (``None`` when there is none)."""
     rng = np.random.default_rng(seed)
     sysm = random_system(seed, n=2, m=1, rho=float(rng.uniform(0.7, 1.1)))
     C = rng.normal(size=(1, 2))
@@ -273,7 +269,7 @@ def test_set_point_certificates_hold_when_claimed(seed):
     try:
         base = MPCProblem(sysm, cost, N=N, **prob_kw)
     except ConfigurationError:  # no steady state reaches it (C in the kernel of the map)
-        return
+        return None
     t = base.target
     H = rng.normal(size=(2, 2))
     x0 = t.x_s + rng.normal(size=2)
@@ -282,15 +278,32 @@ def test_set_point_certificates_hold_when_claimed(seed):
     cons = Constraints(inputs=box, state_polytopes=(StatePolytope(H, h, name="p"),))
     mpc = chmpc.ConstraintHorizonMPC(sysm, cost, cons, N=N, M=M, **prob_kw)
     res = chmpc.simulate(mpc, x0, 300, on_infeasible="stop")
-    if res.T == 0:
-        return
+    return None if res.T == 0 else (mpc, res, t)
+
+
+def _claims_hold(mpc, res) -> tuple[bool, bool, bool]:
+    """Every certificate ``analyze`` claims holds for the loop; which ones were claimed."""
     cert = analyze(mpc, res)
     V0, J = res.open_loop_value, res.J
-    if cert.theorem_applies and cert.bound is not None:
+    if cert.theorem_applies:
         assert cert.alpha * J <= V0 * (1 + 1e-7) + 1e-9
     if cert.a_posteriori.applies:
         assert cert.a_posteriori.alpha * J <= V0 * (1 + 1e-7) + 1e-9
     if cert.bracket.applies:
         assert cert.bracket.V_full <= J * (1 + 1e-7) + 1e-9
-    # the stage cost the certificates use is about the target: zero there
-    assert mpc.problem.stage_cost.stage(t.x_s, t.u_s) == pytest.approx(0.0, abs=1e-20)
+    return cert.theorem_applies, cert.a_posteriori.applies, cert.bracket.applies
+
+
+def test_set_point_certificates_hold_when_claimed():
+    """In deviation coordinates the theory applies: every claimed bound holds for the loop,
+    and over 30 random problems Theorem 1 is claimed for a good share of them."""
+    claimed = np.zeros(3, dtype=int)
+    for seed in range(30):
+        case = _set_point_loop(seed)
+        if case is None:
+            continue
+        mpc, res, t = case
+        claimed += _claims_hold(mpc, res)
+        # the stage cost the certificates use is about the target: zero there
+        assert mpc.problem.stage_cost.stage(t.x_s, t.u_s) == pytest.approx(0.0, abs=1e-20)
+    assert claimed[0] >= 10 and claimed[1] >= 15 and claimed[2] >= 15, claimed

@@ -383,8 +383,8 @@ def _build(data: dict[str, Any], source: str) -> Scenario:
         _named(where, lambda one=one: one.check_dimensions(n, m))
     outputs = _outputs(data, n, m)
     v2 = _v2_constraints(data, n, m, outputs)
-    constraints = Constraints(box, ipolys, spolys, bars, **v2)
-    _named("", lambda: constraints)  # soft names: one error per duplicate
+    # (two soft groups of one name: an error that names the group)
+    constraints = _named("", lambda: Constraints(box, ipolys, spolys, bars, **v2))
 
     hor = data["horizon"]
     if "N" not in hor:
