@@ -63,6 +63,7 @@ def render(solve: dict, thr: dict) -> str:
         for h in hz.values()
         if "bare_qpmad/bare_daqp" in h["ratios"]
     )
+    feat = _features(solve)
     load = " ".join(f"{v:.2f}" for v in env.get("load_average", []))
     tload = " ".join(f"{v:.2f}" for v in thr["load_before"])
     return f"""{HEADING}
@@ -109,11 +110,31 @@ Many solves (`python bench/bench_throughput.py --repeats 5`, load average {tload
   replay of the same solves, {an["ratio"]:.1f}x (target 1.5x, **{"met" if an["met"] else "not met"}**:
   most of its time is not in solves, see `bench/README.md`).
 
-`solver="qpmad"` is the faster backend per call (its bare call is {qd} of DAQP's at N = {ns});
+{feat}`solver="qpmad"` is the faster backend per call (its bare call is {qd} of DAQP's at N = {ns});
 DAQP stays the default for its explicit infeasibility flags, iteration limits and working-set
 warm start (`docs/solvers.md`).
 
 """
+
+
+def _features(solve: dict) -> str:
+    """Issue 11's paragraph: the solve with tracking and input rates on against without them."""
+    h = solve["horizons"].get("20")
+    if not h or "ctrl_daqp+feat/ctrl_daqp" not in h["ratios"]:
+        return ""
+    r, m = h["ratios"], h["methods"]
+    box = r["ctrl_daqp+feat/ctrl_daqp"]["median"]
+    qp = r.get("ctrl_qpmad+feat/ctrl_qpmad", {}).get("median")
+    w = r.get("ctrl_daqp+ratew/ctrl_daqp", {}).get("median")
+    parts = [f"daqp {box:.2f}x"] + ([f"qpmad {qp:.2f}x"] if qp else [])
+    weight = f"; with the rate weight and no rate box, {w:.2f}x" if w else ""
+    met = box <= 1.5 and (qp is None or qp <= 1.5)
+    return (
+        "With tracking and input rates on (issue 11: a set-point for the positions, the rate"
+        " weight and a rate box, which adds 4N general rows), `solve(x)` at N = 20 takes"
+        f" {_us(m['ctrl_daqp+feat']['median_us'])} with daqp: {', '.join(parts)} of its time"
+        f" without them (target 1.5x, **{'met' if met else 'not met'}**){weight}.\n\n"
+    )
 
 
 def main(argv=None) -> int:
