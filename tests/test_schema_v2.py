@@ -375,3 +375,11 @@ def test_two_soft_groups_of_one_name(tmp_path):
     text = edit('name = "floor"', 'name = "speed"')
     with pytest.raises(ScenarioError, match=r"^speed: two soft groups have this name"):
         load_scenario(write(tmp_path, text))
+
+
+def test_certify_set_says_why_not(capsys):
+    rc, out, err = run_cli(
+        capsys, "certify-set", "tracking", "-K", "3", "--coords", "px", "py", "--no-progress"
+    )
+    assert rc == 0
+    assert "no bound: Theorem 1 does not apply: input rates" in out

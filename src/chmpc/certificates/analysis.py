@@ -21,9 +21,9 @@ from chmpc._validation import as_int, as_scalar, finite_or_none
 from chmpc.certificates.a_posteriori import APosterioriBound, a_posteriori_bound
 from chmpc.certificates.beta import DENOMINATOR_TOL, RatioEvaluator, ValueTable
 from chmpc.certificates.bracket import OptimalityBracket, optimality_bracket
-from chmpc.certificates.horizons import AdmissibleHorizons, admissible_horizons
+from chmpc.certificates.horizons import AdmissibleHorizons
 from chmpc.certificates.proof_set import ProofSetData, evaluate_proof_set
-from chmpc.certificates.scope import certificate_scope
+from chmpc.certificates.scope import certificate_scope, theorem1_horizons
 from chmpc.certificates.theorem1 import (
     alpha_from_beta,
     beta_threshold,
@@ -589,9 +589,7 @@ def analyze(
     ev = ValueFunctionEvaluator(controller)
     prob, N, T = ev.problem, controller.N, closed_loop.T
     scope = certificate_scope(prob)
-    adm = admissible_horizons(prob)
-    if scope.theorem1:  # a feature outside the theorem's hypotheses: no M' is admissible
-        adm = AdmissibleHorizons(prob.N, prob.M, 0, scope.theorem1)
+    adm = theorem1_horizons(prob)  # no M' where a feature is outside the theorem's hypotheses
     if M_eff is not None:
         M_eff = as_int("M_eff", M_eff, 1)
         if M_eff not in adm.values:
@@ -737,10 +735,7 @@ def analyze_states(
     if not np.isfinite(X).all():
         raise ConfigurationError("states: contains NaN or inf")
     tol = as_scalar("denominator_tol", denominator_tol)
-    adm = admissible_horizons(prob)
-    scope = certificate_scope(prob)
-    if scope.theorem1:
-        adm = AdmissibleHorizons(prob.N, prob.M, 0, scope.theorem1)
+    adm = theorem1_horizons(prob)
     N = prob.N
     if not adm.applicable:
         return _assemble(ev, adm, [], "states", 0.0, 0, None, None)

@@ -34,7 +34,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-__all__ = ["CertificateScope", "certificate_scope"]
+from chmpc.certificates.horizons import AdmissibleHorizons, admissible_horizons
+
+__all__ = ["CertificateScope", "certificate_scope", "theorem1_horizons"]
 
 
 @dataclass(frozen=True)
@@ -101,3 +103,11 @@ def certificate_scope(problem) -> CertificateScope:
             thm = thm or why + "; Theorem 1 is not claimed"
             brk = why + "; the bracket is not claimed"
     return CertificateScope(thm, "", brk)
+
+
+def theorem1_horizons(problem) -> AdmissibleHorizons:
+    """The admissible ``M'`` of Theorem 1 for ``problem``: none where the scope excludes it."""
+    scope = certificate_scope(problem)
+    if scope.theorem1:
+        return AdmissibleHorizons(problem.N, problem.M, 0, scope.theorem1)
+    return admissible_horizons(problem)

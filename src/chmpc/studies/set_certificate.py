@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from chmpc._validation import as_scalar
-from chmpc.certificates.horizons import admissible_horizons
+from chmpc.certificates.scope import theorem1_horizons
 from chmpc.certificates.sets import SetCertificate, set_estimate
 from chmpc.errors import ConfigurationError
 from chmpc.studies.maps import DEFAULT_WINDOW, _ref
@@ -110,7 +110,7 @@ def certify_set(
     VN = np.array([np.nan if r.state_VN is None else r.state_VN for r in res])
     feas = np.array([bool(r.state_values_computed) for r in res], dtype=bool)
     unc = np.array([r.state_uncovered or 0 for r in res], dtype=int)
-    adm = admissible_horizons(sc.problem.with_horizons(Nv, Mv))
+    adm = theorem1_horizons(sc.problem.with_horizons(Nv, Mv))
     est = set_estimate(adm, sb, VN, feas, unc)
     cert = SetCertificate(
         scenario=sc.name,
