@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from chmpc.certificates.near_origin import UnconstrainedTails
-from chmpc.certificates.value_functions import ValueFunctionEvaluator
+from chmpc.certificates.value_functions import ValueFunctionEvaluator, kept_controllers
 
 __all__ = ["DENOMINATOR_TOL", "ValueTable", "RatioEvaluator", "HOW"]
 
@@ -138,12 +138,24 @@ class RatioEvaluator:
         self.tol_abs = tol_abs
         prob = ev.problem
         linear = hasattr(ev.controller, "qp") and hasattr(prob.system, "A")
-        self.tails = UnconstrainedTails(prob) if linear else None
+        self.tails = None
+        if linear:  # kept on the controller: the Riccati recursion and maps are built once
+            cache = kept_controllers(ev.controller)
+            self.tails = None if cache is None else cache.get("unconstrained tails")
+            if self.tails is None:
+                self.tails = UnconstrainedTails(prob)
+                if cache is not None:
+                    cache["unconstrained tails"] = self.tails
 
     def _feasible(self, x: np.ndarray, n: int) -> bool:
         if n == 0:
             return True
-        return UnconstrainedTails.optimum_is_feasible(self.ev.tail(n), x)
+        return self.tails.optimum_is_feasible(self.ev.tail(n), x)
+
+    def _feasible_many(self, X: np.ndarray, n: int) -> np.ndarray:
+        if n == 0:
+            return np.ones(X.shape[0], dtype=bool)
+        return self.tails.feasible_many(self.ev.tail(n), X)
 
     def ratio(self, kind: str, n: int, x: np.ndarray, num: float, den: float) -> tuple[float, str]:
         """``(num / den - 1, how)`` for condition ``kind`` ("7a": n is Ñ; "7b": n is n) at ``x``.
@@ -163,3 +175,43 @@ class RatioEvaluator:
             if kind == "7a" and self._feasible(x, n) and self._feasible(x, n + 1):
                 return self.tails.ratio_7a(x, n) - 1.0, "closed form"
         return math.nan, "uncovered"
+
+    def ratio_many(
+        self, kind: str, n, X: np.ndarray, num: np.ndarray, den: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`ratio` for many entries at once: ``(values, hows)`` of the rows of ``X``.
+
+        ``n`` is one horizon or an array of one per row.  Entries with a denominator at or
+        above the tolerance are formed in one pass; the others go through :meth:`ratio`.
+        """
+        num = np.asarray(num, dtype=float)
+        den = np.asarray(den, dtype=float)
+        ns = np.broadcast_to(np.asarray(n), num.shape)
+        vals = np.full(num.shape, np.nan)
+        how = np.full(num.shape, "solver", dtype=object)
+        fin = np.isfinite(num) & np.isfinite(den)
+        big = fin & (den >= self.tol_abs) & (den > 0)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            vals[big] = num[big] / den[big] - 1.0
+        vals[~fin] = math.inf
+        how[~fin] = "failed"
+        small = np.flatnonzero(fin & ~big)
+        if small.size and self.tails is not None and np.ndim(n) == 0:
+            # near the origin, in closed form where the unconstrained optimum is feasible
+            n = int(n)
+            Xs = X[small]
+            zero = ~Xs.any(axis=1)
+            vals[small[zero]], how[small[zero]] = 0.0, "trivial"
+            rest, Xr = small[~zero], Xs[~zero]
+            if kind == "7b":
+                feas = self._feasible_many(Xr, n)
+                cf = self.tails.ratio_7b_many(Xr[feas], n) - 1.0 if feas.any() else []
+            else:
+                feas = self._feasible_many(Xr, n) & self._feasible_many(Xr, n + 1)
+                cf = self.tails.ratio_7a_many(Xr[feas], n) - 1.0 if feas.any() else []
+            vals[rest[feas]], how[rest[feas]] = cf, "closed form"
+            vals[rest[~feas]], how[rest[~feas]] = math.nan, "uncovered"
+            return vals, how
+        for i in small:
+            vals[i], how[i] = self.ratio(kind, int(ns[i]), X[i], float(num[i]), float(den[i]))
+        return vals, how

@@ -19,7 +19,7 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 from chmpc._validation import finite_or_none
-from chmpc.certificates.value_functions import ValueFunctionEvaluator
+from chmpc.certificates.value_functions import ValueFunctionEvaluator, kept_controllers
 
 __all__ = ["OptimalityBracket", "optimality_bracket", "fully_constrained"]
 
@@ -112,9 +112,15 @@ def optimality_bracket(ev: ValueFunctionEvaluator, closed_loop) -> OptimalityBra
     full = fully_constrained(prob)
     groups = tuple(g.name for g in full.constraints.state_groups)
     J = closed_loop.J if closed_loop.T else None
-    sol = ValueFunctionEvaluator(full, ev.solver or None, ev.solver_options).controller.solve(
-        closed_loop.states[0]
-    )
+    cache = kept_controllers(ev.controller)
+    ctrl = None if cache is None else cache.get("fully constrained")
+    if ctrl is None:
+        ctrl = ValueFunctionEvaluator(full, ev.solver or None, ev.solver_options).controller
+        if cache is not None:
+            cache["fully constrained"] = ctrl
+    elif hasattr(ctrl, "reset"):
+        ctrl.reset()
+    sol = ctrl.solve(closed_loop.states[0])
     if not sol.ok:
         return OptimalityBracket(
             None,

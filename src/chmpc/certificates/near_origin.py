@@ -38,6 +38,8 @@ class UnconstrainedTails:
         Q, R = problem.cost.Q, problem.cost.R
         P = np.zeros_like(Q) if problem.cost.P is None else np.array(problem.cost.P)
         self.Q, self.R = Q, R
+        self._maps: dict[int, tuple] = {}
+        self._stage: dict[int, np.ndarray] = {}
         self.P = [P]
         self.K: list[np.ndarray | None] = [None]
         for _ in range(problem.N):
@@ -50,8 +52,11 @@ class UnconstrainedTails:
 
     def stage_matrix(self, n: int) -> np.ndarray:
         """``Q + K_n' R K_n``: the stage cost ``l(x, mu_n(x))`` as a quadratic form."""
-        K = self.K[n]
-        return self.Q + K.T @ self.R @ K
+        S = self._stage.get(n)
+        if S is None:
+            K = self.K[n]
+            S = self._stage[n] = self.Q + K.T @ self.R @ K
+        return S
 
     def ratio_7b(self, x: np.ndarray, n: int) -> float:
         """``V_n(x) / l(x, mu_n(x))`` of the unconstrained tail at ``x`` (``inf`` if l = 0 < V)."""
@@ -73,23 +78,52 @@ class UnconstrainedTails:
             _gen_eig_max(self.P[n + 1], self.P[n]) if n + 1 < len(self.P) else np.nan
         )
 
-    @staticmethod
-    def optimum_is_feasible(controller, x: np.ndarray) -> bool:
+    def _feasibility_maps(self, controller) -> tuple:
+        maps = self._maps.get(id(controller))
+        if maps is None or maps[0] is not controller:
+            qp = controller.qp
+            gain = -np.linalg.solve(qp.H, qp.F)  # U = gain @ x
+            rows = qp.G @ gain - qp.E if qp.n_rows else None
+            maps = (controller, qp, gain, rows)
+            self._maps[id(controller)] = maps
+        return maps
+
+    def optimum_is_feasible(self, controller, x: np.ndarray) -> bool:
         """Whether the unconstrained optimum of ``controller``'s condensed QP is feasible at ``x``.
 
-        Then it is the constrained optimum (the constraints are not active at ``x``).
+        Then it is the constrained optimum (the constraints are not active at ``x``).  The
+        optimum ``U = -H^{-1} F x`` and the rows ``G U - E x`` are linear in ``x``: their maps
+        are computed once per tail controller.
         """
-        qp = controller.qp
-        U = -np.linalg.solve(qp.H, qp.F @ x)
-        scale = _FEAS_TOL * (1.0 + float(np.abs(U).max(initial=0.0)))
-        if qp.lb is not None and ((U < qp.lb - scale).any() or (U > qp.ub + scale).any()):
-            return False
-        if qp.n_rows:
-            slack = qp.G @ U - qp.w - qp.E @ x
-            tol = _FEAS_TOL * (1.0 + np.abs(qp.w) + np.abs(qp.E @ x) + np.abs(qp.G @ U))
-            if (slack > tol).any():
-                return False
-        return True
+        return bool(self.feasible_many(controller, x[None, :])[0])
+
+    def feasible_many(self, controller, X: np.ndarray) -> np.ndarray:
+        """:meth:`optimum_is_feasible` at each row of ``X`` (K, n): a boolean array."""
+        _, qp, gain, rows = self._feasibility_maps(controller)
+        U = X @ gain.T
+        scale = _FEAS_TOL * (1.0 + np.abs(U).max(axis=1, initial=0.0))[:, None]
+        ok = np.ones(X.shape[0], dtype=bool)
+        if qp.lb is not None:
+            ok &= ~((U < qp.lb - scale) | (U > qp.ub + scale)).any(axis=1)
+        if rows is not None:
+            r = X @ rows.T
+            tol = _FEAS_TOL * (1.0 + np.abs(qp.w) + np.abs(r))
+            ok &= ~(r - qp.w > tol).any(axis=1)
+        return ok
+
+    def ratio_7b_many(self, X: np.ndarray, n: int) -> np.ndarray:
+        """:meth:`ratio_7b` at each (nonzero) row of ``X``."""
+        D = X / np.linalg.norm(X, axis=1, keepdims=True)
+        num = np.einsum("ki,ij,kj->k", D, self.P[n], D)
+        den = np.einsum("ki,ij,kj->k", D, self.stage_matrix(n), D)
+        return np.array([_quotient(a, b) for a, b in zip(num, den, strict=True)])
+
+    def ratio_7a_many(self, X: np.ndarray, n: int) -> np.ndarray:
+        """:meth:`ratio_7a` at each (nonzero) row of ``X``."""
+        D = X / np.linalg.norm(X, axis=1, keepdims=True)
+        num = np.einsum("ki,ij,kj->k", D, self.P[n + 1], D)
+        den = np.einsum("ki,ij,kj->k", D, self.P[n], D)
+        return np.array([_quotient(a, b) for a, b in zip(num, den, strict=True)])
 
 
 def _quotient(num: float, den: float) -> float:

@@ -24,6 +24,7 @@ import numpy as np
 
 from chmpc.certificates.beta import RatioEvaluator
 from chmpc.certificates.value_functions import ValueFunctionEvaluator
+from chmpc.control.status import SolveStatus
 
 __all__ = ["ProofSetData", "evaluate_proof_set"]
 
@@ -66,6 +67,27 @@ class ProofSetData:
     failures: list[dict] = field(default_factory=list)
 
 
+def _stage_costs(cost, Z: np.ndarray, W: np.ndarray) -> np.ndarray:
+    """``l(z_i, w_i)`` for arrays of states (..., n) and inputs (..., m)."""
+    if hasattr(cost, "stage_many"):
+        shape = Z.shape[:-1]
+        return cost.stage_many(Z.reshape(-1, Z.shape[-1]), W.reshape(-1, W.shape[-1])).reshape(
+            shape
+        )
+    out = np.empty(Z.shape[:-1])
+    for idx in np.ndindex(*Z.shape[:-1]):
+        out[idx] = cost.stage(Z[idx], W[idx])
+    return out
+
+
+def _terminal_costs(cost, Z: np.ndarray) -> np.ndarray:
+    """The terminal cost at each row of ``Z`` (K, n)."""
+    P = getattr(cost, "P", None)
+    if hasattr(cost, "stage_many"):  # a QuadraticCost
+        return np.zeros(Z.shape[0]) if P is None else np.einsum("ki,ij,kj->k", Z, P, Z)
+    return np.array([cost.terminal(z) for z in Z])
+
+
 def evaluate_proof_set(
     ev: ValueFunctionEvaluator,
     closed_loop,
@@ -73,6 +95,11 @@ def evaluate_proof_set(
     ratios: RatioEvaluator,
 ) -> ProofSetData:
     """Evaluate every inequality of the proof set along ``closed_loop`` for ``M' <= M_max``.
+
+    The predictions from ``x(1) .. x(T)`` are solved in one pass of the ``(N-1)``-step tail
+    controller (``plan_many``), and the numerators of (7a) in one pass per ``M'``
+    (``solve_many``), each in the loop's order so that the warm starts stay useful; the
+    ratios are formed for all steps at once.
 
     Parameters
     ----------
@@ -90,63 +117,76 @@ def evaluate_proof_set(
     prob = ev.problem
     N, n_x, cost = prob.N, prob.n_x, prob.cost
     T = closed_loop.T
-    X = closed_loop.states
-    loop_7b = np.full(T, np.nan)
-    pred_7b = np.full((T, max(M_max - 1, 0)), np.nan)
-    pred_7a = np.full((T, M_max), np.nan)
-    how_loop = np.full(T, "", dtype=object)
-    how_7b = np.full(pred_7b.shape, "", dtype=object)
-    how_7a = np.full(pred_7a.shape, "", dtype=object)
-    Z = np.full((T, M_max, n_x), np.nan)
+    X = np.asarray(closed_loop.states, dtype=float)
     failures: list[dict] = []
     solves = 0
     # V_N(x(T)): the last successor's value (7a with M' = 1 at the last step, a posteriori)
-    sol = ev.tail(N).solve(X[T]) if T else None
-    solves += 1 if T else 0
-    V_N_final = float(sol.value) if sol is not None and sol.ok else np.inf
-    if sol is not None and not sol.ok:
-        failures.append({"step": T, "what": f"V_N(x({T})) ({sol.status})"})
-    values = np.append(np.asarray(closed_loop.values, dtype=float), V_N_final)
-    pred = ev.tail(N - 1)
-    for k in range(T):
-        l_k = float(closed_loop.stage_costs[k])
-        v_k = float(values[k]) if closed_loop.values.size > k else np.nan
-        loop_7b[k], how_loop[k] = ratios.ratio("7b", N, X[k], v_k, l_k)
-        sol = pred.solve(X[k + 1])
+    V_N_final = np.inf
+    if T:
+        sol = ev.tail(N).solve(X[T])
         solves += 1
-        if not sol.ok:
-            failures.append({"step": k, "what": f"V_{N - 1}(x({k + 1})) ({sol.status})"})
-            pred_7b[k], pred_7a[k] = np.inf, np.inf
-            how_7b[k], how_7a[k] = "failed", "failed"
-            continue
-        z, w = np.asarray(sol.states), np.asarray(sol.inputs)
-        Z[k] = z[:M_max]
-        stage = np.array([cost.stage(z[i], w[i]) for i in range(N - 1)])
-        tail = np.cumsum(stage[::-1])[::-1] + cost.terminal(z[N - 1])  # V_{N-1-j}(z_j)
-        for j in range(M_max - 1):
-            pred_7b[k, j], how_7b[k, j] = ratios.ratio("7b", N - 1 - j, z[j], tail[j], stage[j])
-        for Mp in range(1, M_max + 1):
-            zj, Nt = z[Mp - 1], N - Mp
+        if sol.ok:
+            V_N_final = float(sol.value)
+        else:
+            failures.append({"step": T, "what": f"V_N(x({T})) ({sol.status})"})
+    values = np.append(np.asarray(closed_loop.values, dtype=float)[:T], V_N_final)
+    # (7b) with n = N at x(k)
+    loop_7b, how_loop = ratios.ratio_many(
+        "7b", N, X[:T], values[:T], np.asarray(closed_loop.stage_costs, dtype=float)[:T]
+    )
+    # the (N-1)-step predictions from x(1) .. x(T)
+    plans = ev.tail(N - 1).plan_many(X[1 : T + 1]) if T else None
+    solves += T
+    ok = np.array([s is SolveStatus.OPTIMAL for s in plans.status], dtype=bool) if T else []
+    for k in np.flatnonzero(~np.asarray(ok, dtype=bool)):
+        failures.append({"step": int(k), "what": f"V_{N - 1}(x({k + 1})) ({plans.status[k]})"})
+    Z = np.full((T, M_max, n_x), np.nan)
+    pred_7b = np.full((T, max(M_max - 1, 0)), np.inf)
+    pred_7a = np.full((T, M_max), np.inf)
+    how_7b = np.full(pred_7b.shape, "failed", dtype=object)
+    how_7a = np.full(pred_7a.shape, "failed", dtype=object)
+    if T and ok.any():
+        zs, ws = plans.states[ok, :N], plans.inputs[ok]  # z_0 .. z_{N-1}, w_0 .. w_{N-2}
+        stage = _stage_costs(cost, zs[:, : N - 1], ws)  # (K, N-1)
+        tail = (
+            np.cumsum(stage[:, ::-1], axis=1)[:, ::-1]
+            + _terminal_costs(cost, zs[:, N - 1])[:, None]
+        )  # V_{N-1-j}(z_j)
+        Z[ok] = zs[:, :M_max]
+        for j in range(M_max - 1):  # (7b) with n = N-1-j at z_j
+            pred_7b[ok, j], how_7b[ok, j] = ratios.ratio_many(
+                "7b", N - 1 - j, zs[:, j], tail[:, j], stage[:, j]
+            )
+        steps = np.flatnonzero(ok)
+        for Mp in range(1, M_max + 1):  # (7a) with Ñ' = N - M' at z_{M'-1}
+            Nt, zj = N - Mp, zs[:, Mp - 1]
             if Mp == 1:
-                num = float(values[k + 1])
+                num = values[steps + 1]
             else:
-                s = ev.tail(Nt + 1).solve(zj)
-                solves += 1
-                num = float(s.value) if s.ok else np.inf
-                if not s.ok:
-                    failures.append({"step": k, "what": f"V_{Nt + 1}(z_{Mp - 1}) ({s.status})"})
-            pred_7a[k, Mp - 1], how_7a[k, Mp - 1] = ratios.ratio("7a", Nt, zj, num, tail[Mp - 1])
+                batch = ev.tail(Nt + 1).solve_many(zj)
+                solves += len(zj)
+                num = np.where(np.isfinite(batch.value), batch.value, np.inf)
+                for i in np.flatnonzero(~np.isfinite(batch.value)):
+                    failures.append(
+                        {
+                            "step": int(steps[i]),
+                            "what": f"V_{Nt + 1}(z_{Mp - 1}) ({batch.status[i]})",
+                        }
+                    )
+            pred_7a[ok, Mp - 1], how_7a[ok, Mp - 1] = ratios.ratio_many(
+                "7a", Nt, zj, num, tail[:, Mp - 1]
+            )
     return ProofSetData(
         T,
         M_max,
-        loop_7b,
+        np.asarray(loop_7b, dtype=float),
         pred_7b,
         pred_7a,
         how_loop,
         how_7b,
         how_7a,
         Z,
-        V_N_final,
+        float(V_N_final),
         solves,
         failures,
     )

@@ -192,10 +192,25 @@ class ValueFunctionEvaluator:
         self.solver_options = dict(getattr(problem, "solver_options", {}) or {})
 
     def tail(self, n: int):
-        """The controller of the ``n``-step tail problem (built once, on first use)."""
-        if n not in self._tails:
-            self._tails[n] = self.controller.tail_controller(n)
-        return self._tails[n]
+        """The controller of the ``n``-step tail problem (built once, on first use).
+
+        Tail controllers are kept on the controller itself (``_tail_cache``), so that another
+        evaluator of the same controller (the next certificate of a sweep, say) does not build
+        them again; each evaluator resets a kept one on first use, so that its solves start
+        cold, exactly as with a freshly built controller.
+        """
+        tail = self._tails.get(n)
+        if tail is None:
+            cache = kept_controllers(self.controller)
+            tail = cache.get(n) if cache is not None else None
+            if tail is None:
+                tail = self.controller.tail_controller(n)
+                if cache is not None:
+                    cache[n] = tail
+            elif hasattr(tail, "reset"):
+                tail.reset()
+            self._tails[n] = tail
+        return tail
 
     def _ns(self, ns) -> tuple[int, ...]:
         N = self.problem.N
@@ -335,3 +350,14 @@ def value_functions(problem: MPCProblem | ConstraintHorizonMPC, x, ns=None) -> V
     it builds each tail problem once and solves each tail along the states.
     """
     return ValueFunctionEvaluator(problem).evaluate(x, ns)
+
+
+def kept_controllers(controller) -> dict | None:
+    """The dict of kept tail controllers of ``controller`` (``None`` where none can be kept)."""
+    cache = getattr(controller, "_tail_cache", None)
+    if cache is None:
+        try:
+            cache = controller.__dict__.setdefault("_tail_cache", {})
+        except AttributeError:  # no instance dict (slots): build tails anew each time
+            return None
+    return cache

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from chmpc.control.solution import SolveBatch
+from chmpc.control.solution import PlanBatch, SolveBatch
 from chmpc.control.status import SolveStatus
 from chmpc.errors import InfeasibleError
 
@@ -82,3 +82,22 @@ class MPCControllerBase:
             if sol.status is SolveStatus.OPTIMAL:
                 value[k], u[k] = sol.value, sol.u
         return SolveBatch(tuple(status), value, u, its, times)
+
+    def plan_many(self, states) -> PlanBatch:
+        """The optimal plan (inputs and predicted states) at each row of ``states``, in order.
+
+        Returns
+        -------
+        PlanBatch
+        """
+        X = np.asarray(states, dtype=float)
+        K, N, m, n = X.shape[0], self.problem.N, self.problem.n_u, self.problem.n_x
+        value = np.full(K, np.nan)
+        inputs, pred = np.full((K, N, m), np.nan), np.full((K, N + 1, n), np.nan)
+        status = []
+        for k in range(K):
+            sol = self.solve(X[k])
+            status.append(sol.status)
+            if sol.status is SolveStatus.OPTIMAL:
+                value[k], inputs[k], pred[k] = sol.value, sol.inputs, sol.states
+        return PlanBatch(tuple(status), value, inputs, pred)

@@ -9,7 +9,7 @@ import numpy as np
 
 from chmpc.control.status import SolveStatus
 
-__all__ = ["Solution", "SolveBatch"]
+__all__ = ["PlanBatch", "Solution", "SolveBatch"]
 
 
 @dataclass(frozen=True)
@@ -78,3 +78,23 @@ class SolveBatch(NamedTuple):
     u: np.ndarray
     iterations: np.ndarray
     solve_time: np.ndarray
+
+
+class PlanBatch(NamedTuple):
+    """The optimal plans of one controller at many states (``plan_many``), in the states' order.
+
+    Attributes
+    ----------
+    status : tuple of SolveStatus, length K
+    value : ndarray (K,)
+        ``V_N`` at each state, NaN where the solve was not optimal.
+    inputs : ndarray (K, N, m)
+        The optimal input sequences (NaN where not optimal).
+    states : ndarray (K, N+1, n)
+        The predicted states ``x(0) .. x(N)`` (NaN where not optimal).
+    """
+
+    status: tuple[SolveStatus, ...]
+    value: np.ndarray
+    inputs: np.ndarray
+    states: np.ndarray

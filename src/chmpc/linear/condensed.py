@@ -240,6 +240,21 @@ class CondensedQP:
             X[i + 1] = A @ X[i] + B @ Um[i]
         return X
 
+    def predict_many(self, X0: np.ndarray, U: np.ndarray) -> np.ndarray:
+        """:meth:`predict` for the rows of ``X0`` (K, n) and ``U`` (K, Nm): a (K, N+1, n) array."""
+        N, n, m = self.problem.N, self.problem.n_x, self.problem.n_u
+        K = X0.shape[0]
+        if (N + 1) * n * self.n_var <= _PREDICTION_MATRIX_ENTRIES:
+            Phi, Gamma = self._prediction()
+            return (X0 @ Phi.T + U @ Gamma.T).reshape(K, N + 1, n)
+        A, B = self.problem.system.A, self.problem.system.B
+        out = np.empty((K, N + 1, n))
+        out[:, 0] = X0
+        Um = U.reshape(K, N, m)
+        for i in range(N):
+            out[:, i + 1] = out[:, i] @ A.T + Um[:, i] @ B.T
+        return out
+
     def max_violation(self, x0: np.ndarray, U: np.ndarray) -> float:
         """Largest violation of any constraint by ``U`` at ``x0`` (<= 0 means feasible)."""
         viol = [-np.inf]

@@ -9,7 +9,7 @@ import numpy as np
 
 from chmpc._validation import as_float_array
 from chmpc.control.controller import MPCControllerBase
-from chmpc.control.solution import Solution, SolveBatch
+from chmpc.control.solution import PlanBatch, Solution, SolveBatch
 from chmpc.control.status import STATUS_OF_CODE, SolveStatus
 from chmpc.errors import ConfigurationError
 from chmpc.linear.backends.registry import SOLVERS
@@ -256,6 +256,24 @@ class ConstraintHorizonMPC(MPCControllerBase):
         codes, values, Z, iters, times = self._kernel.solve_many(X)
         status = tuple(STATUS_OF_CODE[c] for c in codes.tolist())
         return SolveBatch(status, values, Z[:, : self.problem.n_u].copy(), iters, times)
+
+    def plan_many(self, states) -> PlanBatch:
+        """The optimal plan at each row of ``states`` (K, n), in order (see :meth:`solve_many`).
+
+        Returns
+        -------
+        PlanBatch
+            Statuses, ``V_N``, input sequences (K, N, m) and predicted states (K, N+1, n).
+        """
+        X = _check_states(self.problem.system, states)
+        if self._kernel is None:
+            return super().plan_many(X)
+        codes, values, Z, _, _ = self._kernel.solve_many(X)
+        status = tuple(STATUS_OF_CODE[c] for c in codes.tolist())
+        N, m = self.problem.N, self.problem.n_u
+        U = Z[:, : N * m]
+        pred = self.qp.predict_many(X, U)
+        return PlanBatch(status, values, U.reshape(-1, N, m).copy(), pred)
 
     def closed_loop_stepper(self) -> SolveKernel | None:
         """The lean closed loop of this controller (``None`` for the sparse backend).

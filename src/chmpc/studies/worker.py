@@ -32,24 +32,13 @@ def _problem(sc, N: int, M: int, gamma: float | None):
 
 
 class SweepController(ConstraintHorizonMPC):
-    """A controller that builds its tail controllers once and resets them on every use.
+    """The controller of a sweep task: built once per task and reset before every use.
 
-    The analysis asks for each tail controller once per call (and reuses it over that
-    call's states), so every certificate starts from cold solvers, exactly as with freshly
-    built controllers, while the QPs are built once per task.
+    Its tail controllers are kept on it by the certificates' evaluator and reset on every
+    certificate (:meth:`chmpc.certificates.ValueFunctionEvaluator.tail`), so every certificate
+    starts from cold solvers, exactly as with freshly built controllers, while the QPs are
+    built once per task.
     """
-
-    def tail_controller(self, n: int) -> ConstraintHorizonMPC:
-        """The ``n``-step tail controller, built on first use and reset on every call."""
-        cache = self.__dict__.setdefault("_tail_cache", {})
-        ctrl = cache.get(n)
-        if ctrl is None:
-            ctrl = ConstraintHorizonMPC.from_problem(
-                self.problem.tail(n), self.solver, self.solver_options
-            )
-            cache[n] = ctrl
-        ctrl.reset()
-        return ctrl
 
 
 def _scenario_from_payload(payload: dict):
