@@ -109,6 +109,38 @@ def test_each_task_is_committed_when_added(store_path):
     st.close()
 
 
+class _InterruptAfterBegin:
+    """A connection proxy that raises KeyboardInterrupt right after ``BEGIN`` (a Ctrl-C there)."""
+
+    def __init__(self, conn):
+        self._conn = conn
+
+    def execute(self, sql, *args):
+        out = self._conn.execute(sql, *args)
+        if sql.startswith("BEGIN"):
+            raise KeyboardInterrupt
+        return out
+
+    def __getattr__(self, name):
+        return getattr(self._conn, name)
+
+
+def test_an_interrupt_inside_a_task_commit_still_records_the_run(store_path):
+    """Ctrl-C between BEGIN and the first insert: the task is rolled back, the run's end kept."""
+    with ResultStore.open(store_path, "h" * 64, {"name": "demo", "points": "2"}) as st:
+        run = st.start_run("serial", 1, 1, 2)
+        st.add_task(_record([_result(0)]), run, 0)
+        real = st._conn
+        st._conn = _InterruptAfterBegin(real)
+        with pytest.raises(KeyboardInterrupt):
+            st.add_task(_record([_result(1)]), run, 1)
+        st._conn = real
+        st.finish_run(run, "interrupted")
+    with ResultStore.open_existing(store_path) as st:
+        assert [r["status"] for r in st.runs()] == ["interrupted"]
+        assert st.count() == 1
+
+
 def test_reopen_same_sweep_and_other_sweep(store_path):
     ResultStore.open(store_path, "a" * 64).close()
     ResultStore.open(store_path, "a" * 64).close()  # same sweep: fine

@@ -400,7 +400,13 @@ class ResultStore:
         return int(cur.lastrowid)
 
     def finish_run(self, run: int, status: str) -> None:
-        """Record the end of a run (``status``: ``"complete"`` or ``"interrupted"``)."""
+        """Record the end of a run (``status``: ``"complete"`` or ``"interrupted"``).
+
+        A task transaction that an interrupt left open is rolled back first, so that the run's
+        end is committed (this statement runs in autocommit mode).
+        """
+        if self._conn.in_transaction:
+            self._conn.execute("ROLLBACK")
         self._conn.execute(
             "UPDATE runs SET finished = ?, status = ?,"
             " computed = (SELECT COUNT(*) FROM timings WHERE timings.run = runs.run) WHERE run = ?",
@@ -422,8 +428,8 @@ class ResultStore:
             tuple(_to_sql(getattr(r, name), kind) for name, _, kind in COLUMNS)
             for r in record.results
         ]
-        c.execute("BEGIN IMMEDIATE")
-        try:
+        try:  # BEGIN inside: a Ctrl-C right after it must not leave the transaction open
+            c.execute("BEGIN IMMEDIATE")
             before = c.total_changes
             c.executemany(f"INSERT OR IGNORE INTO results ({names}) VALUES ({marks})", rows)
             new = c.total_changes - before
@@ -450,7 +456,8 @@ class ResultStore:
             )
             c.execute("COMMIT")
         except BaseException:
-            c.execute("ROLLBACK")
+            if c.in_transaction:
+                c.execute("ROLLBACK")
             raise
         return new
 
