@@ -18,6 +18,7 @@ from chmpc.linear.backends.registry import SOLVERS
 from chmpc.linear.controller import ConstraintHorizonMPC
 from chmpc.model.constraints import AffineCBF, Constraints, InputBox, InputPolytope, StatePolytope
 from chmpc.model.cost import QuadraticCost
+from chmpc.model.disturbance import GaussianNoise, NoiseFunction, NoiseSequence, UniformNoise
 from chmpc.model.problem import MPCProblem
 from chmpc.model.systems import LinearSystem, double_integrator
 from chmpc.simulation.closed_loop import InfeasiblePolicy, simulate
@@ -30,18 +31,22 @@ __all__ = [
     "ConfigurationError",
     "ConstraintHorizonMPC",
     "Constraints",
+    "GaussianNoise",
     "InfeasibleError",
     "InfeasiblePolicy",
     "InputBox",
     "InputPolytope",
     "LinearSystem",
     "MPCProblem",
+    "NoiseFunction",
+    "NoiseSequence",
     "QuadraticCost",
     "SOLVERS",
     "ScenarioError",
     "Solution",
     "SolveStatus",
     "StatePolytope",
+    "UniformNoise",
     "double_integrator",
     "simulate",
     "__version__",

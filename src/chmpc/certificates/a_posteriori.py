@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 
 from chmpc._validation import finite_or_none
+from chmpc.certificates.nominal import not_nominal_reason
 
 __all__ = ["APosterioriBound", "a_posteriori_bound"]
 
@@ -72,7 +73,9 @@ def a_posteriori_bound(closed_loop, V_N_final: float) -> APosterioriBound:
     Parameters
     ----------
     closed_loop : ClosedLoopResult
-        With ``values[k] = V_N(x(k))`` of every applied step.
+        With ``values[k] = V_N(x(k))`` of every applied step.  A loop that is not nominal
+        (another plant, a disturbance, measurement noise) gets no bound: ``applies`` is False
+        and ``reason`` says why.
     V_N_final : float
         ``V_N(x(T))`` (``inf`` when that problem is infeasible).
 
@@ -88,6 +91,8 @@ def a_posteriori_bound(closed_loop, V_N_final: float) -> APosterioriBound:
     def fail(reason: str) -> APosterioriBound:
         return APosterioriBound(None, None, ratio, None, False, reason, J, V0, None)
 
+    if (why := not_nominal_reason(closed_loop)) is not None:
+        return fail(why)
     if T == 0:
         return fail("no applied step")
     if not np.isfinite(values).all():

@@ -22,6 +22,7 @@ from chmpc.certificates.a_posteriori import APosterioriBound, a_posteriori_bound
 from chmpc.certificates.beta import DENOMINATOR_TOL, RatioEvaluator, ValueTable
 from chmpc.certificates.bracket import OptimalityBracket, optimality_bracket
 from chmpc.certificates.horizons import AdmissibleHorizons, admissible_horizons
+from chmpc.certificates.nominal import not_nominal_reason
 from chmpc.certificates.proof_set import ProofSetData, evaluate_proof_set
 from chmpc.certificates.theorem1 import (
     alpha_from_beta,
@@ -554,6 +555,13 @@ def analyze(
     **Bracket** (``bracket=True``): ``V_N^full(x0) <= V_inf(x0)`` and the certified bound
     ``J / V_N^full(x0)`` on the loop's suboptimality (one extra solve).
 
+    **Only the nominal closed loop.**  All three are statements about the loop of the
+    controller's own model.  A loop simulated with another ``plant``, a ``disturbance`` or
+    ``measurement_noise`` (``closed_loop.is_nominal`` is False) gets a certificate that
+    applies to nothing: ``theorem_applies`` False, no ``alpha`` or ``bound``,
+    ``hypotheses["nominal closed loop"]`` False, and ``bound_reason`` (and the reasons of the
+    a-posteriori and bracket parts) saying why; no solve is spent on it.
+
     Parameters
     ----------
     controller : ConstraintHorizonMPC or NonlinearMPC
@@ -583,6 +591,8 @@ def analyze(
     ev = ValueFunctionEvaluator(controller)
     prob, N, T = ev.problem, controller.N, closed_loop.T
     adm = admissible_horizons(prob)
+    if (why := not_nominal_reason(closed_loop)) is not None:
+        return _not_nominal(ev, adm, closed_loop, samples, why, a_posteriori, bracket)
     if M_eff is not None:
         M_eff = as_int("M_eff", M_eff, 1)
         if M_eff not in adm.values:
@@ -671,6 +681,20 @@ def analyze(
             ],
         )
     return cert
+
+
+def _not_nominal(ev, adm, closed_loop, samples, why, post: bool, brk: bool) -> Certificate:
+    """The certificate of a loop that is not nominal: nothing applies, ``why`` says so."""
+    extra: dict[str, Any] = {}
+    if post and closed_loop.T:
+        extra["a_posteriori"] = a_posteriori_bound(closed_loop, math.nan)
+    if brk and closed_loop.T:
+        extra["bracket"] = optimality_bracket(ev, closed_loop)
+    cert = _assemble(
+        ev, adm, [], samples, 0.0, 0, closed_loop.J, closed_loop.open_loop_value, **extra
+    )
+    hyp = {**cert.hypotheses, "nominal closed loop": False}
+    return replace(cert, hypotheses=hyp, theorem_applies=False, bound_reason=why)
 
 
 def analyze_states(

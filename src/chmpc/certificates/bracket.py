@@ -19,6 +19,7 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 from chmpc._validation import finite_or_none
+from chmpc.certificates.nominal import not_nominal_reason
 from chmpc.certificates.value_functions import ValueFunctionEvaluator
 
 __all__ = ["OptimalityBracket", "optimality_bracket", "fully_constrained"]
@@ -103,6 +104,8 @@ def optimality_bracket(ev: ValueFunctionEvaluator, closed_loop) -> OptimalityBra
     ----------
     ev : ValueFunctionEvaluator
     closed_loop : ClosedLoopResult
+        A loop that is not nominal (another plant, a disturbance, measurement noise) gets
+        no bracket: ``applies`` is False and ``reason`` says why (no solve is spent).
 
     Returns
     -------
@@ -112,6 +115,8 @@ def optimality_bracket(ev: ValueFunctionEvaluator, closed_loop) -> OptimalityBra
     full = fully_constrained(prob)
     groups = tuple(g.name for g in full.constraints.state_groups)
     J = closed_loop.J if closed_loop.T else None
+    if (why := not_nominal_reason(closed_loop)) is not None:
+        return OptimalityBracket(None, J, None, False, why, prob.N, groups, solves=0)
     sol = ValueFunctionEvaluator(full, ev.solver or None, ev.solver_options).controller.solve(
         closed_loop.states[0]
     )

@@ -15,8 +15,14 @@ order at step ``k``::
     l_k = advance(k)           # apply the input: record x(k), u(k), move to x(k+1)
 
 and, once the loop has ended after ``T`` applied steps, ``finish(T)`` returns the
-:class:`StepRecords`.  Codes: ``0`` .. ``4`` index
-:data:`~chmpc.control.status.STATUS_OF_CODE` (0 optimal, 4 constraint violation), and
+:class:`StepRecords`.  A loop whose plant is not the controller's model, or whose state is
+measured with noise (:mod:`chmpc.simulation.uncertain`), calls instead of ``advance``::
+
+    u = applied()              # the input of step k (after solve or shift), a view
+    move(k, y, l_k)            # record step k, then solve next at the measured state y
+
+so that the controller side always holds the input that was applied.  Codes: ``0`` .. ``4``
+index :data:`~chmpc.control.status.STATUS_OF_CODE` (0 optimal, 4 constraint violation), and
 :data:`DIVERGED` means that ``x(k)`` lies beyond the loop's divergence bound
 (:func:`divergence_bound`).
 """
@@ -92,6 +98,13 @@ class LoopSteps(NamedTuple):
         A copy of the current state.
     finish : callable(T) -> StepRecords
         The records of the ``T`` applied steps.
+    applied : callable() -> ndarray, optional
+        The input of the current step (ready after ``solve`` returned 0 or ``shift`` True).
+    move : callable(k, y, l_k), optional
+        Instead of ``advance``: record step ``k`` (the state it was solved at, its input and
+        the stage cost ``l_k`` that the loop computed on the true state) and make ``y`` (the
+        next measured state) the state of the next solve.  A stepper without ``applied`` and
+        ``move`` runs nominal loops only (the loop then uses the generic stepper).
     """
 
     solve: Callable[[int], int]
@@ -99,6 +112,8 @@ class LoopSteps(NamedTuple):
     advance: Callable[[int], float]
     state: Callable[[], np.ndarray]
     finish: Callable[[int], StepRecords]
+    applied: Callable[[], np.ndarray] | None = None
+    move: Callable[[int, np.ndarray, float], None] | None = None
 
 
 @runtime_checkable

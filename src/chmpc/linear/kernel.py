@@ -23,7 +23,8 @@ statuses and the typed result are formed once per loop (:meth:`LoopSteps.finish`
 Extending the parameter vector (e.g. ``[1; x; u_prev; r]`` for input rates and tracking)
 means more columns in ``data_map`` and in the step product; a plant other than the model
 replaces ``x+`` and then forms the data with ``K1 @ p`` as :meth:`SolveKernel.solve_at`
-does.  A kernel serves one loop or solve at a time (it is a controller's workspace).
+does (the loop's ``move``, used by :mod:`chmpc.simulation.uncertain`).  A kernel serves one
+loop or solve at a time (it is a controller's workspace).
 """
 
 from __future__ import annotations
@@ -342,7 +343,32 @@ class SolveKernel:
         def finish(T: int) -> StepRecords:
             return self._records(T, rec, stage, times, iters, codes, fvals, sols)
 
-        return LoopSteps(solve, shift, advance, lambda: x.copy(), finish)
+        applied, move = self._moves(rec, add_stage)
+        return LoopSteps(solve, shift, advance, lambda: x.copy(), finish, applied, move)
+
+    def _moves(self, rec: np.ndarray, add_stage):
+        """``applied`` and ``move`` of a loop on another plant or with measurement noise.
+
+        See :class:`~chmpc.control.stepper.LoopSteps`: ``move`` records ``[x; u]`` (the state
+        the step was solved at and its input) and the loop's stage cost, then forms the next
+        solve's data at the measured state ``y`` with the product of :meth:`solve_at` (a
+        change of the parameter vector there must be made here too).
+        """
+        n, m = self.n_x, self.n_u
+        W, x, dot, K1 = self._W, self.x, np.dot, self._K1
+        p, out = W[: 1 + n], self._buf[2 * n + m :]
+        v, u = W[1 : 1 + n + m], W[1 + n : 1 + n + m]
+
+        def applied() -> np.ndarray:
+            return u
+
+        def move(k: int, y: np.ndarray, lk: float) -> None:
+            rec[k] = v
+            add_stage(lk)
+            x[:] = y
+            dot(K1, p, out=out)
+
+        return applied, move
 
     def _records(self, T, rec, stage, times, iters, codes, fvals, sols) -> StepRecords:
         n, qp = self.n_x, self.qp

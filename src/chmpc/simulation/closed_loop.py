@@ -11,8 +11,10 @@ from chmpc.control.protocol import Controller
 from chmpc.control.status import STATUS_OF_CODE, SolveStatus
 from chmpc.control.stepper import DIVERGED, StepRecords
 from chmpc.errors import ConfigurationError, InfeasibleError
+from chmpc.model.disturbance import as_noise
 from chmpc.simulation.result import ClosedLoopResult, deferred_values
 from chmpc.simulation.steppers import SolutionStepper
+from chmpc.simulation.uncertain import as_plant, is_random, loop_seed, run_uncertain
 
 __all__ = ["DEFAULT_TOL", "InfeasiblePolicy", "simulate"]
 
@@ -43,6 +45,11 @@ def simulate(
     max_steps: int = 200,
     tol: float = DEFAULT_TOL,
     on_infeasible: str | InfeasiblePolicy = InfeasiblePolicy.RAISE,
+    *,
+    plant=None,
+    disturbance=None,
+    measurement_noise=None,
+    seed: int | None = None,
 ) -> ClosedLoopResult:
     """Run the receding-horizon closed loop from ``x0``.
 
@@ -52,6 +59,16 @@ def simulate(
     failed solve (see ``on_infeasible``), or when the state diverges: at the first ``x(k)``
     with an entry beyond ``1e10 * max(1, |x(0)|_inf)`` (or ``1e100``, or not finite) the
     result has status ``"diverged"`` and ``failure`` names the step.
+
+    With a ``plant``, a ``disturbance`` or a ``measurement_noise`` the loop is not the
+    nominal one (:mod:`chmpc.simulation.uncertain`): the controller is solved at the
+    measured state ``y(k) = x(k) + v(k)``, its input moves the true state by
+    ``x(k+1) = f_plant(x(k), u(k)) + w(k)``, and the cost, the convergence test, the
+    divergence test, the barrier values and :attr:`~ClosedLoopResult.safe` are taken on the
+    true states.  The result keeps the true ``states``, the ``measured_states`` and the
+    realisations; its ``uncertainty`` says what was given, and the certificates of
+    :mod:`chmpc.certificates` refuse such a loop.  A persistent disturbance rarely lets the
+    stage cost fall to ``tol``: such loops usually run ``max_steps`` steps.
 
     A :class:`~chmpc.linear.controller.ConstraintHorizonMPC` runs on its lean path (one
     product, the solver call and the solution check per step, records in preallocated
@@ -71,6 +88,18 @@ def simulate(
     on_infeasible : {"raise", "stop", "shifted"}
         Policy for a failed solve, see :class:`InfeasiblePolicy`.  A solution that violates
         the constraints (status ``constraint_violation``) counts as a failed solve.
+    plant : LinearSystem, NonlinearSystem or callable ``f(x, u) -> x+``, optional
+        The true dynamics (default: the controller's model), with the model's dimensions.  A
+        system with the model's ``A`` and ``B`` is the model.
+    disturbance : AdditiveNoise, array_like (max_steps, n) or callable, optional
+        Additive process noise ``w(k)``: a :class:`~chmpc.model.disturbance.GaussianNoise`,
+        :class:`~chmpc.model.disturbance.UniformNoise`, a realisation (one row per step) or
+        a callable ``fn(k, x, u, rng)`` (see :mod:`chmpc.model.disturbance`).
+    measurement_noise : AdditiveNoise, array_like (max_steps + 1, n) or callable, optional
+        Additive noise ``v(k)`` on what the controller sees (a callable gets ``u = None``).
+    seed : int, optional
+        Seed (>= 0) of the random draws.  Default: a fresh seed when something is drawn,
+        recorded in the result's ``seed``.
 
     Returns
     -------
@@ -81,7 +110,8 @@ def simulate(
     InfeasibleError
         With ``on_infeasible="raise"``, naming the step and the state.
     ConfigurationError
-        On a bad ``controller``, ``x0``, ``max_steps``, ``tol`` or policy.
+        On a bad ``controller``, ``x0``, ``max_steps``, ``tol``, policy, ``plant``,
+        ``disturbance``, ``measurement_noise`` or ``seed`` (the message names it).
     """
     try:
         policy = InfeasiblePolicy(on_infeasible)
@@ -100,6 +130,14 @@ def simulate(
     tol = as_scalar("tol", tol)
     if tol <= 0:
         raise ConfigurationError(f"tol: must be positive, got {tol}")
+    if plant is not None or disturbance is not None or measurement_noise is not None:
+        res = _uncertain_loop(
+            controller, x, max_steps, tol, policy, plant, disturbance, measurement_noise, seed
+        )
+        if res is not None:
+            return res
+    elif seed is not None:
+        loop_seed(seed, False)  # checked, though nothing is drawn
     make = getattr(controller, "closed_loop_stepper", None)
     stepper = make() if callable(make) else None
     if stepper is None:
@@ -113,20 +151,7 @@ def simulate(
         for k in range(max_steps):
             code = solve(k)
             if code and (code == DIVERGED or not (shifted_policy and shift(k))):
-                xk = steps.state()
-                if code == DIVERGED:
-                    failure = {"step": k, "state": xk, "status": "diverged"}
-                    break
-                status = STATUS_OF_CODE[code]
-                if policy is InfeasiblePolicy.RAISE:
-                    raise InfeasibleError(
-                        f"{controller.name}: solve failed at step {k} ({status}) at state"
-                        f" x = {np.array2string(xk, precision=6, separator=', ')}",
-                        step=k,
-                        state=xk,
-                        status=str(status),
-                    )
-                failure = {"step": k, "state": xk, "status": status}
+                failure = _failure(controller, policy, k, code, steps.state(), {})
                 break
             T = k + 1
             if advance(k) <= tol:
@@ -136,11 +161,81 @@ def simulate(
     return _result(controller, rec, T, converged, failure, tol)
 
 
+def _uncertain_loop(
+    controller, x, max_steps, tol, policy, plant, disturbance, measurement_noise, seed
+) -> ClosedLoopResult | None:
+    """The loop of :mod:`chmpc.simulation.uncertain`; ``None`` when it is the nominal loop."""
+    true_plant = as_plant(plant, controller.system)
+    n = controller.system.n_x
+    dist = as_noise(disturbance, n, "disturbance")
+    noise = as_noise(measurement_noise, n, "measurement_noise")
+    seed = loop_seed(seed, is_random(dist, noise))
+    if true_plant is None and dist is None and noise is None:
+        return None
+    run = run_uncertain(
+        controller,
+        x,
+        max_steps,
+        tol,
+        policy is InfeasiblePolicy.SHIFTED,
+        lambda k, code, xk, extra: _failure(controller, policy, k, code, xk, extra),
+        true_plant,
+        dist,
+        noise,
+        seed,
+    )
+    return _result(
+        controller,
+        run.records,
+        run.T,
+        run.converged,
+        run.failure,
+        tol,
+        states=run.states,
+        **run.fields,
+    )
+
+
+def _failure(controller, policy, k: int, code: int, xk: np.ndarray, extra: dict) -> dict:
+    """The ``failure`` of a loop stopped at step ``k`` (or raise, with ``on_infeasible="raise"``).
+
+    ``extra``: more keys (the measured state of a loop with measurement noise).
+    """
+    if code == DIVERGED:
+        return {"step": k, "state": xk, "status": "diverged", **extra}
+    status = STATUS_OF_CODE[code]
+    if policy is InfeasiblePolicy.RAISE:
+        y = extra.get("measured_state")
+        seen = "" if y is None else f" (measured state y = {_vec(y)})"
+        raise InfeasibleError(
+            f"{controller.name}: solve failed at step {k} ({status}) at state x = {_vec(xk)}{seen}",
+            step=k,
+            state=xk,
+            status=str(status),
+        )
+    return {"step": k, "state": xk, "status": status, **extra}
+
+
+def _vec(x: np.ndarray) -> str:
+    return np.array2string(x, precision=6, separator=", ")
+
+
 def _result(
-    controller, rec: StepRecords, T: int, converged: bool, failure, tol
+    controller,
+    rec: StepRecords,
+    T: int,
+    converged: bool,
+    failure,
+    tol,
+    states: np.ndarray | None = None,
+    **uncertain,
 ) -> ClosedLoopResult:
-    """The typed result of a loop (built once, from the stepper's records)."""
-    X = rec.states
+    """The typed result of a loop (built once, from the stepper's records).
+
+    ``states``: the true states when they are not the stepper's (a loop with uncertainty,
+    whose other fields come in ``uncertain``).
+    """
+    X = rec.states if states is None else states
     cons = controller.constraints
     if converged:
         status = "ok"
@@ -180,4 +275,5 @@ def _result(
         tol=tol,
         step_info=rec.step_info,
         extras={"solver_note": note} if (note := getattr(controller, "solver_note", "")) else {},
+        **uncertain,
     )

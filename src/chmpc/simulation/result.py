@@ -10,7 +10,12 @@ import numpy as np
 from chmpc._validation import finite_or_none
 from chmpc.control.status import SolveStatus
 
-__all__ = ["ClosedLoopResult", "deferred_values"]
+__all__ = ["SAFETY_TOL", "ClosedLoopResult", "deferred_values"]
+
+#: A barrier value ``>= -SAFETY_TOL`` and a state-constraint residual ``<= SAFETY_TOL`` count
+#: as satisfied in :attr:`ClosedLoopResult.safe` (the solution check's tolerance at states of
+#: order one, so that a nominal loop on its constraints' boundary is safe).
+SAFETY_TOL = 1e-6
 
 
 @dataclass(frozen=True)
@@ -65,6 +70,23 @@ class ClosedLoopResult:
     step_info : tuple of dict
         Per applied step, the controller's ``Solution.info`` (e.g. slack use); empty dicts
         for controllers that report nothing.
+    extras : dict
+        E.g. the controller's ``solver_note``.
+    measured_states : ndarray (T+1, n) or None
+        ``y(k) = x(k) + v(k)``, the states the controller saw (``None`` without measurement
+        noise: it saw the true ``states``).  ``states`` are always the true states, and the
+        barrier values, violations and :attr:`safe` are measured on them.
+    disturbances : ndarray (T, n) or None
+        The realisation ``w(0) .. w(T-1)``: ``x(k+1) = f_plant(x(k), u(k)) + w(k)``.
+    measurement_noise : ndarray (T+1, n) or None
+        The realisation ``v(0) .. v(T)``.
+    uncertainty : dict or None
+        ``None`` for the nominal closed loop (the controller's own model, no disturbance, no
+        measurement noise); else ``plant`` (a description, ``None``: the model),
+        ``disturbance`` and ``measurement_noise`` (descriptions or ``None``) and ``seed``.
+        The certificates of :mod:`chmpc.certificates` hold for nominal loops only.
+    seed : int or None
+        The seed of the loop's random draws (``None``: nothing was drawn).
     """
 
     states: np.ndarray
@@ -92,6 +114,29 @@ class ClosedLoopResult:
     tol: float
     step_info: tuple[dict, ...] = ()
     extras: dict = field(default_factory=dict)
+    measured_states: np.ndarray | None = None
+    disturbances: np.ndarray | None = None
+    measurement_noise: np.ndarray | None = None
+    uncertainty: dict | None = None
+    seed: int | None = None
+
+    @property
+    def is_nominal(self) -> bool:
+        """Whether this is the nominal closed loop (the model, no disturbance, no noise)."""
+        return self.uncertainty is None
+
+    @property
+    def safe(self) -> bool:
+        """Whether every true state ``x(0) .. x(T)`` satisfies every barrier and state polytope.
+
+        ``h_j(x(k)) >= -SAFETY_TOL`` and ``H x(k) - h <= SAFETY_TOL`` (:data:`SAFETY_TOL`);
+        without barriers and state polytopes every loop is safe.  A loop that stopped early is
+        judged on the states it reached (``status`` says why it stopped).
+        """
+        ok = self.min_barrier is None or self.min_barrier >= -SAFETY_TOL
+        return bool(
+            ok and (self.max_state_violation is None or self.max_state_violation <= SAFETY_TOL)
+        )
 
     @property
     def solve_time_median(self) -> float | None:
@@ -135,6 +180,25 @@ class ClosedLoopResult:
             "solve_time_median_s": finite_or_none(self.solve_time_median),
             "solve_time_p90_s": finite_or_none(self.solve_time_p90),
             "iterations_total": int(self.iterations.sum()),
+            "safe": self.safe,
+            "nominal": self.is_nominal,
+            **self._uncertainty_dict(),
+        }
+
+    def _uncertainty_dict(self) -> dict[str, Any]:
+        """The keys of a loop with uncertainty (none for the nominal loop)."""
+        if self.uncertainty is None:
+            return {}
+
+        def rows(a):
+            return None if a is None else a.tolist()
+
+        return {
+            "uncertainty": self.uncertainty,
+            "seed": self.seed,
+            "measured_states": rows(self.measured_states),
+            "disturbances": rows(self.disturbances),
+            "measurement_noise": rows(self.measurement_noise),
         }
 
 

@@ -88,4 +88,13 @@ class SolutionStepper:
                 float(V[0]) if T and np.isfinite(V[0]) else None,
             )
 
-        return LoopSteps(solve, shift, advance, lambda: np.array(cur["x"]), finish)
+        def applied() -> np.ndarray:
+            return cur["u"]
+
+        def move(k: int, y: np.ndarray, lk: float) -> None:
+            states.append(cur["x"])
+            inputs.append(np.asarray(cur["u"], dtype=float))
+            stage.append(lk)
+            cur["x"] = np.array(y, dtype=float)
+
+        return LoopSteps(solve, shift, advance, lambda: np.array(cur["x"]), finish, applied, move)

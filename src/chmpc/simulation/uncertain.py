@@ -1,0 +1,253 @@
+"""The closed loop on another plant, with disturbances and with measurement noise.
+
+:func:`chmpc.simulation.simulate` runs this loop when it is given a ``plant``, a
+``disturbance`` or a ``measurement_noise``.  At step ``k``::
+
+    y(k)   = x(k) + v(k)                     # the controller sees the measured state
+    u(k)   = the controller's input at y(k)  # (a shifted plan's input under "shifted")
+    l_k    = l(x(k), u(k))                   # the cost is paid on the true state
+    x(k+1) = f_plant(x(k), u(k)) + w(k)      # the plant moves the true state
+
+The loop converges when ``l_k <= tol`` and diverges when a true state ``x(k)`` leaves the
+divergence bound of ``x(0)``.  The controller's stepper records the states it solved at (the
+measured ones), the applied inputs and ``l_k``; this loop keeps the true states and the
+realisations ``w``, ``v``.  The disturbance and the measurement noise draw from two independent
+generators spawned from the seed (:func:`loop_generators`), so a seed's disturbance
+realisation does not change when measurement noise is added, nor with the controller.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from chmpc._validation import as_int
+from chmpc.control.stepper import DIVERGED, StepRecords, divergence_bound
+from chmpc.errors import ConfigurationError
+from chmpc.model.disturbance import AdditiveNoise, NoiseSequence
+from chmpc.simulation.steppers import SolutionStepper
+
+__all__ = [
+    "Plant",
+    "UncertainRun",
+    "as_plant",
+    "is_random",
+    "loop_generators",
+    "loop_seed",
+    "run_uncertain",
+]
+
+
+@dataclass(frozen=True)
+class Plant:
+    """The true dynamics of a closed loop: ``x(k+1) = step(x(k), u(k))``.
+
+    Attributes
+    ----------
+    step : callable(x, u) -> ndarray
+    description : str
+        For results (``repr`` of a system, ``"callable NAME"`` of a function).
+    checked : bool
+        Whether each successor must be checked (a user callable); a system's ``step`` is
+        trusted.
+    """
+
+    step: Callable[[np.ndarray, np.ndarray], Any]
+    description: str
+    checked: bool = False
+
+
+def as_plant(plant, system) -> Plant | None:
+    """``plant`` as the true dynamics of a loop on ``system``'s controller, or ``None``.
+
+    Parameters
+    ----------
+    plant : LinearSystem, NonlinearSystem, callable ``f(x, u)`` or None
+        A system (anything with ``step(x, u)``, ``n_x`` and ``n_u``) must have the dimensions of
+        the controller's model.  ``None``, the model itself, or a system with the model's
+        ``A`` and ``B`` is the model: ``None`` is returned (the nominal loop).
+    system : the controller's model
+
+    Raises
+    ------
+    ConfigurationError
+        Naming ``plant``: other dimensions, or not a system nor a callable.
+    """
+    if plant is None or plant is system:
+        return None
+    if callable(getattr(plant, "step", None)) and hasattr(plant, "n_x") and hasattr(plant, "n_u"):
+        if (plant.n_x, plant.n_u) != (system.n_x, system.n_u):
+            raise ConfigurationError(
+                f"plant: has {plant.n_x} states and {plant.n_u} inputs, the controller's model"
+                f" has {system.n_x} states and {system.n_u} inputs"
+            )
+        pa, pb = getattr(plant, "A", None), getattr(plant, "B", None)
+        ma, mb = getattr(system, "A", None), getattr(system, "B", None)
+        if pa is not None and ma is not None and np.array_equal(pa, ma) and np.array_equal(pb, mb):
+            return None
+        return Plant(plant.step, repr(plant))
+    if callable(plant):
+        name = getattr(plant, "__name__", type(plant).__name__)
+        return Plant(plant, f"callable {name}", checked=True)
+    raise ConfigurationError(
+        "plant: expected a LinearSystem, a NonlinearSystem or a callable f(x, u) -> x+, got"
+        f" {type(plant).__name__}"
+    )
+
+
+def is_random(*models: AdditiveNoise | None) -> bool:
+    """Whether any of the models draws from the loop's generators (not a given sequence)."""
+    return any(m is not None and not isinstance(m, NoiseSequence) for m in models)
+
+
+def loop_seed(seed, random: bool) -> int | None:
+    """The seed of a loop: ``seed`` checked (an integer >= 0), or a fresh one if it is random.
+
+    With ``seed=None`` a loop that draws anything gets a fresh seed from the operating
+    system's entropy; it is recorded in the result, so that the loop can be rerun.
+    """
+    if seed is None:
+        return int(np.random.default_rng().integers(2**63 - 1)) if random else None
+    return as_int("seed", seed, 0)
+
+
+def loop_generators(seed: int | None) -> tuple[np.random.Generator, np.random.Generator]:
+    """The disturbance's and the measurement noise's generators of a loop with this seed."""
+    gw, gv = np.random.SeedSequence(seed).spawn(2)
+    return np.random.default_rng(gw), np.random.default_rng(gv)
+
+
+def _checked(value, n: int, name: str, k: int) -> np.ndarray:
+    """A draw or a plant's successor as a finite vector of length ``n``, or raise naming ``name``."""
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise ConfigurationError(
+            f"{name}: returned {type(value).__name__} at step {k}, expected an array of length {n}"
+        ) from None
+    if arr.shape != (n,):
+        if arr.size != n:
+            raise ConfigurationError(
+                f"{name}: returned an array of shape {arr.shape} at step {k}, expected ({n},)"
+            )
+        arr = arr.reshape(n)
+    return arr
+
+
+def _finite(value, n: int, name: str, k: int) -> np.ndarray:
+    arr = _checked(value, n, name, k)
+    if not np.isfinite(arr).all():
+        raise ConfigurationError(f"{name}: returned NaN or inf at step {k}")
+    return arr
+
+
+@dataclass
+class UncertainRun:
+    """What :func:`run_uncertain` hands back to :func:`~chmpc.simulation.simulate`."""
+
+    records: StepRecords
+    states: np.ndarray
+    T: int
+    converged: bool
+    failure: dict | None
+    fields: dict[str, Any]
+
+
+def run_uncertain(
+    controller,
+    x0: np.ndarray,
+    max_steps: int,
+    tol: float,
+    keep_plan: bool,
+    fail: Callable[[int, int, np.ndarray, dict], dict],
+    plant: Plant | None,
+    disturbance: AdditiveNoise | None,
+    noise: AdditiveNoise | None,
+    seed: int | None,
+) -> UncertainRun:
+    """Run the loop of the module docstring from ``x0`` (arguments checked by ``simulate``).
+
+    ``fail(k, code, x, extra)`` turns a failed solve at step ``k`` into the result's
+    ``failure`` dict (or raises, with ``on_infeasible="raise"``).
+    """
+    system = controller.system
+    n = system.n_x
+    make = getattr(controller, "closed_loop_stepper", None)
+    stepper = make() if callable(make) else None
+    steps = None
+    gw, gv = loop_generators(seed)
+    W = None if disturbance is None else disturbance.realize(gw, max_steps, "disturbance")
+    V = None if noise is None else noise.realize(gv, max_steps + 1, "measurement_noise")
+    Wrec = None if disturbance is None else np.zeros((max_steps, n))
+    Vrec = None if noise is None else np.zeros((max_steps + 1, n))
+
+    def measure(k: int, x: np.ndarray) -> np.ndarray:
+        if noise is None:
+            return x
+        if V is not None:
+            v = V[k]
+        else:
+            v = _finite(noise.draw(k, x.copy(), None, gv), n, "measurement_noise", k)
+        Vrec[k] = v
+        return x + v
+
+    X = np.empty((max_steps + 1, n))
+    X[0] = x0
+    y = measure(0, x0)
+    if stepper is not None:
+        steps = stepper.start(y, max_steps, keep_plan)
+    if steps is None or steps.move is None or steps.applied is None:
+        steps = SolutionStepper(controller).start(y, max_steps, keep_plan)
+    solve, shift, applied, move = steps.solve, steps.shift, steps.applied, steps.move
+    step = system.step if plant is None else plant.step
+    check_step = plant is not None and plant.checked
+    stage = controller.cost.stage
+    bound = divergence_bound(x0)
+    converged, failure, T = False, None, 0
+    with np.errstate(over="ignore", invalid="ignore"):  # a diverging loop stops with a status
+        for k in range(max_steps):
+            xk = X[k]
+            if not float(np.abs(xk).max(initial=0.0)) <= bound:
+                code = DIVERGED
+            else:
+                code = solve(k)
+            if code and (code == DIVERGED or not (keep_plan and shift(k))):
+                seen = {"measured_state": np.array(y)} if noise is not None else {}
+                failure = fail(k, code, xk.copy(), seen)
+                break
+            u = np.array(applied(), dtype=float)
+            lk = stage(xk, u)
+            xn = step(xk, u)
+            xn = _checked(xn, n, "plant", k) if check_step else np.asarray(xn, dtype=float)
+            if disturbance is not None:
+                w = (
+                    W[k]
+                    if W is not None
+                    else _finite(disturbance.draw(k, xk.copy(), u, gw), n, "disturbance", k)
+                )
+                Wrec[k] = w
+                xn = xn + w
+            X[k + 1] = xn
+            T = k + 1
+            y = measure(k + 1, X[k + 1])
+            move(k, y, lk)
+            if lk <= tol:
+                converged = True
+                break
+        rec = steps.finish(T)
+    fields = {
+        "measured_states": None if noise is None else rec.states,
+        "disturbances": None if Wrec is None else Wrec[:T].copy(),
+        "measurement_noise": None if Vrec is None else Vrec[: T + 1].copy(),
+        "uncertainty": {
+            "plant": None if plant is None else plant.description,
+            "disturbance": None if disturbance is None else disturbance.describe(),
+            "measurement_noise": None if noise is None else noise.describe(),
+            "seed": seed,
+        },
+        "seed": seed,
+    }
+    return UncertainRun(rec, X[: T + 1].copy(), T, converged, failure, fields)
