@@ -337,7 +337,7 @@ BAD = [
         TINY + '\n[solver]\nname = "daqp"\noptions = { eps = 1 }\n',
         r"^solver\.options\.eps: unknown option for solver 'daqp'",
     ),
-    ("version", "version = 2\n" + TINY, r"^version: unsupported schema version 2"),
+    ("version", "version = 3\n" + TINY, r"^version: unsupported schema version 3"),
     (
         "names",
         edit("dt = 0.1", 'dt = 0.1\nstate_names = ["p"]'),

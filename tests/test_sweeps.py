@@ -157,7 +157,7 @@ def test_spec_ranges_and_plan_keys(tmp_path):
         (("certificate = true", "certificate = true\nclosed_loop = false"), "compute.certificate"),
         (("certificate = true", "certificate = 1"), "compute.certificate"),
         (("[compute]", "[compute]\nmax_steps = -3"), "compute.max_steps"),
-        (("version = 1", "version = 2"), "version"),
+        (("version = 1", "version = 3"), "version"),
     ],
 )
 def test_spec_errors_name_the_key(tmp_path, change, key):

@@ -4,7 +4,15 @@ from __future__ import annotations
 
 from typing import Any, TextIO
 
-from chmpc.cli.args import check_solver, fmt, positive_int, scenario_args, solver_arg, write_json
+from chmpc.cli.args import (
+    check_solver,
+    fmt,
+    positive_int,
+    scenario_args,
+    solver_arg,
+    uncertainty_args,
+    write_json,
+)
 
 __all__ = ["add_parsers", "certificate_table"]
 
@@ -22,6 +30,8 @@ def _cmd_analyze(args, out: TextIO, info: TextIO) -> int:
         solver=args.solver,
         max_steps=args.steps,
         on_infeasible="stop",
+        seed=args.seed,
+        nominal=args.nominal,
     )
     cert = analyze(ctrl, res, samples=args.samples)
     doc = {"scenario": sc.name, **res.to_dict(), **cert.to_dict()}
@@ -30,6 +40,10 @@ def _cmd_analyze(args, out: TextIO, info: TextIO) -> int:
         f"  closed loop: status {res.status}, {res.T} steps, J = {fmt(res.J)},"
         f" V_N(x0) = {fmt(res.open_loop_value)}\n"
     )
+    if not res.is_nominal:
+        from chmpc.cli.simulate import uncertainty_lines
+
+        info.write(uncertainty_lines(res))
     info.write(certificate_table(cert))
     write_json(doc, args.json, out)
     return 0
@@ -121,6 +135,7 @@ def add_parsers(sub: Any) -> None:
         "--steps", type=positive_int, metavar="T", help="step limit (default: the scenario's)"
     )
     solver_arg(a)
+    uncertainty_args(a)
     a.add_argument(
         "--samples",
         choices=["proof", "predicted", "trajectory"],

@@ -58,6 +58,23 @@ def scenario_args(p: argparse.ArgumentParser, several_M: bool = False) -> None:
     )
 
 
+def uncertainty_args(p: argparse.ArgumentParser) -> None:
+    """Add ``--seed`` and ``--nominal`` (the scenario's plant, disturbance, measurement noise)."""
+    p.add_argument(
+        "--seed",
+        type=nonneg_int,
+        metavar="S",
+        help="seed of the closed loop's disturbance and measurement noise (default: the"
+        " scenario's simulation.seed, else a fresh one, printed)",
+    )
+    p.add_argument(
+        "--nominal",
+        action="store_true",
+        help="leave out the scenario's [plant], [disturbance] and [measurement_noise]: the"
+        " nominal closed loop",
+    )
+
+
 def positive_int(text: str) -> int:
     """Argument type: an integer >= 1."""
     try:

@@ -13,6 +13,7 @@ from chmpc.cli.args import (
     positive_int,
     scenario_args,
     solver_arg,
+    uncertainty_args,
     write_json,
 )
 
@@ -44,7 +45,13 @@ def _cmd_simulate(args, out: TextIO, info: TextIO) -> int:
     if M is not None and N is None and M > sc.problem.N:
         N = None  # let MPCProblem report M > N with the scenario's N
     res = sc.simulate(
-        N, M, solver=args.solver, max_steps=args.steps, on_infeasible=args.on_infeasible
+        N,
+        M,
+        solver=args.solver,
+        max_steps=args.steps,
+        on_infeasible=args.on_infeasible,
+        seed=args.seed,
+        nominal=args.nominal,
     )
     doc = {"scenario": sc.name, **res.to_dict()}
     margin = None if res.max_state_violation is None else -res.max_state_violation
@@ -52,11 +59,13 @@ def _cmd_simulate(args, out: TextIO, info: TextIO) -> int:
         f"scenario {sc.name}: N={res.N} M={res.M} solver={res.solver}\n"
         f"  status {res.status} after {res.T} steps (converged: {res.converged})\n"
         f"  closed-loop cost J = {fmt(res.J if res.T else None)}"
-        f"   V_N(x0) = {fmt(res.open_loop_value)}\n"
+        f"   {'V_N(y(0))' if res.measured_states is not None else 'V_N(x0)'} ="
+        f" {fmt(res.open_loop_value)}\n"
         f"  smallest barrier value {fmt(res.min_barrier)}"
         f"   smallest state-constraint margin {fmt(margin)} (>= 0: satisfied)\n"
         f"  solve time median {_us(res.solve_time_median)}, p90 {_us(res.solve_time_p90)}\n"
     )
+    info.write(uncertainty_lines(res))
     if getattr(res, "extras", {}).get("solver_note"):
         info.write(f"  {res.extras['solver_note']}\n")
     if res.failure is not None and res.status == "diverged":
@@ -76,6 +85,22 @@ def _cmd_simulate(args, out: TextIO, info: TextIO) -> int:
     return 0
 
 
+def uncertainty_lines(res) -> str:
+    """What a loop with a plant, a disturbance or measurement noise ran with, and its safety."""
+    safe = "yes" if res.safe else "no"
+    if res.is_nominal:
+        return f"  safe (every state satisfies every barrier and state constraint): {safe}\n"
+    unc = res.uncertainty
+    parts = [f"plant {unc['plant'] or 'the model'}"]
+    for key, label in (("disturbance", "disturbance"), ("measurement_noise", "measurement noise")):
+        parts.append(f"{label} {unc[key]['kind'] if unc[key] else 'none'}")
+    seed = "-" if res.seed is None else str(res.seed)
+    return (
+        f"  not the nominal loop: {', '.join(parts)}; seed {seed}\n"
+        f"  safe on the true states (every barrier and state constraint): {safe}\n"
+    )
+
+
 def add_parsers(sub: Any) -> None:
     """Add ``scenarios`` and ``simulate`` to the subcommands ``sub`` (``parser.add_subparsers(...)``)."""
     sc = sub.add_parser("scenarios", help="list the built-in scenarios")
@@ -91,6 +116,7 @@ def add_parsers(sub: Any) -> None:
         "--steps", type=positive_int, metavar="T", help="step limit (default: the scenario's)"
     )
     solver_arg(s)
+    uncertainty_args(s)
     s.add_argument(
         "--on-infeasible",
         choices=["raise", "stop", "shifted"],

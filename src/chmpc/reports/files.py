@@ -93,6 +93,7 @@ def write_closed_loop(
         u = list(res.inputs[k]) if k < res.T else [""] * res.inputs.shape[1]
         lk = res.stage_costs[k] if k < res.T else ""
         rows.append([k, *res.states[k], *u, lk, *res.barrier_values[k]])
+    _uncertain_columns(res, scenario.state_names, header, rows)
     paths.append(write_csv(out / "trajectory.csv", header, rows))
     from chmpc.reports.figures import plot_closed_loop
 
@@ -104,3 +105,17 @@ def write_closed_loop(
 
     plt.close(fig)
     return paths
+
+
+def _uncertain_columns(res: ClosedLoopResult, names, header: list, rows: list) -> None:
+    """Append the measured states ``y_<state>`` and the disturbance ``w_<state>`` columns.
+
+    Only for a loop that has them (with another plant, disturbances or measurement noise the
+    state columns are the true states); ``w`` is empty in the last row (``x(T)`` has none).
+    """
+    for prefix, arr, last in (("y_", res.measured_states, True), ("w_", res.disturbances, False)):
+        if arr is None:
+            continue
+        header.extend(f"{prefix}{n}" for n in names)
+        for k, row in enumerate(rows):
+            row.extend(arr[k] if (last or k < res.T) else [""] * len(names))

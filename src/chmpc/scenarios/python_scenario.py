@@ -15,12 +15,14 @@ from chmpc._validation import as_int, as_scalar
 from chmpc.errors import ConfigurationError, ScenarioError
 from chmpc.linear.backends.registry import DEFAULT_SOLVER
 from chmpc.linear.controller import ConstraintHorizonMPC
+from chmpc.model.disturbance import as_noise
 from chmpc.model.problem import MPCProblem
 from chmpc.nonlinear.controller import NonlinearMPC
 from chmpc.nonlinear.problem import NonlinearProblem
 from chmpc.scenarios.runner import ScenarioRunner
 from chmpc.scenarios.toml_scenario import Scenario
 from chmpc.simulation.closed_loop import DEFAULT_TOL, InfeasiblePolicy
+from chmpc.simulation.uncertain import as_plant
 
 __all__ = ["PythonScenario", "load_python_scenario"]
 
@@ -58,6 +60,12 @@ class PythonScenario(ScenarioRunner):
         The file it was loaded from (set by :func:`load_python_scenario`).
     extras : dict
         Anything else the file wants to carry (e.g. obstacle geometry for its figure).
+    plant : LinearSystem, NonlinearSystem or callable ``f(x, u)``, optional
+        The true dynamics of the closed loop (default: the problem's system).
+    disturbance, measurement_noise : AdditiveNoise, array or callable, optional
+        As in :func:`~chmpc.simulation.simulate` (see :mod:`chmpc.model.disturbance`).
+    seed : int, optional
+        The seed of the closed loop's random draws.
     """
 
     name: str
@@ -75,6 +83,10 @@ class PythonScenario(ScenarioRunner):
     extras: dict = field(default_factory=dict)
     state_units: tuple[str, ...] = ()
     input_units: tuple[str, ...] = ()
+    plant: Any = None
+    disturbance: Any = None
+    measurement_noise: Any = None
+    seed: int | None = None
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
@@ -119,6 +131,11 @@ class PythonScenario(ScenarioRunner):
         object.__setattr__(self, "state_units", su)
         object.__setattr__(self, "input_units", uu)
         object.__setattr__(self, "extras", dict(self.extras or {}))
+        as_plant(self.plant, prob.system)  # checked here; the loop uses the object as given
+        for key in ("disturbance", "measurement_noise"):
+            object.__setattr__(self, key, as_noise(getattr(self, key), n, key))
+        if self.seed is not None:
+            object.__setattr__(self, "seed", as_int("seed", self.seed, 0))
 
     @property
     def system(self):

@@ -13,7 +13,8 @@ class ScenarioRunner:
     """The ``simulate`` method shared by every scenario type.
 
     Needs ``x0``, ``max_steps``, ``tol``, ``on_infeasible``, ``name`` and
-    ``controller(N, M, solver)``.
+    ``controller(N, M, solver)``; ``plant``, ``disturbance``, ``measurement_noise`` and
+    ``seed`` are used where the scenario has them.
     """
 
     def simulate(
@@ -25,15 +26,40 @@ class ScenarioRunner:
         max_steps: int | None = None,
         x0=None,
         on_infeasible: str | None = None,
+        seed: int | None = None,
+        nominal: bool = False,
     ) -> ClosedLoopResult:
-        """Run the scenario's closed loop (arguments override the scenario's settings)."""
+        """Run the scenario's closed loop (arguments override the scenario's settings).
+
+        ``seed`` overrides the scenario's seed; ``nominal=True`` leaves out the scenario's
+        plant, disturbance and measurement noise (the nominal loop, which the certificates
+        speak about).
+        """
         start = self.x0 if x0 is None else x0
         if start is None:
             raise ConfigurationError(f"x0: scenario '{self.name}' gives no initial state; pass x0")
+        extra = {} if nominal else self.uncertainty(seed)
         return simulate(
             self.controller(N, M, solver),
             start,
             max_steps=self.max_steps if max_steps is None else max_steps,
             tol=self.tol,
             on_infeasible=on_infeasible or self.on_infeasible,
+            **extra,
         )
+
+    def uncertainty(self, seed: int | None = None) -> dict:
+        """The scenario's ``plant``, ``disturbance``, ``measurement_noise`` and ``seed``.
+
+        As keyword arguments of :func:`~chmpc.simulation.simulate` (``seed`` overrides the
+        scenario's); empty for a scenario that states none of them.
+        """
+        out = {
+            k: v
+            for k in ("plant", "disturbance", "measurement_noise")
+            if (v := getattr(self, k, None)) is not None
+        }
+        seed = getattr(self, "seed", None) if seed is None else seed
+        if seed is not None:
+            out["seed"] = seed
+        return out

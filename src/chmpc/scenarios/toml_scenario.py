@@ -1,4 +1,4 @@
-"""TOML scenario files (schema version 1): every key validated, errors name the key."""
+"""TOML scenario files (schema versions 1 and 2): every key validated, errors name the key."""
 
 from __future__ import annotations
 
@@ -13,15 +13,19 @@ from chmpc.linear.backends.registry import DEFAULT_SOLVER, SOLVERS
 from chmpc.linear.controller import ConstraintHorizonMPC
 from chmpc.model.constraints import AffineCBF, Constraints, InputBox, InputPolytope, StatePolytope
 from chmpc.model.cost import QuadraticCost
+from chmpc.model.disturbance import AdditiveNoise
 from chmpc.model.problem import MPCProblem
 from chmpc.model.systems import LinearSystem
 from chmpc.scenarios.runner import ScenarioRunner
+from chmpc.scenarios.uncertainty import UNCERTAINTY_SECTIONS, parse_uncertainty
 from chmpc.simulation.closed_loop import DEFAULT_TOL, InfeasiblePolicy
 
-__all__ = ["SCHEMA_VERSION", "Scenario", "scenario_from_dict"]
+__all__ = ["SCHEMA_VERSION", "SCHEMA_VERSIONS", "Scenario", "scenario_from_dict"]
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+SCHEMA_VERSIONS = (1, 2)
 _TOP = {
+    *UNCERTAINTY_SECTIONS,
     "version",
     "name",
     "description",
@@ -55,7 +59,7 @@ _SECTIONS: dict[str, set[str]] = {
     "state_constraints": {"name", "H", "h", "horizon"},
     "barriers": {"name", "c", "d", "gamma", "horizon"},
     "horizon": {"N", "M"},
-    "simulation": {"x0", "max_steps", "tol", "on_infeasible"},
+    "simulation": {"x0", "max_steps", "tol", "on_infeasible", "seed"},
     "solver": {"name", "options"},
 }
 
@@ -86,6 +90,12 @@ class Scenario(ScenarioRunner):
         File path or ``"builtin:NAME"``.
     state_units, input_units : tuple of str
         Units of the states and inputs for axis labels (``"m"``, ``"m/s"``; empty: none given).
+    plant : LinearSystem or None
+        The true dynamics of the closed loop (``[plant]``; ``None``: the model).
+    disturbance, measurement_noise : AdditiveNoise or None
+        ``[disturbance]`` and ``[measurement_noise]`` (see :mod:`chmpc.model.disturbance`).
+    seed : int or None
+        ``simulation.seed``: the seed of the closed loop's random draws.
     """
 
     name: str
@@ -102,6 +112,10 @@ class Scenario(ScenarioRunner):
     source: str = ""
     state_units: tuple[str, ...] = ()
     input_units: tuple[str, ...] = ()
+    plant: LinearSystem | None = None
+    disturbance: AdditiveNoise | None = None
+    measurement_noise: AdditiveNoise | None = None
+    seed: int | None = None
 
     @property
     def system(self) -> LinearSystem:
@@ -196,18 +210,32 @@ def _number(value: Any, key: str) -> float:
     return float(_typed(value, key, (int, float), "a number"))
 
 
-def _build(data: dict[str, Any], source: str) -> Scenario:
-    _check_keys(data, _TOP, "")
-    version = data.get("version", SCHEMA_VERSION)
+def _schema_version(data: dict[str, Any]) -> int:
+    """The file's schema version (default 1); the keys of version 2 need ``version = 2``."""
+    version = data.get("version", 1)
     if isinstance(version, bool) or not isinstance(version, int):  # True == 1 == 1.0
         raise ScenarioError(
-            f"version: expected the integer {SCHEMA_VERSION}, got {type(version).__name__}"
-            f" {version!r}"
+            f"version: expected the integer 1 or 2, got {type(version).__name__} {version!r}"
         )
-    if version != SCHEMA_VERSION:
+    if version not in SCHEMA_VERSIONS:
         raise ScenarioError(
-            f"version: unsupported schema version {version!r} (this chmpc reads {SCHEMA_VERSION})"
+            f"version: unsupported schema version {version!r} (this chmpc reads"
+            f" {', '.join(map(str, SCHEMA_VERSIONS))})"
         )
+    if version < 2:
+        sim = data.get("simulation")
+        newer = [k for k in UNCERTAINTY_SECTIONS if k in data]
+        newer += ["simulation.seed"] if isinstance(sim, dict) and "seed" in sim else []
+        if newer:
+            raise ScenarioError(
+                f"{newer[0]}: needs schema version 2 (put version = 2 at the top of the file)"
+            )
+    return version
+
+
+def _build(data: dict[str, Any], source: str) -> Scenario:
+    _check_keys(data, _TOP, "")
+    _schema_version(data)
     for req in _REQUIRED:
         if req not in data:
             raise ScenarioError(f"{req}: missing required table [{req}]")
@@ -363,6 +391,11 @@ def _build(data: dict[str, Any], source: str) -> Scenario:
             f"simulation.on_infeasible: unknown policy {policy!r} (raise, stop or shifted)"
         )
 
+    seed = _int_or_none(simd.get("seed"), "simulation.seed")
+    if seed is not None and seed < 0:
+        raise ScenarioError(f"simulation.seed: must be >= 0, got {seed}")
+    uncertain = parse_uncertainty(data, system)
+
     solvd = data.get("solver", {})
     solver = str(_typed(solvd.get("name", DEFAULT_SOLVER), "solver.name", (str,), "a string"))
     if solver not in SOLVERS:
@@ -394,6 +427,10 @@ def _build(data: dict[str, Any], source: str) -> Scenario:
         source,
         state_units,
         input_units,
+        uncertain.plant,
+        uncertain.disturbance,
+        uncertain.measurement_noise,
+        seed,
     )
 
 

@@ -70,11 +70,17 @@ class SweepPlan:
             "state_names": _canonical(names),
             "spec": _canonical(sp.doc),
             "seed": str(sp.seed),
+            "loop_seeds": str(len(sp.seeds)) if sp.seeds else "",
         }
 
 
 def plan_sweep(spec: SweepSpec) -> SweepPlan:
-    """Resolve a spec into keyed points (settings slowest, initial states fastest)."""
+    """Resolve a spec into keyed points (settings slowest, then initial states, then seeds).
+
+    A point of a sweep with uncertainty carries its loop's ``seed`` (when the loops draw
+    random numbers) and the spec's own uncertainty tables in its parameters, so both are part
+    of its key.
+    """
     sc = spec.scenario.scenario
     c = spec.compute
     common = {
@@ -88,21 +94,29 @@ def plan_sweep(spec: SweepSpec) -> SweepPlan:
         "certificate_samples": c.certificate_samples,
         "state_certificate": c.state_certificate,
     }
+    if spec.uncertainty_doc:
+        common["uncertainty"] = spec.uncertainty_doc
     x0s = [[float(v) for v in x] for x in spec.x0s]
+    seeds = spec.loop_seeds()
     points: list[SweepPoint] = []
     seen: set[str] = set()
     dup = 0
     for N, M, g in spec.settings():
         for x0 in x0s:
-            params = {"N": N, "M": M, "gamma": g, "x0": x0, **common}
-            key = _sha(
-                _canonical({"scenario": spec.scenario.digest, "params": params, "schema": SCHEMA})
-            )
-            if key in seen:
-                dup += 1
-                continue
-            seen.add(key)
-            points.append(SweepPoint(key, len(points), params))
+            for seed in seeds:
+                params = {"N": N, "M": M, "gamma": g, "x0": x0, **common}
+                if seed is not None:
+                    params["seed"] = seed
+                key = _sha(
+                    _canonical(
+                        {"scenario": spec.scenario.digest, "params": params, "schema": SCHEMA}
+                    )
+                )
+                if key in seen:
+                    dup += 1
+                    continue
+                seen.add(key)
+                points.append(SweepPoint(key, len(points), params))
     spec_hash = _sha("\n".join(p.key for p in points))
     return SweepPlan(spec, points, spec_hash, dup)
 

@@ -27,6 +27,8 @@ class PointResult:
         The CBF decay rate of every barrier (``None``: the scenario's own).
     x0 : tuple of float
         Initial state.
+    seed : int or None
+        The seed of the loop's disturbance and measurement noise (``None``: nothing drawn).
     status : str or None
         Closed loop: ``"ok"`` (converged), ``"infeasible"``, ``"max_steps"``; ``"error"`` when
         the point raised a chmpc error (see ``error``).
@@ -38,7 +40,10 @@ class PointResult:
     V_N0 : float or None
         ``V_N(x0)`` (``None`` if the first solve failed).
     min_barrier, max_state_violation : float or None
-        Over the closed-loop states.
+        Over the closed-loop states (the true states of a loop with uncertainty).
+    safe : bool or None
+        Whether every true state satisfies every barrier and state polytope
+        (:attr:`~chmpc.simulation.ClosedLoopResult.safe`).
     failure_step : int or None
         Step of the failed solve for an infeasible closed loop (0: infeasible start).
     solves : int
@@ -87,6 +92,7 @@ class PointResult:
     M: int
     gamma: float | None
     x0: tuple[float, ...]
+    seed: int | None = None
     status: str | None = None
     converged: bool | None = None
     T: int | None = None
@@ -94,6 +100,7 @@ class PointResult:
     V_N0: float | None = None
     min_barrier: float | None = None
     max_state_violation: float | None = None
+    safe: bool | None = None
     failure_step: int | None = None
     solves: int = 0
     iterations: int | None = None

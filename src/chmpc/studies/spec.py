@@ -13,11 +13,13 @@ import numpy as np
 
 from chmpc.errors import ConfigurationError, ScenarioError
 from chmpc.scenarios.toml_file import read_toml_file
+from chmpc.scenarios.uncertainty import UNCERTAINTY_SECTIONS, Uncertainty, parse_uncertainty
 from chmpc.studies.scenario_ref import ScenarioRef, _canonical, resolve_scenario
 from chmpc.studies.worker import _problem
 
 __all__ = [
     "SPEC_VERSION",
+    "SPEC_VERSIONS",
     "ComputeOptions",
     "SweepSpec",
     "load_sweep_spec",
@@ -25,7 +27,8 @@ __all__ = [
     "with_compute",
 ]
 
-SPEC_VERSION = 1
+SPEC_VERSION = 2
+SPEC_VERSIONS = (1, 2)
 
 
 @dataclass(frozen=True)
@@ -101,10 +104,16 @@ class SweepSpec:
         The initial states, in order.
     compute : ComputeOptions
     seed : int
-        Seed of the sampled initial states.
+        Seed of the sampled initial states (and of the closed loops of a sweep with a random
+        disturbance or measurement noise but no ``seeds``: see :meth:`loop_seeds`).
     doc : dict
         The spec document (for the store's ``meta`` table).
     source : str
+    seeds : tuple of int
+        ``[monte_carlo]``: one point per seed (and setting and initial state); empty: none.
+    uncertainty_doc : dict
+        The spec's own ``[plant]``, ``[disturbance]`` and ``[measurement_noise]`` tables
+        (they replace the scenario's tables of the same name; part of every point's key).
     """
 
     name: str
@@ -118,6 +127,29 @@ class SweepSpec:
     seed: int = 0
     doc: dict = field(default_factory=dict)
     source: str = "<code>"
+    seeds: tuple[int, ...] = ()
+    uncertainty_doc: dict = field(default_factory=dict)
+
+    def uncertainty(self) -> Uncertainty:
+        """The loops' plant, disturbance and measurement noise (the spec's over the scenario's)."""
+        sc = self.scenario.scenario
+        base = Uncertainty(sc.plant, sc.disturbance, sc.measurement_noise)
+        own = parse_uncertainty(self.uncertainty_doc, sc.problem.system, ConfigurationError)
+        return own.over(base)
+
+    def loop_seeds(self) -> tuple[int | None, ...]:
+        """The seeds of each (setting, initial state): ``seeds``, else one, else ``(None,)``.
+
+        A sweep whose loops draw random numbers but that names no ``seeds`` runs each point
+        once with the scenario's ``simulation.seed`` (else the spec's ``seed``); a nominal
+        sweep, or one on another plant alone, has no seed (``None``).
+        """
+        if self.seeds:
+            return self.seeds
+        if self.uncertainty().random:
+            sc = self.scenario.scenario
+            return (sc.seed if sc.seed is not None else self.seed,)
+        return (None,)
 
     @classmethod
     def build(
@@ -131,6 +163,8 @@ class SweepSpec:
         name: str = "sweep",
         description: str = "",
         seed: int = 0,
+        seeds: Sequence[int] | None = None,
+        uncertainty: dict | None = None,
     ) -> SweepSpec:
         """Make a spec in code.
 
@@ -147,7 +181,13 @@ class SweepSpec:
         compute : ComputeOptions, optional
         name, description : str
         seed : int
-            Recorded (the states are given already).
+            Recorded (the states are given already); the loops' seed when they draw random
+            numbers and ``seeds`` is not given.
+        seeds : sequence of int, optional
+            Monte Carlo: one point per seed.
+        uncertainty : dict, optional
+            ``{"plant": {...}, "disturbance": {...}, "measurement_noise": {...}}`` as in a
+            spec file (tables replacing the scenario's).
         """
         ref = scenario if isinstance(scenario, ScenarioRef) else resolve_scenario(scenario)
         sc = ref.scenario
@@ -177,6 +217,8 @@ class SweepSpec:
             compute or ComputeOptions(),
             int(seed),
             {"built_in_code": True, "N": list(Ns), "M": list(Ms)},
+            seeds=tuple(_seed_list(list(seeds), "seeds")) if seeds is not None else (),
+            uncertainty_doc=_uncertainty_doc(uncertainty or {}),
         )
         spec.validate()
         return spec
@@ -224,6 +266,22 @@ class SweepSpec:
                 raise ConfigurationError(
                     f"grid: the setting N={N}, M={M}, gamma={g}: {exc}"
                 ) from None
+        self._validate_uncertainty()
+
+    def _validate_uncertainty(self) -> None:
+        """Monte Carlo needs something random; certificates need the nominal loop."""
+        unc = self.uncertainty()
+        if self.seeds and not unc.random:
+            raise ConfigurationError(
+                "monte_carlo.seeds: the seeds change nothing: neither the spec nor the scenario"
+                " gives a random [disturbance] or [measurement_noise]"
+            )
+        if not unc.nominal and self.compute.certificate:
+            raise ConfigurationError(
+                "compute.certificate: the certificates hold for the nominal closed loop only;"
+                " this sweep's loops run with a plant, a disturbance or measurement noise (set"
+                " certificate = false, or certify in a sweep without them)"
+            )
 
     def settings(self) -> list[tuple[int, int, float | None]]:
         """The swept ``(N, M, gamma)`` with ``M <= N``, in order (N slowest, gamma fastest)."""
@@ -249,7 +307,19 @@ def load_sweep_spec(path: str | Path) -> SweepSpec:
     return sweep_spec_from_dict(data, source=str(p), base_dir=p.parent)
 
 
-_TOP = {"version", "name", "description", "seed", "scenario", "grid", "initial_states", "compute"}
+_TOP = {
+    "version",
+    "name",
+    "description",
+    "seed",
+    "scenario",
+    "grid",
+    "initial_states",
+    "compute",
+    "monte_carlo",
+    *UNCERTAINTY_SECTIONS,
+}
+_V2_KEYS = ("monte_carlo", *UNCERTAINTY_SECTIONS)
 _GRID = {"N", "M", "gamma"}
 _COMPUTE = {
     "closed_loop",
@@ -401,11 +471,7 @@ def _vector(v: Any, key: str, n: int | None = None) -> list[float]:
 
 def _parse_spec(data: dict[str, Any], source: str, base_dir) -> SweepSpec:
     _keys(data, _TOP, "")
-    version = data.get("version", SPEC_VERSION)
-    if version != SPEC_VERSION:
-        raise ConfigurationError(
-            f"version: unsupported sweep spec version {version!r} (this chmpc reads {SPEC_VERSION})"
-        )
+    _spec_version(data)
     name = data.get("name", Path(source).stem)
     if not isinstance(name, str):
         raise ConfigurationError(f"name: expected a string, got {name!r}")
@@ -478,9 +544,64 @@ def _parse_spec(data: dict[str, Any], source: str, base_dir) -> SweepSpec:
         seed,
         json.loads(_canonical(data)),
         source,
+        seeds=_monte_carlo(data.get("monte_carlo")),
+        uncertainty_doc=_uncertainty_doc(data),
     )
     spec.validate()
     return spec
+
+
+def _spec_version(data: dict[str, Any]) -> int:
+    """The spec's version (default 1); ``[monte_carlo]`` and the uncertainty tables need 2."""
+    version = data.get("version", 1)
+    if isinstance(version, bool) or version not in SPEC_VERSIONS:
+        raise ConfigurationError(
+            f"version: unsupported sweep spec version {version!r} (this chmpc reads"
+            f" {', '.join(map(str, SPEC_VERSIONS))})"
+        )
+    newer = [k for k in _V2_KEYS if k in data]
+    if version < 2 and newer:
+        raise ConfigurationError(
+            f"{newer[0]}: needs sweep spec version 2 (put version = 2 at the top of the file)"
+        )
+    return version
+
+
+def _seed_list(values: list, key: str) -> list[int]:
+    if not values:
+        raise ConfigurationError(f"{key}: empty")
+    out = []
+    for v in values:
+        if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v < 2**63:
+            raise ConfigurationError(f"{key}: expected integers in [0, 2^63), got {v!r}")
+        out.append(int(v))
+    if len(set(out)) != len(out):
+        raise ConfigurationError(f"{key}: a seed is repeated (each seed is one point)")
+    return out
+
+
+def _monte_carlo(table: Any) -> tuple[int, ...]:
+    """``[monte_carlo]``: ``seeds`` (a list or range table) or ``runs`` (seeds 0 .. runs-1)."""
+    if table is None:
+        return ()
+    _keys(table, {"seeds", "runs"}, "monte_carlo")
+    if ("seeds" in table) == ("runs" in table):
+        raise ConfigurationError("monte_carlo: give exactly one of seeds and runs")
+    if "runs" in table:
+        return tuple(range(_int(table["runs"], "monte_carlo.runs", 1)))
+    v = table["seeds"]
+    if isinstance(v, dict):
+        v = _values(v, "monte_carlo.seeds", True)
+    elif not isinstance(v, list):
+        raise ConfigurationError(
+            f"monte_carlo.seeds: expected a list of integers or a range table, got {v!r}"
+        )
+    return tuple(_seed_list(v, "monte_carlo.seeds"))
+
+
+def _uncertainty_doc(data: dict[str, Any]) -> dict[str, Any]:
+    """The spec's own uncertainty tables (canonical JSON types), keyed by their names."""
+    return json.loads(_canonical({k: data[k] for k in UNCERTAINTY_SECTIONS if k in data}))
 
 
 def _states_block(b: Any, where: str, sc, names: Sequence[str], seed: int) -> np.ndarray:

@@ -30,7 +30,7 @@ __all__ = [
 ]
 
 FORMAT = "chmpc-sweep-store"
-SCHEMA = "2"
+SCHEMA = "3"
 _SQLITE_HEADER = b"SQLite format 3\x00"
 
 
@@ -102,8 +102,15 @@ class StoreSummary:
     points_done : int
     status_counts : dict
     settings : list of dict
-        Per ``(N, M, gamma)``: points, counts per status, mean J over converged loops,
-        smallest barrier value, largest betas.
+        Per ``(N, M, gamma)``: points, counts per status, mean J over converged loops, mean
+        J over the loops that were not stopped by a failure (``J_mean_run``: status ``ok`` or
+        ``max_steps``; with a persistent disturbance few loops converge),
+        ``loops`` (points with a closed loop), ``safe`` (of those, the loops that ran to the
+        end, status ``ok`` or ``max_steps``, with every true state satisfying every barrier
+        and state polytope: a loop stopped by a failed solve is not counted as safe, as what
+        its plant does next is unknown), ``safe_states`` (the loops whose states, as far as
+        they ran, are safe) and ``safe_fraction = safe / loops``, smallest barrier value,
+        largest betas.
     runs : list of dict
     compute_seconds : float
         Sum of the per-point compute times.
@@ -147,14 +154,16 @@ class StoreSummary:
         if self.settings:
             lines.append(
                 f"  {'N':>4s} {'M':>4s} {'gamma':>6s} {'points':>7s} {'ok':>6s} {'infeas':>6s}"
-                f" {'maxst':>6s} {'mean J (ok)':>12s} {'min h':>10s} {'cert beta':>10s}"
+                f" {'maxst':>6s} {'mean J (ok)':>12s} {'mean J (run)':>12s} {'safe':>6s}"
+                f" {'min h':>10s} {'cert beta':>10s}"
                 f" {'state beta':>10s} {'thm1 ok':>7s} {'post ok':>7s}"
             )
             for s in self.settings:
                 lines.append(
                     f"  {s['N']:4d} {s['M']:4d} {f(s['gamma'], '6.3g'):>6s} {s['points']:7d}"
                     f" {s['ok']:6d} {s['infeasible']:6d} {s['max_steps']:6d}"
-                    f" {f(s['J_mean'], '12.6g'):>12s} {f(s['min_barrier'], '10.4g'):>10s}"
+                    f" {f(s['J_mean'], '12.6g'):>12s} {f(s['J_mean_run'], '12.6g'):>12s}"
+                    f" {f(s['safe_fraction'], '6.3f'):>6s} {f(s['min_barrier'], '10.4g'):>10s}"
                     f" {f(s['cert_beta_max'], '10.4g'):>10s} {f(s['state_beta_max'], '10.4g'):>10s}"
                     f" {f(s['theorem1_certified'], 'd'):>7s} {f(s['post_certified'], 'd'):>7s}"
                 )
@@ -540,6 +549,9 @@ class ResultStore:
             key=lambda kv: (kv[0][0], kv[0][1], -1.0 if kv[0][2] is None else kv[0][2]),
         ):
             ok = [r.J for r in rs if r.status == "ok" and r.J is not None]
+            run = [r.J for r in rs if r.status in ("ok", "max_steps") and r.J is not None]
+            loops = [r for r in rs if r.safe is not None]
+            safe = sum(bool(r.safe) and r.status in ("ok", "max_steps") for r in loops)
             mb = [r.min_barrier for r in rs if r.min_barrier is not None]
             cb = [r.cert_beta for r in rs if r.cert_beta is not None]
             sb = [r.state_beta for r in rs if r.state_beta is not None]
@@ -553,6 +565,11 @@ class ResultStore:
                     "infeasible": sum(r.status == "infeasible" for r in rs),
                     "max_steps": sum(r.status == "max_steps" for r in rs),
                     "J_mean": sum(ok) / len(ok) if ok else None,
+                    "J_mean_run": sum(run) / len(run) if run else None,
+                    "loops": len(loops),
+                    "safe": safe,
+                    "safe_states": sum(bool(r.safe) for r in loops),
+                    "safe_fraction": safe / len(loops) if loops else None,
                     "min_barrier": min(mb) if mb else None,
                     "cert_beta_max": max(cb) if cb else None,
                     "state_beta_max": max(sb) if sb else None,

@@ -18,6 +18,7 @@ __all__ = ["SweepController", "run_chunk"]
 
 _TRACE_ENV = "CHMPC_SWEEP_TRACE"
 _SCENARIO_CACHE: dict[str, Any] = {}
+_UNCERTAINTY_CACHE: dict[tuple, Any] = {}  # (scenario digest, canonical doc) -> parsed
 
 
 def _problem(sc, N: int, M: int, gamma: float | None):
@@ -103,7 +104,7 @@ def run_chunk(payload: dict) -> TaskRecord:
             )
             controllers[ckey] = ctrl
             build += time.perf_counter() - tb
-        res, solve_s = _compute_point(ctrl, key, idx, params)
+        res, solve_s = _compute_point(ctrl, key, idx, params, sc, payload["scenario_digest"])
         results.append(res)
         timings.append(PointTiming(key, time.perf_counter() - tp, solve_s))
         if trace:
@@ -120,7 +121,45 @@ def _finite(v) -> float | None:
     return None if math.isnan(v) else v
 
 
-def _compute_point(ctrl, key: str, idx: int, params: dict) -> tuple[PointResult, float]:
+def _loop_uncertainty(params: dict, sc, digest: str) -> dict:
+    """The point's plant, disturbance, measurement noise and seed (keywords of ``simulate``).
+
+    The scenario's own tables (the worker's scenario), replaced by the spec's
+    (``params["uncertainty"]``, parsed once per worker process).
+    """
+    from chmpc.errors import ConfigurationError
+    from chmpc.scenarios.uncertainty import Uncertainty, parse_uncertainty
+
+    doc = params.get("uncertainty")
+    unc = Uncertainty(
+        getattr(sc, "plant", None),
+        getattr(sc, "disturbance", None),
+        getattr(sc, "measurement_noise", None),
+    )
+    if doc:
+        ck = _canonical(doc)
+        own = _UNCERTAINTY_CACHE.get((digest, ck))
+        if own is None:
+            own = parse_uncertainty(doc, sc.problem.system, ConfigurationError)
+            _UNCERTAINTY_CACHE[(digest, ck)] = own
+        unc = own.over(unc)
+    out = {
+        k: v
+        for k, v in (
+            ("plant", unc.plant),
+            ("disturbance", unc.disturbance),
+            ("measurement_noise", unc.measurement_noise),
+        )
+        if v is not None
+    }
+    if params.get("seed") is not None:
+        out["seed"] = params["seed"]
+    return out
+
+
+def _compute_point(
+    ctrl, key: str, idx: int, params: dict, sc, digest: str
+) -> tuple[PointResult, float]:
     from chmpc.certificates.analysis import analyze, analyze_states
     from chmpc.simulation.closed_loop import simulate
 
@@ -132,6 +171,7 @@ def _compute_point(ctrl, key: str, idx: int, params: dict) -> tuple[PointResult,
         "M": params["M"],
         "gamma": params["gamma"],
         "x0": tuple(params["x0"]),
+        "seed": params.get("seed"),
     }
     out: dict[str, Any] = {}
     solves = 0
@@ -140,7 +180,14 @@ def _compute_point(ctrl, key: str, idx: int, params: dict) -> tuple[PointResult,
         VN0 = None
         if params["closed_loop"]:
             ctrl.reset()
-            res = simulate(ctrl, x0, params["max_steps"], params["tol"], "stop")
+            res = simulate(
+                ctrl,
+                x0,
+                params["max_steps"],
+                params["tol"],
+                "stop",
+                **_loop_uncertainty(params, sc, digest),
+            )
             solves += res.T + (1 if res.failure is not None else 0)
             solve_s = float(res.solve_times.sum())
             VN0 = res.open_loop_value
@@ -152,6 +199,7 @@ def _compute_point(ctrl, key: str, idx: int, params: dict) -> tuple[PointResult,
                 V_N0=_finite(res.open_loop_value),
                 min_barrier=_finite(res.min_barrier),
                 max_state_violation=_finite(res.max_state_violation),
+                safe=res.safe,
                 failure_step=None if res.failure is None else int(res.failure["step"]),
                 iterations=int(res.iterations.sum()),
             )
