@@ -339,3 +339,30 @@ def test_python_scenarios_carry_a_plant_and_noise(paper_scenario):
         PythonScenario("py", paper_scenario.problem, measurement_noise=UniformNoise(bound=[1.0]))
     with pytest.raises(ConfigurationError, match="^seed: must be >= 0"):
         PythonScenario("py", paper_scenario.problem, seed=-2)
+
+
+def test_the_python_snippet_of_docs_disturbances_prints_what_it_says(capsys):
+    from pathlib import Path
+
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "disturbances.md").read_text()
+    snippet = re.findall(r"```python\n(.*?)```", doc, re.S)[0]
+    exec(compile(snippet, "docs/disturbances.md", "exec"), {})
+    lines = capsys.readouterr().out.splitlines()
+    claimed = re.findall(r"# (max_steps .*|\(151, 4\).*|not the nominal .*)$", snippet, re.M)
+    assert lines[0] == claimed[0] and lines[1].startswith("(151, 4) (151, 4) (150, 4)")
+    assert lines[2].startswith("not the nominal closed loop (plant")
+
+
+def test_the_monte_carlo_example_runs(tmp_path):
+    import runpy
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "examples" / "disturbance_monte_carlo.py"
+    mod = runpy.run_path(str(path))
+    mod["main"](["--out", str(tmp_path), "--workers", "1", "--runs", "4"])
+    assert (tmp_path / "disturbance_monte_carlo_runs4.png").stat().st_size > 10_000
+    rows = mod["summarise"](tmp_path / "disturbance_monte_carlo_runs4.db")
+    assert [r["M"] for r in rows] == [1, 2, 3, 4, 6, 10, 19]
+    assert all(r["loops"] == 4 and 0 <= r["safe"] <= 4 for r in rows)
+    assert mod["wilson"](0, 10)[0] == pytest.approx(0.0, abs=1e-12)
+    assert mod["wilson"](5, 10) == pytest.approx((0.2366, 0.7634), abs=1e-4)

@@ -27,6 +27,7 @@ import numpy as np
 from chmpc._validation import as_int
 from chmpc.control.stepper import DIVERGED, StepRecords, divergence_bound
 from chmpc.errors import ConfigurationError
+from chmpc.model.cost import QuadraticCost
 from chmpc.model.disturbance import AdditiveNoise, NoiseSequence
 from chmpc.simulation.steppers import SolutionStepper
 
@@ -53,11 +54,15 @@ class Plant:
     checked : bool
         Whether each successor must be checked (a user callable); a system's ``step`` is
         trusted.
+    A, B : ndarray or None
+        The matrices of a linear plant (the loop then forms ``x+`` with one product).
     """
 
     step: Callable[[np.ndarray, np.ndarray], Any]
     description: str
     checked: bool = False
+    A: np.ndarray | None = None
+    B: np.ndarray | None = None
 
 
 def as_plant(plant, system) -> Plant | None:
@@ -88,7 +93,7 @@ def as_plant(plant, system) -> Plant | None:
         ma, mb = getattr(system, "A", None), getattr(system, "B", None)
         if pa is not None and ma is not None and np.array_equal(pa, ma) and np.array_equal(pb, mb):
             return None
-        return Plant(plant.step, repr(plant))
+        return Plant(plant.step, repr(plant), False, pa, pb)
     if callable(plant):
         name = getattr(plant, "__name__", type(plant).__name__)
         return Plant(plant, f"callable {name}", checked=True)
@@ -144,6 +149,42 @@ def _finite(value, n: int, name: str, k: int) -> np.ndarray:
     return arr
 
 
+def _true_step(controller, plant: Plant | None):
+    """``(k, x, u) -> (l(x, u), x+)`` on the true dynamics (``x+`` may be a reused buffer).
+
+    A linear plant (or model) with a quadratic cost takes one product
+    ``[x+; Q x; R u] = S @ [x; u]`` (as the lean nominal step does); anything else calls the
+    plant's ``step`` and the cost's ``stage``, and checks a user callable's successor.
+    """
+    system, cost = controller.system, controller.cost
+    dyn = system if plant is None else plant
+    A, B = getattr(dyn, "A", None), getattr(dyn, "B", None)
+    if A is not None and B is not None and isinstance(cost, QuadraticCost):
+        n, m = B.shape
+        S = np.zeros((2 * n + m, n + m))
+        S[:n, :n], S[:n, n:] = A, B
+        S[n : 2 * n, :n], S[2 * n :, n:] = cost.Q, cost.R
+        v, o, dot = np.empty(n + m), np.empty(2 * n + m), np.dot
+        xo, lo = o[:n], o[n:]
+
+        def fused(k: int, x: np.ndarray, u: np.ndarray):
+            v[:n] = x
+            v[n:] = u
+            dot(S, v, out=o)
+            return float(v.dot(lo)), xo
+
+        return fused
+    f, stage, n = dyn.step, cost.stage, system.n_x
+    checked = plant is not None and plant.checked
+
+    def generic(k: int, x: np.ndarray, u: np.ndarray):
+        u = np.array(u, dtype=float)
+        xn = f(x.copy() if checked else x, u)
+        return stage(x, u), _checked(xn, n, "plant", k) if checked else xn
+
+    return generic
+
+
 @dataclass
 class UncertainRun:
     """What :func:`run_uncertain` hands back to :func:`~chmpc.simulation.simulate`."""
@@ -179,60 +220,59 @@ def run_uncertain(
     stepper = make() if callable(make) else None
     steps = None
     gw, gv = loop_generators(seed)
-    W = None if disturbance is None else disturbance.realize(gw, max_steps, "disturbance")
-    V = None if noise is None else noise.realize(gv, max_steps + 1, "measurement_noise")
-    Wrec = None if disturbance is None else np.zeros((max_steps, n))
-    Vrec = None if noise is None else np.zeros((max_steps + 1, n))
-
-    def measure(k: int, x: np.ndarray) -> np.ndarray:
-        if noise is None:
-            return x
-        if V is not None:
-            v = V[k]
-        else:
-            v = _finite(noise.draw(k, x.copy(), None, gv), n, "measurement_noise", k)
-        Vrec[k] = v
-        return x + v
+    # the realisations: drawn at once, or (functions) filled in step by step
+    W = V = draw_w = draw_v = None
+    if disturbance is not None:
+        W = disturbance.realize(gw, max_steps, "disturbance")
+        if W is None:
+            W, draw_w = np.zeros((max_steps, n)), disturbance.draw
+    if noise is not None:
+        V = noise.realize(gv, max_steps + 1, "measurement_noise")
+        if V is None:
+            V, draw_v = np.zeros((max_steps + 1, n)), noise.draw
+            V[0] = _finite(draw_v(0, x0.copy(), None, gv), n, "measurement_noise", 0)
 
     X = np.empty((max_steps + 1, n))
     X[0] = x0
-    y = measure(0, x0)
+    y = x0 if V is None else x0 + V[0]
     if stepper is not None:
         steps = stepper.start(y, max_steps, keep_plan)
     if steps is None or steps.move is None or steps.applied is None:
         steps = SolutionStepper(controller).start(y, max_steps, keep_plan)
     solve, shift, applied, move = steps.solve, steps.shift, steps.applied, steps.move
-    step = system.step if plant is None else plant.step
-    check_step = plant is not None and plant.checked
-    stage = controller.cost.stage
+    true_step = _true_step(controller, plant)
     bound = divergence_bound(x0)
-    converged, failure, T = False, None, 0
+    add, converged, failure, T = np.add, False, None, 0
     with np.errstate(over="ignore", invalid="ignore"):  # a diverging loop stops with a status
         for k in range(max_steps):
             xk = X[k]
-            if not float(np.abs(xk).max(initial=0.0)) <= bound:
+            # without noise the stepper tests y = x against the bound; with noise, test x
+            if V is not None and not float(np.abs(xk).max(initial=0.0)) <= bound:
                 code = DIVERGED
             else:
                 code = solve(k)
             if code and (code == DIVERGED or not (keep_plan and shift(k))):
-                seen = {"measured_state": np.array(y)} if noise is not None else {}
+                seen = {} if V is None else {"measured_state": np.array(y)}
                 failure = fail(k, code, xk.copy(), seen)
                 break
-            u = np.array(applied(), dtype=float)
-            lk = stage(xk, u)
-            xn = step(xk, u)
-            xn = _checked(xn, n, "plant", k) if check_step else np.asarray(xn, dtype=float)
-            if disturbance is not None:
-                w = (
-                    W[k]
-                    if W is not None
-                    else _finite(disturbance.draw(k, xk.copy(), u, gw), n, "disturbance", k)
-                )
-                Wrec[k] = w
-                xn = xn + w
-            X[k + 1] = xn
+            u = applied()
+            lk, xn = true_step(k, xk, u)
+            xk1 = X[k + 1]
+            if W is None:
+                xk1[:] = xn
+            else:
+                if draw_w is not None:
+                    w = draw_w(k, xk.copy(), np.array(u, dtype=float), gw)
+                    W[k] = _finite(w, n, "disturbance", k)
+                add(xn, W[k], out=xk1)
             T = k + 1
-            y = measure(k + 1, X[k + 1])
+            if V is None:
+                y = xk1
+            else:
+                if draw_v is not None:
+                    v = draw_v(T, xk1.copy(), None, gv)
+                    V[T] = _finite(v, n, "measurement_noise", T)
+                y = xk1 + V[T]
             move(k, y, lk)
             if lk <= tol:
                 converged = True
@@ -240,8 +280,8 @@ def run_uncertain(
         rec = steps.finish(T)
     fields = {
         "measured_states": None if noise is None else rec.states,
-        "disturbances": None if Wrec is None else Wrec[:T].copy(),
-        "measurement_noise": None if Vrec is None else Vrec[: T + 1].copy(),
+        "disturbances": None if W is None else W[:T].copy(),
+        "measurement_noise": None if V is None else V[: T + 1].copy(),
         "uncertainty": {
             "plant": None if plant is None else plant.description,
             "disturbance": None if disturbance is None else disturbance.describe(),
