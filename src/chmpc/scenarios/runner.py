@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from chmpc.errors import ConfigurationError
+from chmpc.scenarios.uncertainty import Uncertainty
 from chmpc.simulation.closed_loop import simulate
 from chmpc.simulation.result import ClosedLoopResult
 
@@ -54,12 +55,9 @@ class ScenarioRunner:
         As keyword arguments of :func:`~chmpc.simulation.simulate` (``seed`` overrides the
         scenario's); empty for a scenario that states none of them.
         """
-        out = {
-            k: v
-            for k in ("plant", "disturbance", "measurement_noise")
-            if (v := getattr(self, k, None)) is not None
-        }
-        seed = getattr(self, "seed", None) if seed is None else seed
-        if seed is not None:
-            out["seed"] = seed
-        return out
+        unc = Uncertainty(
+            getattr(self, "plant", None),
+            getattr(self, "disturbance", None),
+            getattr(self, "measurement_noise", None),
+        )
+        return unc.simulate_kwargs(getattr(self, "seed", None) if seed is None else seed)

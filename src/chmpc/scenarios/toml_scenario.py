@@ -17,6 +17,7 @@ from chmpc.model.disturbance import AdditiveNoise
 from chmpc.model.problem import MPCProblem
 from chmpc.model.systems import LinearSystem
 from chmpc.scenarios.runner import ScenarioRunner
+from chmpc.scenarios.tables import _array, _named, _number, _typed, linear_system
 from chmpc.scenarios.uncertainty import UNCERTAINTY_SECTIONS, parse_uncertainty
 from chmpc.simulation.closed_loop import DEFAULT_TOL, InfeasiblePolicy
 
@@ -176,38 +177,12 @@ def _check_keys(table: Any, allowed: set[str], where: str) -> dict:
     return table
 
 
-def _typed(value: Any, key: str, kinds: tuple[type, ...], what: str) -> Any:
-    if isinstance(value, bool) and bool not in kinds:
-        raise ScenarioError(f"{key}: expected {what}, got a boolean")
-    if not isinstance(value, kinds):
-        raise ScenarioError(f"{key}: expected {what}, got {type(value).__name__}")
-    return value
-
-
 def _label(value: Any, key: str) -> str:
     """A name used in labels, results and file names: a non-empty string."""
     _typed(value, key, (str,), "a string")
     if not value.strip():
         raise ScenarioError(f"{key}: expected a non-empty string")
     return value
-
-
-def _array(value: Any, key: str) -> Any:
-    _typed(value, key, (list,), "an array")
-    if not value:
-        raise ScenarioError(f"{key}: is empty (expected numbers)")
-    flat = (
-        value
-        if not value or not isinstance(value[0], list)
-        else [v for row in value for v in _typed(row, key, (list,), "an array of arrays")]
-    )
-    for v in flat:
-        _typed(v, key, (int, float), "numbers")
-    return value
-
-
-def _number(value: Any, key: str) -> float:
-    return float(_typed(value, key, (int, float), "a number"))
 
 
 def _schema_version(data: dict[str, Any]) -> int:
@@ -253,32 +228,7 @@ def _build(data: dict[str, Any], source: str) -> Scenario:
     description = str(_typed(data.get("description", ""), "description", (str,), "a string"))
 
     sysd = data["system"]
-    dt = _number(sysd["dt"], "system.dt") if "dt" in sysd else None
-    discrete, continuous = {"A", "B"} & set(sysd), {"Ac", "Bc"} & set(sysd)
-    if discrete and continuous:
-        raise ScenarioError("system: give either A, B (discrete time) or Ac, Bc with dt, not both")
-    if continuous:
-        for k in ("Ac", "Bc"):
-            if k not in sysd:
-                raise ScenarioError(f"system.{k}: missing (continuous time needs Ac, Bc and dt)")
-        if dt is None:
-            raise ScenarioError("system.dt: missing (continuous time needs Ac, Bc and dt)")
-        system = _named(
-            "system",
-            lambda: LinearSystem.from_continuous(
-                _array(sysd["Ac"], "system.Ac"), _array(sysd["Bc"], "system.Bc"), dt
-            ),
-        )
-    else:
-        for k in ("A", "B"):
-            if k not in sysd:
-                raise ScenarioError(f"system.{k}: missing (give A and B, or Ac, Bc and dt)")
-        system = _named(
-            "system",
-            lambda: LinearSystem(
-                _array(sysd["A"], "system.A"), _array(sysd["B"], "system.B"), dt=dt
-            ),
-        )
+    system = linear_system(sysd, "system")
     n, m = system.n_x, system.n_u
     state_names = _names(sysd.get("state_names"), n, "system.state_names", "x")
     input_names = _names(sysd.get("input_names"), m, "system.input_names", "u")
@@ -456,15 +406,3 @@ def _names(value: Any, size: int, key: str, prefix: str | None) -> tuple[str, ..
     if len(value) != size or not all(isinstance(v, str) for v in value):
         raise ScenarioError(f"{key}: expected {size} strings")
     return tuple(value)
-
-
-def _named(where: str, build):
-    """Run ``build``; re-raise a ConfigurationError with the scenario section in front."""
-    try:
-        return build()
-    except ScenarioError:
-        raise
-    except ConfigurationError as exc:
-        msg = str(exc)
-        prefix = "" if msg.startswith(where) else f"{where}."
-        raise ScenarioError(f"{prefix}{msg}") from None

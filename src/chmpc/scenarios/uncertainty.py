@@ -26,6 +26,8 @@ from typing import Any
 from chmpc.errors import ConfigurationError, ScenarioError
 from chmpc.model.disturbance import AdditiveNoise, GaussianNoise, NoiseSequence, UniformNoise
 from chmpc.model.systems import LinearSystem
+from chmpc.scenarios.tables import _array, _named, linear_system
+from chmpc.simulation.uncertain import is_random
 
 __all__ = [
     "NOISE_KINDS",
@@ -72,10 +74,18 @@ class Uncertainty:
     @property
     def random(self) -> bool:
         """Whether a loop with this uncertainty draws random numbers (so its seed matters)."""
-        return any(
-            m is not None and not isinstance(m, NoiseSequence)
-            for m in (self.disturbance, self.measurement_noise)
-        )
+        return is_random(self.disturbance, self.measurement_noise)
+
+    def simulate_kwargs(self, seed: int | None = None) -> dict[str, Any]:
+        """The keyword arguments of :func:`~chmpc.simulation.simulate` (none for ``None``)."""
+        out = {
+            k: v
+            for k in ("plant", "disturbance", "measurement_noise")
+            if (v := getattr(self, k)) is not None
+        }
+        if seed is not None:
+            out["seed"] = seed
+        return out
 
     def over(self, base: Uncertainty) -> Uncertainty:
         """Override ``base``: its entries where this one states none, this one's elsewhere."""
@@ -129,54 +139,10 @@ def _table(value: Any, where: str, allowed: set[str]) -> dict:
     return value
 
 
-def _numbers(value: Any, key: str) -> list:
-    """A non-empty array of numbers (or of arrays of numbers); booleans are refused."""
-    if not isinstance(value, list) or not value:
-        raise ConfigurationError(f"{key}: expected a non-empty array of numbers, got {value!r}")
-    flat = value if not isinstance(value[0], list) else [v for row in value for v in row]
-    for v in flat:
-        if isinstance(v, bool) or not isinstance(v, (int, float)):
-            raise ConfigurationError(f"{key}: expected numbers, got {v!r}")
-    return value
-
-
-def _named(where: str, build):
-    try:
-        return build()
-    except ConfigurationError as exc:
-        msg = str(exc)
-        raise ConfigurationError(msg if msg.startswith(where) else f"{where}.{msg}") from None
-
-
 def _plant(doc: Any, system: LinearSystem) -> LinearSystem:
     doc = _table(doc, "plant", PLANT_KEYS)
-    discrete, continuous = {"A", "B"} & set(doc), {"Ac", "Bc"} & set(doc)
-    if discrete and continuous:
-        raise ConfigurationError("plant: give either A, B or Ac, Bc (with dt), not both")
-    if not discrete and not continuous:
-        raise ConfigurationError("plant: give A and B, or Ac and Bc (the true dynamics)")
-    need = ("Ac", "Bc") if continuous else ("A", "B")
-    for k in need:
-        if k not in doc:
-            raise ConfigurationError(f"plant.{k}: missing (give {need[0]} and {need[1]})")
-    if "dt" in doc and (isinstance(doc["dt"], bool) or not isinstance(doc["dt"], (int, float))):
-        raise ConfigurationError(f"plant.dt: expected a number, got {doc['dt']!r}")
-    dt = float(doc["dt"]) if "dt" in doc else system.dt
-    if continuous:
-        if dt is None:
-            raise ConfigurationError("plant.dt: missing (the system has no dt either)")
-        plant = _named(
-            "plant",
-            lambda: LinearSystem.from_continuous(
-                _numbers(doc["Ac"], "plant.Ac"), _numbers(doc["Bc"], "plant.Bc"), dt
-            ),
-        )
-    else:
-        plant = _named(
-            "plant",
-            lambda: LinearSystem(_numbers(doc["A"], "plant.A"), _numbers(doc["B"], "plant.B"), dt),
-        )
-    a, b = need
+    plant = linear_system(doc, "plant", system.dt)
+    a, b = ("Ac", "Bc") if "Ac" in doc or "Bc" in doc else ("A", "B")
     if plant.n_x != system.n_x:
         raise ConfigurationError(
             f"plant.{a}: is {plant.n_x}x{plant.n_x}, the system has {system.n_x} states"
@@ -199,7 +165,7 @@ def _noise(doc: Any, n: int, where: str) -> AdditiveNoise:
             f"{where}.kind: unknown kind {kind!r} (choose {', '.join(NOISE_KINDS)})"
         )
     _table(doc, where, NOISE_KINDS[kind])
-    args = {k: _numbers(v, f"{where}.{k}") for k, v in doc.items() if k != "kind"}
+    args = {k: _array(v, f"{where}.{k}") for k, v in doc.items() if k != "kind"}
     cls = {"gaussian": GaussianNoise, "uniform": UniformNoise, "sequence": NoiseSequence}[kind]
     model = _named(where, lambda: cls(**args))
     if model.n != n:

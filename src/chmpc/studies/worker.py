@@ -143,18 +143,7 @@ def _loop_uncertainty(params: dict, sc, digest: str) -> dict:
             own = parse_uncertainty(doc, sc.problem.system, ConfigurationError)
             _UNCERTAINTY_CACHE[(digest, ck)] = own
         unc = own.over(unc)
-    out = {
-        k: v
-        for k, v in (
-            ("plant", unc.plant),
-            ("disturbance", unc.disturbance),
-            ("measurement_noise", unc.measurement_noise),
-        )
-        if v is not None
-    }
-    if params.get("seed") is not None:
-        out["seed"] = params["seed"]
-    return out
+    return unc.simulate_kwargs(params.get("seed"))
 
 
 def _compute_point(
