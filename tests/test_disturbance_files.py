@@ -163,6 +163,12 @@ def test_cli_simulate_and_analyze_with_uncertainty(tmp_path, capsys):
     assert "not the nominal closed loop" in out and "holds" in out
     rc, out, _ = run_cli(capsys, "analyze", p, "--nominal")
     assert rc == 0 and "not the nominal" not in out
+    # the other commands say whether they use the scenario's uncertainty
+    rc, out, _ = run_cli(capsys, "compare", p, "-M", "3", "--steps", "10")
+    assert rc == 0 and "note: nominal loops: the scenario's [plant], [disturbance]" in out
+    grid = ("--grid", "2", "--xlim", "-1", "0", "--ylim", "-0.5", "0.5", "--workers", "1")
+    rc, out, _ = run_cli(capsys, "map", p, "-N", "15", "-M", "3", *grid, "--no-progress")
+    assert rc == 0 and "the loops run with the scenario's [plant]" in out and "(seed 3)" in out
 
 
 # ---------------------------------------------------------------------------------------------
@@ -366,3 +372,22 @@ def test_the_monte_carlo_example_runs(tmp_path):
     assert all(r["loops"] == 4 and 0 <= r["safe"] <= 4 for r in rows)
     assert mod["wilson"](0, 10)[0] == pytest.approx(0.0, abs=1e-12)
     assert mod["wilson"](5, 10) == pytest.approx((0.2366, 0.7634), abs=1e-4)
+
+
+def test_a_monte_carlo_spec_in_code_is_the_spec_file(tmp_path):
+    from chmpc.studies.spec import SweepSpec
+
+    spec = _mc_spec(tmp_path)
+    built = SweepSpec.build(
+        spec.scenario,
+        N=15,
+        M=[1, 3],
+        seeds=range(6),
+        uncertainty={"disturbance": {"kind": "gaussian", "std": np.array([0.0, 0.15])}},
+        compute=spec.compute,
+    )
+    assert [p.key for p in plan_sweep(built).points] == [p.key for p in plan_sweep(spec).points]
+    with pytest.raises(ConfigurationError, match="^uncertainty.disturbanc: unknown table"):
+        SweepSpec.build(spec.scenario, seeds=[0], uncertainty={"disturbanc": {}})
+    with pytest.raises(ConfigurationError, match="^seeds: a seed is repeated"):
+        SweepSpec.build(spec.scenario, seeds=[0, 0])

@@ -75,6 +75,19 @@ def uncertainty_args(p: argparse.ArgumentParser) -> None:
     )
 
 
+def uncertainty_note(sc, used: bool, seed: int | None = None) -> str:
+    """A line saying whether the scenario's plant, disturbance and noise are used (or ``""``)."""
+    tables = [k for k in ("plant", "disturbance", "measurement_noise") if getattr(sc, k, None)]
+    if not tables:
+        return ""
+    names = ", ".join(f"[{k}]" for k in tables)
+    if used:
+        return (
+            f"  the loops run with the scenario's {names} (seed {'-' if seed is None else seed})\n"
+        )
+    return f"  note: nominal loops: the scenario's {names} are not used here\n"
+
+
 def positive_int(text: str) -> int:
     """Argument type: an integer >= 1."""
     try:

@@ -6,7 +6,15 @@ import math
 from pathlib import Path
 from typing import Any, TextIO
 
-from chmpc.cli.args import PY_TRUST, nonneg_int, out_path, positive_int, scenario_args, write_json
+from chmpc.cli.args import (
+    PY_TRUST,
+    nonneg_int,
+    out_path,
+    positive_int,
+    scenario_args,
+    uncertainty_note,
+    write_json,
+)
 from chmpc.errors import ConfigurationError
 
 __all__ = ["add_parsers"]
@@ -29,6 +37,7 @@ def _cmd_compare(args, out: TextIO, info: TextIO) -> int:
             raise ConfigurationError(f"--gamma-M: must satisfy M <= N = {cmp.N}, got {M}")
         cmp.gamma_sweep = gamma_sweep(sc, cmp.N, M, max_steps=args.steps)
     info.write(f"scenario {sc.name}: N={cmp.N}, M in {list(cmp.Ms)}\n")
+    info.write(uncertainty_note(sc, used=False))
     info.write(
         f"  {'controller':34s} {'status':10s} {'J':>10s} {'margin':>9s} {'steps':>6s} {'inf/rel':>8s}"
         f" {'max|u|':>7s} {'median':>9s} {'p90':>9s}\n"

@@ -7,7 +7,14 @@ import sys
 from pathlib import Path
 from typing import Any, TextIO
 
-from chmpc.cli.args import finite_float, nonneg_int, out_path, positive_int, write_json
+from chmpc.cli.args import (
+    finite_float,
+    nonneg_int,
+    out_path,
+    positive_int,
+    uncertainty_note,
+    write_json,
+)
 
 __all__ = ["add_parsers"]
 
@@ -316,6 +323,10 @@ def _cmd_map(args, out: TextIO, info: TextIO) -> int:
         f" {fmap.names[0]} in [{fmap.xs[0]:g}, {fmap.xs[-1]:g}], {fmap.names[1]} in"
         f" [{fmap.ys[0]:g}, {fmap.ys[-1]:g}]\n"
     )
+    sc = ref.scenario
+    random = any(getattr(sc, k) is not None for k in ("disturbance", "measurement_noise"))
+    seed = (0 if sc.seed is None else sc.seed) if random else None  # the map's spec seed is 0
+    info.write(uncertainty_note(sc, used=True, seed=seed))
     info.write(
         f"  {'N':>4s} {'M':>4s} {'feasible':>9s} {'converged':>10s} {'infeas. at start':>17s} {'J min':>10s} {'J max':>10s}\n"
     )

@@ -218,7 +218,7 @@ class SweepSpec:
             int(seed),
             {"built_in_code": True, "N": list(Ns), "M": list(Ms)},
             seeds=tuple(_seed_list(list(seeds), "seeds")) if seeds is not None else (),
-            uncertainty_doc=_uncertainty_doc(uncertainty or {}),
+            uncertainty_doc=_uncertainty_doc(_plain_tables(uncertainty or {})),
         )
         spec.validate()
         return spec
@@ -597,6 +597,18 @@ def _monte_carlo(table: Any) -> tuple[int, ...]:
             f"monte_carlo.seeds: expected a list of integers or a range table, got {v!r}"
         )
     return tuple(_seed_list(v, "monte_carlo.seeds"))
+
+
+def _plain_tables(tables: dict[str, Any]) -> dict[str, Any]:
+    """``uncertainty`` of :meth:`SweepSpec.build` as TOML-like tables (arrays as lists)."""
+    if not isinstance(tables, dict):
+        raise ConfigurationError(f"uncertainty: expected a dict of tables, got {tables!r}")
+    bad = sorted(set(tables) - set(UNCERTAINTY_SECTIONS))
+    if bad:
+        raise ConfigurationError(
+            f"uncertainty.{bad[0]}: unknown table (allowed: {', '.join(UNCERTAINTY_SECTIONS)})"
+        )
+    return json.loads(json.dumps(tables, default=lambda v: np.asarray(v).tolist()))
 
 
 def _uncertainty_doc(data: dict[str, Any]) -> dict[str, Any]:
