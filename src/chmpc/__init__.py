@@ -18,6 +18,7 @@ from chmpc.linear.backends.registry import SOLVERS
 from chmpc.linear.controller import ConstraintHorizonMPC
 from chmpc.model.constraints import AffineCBF, Constraints, InputBox, InputPolytope, StatePolytope
 from chmpc.model.cost import QuadraticCost
+from chmpc.model.disturbance import GaussianNoise, NoiseFunction, NoiseSequence, UniformNoise
 from chmpc.model.outputs import OutputModel, OutputPolytope
 from chmpc.model.problem import MPCProblem
 from chmpc.model.rates import InputRateBox
@@ -35,6 +36,7 @@ __all__ = [
     "ConfigurationError",
     "ConstraintHorizonMPC",
     "Constraints",
+    "GaussianNoise",
     "InfeasibleError",
     "InfeasiblePolicy",
     "InputBox",
@@ -44,6 +46,8 @@ __all__ = [
     "MPCProblem",
     "OutputModel",
     "OutputPolytope",
+    "NoiseFunction",
+    "NoiseSequence",
     "QuadraticCost",
     "Reference",
     "ReferenceTrajectory",
@@ -54,6 +58,7 @@ __all__ = [
     "SolveStatus",
     "StatePolytope",
     "TerminalPolytope",
+    "UniformNoise",
     "double_integrator",
     "simulate",
     "__version__",

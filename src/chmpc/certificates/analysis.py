@@ -22,6 +22,7 @@ from chmpc.certificates.a_posteriori import APosterioriBound, a_posteriori_bound
 from chmpc.certificates.beta import DENOMINATOR_TOL, RatioEvaluator, ValueTable
 from chmpc.certificates.bracket import OptimalityBracket, optimality_bracket
 from chmpc.certificates.horizons import AdmissibleHorizons
+from chmpc.certificates.nominal import not_nominal_reason
 from chmpc.certificates.proof_set import ProofSetData, evaluate_proof_set
 from chmpc.certificates.scope import certificate_scope, theorem1_horizons
 from chmpc.certificates.theorem1 import (
@@ -560,6 +561,13 @@ def analyze(
     Theorem 1 (and not the bracket for the latter); each one not claimed says why in its
     reason (``bound_reason`` for Theorem 1).
 
+    **Only the nominal closed loop.**  All three are statements about the loop of the
+    controller's own model.  A loop simulated with another ``plant``, a ``disturbance`` or
+    ``measurement_noise`` (``closed_loop.is_nominal`` is False) gets a certificate that
+    applies to nothing: ``theorem_applies`` False, no ``alpha`` or ``bound``,
+    ``hypotheses["nominal closed loop"]`` False, and ``bound_reason`` (and the reasons of the
+    a-posteriori and bracket parts) saying why; no solve is spent on it.
+
     Parameters
     ----------
     controller : ConstraintHorizonMPC or NonlinearMPC
@@ -590,6 +598,8 @@ def analyze(
     prob, N, T = ev.problem, controller.N, closed_loop.T
     scope = certificate_scope(prob)
     adm = theorem1_horizons(prob)  # no M' where a feature is outside the theorem's hypotheses
+    if (why := not_nominal_reason(closed_loop)) is not None:  # first: nothing applies then
+        return _not_nominal(ev, adm, closed_loop, samples, why, a_posteriori, bracket)
     if M_eff is not None:
         M_eff = as_int("M_eff", M_eff, 1)
         if M_eff not in adm.values:
@@ -702,6 +712,20 @@ def _refused_bracket(prob, closed_loop, reason: str) -> OptimalityBracket:
     groups = tuple(g.name for g in prob.constraints.state_groups)
     J = closed_loop.J if closed_loop.T else None
     return OptimalityBracket(None, J, None, False, reason, prob.N, groups, solves=0)
+
+
+def _not_nominal(ev, adm, closed_loop, samples, why, post: bool, brk: bool) -> Certificate:
+    """The certificate of a loop that is not nominal: nothing applies, ``why`` says so."""
+    extra: dict[str, Any] = {}
+    if post and closed_loop.T:
+        extra["a_posteriori"] = a_posteriori_bound(closed_loop, math.nan)
+    if brk and closed_loop.T:
+        extra["bracket"] = optimality_bracket(ev, closed_loop)
+    cert = _assemble(
+        ev, adm, [], samples, 0.0, 0, closed_loop.J, closed_loop.open_loop_value, **extra
+    )
+    hyp = {**cert.hypotheses, "nominal closed loop": False}
+    return replace(cert, hypotheses=hyp, theorem_applies=False, bound_reason=why)
 
 
 def analyze_states(

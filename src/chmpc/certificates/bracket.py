@@ -19,7 +19,8 @@ from dataclasses import dataclass, replace
 from typing import Any
 
 from chmpc._validation import finite_or_none
-from chmpc.certificates.value_functions import ValueFunctionEvaluator
+from chmpc.certificates.nominal import not_nominal_reason
+from chmpc.certificates.value_functions import ValueFunctionEvaluator, kept_controllers
 
 __all__ = ["OptimalityBracket", "optimality_bracket", "fully_constrained"]
 
@@ -105,6 +106,8 @@ def optimality_bracket(ev: ValueFunctionEvaluator, closed_loop) -> OptimalityBra
     ----------
     ev : ValueFunctionEvaluator
     closed_loop : ClosedLoopResult
+        A loop that is not nominal (another plant, a disturbance, measurement noise) gets
+        no bracket: ``applies`` is False and ``reason`` says why (no solve is spent).
 
     Returns
     -------
@@ -114,7 +117,16 @@ def optimality_bracket(ev: ValueFunctionEvaluator, closed_loop) -> OptimalityBra
     full = fully_constrained(prob)
     groups = tuple(g.name for g in full.constraints.state_groups)
     J = closed_loop.J if closed_loop.T else None
-    ctrl = ValueFunctionEvaluator(full, ev.solver or None, ev.solver_options).controller
+    if (why := not_nominal_reason(closed_loop)) is not None:
+        return OptimalityBracket(None, J, None, False, why, prob.N, groups, solves=0)
+    cache = kept_controllers(ev.controller)
+    ctrl = None if cache is None else cache.get("fully constrained")
+    if ctrl is None:
+        ctrl = ValueFunctionEvaluator(full, ev.solver or None, ev.solver_options).controller
+        if cache is not None:
+            cache["fully constrained"] = ctrl
+    elif hasattr(ctrl, "reset"):
+        ctrl.reset()
     if getattr(prob, "has_rates", False):  # V_inf from (x(0), u(-1)): the loop's first u_prev
         sol = ctrl.solve(closed_loop.states[0], u_prev=ev.controller.u_prev0)
     else:

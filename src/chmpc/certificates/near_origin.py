@@ -50,6 +50,8 @@ class UnconstrainedTails:
         self.Q, self.R, self.N = Q, R, Nc
         xs = getattr(cost, "x_s", None)
         self.x_s = np.zeros(Q.shape[0]) if xs is None else np.asarray(xs, dtype=float)
+        self._maps: dict[int, tuple] = {}
+        self._stage: dict[int, np.ndarray] = {}
         self.P = [P]
         self.K: list[np.ndarray | None] = [None]
         for _ in range(problem.N):
@@ -66,15 +68,24 @@ class UnconstrainedTails:
 
     def stage_matrix(self, n: int) -> np.ndarray:
         """``Q + K_n' R K_n`` (``- N K_n - K_n' N'``): ``l(x, mu_n(x))`` as a quadratic form."""
-        K = self.K[n]
-        if self.N is None:
-            return self.Q + K.T @ self.R @ K
-        M = self.Q - self.N @ K - K.T @ self.N.T + K.T @ self.R @ K
-        return 0.5 * (M + M.T)
+        S = self._stage.get(n)
+        if S is None:
+            K = self.K[n]
+            if self.N is None:
+                S = self.Q + K.T @ self.R @ K
+            else:
+                S = self.Q - self.N @ K - K.T @ self.N.T + K.T @ self.R @ K
+                S = 0.5 * (S + S.T)
+            self._stage[n] = S
+        return S
 
     def _direction(self, x: np.ndarray) -> np.ndarray:
         e = x - self.x_s
         return e / np.linalg.norm(e)
+
+    def _directions(self, X: np.ndarray) -> np.ndarray:
+        E = X - self.x_s
+        return E / np.linalg.norm(E, axis=1, keepdims=True)
 
     def ratio_7b(self, x: np.ndarray, n: int) -> float:
         """``V_n(x) / l(x, mu_n(x))`` of the unconstrained tail at ``x`` (``inf`` if l = 0 < V)."""
@@ -100,28 +111,77 @@ class UnconstrainedTails:
             _gen_eig_max(self.P[n + 1], self.P[n]) if n + 1 < len(self.P) else np.nan
         )
 
-    @staticmethod
-    def optimum_is_feasible(controller, x: np.ndarray) -> bool:
+    def optimum_is_feasible(self, controller, x: np.ndarray) -> bool:
         """Whether the unconstrained optimum of ``controller``'s condensed QP is feasible at ``x``.
 
         Then it is the constrained optimum (the constraints are not active at ``x``).
         """
-        qp = controller.qp
-        if qp.layout.plain:
-            f, rhs_w, rhs_x = qp.F @ x, qp.w, qp.E @ x
-        else:  # a set-point: theta = [1; x; rho]
-            th = controller.theta(x)
-            f, rhs_w, rhs_x = qp.Fp @ th, qp.Ep[:, 0], qp.Ep[:, 1:] @ th[1:]
-        U = -np.linalg.solve(qp.H, f)
-        scale = _FEAS_TOL * (1.0 + float(np.abs(U).max(initial=0.0)))
-        if qp.lb is not None and ((U < qp.lb - scale).any() or (U > qp.ub + scale).any()):
+        return bool(self.feasible_many(controller, x[None, :])[0])
+
+    def _feasibility_maps(self, controller) -> tuple:
+        maps = self._maps.get(id(controller))
+        if maps is None or maps[0] is not controller:
+            qp = controller.qp
+            if qp.layout.plain:  # U = gain @ x and the rows G U - E x are linear in x
+                gain = -np.linalg.solve(qp.H, qp.F)
+                rows = qp.G @ gain - qp.E if qp.n_rows else None
+            else:  # a set-point: theta = [1; x; rho], checked state by state
+                gain = rows = None
+            maps = (controller, qp, gain, rows)
+            self._maps[id(controller)] = maps
+        return maps
+
+    def feasible_many(self, controller, X: np.ndarray) -> np.ndarray:
+        """:meth:`optimum_is_feasible` at each row of ``X`` (K, n): a boolean array.
+
+        The maps of the unconstrained optimum are computed once per tail controller.
+        """
+        _, qp, gain, rows = self._feasibility_maps(controller)
+        if gain is None:
+            return np.array([_feasible_at(controller, qp, x) for x in X], dtype=bool)
+        U = X @ gain.T
+        scale = _FEAS_TOL * (1.0 + np.abs(U).max(axis=1, initial=0.0))[:, None]
+        ok = np.ones(X.shape[0], dtype=bool)
+        if qp.lb is not None:
+            ok &= ~((U < qp.lb - scale) | (U > qp.ub + scale)).any(axis=1)
+        if rows is not None:
+            r = X @ rows.T
+            tol = _FEAS_TOL * (1.0 + np.abs(qp.w) + np.abs(r))
+            ok &= ~(r - qp.w > tol).any(axis=1)
+        return ok
+
+    def ratio_7b_many(self, X: np.ndarray, n: int) -> np.ndarray:
+        """:meth:`ratio_7b` at each row of ``X`` (none of them the target)."""
+        D = self._directions(X)
+        num = np.einsum("ki,ij,kj->k", D, self.P[n], D)
+        den = np.einsum("ki,ij,kj->k", D, self.stage_matrix(n), D)
+        return np.array([_quotient(a, b) for a, b in zip(num, den, strict=True)])
+
+    def ratio_7a_many(self, X: np.ndarray, n: int) -> np.ndarray:
+        """:meth:`ratio_7a` at each row of ``X`` (none of them the target)."""
+        D = self._directions(X)
+        num = np.einsum("ki,ij,kj->k", D, self.P[n + 1], D)
+        den = np.einsum("ki,ij,kj->k", D, self.P[n], D)
+        return np.array([_quotient(a, b) for a, b in zip(num, den, strict=True)])
+
+
+def _feasible_at(controller, qp, x: np.ndarray) -> bool:
+    """The feasibility check of the unconstrained optimum at one state (any QP layout)."""
+    if qp.layout.plain:
+        f, rhs_w, rhs_x = qp.F @ x, qp.w, qp.E @ x
+    else:  # a set-point: theta = [1; x; rho]
+        th = controller.theta(x)
+        f, rhs_w, rhs_x = qp.Fp @ th, qp.Ep[:, 0], qp.Ep[:, 1:] @ th[1:]
+    U = -np.linalg.solve(qp.H, f)
+    scale = _FEAS_TOL * (1.0 + float(np.abs(U).max(initial=0.0)))
+    if qp.lb is not None and ((U < qp.lb - scale).any() or (U > qp.ub + scale).any()):
+        return False
+    if qp.n_rows:
+        slack = qp.G @ U - rhs_w - rhs_x
+        tol = _FEAS_TOL * (1.0 + np.abs(rhs_w) + np.abs(rhs_x) + np.abs(qp.G @ U))
+        if (slack > tol).any():
             return False
-        if qp.n_rows:
-            slack = qp.G @ U - rhs_w - rhs_x
-            tol = _FEAS_TOL * (1.0 + np.abs(rhs_w) + np.abs(rhs_x) + np.abs(qp.G @ U))
-            if (slack > tol).any():
-                return False
-        return True
+    return True
 
 
 def _quotient(num: float, den: float) -> float:

@@ -58,6 +58,36 @@ def scenario_args(p: argparse.ArgumentParser, several_M: bool = False) -> None:
     )
 
 
+def uncertainty_args(p: argparse.ArgumentParser) -> None:
+    """Add ``--seed`` and ``--nominal`` (the scenario's plant, disturbance, measurement noise)."""
+    p.add_argument(
+        "--seed",
+        type=nonneg_int,
+        metavar="S",
+        help="seed of the closed loop's disturbance and measurement noise (default: the"
+        " scenario's simulation.seed, else a fresh one, printed)",
+    )
+    p.add_argument(
+        "--nominal",
+        action="store_true",
+        help="leave out the scenario's [plant], [disturbance] and [measurement_noise]: the"
+        " nominal closed loop",
+    )
+
+
+def uncertainty_note(sc, used: bool, seed: int | None = None) -> str:
+    """A line saying whether the scenario's plant, disturbance and noise are used (or ``""``)."""
+    tables = [k for k in ("plant", "disturbance", "measurement_noise") if getattr(sc, k, None)]
+    if not tables:
+        return ""
+    names = ", ".join(f"[{k}]" for k in tables)
+    if used:
+        return (
+            f"  the loops run with the scenario's {names} (seed {'-' if seed is None else seed})\n"
+        )
+    return f"  note: nominal loops: the scenario's {names} are not used here\n"
+
+
 def positive_int(text: str) -> int:
     """Argument type: an integer >= 1."""
     try:

@@ -31,7 +31,8 @@ into ``rho`` (which holds one block more than the QP reads).  Without rates and 
 ``W = [1 | x | U]`` and every product is exactly the one described above.
 
 A plant other than the model replaces ``x+`` and then forms the data with ``K1 @ p`` as
-:meth:`SolveKernel.solve_at` does.  A kernel serves one loop or solve at a time (it is a
+:meth:`SolveKernel.solve_at` does (the loop's ``move``, used by
+:mod:`chmpc.simulation.uncertain`).  A kernel serves one loop or solve at a time (it is a
 controller's workspace).
 """
 
@@ -525,7 +526,45 @@ class SolveKernel:
         def finish(T: int) -> StepRecords:
             return self._records(T, rec, stage, times, iters, codes, fvals, sols, srec)
 
-        return LoopSteps(solve, shift, advance, lambda: x.copy(), finish)
+        applied, move = self._moves(rec, add_stage, srec, ref_flat)
+        return LoopSteps(solve, shift, advance, lambda: x.copy(), finish, applied, move)
+
+    def _moves(self, rec: np.ndarray, add_stage, srec=None, ref_flat=None):
+        """``applied`` and ``move`` of a loop on another plant or with measurement noise.
+
+        See :class:`~chmpc.control.stepper.LoopSteps`: ``move`` records what :meth:`start`'s
+        ``advance`` records (``[x; u]``, or the whole parameter vector with its input when the
+        QP has input rates or a reference, and the slacks), takes the loop's stage cost, moves
+        ``u(-1)`` and the reference preview on as ``advance`` does, and forms the next solve's
+        data at the measured state ``y`` with the product of :meth:`solve_at` (a change of the
+        parameter vector there must be made here too).
+        """
+        n, m = self.n_x, self.n_u
+        W, x, z, dot, K1 = self._W, self.x, self.U, np.dot, self._K1
+        np_, vl, nu = self._n_p, self._v_len, self.qp.n_inputs
+        p, out = W[:np_], self._buf[n + vl :]
+        u = W[np_ : np_ + m]
+        v = W[1 : 1 + n + m] if self.plain else W[: np_ + m]
+        up, nup = (self.u_prev, self._n_up) if not self.plain else (None, 0)
+        rho, nr = (self.rho, self._n_rho) if not self.plain else (None, 0)
+        block = self.layout.block if not self.plain else 0
+
+        def applied() -> np.ndarray:
+            return u
+
+        def move(k: int, y: np.ndarray, lk: float) -> None:
+            rec[k] = v
+            add_stage(lk)
+            if srec is not None:
+                srec[k] = z[nu:]
+            x[:] = y
+            if nup:
+                up[:] = u
+            if ref_flat is not None:
+                rho[:] = ref_flat[(k + 1) * block : (k + 1) * block + nr]
+            dot(K1, p, out=out)
+
+        return applied, move
 
     # ------------------------------------------------------------------ loops with parameters
     def _loop_params(self, capacity: int) -> np.ndarray | None:

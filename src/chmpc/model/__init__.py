@@ -10,13 +10,22 @@
 * :mod:`~chmpc.model.rates` -- the input-rate box;
 * :mod:`~chmpc.model.soft` -- soft groups (:class:`Soft`);
 * :mod:`~chmpc.model.terminal` -- terminal polytopes and the DARE terminal weight;
-* :mod:`~chmpc.model.problem` -- :class:`MPCProblem` (paper eq. 2) and its tail problems.
+* :mod:`~chmpc.model.problem` -- :class:`MPCProblem` (paper eq. 2) and its tail problems;
+* :mod:`~chmpc.model.disturbance` -- additive noise models (process disturbances, measurement
+  noise) for closed loops that are not nominal.
 
 This wing imports nothing of chmpc but :mod:`chmpc.errors` and the validation helpers.
 """
 
 from chmpc.model.constraints import AffineCBF, Constraints, InputBox, InputPolytope, StatePolytope
 from chmpc.model.cost import QuadraticCost, StageCost
+from chmpc.model.disturbance import (
+    AdditiveNoise,
+    GaussianNoise,
+    NoiseFunction,
+    NoiseSequence,
+    UniformNoise,
+)
 from chmpc.model.outputs import OutputModel, OutputPolytope
 from chmpc.model.problem import MPCProblem, ProblemBase, resolve_horizons, shift_horizons
 from chmpc.model.rates import InputRateBox
@@ -26,8 +35,10 @@ from chmpc.model.systems import LinearSystem, double_integrator
 from chmpc.model.terminal import TerminalPolytope, dare_weight
 
 __all__ = [
+    "AdditiveNoise",
     "AffineCBF",
     "Constraints",
+    "GaussianNoise",
     "InputBox",
     "InputPolytope",
     "InputRateBox",
@@ -35,6 +46,8 @@ __all__ = [
     "MPCProblem",
     "OutputModel",
     "OutputPolytope",
+    "NoiseFunction",
+    "NoiseSequence",
     "ProblemBase",
     "QuadraticCost",
     "Reference",
@@ -45,6 +58,7 @@ __all__ = [
     "SteadyState",
     "TerminalPolytope",
     "dare_weight",
+    "UniformNoise",
     "double_integrator",
     "resolve_horizons",
     "shift_horizons",

@@ -112,6 +112,7 @@ def write_closed_loop(
         lk = res.stage_costs[k] if k < res.T else ""
         more = [col[k] if k < res.T else "" for _, col in extra]
         rows.append([k, *res.states[k], *u, lk, *res.barrier_values[k], *more])
+    _uncertain_columns(res, scenario.state_names, header, rows)
     paths.append(write_csv(out / "trajectory.csv", header, rows))
     from chmpc.reports.figures import plot_closed_loop
 
@@ -123,3 +124,17 @@ def write_closed_loop(
 
     plt.close(fig)
     return paths
+
+
+def _uncertain_columns(res: ClosedLoopResult, names, header: list, rows: list) -> None:
+    """Append the measured states ``y_<state>`` and the disturbance ``w_<state>`` columns.
+
+    Only for a loop that has them (with another plant, disturbances or measurement noise the
+    state columns are the true states); ``w`` is empty in the last row (``x(T)`` has none).
+    """
+    for prefix, arr, last in (("y_", res.measured_states, True), ("w_", res.disturbances, False)):
+        if arr is None:
+            continue
+        header.extend(f"{prefix}{n}" for n in names)
+        for k, row in enumerate(rows):
+            row.extend(arr[k] if (last or k < res.T) else [""] * len(names))

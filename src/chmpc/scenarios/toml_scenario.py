@@ -1,9 +1,11 @@
 """TOML scenario files (schema version 2; version 1 still read): every key validated.
 
-Errors name the key.  Version 2 (issue 11) adds outputs, references, output and rate
-weights, ``P = "dare"``, input-rate boxes, output and terminal polytopes, soft groups and
-``simulation.u_prev`` (:data:`V2_KEYS`); a file that says ``version = 1`` may not use them.
-A file without ``version`` is read as the latest version (version 2 contains version 1).
+Errors name the key.  Version 2 adds outputs, references, output and rate weights,
+``P = "dare"``, input-rate boxes, output and terminal polytopes, soft groups,
+``simulation.u_prev`` (issue 11, sections 1-3, 5, 6), and ``[plant]``, ``[disturbance]``,
+``[measurement_noise]`` and ``simulation.seed`` (section 4) (:data:`V2_KEYS`); a file that
+says ``version = 1`` may not use them.  A file without ``version`` is read as the latest
+version (version 2 contains version 1).
 """
 
 from __future__ import annotations
@@ -20,6 +22,7 @@ from chmpc.linear.backends.registry import DEFAULT_SOLVER, SOLVERS
 from chmpc.linear.controller import ConstraintHorizonMPC
 from chmpc.model.constraints import AffineCBF, Constraints, InputBox, InputPolytope, StatePolytope
 from chmpc.model.cost import QuadraticCost
+from chmpc.model.disturbance import AdditiveNoise
 from chmpc.model.outputs import OutputModel, OutputPolytope
 from chmpc.model.problem import MPCProblem
 from chmpc.model.rates import InputRateBox
@@ -28,6 +31,8 @@ from chmpc.model.soft import as_soft
 from chmpc.model.systems import LinearSystem
 from chmpc.model.terminal import TerminalPolytope
 from chmpc.scenarios.runner import ScenarioRunner
+from chmpc.scenarios.tables import _array, _named, _number, _typed, linear_system
+from chmpc.scenarios.uncertainty import UNCERTAINTY_SECTIONS, parse_uncertainty
 from chmpc.simulation.closed_loop import DEFAULT_TOL, InfeasiblePolicy
 
 __all__ = ["SCHEMA_VERSION", "SCHEMA_VERSIONS", "V2_KEYS", "Scenario", "scenario_from_dict"]
@@ -35,6 +40,7 @@ __all__ = ["SCHEMA_VERSION", "SCHEMA_VERSIONS", "V2_KEYS", "Scenario", "scenario
 SCHEMA_VERSION = 2
 SCHEMA_VERSIONS = (1, 2)
 _TOP = {
+    *UNCERTAINTY_SECTIONS,
     "version",
     "name",
     "description",
@@ -68,13 +74,20 @@ _SECTIONS: dict[str, set[str]] = {
     "state_constraints": {"name", "H", "h", "horizon"},
     "barriers": {"name", "c", "d", "gamma", "horizon"},
     "horizon": {"N", "M"},
-    "simulation": {"x0", "max_steps", "tol", "on_infeasible"},
+    "simulation": {"x0", "max_steps", "tol", "on_infeasible", "seed"},
     "solver": {"name", "options"},
 }
 
 
 # -- schema version 2, issue 11 (MPC features): new tables and new keys of version-1 tables --
-_V2_TOP = {"outputs", "reference", "input_rates", "output_constraints", "terminal_constraints"}
+_V2_TOP = {
+    "outputs",
+    "reference",
+    "input_rates",
+    "output_constraints",
+    "terminal_constraints",
+    *UNCERTAINTY_SECTIONS,  # section 4: [plant], [disturbance], [measurement_noise]
+}
 _V2_SECTIONS: dict[str, set[str]] = {
     "outputs": {"C", "D", "names", "units"},
     "reference": {"target", "trajectory", "kind", "on_unreachable"},
@@ -86,7 +99,7 @@ _V2_KEYS_OF: dict[str, set[str]] = {
     "cost": {"Qy", "Rdu"},
     "state_constraints": {"soft"},
     "barriers": {"soft"},
-    "simulation": {"u_prev"},
+    "simulation": {"u_prev", "seed"},
 }
 #: Every key that version 2 added (``table.key`` or a table's name).
 V2_KEYS = frozenset(_V2_TOP | {f"{t}.{k}" for t, ks in _V2_KEYS_OF.items() for k in ks})
@@ -133,6 +146,12 @@ class Scenario(ScenarioRunner):
         default, the target input).
     version : int
         The schema version the file was read as.
+    plant : LinearSystem or None
+        The true dynamics of the closed loop (``[plant]``; ``None``: the model).
+    disturbance, measurement_noise : AdditiveNoise or None
+        ``[disturbance]`` and ``[measurement_noise]`` (see :mod:`chmpc.model.disturbance`).
+    seed : int or None
+        ``simulation.seed``: the seed of the closed loop's random draws.
     """
 
     name: str
@@ -151,6 +170,10 @@ class Scenario(ScenarioRunner):
     input_units: tuple[str, ...] = ()
     u_prev: np.ndarray | None = None
     version: int = SCHEMA_VERSION
+    plant: LinearSystem | None = None
+    disturbance: AdditiveNoise | None = None
+    measurement_noise: AdditiveNoise | None = None
+    seed: int | None = None
 
     @property
     def output_names(self) -> tuple[str, ...]:
@@ -223,38 +246,12 @@ def _check_keys(table: Any, allowed: set[str], where: str) -> dict:
     return table
 
 
-def _typed(value: Any, key: str, kinds: tuple[type, ...], what: str) -> Any:
-    if isinstance(value, bool) and bool not in kinds:
-        raise ScenarioError(f"{key}: expected {what}, got a boolean")
-    if not isinstance(value, kinds):
-        raise ScenarioError(f"{key}: expected {what}, got {type(value).__name__}")
-    return value
-
-
 def _label(value: Any, key: str) -> str:
     """A name used in labels, results and file names: a non-empty string."""
     _typed(value, key, (str,), "a string")
     if not value.strip():
         raise ScenarioError(f"{key}: expected a non-empty string")
     return value
-
-
-def _array(value: Any, key: str) -> Any:
-    _typed(value, key, (list,), "an array")
-    if not value:
-        raise ScenarioError(f"{key}: is empty (expected numbers)")
-    flat = (
-        value
-        if not value or not isinstance(value[0], list)
-        else [v for row in value for v in _typed(row, key, (list,), "an array of arrays")]
-    )
-    for v in flat:
-        _typed(v, key, (int, float), "numbers")
-    return value
-
-
-def _number(value: Any, key: str) -> float:
-    return float(_typed(value, key, (int, float), "a number"))
 
 
 def _build(data: dict[str, Any], source: str) -> Scenario:
@@ -279,32 +276,7 @@ def _build(data: dict[str, Any], source: str) -> Scenario:
     description = str(_typed(data.get("description", ""), "description", (str,), "a string"))
 
     sysd = data["system"]
-    dt = _number(sysd["dt"], "system.dt") if "dt" in sysd else None
-    discrete, continuous = {"A", "B"} & set(sysd), {"Ac", "Bc"} & set(sysd)
-    if discrete and continuous:
-        raise ScenarioError("system: give either A, B (discrete time) or Ac, Bc with dt, not both")
-    if continuous:
-        for k in ("Ac", "Bc"):
-            if k not in sysd:
-                raise ScenarioError(f"system.{k}: missing (continuous time needs Ac, Bc and dt)")
-        if dt is None:
-            raise ScenarioError("system.dt: missing (continuous time needs Ac, Bc and dt)")
-        system = _named(
-            "system",
-            lambda: LinearSystem.from_continuous(
-                _array(sysd["Ac"], "system.Ac"), _array(sysd["Bc"], "system.Bc"), dt
-            ),
-        )
-    else:
-        for k in ("A", "B"):
-            if k not in sysd:
-                raise ScenarioError(f"system.{k}: missing (give A and B, or Ac, Bc and dt)")
-        system = _named(
-            "system",
-            lambda: LinearSystem(
-                _array(sysd["A"], "system.A"), _array(sysd["B"], "system.B"), dt=dt
-            ),
-        )
+    system = linear_system(sysd, "system")
     n, m = system.n_x, system.n_u
     state_names = _names(sysd.get("state_names"), n, "system.state_names", "x")
     input_names = _names(sysd.get("input_names"), m, "system.input_names", "u")
@@ -420,6 +392,11 @@ def _build(data: dict[str, Any], source: str) -> Scenario:
             f"simulation.on_infeasible: unknown policy {policy!r} (raise, stop or shifted)"
         )
 
+    seed = _int_or_none(simd.get("seed"), "simulation.seed")
+    if seed is not None and seed < 0:
+        raise ScenarioError(f"simulation.seed: must be >= 0, got {seed}")
+    uncertain = parse_uncertainty(data, system)
+
     solvd = data.get("solver", {})
     solver = str(_typed(solvd.get("name", DEFAULT_SOLVER), "solver.name", (str,), "a string"))
     if solver not in SOLVERS:
@@ -453,6 +430,10 @@ def _build(data: dict[str, Any], source: str) -> Scenario:
         input_units,
         u_prev,
         version,
+        uncertain.plant,
+        uncertain.disturbance,
+        uncertain.measurement_noise,
+        seed,
     )
 
 
@@ -658,15 +639,3 @@ def _names(value: Any, size: int, key: str, prefix: str | None) -> tuple[str, ..
     if len(value) != size or not all(isinstance(v, str) for v in value):
         raise ScenarioError(f"{key}: expected {size} strings")
     return tuple(value)
-
-
-def _named(where: str, build):
-    """Run ``build``; re-raise a ConfigurationError with the scenario section in front."""
-    try:
-        return build()
-    except ScenarioError:
-        raise
-    except ConfigurationError as exc:
-        msg = str(exc)
-        prefix = "" if msg.startswith(where) else f"{where}."
-        raise ScenarioError(f"{prefix}{msg}") from None

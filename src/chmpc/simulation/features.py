@@ -24,7 +24,7 @@ def _names(obj, attr: str, size: int, prefix: str) -> tuple[str, ...]:
     return names if len(names) == size else tuple(f"{prefix}{i + 1}" for i in range(size))
 
 
-def feature_fields(controller, rec, T: int) -> dict[str, Any]:
+def feature_fields(controller, rec, T: int, states: np.ndarray | None = None) -> dict[str, Any]:
     """The result fields of :class:`~chmpc.simulation.result.ClosedLoopResult` for the features.
 
     Parameters
@@ -34,8 +34,11 @@ def feature_fields(controller, rec, T: int) -> dict[str, Any]:
     rec : StepRecords
     T : int
         Applied steps.
+    states : ndarray (T+1, n), optional
+        The true states where they are not the stepper's (a loop on another plant or with
+        measurement noise): outputs, tracking errors and violations are measured on them.
     """
-    X, U = rec.states, rec.inputs
+    X, U = (rec.states if states is None else states), rec.inputs
     system = controller.system
     n, m = X.shape[1], U.shape[1]
     out: dict[str, Any] = {
@@ -62,13 +65,13 @@ def feature_fields(controller, rec, T: int) -> dict[str, Any]:
         out["tracking_error"] = actual - R
     if getattr(prob, "target", None) is not None:
         out["steady_state"] = prob.target
-    soft = _soft(controller, prob, rec, T, Y)
+    soft = _soft(controller, prob, rec, T, Y, X)
     if soft:
         out["soft"] = soft
     return out
 
 
-def _soft(controller, prob, rec, T: int, Y) -> dict[str, dict[str, Any]]:
+def _soft(controller, prob, rec, T: int, Y, X) -> dict[str, dict[str, Any]]:
     """Per soft group: the slack per step and the largest realised violation."""
     if prob is None or not hasattr(prob.constraints, "soft_groups"):
         return {}
@@ -77,7 +80,7 @@ def _soft(controller, prob, rec, T: int, Y) -> dict[str, dict[str, Any]]:
         return {}
     qp = getattr(controller, "qp", None)
     blocks = {b.name: b for b in getattr(qp, "soft_blocks", ())}
-    X, U = rec.states, rec.inputs
+    U = rec.inputs
     out: dict[str, dict[str, Any]] = {}
     for g in groups:
         slack = np.full(T, np.nan)

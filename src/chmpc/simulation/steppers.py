@@ -96,7 +96,17 @@ class SolutionStepper:
                 float(V[0]) if T and np.isfinite(V[0]) else None,
             )
 
-        return LoopSteps(solve, shift, advance, lambda: np.array(cur["x"]), finish)
+        def applied() -> np.ndarray:
+            return cur["u"]
+
+        def move(k: int, y: np.ndarray, lk: float) -> None:
+            states.append(cur["x"])
+            inputs.append(np.asarray(cur["u"], dtype=float))
+            stage.append(lk)
+            cur["u_prev"] = np.asarray(cur["u"], dtype=float)  # the input actually applied
+            cur["x"] = np.array(y, dtype=float)
+
+        return LoopSteps(solve, shift, advance, lambda: np.array(cur["x"]), finish, applied, move)
 
 
 def _solve_and_stage(ctrl, cost):
