@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import concurrent.futures as cf
+import contextlib
 import multiprocessing
 import os
 import signal
@@ -22,6 +23,19 @@ __all__ = []
 
 def _ping() -> str:
     return worker_id()
+
+
+@contextlib.contextmanager
+def _sigint_ignored():
+    """Ignore SIGINT in this process while the block runs (main thread only)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    old = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, old)
 
 
 def _worker_init(parent: int) -> None:
@@ -64,13 +78,18 @@ class _ProcessExecutor(_Executor):
 
     def start(self) -> None:
         ctx = multiprocessing.get_context("spawn")
-        self._pool = cf.ProcessPoolExecutor(
-            max_workers=self.workers,
-            mp_context=ctx,
-            initializer=_worker_init,
-            initargs=(os.getpid(),),
-        )
-        futs = [self._pool.submit(_ping) for _ in range(self.workers)]
+        # The workers are spawned by the first submit.  They inherit an ignored SIGINT, so a
+        # Ctrl-C that reaches the whole process group while a worker is still importing does
+        # not interrupt it there (with a traceback); the main process handles Ctrl-C.  (A
+        # Ctrl-C within this short start is lost.)
+        with _sigint_ignored():
+            self._pool = cf.ProcessPoolExecutor(
+                max_workers=self.workers,
+                mp_context=ctx,
+                initializer=_worker_init,
+                initargs=(os.getpid(),),
+            )
+            futs = [self._pool.submit(_ping) for _ in range(self.workers)]
         for f in futs:
             f.result()
 
