@@ -182,10 +182,18 @@ def analyze_case():
         out = analyze(c, cl)
         return time.perf_counter() - t0, out.solves
 
+    kept = sc.controller(20, 10, "daqp")
+    analyze(kept, cl)  # its tail controllers are built now and kept (what a sweep task does)
+
+    def run_kept():
+        t0 = time.perf_counter()
+        out = analyze(kept, cl)
+        return time.perf_counter() - t0, out.solves
+
     def run_bare():
         return _replay([(_bare_model(be)[0], None, fs, bus) for be, fs, bus in replay])
 
-    return cl, cert, made, run_chmpc, run_bare
+    return cl, cert, made, run_chmpc, run_bare, run_kept
 
 
 # --------------------------------------------------------------------------- main
@@ -201,14 +209,14 @@ def main(argv=None) -> int:
         + " ".join(f"{v:.2f}" for v in load0)
     )
     plan, bare_solves, sweep_chmpc, sweep_bare = sweep_case()
-    cl, cert, made, an_chmpc, an_bare = analyze_case()
+    cl, cert, made, an_chmpc, an_bare, an_kept = analyze_case()
     sweep_runs, an_runs = [], []
     for r in range(args.repeats + 1):  # the first round warms up and is discarded
         pair = [("chmpc", sweep_chmpc), ("bare", sweep_bare)]
         out = {}
         for name, fn in pair if r % 2 else pair[::-1]:
             out[name] = fn()
-        apair = [("chmpc", an_chmpc), ("bare", an_bare)]
+        apair = [("chmpc", an_chmpc), ("bare", an_bare), ("kept", an_kept)]
         aout = {}
         for name, fn in apair if r % 2 else apair[::-1]:
             aout[name] = fn()
@@ -240,6 +248,8 @@ def main(argv=None) -> int:
     a_wall = med(o["chmpc"][0] for o in an_runs)
     a_bare = med(o["bare"] for o in an_runs)
     a_ratio = med((o["chmpc"][0] / cert.solves) / (o["bare"] / made) for o in an_runs)
+    k_wall = med(o["kept"][0] for o in an_runs)
+    k_ratio = med((o["kept"][0] / cert.solves) / (o["bare"] / made) for o in an_runs)
     an = {
         "T": cl.T,
         "solves": cert.solves,
@@ -251,6 +261,9 @@ def main(argv=None) -> int:
         "bare_us_per_solve": 1e6 * a_bare / made,
         "ratio": a_ratio,
         "met": a_ratio <= ANALYZE_TARGET,
+        "kept_wall_s": k_wall,
+        "kept_us_per_solve": 1e6 * k_wall / cert.solves,
+        "kept_ratio": k_ratio,
     }
     load1 = os.getloadavg()
     print(
@@ -271,7 +284,9 @@ def main(argv=None) -> int:
         f"  bare DAQP replay of the same solves: {1e3 * a_bare:.1f} ms,"
         f" {an['bare_us_per_solve']:.2f} us per solve\n"
         f"  ratio (time per solve): {a_ratio:.2f}x; target <= {ANALYZE_TARGET}x:"
-        f" {'MET' if an['met'] else 'MISSED'}"
+        f" {'MET' if an['met'] else 'MISSED'}\n"
+        f"  with a controller analysed before (its tail controllers kept, as in a sweep task):"
+        f" {1e3 * k_wall:.1f} ms, {an['kept_us_per_solve']:.2f} us per solve, {k_ratio:.2f}x"
     )
     print(
         "\nload average before "

@@ -53,6 +53,13 @@ def render(solve: dict, thr: dict) -> str:
         if label.startswith("simulate step")
     ]
     sw, an = thr["sweep"], thr["analyze"]
+    kept = ""
+    if "kept_wall_s" in an:  # a controller analysed before: its tail controllers are kept
+        kept = (
+            f"; with a controller analysed before (its tail controllers kept, as in a sweep"
+            f" task) {1e3 * an['kept_wall_s']:.1f} ms, {an['kept_us_per_solve']:.1f} µs per solve,"
+            f" {an['kept_ratio']:.1f}x"
+        )
     own = ", ".join(
         f"{h['methods']['sim_daqp']['median_us'] - h['methods']['bare_loop_daqp']['median_us']:.1f}"
         for h in hz.values()
@@ -108,7 +115,7 @@ Many solves (`python bench/bench_throughput.py --repeats 5`, load average {tload
   {an["solves_per_step"]:.1f} per closed-loop step, {1e3 * an["wall_s"]:.1f} ms:
   {an["us_per_solve"]:.1f} µs per solve against {an["bare_us_per_solve"]:.1f} µs for a bare
   replay of the same solves, {an["ratio"]:.1f}x (target 1.5x, **{"met" if an["met"] else "not met"}**:
-  most of its time is not in solves, see `bench/README.md`).
+  most of its time is not in solves, see `bench/README.md`){kept}.
 
 {feat}`solver="qpmad"` is the faster backend per call (its bare call is {qd} of DAQP's at N = {ns});
 DAQP stays the default for its explicit infeasibility flags, iteration limits and working-set
