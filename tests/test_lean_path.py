@@ -565,3 +565,30 @@ def test_deferred_values_equal_and_survive_pickling(paper_scenario):
     import dataclasses
 
     assert _close(dataclasses.replace(a, J=0.0).values, a.values)
+
+
+def test_scenarios_without_a_named_solver_let_chmpc_choose(monkeypatch, capsys):
+    """A scenario file that names no solver takes the size rule (long horizons from the CLI)."""
+    import tomllib
+
+    from chmpc.scenarios import PythonScenario, load_scenario, scenario_from_dict
+
+    monkeypatch.setattr(sizes, "CONDENSED_MAX_VARIABLES", 30)
+    paper = load_scenario("paper")  # its file has no [solver] table
+    assert paper.solver == "daqp" and not paper.solver_named
+    assert paper.controller(15, 5).solver == "daqp"  # N m = 30 variables
+    auto = paper.controller(16, 5)  # 32 variables
+    assert auto.solver == "osqp" and "32 variables (> 30)" in auto.solver_note
+    assert paper.controller(16, 5, "daqp").solver == "daqp"  # an explicit choice wins
+    text = (Path(chmpc.__file__).parent / "scenarios" / "data" / "paper.toml").read_text()
+    named = scenario_from_dict(tomllib.loads(text + '\n[solver]\nname = "daqp"\n'))
+    assert named.solver_named and named.controller(16, 5).solver == "daqp"
+    py = PythonScenario("p", paper.problem, paper.x0)
+    assert not py.solver_named and py.controller(16, 5).solver == "osqp"
+    chosen = PythonScenario("p", paper.problem, paper.x0, solver="qpmad")
+    assert chosen.solver_named and chosen.controller(16, 5).solver == "qpmad"
+    rc, out, _ = run_cli(capsys, "simulate", "paper", "-N", 16, "-M", 5, "--steps", 2)
+    assert rc == 0 and "solver=osqp" in out and "chosen for N = 16" in out
+    argv = ("simulate", "paper", "-N", 16, "-M", 5, "--steps", 2, "--solver", "daqp")
+    rc, out, _ = run_cli(capsys, *argv)
+    assert rc == 0 and "solver=daqp" in out and "chosen for" not in out

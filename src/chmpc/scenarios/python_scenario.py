@@ -49,7 +49,8 @@ class PythonScenario(ScenarioRunner):
         Policy of the closed loop for a failed solve.
     solver : str, optional
         ``"ipopt"`` for a ``NonlinearProblem`` (default), a QP backend for an ``MPCProblem``
-        (default ``"daqp"``).
+        (default: chmpc chooses, DAQP or, for a long horizon, OSQP on the sparse QP; the
+        attribute then reads ``"daqp"`` and :attr:`solver_named` is false).
     solver_options : dict
         Solver settings (see :class:`~chmpc.nonlinear.NonlinearMPC`).
     state_names, input_names : sequence of str, optional
@@ -66,6 +67,8 @@ class PythonScenario(ScenarioRunner):
         As in :func:`~chmpc.simulation.simulate` (see :mod:`chmpc.model.disturbance`).
     seed : int, optional
         The seed of the closed loop's random draws.
+    solver_named : bool
+        Set from ``solver``: whether the file chose the solver (read only).
     """
 
     name: str
@@ -87,6 +90,7 @@ class PythonScenario(ScenarioRunner):
     disturbance: Any = None
     measurement_noise: Any = None
     seed: int | None = None
+    solver_named: bool = field(default=False, init=False)
 
     def __post_init__(self) -> None:
         if not isinstance(self.name, str) or not self.name:
@@ -111,6 +115,7 @@ class PythonScenario(ScenarioRunner):
                 f"on_infeasible: unknown policy {self.on_infeasible!r} (raise, stop or shifted)"
             ) from None
         nonlinear = isinstance(prob, NonlinearProblem)
+        object.__setattr__(self, "solver_named", self.solver is not None)
         solver = self.solver or ("ipopt" if nonlinear else DEFAULT_SOLVER)
         if not isinstance(solver, str):
             raise ConfigurationError(f"solver: expected a string, got {solver!r}")
@@ -162,7 +167,9 @@ class PythonScenario(ScenarioRunner):
         prob = self.make_problem(N, M)
         if isinstance(prob, NonlinearProblem):
             return NonlinearMPC.from_problem(prob, solver or self.solver, opts)
-        return ConstraintHorizonMPC.from_problem(prob, solver or self.solver, opts)
+        if solver is None and self.solver_named:
+            solver = self.solver
+        return ConstraintHorizonMPC.from_problem(prob, solver, opts)
 
 
 def _names(value, size: int, key: str, prefix: str) -> tuple[str, ...]:

@@ -135,7 +135,12 @@ class Scenario(ScenarioRunner):
     on_infeasible : str
         Infeasibility policy of the closed loop.
     solver : str
+        The QP backend named by ``[solver] name`` (the default solver's name otherwise).
     solver_options : dict
+    solver_named : bool
+        Whether the file names a solver.  If it does not, :meth:`controller` lets chmpc choose
+        (DAQP on the condensed QP, or OSQP on the sparse QP for a long horizon, see
+        :mod:`chmpc.linear.sizes`).
     state_names, input_names : tuple of str
     source : str
         File path or ``"builtin:NAME"``.
@@ -174,6 +179,7 @@ class Scenario(ScenarioRunner):
     disturbance: AdditiveNoise | None = None
     measurement_noise: AdditiveNoise | None = None
     seed: int | None = None
+    solver_named: bool = True
 
     @property
     def output_names(self) -> tuple[str, ...]:
@@ -203,15 +209,20 @@ class Scenario(ScenarioRunner):
         solver: str | None = None,
         solver_options: dict | None = None,
     ) -> ConstraintHorizonMPC:
-        """Build the constraint-horizon MPC of this scenario."""
+        """Build the constraint-horizon MPC of this scenario.
+
+        ``solver=None`` takes the file's solver; where the file names none, chmpc chooses by
+        the horizon's size (:func:`chmpc.linear.sizes.choose_solver`, the controller's
+        ``solver_note`` says when it switched).
+        """
         opts = (
             self.solver_options
             if solver is None and solver_options is None
             else (solver_options or {})
         )
-        return ConstraintHorizonMPC.from_problem(
-            self.make_problem(N, M), solver or self.solver, opts, self.u_prev
-        )
+        if solver is None and self.solver_named:
+            solver = self.solver
+        return ConstraintHorizonMPC.from_problem(self.make_problem(N, M), solver, opts, self.u_prev)
 
 
 def scenario_from_dict(data: dict[str, Any], source: str = "<dict>") -> Scenario:
@@ -434,6 +445,7 @@ def _build(data: dict[str, Any], source: str) -> Scenario:
         uncertain.disturbance,
         uncertain.measurement_noise,
         seed,
+        solver_named="name" in solvd,
     )
 
 
