@@ -1124,6 +1124,12 @@ def test_lowest_cost_skips_unsafe_and_unconverged_rows():
     assert "**good**" in md and "**unsafe**" not in md
     assert "barrier violated by unsafe." in md
     assert "stopped" in md.split("Infeasible (stopped):")[1]
+    # a stopped loop has no J, and its margin says it covers the steps before the failure only
+    assert "| stopped | infeasible at step 3 | – | 0.5 (until it stopped) |" in md
+    assert "| slow | max_steps | 3.0000 | 0.5 |" in md
+    safe_only = Comparison("synthetic", 5, (1,), [rows[1], rows[3]])
+    md = "\n".join(comparison_markdown(safe_only, {}))
+    assert "kept every barrier >= 0 over the steps it ran (1 loop(s) stopped" in md
     none = Comparison("synthetic", 5, (1,), [rows[0], rows[1]])
     assert none.lowest_cost() is None
     assert "Lowest closed-loop cost" not in "\n".join(comparison_markdown(none, {}))

@@ -27,9 +27,13 @@ def _md_table(rows: list[dict[str, Any]], include_times: bool = True) -> list[st
         st = r["status"] + (
             f" at step {r['failure_step']}" if r["failure_step"] is not None else ""
         )
-        J = r["closed_loop_cost"] if r["status"] in ("ok", "max_steps") else None
+        ran = r["status"] in ("ok", "max_steps")
+        J = r["closed_loop_cost"] if ran else None
+        margin = f(r["min_barrier"], ".4g")
+        if not ran and r["min_barrier"] is not None:
+            margin += " (until it stopped)"  # over the states before the failed solve only
         L.append(
-            f"| {r['name']} | {st} | {f(J)} | {f(r['min_barrier'], '.4g')} | {r['steps']} |"
+            f"| {r['name']} | {st} | {f(J)} | {margin} | {r['steps']} |"
             f" {r['infeasible_steps']} / {r['relaxed_steps']} | {f(r['max_abs_input'], '.3f')} |"
             f" {f(None if r['solve_time_median_s'] is None else r['solve_time_median_s'] * 1e6, '.1f')} us |"
             f" {f(None if r['solve_time_p90_s'] is None else r['solve_time_p90_s'] * 1e6, '.1f')} us |"
@@ -46,7 +50,8 @@ def comparison_markdown(
         "",
         "Every controller starts from the scenario's x(0) and runs in the same closed-loop simulator; a failed"
         " solve stops the loop (policy `stop`). The margin is the smallest barrier value over the closed loop"
-        " (>= 0 means safe). Solve times are wall times of one controller call (the one-step programs that"
+        " (>= 0 means safe); for a loop stopped by a failed solve it is taken over the states before the"
+        ' failure only, and its J is "–". Solve times are wall times of one controller call (the one-step programs that'
         " use Clarabel set up a new solver at each call).",
         "",
     ]
@@ -58,6 +63,7 @@ def comparison_markdown(
         ]
     best = cmp.lowest_cost()
     unsafe = [r["name"] for r in cmp.rows if not r["safe"]]
+    stopped = sum(r["status"] not in ("ok", "max_steps") for r in cmp.rows)
     L.append("")
     if best is not None:
         L.append(
@@ -66,7 +72,12 @@ def comparison_markdown(
     L.append(
         "Safety: "
         + (
-            "every controller kept every barrier >= 0."
+            "every controller kept every barrier >= 0"
+            + (
+                f" over the steps it ran ({stopped} loop(s) stopped by a failed solve)."
+                if stopped
+                else "."
+            )
             if not unsafe
             else "barrier violated by " + ", ".join(unsafe) + "."
         )
