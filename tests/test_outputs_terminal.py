@@ -70,6 +70,34 @@ def test_output_weights_and_polytopes_match_cvxpy(feedthrough, solver):
     assert res.output_names == ("ya", "yb")
 
 
+@pytest.mark.parametrize("solver", ["daqp", "osqp"])
+def test_output_polytope_on_every_step_with_two_inputs(solver):
+    """Without feedthrough an output group may act on y(1) .. y(N) (it once broke for m >= 2)."""
+    sysm = random_system(7, n=3, m=2, rho=0.95)
+    C = np.random.default_rng(8).normal(size=(2, 3))
+    x0 = np.array([1.0, 0.5, -0.5])
+    Hy = np.array([[1.0, 0.0], [0.0, -1.0]])
+    hy = np.abs(Hy @ (C @ x0)) * 0.6 + 0.1
+    N = 6
+    cons = Constraints(
+        inputs=InputBox([-2, -2], [2, 2]),
+        output_polytopes=(OutputPolytope(Hy, hy, horizon=N, name="ybox"),),
+    )
+    cost = QuadraticCost(np.eye(3) * 0.2, np.eye(2) * 0.1, Qy=[2.0, 1.0])
+    mpc = chmpc.ConstraintHorizonMPC(
+        sysm, cost, cons, N=N, M=3, outputs=OutputModel(C), solver=solver
+    )
+    ref = RefMPCX.from_problem(mpc.problem)
+    tol = 1e-6 if solver != "osqp" else 2e-5
+    sol, r = mpc.solve(x0), ref.solve(x0)
+    assert sol.ok and r.ok and rel_err(sol.value, r.value) < tol
+    res = chmpc.simulate(mpc, x0, max_steps=40, tol=1e-9)
+    full = fully_constrained(mpc.problem)  # every group on all N steps: the same horizon here
+    assert full.constraints.output_polytopes[0].horizon == N
+    cert = analyze(mpc, res)
+    assert cert.bracket.applies and cert.bracket.V_full <= res.J * (1 + 1e-9)
+
+
 def test_feedthrough_output_polytope_needs_an_input():
     out = OutputModel([[1.0, 0.0]], [[0.5]])
     cons = Constraints(output_polytopes=(OutputPolytope([[1.0]], [1.0], name="y"),))

@@ -22,6 +22,8 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg as sla
 
+from chmpc.linear.condensed import CondensedQP
+
 __all__ = ["UnconstrainedTails"]
 
 _FEAS_TOL = 1e-12
@@ -121,13 +123,13 @@ class UnconstrainedTails:
     def _feasibility_maps(self, controller) -> tuple:
         maps = self._maps.get(id(controller))
         if maps is None or maps[0] is not controller:
-            qp = controller.qp
+            qp, theta = _condensed(controller)
             if qp.layout.plain:  # U = gain @ x and the rows G U - E x are linear in x
                 gain = -np.linalg.solve(qp.H, qp.F)
                 rows = qp.G @ gain - qp.E if qp.n_rows else None
             else:  # a set-point: theta = [1; x; rho], checked state by state
                 gain = rows = None
-            maps = (controller, qp, gain, rows)
+            maps = (controller, qp, gain, rows, theta)
             self._maps[id(controller)] = maps
         return maps
 
@@ -136,9 +138,9 @@ class UnconstrainedTails:
 
         The maps of the unconstrained optimum are computed once per tail controller.
         """
-        _, qp, gain, rows = self._feasibility_maps(controller)
+        _, qp, gain, rows, theta = self._feasibility_maps(controller)
         if gain is None:
-            return np.array([_feasible_at(controller, qp, x) for x in X], dtype=bool)
+            return np.array([_feasible_at(theta, qp, x) for x in X], dtype=bool)
         U = X @ gain.T
         scale = _FEAS_TOL * (1.0 + np.abs(U).max(axis=1, initial=0.0))[:, None]
         ok = np.ones(X.shape[0], dtype=bool)
@@ -165,12 +167,25 @@ class UnconstrainedTails:
         return np.array([_quotient(a, b) for a, b in zip(num, den, strict=True)])
 
 
-def _feasible_at(controller, qp, x: np.ndarray) -> bool:
+def _condensed(controller) -> tuple[CondensedQP, object]:
+    """The condensed QP of ``controller``'s problem and its ``theta(x)``.
+
+    A controller on the sparse QP (OSQP) gets a condensed copy of its problem for this test
+    only: the unconstrained optimum and its rows are read from the condensed form.
+    """
+    qp = controller.qp
+    if isinstance(qp, CondensedQP):
+        return qp, controller.theta
+    cq = CondensedQP(controller.problem)
+    return cq, lambda x: cq.theta(x, controller.u_prev, controller._rho(controller.clock))
+
+
+def _feasible_at(theta, qp, x: np.ndarray) -> bool:
     """The feasibility check of the unconstrained optimum at one state (any QP layout)."""
     if qp.layout.plain:
         f, rhs_w, rhs_x = qp.F @ x, qp.w, qp.E @ x
     else:  # a set-point: theta = [1; x; rho]
-        th = controller.theta(x)
+        th = theta(x)
         f, rhs_w, rhs_x = qp.Fp @ th, qp.Ep[:, 0], qp.Ep[:, 1:] @ th[1:]
     U = -np.linalg.solve(qp.H, f)
     scale = _FEAS_TOL * (1.0 + float(np.abs(U).max(initial=0.0)))

@@ -493,12 +493,14 @@ class CondensedQP:
         if cons.output_polytopes:
             C = problem.outputs.C
             D = problem.outputs.D_matrix(m)
+            feedthrough = bool(np.any(D))  # then hor <= N - 1 (MPCProblem checks it)
         for poly, hor in zip(cons.output_polytopes, oh, strict=True):
             HC, HD = poly.H @ C, poly.H @ D
             HCR = HC @ rev
             for i in range(1, hor + 1):  # H (C x(i) + D u(i)) <= h
                 Gi = self._gamma_rows(HC, i, HCR)
-                Gi[:, i * m : (i + 1) * m] += HD
+                if feedthrough:  # u(i) exists for i <= N - 1 only; with D = 0, hor may be N
+                    Gi[:, i * m : (i + 1) * m] += HD
                 G_parts.append(Gi)
                 w_parts.append(poly.h)
                 E_parts.append(-HC @ Apow[i])
