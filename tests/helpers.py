@@ -7,7 +7,7 @@ do not use any chmpc code except for reading matrices off the objects under test
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cvxpy as cp
 import numpy as np
@@ -368,6 +368,54 @@ def random_certificate_case(seed, group_horizons=False, state_groups=True):
         polys, bars = (), []
     cons = chmpc.Constraints(chmpc.InputBox(-ub, ub), (), polys, tuple(bars))
     return chmpc.MPCProblem(chmpc.LinearSystem(A, B), chmpc.QuadraticCost(Q, R), cons, N, M), x0
+
+
+CERTIFICATE_FEATURES = ("terminal weight", "terminal set", "set-point", "outputs")
+
+
+def with_certificate_feature(prob, x0, seed, feature):
+    """``prob`` with one issue-11 feature for which ``chmpc.certificates.scope`` claims every
+    certificate: a terminal weight (``"dare"``, a multiple of Q or a random PSD matrix), a
+    terminal box on ``x(N)`` (with ``P = "dare"`` half of the time), a state set-point that
+    need not be an equilibrium inside the constraints (the nearest admissible one is tracked),
+    or an output model ``y = C x`` with output weights and an output box whose horizon is the
+    problem's or its own (0..N)."""
+    rng = np.random.default_rng(seed + 10**7)
+    sysm, cost, cons, N, M = prob.system, prob.cost, prob.constraints, prob.N, prob.M
+    n, Q, R = sysm.n_x, cost.Q, cost.R
+    if feature == "terminal weight":
+        kind = int(rng.integers(0, 3))
+        if kind == 0:
+            P = "dare"
+        elif kind == 1:
+            P = float(rng.choice([0.3, 3.0, 10.0])) * Q
+        else:
+            L = rng.normal(size=(n, n))
+            P = L @ L.T * rng.uniform(0.1, 5.0)
+        return chmpc.MPCProblem(sysm, chmpc.QuadraticCost(Q, R, P=P), cons, N, M)
+    if feature == "terminal set":
+        b = np.abs(x0).max() * rng.uniform(0.05, 0.8)
+        term = chmpc.TerminalPolytope(np.vstack([np.eye(n), -np.eye(n)]), np.full(2 * n, b))
+        cons = replace(cons, terminal_polytopes=(term,))
+        if rng.uniform() < 0.5:
+            cost = chmpc.QuadraticCost(Q, R, P="dare")
+        return chmpc.MPCProblem(sysm, cost, cons, N, M)
+    if feature == "set-point":
+        ref = chmpc.Reference(x0 * rng.uniform(0.05, 0.4), kind="state", on_unreachable="nearest")
+        return chmpc.MPCProblem(sysm, cost, cons, N, M, reference=ref)
+    if feature == "outputs":
+        p = int(rng.integers(1, n + 1))
+        C = rng.normal(size=(p, n))
+        cost = chmpc.QuadraticCost(Q * rng.uniform(0, 1), R, Qy=rng.uniform(0.1, 2, size=p))
+        y0 = C @ x0
+        hy = np.abs(y0) + rng.uniform(0.05, 0.5, size=p)
+        hor = int(rng.integers(0, N + 1)) if seed % 2 else None
+        box = chmpc.OutputPolytope(
+            np.vstack([np.eye(p), -np.eye(p)]), np.concatenate([hy, hy]), horizon=hor, name="ybox"
+        )
+        cons = replace(cons, output_polytopes=(box,))
+        return chmpc.MPCProblem(sysm, cost, cons, N, M, outputs=chmpc.OutputModel(C))
+    raise ValueError(feature)
 
 
 def trajectory_counterexample():

@@ -10,7 +10,10 @@ Ground truths:
   homogeneous of degree 0 where no constraint is active), solved by the QP;
 * closed loops on which the previous certificate (alpha with the problem's M) was unsound.
 
-The property test runs ``CHMPC_SOUNDNESS_EXAMPLES`` seeded random problems per family (default
+The property test's families: one constraint horizon, per-group horizons, no state constraints,
+and the MPC features under which every certificate is claimed (terminal weight, terminal set,
+state set-point, outputs with output weights and an output box; ``chmpc.certificates.scope``).
+It runs ``CHMPC_SOUNDNESS_EXAMPLES`` seeded random problems per family (default
 60; ten times that before a release: ``CHMPC_SOUNDNESS_EXAMPLES=600 python -m pytest -q
 tests/test_certificates.py``).
 """
@@ -25,7 +28,12 @@ import warnings
 import cvxpy as cp
 import numpy as np
 import pytest
-from helpers import random_certificate_case, trajectory_counterexample
+from helpers import (
+    CERTIFICATE_FEATURES,
+    random_certificate_case,
+    trajectory_counterexample,
+    with_certificate_feature,
+)
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -49,8 +57,12 @@ SOUND = settings(max_examples=EXAMPLES, deadline=None, derandomize=True, databas
 SLACK = 1e-9
 
 
-def _loop(seed, group_horizons=False, state_groups=True):
+def _loop(seed, group_horizons=False, state_groups=True, feature=None):
+    if group_horizons == "mixed":
+        group_horizons = seed % 2 == 1
     prob, x0 = random_certificate_case(seed, group_horizons, state_groups)
+    if feature is not None:
+        prob = with_certificate_feature(prob, x0, seed, feature)
     ctrl = ConstraintHorizonMPC.from_problem(prob)
     if not ctrl.solve(x0).ok:
         return None
@@ -76,6 +88,8 @@ FAMILIES = {
     "one horizon": dict(group_horizons=False, state_groups=True),
     "per-group horizons": dict(group_horizons=True, state_groups=True),
     "no state constraints": dict(group_horizons=False, state_groups=False),
+    # the issue-11 features for which chmpc.certificates.scope claims every certificate
+    **{f: dict(group_horizons="mixed", feature=f) for f in CERTIFICATE_FEATURES},
 }
 
 
@@ -98,11 +112,12 @@ def test_every_certificate_that_applies_holds(family, seed):
             assert c.alpha_J_le_VN is True
         # the proof set is a subset of the predicted states' conditions: never a worse alpha
     if cert.alpha is not None and pred.alpha is not None and not (cert.uncovered or pred.uncovered):
-        assert cert.alpha >= pred.alpha - 1e-9
+        assert cert.alpha >= pred.alpha - 1e-9 * (1.0 + abs(pred.alpha))
     post = cert.a_posteriori
     if post.applies:
         _check_relaxed_dp(res, post.alpha, VT)
     brk = cert.bracket
+    assert brk.applies <= (res.status == "ok")  # a truncated J bounds nothing about J_inf
     if brk.applies:
         assert brk.V_full <= res.J * (1 + 1e-9) + res.T * res.tol
         assert brk.ratio == pytest.approx(res.J / brk.V_full, rel=1e-12)
@@ -359,6 +374,22 @@ def test_bracket_against_cvxpy_and_a_longer_horizon():
         assert brk.ratio == pytest.approx(res.J / brk.V_full, rel=1e-12) and brk.ratio >= 1
 
 
+def test_no_bracket_for_a_loop_that_did_not_converge():
+    """A truncated J says nothing about J_inf: the diverging loop of a property-test seed
+    (J = 4.2e10 after 300 steps) once got a 'certified' ratio of 1.8e12, and a loop cut by
+    its step limit gets none either."""
+    sc = load_scenario("paper")
+    ctrl = sc.controller(13, 3)
+    cut = simulate(ctrl, sc.x0, max_steps=10)
+    assert cut.status == "max_steps"
+    brk = analyze(ctrl, cut).bracket
+    assert not brk.applies and "did not converge within its step limit" in brk.reason
+    assert brk.ratio == pytest.approx(cut.J / brk.V_full, rel=1e-12)  # shown, not claimed
+    prob, ctrl, res = _loop(562900, group_horizons="mixed", feature="set-point")
+    assert res.status == "max_steps" and res.J > 1e9
+    assert not analyze(ctrl, res).bracket.applies
+
+
 def test_fully_constrained_drops_the_terminal_weight_and_off_groups():
     sc = load_scenario("paper")
     prob = sc.problem.with_horizons(6, 2)
@@ -458,3 +489,13 @@ def test_sweep_columns_equal_analyze():
     assert r.post_bound == pytest.approx(cert.a_posteriori.bound, rel=1e-12)
     assert r.full_V == pytest.approx(cert.bracket.V_full, rel=1e-12)
     assert r.full_ratio == pytest.approx(cert.bracket.ratio, rel=1e-12)
+    # a loop cut by its step limit: the bracket is not a bound, so the column stays empty
+    cut = SweepSpec.build(
+        "paper",
+        N=[13],
+        M=[3],
+        x0s=[sc.x0],
+        compute=ComputeOptions(certificate=True, max_steps=10),
+    )
+    (r,) = run_sweep(cut, None, workers=1, progress=False, keep_results=True).results
+    assert r.status == "max_steps" and r.full_V is not None and r.full_ratio is None

@@ -9,8 +9,11 @@ infinite input sequence after ``N`` steps gives a feasible ``N``-step one whose 
 
 The closed loop satisfies every enforced group at every applied step (each solve imposes it on
 ``x(1|k) = x(k+1)``), so while it stays feasible it is a feasible infinite sequence and
-``V_inf(x0) <= J_inf``.  Hence ``J / V_N^full(x0)`` is a certified upper bound on the simulated
-closed loop's suboptimality ``J / V_inf(x0)``.
+``V_inf(x0) <= J_inf``.  Hence, for a loop that converged (status ``"ok"``: ``J`` is ``J_inf``
+but for a tail whose stage costs are below the loop's tolerance), ``J / V_N^full(x0)`` is a
+certified upper bound on the closed loop's suboptimality ``J_inf / V_inf(x0)``.  A loop that
+stopped on a failed solve, diverged or hit its step limit gets no bracket (its ``J`` is a
+truncated sum; ``J_inf`` may be larger, or infinite): ``applies`` is false, ``reason`` says why.
 """
 
 from __future__ import annotations
@@ -148,7 +151,12 @@ def optimality_bracket(ev: ValueFunctionEvaluator, closed_loop) -> OptimalityBra
         return OptimalityBracket(
             V, J, None, False, "V_N^full(x0) = 0 (x0 at the optimum)", prob.N, groups
         )
-    if closed_loop.status == "infeasible":
-        reason = "the closed loop stopped on a failed solve, so J is not an infinite-horizon cost"
+    if closed_loop.status != "ok":
+        why = {
+            "infeasible": "the closed loop stopped on a failed solve",
+            "diverged": "the closed loop diverged",
+            "max_steps": "the closed loop did not converge within its step limit",
+        }.get(closed_loop.status, f"the closed loop ended with status {closed_loop.status}")
+        reason = f"{why}, so J is not its infinite-horizon cost (J_inf may be larger)"
         return OptimalityBracket(V, J, J / V, False, reason, prob.N, groups)
     return OptimalityBracket(V, J, J / V, True, "", prob.N, groups)

@@ -67,7 +67,9 @@ class PointResult:
         The a-posteriori ``alpha`` along the loop and ``V_N(x0) / alpha`` (when positive).
     full_V, full_ratio : float or None
         ``V_N^full(x0) <= V_inf(x0)`` and ``J / V_N^full(x0)``, the bound on the loop's
-        suboptimality against the infinite-horizon optimum.
+        suboptimality against the infinite-horizon optimum (``full_ratio`` is ``None`` where
+        the bracket does not apply: a loop that did not converge, or a problem outside the
+        certificates' scope).
     state_beta : float or None
         The largest beta-matrix entry at ``x0`` alone (:func:`chmpc.certificates.analyze_states`);
         the beta over a set of states is the largest of these.

@@ -202,7 +202,8 @@ def _compute_point(
                 if post is not None:
                     out.update(post_alpha=_finite(post.alpha), post_bound=_finite(post.bound))
                 if brk is not None:
-                    out.update(full_V=_finite(brk.V_full), full_ratio=_finite(brk.ratio))
+                    ratio = brk.ratio if brk.applies else None  # a bound only where it applies
+                    out.update(full_V=_finite(brk.V_full), full_ratio=_finite(ratio))
         if params["state_certificate"]:
             if not params["closed_loop"]:
                 ctrl.reset()
