@@ -499,3 +499,17 @@ def test_sweep_columns_equal_analyze():
     )
     (r,) = run_sweep(cut, None, workers=1, progress=False, keep_results=True).results
     assert r.status == "max_steps" and r.full_V is not None and r.full_ratio is None
+
+
+def test_analyze_refuses_a_loop_of_another_problem():
+    """Same N and M, other weights: the certificate would mix two problems' values."""
+    own, other = load_scenario("paper-certificate"), load_scenario("paper")
+    ctrl = own.controller(20, 10)
+    with pytest.raises(
+        ConfigurationError, match=r"^closed_loop: its V_N\(x\(0\)\) = 100\.02.*58\.21"
+    ):
+        analyze(ctrl, other.simulate(20, 10))
+    loop = own.simulate(20, 10)
+    assert analyze(ctrl, loop).alpha == pytest.approx(0.8594334, rel=1e-6)
+    # another solver for the same problem is the same problem
+    assert analyze(own.controller(20, 10, "osqp"), loop).alpha == pytest.approx(0.8594334, rel=1e-6)

@@ -441,6 +441,36 @@ def _check_loop(controller, closed_loop) -> None:
         )
 
 
+#: Relative tolerance of :func:`_check_own_loop` (solver tolerances are far below it).
+OWN_LOOP_RTOL = 1e-5
+
+
+def _check_own_loop(ev: ValueFunctionEvaluator, closed_loop) -> int:
+    """Raise unless ``closed_loop`` is a loop of ``ev``'s controller; return the solves spent.
+
+    The certificates combine the loop's own values and stage costs with the controller's
+    tail value functions, so both must be of one problem.  For a linear, time-invariant
+    problem (a convex QP: ``V_N`` is unique) ``V_N(x(0))`` is solved again and compared with the
+    loop's ``open_loop_value``; a loop of another problem with the same ``N`` and ``M`` (other
+    weights, constraints or model) is an error that says so.  NMPC loops are not checked (a
+    local optimum from another warm start may differ).
+    """
+    prob = ev.problem
+    V0 = closed_loop.open_loop_value
+    if not isinstance(prob, MPCProblem) or prob.time_varying or V0 is None or not closed_loop.T:
+        return 0
+    kw = {"u_prev": ev.controller.u_prev0} if prob.has_rates else {}
+    sol = ev.tail(prob.N).solve(closed_loop.states[0], **kw)
+    mine = float(sol.value) if sol.ok else math.inf
+    if not abs(mine - V0) <= OWN_LOOP_RTOL * (1.0 + abs(V0)):
+        raise ConfigurationError(
+            f"closed_loop: its V_N(x(0)) = {V0:.10g}, but this controller gives {mine:.10g} at"
+            " the same x(0): the loop was not run by this controller (pass the controller that"
+            " produced it)"
+        )
+    return 1
+
+
 def predicted_states(
     controller: ConstraintHorizonMPC,
     closed_loop: ClosedLoopResult,
@@ -607,10 +637,10 @@ def analyze(
                 f"M_eff: {M_eff} is not an admissible constraint horizon for Theorem 1"
                 f" (admissible: {list(adm.values) or 'none'}; {adm.reason})"
             )
+    solves = _check_own_loop(ev, closed_loop)
     V0, J = closed_loop.open_loop_value, closed_loop.J
     tol_abs = tol * max(abs(V0) if V0 is not None else 0.0, 1e-300)
     ratios = RatioEvaluator(ev, tol_abs)
-    solves = 0
     cands: list[_Candidate] = []
     extra: dict[str, Any] = {}
     V_N_final = None
