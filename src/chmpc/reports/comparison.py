@@ -10,6 +10,10 @@ from chmpc.scenarios.toml_scenario import Scenario
 
 __all__ = ["comparison_markdown", "write_comparison"]
 
+#: Statuses of a loop that ran to its end (converged or at its step limit), not stopped by a
+#: failed solve: only these have a closed-loop cost in the tables.
+_RAN = ("ok", "max_steps")
+
 
 def _md_table(rows: list[dict[str, Any]], include_times: bool = True) -> list[str]:
     def f(v, spec=".4f"):
@@ -27,7 +31,7 @@ def _md_table(rows: list[dict[str, Any]], include_times: bool = True) -> list[st
         st = r["status"] + (
             f" at step {r['failure_step']}" if r["failure_step"] is not None else ""
         )
-        ran = r["status"] in ("ok", "max_steps")
+        ran = r["status"] in _RAN
         J = r["closed_loop_cost"] if ran else None
         margin = f(r["min_barrier"], ".4g")
         if not ran and r["min_barrier"] is not None:
@@ -63,7 +67,7 @@ def comparison_markdown(
         ]
     best = cmp.lowest_cost()
     unsafe = [r["name"] for r in cmp.rows if not r["safe"]]
-    stopped = sum(r["status"] not in ("ok", "max_steps") for r in cmp.rows)
+    stopped = sum(r["status"] not in _RAN for r in cmp.rows)
     L.append("")
     if best is not None:
         L.append(
