@@ -1,5 +1,5 @@
-"""The examples of the feature pages (docs/tracking.md, input_rates.md, soft_constraints.md,
-outputs.md, terminal.md) run, and do what their comments say."""
+"""The examples of the README and of the feature pages (docs/tracking.md, input_rates.md,
+soft_constraints.md, outputs.md, terminal.md) run, and do what their comments say."""
 
 from __future__ import annotations
 
@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-DOCS = Path(__file__).resolve().parents[1] / "docs"
+ROOT = Path(__file__).resolve().parents[1]
+DOCS = ROOT / "docs"
 
 
 def _run(page: str) -> dict:
@@ -19,6 +20,17 @@ def _run(page: str) -> dict:
     ns: dict = {}
     exec(compile(blocks[0], str(DOCS / page), "exec"), ns)  # noqa: S102 - our own docs
     return ns
+
+
+def test_readme_example_prints_its_commented_numbers(capsys):
+    ns = _run("../README.md")
+    line = (ROOT / "README.md").read_text().split("print(loop.J, cert.alpha, cert.bound)")[1]
+    expected = re.findall(r"(\d+\.\d+)\.\.\.", line.splitlines()[0])
+    assert len(expected) == 3
+    printed = capsys.readouterr().out.split()
+    for got, want in zip(printed, expected, strict=True):
+        assert got.startswith(want), (got, want)
+    assert ns["loop"].status == "ok" and ns["cert"].theorem_applies
 
 
 def test_tracking_page(capsys):
