@@ -588,7 +588,8 @@ def test_scenarios_without_a_named_solver_let_chmpc_choose(monkeypatch, capsys):
     chosen = PythonScenario("p", paper.problem, paper.x0, solver="qpmad")
     assert chosen.solver_named and chosen.controller(16, 5).solver == "qpmad"
     rc, out, _ = run_cli(capsys, "simulate", "paper", "-N", 16, "-M", 5, "--steps", 2)
-    assert rc == 0 and "solver=osqp" in out and "chosen for N = 16" in out
+    assert rc == 0 and "solver=osqp" in out and out.count("chosen for N = 16") == 1
+    assert out.index("chosen for N = 16") < out.index("status")  # said before the loop runs
     argv = ("simulate", "paper", "-N", 16, "-M", 5, "--steps", 2, "--solver", "daqp")
     rc, out, _ = run_cli(capsys, *argv)
     assert rc == 0 and "solver=daqp" in out and "chosen for" not in out

@@ -44,14 +44,16 @@ def _cmd_simulate(args, out: TextIO, info: TextIO) -> int:
     M = args.constraint_horizon
     if M is not None and N is None and M > sc.problem.N:
         N = None  # let MPCProblem report M > N with the scenario's N
+    ctrl = sc.controller(N, M, args.solver)
+    if note := getattr(ctrl, "solver_note", ""):  # before the loop: a long horizon takes time
+        info.write(f"  {note}\n")
+        info.flush()
     res = sc.simulate(
-        N,
-        M,
-        solver=args.solver,
         max_steps=args.steps,
         on_infeasible=args.on_infeasible,
         seed=args.seed,
         nominal=args.nominal,
+        controller=ctrl,
     )
     doc = {"scenario": sc.name, **res.to_dict()}
     margin = None if res.max_state_violation is None else -res.max_state_violation
@@ -66,8 +68,6 @@ def _cmd_simulate(args, out: TextIO, info: TextIO) -> int:
         f"  solve time median {_us(res.solve_time_median)}, p90 {_us(res.solve_time_p90)}\n"
     )
     info.write(uncertainty_lines(res))
-    if getattr(res, "extras", {}).get("solver_note"):
-        info.write(f"  {res.extras['solver_note']}\n")
     info.write(feature_summary(res))
     if res.failure is not None and res.status == "diverged":
         info.write(f"  stopped: the state diverged at step {res.failure['step']}\n")

@@ -29,19 +29,21 @@ class ScenarioRunner:
         on_infeasible: str | None = None,
         seed: int | None = None,
         nominal: bool = False,
+        controller=None,
     ) -> ClosedLoopResult:
         """Run the scenario's closed loop (arguments override the scenario's settings).
 
         ``seed`` overrides the scenario's seed; ``nominal=True`` leaves out the scenario's
         plant, disturbance and measurement noise (the nominal loop, which the certificates
-        speak about).
+        speak about).  ``controller``: one built by :meth:`controller` already (then ``N``,
+        ``M`` and ``solver`` are its own).
         """
         start = self.x0 if x0 is None else x0
         if start is None:
             raise ConfigurationError(f"x0: scenario '{self.name}' gives no initial state; pass x0")
         extra = {} if nominal else self.uncertainty(seed)
         return simulate(
-            self.controller(N, M, solver),
+            controller if controller is not None else self.controller(N, M, solver),
             start,
             max_steps=self.max_steps if max_steps is None else max_steps,
             tol=self.tol,
