@@ -490,3 +490,42 @@ def test_a_zero_disturbance_reproduces_the_nominal_loop_with_mpc_features(featur
         np.testing.assert_allclose(res.states, nominal.states, rtol=1e-12, atol=1e-12)
         np.testing.assert_allclose(res.stage_costs, nominal.stage_costs, rtol=1e-10, atol=1e-14)
         assert res.J == pytest.approx(nominal.J, rel=1e-12)
+
+
+@pytest.mark.parametrize("with_scenario", [True, False])
+def test_closed_loop_figure_draws_measured_states_beside_true_ones(paper_scenario, with_scenario):
+    """The data behind the figure: true states as the path, the measured ones as dots."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from chmpc.reports.figures import plot_closed_loop
+
+    res = chmpc.simulate(
+        paper_scenario.controller(13, 3),
+        paper_scenario.x0,
+        30,
+        measurement_noise=VEL,
+        seed=4,
+    )
+    assert res.measured_states is not None
+    fig = plot_closed_loop(res, paper_scenario if with_scenario else None)
+    ax = fig.axes[0]
+    dots = [
+        ln for ln in ax.get_lines() if ln.get_linestyle() == "None" and "measured" in ln.get_label()
+    ]
+    if with_scenario:  # the plane: one set of dots (px, py)
+        (ln,) = dots
+        np.testing.assert_array_equal(ln.get_xdata(), res.measured_states[: res.T + 1, 0])
+        np.testing.assert_array_equal(ln.get_ydata(), res.measured_states[: res.T + 1, 1])
+    else:  # one set per state, over time
+        assert len(dots) == res.states.shape[1]
+        np.testing.assert_array_equal(dots[2].get_ydata(), res.measured_states[: res.T + 1, 2])
+    assert "measured" in ax.get_title()
+    plt.close(fig)
+    plain = plot_closed_loop(
+        chmpc.simulate(paper_scenario.controller(13, 3), paper_scenario.x0, 30)
+    )
+    assert not [ln for ln in plain.axes[0].get_lines() if "measured" in ln.get_label()]
+    plt.close(plain)

@@ -164,6 +164,8 @@ def plot_closed_loop(res: ClosedLoopResult, scenario=None):
     """Return a figure of one closed loop: path (or states), inputs and barrier values.
 
     With outputs a fourth panel shows them, with the reference dashed where there is one.
+    With measurement noise the measured states ``y(k)`` are drawn as dots beside the true
+    states (lines), which the cost and the barrier values are taken on.
 
     Parameters
     ----------
@@ -184,13 +186,31 @@ def plot_closed_loop(res: ClosedLoopResult, scenario=None):
     t = (lambda k: np.arange(k) * dt) if dt else np.arange
     panels = 4 if res.outputs is not None or res.reference is not None else 3
     fig, axes = plt.subplots(1, panels, figsize=(4.4 * panels, 4), layout="constrained")
+    Y = res.measured_states  # with measurement noise: what the controller saw
+    if Y is not None:
+        Y = Y[: res.T + 1]
     if cons is not None and res.states.shape[1] >= 2:
         plot_plane(axes[0], [res], [res.controller], cons, sn[:2])
+        if Y is not None:
+            axes[0].plot(Y[:, 0], Y[:, 1], ".", ms=3, alpha=0.6, color="0.4", label="measured y(k)")
+            axes[0].legend(loc="best", fontsize=8)
     else:
         for i in range(res.states.shape[1]):
-            axes[0].plot(t(res.T + 1), res.states[:, i], label=sn[i])
+            (line,) = axes[0].plot(t(res.T + 1), res.states[:, i], label=sn[i])
+            if Y is not None:
+                axes[0].plot(
+                    t(Y.shape[0]),
+                    Y[:, i],
+                    ".",
+                    ms=3,
+                    alpha=0.6,
+                    color=line.get_color(),
+                    label=f"{sn[i]} measured",
+                )
         axes[0].legend(fontsize=8)
         axes[0].set_xlabel(time_label(dt))
+    if Y is not None:
+        axes[0].set_title("true states (lines), measured y(k) (dots)", fontsize=9)
     for i in range(res.inputs.shape[1]):
         axes[1].step(t(res.T), res.inputs[:, i], where="post", label=un[i])
     axes[1].set_xlabel(time_label(dt))
