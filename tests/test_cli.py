@@ -307,6 +307,15 @@ def test_analyze_where_the_theorem_does_not_apply(capsys):
     assert rc == 0 and "trajectory set (estimate" in out
 
 
+def test_analyze_says_when_its_bounds_are_over_a_truncated_loop(capsys):
+    rc, out, _ = run_cli(capsys, "analyze", "paper", "-N", "13", "-M", "3", "--steps", "10")
+    assert rc == 0 and "the loop did not converge (max_steps)" in out
+    assert "over the 10 step(s) it ran" in out
+    assert "did not converge within its step limit" in out  # the bracket's reason
+    rc, out, _ = run_cli(capsys, "analyze", "paper-certificate", "-M", "10")
+    assert rc == 0 and "did not converge" not in out
+
+
 # ---------------------------------------------------------------------------------------------
 # reproduce
 # ---------------------------------------------------------------------------------------------

@@ -40,6 +40,11 @@ def _cmd_analyze(args, out: TextIO, info: TextIO) -> int:
         f"  closed loop: status {res.status}, {res.T} steps, J = {fmt(res.J)},"
         f" V_N(x0) = {fmt(res.open_loop_value)}\n"
     )
+    if res.T and res.status != "ok":  # J is a truncated sum: say what the bounds are about
+        info.write(
+            f"  the loop did not converge ({res.status}): J and the bounds below are over the"
+            f" {res.T} step(s) it ran, not an infinite-horizon cost\n"
+        )
     if not res.is_nominal:
         from chmpc.cli.simulate import uncertainty_lines
 
