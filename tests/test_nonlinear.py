@@ -301,6 +301,15 @@ def test_certificate_of_the_nlp_path_equals_the_qp_path(paper_scenario):
     assert (fa == fb).all()
     np.testing.assert_allclose(cb.beta_matrix[fb], ca_.beta_matrix[fa], rtol=1e-5, atol=1e-6)
     assert cb.beta == pytest.approx(ca_.beta, rel=1e-5)
+    # the default certificates too: the proof set's beta and alpha, the a-posteriori alpha
+    # and the bracket's V_N^full (the same problems, solved by IPOPT instead of DAQP)
+    pa, pb = analyze(qp, ra), analyze(nl, rb)
+    assert (pa.M_eff, pa.samples) == (pb.M_eff, pb.samples) == (pa.M_eff, "proof")
+    assert pb.beta == pytest.approx(pa.beta, rel=1e-5)
+    assert pb.alpha == pytest.approx(pa.alpha, rel=1e-5, abs=1e-6)
+    assert pb.a_posteriori.alpha == pytest.approx(pa.a_posteriori.alpha, rel=1e-5, abs=1e-6)
+    assert pb.bracket.V_full == pytest.approx(pa.bracket.V_full, rel=1e-6)
+    assert pb.bracket.applies == pa.bracket.applies
 
 
 def test_value_function_evaluator_builds_each_tail_once(example_loops):
