@@ -117,17 +117,20 @@ def optimality_bracket(ev: ValueFunctionEvaluator, closed_loop) -> OptimalityBra
     OptimalityBracket
     """
     prob = ev.problem
-    full = fully_constrained(prob)
+    cache = kept_controllers(ev.controller)
+    kept = None if cache is None else cache.get("fully constrained")
+    if kept is None:  # the problem and its controller, built once per kept controller
+        full = fully_constrained(prob)
+        kept = (full, None)
+    full, ctrl = kept
     groups = tuple(g.name for g in full.constraints.state_groups)
     J = closed_loop.J if closed_loop.T else None
     if (why := not_nominal_reason(closed_loop)) is not None:
         return OptimalityBracket(None, J, None, False, why, prob.N, groups, solves=0)
-    cache = kept_controllers(ev.controller)
-    ctrl = None if cache is None else cache.get("fully constrained")
     if ctrl is None:
         ctrl = ValueFunctionEvaluator(full, ev.solver or None, ev.solver_options).controller
         if cache is not None:
-            cache["fully constrained"] = ctrl
+            cache["fully constrained"] = (full, ctrl)
     elif hasattr(ctrl, "reset"):
         ctrl.reset()
     if getattr(prob, "has_rates", False):  # V_inf from (x(0), u(-1)): the loop's first u_prev
