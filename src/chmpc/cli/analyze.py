@@ -25,13 +25,11 @@ def _cmd_analyze(args, out: TextIO, info: TextIO) -> int:
     check_solver(sc, args.solver)
     ctrl = sc.controller(args.horizon, args.constraint_horizon, args.solver)
     res = sc.simulate(
-        args.horizon,
-        args.constraint_horizon,
-        solver=args.solver,
         max_steps=args.steps,
         on_infeasible="stop",
         seed=args.seed,
         nominal=args.nominal,
+        controller=ctrl,  # the loop and its certificates share one built QP
     )
     cert = analyze(ctrl, res, samples=args.samples)
     doc = {"scenario": sc.name, **res.to_dict(), **cert.to_dict()}
