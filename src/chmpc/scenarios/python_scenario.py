@@ -167,9 +167,7 @@ class PythonScenario(ScenarioRunner):
         prob = self.make_problem(N, M)
         if isinstance(prob, NonlinearProblem):
             return NonlinearMPC.from_problem(prob, solver or self.solver, opts)
-        if solver is None and self.solver_named:
-            solver = self.solver
-        return ConstraintHorizonMPC.from_problem(prob, solver, opts)
+        return ConstraintHorizonMPC.from_problem(prob, self.qp_solver(solver), opts)
 
 
 def _names(value, size: int, key: str, prefix: str) -> tuple[str, ...]:

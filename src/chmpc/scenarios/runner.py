@@ -18,6 +18,16 @@ class ScenarioRunner:
     ``seed`` are used where the scenario has them.
     """
 
+    def qp_solver(self, solver: str | None) -> str | None:
+        """The QP solver a controller of this scenario gets for the argument ``solver``.
+
+        ``solver`` when given; else the scenario's own where it names one (``solver_named``);
+        else ``None``: chmpc chooses by size (:func:`chmpc.linear.sizes.choose_solver`).
+        """
+        if solver is None and getattr(self, "solver_named", True):
+            return self.solver
+        return solver
+
     def simulate(
         self,
         N: int | None = None,

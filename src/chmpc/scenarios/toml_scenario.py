@@ -220,9 +220,9 @@ class Scenario(ScenarioRunner):
             if solver is None and solver_options is None
             else (solver_options or {})
         )
-        if solver is None and self.solver_named:
-            solver = self.solver
-        return ConstraintHorizonMPC.from_problem(self.make_problem(N, M), solver, opts, self.u_prev)
+        return ConstraintHorizonMPC.from_problem(
+            self.make_problem(N, M), self.qp_solver(solver), opts, self.u_prev
+        )
 
 
 def scenario_from_dict(data: dict[str, Any], source: str = "<dict>") -> Scenario:
