@@ -154,12 +154,25 @@ class OneStep:
         return cons, xp
 
 
+#: The second reference for a cone program that Clarabel solves only to "optimal_inaccurate"
+#: (e.g. case mixed-4 with clarabel 0.11): SCS, a first-order (ADMM) method, independent of
+#: Clarabel's interior point, driven to a tight tolerance (these programs have 1-3 variables).
+SCS_OPTS = {"eps_abs": 1e-11, "eps_rel": 1e-11, "max_iters": 200_000}
+
+
 def _cvx_solve(prob):
+    """Solve a reference program: ``"optimal"`` or ``"infeasible"``, never an inaccurate answer.
+
+    Clarabel first (then at a slightly looser target); a solution it reports only as
+    inaccurate is re-solved by SCS, and the test fails unless one of them reports an optimum.
+    """
     with warnings.catch_warnings():  # "may be inaccurate": handled just below
         warnings.simplefilter("ignore", UserWarning)
         prob.solve(solver=cp.CLARABEL, **CLARABEL_OPTS)
-    if prob.status == cp.OPTIMAL_INACCURATE:  # the cone programs: a slightly looser target
-        prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-9, tol_gap_rel=1e-9, tol_feas=1e-9)
+        if prob.status == cp.OPTIMAL_INACCURATE:  # the cone programs: a slightly looser target
+            prob.solve(solver=cp.CLARABEL, tol_gap_abs=1e-9, tol_gap_rel=1e-9, tol_feas=1e-9)
+        if prob.status == cp.OPTIMAL_INACCURATE:  # a second, independent reference
+            prob.solve(solver=cp.SCS, **SCS_OPTS)
     if prob.status in (cp.INFEASIBLE, cp.INFEASIBLE_INACCURATE):
         return "infeasible"
     assert prob.status == cp.OPTIMAL, prob.status

@@ -35,7 +35,7 @@ from chmpc import (
 from chmpc.certificates.value_functions import ValueFunctionEvaluator
 from chmpc.errors import ConfigurationError
 from chmpc.linear import sizes
-from chmpc.linear.check import CHECK_TOL, CondensedCheck
+from chmpc.linear.check import CHECK_TOL, ROUNDOFF, CondensedCheck
 from chmpc.linear.condensed import CondensedQP, prediction_matrices
 
 REFERENCE = Path(__file__).parent / "data" / "closed_loops_reference.json.gz"
@@ -342,6 +342,30 @@ def test_check_scale_follows_the_documented_rule():
     # x(1) = u(0): 1000 u0 - 500 is the residual
     assert check.passes(x0, np.array([0.5 + 0.9e-6, 0.0]))  # residual 9e-4 <= 1e-6 * 1000
     assert not check.passes(x0, np.array([0.5 + 1.1e-6, 0.0]))
+
+
+@pytest.mark.parametrize("solver", ["daqp", "qpmad"])
+def test_box_check_allows_round_off_at_huge_states_only(solver):
+    """The box's round-off allowance is ROUNDOFF * eps * |z_free|: nil at order one, not a pass."""
+    ctrl = _unstabilisable(solver)
+    check = CondensedCheck(ctrl.qp)
+    eps = np.finfo(float).eps
+    small, huge = np.array([1.0, 1.0]), np.array([4.7451e9, 2.8e-17])
+    assert check.box_allowance(small) < 1e-10
+    a = check.box_allowance(huge)
+    z_free = np.linalg.solve(ctrl.qp.H, -ctrl.qp.Fp @ np.r_[1.0, huge])
+    assert a == pytest.approx(ROUNDOFF * eps * np.abs(z_free).max(), rel=1e-6)
+    U = np.full(ctrl.qp.n_var, -0.01)
+    assert check.passes(huge, U - 0.5 * a)  # round-off of the size the solvers make: passes
+    assert not check.passes(huge, U - 2 * a)  # beyond the allowance: a violation
+    assert not check.passes(small, U - 2e-6)  # at order one the tolerance is 1e-6 as before
+    assert check.codes(np.vstack([huge, huge]), np.vstack([U - 0.5 * a, U - 2 * a])).tolist() == [
+        0,
+        4,
+    ]
+    # the controller's solve at that state (where qpmad's bound is off by ~1e-6) is optimal
+    sol = ctrl.solve(huge)
+    assert sol.ok and np.all(np.abs(sol.inputs) <= 0.01 + a)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -10,7 +10,12 @@ formulation the backend solved, at a fixed tolerance, and reports a violation as
   ``s = max(1, |a|_inf, |c|_inf, |b|)`` (with input rates ``x`` here is ``[x; u(-1)]``) (in floating point a residual is only small relative
   to the magnitudes it is formed from; at states and inputs of order one the factor is 1);
 * a bound ``lo <= z_j <= hi`` of the input box passes when it holds to
-  ``CHECK_TOL * max(1, |bound|)``;
+  ``CHECK_TOL * max(1, |bound|) + ROUNDOFF * eps * |z_free|_inf``, where
+  ``z_free = -H^{-1} Fp theta`` is the minimiser without constraints: the solver forms the
+  solution from numbers of that size, so its round-off is a few ``eps * |z_free|`` (measured:
+  up to 2.5 for qpmad and 47 for DAQP on diverging loops; ``ROUNDOFF = 1000``).  At states of
+  order one the second term is about ``1e-13`` and the bound's tolerance is unchanged; at a
+  state of ``5e9`` it is what keeps round-off from being reported as a violation;
 * a NaN anywhere fails (reported as a numerical error).
 
 The dense backends check ``G z <= Ep theta`` (``G U <= w + E x0`` without rates and reference)
@@ -27,10 +32,14 @@ import numpy as np
 from chmpc.linear.condensed import CondensedQP
 from chmpc.linear.sparse import SparseQP
 
-__all__ = ["CHECK_TOL", "CondensedCheck", "SparseCheck"]
+__all__ = ["CHECK_TOL", "ROUNDOFF", "CondensedCheck", "SparseCheck"]
 
 #: Relative tolerance of the solution check (see the module docstring and docs/solvers.md).
 CHECK_TOL = 1e-6
+
+#: Round-off allowance of the input-box check, in units of ``eps * |z_free|_inf``.
+ROUNDOFF = 1000.0
+_EPS = float(np.finfo(float).eps)
 
 
 def _row_scale(*blocks: np.ndarray) -> np.ndarray:
@@ -70,6 +79,8 @@ class CondensedCheck:
             self.uniform, self.hi, self.lo = True, np.inf, -np.inf
             return
         self._ub, self._lb = qp.ub, qp.lb
+        # z_free = Zfree @ theta, the minimiser without constraints (for the round-off allowance)
+        self._Zfree = -np.linalg.lstsq(qp.H, qp.Fp, rcond=None)[0]
         self._s_ub = np.where(np.isfinite(qp.ub), np.maximum(1.0, np.abs(qp.ub)), 1.0)
         self._s_lb = np.where(np.isfinite(qp.lb), np.maximum(1.0, np.abs(qp.lb)), 1.0)
         hi, lo = qp.ub + CHECK_TOL * self._s_ub, qp.lb - CHECK_TOL * self._s_lb
@@ -89,11 +100,19 @@ class CondensedCheck:
             mag = max(1.0, float(q.max(initial=0.0)), float(np.abs(U).max(initial=0.0)))
             out.append(float((self.C @ np.concatenate([[1.0], x0, U])).max()) / mag)
         if self.has_box:
+            a = self.box_allowance(x0)
             with np.errstate(invalid="ignore"):  # inf - inf where a side is unbounded
-                up = np.where(np.isfinite(self._ub), (U - self._ub) / self._s_ub, -np.inf)
-                dn = np.where(np.isfinite(self._lb), (self._lb - U) / self._s_lb, -np.inf)
+                up = np.where(np.isfinite(self._ub), (U - self._ub - a) / self._s_ub, -np.inf)
+                dn = np.where(np.isfinite(self._lb), (self._lb - U - a) / self._s_lb, -np.inf)
             out += [float(up.max()), float(dn.max())]
         return max(out)
+
+    def box_allowance(self, x0: np.ndarray) -> float:
+        """The round-off allowance of the box at ``q = x0``: ``ROUNDOFF * eps * |z_free|_inf``."""
+        if not self.has_box:
+            return 0.0
+        z_free = self._Zfree[:, 0] + self._Zfree[:, 1:] @ x0
+        return ROUNDOFF * _EPS * float(np.abs(z_free).max(initial=0.0))
 
     def passes(self, x0: np.ndarray, U: np.ndarray) -> bool:
         """Whether ``U`` passes the check at ``x0``."""
@@ -114,7 +133,10 @@ class CondensedCheck:
                 mag = np.maximum(1.0, np.maximum(Xm.max(axis=1), np.abs(Z).max(axis=1)))
                 bad |= ~(R.max(axis=1) <= CHECK_TOL * mag)
             if self.has_box:
-                bad |= ~((Z <= self.hi).all(axis=1) & (Z >= self.lo).all(axis=1))
+                off = ~((Z <= self.hi).all(axis=1) & (Z >= self.lo).all(axis=1))
+                for k in np.flatnonzero(off & np.isfinite(Z).all(axis=1)):  # the allowance
+                    off[k] = not self.violation(X[k], Z[k]) <= CHECK_TOL
+                bad |= off
             nan = ~np.isfinite(Z).all(axis=1)
         return np.where(nan, 3, np.where(bad, 4, 0)).astype(np.int8)
 

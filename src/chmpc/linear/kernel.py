@@ -302,8 +302,15 @@ class SolveKernel:
         return DIVERGED if self._diverged() else self._rows_slow(res)
 
     def _classify(self) -> int:
-        """After a failed check: 3 (NaN, a numerical error) or 4 (constraint violation)."""
-        return 3 if not np.isfinite(self.U).all() else 4
+        """After a failed box check: 3 (NaN), 0 (within the round-off allowance) or 4.
+
+        The plain thresholds of the box leave out the round-off allowance of
+        :mod:`chmpc.linear.check` (it grows with the state); only here, after they failed, is
+        the solution checked with it.
+        """
+        if not np.isfinite(self.U).all():
+            return 3
+        return 0 if self.backend.check.violation(self._q(), self.U) <= CHECK_TOL else 4
 
     def _classify_loop(self) -> int:
         """As :meth:`_classify`, but a state beyond the loop's bound is :data:`DIVERGED`."""
