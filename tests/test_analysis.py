@@ -910,6 +910,27 @@ def test_reproduce_gamma_table_says_why_a_cell_is_empty(reproduced):
     assert "A cell is" in gamma and "infeasible at step k" in gamma
 
 
+def test_reproduction_page_quotes_a_full_run(reproduced):
+    """docs/reproduction.md's numbers are those of a full run (rewrite: bench/reproduction_doc.py).
+
+    Table 1 is whole in the quick run; Fig. 2 is computed here on the full grid.
+    """
+    from pathlib import Path
+
+    from chmpc.reports.doc_numbers import BEGIN, END, reproduction_numbers
+    from chmpc.reports.reproduce import PAPER_SCENARIOS, _fig2, grid
+
+    res, _ = reproduced
+    g = grid(False)
+    fig2 = {k: _fig2(load_scenario(k), g, lambda: None) for k in PAPER_SCENARIOS}
+    page = (Path(__file__).resolve().parent.parent / "docs" / "reproduction.md").read_text()
+    quoted = BEGIN + page.split(BEGIN, 1)[1].split(END, 1)[0] + END
+    assert quoted == reproduction_numbers(res.table1, fig2), (
+        "docs/reproduction.md is stale: run `chmpc reproduce --out results` and"
+        " `python bench/reproduction_doc.py results`"
+    )
+
+
 def test_reproduce_paper_parts_are_deterministic(reproduced):
     """Tables, figure data and figures (PNG and SVG) are byte-identical on a second run."""
     a, b = reproduced

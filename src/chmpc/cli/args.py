@@ -5,10 +5,13 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
+import time
 from pathlib import Path
 from typing import Any, TextIO
 
 __all__ = [
+    "process_wall_time",
     "PY_TRUST",
     "Parser",
     "check_solver",
@@ -180,3 +183,23 @@ def solver_arg(p: argparse.ArgumentParser) -> None:
         " nonlinear one (an NLP); default: the scenario's, or where it names none, daqp up to"
         f" {CONDENSED_MAX_VARIABLES} condensed variables (N m) and osqp on the sparse QP beyond",
     )
+
+
+def process_wall_time(fallback_start: float) -> float:
+    """Seconds of wall time since this process started (interpreter start and imports included).
+
+    Read from ``/proc`` where there is one (Linux); elsewhere the time since
+    ``fallback_start`` (a ``time.perf_counter()`` reading).
+    """
+    try:
+        with open("/proc/self/stat") as fh:
+            after_name = fh.read().rsplit(")", 1)[1].split()
+        with open("/proc/uptime") as fh:
+            uptime = float(fh.read().split()[0])
+        started = int(after_name[19]) / os.sysconf("SC_CLK_TCK")  # field 22: starttime
+        age = uptime - started
+        if age >= 0:
+            return age
+    except (OSError, ValueError, IndexError, AttributeError):
+        pass
+    return time.perf_counter() - fallback_start

@@ -2,21 +2,26 @@
 
 from __future__ import annotations
 
+import time
 from typing import Any, TextIO
 
-from chmpc.cli.args import out_path
+from chmpc.cli.args import out_path, process_wall_time
 
 __all__ = ["add_parsers"]
 
 
 def _cmd_reproduce(args, out: TextIO, info: TextIO) -> int:
+    t0 = time.perf_counter()
     from chmpc.reports.report import claims_summary
     from chmpc.reports.reproduce import reproduce
 
     res = reproduce(args.out, quick=args.quick, progress=not args.no_progress)
-    total = sum(res.timings.values())
+    wall = process_wall_time(t0)
+    parts = sum(res.timings.values())
     out.write(
-        f"wrote {len(res.files)} files to {res.out} in {total:.1f} s; open {res.out / 'report.md'}\n"
+        f"wrote {len(res.files)} files to {res.out} in {wall:.1f} s of wall time"
+        f" ({parts:.1f} s in its computed parts, the rest in imports, figures and files);"
+        f" open {res.out / 'report.md'}\n"
     )
     for key, checks in res.checks.items():
         out.write(f"  {key}: claims of the paper: {claims_summary(checks)}\n")
