@@ -48,6 +48,7 @@ from chmpc import (
     simulate,
 )
 from chmpc.certificates import admissible_horizons, analyze, fully_constrained
+from chmpc.certificates.per_inequality import VALUE_RTOL
 from chmpc.certificates.value_functions import ValueFunctionEvaluator
 from chmpc.errors import ConfigurationError
 from chmpc.scenarios.loader import load_scenario
@@ -84,6 +85,26 @@ def _check_relaxed_dp(res, alpha, VT):
     assert alpha * res.J <= res.open_loop_value + SLACK * (1.0 + res.open_loop_value)
 
 
+def _check_per_inequality(res, cert, VT):
+    """The per-inequality form: its conclusion, per step where it has per-step constants."""
+    sharp = cert.per_inequality
+    assert sharp.is_certificate
+    if not sharp.applies:
+        assert sharp.bound is None
+        return
+    if cert.alpha is not None and cert.beta is not None:  # never below the paper's but for
+        # the margin for the values' accuracy (VALUE_RTOL (1 + b_N) <= VALUE_RTOL (1 + beta))
+        margin = VALUE_RTOL * (1.0 + max(cert.beta, 0.0)) + 1e-9 * (1.0 + abs(cert.alpha))
+        assert sharp.alpha >= cert.alpha - margin
+    _check_relaxed_dp(res, sharp.alpha, VT)
+    assert sharp.alpha_J_le_VN is True
+    if sharp.form == "per step":  # each step's own alpha_k: V_N(x(k)) - V_N(x(k+1)) >= alpha_k l
+        V = np.append(res.values, VT)
+        slack = SLACK * (1.0 + np.abs(V[:-1]))
+        assert (V[:-1] - V[1:] >= sharp.step_alpha * res.stage_costs - slack).all()
+        assert sharp.alpha == pytest.approx(sharp.step_alpha.min(), abs=0)
+
+
 FAMILIES = {
     "one horizon": dict(group_horizons=False, state_groups=True),
     "per-group horizons": dict(group_horizons=True, state_groups=True),
@@ -111,8 +132,12 @@ def test_every_certificate_that_applies_holds(family, seed):
             _check_relaxed_dp(res, c.alpha, VT)
             assert c.alpha_J_le_VN is True
         # the proof set is a subset of the predicted states' conditions: never a worse alpha
+        # (up to solver accuracy: the two take the same entry from different solves, e.g.
+        # 0.99781119 against 0.99781120 on a set-point loop, seed 16734)
     if cert.alpha is not None and pred.alpha is not None and not (cert.uncovered or pred.uncovered):
-        assert cert.alpha >= pred.alpha - 1e-9 * (1.0 + abs(pred.alpha))
+        assert cert.alpha >= pred.alpha - 1e-6 * (1.0 + abs(pred.alpha))
+    _check_per_inequality(res, cert, VT)
+    _check_per_inequality(res, pred, VT)
     post = cert.a_posteriori
     if post.applies:
         _check_relaxed_dp(res, post.alpha, VT)
@@ -120,7 +145,40 @@ def test_every_certificate_that_applies_holds(family, seed):
     assert brk.applies <= (res.status == "ok")  # a truncated J bounds nothing about J_inf
     if brk.applies:
         assert brk.V_full <= res.J * (1 + 1e-9) + res.T * res.tol
-        assert brk.ratio == pytest.approx(res.J / brk.V_full, rel=1e-12)
+        ratio = res.J / brk.V_full  # shown as 1 where the truncated tail puts it below 1
+        assert brk.ratio == pytest.approx(max(ratio, 1.0), rel=1e-12) and brk.ratio >= 1.0
+        assert (brk.clipped is not None) == (ratio < 1.0)
+        assert ratio >= 1.0 - 1e-8  # only round-off and the tail of J put it below 1
+
+
+@pytest.mark.parametrize("seed", [82, 86])
+def test_no_bracket_for_a_loop_with_shifted_steps(seed):
+    """A shifted step is not computed at its state: the loop can beat V_N^full (J < V_N^full).
+
+    Found by the audit (N = 5, M = 1: J = 4.90 against V_N^full = 5.32, printed as a
+    certified 0.95); here seeds of the random family under ``on_infeasible="shifted"``.
+    """
+    prob, x0 = random_certificate_case(seed, False, True)
+    ctrl = ConstraintHorizonMPC.from_problem(prob)
+    res = simulate(ctrl, x0, max_steps=300, on_infeasible="shifted")
+    assert res.status == "ok" and res.shifted.any()
+    brk = analyze(ctrl, res).bracket
+    assert brk.V_full is not None and res.J < brk.V_full  # the old "certificate" was false
+    assert not brk.applies and "shifted input" in brk.reason
+
+
+def test_no_bracket_for_a_loop_that_violates_an_enforced_group():
+    from dataclasses import replace
+
+    from chmpc.certificates.bracket import _unenforced_reason
+
+    sc = load_scenario("paper")
+    res = sc.simulate(6, 3)
+    assert _unenforced_reason(sc.problem.with_horizons(6, 3), res) is None
+    X = res.states.copy()
+    X[3, :2] = [-0.5, -0.5]  # h1 = (5/9)(-0.5) - 0.5 + 0.5/9 < 0: the CBF condition fails
+    why = _unenforced_reason(sc.problem.with_horizons(6, 3), replace(res, states=X))
+    assert why is not None and "violates the enforced group 'h1'" in why
 
 
 def test_the_property_test_is_not_vacuous():
@@ -263,6 +321,15 @@ def test_counterexample_of_the_trajectory_estimate():
     # the a-posteriori alpha is honest about it too
     post = analyze(ctrl, res).a_posteriori
     assert not post.applies or post.alpha * res.J <= res.open_loop_value * (1 + 1e-9)
+    # and the table says that the estimate failed on this loop (it printed "holds: yes")
+    from chmpc.cli.analyze import certificate_table
+
+    row = next(
+        line
+        for line in certificate_table(est).splitlines()
+        if line.lstrip().startswith("Theorem 1, the paper's one beta")
+    )
+    assert "estimate, fails" in row and "alpha J > V_N(x0)" in row and "certified" not in row
 
 
 # ---------------------------------------------------------------------------------------------

@@ -233,8 +233,11 @@ def test_analyze_json_matches_the_api(capsys):
     assert rc == 0
     doc = json.loads(out)
     assert SIMULATE_KEYS | ANALYZE_KEYS <= set(doc)
-    assert "Theorem 1, proof set (certificate; M' = 10" in err
-    assert "a posteriori alpha" in err and "bracket J / V_N^full(x0)" in err
+    assert "Theorem 1, the paper's one beta (proof set, certificate)" in err
+    assert "M' = 10, Ñ' = 10" in err
+    assert "Theorem 1, one bound per inequality (proof set, certificate)" in err
+    assert "a posteriori alpha" in err and "bracket on the infinite-horizon optimum" in err
+    assert "certified: the closed-loop cost is at most" in err
 
     sc = load_scenario("paper-certificate")
     ctrl = sc.controller(None, 10)
@@ -294,7 +297,7 @@ def test_analyze_where_the_theorem_does_not_apply(capsys):
     assert doc["theorem_applies"] is False and doc["bound"] is None
     assert doc["admissible_M"] == [1, 2, 3, 4, 5]
     assert "for every admissible M'" in doc["bound_reason"]
-    assert "Theorem 1, proof set" in err and " no " in err
+    assert "Theorem 1, the paper's one beta (proof set" in err and "not claimed" in err
     # M = 0: no constraint horizon, but the a-posteriori estimate still applies
     rc, out, err = run_cli(capsys, "analyze", "paper", "-N", "6", "-M", "0", "--json", "-")
     doc = json.loads(out)
@@ -304,7 +307,7 @@ def test_analyze_where_the_theorem_does_not_apply(capsys):
     rc, out, err = run_cli(
         capsys, "analyze", "paper-certificate", "-M", "8", "--samples", "trajectory"
     )
-    assert rc == 0 and "trajectory set (estimate" in out
+    assert rc == 0 and "trajectory set, estimate" in out
 
 
 def test_analyze_says_when_its_bounds_are_over_a_truncated_loop(capsys):

@@ -163,7 +163,7 @@ def test_cli_simulate_and_analyze_with_uncertainty(tmp_path, capsys):
     assert rows[-1][-2:] == ["", ""]
     rc, out, _ = run_cli(capsys, "analyze", p)
     assert rc == 0 and "not the nominal loop: plant LinearSystem" in out
-    assert "not the nominal closed loop" in out and "holds" in out
+    assert "not the nominal closed loop" in out and "not claimed" in out
     rc, out, _ = run_cli(capsys, "analyze", p, "--nominal")
     assert rc == 0 and "not the nominal" not in out
     # the other commands say whether they use the scenario's uncertainty

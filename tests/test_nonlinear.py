@@ -781,6 +781,15 @@ def test_cli_simulate_and_analyze_a_python_scenario(py_dispatch, capsys):
     out, err = capsys.readouterr()
     assert rc == 0, err
     assert "beta =" in out and "alpha =" in out
+    # the NLP path's certificates assume that IPOPT's local optima are global: marked so
+    obstacles = str(EXAMPLES / "double_integrator_obstacles.py")
+    rc = main(["analyze", obstacles])
+    out, err = capsys.readouterr()
+    assert rc == 0, err
+    assert "certified*" in out and "* NLP path" in out and "IPOPT found are global" in out
+    # there IPOPT's V_N^full(x0) is a local optimum above J: no bracket (it printed "holds yes")
+    bracket = next(ln for ln in out.splitlines() if "bracket on the infinite-horizon" in ln)
+    assert "not claimed" in bracket and "IPOPT found a local optimum" in bracket
     rc = main(["simulate", str(EXAMPLES / "missing.py")])
     _, err = capsys.readouterr()
     assert rc == 2 and "file not found" in err

@@ -23,6 +23,8 @@ from chmpc.certificates.beta import DENOMINATOR_TOL, RatioEvaluator, ValueTable
 from chmpc.certificates.bracket import OptimalityBracket, optimality_bracket
 from chmpc.certificates.horizons import AdmissibleHorizons
 from chmpc.certificates.nominal import not_nominal_reason
+from chmpc.certificates.per_inequality import PerInequality
+from chmpc.certificates.per_inequality import assemble as per_inequality_of
 from chmpc.certificates.proof_set import ProofSetData, evaluate_proof_set
 from chmpc.certificates.scope import certificate_scope, theorem1_horizons
 from chmpc.certificates.theorem1 import (
@@ -117,6 +119,10 @@ class Certificate:
         The a-posteriori ``alpha`` along the loop (``None`` over states).
     bracket : OptimalityBracket or None
         ``V_N^full(x0) <= V_inf(x0)`` and ``J / V_N^full(x0)`` (``None`` over states).
+    per_inequality : PerInequality or None
+        Theorem 1 with one constant per inequality (:mod:`chmpc.certificates.per_inequality`):
+        per step along a loop, per row over states; never a smaller alpha than the paper's
+        form on the same entries.  A certificate or an estimate as the sample set is.
     """
 
     N: int
@@ -154,6 +160,7 @@ class Certificate:
     uncovered: int = 0
     a_posteriori: APosterioriBound | None = None
     bracket: OptimalityBracket | None = None
+    per_inequality: PerInequality | None = None
     extras: dict = field(default_factory=dict)
 
     @property
@@ -200,6 +207,9 @@ class Certificate:
             "solves": self.solves,
             "a_posteriori": None if self.a_posteriori is None else self.a_posteriori.to_dict(),
             "bracket": None if self.bracket is None else self.bracket.to_dict(),
+            "per_inequality": None
+            if self.per_inequality is None
+            else self.per_inequality.to_dict(),
         }
         if include_matrix:
             out["beta_matrix"] = _json_matrix(self.beta_matrix)
@@ -339,6 +349,17 @@ def _assemble(
     check = None
     if applies and J is not None and V0 is not None:
         check = bool(alpha * J <= V0 + 1e-9 * (1.0 + abs(V0)))
+    if "per_inequality" not in extra:
+        sharp = [c for c in cands if force_M is None or c.M == force_M]
+        refused = reason if (not hyp["N >= 2"] or not adm.applicable) else ""
+        extra["per_inequality"] = per_inequality_of(
+            sharp,
+            form="per step" if samples == "proof" else "per row",
+            is_certificate=samples in ("proof", "predicted"),
+            J=J,
+            V0=V0,
+            refused=refused,
+        )
     candidates = [
         {
             "M": c.M,
@@ -755,7 +776,10 @@ def _not_nominal(ev, adm, closed_loop, samples, why, post: bool, brk: bool) -> C
         ev, adm, [], samples, 0.0, 0, closed_loop.J, closed_loop.open_loop_value, **extra
     )
     hyp = {**cert.hypotheses, "nominal closed loop": False}
-    return replace(cert, hypotheses=hyp, theorem_applies=False, bound_reason=why)
+    sharp = replace(cert.per_inequality, applies=False, reason=why)
+    return replace(
+        cert, hypotheses=hyp, theorem_applies=False, bound_reason=why, per_inequality=sharp
+    )
 
 
 def analyze_states(
@@ -804,5 +828,9 @@ def analyze_states(
     ns = tuple(range(N - adm.M_max, N + 1))
     table = ValueTable.build(ev, X, ns, VN, U0)
     ratios = RatioEvaluator(ev, tol_abs)
-    cand = _table_candidate(table, ratios, adm.M_max, N)
-    return _assemble(ev, adm, [cand], "states", tol_abs, table.solves + len(X), None, None)
+    cands = [_table_candidate(table, ratios, Mp, N) for Mp in adm.values]
+    sharp = per_inequality_of(cands, form="per row", is_certificate=False, J=None, V0=None)
+    return _assemble(
+        ev, adm, cands[-1:], "states", tol_abs, table.solves + len(X), None, None,
+        per_inequality=sharp,
+    )  # fmt: skip

@@ -14,6 +14,19 @@ but for a tail whose stage costs are below the loop's tolerance), ``J / V_N^full
 certified upper bound on the closed loop's suboptimality ``J_inf / V_inf(x0)``.  A loop that
 stopped on a failed solve, diverged or hit its step limit gets no bracket (its ``J`` is a
 truncated sum; ``J_inf`` may be larger, or infinite): ``applies`` is false, ``reason`` says why.
+
+The step ``V_inf(x0) <= J_inf`` needs every *applied* step to satisfy every enforced group.  A
+step that applied a shifted input (``on_infeasible="shifted"``: ``u(1|k-1)`` of the previous
+plan) was not computed at ``x(k)``, and its successor need not satisfy the groups (the CBF
+condition at that step is not imposed at all), so a loop with a shifted step gets no bracket;
+nor does a loop that violates an enforced group beyond :data:`GROUP_TOL` (relative).
+
+``J`` stops where a stage cost falls below the loop's tolerance, so ``J / V_N^full(x0)`` can
+fall below 1 by a little (the tail of ``J`` and solver tolerance: up to about ``1e-9``).  The
+ratio is then shown as 1 (``clipped`` says so), since ``J_inf >= V_inf(x0) >= V_N^full(x0)``.
+A deficit beyond ``1e-8 V_N^full(x0) + T tol`` is no round-off: ``V_N^full(x0)`` is then not the
+optimum (on the NLP path IPOPT found a local one, e.g. on the obstacle example), and the bracket
+is not claimed.  On the NLP path every bracket assumes that IPOPT's optimum is global.
 """
 
 from __future__ import annotations
@@ -21,11 +34,18 @@ from __future__ import annotations
 from dataclasses import dataclass, replace
 from typing import Any
 
+import numpy as np
+
 from chmpc._validation import finite_or_none
 from chmpc.certificates.nominal import not_nominal_reason
 from chmpc.certificates.value_functions import ValueFunctionEvaluator, kept_controllers
+from chmpc.simulation.features import realised_violation
 
-__all__ = ["OptimalityBracket", "optimality_bracket", "fully_constrained"]
+__all__ = ["GROUP_TOL", "OptimalityBracket", "optimality_bracket", "fully_constrained"]
+
+#: A closed loop satisfies a group when its largest violation is at most this times
+#: ``max(1, |x|_inf over the loop)``: the solution check's tolerance (``chmpc.linear.check``).
+GROUP_TOL = 1e-6
 
 
 @dataclass(frozen=True)
@@ -48,6 +68,8 @@ class OptimalityBracket:
     groups : tuple of str
         The state groups of ``V_inf`` (those with ``M_g >= 1``).
     solves : int
+    clipped : float or None
+        The computed ``J / V_N^full(x0)`` where it fell below 1 and ``ratio`` shows 1.
     """
 
     V_full: float | None
@@ -58,6 +80,7 @@ class OptimalityBracket:
     N: int
     groups: tuple[str, ...]
     solves: int = 1
+    clipped: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict."""
@@ -69,6 +92,7 @@ class OptimalityBracket:
             "reason": self.reason,
             "N": self.N,
             "groups": list(self.groups),
+            "clipped_from": finite_or_none(self.clipped),
         }
 
 
@@ -162,4 +186,44 @@ def optimality_bracket(ev: ValueFunctionEvaluator, closed_loop) -> OptimalityBra
         }.get(closed_loop.status, f"the closed loop ended with status {closed_loop.status}")
         reason = f"{why}, so J is not its infinite-horizon cost (J_inf may be larger)"
         return OptimalityBracket(V, J, J / V, False, reason, prob.N, groups)
-    return OptimalityBracket(V, J, J / V, True, "", prob.N, groups)
+    if (why := _unenforced_reason(prob, closed_loop)) is not None:
+        return OptimalityBracket(V, J, J / V, False, why, prob.N, groups)
+    ratio = J / V
+    if ratio < 1.0:
+        tail = 1e-8 * V + closed_loop.tol * max(closed_loop.T, 1)
+        if V - J <= tail:  # the truncated tail of J and solver tolerance
+            return OptimalityBracket(V, J, 1.0, True, "", prob.N, groups, clipped=ratio)
+        reason = (
+            f"J = {J:.6g} is below V_N^full(x0) = {V:.6g} by more than the tail of J and solver"
+            " tolerance, so V_N^full(x0) is not the optimum it stands for"
+            + (
+                " (a nonconvex NLP: IPOPT found a local optimum)"
+                if not hasattr(ctrl, "qp")
+                else ""
+            )
+        )
+        return OptimalityBracket(V, J, ratio, False, reason, prob.N, groups)
+    return OptimalityBracket(V, J, ratio, True, "", prob.N, groups)
+
+
+def _unenforced_reason(prob, closed_loop) -> str | None:
+    """Why the loop is not a feasible sequence of ``V_inf`` (a shifted step, a violated group)."""
+    shifted = np.flatnonzero(np.asarray(closed_loop.shifted, dtype=bool))
+    if shifted.size:
+        steps = ", ".join(str(int(k)) for k in shifted[:5]) + (", ..." if shifted.size > 5 else "")
+        return (
+            f"step(s) {steps} applied a shifted input (not computed at that state), so the loop"
+            " need not satisfy the enforced groups there and V_inf(x0) <= J is not shown"
+        )
+    X, U, T = closed_loop.states, closed_loop.inputs, closed_loop.T
+    scale = max(1.0, float(np.abs(X[: T + 1]).max(initial=0.0)))
+    for g, h in zip(prob.constraints.state_groups, prob.horizons, strict=True):
+        if h < 1:
+            continue
+        v = realised_violation(g, prob, X, U, T, closed_loop.outputs)
+        if v is not None and v > GROUP_TOL * scale:
+            return (
+                f"the closed loop violates the enforced group '{g.name}' by {v:.3g}, so it is"
+                " not a feasible sequence of V_inf and V_inf(x0) <= J is not shown"
+            )
+    return None

@@ -96,12 +96,18 @@ def _soft(controller, prob, rec, T: int, Y, X) -> dict[str, dict[str, Any]]:
                 s = (info or {}).get("slack", {}).get(g.name)
                 if s is not None and np.size(s):
                     slack[k] = float(np.max(s))
-        out[g.name] = {"slack": slack, "max_violation": _realised(g, prob, X, U, T, Y)}
+        out[g.name] = {"slack": slack, "max_violation": realised_violation(g, prob, X, U, T, Y)}
     return out
 
 
-def _realised(g, prob, X, U, T: int, Y) -> float | None:
-    """The largest violation of group ``g`` along the loop (``None`` without an applied step)."""
+def realised_violation(g, prob, X, U, T: int, Y) -> float | None:
+    """The largest violation of group ``g`` along the loop (``None`` without an applied step).
+
+    ``X`` (T+1, n) and ``U`` (T, m) are the loop's states and inputs, ``Y`` its outputs (or
+    ``None``).  A polytope is measured at ``x(1) .. x(T)``, a CBF condition
+    ``(1 - gamma) h(x(k)) - h(x(k+1))`` at every applied step, an output polytope at the
+    outputs it constrains; ``> 0`` is a violation.
+    """
     if T == 0:
         return None
     kind = type(g).__name__
