@@ -97,6 +97,24 @@ def test_round_trip_and_types(store_path):
     assert runs[0]["status"] == "complete" and runs[0]["computed"] == 6
 
 
+def test_a_schema_3_store_is_upgraded_and_keeps_its_points(store_path):
+    """Schema 4 added the per-inequality and state-entry columns; a schema-3 store gets them."""
+    rs = [_result(i) for i in range(4)]
+    with ResultStore.open(store_path, "h" * 64) as st:
+        st.add_task(_record(rs), st.start_run("serial", 1, 1, 4), 0)
+    con = sqlite3.connect(store_path)  # make it the store an older chmpc wrote
+    for col in ("cert_sharp_alpha", "cert_sharp_bound", "cert_sharp_M_eff", "state_entries"):
+        con.execute(f"ALTER TABLE results DROP COLUMN {col}")
+    con.execute("UPDATE meta SET value = '3' WHERE key = 'schema'")
+    con.commit()
+    con.close()
+    with ResultStore.open(store_path, "h" * 64) as st:
+        assert st.meta()["schema"] == "4"
+        back = st.results()
+    assert [(r.key, r.J) for r in back] == [(r.key, r.J) for r in rs]
+    assert all(r.cert_sharp_alpha is None and r.state_entries is None for r in back)
+
+
 def test_each_task_is_committed_when_added(store_path):
     """Another connection sees a task as soon as add_task returns (no later commit needed)."""
     st = ResultStore.open(store_path, "h" * 64)

@@ -567,7 +567,19 @@ def test_certificate_over_a_set_with_a_bound():
     assert cert.beta is not None and cert.beta < cert.beta_threshold
     assert cert.theorem_applies and cert.alpha > 0
     assert np.allclose(cert.bounds, cert.state_VN / cert.alpha)
-    assert "bound J(x) <= V_N(x)/alpha" in cert.format()
+    text = cert.format()
+    assert "J(x) <= V_N(x)/alpha for a start x only if Assumption 1 holds" in text
+    assert "the bound can fail at a sampled start" in text  # it is no claim about each start
+    # one bound per inequality over the same samples: never below the paper's form (but for
+    # its accuracy margin), and each row's largest entry recomputed from the stored entries
+    from chmpc.certificates.per_inequality import VALUE_RTOL
+
+    assert cert.sharp_alpha is not None and cert.sharp_alpha <= 1.0
+    assert cert.sharp_alpha >= cert.alpha - VALUE_RTOL * (1.0 + cert.beta)
+    assert "one bound per inequality" in text
+    doc = cert.to_dict()
+    assert doc["per_inequality_alpha_estimate"] == pytest.approx(cert.sharp_alpha)
+    assert "can fail even at a sampled start" in doc["what_the_bound_means"]
 
 
 # ------------------------------------------------------------------------------------------
@@ -727,3 +739,22 @@ def test_the_python_snippet_of_docs_sweeps_guards_the_pool():
     ]
     inside = {id(n) for n in ast.walk(guards[0])}
     assert calls and all(id(c) in inside for c in calls)
+
+
+def test_set_per_inequality_equals_analyze_states_over_the_same_samples():
+    """The sweep's per-sample entries, reduced row by row, give analyze_states' per-row alpha."""
+    from chmpc.certificates import analyze_states
+    from chmpc.certificates.scope import theorem1_horizons
+    from chmpc.certificates.sets import set_per_inequality
+    from chmpc.studies.worker import _entries_json
+
+    sc = load_scenario("paper-certificate")
+    ctrl = sc.controller(20, 5)
+    X = sc.simulate(20, 5).states[:12:2]  # feasible states
+    whole = analyze_states(ctrl, X).per_inequality
+    single = [_entries_json(analyze_states(ctrl, x[None, :]).extras["entries"]) for x in X]
+    adm = theorem1_horizons(sc.problem.with_horizons(20, 5))
+    got = set_per_inequality(adm, 20, single, usable=True)
+    assert whole.applies and got["sharp_M_eff"] == whole.M_eff
+    assert got["sharp_alpha"] == pytest.approx(whole.alpha, rel=1e-12)
+    assert [c["M"] for c in got["sharp_candidates"]] == [1, 2, 3, 4, 5]

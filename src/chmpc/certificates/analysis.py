@@ -830,7 +830,12 @@ def analyze_states(
     ratios = RatioEvaluator(ev, tol_abs)
     cands = [_table_candidate(table, ratios, Mp, N) for Mp in adm.values]
     sharp = per_inequality_of(cands, form="per row", is_certificate=False, J=None, V0=None)
+    # every entry per state: (7a) per Ñ', (7b) per n (the same in every candidate)
+    entries = {
+        "7a": {N - c.M: c.matrix[0] for c in cands},
+        "7b": {N - adm.M_max + r: cands[-1].matrix[r] for r in range(1, adm.M_max + 1)},
+    }
     return _assemble(
         ev, adm, cands[-1:], "states", tol_abs, table.solves + len(X), None, None,
-        per_inequality=sharp,
+        per_inequality=sharp, extras={"entries": entries},
     )  # fmt: skip

@@ -8,6 +8,7 @@ samples), and the alpha and bounds it gives are estimates too.  If any sample is
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -15,13 +16,21 @@ import numpy as np
 
 from chmpc._validation import finite_or_none
 from chmpc.certificates.horizons import AdmissibleHorizons
+from chmpc.certificates.per_inequality import per_row_alpha
 from chmpc.certificates.theorem1 import (
     alpha_from_beta,
     beta_threshold,
     stability_constraint_horizon,
 )
 
-__all__ = ["SetCertificate", "set_estimate"]
+__all__ = ["SetCertificate", "WHAT_THE_BOUND_MEANS", "set_estimate", "set_per_inequality"]
+
+WHAT_THE_BOUND_MEANS = (
+    "alpha is taken over the inequalities of Assumption 1 at the sampled states only. The bound"
+    " J(x) <= V_N(x)/alpha for a start x needs Assumption 1 at every state that x's closed loop"
+    " and its predictions visit, which can lie outside the samples: it is an estimate, and it can"
+    " fail even at a sampled start."
+)
 
 
 @dataclass
@@ -80,6 +89,17 @@ class SetCertificate:
         the sampled set) ``V_N(x0) / alpha``.
     x0_in_set : bool or None
         Whether the scenario's start lies in the sampled set.
+    sharp_alpha : float or None
+        Theorem 1 with one bound per inequality, each row's largest entry over the samples
+        (:func:`chmpc.certificates.per_inequality.per_row_alpha`): an estimate too, never below
+        ``alpha`` on the same samples (but for its accuracy margin); ``None`` where the samples
+        do not allow one (``bound_reason``).
+    sharp_M_eff : int or None
+        The ``M'`` that attains it (every admissible one is tried).
+    sharp_candidates : list of dict
+        ``{"M", "alpha"}`` per admissible ``M'``.
+    x0_sharp_bound : float or None
+        ``V_N(x0) / sharp_alpha`` when ``x0`` lies in the sampled set.
     report : SweepReport
     """
 
@@ -114,6 +134,10 @@ class SetCertificate:
     x0_J: float | None = None
     x0_VN: float | None = None
     x0_bound: float | None = None
+    sharp_alpha: float | None = None
+    sharp_M_eff: int | None = None
+    sharp_candidates: list = field(default_factory=list)
+    x0_sharp_bound: float | None = None
     report: Any = None
     extras: dict = field(default_factory=dict)
 
@@ -153,6 +177,13 @@ class SetCertificate:
             "x0_J": self.x0_J,
             "x0_V_N": self.x0_VN,
             "x0_bound_estimate": self.x0_bound,
+            "per_inequality_alpha_estimate": finite_or_none(self.sharp_alpha),
+            "per_inequality_M_eff": self.sharp_M_eff,
+            "per_inequality_candidates": [
+                {"M": c["M"], "alpha": finite_or_none(c["alpha"])} for c in self.sharp_candidates
+            ],
+            "x0_per_inequality_bound_estimate": self.x0_sharp_bound,
+            "what_the_bound_means": WHAT_THE_BOUND_MEANS,
         }
 
     def format(self) -> str:
@@ -178,18 +209,32 @@ class SetCertificate:
             f" (beta*(M') = {f(self.beta_threshold, '.5g')}); stability constraint horizon"
             f" floor(r)+1 = {f(self.stability_constraint_horizon, 'd')}",
         ]
-        if self.theorem_applies:
-            fin = self.bounds[np.isfinite(self.bounds)]
+        if self.sharp_alpha is not None:
             lines.append(
-                f"  estimated bound J(x) <= V_N(x)/alpha = {1 / self.alpha:.6g} V_N(x) at every"
-                " sampled start" + (f" (largest {fin.max():.6g})" if fin.size else "")
+                f"  one bound per inequality (each row's largest entry over the samples):"
+                f" alpha = {f(self.sharp_alpha)} with M' = {f(self.sharp_M_eff, 'd')}"
+            )
+        if self.theorem_applies:
+            best = max(self.alpha, self.sharp_alpha or -np.inf)
+            lines.append(
+                f"  estimated factor 1/alpha = {1 / best:.6g}: J(x) <= V_N(x)/alpha for a start x"
+                " only if Assumption 1 holds with these constants at every state its closed loop"
+                " and predictions visit; the samples are evidence for that, not a proof (a"
+                " start's own loop can leave the samples: the bound can fail at a sampled start)"
+            )
+        elif self.sharp_alpha is not None and self.sharp_alpha > 0:
+            lines.append(
+                f"  paper's form: no bound ({self.bound_reason}); per inequality: estimated"
+                f" factor 1/alpha = {1 / self.sharp_alpha:.6g}, with the same caveat:"
+                " J(x) <= V_N(x)/alpha only if Assumption 1 holds along each start's loop"
             )
         else:
             lines.append(f"  no bound: {self.bound_reason}")
         if self.x0 is not None:
             where = "in the sampled set" if self.x0_in_set else "NOT in the sampled set"
             tail = (
-                f", estimated bound V_N(x0)/alpha = {f(self.x0_bound)}"
+                f", estimated bound V_N(x0)/alpha = {f(self.x0_bound)} (paper's form),"
+                f" {f(self.x0_sharp_bound)} (per inequality)"
                 if self.x0_in_set
                 else " (the estimate says nothing about it)"
             )
@@ -273,3 +318,51 @@ def set_estimate(
         "bound_reason": reason,
         "bounds": bounds,
     }
+
+
+def set_per_inequality(
+    adm: AdmissibleHorizons,
+    N: int,
+    entries: list[str | None],
+    usable: bool,
+) -> dict[str, Any]:
+    """The per-inequality alpha over samples: each row's largest entry (an estimate).
+
+    Parameters
+    ----------
+    adm : AdmissibleHorizons
+    N : int
+    entries : list of str or None
+        ``PointResult.state_entries`` of each sample (JSON).
+    usable : bool
+        Whether every sample was feasible and checked (as the paper's form requires).
+
+    Returns
+    -------
+    dict
+        ``sharp_alpha``, ``sharp_M_eff`` and ``sharp_candidates``.
+    """
+    out: dict[str, Any] = {"sharp_alpha": None, "sharp_M_eff": None, "sharp_candidates": []}
+    if not (usable and adm.applicable and entries) or any(e is None for e in entries):
+        return out
+    docs = [json.loads(e) for e in entries]
+
+    def col(kind: str, n: int) -> np.ndarray:
+        vals = [d[kind].get(str(n), None) for d in docs]
+        return np.array([np.nan if v is None else float(v) for v in vals], dtype=float)
+
+    best = None
+    for Mp in adm.values:
+        Nt = N - Mp
+        rows = [col("7a", Nt)] + [col("7b", Nt + r) for r in range(1, Mp + 1)]
+        mat = np.vstack(rows)
+        if np.isnan(mat).any() or np.isinf(mat).any():
+            out["sharp_candidates"].append({"M": Mp, "alpha": None})
+            continue
+        a = per_row_alpha(mat)
+        out["sharp_candidates"].append({"M": Mp, "alpha": a})
+        if best is None or a >= best[0]:
+            best = (a, Mp)
+    if best is not None:
+        out["sharp_alpha"], out["sharp_M_eff"] = best
+    return out

@@ -65,6 +65,11 @@ class PointResult:
         Needed inequalities that could not be checked (then the theorem does not apply).
     post_alpha, post_bound : float or None
         The a-posteriori ``alpha`` along the loop and ``V_N(x0) / alpha`` (when positive).
+    cert_sharp_alpha, cert_sharp_bound : float or None
+        Theorem 1 with one bound per inequality (per step) and ``V_N(x0) / alpha`` where it
+        applies (:mod:`chmpc.certificates.per_inequality`).
+    cert_sharp_M_eff : int or None
+        The ``M'`` of that alpha.
     full_V, full_ratio : float or None
         ``V_N^full(x0) <= V_inf(x0)`` and ``J / V_N^full(x0)``, the bound on the loop's
         suboptimality against the infinite-horizon optimum (``full_ratio`` is ``None`` where
@@ -84,6 +89,10 @@ class PointResult:
         or failed solve).
     state_uncovered : int or None
         Of those, the ones that could not be checked (no closed form near the origin).
+    state_entries : str or None
+        Every entry at ``x0`` as JSON, ``{"7a": {Ñ': value}, "7b": {n: value}}`` (``null``
+        where uncovered, ``"inf"`` where a solve failed): a set's per-inequality alpha takes
+        each row's largest over the samples.
     error : str or None
         The message of a chmpc error raised by the point.
     """
@@ -119,6 +128,9 @@ class PointResult:
     cert_uncovered: int | None = None
     post_alpha: float | None = None
     post_bound: float | None = None
+    cert_sharp_alpha: float | None = None
+    cert_sharp_bound: float | None = None
+    cert_sharp_M_eff: int | None = None
     full_V: float | None = None
     full_ratio: float | None = None
     state_beta: float | None = None
@@ -127,6 +139,7 @@ class PointResult:
     state_values_computed: bool | None = None
     state_excluded: int | None = None
     state_uncovered: int | None = None
+    state_entries: str | None = None
     error: str | None = None
 
     @property

@@ -10,7 +10,7 @@ import numpy as np
 
 from chmpc._validation import as_scalar
 from chmpc.certificates.scope import theorem1_horizons
-from chmpc.certificates.sets import SetCertificate, set_estimate
+from chmpc.certificates.sets import SetCertificate, set_estimate, set_per_inequality
 from chmpc.errors import ConfigurationError
 from chmpc.studies.maps import DEFAULT_WINDOW, _ref
 from chmpc.studies.plan import plan_sweep
@@ -112,6 +112,8 @@ def certify_set(
     unc = np.array([r.state_uncovered or 0 for r in res], dtype=int)
     adm = theorem1_horizons(sc.problem.with_horizons(Nv, Mv))
     est = set_estimate(adm, sb, VN, feas, unc)
+    usable = bool(feas.all() and not unc.any())
+    est.update(set_per_inequality(adm, Nv, [r.state_entries for r in res], usable))
     cert = SetCertificate(
         scenario=sc.name,
         N=Nv,
@@ -142,4 +144,7 @@ def certify_set(
         # the estimate speaks only of the sampled set: no bound for a start outside it
         if cert.theorem_applies and cert.x0_in_set and cl.open_loop_value is not None:
             cert.x0_bound = cl.open_loop_value / cert.alpha
+        sharp = cert.sharp_alpha
+        if sharp is not None and sharp > 0 and cert.x0_in_set and cl.open_loop_value is not None:
+            cert.x0_sharp_bound = cl.open_loop_value / sharp
     return cert

@@ -30,7 +30,11 @@ __all__ = [
 ]
 
 FORMAT = "chmpc-sweep-store"
-SCHEMA = "3"
+SCHEMA = "4"
+
+#: Older schemas this chmpc upgrades in place: "3" lacks the per-inequality and state-entry
+#: columns (schema 4), which its finished points keep as NULL.
+_UPGRADES = {"3": "4"}
 _SQLITE_HEADER = b"SQLite format 3\x00"
 
 
@@ -334,6 +338,9 @@ class ResultStore:
                 f"{self.path}: an SQLite database with a meta table but not a chmpc results store"
                 f" (format {meta.get('format')!r})"
             )
+        if meta.get("schema") in _UPGRADES:
+            self._upgrade(meta["schema"])
+            meta = self.meta()
         if meta.get("schema") != SCHEMA:
             self.close()
             raise StoreError(
@@ -345,6 +352,28 @@ class ResultStore:
             raise StoreError(
                 f"{self.path}: corrupt results store (missing tables {sorted(missing)})"
             )
+
+    def _upgrade(self, old: str) -> None:
+        """Add the columns a newer schema has (NULL for the finished points), in one transaction."""
+        c = self._conn
+        try:
+            c.execute("BEGIN IMMEDIATE")
+            have = {r[1] for r in c.execute("PRAGMA table_info(results)").fetchall()}
+            for name, sqltype, _ in COLUMNS:
+                if name not in have:
+                    c.execute(f"ALTER TABLE results ADD COLUMN {name} {sqltype}")
+            c.execute(
+                "UPDATE meta SET value = ? WHERE key = 'schema' AND value = ?",
+                (_UPGRADES[old], old),
+            )
+            c.execute("COMMIT")
+        except sqlite3.DatabaseError as exc:
+            if c.in_transaction:
+                c.execute("ROLLBACK")
+            self.close()
+            raise StoreError(
+                f"{self.path}: cannot upgrade the results store from schema {old!r} ({exc})"
+            ) from None
 
     def _create(self, spec_hash: str, meta: dict[str, Any]) -> bool:
         """Create the tables in one transaction; ``False`` if a store appeared meanwhile.

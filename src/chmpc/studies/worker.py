@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import math
 import time
 from typing import Any
@@ -198,6 +199,13 @@ def _compute_point(
                     cert_M_eff=cert.M_eff,
                     cert_uncovered=cert.uncovered,
                 )
+                sharp = cert.per_inequality
+                if sharp is not None:
+                    out.update(
+                        cert_sharp_alpha=_finite(sharp.alpha),
+                        cert_sharp_bound=_finite(sharp.bound),
+                        cert_sharp_M_eff=sharp.M_eff,
+                    )
                 post, brk = cert.a_posteriori, cert.bracket
                 if post is not None:
                     out.update(post_alpha=_finite(post.alpha), post_bound=_finite(post.bound))
@@ -219,7 +227,24 @@ def _compute_point(
                 state_values_computed=bool(cert.hypotheses.get("values computed", False)),
                 state_excluded=len(cert.excluded),
                 state_uncovered=cert.uncovered,
+                state_entries=_entries_json(cert.extras.get("entries")),
             )
     except ChmpcError as exc:
         out = {"status": "error", "error": " ".join(str(exc).split())}
     return PointResult(**base, **out, solves=solves), solve_s
+
+
+def _entries_json(entries: dict | None) -> str | None:
+    """The entries of one state as JSON (``null`` uncovered, ``"inf"`` failed)."""
+    if entries is None:
+        return None
+
+    def enc(v: float):
+        if v != v:
+            return None
+        return "inf" if v == float("inf") else float(v)
+
+    return json.dumps(
+        {kind: {str(n): enc(v[0]) for n, v in rows.items()} for kind, rows in entries.items()},
+        sort_keys=True,
+    )
