@@ -30,6 +30,21 @@ def _constrained(t: dict, N: int) -> list[dict]:
     return [r for (n, m), r in t.items() if n == N and m >= 1 and r["J"] is not None]
 
 
+def _sharp(rows: list[dict]) -> str:
+    """One line on the per-inequality form over the rows of Fig. 2."""
+    ok = [r for r in rows if r.get("bound_sharp") is not None and r.get("J")]
+    if not ok:
+        return "  With one bound per inequality (Lemma 3 of the theory page) no M is certified.\n"
+    alphas = [r["alpha_sharp"] for r in ok]
+    ratio = [r["bound_sharp"] / r["J"] for r in ok]
+    Ms = [r["M"] for r in ok]
+    which = "every M" if len(ok) == len(rows) else f"M in {Ms}"
+    return (
+        f"  With one bound per inequality (Lemma 3 of the theory page) {which} is certified:"
+        f" alpha\n  {_span(alphas, '.6f')}, bound {_span(ratio, '.6f')} J.\n"
+    )
+
+
 def _paper(t1: dict, f2: dict) -> str:
     t, rows = _table(t1), f2["rows"]
     pct = {N: 100 * (t[N, 1]["J"] / t[N, 3]["J"] - 1) for N in (6, 13, 20)}
@@ -51,6 +66,7 @@ def _paper(t1: dict, f2: dict) -> str:
             if above
             else "below beta*(M) for some M.\n"
         )
+        + _sharp(rows)
         + f"  At N = 6 the closed loop creeps along h1 = 0 and needs {_span(steps6, 'd')} steps"
         " to converge.\n"
     )
@@ -86,8 +102,13 @@ def _certificate(t1: dict, f2: dict) -> str:
         if spread < 1e-9
         else f"is within {100 * spread:.2g}% of the M = 0 column"
     )
-    return out + (
-        f"  But the state constraints are never active (J {same}),\n  so J does not depend on M.\n"
+    return (
+        out
+        + _sharp(rows)
+        + (
+            f"  But the state constraints are never active (J {same}),\n"
+            "  so J does not depend on M.\n"
+        )
     )
 
 
@@ -111,6 +132,7 @@ def _terminal(t1: dict, f2: dict) -> str:
             if none
             else "and alpha > 0 for some M.\n"
         )
+        + _sharp(rows)
     )
 
 

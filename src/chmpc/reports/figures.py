@@ -257,6 +257,7 @@ CERTIFICATE_SERIES = {
     "_predicted": ("Theorem 1, predicted states (certificate; a few M)", "s", "--", -0.15, False),
     "_trajectory": ("Theorem 1, trajectory only (estimate)", "^", ":", 0.15, False),
     "_post": ("a posteriori (certificate)", "D", "-.", 0.3, True),
+    "_sharp": ("Theorem 1, one bound per inequality (certificate)", "v", "-", -0.3, True),
 }
 """How Fig. 2 draws each certificate: distinct markers, line styles and small x offsets, so
 that series with equal values stay visible side by side."""
@@ -289,21 +290,54 @@ def _mark_off_scale(ax, x, y, top: float, color, marker: str, text: bool) -> Non
             )
 
 
+def _bound_panel(ax, Ms, J, rows, suffixes, top, with_full: bool) -> None:
+    """J and the bounds of the certificates ``suffixes`` (of CERTIFICATE_SERIES) on ``ax``."""
+    ax.plot(Ms, J, "k.-", lw=1.5, label="closed-loop cost J (converged loops)")
+    Vf = _arr([r.get("V_full") for r in rows])
+    if with_full and np.isfinite(Vf).any():
+        ax.plot(
+            Ms, Vf, color="0.5", lw=1, ls=(0, (1, 1)), label=r"$V_N^{full}(x_0) \leq V_\infty(x_0)$"
+        )
+    keys = list(CERTIFICATE_SERIES)
+    for suffix in suffixes:
+        label, marker, ls, dx, filled = CERTIFICATE_SERIES[suffix]
+        color = f"C{keys.index(suffix)}"
+        b = _arr([r.get(f"bound{suffix}") for r in rows])
+        if not np.isfinite(b).any():
+            ax.plot([], [], marker=marker, ls="none", color=color, label=f"{label}: no bound")
+            continue
+        ax.plot(
+            Ms + dx,
+            np.where(b > top, np.nan, b),
+            marker=marker,
+            ls=ls,
+            color=color,
+            mfc=color if filled else "none",
+            label=f"bound, {label}",
+        )
+        _mark_off_scale(ax, Ms + dx, b, top, color, "^", text=suffix in ("", "_post", "_sharp"))
+    ax.set_ylim(0.0, top)
+    ax.set_xlabel("constraint horizon M")
+    ax.set_ylabel("cost (dimensionless, l = x'Qx + u'Ru)")
+
+
 def plot_certificate_sweep(rows: Sequence[dict], title: str = ""):
     """Fig. 2: every certificate of the closed loop against the constraint horizon M.
 
-    Three panels, each with its legend below it: (a) J with the bounds of each certificate
-    and the lower end ``V_N^full(x0)`` of the bracket on the infinite-horizon optimum (bounds
-    above the axis are triangles on its top edge, the proof set's with their value; an M
-    without a bound has no marker for it); (b) alpha on a symmetric log scale, so that values from -100 to 1 can be
-    read (alpha > 0 gives a bound); (c) beta with the threshold ``beta*(M')``.
+    Four panels, each with its legend below it: (a) J with the bounds of Theorem 1 in the
+    paper's form (one beta: proof set, predicted states, trajectory estimate); (b) J with the
+    bounds of the sharp certificates (one bound per inequality, a posteriori) and the lower end
+    ``V_N^full(x0)`` of the bracket on the infinite-horizon optimum (bounds above the axis are
+    triangles on its top edge, with their value; an M without a bound has no marker for it);
+    (c) alpha of all five on a symmetric log scale, so that values from -100 to 1 can be read
+    (alpha > 0 gives a bound); (d) beta with the threshold ``beta*(M')``.
 
     Parameters
     ----------
     rows : sequence of dict
         The rows of ``fig2_*.json`` (keys ``M``, ``J``, ``bound``, ``alpha``, ``beta``, their
         ``_predicted`` and ``_trajectory`` variants, ``bound_post``, ``alpha_post``,
-        ``V_full``, ``M_eff``).
+        ``bound_sharp``, ``alpha_sharp``, ``V_full``, ``M_eff``).
     title : str
 
     Returns
@@ -314,36 +348,14 @@ def plot_certificate_sweep(rows: Sequence[dict], title: str = ""):
 
     Ms = np.array([r["M"] for r in rows], dtype=float)
     J = _arr([r["J"] if r["status"] == "ok" else None for r in rows])
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.8), layout="constrained")
-    ax1, ax2, ax3 = axes
-    ax1.plot(Ms, J, "k.-", lw=1.5, label="closed-loop cost J (converged loops)")
-    Vf = _arr([r.get("V_full") for r in rows])
-    if np.isfinite(Vf).any():
-        ax1.plot(
-            Ms, Vf, color="0.5", lw=1, ls=(0, (1, 1)), label=r"$V_N^{full}(x_0) \leq V_\infty(x_0)$"
-        )
+    fig, grid = plt.subplots(2, 2, figsize=(13, 10), layout="constrained")
+    ax1, ax1b, ax2, ax3 = grid.ravel()
     finite_J = J[np.isfinite(J)]
     top = 1.5 * float(finite_J.max()) if finite_J.size else 1.0
-    for i, (suffix, (label, marker, ls, dx, filled)) in enumerate(CERTIFICATE_SERIES.items()):
-        b = _arr([r.get(f"bound{suffix}") for r in rows])
-        color = f"C{i}"
-        if not np.isfinite(b).any():
-            ax1.plot([], [], marker=marker, ls="none", color=color, label=f"{label}: no bound")
-            continue
-        ax1.plot(
-            Ms + dx,
-            np.where(b > top, np.nan, b),
-            marker=marker,
-            ls=ls,
-            color=color,
-            mfc=color if filled else "none",
-            label=f"bound, {label}",
-        )
-        _mark_off_scale(ax1, Ms + dx, b, top, color, "^", text=suffix in ("", "_post"))
-    ax1.set_ylim(0.0, top)
-    ax1.set_xlabel("constraint horizon M")
-    ax1.set_ylabel("cost (dimensionless, l = x'Qx + u'Ru)")
-    ax1.set_title("(a) J and its upper bounds")
+    _bound_panel(ax1, Ms, J, rows, ("", "_predicted", "_trajectory"), top, with_full=False)
+    ax1.set_title("(a) J and the bounds of Theorem 1 in the paper's form (one beta)")
+    _bound_panel(ax1b, Ms, J, rows, ("_sharp", "_post"), top, with_full=True)
+    ax1b.set_title("(b) J, the sharp bounds and the bracket's lower end")
     for i, (suffix, (label, marker, ls, dx, filled)) in enumerate(CERTIFICATE_SERIES.items()):
         a = _arr([r.get(f"alpha{suffix}") for r in rows])
         a = np.where(np.isinf(a), np.nan, a)
@@ -362,7 +374,7 @@ def plot_certificate_sweep(rows: Sequence[dict], title: str = ""):
     ax2.set_yscale("symlog", linthresh=0.1, linscale=1.0)
     ax2.set_xlabel("constraint horizon M")
     ax2.set_ylabel(r"$\alpha$ (symmetric log scale; > 0 gives a bound)")
-    ax2.set_title(r"(b) $\alpha$")
+    ax2.set_title(r"(c) $\alpha$")
     for i, suffix in enumerate(("", "_predicted", "_trajectory")):
         label, marker, ls, dx, filled = CERTIFICATE_SERIES[suffix]
         bt = _arr([r.get(f"beta{suffix}") for r in rows])
@@ -382,12 +394,12 @@ def plot_certificate_sweep(rows: Sequence[dict], title: str = ""):
     ax3.set_yscale("log")
     ax3.set_xlabel("constraint horizon M")
     ax3.set_ylabel(r"$\beta$ (log scale)")
-    ax3.set_title(r"(c) $\beta$ (below $\beta^*$: $\alpha > 0$)")
-    for ax in axes:
+    ax3.set_title(r"(d) $\beta$ of the paper's form (below $\beta^*$: $\alpha > 0$)")
+    for ax in grid.ravel():
         ax.set_xticks(Ms)
         ax.tick_params(axis="x", labelsize=7)
         ax.legend(
-            fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.14), ncol=1, frameon=False
+            fontsize=7, loc="upper center", bbox_to_anchor=(0.5, -0.12), ncol=1, frameon=False
         )
     if title:
         fig.suptitle(title)

@@ -90,9 +90,9 @@ def _fig2_md(f2: dict) -> list[str]:
     """The certificates of each closed loop of Fig. 2, side by side."""
     lines = [
         "| M | J | V_N(x0) | Theorem 1, proof set: M', beta, alpha, bound | predicted states:"
-        " beta, alpha | trajectory only (estimate): beta, alpha | a posteriori: alpha, bound |"
-        " J / V_N^full(x0) |",
-        "|---|---|---|---|---|---|---|---|",
+        " beta, alpha | trajectory only (estimate): beta, alpha | one bound per inequality:"
+        " M', alpha, bound | a posteriori: alpha, bound | J / V_N^full(x0) |",
+        "|---|---|---|---|---|---|---|---|---|",
     ]
     for r in f2["rows"]:
         thm = (
@@ -103,6 +103,8 @@ def _fig2_md(f2: dict) -> list[str]:
             f"| {r['M']} | {_f(r['J'])} | {_f(r['V_N_x0'])} | {thm} |"
             f" {_f(r['beta_predicted'])}, {_f(r['alpha_predicted'], '.4g')} |"
             f" {_f(r['beta_trajectory'])}, {_f(r['alpha_trajectory'], '.4g')} |"
+            f" M' = {_f(r.get('M_eff_sharp'), 'd')}, {_f(r.get('alpha_sharp'), '.6g')},"
+            f" {_f(r.get('bound_sharp'))} |"
             f" {_f(r['alpha_post'], '.4g')}, {_f(r['bound_post'])} | {_f(r['ratio_full'])} |"
         )
     return lines
@@ -121,6 +123,8 @@ def _fig2_certified(f2: dict) -> list[str]:
         f" {_ranges([r['M'] for r in f2['rows'] if r.get('solves_predicted') is not None]) or 'none'})"
         f" M in {ms('bound_predicted')};"
         f" the trajectory-only estimate claims M in {ms('bound_trajectory')} (an estimate only).",
+        f"- Theorem 1 with one bound per inequality (the same proof, each inequality with its own"
+        f" constant, per step; docs/theory.md, Lemma 3) certifies M in {ms('bound_sharp')}.",
         f"- The a-posteriori alpha certifies M in {ms('bound_post')}.",
         f"- The bracket J / V_N^full(x0) bounds the suboptimality against the infinite-horizon"
         f" optimum for M in {ms('ratio_full')}.",

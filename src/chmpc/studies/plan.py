@@ -11,7 +11,7 @@ from typing import Any
 from chmpc.errors import ConfigurationError
 from chmpc.studies.scenario_ref import _canonical, _sha
 from chmpc.studies.spec import SweepSpec
-from chmpc.studies.store import SCHEMA
+from chmpc.studies.store import KEY_SCHEMA
 
 __all__ = [
     "SweepPoint",
@@ -109,7 +109,7 @@ def plan_sweep(spec: SweepSpec) -> SweepPlan:
                     params["seed"] = seed
                 key = _sha(
                     _canonical(
-                        {"scenario": spec.scenario.digest, "params": params, "schema": SCHEMA}
+                        {"scenario": spec.scenario.digest, "params": params, "schema": KEY_SCHEMA}
                     )
                 )
                 if key in seen:

@@ -18,6 +18,7 @@ from chmpc.studies.records import PointResult, TaskRecord
 
 __all__ = [
     "FORMAT",
+    "KEY_SCHEMA",
     "SCHEMA",
     "StoreError",
     "COLUMNS",
@@ -31,6 +32,10 @@ __all__ = [
 
 FORMAT = "chmpc-sweep-store"
 SCHEMA = "4"
+
+#: The schema that enters every point's key (``chmpc.studies.plan``).  It stays "3" through
+#: schema 4, which only added columns: an upgraded store keeps its keys and resumes.
+KEY_SCHEMA = "3"
 
 #: Older schemas this chmpc upgrades in place: "3" lacks the per-inequality and state-entry
 #: columns (schema 4), which its finished points keep as NULL.
