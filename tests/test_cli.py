@@ -223,6 +223,33 @@ def test_simulate_out_dir(capsys, tmp_path, paper_n20_m3):
     assert str(out_dir / "trajectory.png") in out
 
 
+@pytest.mark.parametrize("name", ["result.json", "trajectory.csv", "trajectory.png"])
+def test_simulate_out_refuses_a_planted_symlink(capsys, tmp_path, name):
+    """A link planted in --out is not written through (it pointed outside the folder)."""
+    out_dir, outside = tmp_path / "run", tmp_path / "outside.txt"
+    out_dir.mkdir()
+    outside.write_text("keep me\n")
+    (out_dir / name).symlink_to(outside)
+    rc, out, err = run_cli(capsys, "simulate", "paper", "-N", "6", "-M", "1", "--out", out_dir)
+    assert rc == 2 and "symbolic link" in err and name in err
+    assert len(err.strip().splitlines()) == 1  # one line, no traceback
+    assert outside.read_text() == "keep me\n"
+
+
+def test_figures_refuse_a_planted_symlink(tmp_path):
+    import matplotlib.pyplot as plt
+
+    from chmpc.errors import ConfigurationError
+    from chmpc.reports.figures import save_figure
+
+    outside = tmp_path / "elsewhere.svg"
+    outside.write_text("keep\n")
+    (tmp_path / "fig.svg").symlink_to(outside)
+    with pytest.raises(ConfigurationError, match="symbolic link"):
+        save_figure(plt.figure(), tmp_path / "fig")
+    assert outside.read_text() == "keep\n"
+
+
 # ---------------------------------------------------------------------------------------------
 # analyze
 # ---------------------------------------------------------------------------------------------

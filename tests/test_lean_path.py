@@ -307,7 +307,9 @@ def test_loose_solver_options_give_a_constraint_violation(paper_scenario, solver
     assert sol.status is SolveStatus.CONSTRAINT_VIOLATION and sol.u is None
     assert "solution check" in sol.raw_status
     res = simulate(ctrl, paper_scenario.x0, 20, on_infeasible="stop")
-    assert res.status == "infeasible" and res.failure["status"] is SolveStatus.CONSTRAINT_VIOLATION
+    # a failed solve is not an infeasible problem, and a loop of 0 steps showed no safety
+    assert res.status == "solver_failed" and res.failure["status"] is SolveStatus.CONSTRAINT_VIOLATION
+    assert res.T == 0 and res.safe is False
     with pytest.raises(chmpc.InfeasibleError, match="constraint_violation"):
         simulate(ctrl, paper_scenario.x0, 20)
     # the default options pass the same check along the whole loop

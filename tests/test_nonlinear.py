@@ -355,8 +355,8 @@ def test_max_iter_is_a_status_handled_by_each_policy(policy):
             ctrl(x0)
         return
     res = simulate(ctrl, x0, on_infeasible=policy)
-    assert res.status == "infeasible" and res.T == 0 and res.open_loop_value is None
-    assert res.failure["status"] is SolveStatus.MAX_ITER
+    assert res.status == "solver_failed" and res.T == 0 and res.open_loop_value is None
+    assert res.failure["status"] is SolveStatus.MAX_ITER and res.safe is False
     no_nan(res)
     json.dumps(res.to_dict(), allow_nan=False)
 
@@ -432,7 +432,8 @@ def test_nan_in_the_dynamics_is_a_numerical_error_not_a_nan():
     sol = ctrl.solve([1.0])
     _check_failed(sol, {SolveStatus.NUMERICAL_ERROR, SolveStatus.INFEASIBLE})
     res = simulate(ctrl, [1.0], on_infeasible="stop")
-    assert res.status == "infeasible" and res.T == 0
+    expected = "infeasible" if res.failure["status"] is SolveStatus.INFEASIBLE else "solver_failed"
+    assert res.status == expected and res.T == 0
     no_nan(res)
 
 

@@ -180,7 +180,8 @@ def optimality_bracket(ev: ValueFunctionEvaluator, closed_loop) -> OptimalityBra
         )
     if closed_loop.status != "ok":
         why = {
-            "infeasible": "the closed loop stopped on a failed solve",
+            "infeasible": "the closed loop stopped where the problem is infeasible",
+            "solver_failed": "the closed loop stopped on a failed solve",
             "diverged": "the closed loop diverged",
             "max_steps": "the closed loop did not converge within its step limit",
         }.get(closed_loop.status, f"the closed loop ended with status {closed_loop.status}")

@@ -147,7 +147,7 @@ def write_comparison(
     import json
 
     from chmpc.reports.figures import plot_gamma_sweep, plot_trajectory_panels, save_figure
-    from chmpc.reports.files import safe_stem, write_csv
+    from chmpc.reports.files import safe_stem, write_csv, write_text
     from chmpc.reports.labels import state_labels
 
     out = Path(out)
@@ -177,7 +177,7 @@ def write_comparison(
         )
     )
     p = out / f"{stem}.json"
-    p.write_text(json.dumps(cmp.to_dict(include_times), indent=2, allow_nan=False) + "\n")
+    write_text(p, json.dumps(cmp.to_dict(include_times), indent=2, allow_nan=False) + "\n")
     files.append(p)
     fig = plot_trajectory_panels(
         [r["name"] for r in cmp.rows],
@@ -192,6 +192,6 @@ def write_comparison(
         files += save_figure(plot_gamma_sweep(cmp.gamma_sweep, cmp.scenario), out / f"{stem}_gamma")
         names["gamma"] = f"{stem}_gamma.png"
     md = out / f"{stem}.md"
-    md.write_text("\n".join(comparison_markdown(cmp, names, include_times=include_times)) + "\n")
+    write_text(md, "\n".join(comparison_markdown(cmp, names, include_times=include_times)) + "\n")
     files.append(md)
     return files

@@ -9,9 +9,18 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from chmpc.reports.output import open_output, write_text
 from chmpc.simulation.result import ClosedLoopResult
 
-__all__ = ["safe_stem", "unique_names", "write_closed_loop", "write_csv"]
+__all__ = [
+    "open_output",
+    "safe_stem",
+    "unique_names",
+    "write_closed_loop",
+    "write_csv",
+    "write_text",
+]
+
 
 _UNSAFE = re.compile(r"[^\w.-]+")
 
@@ -55,7 +64,7 @@ def unique_names(names: Sequence[str]) -> list[str]:
 def write_csv(path: Path, header: list[str], rows) -> Path:
     """Write ``rows`` under ``header`` to ``path`` (parents created); return the path."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    with path.open("w", newline="") as fh:
+    with open_output(path, newline="") as fh:
         w = csv.writer(fh)
         w.writerow(header)
         w.writerows(rows)
@@ -101,7 +110,7 @@ def write_closed_loop(
     out.mkdir(parents=True, exist_ok=True)
     paths = []
     p = out / "result.json"
-    p.write_text(json.dumps(doc or res.to_dict(), indent=2, allow_nan=False) + "\n")
+    write_text(p, json.dumps(doc or res.to_dict(), indent=2, allow_nan=False) + "\n")
     paths.append(p)
     header = ["k", *scenario.state_names, *scenario.input_names, "stage_cost", *res.barrier_names]
     extra = _feature_columns(res)
@@ -118,7 +127,8 @@ def write_closed_loop(
 
     fig = plot_closed_loop(res, scenario)
     p = out / "trajectory.png"
-    fig.savefig(p, dpi=120)
+    with open_output(p, binary=True) as fh:
+        fig.savefig(fh, dpi=120, format="png")
     paths.append(p)
     import matplotlib.pyplot as plt
 

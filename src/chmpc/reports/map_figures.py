@@ -186,7 +186,7 @@ def _names_of(fmap: FeasibilityMap) -> list[str]:
 
 def write_map(fmap: FeasibilityMap, out: str | Path, constraints=None) -> list[Path]:
     """Write ``map.csv``, ``map.json`` and the three heat maps (PNG and SVG) to ``out``."""
-    from chmpc.reports.files import write_csv
+    from chmpc.reports.files import write_csv, write_text
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -194,7 +194,7 @@ def write_map(fmap: FeasibilityMap, out: str | Path, constraints=None) -> list[P
     header = list(rows[0]) if rows else []
     files = [write_csv(out / "map.csv", header, [[r[h] for h in header] for r in rows])]
     p = out / "map.json"
-    p.write_text(json.dumps(fmap.to_dict(), indent=2, allow_nan=False) + "\n")
+    write_text(p, json.dumps(fmap.to_dict(), indent=2, allow_nan=False) + "\n")
     files.append(p)
     for q in ("status", "J", "min_barrier"):
         files += save_figure(plot_map(fmap, q, constraints), out / f"map_{q}")
@@ -286,12 +286,12 @@ def plot_set_samples(cert: SetCertificate, constraints=None):
 
 def write_set_certificate(cert: SetCertificate, out: str | Path, constraints=None) -> list[Path]:
     """Write ``certify_set.json``, ``samples.csv`` and the two figures to ``out``."""
-    from chmpc.reports.files import write_csv
+    from chmpc.reports.files import write_csv, write_text
 
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     p = out / "certify_set.json"
-    p.write_text(json.dumps(cert.to_dict(), indent=2, allow_nan=False) + "\n")
+    write_text(p, json.dumps(cert.to_dict(), indent=2, allow_nan=False) + "\n")
     files = [p]
     header = [
         "k",

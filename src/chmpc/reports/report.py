@@ -9,6 +9,7 @@ import numpy as np
 
 from chmpc._version import __version__
 from chmpc.reports.claims import FAILS, HOLDS, NOT_CHECKED, count_verdicts
+from chmpc.reports.files import write_text
 
 __all__ = ["claims_summary", "write_report"]
 
@@ -378,5 +379,5 @@ def write_report(result, scenarios, g: dict[str, Any], quick: bool) -> Path:
         "",
     ]
     path = Path(result.out) / "report.md"
-    path.write_text("\n".join(L))
+    write_text(path, "\n".join(L))
     return path

@@ -29,7 +29,7 @@ from typing import Any
 from chmpc.certificates.analysis import analyze
 from chmpc.certificates.theorem1 import beta_threshold
 from chmpc.reports.claims import check_claims
-from chmpc.reports.files import safe_stem, unique_names, write_csv
+from chmpc.reports.files import safe_stem, unique_names, write_csv, write_text
 from chmpc.reports.labels import state_labels
 from chmpc.scenarios.loader import load_scenario
 from chmpc.scenarios.toml_scenario import Scenario
@@ -118,7 +118,7 @@ class ReproductionResult:
 
 def _dump(path: Path, doc: Any) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(doc, indent=2, allow_nan=False) + "\n")
+    write_text(path, json.dumps(doc, indent=2, allow_nan=False) + "\n")
     return path
 
 

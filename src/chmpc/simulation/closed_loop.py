@@ -241,7 +241,11 @@ def _result(
     if converged:
         status = "ok"
     elif failure is not None:
-        status = "diverged" if failure["status"] == "diverged" else "infeasible"
+        # a solver that failed (an iteration limit, a numerical error, a solution that fails
+        # the check) says nothing about feasibility: only an infeasible problem is "infeasible"
+        status = {"diverged": "diverged", "infeasible": "infeasible"}.get(
+            str(failure["status"]), "solver_failed"
+        )
     else:
         status = "max_steps"
     shifted = np.array([s is not SolveStatus.OPTIMAL for s in rec.statuses], dtype=bool)

@@ -55,7 +55,10 @@ class ClosedLoopResult:
     T : int
         Number of applied steps.
     status : str
-        ``"ok"`` (converged), ``"infeasible"`` (stopped on a failed solve),
+        ``"ok"`` (converged), ``"infeasible"`` (stopped where the problem is infeasible),
+        ``"solver_failed"`` (stopped on a solve that failed otherwise: an iteration limit, a
+        numerical error, a solution that fails chmpc's check; nothing is known about
+        feasibility there),
         ``"diverged"`` (stopped at a state beyond the divergence bound, see
         :func:`~chmpc.simulation.simulate`) or ``"max_steps"`` (not converged within the step
         limit).
@@ -174,8 +177,11 @@ class ClosedLoopResult:
 
         ``h_j(x(k)) >= -SAFETY_TOL`` and ``H x(k) - h <= SAFETY_TOL`` (:data:`SAFETY_TOL`);
         without barriers and state polytopes every loop is safe.  A loop that stopped early is
-        judged on the states it reached (``status`` says why it stopped).
+        judged on the states it reached (``status`` says why it stopped); a loop that stopped
+        before its first step showed nothing and is not safe.
         """
+        if self.T == 0 and self.status != "ok":
+            return False
         ok = self.min_barrier is None or self.min_barrier >= -SAFETY_TOL
         return bool(
             ok and (self.max_state_violation is None or self.max_state_violation <= SAFETY_TOL)

@@ -604,6 +604,7 @@ class ResultStore:
                     "points": len(rs),
                     "ok": sum(r.status == "ok" for r in rs),
                     "infeasible": sum(r.status == "infeasible" for r in rs),
+                    "solver_failed": sum(r.status == "solver_failed" for r in rs),
                     "max_steps": sum(r.status == "max_steps" for r in rs),
                     "J_mean": sum(ok) / len(ok) if ok else None,
                     "J_mean_run": sum(run) / len(run) if run else None,

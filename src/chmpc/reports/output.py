@@ -1,0 +1,53 @@
+"""Opening output files without following a symbolic link planted where a file is written."""
+
+from __future__ import annotations
+
+import errno
+import os
+from pathlib import Path
+
+__all__ = ["open_output", "write_text"]
+
+_NOFOLLOW = getattr(os, "O_NOFOLLOW", 0)
+
+
+def open_output(path: Path, binary: bool = False, newline: str | None = None):
+    """Open ``path`` for writing, refusing a symbolic link there (never writes through one).
+
+    A link planted in an output folder (``out/result.json -> /elsewhere``) would otherwise make
+    chmpc write outside the folder.  The file is opened with ``O_NOFOLLOW`` (and checked with
+    ``is_symlink`` where the platform has no such flag).
+
+    Raises
+    ------
+    ConfigurationError
+        When ``path`` is a symbolic link, naming it.
+    """
+    path = Path(path)
+    if path.is_symlink():
+        raise _link_error(path)
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | _NOFOLLOW, 0o666)
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            raise _link_error(path) from None
+        raise
+    if binary:
+        return os.fdopen(fd, "wb")
+    return os.fdopen(fd, "w", encoding="utf-8", newline=newline)
+
+
+def _link_error(path: Path):
+    from chmpc.errors import ConfigurationError
+
+    return ConfigurationError(
+        f"{path}: is a symbolic link; chmpc does not write through links (it could point"
+        " outside the output folder): remove it or choose another output folder"
+    )
+
+
+def write_text(path: Path, text: str) -> Path:
+    """Write ``text`` to ``path`` (UTF-8) through :func:`open_output`; return the path."""
+    with open_output(path) as fh:
+        fh.write(text)
+    return Path(path)
