@@ -2,7 +2,8 @@
 
 Reproduce (from the repository root; about 6 minutes per 3000 seeds and family on 2 cores)::
 
-    python bench/certificate_counts.py --seeds 3000
+    python bench/certificate_counts.py --seeds 3000 --json counts.json
+    python bench/certificate_counts.py --from-json counts.json --write-doc   # docs/theory.md
 
 For each family of ``tests/test_certificates.py`` and seeds ``0 .. seeds-1``: the loops that
 ran, how many Theorem 1 certifies in the paper's form (one beta), how many with one bound per
@@ -34,11 +35,47 @@ def _holds(res, alpha: float, VT: float, steps=None) -> bool:
     return ok and alpha * res.J <= res.open_loop_value + 1e-9 * (1.0 + res.open_loop_value)
 
 
+PAGE = Path(__file__).resolve().parent.parent / "docs" / "theory.md"
+BEGIN = "<!-- counts: written by `python bench/certificate_counts.py --write-doc` -->"
+END = "<!-- end of the counts written by the benchmark -->"
+
+
+def _write_doc(doc: dict) -> None:
+    rows = [
+        f"| {fam} | {c['loops']} | {c['paper']} | {c['sharp']} | {c['sharp_only']} |"
+        f" {c['paper_only']} | {c['violations']} |"
+        for fam, c in doc["families"].items()
+    ]
+    total = sum(c["loops"] for c in doc["families"].values())
+    block = (
+        f"{BEGIN}\n"
+        f"Seeds 0 .. {doc['seeds'] - 1} of each family of the property test ({total} closed loops;"
+        " the other seeds give a problem that is infeasible at x0); `paper`: Theorem 1 in the"
+        " paper's form (proof set) certifies the loop, `sharp`: one bound per inequality does,"
+        " `violations`: claimed certificates whose conclusion failed (either form):\n\n"
+        "| family | loops | paper | sharp | sharp only | paper only | violations |\n"
+        "|---|---|---|---|---|---|---|\n" + "\n".join(rows) + f"\n{END}"
+    )
+    text = PAGE.read_text()
+    head, sep, tail = text.partition(BEGIN)
+    if not sep or END not in tail:
+        sys.exit(f"{PAGE}: no count markers")
+    PAGE.write_text(head + block + tail.split(END, 1)[1])
+    print(f"wrote the counts into {PAGE}")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=300)
     ap.add_argument("--json", metavar="FILE")
+    ap.add_argument("--from-json", metavar="FILE", help="counts of an earlier run (no new run)")
+    ap.add_argument("--write-doc", action="store_true", help="write the table into docs/theory.md")
     args = ap.parse_args()
+    if args.from_json:
+        doc = json.loads(Path(args.from_json).read_text())
+        if args.write_doc:
+            _write_doc(doc)
+        return
     out = {}
     for family, kw in FAMILIES.items():
         c = dict(loops=0, paper=0, sharp=0, sharp_only=0, paper_only=0, violations=0)
@@ -61,8 +98,11 @@ def main() -> None:
             c["paper_only"] += cert.theorem_applies and not sharp.applies
         out[family] = c
         print(f"{family:22s} " + " ".join(f"{k} {v}" for k, v in c.items()), flush=True)
+    doc = {"seeds": args.seeds, "families": out}
     if args.json:
-        Path(args.json).write_text(json.dumps({"seeds": args.seeds, "families": out}, indent=1))
+        Path(args.json).write_text(json.dumps(doc, indent=1))
+    if args.write_doc:
+        _write_doc(doc)
     if any(c["violations"] for c in out.values()):
         sys.exit(1)
 

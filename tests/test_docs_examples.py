@@ -24,13 +24,18 @@ def _run(page: str) -> dict:
 
 def test_readme_example_prints_its_commented_numbers(capsys):
     ns = _run("../README.md")
-    line = (ROOT / "README.md").read_text().split("print(loop.J, cert.alpha, cert.bound)")[1]
+    marker = "print(loop.J, cert.alpha, cert.bound, cert.per_inequality.alpha)"
+    line = (ROOT / "README.md").read_text().split(marker)[1]
     expected = re.findall(r"(\d+\.\d+)\.\.\.", line.splitlines()[0])
-    assert len(expected) == 3
+    assert len(expected) == 4
     printed = capsys.readouterr().out.split()
     for got, want in zip(printed, expected, strict=True):
         assert got.startswith(want), (got, want)
     assert ns["loop"].status == "ok" and ns["cert"].theorem_applies
+    text = (ROOT / "README.md").read_text()  # the numbers the prose quotes are this run's
+    cert = ns["cert"]
+    assert f"certifies `J <= {cert.per_inequality.bound:.4f}` where the paper's form gives" in text
+    assert f"gives `{cert.bound:.2f}`" in text
 
 
 def test_tracking_page(capsys):
