@@ -70,6 +70,8 @@ def main() -> None:
     ap.add_argument("--json", metavar="FILE")
     ap.add_argument("--from-json", metavar="FILE", help="counts of an earlier run (no new run)")
     ap.add_argument("--write-doc", action="store_true", help="write the table into docs/theory.md")
+    ap.add_argument("--families", nargs="+", metavar="NAME", help="only these (default: all)")
+    ap.add_argument("--merge", metavar="FILE", help="keep the other families of this JSON")
     args = ap.parse_args()
     if args.from_json:
         doc = json.loads(Path(args.from_json).read_text())
@@ -78,6 +80,8 @@ def main() -> None:
         return
     out = {}
     for family, kw in FAMILIES.items():
+        if args.families and family not in args.families:
+            continue
         c = dict(loops=0, paper=0, sharp=0, sharp_only=0, paper_only=0, violations=0)
         for seed in range(args.seeds):
             case = _loop(seed, **kw)
@@ -98,6 +102,12 @@ def main() -> None:
             c["paper_only"] += cert.theorem_applies and not sharp.applies
         out[family] = c
         print(f"{family:22s} " + " ".join(f"{k} {v}" for k, v in c.items()), flush=True)
+    if args.merge:
+        old = json.loads(Path(args.merge).read_text())
+        if old["seeds"] != args.seeds:
+            sys.exit(f"--merge: {args.merge} has {old['seeds']} seeds, this run {args.seeds}")
+        out = {**{k: v for k, v in old["families"].items() if k not in out}, **out}
+        out = {k: out[k] for k in FAMILIES if k in out}
     doc = {"seeds": args.seeds, "families": out}
     if args.json:
         Path(args.json).write_text(json.dumps(doc, indent=1))

@@ -370,7 +370,7 @@ def random_certificate_case(seed, group_horizons=False, state_groups=True):
     return chmpc.MPCProblem(chmpc.LinearSystem(A, B), chmpc.QuadraticCost(Q, R), cons, N, M), x0
 
 
-CERTIFICATE_FEATURES = ("terminal weight", "terminal set", "set-point", "outputs")
+CERTIFICATE_FEATURES = ("terminal weight", "terminal set", "set-point", "outputs", "input rates")
 
 
 def with_certificate_feature(prob, x0, seed, feature):
@@ -415,6 +415,14 @@ def with_certificate_feature(prob, x0, seed, feature):
         )
         cons = replace(cons, output_polytopes=(box,))
         return chmpc.MPCProblem(sysm, cost, cons, N, M, outputs=chmpc.OutputModel(C))
+    if feature == "input rates":  # a rate weight, and a rate box half of the time
+        m = sysm.n_u
+        Rdu = np.diag(rng.uniform(0.05, 3.0, size=m))
+        cost = chmpc.QuadraticCost(Q, R, Rdu=Rdu)
+        if rng.uniform() < 0.5:
+            d = rng.uniform(0.2, 2.0, size=m)
+            cons = replace(cons, input_rates=chmpc.model.InputRateBox(-d, d))
+        return chmpc.MPCProblem(sysm, cost, cons, N, M)
     raise ValueError(feature)
 
 

@@ -72,7 +72,8 @@ def _loop(seed, group_horizons=False, state_groups=True, feature=None):
 
 
 def _VN_final(ctrl, res):
-    sol = ValueFunctionEvaluator(ctrl).tail(ctrl.N).solve(res.states[res.T])
+    kw = {"u_prev": res.inputs[res.T - 1]} if ctrl.problem.has_rates and res.T else {}
+    sol = ValueFunctionEvaluator(ctrl).tail(ctrl.N).solve(res.states[res.T], **kw)
     return sol.value if sol.ok else math.inf
 
 

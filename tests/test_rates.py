@@ -161,19 +161,41 @@ def test_infeasible_rate_box_reported():
 
 
 def test_certificates_with_input_rates():
-    """Theorem 1 is not claimed (V_N depends on u(-1)); a posteriori and bracket are, and hold."""
+    """Theorem 1 on (x, u(-1)) along the proof set; a posteriori and bracket; all hold.
+
+    Over states alone, and with the predicted or trajectory samples, Theorem 1 is not
+    evaluated (the value functions depend on u(-1)).
+    """
+    from chmpc.certificates import analyze_states
+    from chmpc.certificates.scope import RATES_NEED_THE_PROOF_SET
+
     cost = QuadraticCost([1.0, 0.1], [0.01], Rdu=[1.0])
     cons = Constraints(inputs=InputBox([-1], [1]), input_rates=InputRateBox([-0.4], [0.4]))
     mpc = chmpc.ConstraintHorizonMPC(DI, cost, cons, N=10, M=4, u_prev=[0.3])
-    res = chmpc.simulate(mpc, [1.0, 0.5], 200)
+    res = chmpc.simulate(mpc, [1.0, 0.5], 200, tol=1e-6)  # stops before 0/0 near the target
     cert = analyze(mpc, res)
-    assert not cert.theorem_applies and cert.bound is None
-    assert "input rates" in cert.bound_reason and "u(-1)" in cert.bound_reason
+    tail = mpc.tail_controller(mpc.N)
+    vT = tail.solve(res.states[-1], u_prev=res.inputs[-1]).value
+    V = np.append(res.values, vT)
+    # beta is about 10 here: the paper's form gives no bound, one bound per inequality does
+    assert not cert.theorem_applies and "for every admissible M'" in cert.bound_reason
+    assert cert.per_inequality.applies and cert.per_inequality.alpha > 0.3
+    for alpha in (cert.per_inequality.alpha,):  # the relaxed DP inequality holds
+        assert (V[:-1] - V[1:] >= alpha * res.stage_costs - 1e-9 * (1 + V[:-1])).all()
+        assert alpha * res.J <= res.open_loop_value * (1 + 1e-9)
+    # row 0 is (7b, n = N) at (x(k), u(k-1)): V_N / l - 1 with the rate term in l
+    np.testing.assert_allclose(cert.beta_matrix[0], res.values / res.stage_costs - 1, rtol=1e-9)
+    up = np.vstack([[0.3], res.inputs[:-1]])
+    l0 = [mpc.stage_cost(x, u, u_prev=p) for x, u, p in zip(res.states, res.inputs, up, strict=False)]
+    np.testing.assert_allclose(res.stage_costs, l0, rtol=1e-12)
+    for samples in ("predicted", "trajectory"):
+        other = analyze(mpc, res, samples=samples, a_posteriori=False, bracket=False)
+        assert not other.theorem_applies and other.bound_reason.endswith(RATES_NEED_THE_PROOF_SET)
+    over = analyze_states(mpc, res.states[:3])
+    assert not over.theorem_applies and RATES_NEED_THE_PROOF_SET in over.bound_reason
     post, brk = cert.a_posteriori, cert.bracket
     assert post.applies and post.alpha * res.J <= res.open_loop_value * (1 + 1e-9)
     # V_N(x(T)) at u(-1) = u(T-1): the bound's decrease telescopes exactly
-    tail = mpc.tail_controller(mpc.N)
-    vT = tail.solve(res.states[-1], u_prev=res.inputs[-1]).value
     dec = np.append(res.values, vT)
     np.testing.assert_allclose(post.decrease, (dec[:-1] - dec[1:]) / res.stage_costs, rtol=1e-9)
     assert brk.applies and brk.V_full <= res.J * (1 + 1e-9)

@@ -368,7 +368,11 @@ certificate = true
     for r in rep.results:
         cl = chmpc.simulate(ctrl, np.array(r.x0), sc.max_steps, sc.tol, "stop")
         assert (r.status, r.T, r.J) == (cl.status, cl.T, cl.J)
-        assert r.cert_theorem_applies is False and "input rates" in r.cert_bound_reason
+        cert = chmpc.certificates.analyze(ctrl, cl)  # Theorem 1 on (x, u(-1)), as the sweep
+        assert (r.cert_theorem_applies, r.cert_bound_reason) == (
+            cert.theorem_applies,
+            cert.bound_reason,
+        )
 
 
 def test_two_soft_groups_of_one_name(tmp_path):

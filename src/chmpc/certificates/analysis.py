@@ -648,7 +648,9 @@ def analyze(
     ev = ValueFunctionEvaluator(controller)
     prob, N, T = ev.problem, controller.N, closed_loop.T
     scope = certificate_scope(prob)
-    adm = theorem1_horizons(prob)  # no M' where a feature is outside the theorem's hypotheses
+    # no M' where a feature is outside the theorem's hypotheses; with input rates the proof set
+    # is evaluated on (x, u(-1)), the other sample sets are not
+    adm = theorem1_horizons(prob, augmented=samples == "proof")
     if (why := not_nominal_reason(closed_loop)) is not None:  # first: nothing applies then
         return _not_nominal(ev, adm, closed_loop, samples, why, a_posteriori, bracket)
     if M_eff is not None:

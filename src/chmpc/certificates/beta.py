@@ -141,7 +141,10 @@ class RatioEvaluator:
         self.ev = ev
         self.tol_abs = tol_abs
         prob = ev.problem
-        linear = hasattr(ev.controller, "qp") and hasattr(prob.system, "A")
+        # with input rates the state of the value functions is (x, u(-1)): the closed form of
+        # near_origin is of x alone, and x = 0 is not the target, so neither is used
+        self.augmented = bool(getattr(prob, "has_rates", False))
+        linear = hasattr(ev.controller, "qp") and hasattr(prob.system, "A") and not self.augmented
         self.tails = None
         if linear:  # kept on the controller: the Riccati recursion and maps are built once
             cache = kept_controllers(ev.controller)
@@ -171,6 +174,8 @@ class RatioEvaluator:
             return math.inf, "failed"
         if den >= self.tol_abs and den > 0:
             return num / den - 1.0, "solver"
+        if self.augmented:
+            return math.nan, "uncovered"
         if (self.tails.at_target(x)) if self.tails is not None else not np.any(x):
             return 0.0, "trivial"
         if self.tails is not None:

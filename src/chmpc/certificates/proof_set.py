@@ -14,11 +14,17 @@ Nothing else.  Along the prediction the values need no further solve:
 ``j``-th input; only the numerator ``V_{Ñ'+1}(z_{M'-1})`` of (7a) takes a solve.  So one step
 costs ``1 + M'_max - 1`` solves for all admissible ``M' = 1 .. M'_max`` at once (plus
 ``V_N(x(T))`` once).
+
+**Input rates** (``docs/theory.md``, Theorem 1 on the augmented state): the value functions
+are of ``s = (x, u(-1))``.  The loop's states are ``(x(k), u(k-1))``, the predictions start at
+``(x(k+1), u(k))``, the ``j``-th predicted state is ``(z_j, w_{j-1})`` and its stage cost has
+the rate term against ``w_{j-1}``; the solves take ``u_prev`` state by state.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
@@ -67,17 +73,47 @@ class ProofSetData:
     failures: list[dict] = field(default_factory=list)
 
 
-def _stage_costs(cost, Z: np.ndarray, W: np.ndarray) -> np.ndarray:
-    """``l(z_i, w_i)`` for arrays of states (..., n) and inputs (..., m)."""
+def _stage_costs(cost, Z: np.ndarray, W: np.ndarray, Wprev: np.ndarray | None = None) -> np.ndarray:
+    """``l(z_i, w_i)`` for arrays of states (..., n) and inputs (..., m) (``Wprev``: rates)."""
     if hasattr(cost, "stage_many"):
         shape = Z.shape[:-1]
-        return cost.stage_many(Z.reshape(-1, Z.shape[-1]), W.reshape(-1, W.shape[-1])).reshape(
-            shape
-        )
+        flat = [Z.reshape(-1, Z.shape[-1]), W.reshape(-1, W.shape[-1])]
+        if Wprev is not None:
+            flat.append(Wprev.reshape(-1, Wprev.shape[-1]))
+        return cost.stage_many(*flat).reshape(shape)
     out = np.empty(Z.shape[:-1])
     for idx in np.ndindex(*Z.shape[:-1]):
         out[idx] = cost.stage(Z[idx], W[idx])
     return out
+
+
+class _Batch(NamedTuple):
+    status: tuple
+    value: np.ndarray
+    inputs: np.ndarray
+    states: np.ndarray
+
+
+def _solve_each(ctrl, X: np.ndarray, U_prev: np.ndarray) -> _Batch:
+    """Solve at each row of ``X`` with its own ``u(-1)`` (input rates): values and statuses."""
+    sols = [ctrl.solve(x, u_prev=up) for x, up in zip(X, U_prev, strict=True)]
+    value = np.array([s.value if s.ok else np.nan for s in sols], dtype=float)
+    return _Batch(tuple(s.status for s in sols), value, np.zeros(0), np.zeros(0))
+
+
+def _plans_from(ctrl, X: np.ndarray, U_prev: np.ndarray, N: int, n: int, m: int) -> _Batch:
+    """The ``(N-1)``-step plans from each ``(x(k+1), u(k))``: states (T, N, n), inputs (T, N-1, m)."""
+    T = X.shape[0]
+    states, inputs = np.full((T, N, n), np.nan), np.full((T, N - 1, m), np.nan)
+    status, value = [], np.full(T, np.nan)
+    for k in range(T):
+        sol = ctrl.solve(X[k], u_prev=U_prev[k])
+        status.append(sol.status)
+        if sol.ok:
+            value[k] = sol.value
+            states[k] = np.asarray(sol.states, dtype=float)[:N]
+            inputs[k] = np.asarray(sol.inputs, dtype=float).reshape(N - 1, m)
+    return _Batch(tuple(status), value, inputs, states)
 
 
 def _terminal_costs(cost, Z: np.ndarray) -> np.ndarray:
@@ -124,9 +160,11 @@ def evaluate_proof_set(
     failures: list[dict] = []
     solves = 0
     # V_N(x(T)): the last successor's value (7a with M' = 1 at the last step, a posteriori)
+    rates = bool(getattr(prob, "has_rates", False))
+    U = np.asarray(closed_loop.inputs, dtype=float)
     V_N_final = np.inf
     if T:
-        sol = ev.tail(N).solve(X[T])
+        sol = ev.tail(N).solve(X[T], **({"u_prev": U[T - 1]} if rates else {}))
         solves += 1
         if sol.ok:
             V_N_final = float(sol.value)
@@ -138,7 +176,12 @@ def evaluate_proof_set(
         "7b", N, X[:T], values[:T], np.asarray(closed_loop.stage_costs, dtype=float)[:T]
     )
     # the (N-1)-step predictions from x(1) .. x(T)
-    plans = ev.tail(N - 1).plan_many(X[1 : T + 1]) if T else None
+    if not T:
+        plans = None
+    elif rates:
+        plans = _plans_from(ev.tail(N - 1), X[1 : T + 1], U[:T], N, n_x, prob.n_u)
+    else:
+        plans = ev.tail(N - 1).plan_many(X[1 : T + 1])
     solves += T
     ok = np.array([s is SolveStatus.OPTIMAL for s in plans.status], dtype=bool) if T else []
     for k in np.flatnonzero(~np.asarray(ok, dtype=bool)):
@@ -150,7 +193,9 @@ def evaluate_proof_set(
     how_7a = np.full(pred_7a.shape, "failed", dtype=object)
     if T and ok.any():
         zs, ws = plans.states[ok, :N], plans.inputs[ok]  # z_0 .. z_{N-1}, w_0 .. w_{N-2}
-        stage = _stage_costs(cost, zs[:, : N - 1], ws)  # (K, N-1)
+        # with rates, w_{j-1} of each predicted state (w_{-1} = u(k), the input before z_0)
+        wprev = np.concatenate([U[:T][ok][:, None, :], ws[:, :-1]], axis=1) if rates else None
+        stage = _stage_costs(cost, zs[:, : N - 1], ws, wprev)  # (K, N-1)
         tail = (
             np.cumsum(stage[:, ::-1], axis=1)[:, ::-1]
             + _terminal_costs(cost, zs[:, N - 1])[:, None]
@@ -166,7 +211,10 @@ def evaluate_proof_set(
             if Mp == 1:
                 num = values[steps + 1]
             else:
-                batch = ev.tail(Nt + 1).solve_many(zj)
+                if rates:  # V_{Ñ'+1}(z_{M'-1}, w_{M'-2}), state by state
+                    batch = _solve_each(ev.tail(Nt + 1), zj, ws[:, Mp - 2])
+                else:
+                    batch = ev.tail(Nt + 1).solve_many(zj)
                 solves += len(zj)
                 num = np.where(np.isfinite(batch.value), batch.value, np.inf)
                 for i in np.flatnonzero(~np.isfinite(batch.value)):

@@ -16,10 +16,12 @@ What chmpc does not claim (this module's reasons, tested):
 
 * **soft groups**: the certificates are for hard constraints only (a soft group may be
   violated at a price): none is claimed;
-* **input rates**: ``V_N`` is a function of ``(x, u(-1))``, and the proof's value-function
-  recursion must run on that augmented state, which chmpc's value functions (of ``x``) do not:
-  Theorem 1 is not claimed.  The a-posteriori bound (values along the loop, ``V_N`` at
-  ``(x(T), u(T-1))``) and the bracket (from ``(x(0), u(-1))``) are;
+* **input rates**: ``V_N`` is a function of ``(x, u(-1))``; Theorem 1 holds on that augmented
+  state (``docs/theory.md``) and is claimed along a loop with the proof's sample set, which is
+  evaluated there (:mod:`chmpc.certificates.proof_set`); over states alone (``analyze_states``,
+  ``certify-set``) and with the predicted or trajectory samples it is not evaluated
+  (:data:`RATES_NEED_THE_PROOF_SET`).  The a-posteriori bound (values along the loop, ``V_N``
+  at ``(x(T), u(T-1))``) and the bracket (from ``(x(0), u(-1))``) are claimed too;
 * **reference trajectories**: the problem changes with the step ``k``; Theorem 1 is for a
   time-invariant problem, and a loop that follows a moving reference has no finite
   infinite-horizon cost: none is claimed;
@@ -36,7 +38,12 @@ from dataclasses import dataclass
 
 from chmpc.certificates.horizons import AdmissibleHorizons, admissible_horizons
 
-__all__ = ["CertificateScope", "certificate_scope", "theorem1_horizons"]
+__all__ = [
+    "RATES_NEED_THE_PROOF_SET",
+    "CertificateScope",
+    "certificate_scope",
+    "theorem1_horizons",
+]
 
 
 @dataclass(frozen=True)
@@ -81,13 +88,6 @@ def certificate_scope(problem) -> CertificateScope:
         )
         return CertificateScope(why, why, why)
     thm = brk = ""
-    if getattr(problem, "has_rates", False):
-        thm = (
-            "input rates: V_N is a function of (x, u(-1)) and the proof's value-function"
-            " recursion must run on that augmented state, which chmpc's value functions (of x"
-            " alone) do not; Theorem 1 is not claimed (the a-posteriori bound and the bracket"
-            " are)"
-        )
     outputs = getattr(problem, "outputs", None)
     if outputs is not None and outputs.has_feedthrough:
         groups = getattr(cons, "output_polytopes", ())
@@ -105,9 +105,24 @@ def certificate_scope(problem) -> CertificateScope:
     return CertificateScope(thm, "", brk)
 
 
-def theorem1_horizons(problem) -> AdmissibleHorizons:
-    """The admissible ``M'`` of Theorem 1 for ``problem``: none where the scope excludes it."""
+#: Why Theorem 1 over states (``analyze_states``, ``certify-set``, ``samples="predicted"`` and
+#: ``"trajectory"``) is not evaluated with input rates.
+RATES_NEED_THE_PROOF_SET = (
+    "input rates: the value functions are of (x, u(-1)), and chmpc evaluates them on the"
+    " augmented state along a closed loop's proof set only (samples='proof'); over states"
+    " alone, or with the predicted or trajectory samples, Theorem 1 is not evaluated"
+)
+
+
+def theorem1_horizons(problem, augmented: bool = False) -> AdmissibleHorizons:
+    """The admissible ``M'`` of Theorem 1 for ``problem``: none where the scope excludes it.
+
+    ``augmented``: the caller evaluates the value functions on ``(x, u(-1))`` (the proof set
+    along a loop); without it a problem with input rates has no admissible ``M'``.
+    """
     scope = certificate_scope(problem)
     if scope.theorem1:
         return AdmissibleHorizons(problem.N, problem.M, 0, scope.theorem1)
+    if getattr(problem, "has_rates", False) and not augmented:
+        return AdmissibleHorizons(problem.N, problem.M, 0, RATES_NEED_THE_PROOF_SET)
     return admissible_horizons(problem)
