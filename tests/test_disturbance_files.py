@@ -123,6 +123,8 @@ BAD_SECTIONS = [
     ),
     (("B = [[0.006], [0.11]]", "B = [[0.006, 0.0], [0.11, 0.0]]"), "plant.B: has 2 column(s)"),
     (("B = [[0.006], [0.11]]\n", ""), "plant.B: missing"),
+    (('kind = "gaussian"', 'kind = ["gaussian"]'), "disturbance.kind: unknown kind ['gaussian']"),
+    (('kind = "gaussian"', "kind = 3"), "disturbance.kind: unknown kind 3"),
     (("seed = 3", "seed = -3"), "simulation.seed: must be >= 0"),
     (("seed = 3", "seed = 1.5"), "simulation.seed: expected an integer"),
 ]

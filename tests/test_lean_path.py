@@ -398,6 +398,39 @@ def test_a_diverging_loop_stops_with_a_status_and_no_warning(solver):
     assert res.to_dict()["failure"]["status"] == "diverged"
 
 
+@pytest.mark.parametrize("solver", ["daqp", "qpmad", "osqp"])
+def test_a_diverged_loop_leaves_no_warm_start_behind(paper_scenario, solver):
+    """After a loop that met a state of 1e199, the controller solves x(0) correctly again.
+
+    (DAQP's working set from the solve at 1e199 gave "optimal" answers at x(0) that violated
+    the constraints by 0.07, until the controller was reset.)
+    """
+    ctrl = paper_scenario.controller(6, 3, solver)
+    x0 = paper_scenario.x0
+    ref = ctrl.solve(x0)
+    res = simulate(ctrl, x0, 50, plant=lambda x, u: x * 1e200, on_infeasible="stop")
+    assert res.status == "diverged"
+    again = ctrl.solve(x0)
+    assert again.ok, again.raw_status
+    np.testing.assert_allclose(again.u, ref.u, rtol=1e-6, atol=1e-8)
+
+
+@pytest.mark.parametrize("steps", [2e9, 10**12])
+def test_a_step_limit_whose_records_cannot_fit_is_an_error_before_the_loop(paper_scenario, steps):
+    ctrl = paper_scenario.controller(6, 3)
+    with pytest.raises(ConfigurationError, match=r"^max_steps: .* GiB of records; at most \d+ fit"):
+        simulate(ctrl, paper_scenario.x0, steps)
+
+
+def test_a_huge_standard_deviation_is_an_error_not_an_overflow():
+    from chmpc.model.disturbance import GaussianNoise
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", RuntimeWarning)
+        with pytest.raises(ConfigurationError, match=r"^std: standard deviations must be at most"):
+            GaussianNoise(std=[1e300, 0.0])
+
+
 def test_simulate_names_a_wrong_controller():
     with pytest.raises(ConfigurationError, match=r"^controller: expected a controller.*dict"):
         simulate({"A": 1}, [0.0])

@@ -334,6 +334,8 @@ class SolveKernel:
                 code = check()
                 if code:
                     text += self._violation_text()
+            if code:  # no warm start from a failed solve (see start's solve)
+                self.backend.reset()
             return code, fval, iterations, text
 
         return solve_at
@@ -493,6 +495,9 @@ class SolveKernel:
             if fval_kind:
                 add_fval(0.0)
             codes[k] = code
+            # a failed solve (at a diverged state the data may be 1e199) leaves no warm start
+            # behind: DAQP's working set from it gave wrong "optimal" answers at x(0) afterwards
+            self.backend.reset()
             return code
 
         def shift(k: int) -> bool:

@@ -30,6 +30,7 @@ import numpy as np
 
 from chmpc._validation import as_float_array, as_vector, check_psd, weight_matrix
 from chmpc.errors import ConfigurationError
+from chmpc.model.systems import MAX_STATE_MAGNITUDE
 
 __all__ = [
     "AdditiveNoise",
@@ -121,6 +122,11 @@ class GaussianNoise(AdditiveNoise):
             if (std < 0).any():
                 raise ConfigurationError(
                     f"std: standard deviations must be >= 0, got {float(std.min()):g}"
+                )
+            if (std > MAX_STATE_MAGNITUDE).any():  # its square would overflow, and so would x
+                raise ConfigurationError(
+                    f"std: standard deviations must be at most {MAX_STATE_MAGNITUDE:g} (the"
+                    f" largest state chmpc accepts), got {float(std.max()):g}"
                 )
             cov, diag = np.diag(std**2), std
         else:

@@ -160,7 +160,7 @@ def _noise(doc: Any, n: int, where: str) -> AdditiveNoise:
     if "kind" not in doc:
         raise ConfigurationError(f"{where}.kind: missing ({', '.join(NOISE_KINDS)})")
     kind = doc["kind"]
-    if kind not in NOISE_KINDS:
+    if not isinstance(kind, str) or kind not in NOISE_KINDS:
         raise ConfigurationError(
             f"{where}.kind: unknown kind {kind!r} (choose {', '.join(NOISE_KINDS)})"
         )

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import enum
+import os
 
 import numpy as np
 
@@ -128,6 +129,7 @@ def simulate(
         )
     x = controller.system.check_state(x0, "x0")
     max_steps = as_int("max_steps", max_steps, 1)
+    check_capacity(controller, max_steps)
     tol = as_scalar("tol", tol)
     if tol <= 0:
         raise ConfigurationError(f"tol: must be positive, got {tol}")
@@ -195,6 +197,31 @@ def _uncertain_loop(
         states=run.states,
         **run.fields,
     )
+
+
+#: The most memory a closed loop may set aside for its records (bytes); the environment
+#: variable ``CHMPC_MAX_RECORD_BYTES`` lifts it.  A loop keeps a row of records per step up to
+#: ``max_steps``, so ``max_steps = 1e12`` would ask for terabytes before the first step.
+MAX_RECORD_BYTES = 4 * 2**30
+
+
+def check_capacity(controller, max_steps: int) -> None:
+    """Raise unless the records of ``max_steps`` steps of ``controller``'s loop fit the limit.
+
+    The estimate is ``8 * max_steps * (3 (n + m) + N m + 8)`` bytes (states, inputs and the
+    parameter vector, each step's solution, times and statuses).
+    """
+    limit = int(os.environ.get("CHMPC_MAX_RECORD_BYTES", MAX_RECORD_BYTES))
+    n, m = controller.system.n_x, controller.system.n_u
+    N = int(getattr(controller, "N", 1) or 1)
+    per_step = 8 * (3 * (n + m) + N * m + 8)
+    need = per_step * max_steps
+    if need > limit:
+        raise ConfigurationError(
+            f"max_steps: {max_steps} steps would set aside about {need / 2**30:.3g} GiB of"
+            f" records; at most {limit // per_step} fit in {limit / 2**30:.3g} GiB"
+            " (set CHMPC_MAX_RECORD_BYTES to allow more)"
+        )
 
 
 def _failure(controller, policy, k: int, code: int, xk: np.ndarray, extra: dict) -> dict:

@@ -622,7 +622,7 @@ def _states_block(b: Any, where: str, sc, names: Sequence[str], seed: int) -> np
     if not isinstance(b, dict):
         raise ConfigurationError(f"{where}: expected a table")
     kind = b.get("kind", "scenario")
-    if kind not in _STATE_KEYS:
+    if not isinstance(kind, str) or kind not in _STATE_KEYS:
         raise ConfigurationError(
             f"{where}.kind: unknown kind {kind!r} (choose scenario, list, grid or samples)"
         )

@@ -193,6 +193,7 @@ class _CondensedBackend(Backend):
                 code = 3 if viol != viol else 4  # NaN: a numerical error
                 text += f" (solution check: scaled violation {viol:.3g} > {CHECK_TOL:g})"
         if code:
+            self.reset()  # no warm start from a failed solve
             return BackendResult(STATUS_OF_CODE[code], None, iterations, text)
         return BackendResult(SolveStatus.OPTIMAL, z.copy(), iterations, text, fval)
 

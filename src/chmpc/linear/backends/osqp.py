@@ -109,6 +109,7 @@ class OSQPBackend(Backend):
             status, U = self._status(res)
             out = BackendResult(status, U, int(res.info.iter), self._text(res))
         if out.status is not SolveStatus.OPTIMAL:
+            self.reset()  # no warm start from a failed solve
             return out
         z = np.array(res.x if out.z is None else out.z, dtype=float)
         viol = self.check.violation(x0 if up is None else np.concatenate([x0, up]), z)
@@ -117,6 +118,7 @@ class OSQPBackend(Backend):
                 SolveStatus.NUMERICAL_ERROR if viol != viol else SolveStatus.CONSTRAINT_VIOLATION
             )
             text = f"{out.raw_status} (solution check: scaled violation {viol:.3g} > {CHECK_TOL:g})"
+            self.reset()
             return BackendResult(status, None, out.iterations, text)
         return out._replace(z=z)
 
