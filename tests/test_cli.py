@@ -337,6 +337,39 @@ def test_analyze_where_the_theorem_does_not_apply(capsys):
     assert rc == 0 and "trajectory set, estimate" in out
 
 
+INFEASIBLE_START = """
+version = 2
+name = "inf"
+[system]
+A = [[1.0, 0.1], [0.0, 1.0]]
+B = [[0.0], [0.1]]
+[cost]
+Q = [1.0, 1.0]
+R = [1.0]
+[inputs]
+lower = [-0.01]
+upper = [0.01]
+[[state_constraints]]
+name = "wall"
+H = [[1.0, 0.0]]
+h = [1.0]
+[horizon]
+N = 5
+[simulation]
+x0 = [0.99, 5.0]
+"""
+
+
+def test_analyze_of_an_infeasible_start_is_an_error_as_in_simulate(capsys, tmp_path):
+    """It exited 0 and printed J = 0 for a loop that never ran."""
+    p = tmp_path / "inf.toml"
+    p.write_text(INFEASIBLE_START)
+    for cmd in ("simulate", "analyze"):
+        rc, out, err = run_cli(capsys, cmd, p)
+        assert rc == 2 and err.count("\n") == 1, cmd
+        assert "solve failed at step 0 (infeasible)" in err and "J = 0" not in out
+
+
 def test_analyze_says_when_its_bounds_are_over_a_truncated_loop(capsys):
     rc, out, _ = run_cli(capsys, "analyze", "paper", "-N", "13", "-M", "3", "--steps", "10")
     assert rc == 0 and "the loop did not converge (max_steps)" in out

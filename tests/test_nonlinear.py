@@ -767,6 +767,24 @@ def py_dispatch(monkeypatch):
     monkeypatch.setattr(scen, "load_scenario", load)
 
 
+@pytest.mark.parametrize(
+    ("body", "code"), [("import sys\nsys.exit(0)\n", "0"), ("raise SystemExit('bye')\n", "'bye'")]
+)
+def test_a_python_scenario_that_exits_is_an_error(tmp_path, capsys, body, code):
+    from chmpc.cli import main
+
+    p = tmp_path / "exits.py"
+    p.write_text(body)
+    rc = main(["simulate", str(p)])
+    out, err = capsys.readouterr()
+    assert rc == 2  # it exited 0 silently
+    assert f"note: running the Python code of {p}" in out  # said before its code ran
+    assert (
+        err.strip()
+        == f"chmpc: error: scenario: importing {p} called sys.exit({code}); a scenario file must define scenario() and not exit"
+    )
+
+
 def test_cli_simulate_and_analyze_a_python_scenario(py_dispatch, capsys):
     from chmpc.cli import main
 

@@ -758,3 +758,13 @@ def test_set_per_inequality_equals_analyze_states_over_the_same_samples():
     assert whole.applies and got["sharp_M_eff"] == whole.M_eff
     assert got["sharp_alpha"] == pytest.approx(whole.alpha, rel=1e-12)
     assert [c["M"] for c in got["sharp_candidates"]] == [1, 2, 3, 4, 5]
+
+
+def test_an_empty_dask_address_is_an_error_before_the_store_is_written(tmp_path, capsys):
+    """``--dask ''`` ran the process pool (an empty address is no cluster)."""
+    from chmpc.cli import main
+
+    db = tmp_path / "s.db"
+    rc = main(["sweep", str(EXAMPLE), "--dask", "", "--db", str(db), "--no-progress"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--dask: expected a scheduler address" in err and not db.exists()

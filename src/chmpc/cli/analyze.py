@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from typing import Any, TextIO
 
+import numpy as np
+
 from chmpc.cli.args import (
     check_solver,
     fmt,
@@ -31,6 +33,18 @@ def _cmd_analyze(args, out: TextIO, info: TextIO) -> int:
         nominal=args.nominal,
         controller=ctrl,  # the loop and its certificates share one built QP
     )
+    if res.T == 0 and res.failure is not None:  # as simulate: nothing ran, nothing to certify
+        from chmpc.errors import InfeasibleError
+
+        f = res.failure
+        raise InfeasibleError(
+            f"{res.controller}: solve failed at step 0 ({f['status']}) at state x ="
+            f" {np.array2string(np.asarray(f['state']), precision=6, separator=', ')}:"
+            " no closed loop to analyze",
+            step=0,
+            state=f["state"],
+            status=str(f["status"]),
+        )
     cert = analyze(ctrl, res, samples=args.samples)
     doc = {"scenario": sc.name, **res.to_dict(), **cert.to_dict()}
     info.write(f"scenario {sc.name}: N={res.N} M={res.M} solver={res.solver}\n")

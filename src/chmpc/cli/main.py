@@ -51,6 +51,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser.parse_args(argv)
     out = sys.stdout
     info = sys.stderr if getattr(args, "json", None) == "-" else sys.stdout
+    scenario = getattr(args, "scenario", None)
+    if isinstance(scenario, str) and scenario.endswith(".py"):  # say so before its code runs
+        info.write(
+            f"note: running the Python code of {scenario} (a scenario file runs with your rights)\n"
+        )
     try:
         return args.handler(args, out, info)
     except ChmpcError as exc:

@@ -225,6 +225,12 @@ def load_python_scenario(path: str | Path) -> PythonScenario | Scenario:
         spec.loader.exec_module(module)
     except ScenarioError:
         raise
+    except SystemExit as exc:  # a scenario file must not end chmpc (it exited 0 silently)
+        sys.modules.pop(modname, None)
+        raise ScenarioError(
+            f"scenario: importing {src} called sys.exit({exc.code!r}); a scenario file must"
+            " define scenario() and not exit"
+        ) from None
     except Exception as exc:
         sys.modules.pop(modname, None)
         raise ScenarioError(
@@ -251,6 +257,11 @@ def load_python_scenario(path: str | Path) -> PythonScenario | Scenario:
             out = PythonScenario(**out)
     except ScenarioError:
         raise
+    except SystemExit as exc:
+        raise ScenarioError(
+            f"scenario: {src}: scenario() called sys.exit({exc.code!r}); it must return a"
+            " scenario"
+        ) from None
     except ConfigurationError as exc:
         raise ScenarioError(f"{src}: {_oneline(exc)}") from None
     except Exception as exc:

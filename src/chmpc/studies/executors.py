@@ -258,11 +258,20 @@ class _DaskExecutor(_Executor):
             cluster.close()
 
 
+def check_executor_args(dask: str | None, workers: int | None) -> None:
+    """Raise on a bad ``--workers`` or ``--dask`` (an empty address ran the process pool)."""
+    if workers is not None and workers < 1:
+        raise ConfigurationError(f"--workers: must be >= 1, got {workers}")
+    if dask is not None and not (isinstance(dask, str) and dask.strip()):
+        raise ConfigurationError(
+            f"--dask: expected a scheduler address (tcp://host:8786) or 'local', got {dask!r}"
+        )
+
+
 def _executor(
     dask: str | None, workers: int | None, n_tasks: int, dask_processes: bool
 ) -> _Executor:
-    if workers is not None and workers < 1:
-        raise ConfigurationError(f"--workers: must be >= 1, got {workers}")
+    check_executor_args(dask, workers)
     if dask:
         return _DaskExecutor(dask, workers, dask_processes)
     w = default_workers() if workers is None else workers

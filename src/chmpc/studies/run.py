@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TextIO
 
-from chmpc.studies.executors import _executor
+from chmpc.studies.executors import _executor, check_executor_args
 from chmpc.studies.plan import SweepPlan, default_chunk, default_workers, make_tasks, plan_sweep
 from chmpc.studies.records import PointResult
 from chmpc.studies.spec import SweepSpec
@@ -207,6 +207,7 @@ def run_sweep(
     from tqdm import tqdm
 
     t_start = time.perf_counter()
+    check_executor_args(dask, workers)  # before anything is written
     plan = spec if isinstance(spec, SweepPlan) else plan_sweep(spec)
     sp = plan.spec
 
