@@ -154,6 +154,7 @@ def test_simulate_prints_a_summary_with_J(capsys, paper_n20_m3):
 
 def test_simulate_json_file(capsys, tmp_path, paper_n20_m3):
     target = tmp_path / "sub" / "res.json"
+    target.parent.mkdir()  # chmpc creates --out folders only, not the folder of a --json file
     rc, out, err = run_cli(
         capsys, "simulate", "paper", "-N", "20", "-M", "3", "--steps", "400", "--json", target
     )
@@ -464,6 +465,33 @@ def test_infeasible_start_stop_policy(capsys, infeasible_toml):
     assert "solve failed at step 0" in err
 
 
+def test_a_closed_standard_output_is_no_crash(tmp_path):
+    """``chmpc simulate ... >&-`` crashed with a traceback; the files are still written."""
+    import os
+
+    js = tmp_path / "r.json"
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "chmpc.cli",
+            "simulate",
+            "paper",
+            "-N",
+            "6",
+            "-M",
+            "1",
+            "--json",
+            str(js),
+        ],
+        stderr=subprocess.PIPE,
+        text=True,
+        timeout=120,
+        preexec_fn=lambda: os.close(1),
+    )
+    assert proc.returncode == 0 and proc.stderr == "" and json.loads(js.read_text())["steps"] > 0
+
+
 def test_subprocess_exit_codes(tmp_path, infeasible_toml):
     """The exit codes and streams as the shell sees them."""
 
@@ -668,7 +696,9 @@ def test_missing_casadi_gives_the_install_hint(capsys, monkeypatch):
     monkeypatch.setitem(sys.modules, "casadi", None)  # makes "import casadi" fail
     example = Path(__file__).resolve().parents[1] / "examples" / "unicycle.py"
     rc, out, err = run_cli(capsys, "simulate", example)
-    _one_error_line(rc, out, err)
+    note = f"note: running the Python code of {example} (a scenario file runs with your rights)\n"
+    assert out == note  # said before the file's code ran
+    _one_error_line(rc, "", err)
     assert "pip install 'chmpc[nonlinear]'" in err
 
 

@@ -272,6 +272,34 @@ def test_parquet_without_pyarrow(store_path, tmp_path, monkeypatch):
             st.export_parquet(tmp_path / "r.parquet")
 
 
+def test_cli_parquet_without_pyarrow_says_so_before_the_summary(store_path, tmp_path, capsys):
+    with ResultStore.open(store_path, "a" * 64, {"name": "demo", "points": "3"}) as st:
+        st.add_task(_record([_result(1)]), st.start_run("serial", 1, 1, 1), 0)
+    saved = sys.modules.get("pyarrow")
+    sys.modules["pyarrow"] = None  # makes "import pyarrow" fail
+    try:
+        rc = sweep_main(["results", str(store_path), "--parquet", str(tmp_path / "r.parquet")])
+    finally:
+        if saved is None:
+            sys.modules.pop("pyarrow", None)
+        else:
+            sys.modules["pyarrow"] = saved
+    out, err = capsys.readouterr()
+    assert rc == 2 and "pip install pandas pyarrow" in err and out == ""
+
+
+def test_cli_json_and_csv_need_an_existing_folder_and_are_checked_first(tmp_path, capsys):
+    """--json into a missing folder (it created /nonexistent/dir) or /proc: an error at once."""
+    for target, message in (
+        (tmp_path / "missing" / "r.json", "does not exist (chmpc creates --out folders only)"),
+        (tmp_path, "is a folder, expected a file"),
+    ):
+        rc = sweep_main(["simulate", "paper", "-N", "6", "-M", "1", "--json", str(target)])
+        out, err = capsys.readouterr()
+        assert rc == 2 and "--json: " in err and message in err and out == ""
+    assert not (tmp_path / "missing").exists()
+
+
 def test_cli_results(store_path, tmp_path, capsys):
     with ResultStore.open(store_path, "a" * 64, {"name": "demo", "points": "3"}) as st:
         run = st.start_run("serial", 1, 3, 3)

@@ -11,6 +11,8 @@ from pathlib import Path
 from typing import Any, TextIO
 
 __all__ = [
+    "FILE_OPTIONS",
+    "preflight_outputs",
     "process_wall_time",
     "PY_TRUST",
     "Parser",
@@ -129,15 +131,56 @@ def out_path(text: str) -> str:
     return text
 
 
+#: The options that name one output file (``'-'``: standard output where it is allowed).
+FILE_OPTIONS = ("json", "csv", "parquet")
+
+
+def preflight_outputs(args) -> None:
+    """Check, before any work, that every output the command will write can be written.
+
+    A file option (``--json``, ``--csv``, ``--parquet``) needs an existing folder (chmpc
+    creates only ``--out`` folders, never the parents of a file) and a file that can be
+    created there: it is opened for appending and, if it did not exist, removed again.  An
+    ``--out`` that exists must be a folder.  Raises :class:`ConfigurationError` naming the option.
+    """
+    from chmpc.errors import ConfigurationError
+
+    for name in FILE_OPTIONS:
+        target = getattr(args, name, None)
+        if not isinstance(target, str) or target == "-":
+            continue
+        p = Path(target)
+        opt = f"--{name}"
+        if p.is_dir():
+            raise ConfigurationError(f"{opt}: {target} is a folder, expected a file")
+        if not p.parent.is_dir():
+            raise ConfigurationError(
+                f"{opt}: the folder {p.parent} does not exist (chmpc creates --out folders only)"
+            )
+        existed = p.exists()
+        try:
+            with open(p, "a"):
+                pass
+        except OSError as exc:
+            raise ConfigurationError(f"{opt}: cannot write {target} ({exc.strerror})") from None
+        if not existed:
+            p.unlink()
+    out = getattr(args, "out", None)
+    if isinstance(out, str) and Path(out).exists() and not Path(out).is_dir():
+        raise ConfigurationError(f"--out: {out} exists and is not a folder")
+
+
 def write_json(doc: dict[str, Any], target: str | None, stdout: TextIO) -> None:
-    """Write ``doc`` as JSON to the file ``target`` (``'-'``: ``stdout``; ``None``: nowhere)."""
+    """Write ``doc`` as JSON to the file ``target`` (``'-'``: ``stdout``; ``None``: nowhere).
+
+    The folder of ``target`` must exist (:func:`preflight_outputs` checked it).
+    """
     if target is None:
         return
     text = json.dumps(doc, indent=2, allow_nan=False)
     if target == "-":
         stdout.write(text + "\n")
     else:
-        Path(target).parent.mkdir(parents=True, exist_ok=True)
         Path(target).write_text(text + "\n")
 
 

@@ -20,12 +20,13 @@ info) -> int`` on its subparsers.  Errors exit with status 2 and one line on sta
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from collections.abc import Sequence
 
 from chmpc._version import __version__
 from chmpc.cli import analyze, compare, reproduce, simulate, studies
-from chmpc.cli.args import Parser, one_line
+from chmpc.cli.args import Parser, one_line, preflight_outputs
 from chmpc.errors import ChmpcError
 
 __all__ = ["main", "build_parser"]
@@ -47,6 +48,9 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     """Run the command line; return the exit status (0 ok, 2 error, 130 interrupted)."""
+    for name in ("stdout", "stderr"):  # a closed stream (``>&-``) is None: write nowhere
+        if getattr(sys, name) is None:
+            setattr(sys, name, open(os.devnull, "w"))  # noqa: SIM115 - for the process
     parser = build_parser()
     args = parser.parse_args(argv)
     out = sys.stdout
@@ -57,6 +61,7 @@ def main(argv: Sequence[str] | None = None) -> int:
             f"note: running the Python code of {scenario} (a scenario file runs with your rights)\n"
         )
     try:
+        preflight_outputs(args)
         return args.handler(args, out, info)
     except ChmpcError as exc:
         sys.stderr.write(f"chmpc: error: {one_line(exc)}\n")

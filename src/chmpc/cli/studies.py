@@ -239,8 +239,12 @@ def _cmd_sweep(args, out: TextIO, info: TextIO) -> int:
 
 
 def _cmd_results(args, out: TextIO, info: TextIO) -> int:
-    from chmpc.studies.store import ResultStore
+    from chmpc.studies.store import ResultStore, parquet_available
 
+    if args.parquet and not parquet_available():  # before anything is printed
+        from chmpc.errors import ConfigurationError
+
+        raise ConfigurationError("--parquet: needs pandas and pyarrow (pip install pandas pyarrow)")
     with ResultStore.open_existing(args.db) as store:
         out.write(store.summary().format())
         if args.csv:

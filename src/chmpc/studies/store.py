@@ -20,6 +20,7 @@ __all__ = [
     "FORMAT",
     "KEY_SCHEMA",
     "SCHEMA",
+    "parquet_available",
     "StoreError",
     "COLUMNS",
     "RESULT_COLUMNS",
@@ -759,3 +760,13 @@ def append_trace(path: str | Path, key: str) -> None:
     """
     with open(path, "a") as fh:
         fh.write(key + "\n")
+
+
+def parquet_available() -> bool:
+    """Whether pandas and pyarrow can be imported (what ``export_parquet`` needs)."""
+    try:
+        import pandas  # noqa: F401
+        import pyarrow  # noqa: F401
+    except ImportError:
+        return False
+    return True
