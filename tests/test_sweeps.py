@@ -768,3 +768,53 @@ def test_an_empty_dask_address_is_an_error_before_the_store_is_written(tmp_path,
     rc = main(["sweep", str(EXAMPLE), "--dask", "", "--db", str(db), "--no-progress"])
     err = capsys.readouterr().err
     assert rc == 2 and "--dask: expected a scheduler address" in err and not db.exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--chunk", "100000000000000000000"], "--chunk: must be between 1 and"),
+    ],
+)
+def test_executor_options_are_checked_before_the_store_is_written(tmp_path, capsys, args, message):
+    from chmpc.cli import main
+
+    db = tmp_path / "s.db"
+    rc = main(["sweep", str(EXAMPLE), *args, "--db", str(db), "--no-progress"])
+    assert rc == 2 and message in capsys.readouterr().err and not db.exists()
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        (
+            "[grid]\nN = {start = 1, stop = 100000000, step = 1}\n",
+            "grid.N: 1e+08 values, more than",
+        ),
+        ("[grid]\nN = {start = 1, stop = 2, num = 10000000}\n", "grid.N.num: 1e+07 values"),
+        ("[monte_carlo]\nruns = 100000000000\n", "monte_carlo.runs: 1e+11 runs, more than"),
+        (
+            '[[initial_states]]\nkind = "samples"\nK = 1000000000\n',
+            "initial_states[0].K: 1e+09 samples, more than",
+        ),
+    ],
+)
+def test_a_sweep_that_asks_for_too_many_points_is_an_error_before_any_work(
+    tmp_path, capsys, text, message
+):
+    """They ran with no output (a grid of 1e8) or died of MemoryError (K = 1e9, runs = 1e11)."""
+    from chmpc.cli import main
+
+    spec = tmp_path / "big.toml"
+    spec.write_text('version = 2\nname = "big"\nscenario = "paper"\n' + text)
+    rc = main(["sweep", str(spec), "--db", str(tmp_path / "s.db"), "--no-progress"])
+    err = capsys.readouterr().err
+    assert rc == 2 and message in err and "CHMPC_MAX_POINTS" in err, err
+    assert not (tmp_path / "s.db").exists()
+
+
+def test_certify_set_refuses_a_sample_count_beyond_the_limit(capsys):
+    from chmpc.cli import main
+
+    rc = main(["certify-set", "paper", "-K", "1000000000", "--no-progress"])
+    assert rc == 2 and "K: 1e+09 samples, more than" in capsys.readouterr().err

@@ -258,10 +258,21 @@ class _DaskExecutor(_Executor):
             cluster.close()
 
 
-def check_executor_args(dask: str | None, workers: int | None) -> None:
-    """Raise on a bad ``--workers`` or ``--dask`` (an empty address ran the process pool)."""
+def check_executor_args(dask: str | None, workers: int | None, chunk: int | None = None) -> None:
+    """Raise on a bad ``--workers``, ``--dask`` or ``--chunk``.
+
+    An empty ``--dask`` address ran the process pool; a ``--chunk`` beyond the most points of a
+    sweep (``1e20``) overflowed SQLite.
+    """
+    from chmpc.studies.spec import max_points
+
     if workers is not None and workers < 1:
         raise ConfigurationError(f"--workers: must be >= 1, got {workers}")
+    if chunk is not None and not 1 <= chunk <= max_points():
+        raise ConfigurationError(
+            f"--chunk: must be between 1 and {max_points()} (the most points of a sweep), got"
+            f" {chunk:.3g}"
+        )
     if dask is not None and not (isinstance(dask, str) and dask.strip()):
         raise ConfigurationError(
             f"--dask: expected a scheduler address (tcp://host:8786) or 'local', got {dask!r}"

@@ -10,7 +10,7 @@ from typing import Any
 
 from chmpc.errors import ConfigurationError
 from chmpc.studies.scenario_ref import _canonical, _sha
-from chmpc.studies.spec import SweepSpec
+from chmpc.studies.spec import SweepSpec, check_count
 from chmpc.studies.store import KEY_SCHEMA
 
 __all__ = [
@@ -98,10 +98,12 @@ def plan_sweep(spec: SweepSpec) -> SweepPlan:
         common["uncertainty"] = spec.uncertainty_doc
     x0s = [[float(v) for v in x] for x in spec.x0s]
     seeds = spec.loop_seeds()
+    settings = spec.settings()
+    check_count("sweep", len(settings) * len(x0s) * max(1, len(seeds)), "closed loops")
     points: list[SweepPoint] = []
     seen: set[str] = set()
     dup = 0
-    for N, M, g in spec.settings():
+    for N, M, g in settings:
         for x0 in x0s:
             for seed in seeds:
                 params = {"N": N, "M": M, "gamma": g, "x0": x0, **common}

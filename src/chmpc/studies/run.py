@@ -207,7 +207,7 @@ def run_sweep(
     from tqdm import tqdm
 
     t_start = time.perf_counter()
-    check_executor_args(dask, workers)  # before anything is written
+    check_executor_args(dask, workers, chunk)  # before anything is written
     plan = spec if isinstance(spec, SweepPlan) else plan_sweep(spec)
     sp = plan.spec
 

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from chmpc._validation import as_scalar
+from chmpc._validation import as_int, as_scalar
 from chmpc.certificates.scope import theorem1_horizons
 from chmpc.certificates.sets import SetCertificate, set_estimate, set_per_inequality
 from chmpc.errors import ConfigurationError
@@ -17,7 +17,7 @@ from chmpc.studies.plan import plan_sweep
 from chmpc.studies.run import run_sweep
 from chmpc.studies.sampling import SafeSet
 from chmpc.studies.scenario_ref import ScenarioRef
-from chmpc.studies.spec import ComputeOptions, SweepSpec
+from chmpc.studies.spec import ComputeOptions, SweepSpec, check_count
 
 __all__ = ["certify_set"]
 
@@ -79,6 +79,8 @@ def certify_set(
     -------
     SetCertificate
     """
+    K = as_int("K", K, 1)
+    check_count("K", K, "samples")
     margin = as_scalar("margin", margin)
     if default_bound is not None:
         default_bound = as_scalar("default_bound", default_bound)

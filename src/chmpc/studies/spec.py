@@ -18,6 +18,9 @@ from chmpc.studies.scenario_ref import ScenarioRef, _canonical, resolve_scenario
 from chmpc.studies.worker import _problem
 
 __all__ = [
+    "MAX_POINTS",
+    "check_count",
+    "max_points",
     "SPEC_VERSION",
     "SPEC_VERSIONS",
     "ComputeOptions",
@@ -307,6 +310,29 @@ def load_sweep_spec(path: str | Path) -> SweepSpec:
     return sweep_spec_from_dict(data, source=str(p), base_dir=p.parent)
 
 
+#: The most points (closed loops, samples, seeds, values of a range) one sweep may ask for:
+#: at the paper's speed about two hours on two cores.  The environment variable
+#: ``CHMPC_MAX_POINTS`` lifts it; a larger study is split into several sweeps.
+MAX_POINTS = 1_000_000
+
+
+def max_points() -> int:
+    """:data:`MAX_POINTS`, or ``CHMPC_MAX_POINTS`` where it is set."""
+    import os
+
+    return int(os.environ.get("CHMPC_MAX_POINTS", MAX_POINTS))
+
+
+def check_count(key: str, count: float, what: str = "points") -> None:
+    """Raise naming ``key`` when ``count`` exceeds :func:`max_points` (before anything is built)."""
+    limit = max_points()
+    if count > limit:
+        raise ConfigurationError(
+            f"{key}: {count:.3g} {what}, more than the {limit} one sweep runs (set"
+            " CHMPC_MAX_POINTS to allow more, or split the study)"
+        )
+
+
 _TOP = {
     "version",
     "name",
@@ -417,6 +443,7 @@ def _values(v: Any, key: str, integer: bool) -> list:
             num = v["num"]
             if isinstance(num, bool) or not isinstance(num, int) or num < 1:
                 raise ConfigurationError(f"{key}.num: expected a positive integer, got {num!r}")
+            check_count(f"{key}.num", num, "values")
             out = [float(x) for x in np.linspace(start, stop, num)]
         else:
             step = v["step"]
@@ -425,6 +452,7 @@ def _values(v: Any, key: str, integer: bool) -> list:
             count = (stop - start) / step
             if count < -1e-9:
                 raise ConfigurationError(f"{key}: step {step} does not lead from {start} to {stop}")
+            check_count(key, math.floor(count + 1e-9) + 1, "values")
             n = int(math.floor(count + 1e-9)) + 1
             out = [start + i * step for i in range(n)]
             if not all(isinstance(x, int) for x in (start, stop, step)):
@@ -588,7 +616,9 @@ def _monte_carlo(table: Any) -> tuple[int, ...]:
     if ("seeds" in table) == ("runs" in table):
         raise ConfigurationError("monte_carlo: give exactly one of seeds and runs")
     if "runs" in table:
-        return tuple(range(_int(table["runs"], "monte_carlo.runs", 1)))
+        runs = _int(table["runs"], "monte_carlo.runs", 1)
+        check_count("monte_carlo.runs", runs, "runs")
+        return tuple(range(runs))
     v = table["seeds"]
     if isinstance(v, dict):
         v = _values(v, "monte_carlo.seeds", True)
@@ -667,6 +697,7 @@ def _states_block(b: Any, where: str, sc, names: Sequence[str], seed: int) -> np
     if "K" not in b:
         raise ConfigurationError(f"{where}.K: missing (the number of samples)")
     K = _int(b["K"], f"{where}.K", 1)
+    check_count(f"{where}.K", K, "samples")
     method = b.get("method", "hit-and-run")
     d = len(coords)
     lower = _bound(b, "lower", where, d)
