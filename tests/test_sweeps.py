@@ -277,9 +277,12 @@ def test_serial_process_pool_and_dask_give_identical_stores(tmp_path):
     assert len(serial) == 48
     assert serial == _rows(tmp_path / "pool.db")
     assert serial == _rows(tmp_path / "dask.db")
-    # the work really was spread: more than one worker process committed tasks
+    # the work ran in the pool's worker processes, not in this one (how the tasks spread over
+    # the two is up to the machine's load: with the suite on both cores one worker took them all)
     with ResultStore.open_existing(tmp_path / "pool.db") as st:
-        assert len({t["worker"] for t in st.tasks()}) == 2
+        workers = {t["worker"] for t in st.tasks()}
+    assert 1 <= len(workers) <= 2
+    assert all(w.split("@")[0] != str(os.getpid()) for w in workers), workers
 
 
 def test_resume_skips_stored_points(tmp_path):
