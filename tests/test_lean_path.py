@@ -415,7 +415,7 @@ def test_a_diverged_loop_leaves_no_warm_start_behind(paper_scenario, solver):
     np.testing.assert_allclose(again.u, ref.u, rtol=1e-6, atol=1e-8)
 
 
-@pytest.mark.parametrize("steps", [2e9, 10**12])
+@pytest.mark.parametrize("steps", [2 * 10**9, 10**12])
 def test_a_step_limit_whose_records_cannot_fit_is_an_error_before_the_loop(paper_scenario, steps):
     ctrl = paper_scenario.controller(6, 3)
     with pytest.raises(ConfigurationError, match=r"^max_steps: .* GiB of records; at most \d+ fit"):

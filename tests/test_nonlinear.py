@@ -564,7 +564,10 @@ def test_nonlinear_cbf_forms():
     core = MPCProblem(
         double_integrator(2, 0.2),
         QuadraticCost([1] * 4, [1, 1]),
-        Constraints(state_polytopes=cons.state_polytopes, barriers=(cons.barriers[1],) * 2),
+        Constraints(
+            state_polytopes=cons.state_polytopes,
+            barriers=(cons.barriers[1], replace(cons.barriers[1], name="lin2")),
+        ),
         6,
         4,
     )

@@ -347,9 +347,11 @@ def test_M_not_an_integer(di, cost, M):
         MPCProblem(di, cost, N=3, M=M)
 
 
-def test_integral_floats_and_numpy_ints_are_accepted(di, cost):
-    p = MPCProblem(di, cost, N=np.int64(4), M=2.0)
+def test_numpy_ints_are_accepted_and_floats_refused_as_in_scenario_files(di, cost):
+    p = MPCProblem(di, cost, N=np.int64(4), M=2)
     assert (p.N, p.M) == (4, 2) and isinstance(p.N, int) and isinstance(p.M, int)
+    with pytest.raises(ConfigurationError, match=r"^M: expected an integer, got 2.0"):
+        MPCProblem(di, cost, N=4, M=2.0)  # horizon.M = 2.0 is refused in a TOML file too
 
 
 @pytest.mark.parametrize("horizon", [-1, 1.5])
@@ -471,7 +473,7 @@ def test_solver_option_value_checked(di, cost, solver, options, pattern):
 
 def test_solver_option_values_are_converted(di, cost):
     box = Constraints(InputBox([-1, -1], [1, 1]))
-    opts = {"eps_abs": 0, "max_iter": 5000.0, "polishing": 1, "adaptive_rho": False}
+    opts = {"eps_abs": 0, "max_iter": np.int64(5000), "polishing": 1, "adaptive_rho": False}
     mpc = ConstraintHorizonMPC(di, cost, box, N=3, solver="osqp", solver_options=opts)
     used = mpc._backend.options
     assert used["eps_abs"] == 0.0 and isinstance(used["eps_abs"], float)
@@ -502,3 +504,61 @@ def test_make_backend_unhashable_name(di, cost):
 def test_bad_simulate_arguments(mpc, kwargs, pattern):
     with pytest.raises(ConfigurationError, match=pattern):
         simulate(mpc, [1.0, 0.0, 0.0, 0.0], **kwargs)
+
+
+# ---------------------------------------------------------------------------------------------
+# the API is as strict as the scenario files (issue 19, item 7: each of these was accepted or
+# raised a raw exception)
+# ---------------------------------------------------------------------------------------------
+
+_H1 = dict(c=[1.0, 0.0], d=1.0, gamma=0.5)
+API_CASES = [
+    (
+        lambda: Constraints(barriers=[AffineCBF(**_H1, name="h1"), AffineCBF(**_H1, name="h1")]),
+        r"^h1: two constraint groups have this name",
+    ),
+    (
+        lambda: Constraints(
+            state_polytopes=[StatePolytope([[1.0, 0.0]], [1.0], name="h1")],
+            barriers=[AffineCBF(**_H1, name="h1")],
+        ),
+        r"^h1: two constraint groups have this name",
+    ),
+    (
+        lambda: LinearSystem(np.eye(2), [[0.0], [1.0]], state_names=["p", "p"]),
+        r"^state_names: the name 'p' appears twice",
+    ),
+    (lambda: AffineCBF(**_H1, name=5), r"^AffineCBF\.name: expected a non-empty string, got 5"),
+    (lambda: AffineCBF(**_H1, name=None), r"^AffineCBF\.name: expected a non-empty string"),
+    (
+        lambda: StatePolytope([[1.0, 0.0]], [1.0], name=["a"]),
+        r"^StatePolytope\.name: expected a non-empty string",
+    ),
+    (lambda: AffineCBF([1.0, 0.0], 1.0, "0.5"), r"^h\.gamma: expected a number, got the string"),
+    (lambda: InputBox([], []), r"^inputs\.lower: is empty"),
+    (
+        lambda: Constraints(barriers=AffineCBF(**_H1, name="h1")),
+        r"^barriers: expected a sequence of AffineCBF, got one AffineCBF",
+    ),
+    (lambda: Constraints(barriers=3), r"^barriers: expected a sequence of AffineCBF, got int"),
+]
+
+
+@pytest.mark.parametrize(("make", "message"), API_CASES)
+def test_the_api_refuses_what_a_scenario_file_refuses(make, message):
+    with pytest.raises(ConfigurationError, match=message):
+        make()
+
+
+def test_tol_and_solver_options_of_the_wrong_type(di, cost):
+    box = Constraints(InputBox([-1, -1], [1, 1]))
+    with pytest.raises(ConfigurationError, match=r"^solver_options: expected a table"):
+        ConstraintHorizonMPC(di, cost, box, N=3, solver_options=[1])
+    mpc = ConstraintHorizonMPC(di, cost, box, N=3)
+    with pytest.raises(ConfigurationError, match=r"^tol: expected a number, got the string"):
+        simulate(mpc, [1.0, 0.0, 0.0, 0.0], tol="1e-9")
+
+
+def test_groups_left_with_their_default_name_are_numbered():
+    c = Constraints(barriers=[AffineCBF(**_H1), AffineCBF(**_H1)])
+    assert [b.name for b in c.barriers] == ["h1", "h2"]  # not two CSV columns named h

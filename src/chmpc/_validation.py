@@ -57,9 +57,13 @@ def as_vector(
 
 
 def as_scalar(name: str, value) -> float:
-    """Return ``value`` as a finite float."""
+    """Return ``value`` as a finite float (a string or a boolean is refused, as in scenario files)."""
     if isinstance(value, bool):
         raise ConfigurationError(f"{name}: expected a number, got a boolean")
+    if isinstance(value, (str, bytes)):
+        raise ConfigurationError(f"{name}: expected a number, got the string {value!r}")
+    if isinstance(value, complex) or np.iscomplexobj(value):
+        raise ConfigurationError(f"{name}: expected a real number, got {value!r}")
     try:
         out = float(value)
     except (TypeError, ValueError):
@@ -70,12 +74,12 @@ def as_scalar(name: str, value) -> float:
 
 
 def as_int(name: str, value, minimum: int | None = None) -> int:
-    """Return ``value`` as an int (rejecting floats with a fractional part and booleans)."""
+    """Return ``value`` as an int: an ``int`` or a NumPy integer, not a float nor a boolean.
+
+    As strict as the scenario files (``M = 5.0`` is refused there, and so here).
+    """
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)):
-        if isinstance(value, float) and value.is_integer():
-            value = int(value)
-        else:
-            raise ConfigurationError(f"{name}: expected an integer, got {value!r}")
+        raise ConfigurationError(f"{name}: expected an integer, got {value!r}")
     value = int(value)
     if minimum is not None and value < minimum:
         raise ConfigurationError(f"{name}: must be >= {minimum}, got {value}")
@@ -138,3 +142,10 @@ def finite_or_none(v) -> float | None:
         return None
     v = float(v)
     return v if math.isfinite(v) else None
+
+
+def as_name(where: str, value) -> str:
+    """Return ``value`` as a group or variable name: a non-empty string (``5``, ``None`` refused)."""
+    if not isinstance(value, str) or not value.strip():
+        raise ConfigurationError(f"{where}: expected a non-empty string, got {value!r}")
+    return value

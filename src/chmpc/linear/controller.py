@@ -215,6 +215,10 @@ class ConstraintHorizonMPC(MPCControllerBase):
         return self
 
     def _init(self, problem: MPCProblem, solver: str | None, solver_options, u_prev=None) -> None:
+        if solver_options is not None and not isinstance(solver_options, dict):
+            raise ConfigurationError(
+                f"solver_options: expected a table of options (a dict), got {type(solver_options).__name__}"
+            )
         options = dict(solver_options or {})
         solver, note = choose_solver(problem, solver, options)
         self.problem = problem

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from chmpc._validation import as_int, as_matrix, as_vector
+from chmpc._validation import as_int, as_matrix, as_name, as_vector
 from chmpc.model.soft import as_soft
 
 __all__ = ["HalfSpaces", "frozen"]
@@ -24,6 +24,7 @@ class HalfSpaces:
     """
 
     def _check(self) -> None:
+        as_name(f"{type(self).__name__}.name", self.name)
         H = as_matrix(f"{self.name}.H", self.H)
         h = as_vector(f"{self.name}.h", self.h, H.shape[0])
         object.__setattr__(self, "H", frozen(H))

@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from chmpc._validation import as_int, as_matrix, as_scalar, as_vector
+from chmpc._validation import as_int, as_matrix, as_name, as_scalar, as_vector
 from chmpc.errors import ConfigurationError
 from chmpc.model._polytope import HalfSpaces
 from chmpc.model.outputs import OutputPolytope
@@ -59,6 +59,8 @@ class InputBox:
 
     def __post_init__(self) -> None:
         lo = as_vector("inputs.lower", self.lower, allow_inf=True)
+        if lo.size == 0:
+            raise ConfigurationError("inputs.lower: is empty (a box needs one bound per input)")
         hi = as_vector("inputs.upper", self.upper, len(lo), allow_inf=True)
         if (lo > hi).any():
             i = int(np.argmax(lo > hi))
@@ -147,6 +149,7 @@ class AffineCBF:
     soft: Soft | None = None
 
     def __post_init__(self) -> None:
+        as_name("AffineCBF.name", self.name)
         c = as_vector(f"{self.name}.c", self.c)
         d = as_scalar(f"{self.name}.d", self.d)
         gamma = as_scalar(f"{self.name}.gamma", self.gamma)
@@ -209,7 +212,18 @@ class Constraints:
             ("output_polytopes", OutputPolytope),
             ("terminal_polytopes", TerminalPolytope),
         ):
-            groups = tuple(getattr(self, attr))
+            value = getattr(self, attr)
+            if isinstance(value, kind):
+                raise ConfigurationError(
+                    f"{attr}: expected a sequence of {kind.__name__}, got one {kind.__name__}"
+                    " (put it in a list)"
+                )
+            try:
+                groups = tuple(value)
+            except TypeError:
+                raise ConfigurationError(
+                    f"{attr}: expected a sequence of {kind.__name__}, got {type(value).__name__}"
+                ) from None
             for g in groups:
                 if not isinstance(g, kind):
                     raise ConfigurationError(
@@ -222,6 +236,7 @@ class Constraints:
             raise ConfigurationError(
                 f"input_rates: expected InputRateBox, got {type(self.input_rates).__name__}"
             )
+        _number_default_names(self)
         check_unique_names(self)
 
     @property
@@ -299,11 +314,40 @@ class Constraints:
         return np.max([s.violation(X) for s in self.state_polytopes], axis=0)
 
 
+def _number_default_names(constraints) -> None:
+    """Number the groups of one kind that all kept their default name (``h``, ``h`` -> ``h1``, ``h2``)."""
+    from dataclasses import fields, replace
+
+    for attr in ("state_polytopes", "barriers", "output_polytopes", "terminal_polytopes"):
+        groups = getattr(constraints, attr)
+        if len(groups) < 2:
+            continue
+        default = next(f.default for f in fields(type(groups[0])) if f.name == "name")
+        if sum(g.name == default for g in groups) < 2:
+            continue
+        k, out = 0, []
+        for g in groups:
+            if g.name == default:
+                k += 1
+                g = replace(g, name=f"{default}{k}")
+            out.append(g)
+        object.__setattr__(constraints, attr, tuple(out))
+
+
 def check_unique_names(constraints) -> None:
-    """Raise :class:`ConfigurationError` if two soft groups share a name (results key them by name)."""
-    names = [g.name for g in constraints.state_groups if getattr(g, "soft", None) is not None]
+    """Raise :class:`ConfigurationError` if two groups share a name (results key them by name).
+
+    The state groups (state and output polytopes, barriers) and the terminal polytopes are
+    reported by name (barrier values, CSV columns, slacks, violations), so their names are
+    distinct; groups left with the default name of their kind are numbered where there are
+    several (``h``, ``h`` become ``h1``, ``h2``) by the caller.
+    """
+    groups = tuple(constraints.state_groups) + tuple(getattr(constraints, "terminal_polytopes", ()))
+    names = [g.name for g in groups]
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
+        soft = [g for g in groups if g.name == dup[0] and getattr(g, "soft", None) is not None]
+        what = "two soft groups have" if len(soft) > 1 else "two constraint groups have"
         raise ConfigurationError(
-            f"{dup[0]}: two soft groups have this name; results report slacks by group name"
+            f"{dup[0]}: {what} this name; results report every group by its name"
         )

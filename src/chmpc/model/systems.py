@@ -196,6 +196,9 @@ def _names(value, size: int, key: str) -> tuple[str, ...]:
     names = tuple(value)
     if len(names) != size or not all(isinstance(v, str) and v.strip() for v in names):
         raise ConfigurationError(f"{key}: expected {size} non-empty strings, got {value!r}")
+    dup = sorted({v for v in names if names.count(v) > 1})
+    if dup:  # they name CSV columns and figure axes
+        raise ConfigurationError(f"{key}: the name {dup[0]!r} appears twice; names must differ")
     return names
 
 
