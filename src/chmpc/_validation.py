@@ -90,7 +90,13 @@ def check_psd(name: str, mat: np.ndarray, *, definite: bool) -> np.ndarray:
     """Check that ``mat`` is square, symmetric and positive (semi)definite; return it symmetrised."""
     if mat.shape[0] != mat.shape[1]:
         raise ConfigurationError(f"{name}: must be square, got shape {mat.shape}")
-    scale = max(1.0, float(np.abs(mat).max(initial=0.0)))
+    top = float(np.abs(mat).max(initial=0.0))
+    if top > MAX_WEIGHT:
+        raise ConfigurationError(
+            f"{name}: entries must be at most {MAX_WEIGHT:g} in magnitude, got {top:.3g} (the"
+            " QP's products of weights would overflow)"
+        )
+    scale = max(1.0, top)
     if not np.allclose(mat, mat.T, rtol=1e-10, atol=1e-12 * scale):
         raise ConfigurationError(f"{name}: must be symmetric")
     sym = 0.5 * (mat + mat.T)
@@ -149,3 +155,35 @@ def as_name(where: str, value) -> str:
     if not isinstance(value, str) or not value.strip():
         raise ConfigurationError(f"{where}: expected a non-empty string, got {value!r}")
     return value
+
+
+#: The largest magnitude of a weight entry (``Q``, ``R``, ``P``, ...): the QP sums products
+#: of weights, states and inputs, which must stay finite in double precision.
+MAX_WEIGHT = 1e150
+
+
+def no_overflow(what: str):
+    """Decorator: a floating-point overflow inside the call is a ``ConfigurationError``.
+
+    Forming a QP multiplies the model's matrices up to the horizon (``A^N``) and the weights;
+    where that overflows double precision the problem cannot be solved, and the error says so
+    instead of warning and failing later.
+    """
+    import functools
+
+    def wrap(fn):
+        @functools.wraps(fn)
+        def inner(*args, **kwargs):
+            with np.errstate(over="raise"):
+                try:
+                    return fn(*args, **kwargs)
+                except FloatingPointError:
+                    raise ConfigurationError(
+                        f"{what}: its numbers overflow double precision while it is formed (the"
+                        " model's powers A^N or the weights are too large); scale the problem or"
+                        " shorten the horizon"
+                    ) from None
+
+        return inner
+
+    return wrap

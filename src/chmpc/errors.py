@@ -7,8 +7,24 @@ offending argument (or scenario key), so that the command line can print it as o
 from __future__ import annotations
 
 
+def _printable(message: str) -> str:
+    r"""``message`` on one line: control characters from user data (a key ``"a\\nb"``) escaped."""
+    if message.isprintable():
+        return message
+    return "".join(ch if ch.isprintable() else ch.encode("unicode_escape").decode() for ch in message)
+
+
 class ChmpcError(Exception):
-    """Base class of every error that chmpc raises on purpose."""
+    """Base class of every error that chmpc raises on purpose.
+
+    Its message is always one printable line: control characters (a newline or a NUL in a
+    user's key or name) are shown escaped.
+    """
+
+    def __init__(self, *args) -> None:
+        if args and isinstance(args[0], str):
+            args = (_printable(args[0]), *args[1:])
+        super().__init__(*args)
 
 
 class ConfigurationError(ChmpcError, ValueError):

@@ -26,6 +26,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from chmpc._validation import no_overflow
 from chmpc.errors import ConfigurationError
 from chmpc.model.problem import MPCProblem
 
@@ -251,6 +252,7 @@ class CondensedQP:
         eigenvalues): the message names ``A`` and ``N``.
     """
 
+    @no_overflow("problem")
     def __init__(self, problem: MPCProblem):
         self.problem = problem
         sysm, cost, cons = problem.system, problem.cost, problem.constraints

@@ -8,7 +8,7 @@ from typing import Any
 
 import numpy as np
 
-from chmpc._validation import as_float_array, as_int, as_vector
+from chmpc._validation import as_float_array, as_int
 from chmpc.control.controller import MPCControllerBase
 from chmpc.control.solution import PlanBatch, Solution, SolveBatch
 from chmpc.control.status import STATUS_OF_CODE, SolveStatus
@@ -21,6 +21,7 @@ from chmpc.model.constraints import Constraints
 from chmpc.model.cost import QuadraticCost
 from chmpc.model.outputs import OutputModel
 from chmpc.model.problem import MPCProblem, stage_cost_about
+from chmpc.model.rates import as_u_prev
 from chmpc.model.reference import Reference, ReferenceTrajectory, SteadyState
 from chmpc.model.systems import MAX_STATE_MAGNITUDE, LinearSystem
 
@@ -255,7 +256,7 @@ class ConstraintHorizonMPC(MPCControllerBase):
         prob = self.problem
         m = prob.n_u
         if u_prev is not None:
-            return as_vector("u_prev", u_prev, m)
+            return as_u_prev(u_prev, m)
         if prob.target is not None:
             return np.array(prob.target.u_s, dtype=float)
         if prob.time_varying:
@@ -273,12 +274,12 @@ class ConstraintHorizonMPC(MPCControllerBase):
 
     def theta(self, x, u_prev=None, k: int | None = None) -> np.ndarray:
         """The QP's parameter vector ``[1; x; u_prev; rho]`` at ``x`` (defaults: the memory)."""
-        up = self.u_prev if u_prev is None else as_vector("u_prev", u_prev, self.problem.n_u)
+        up = self.u_prev if u_prev is None else as_u_prev(u_prev, self.problem.n_u)
         k = self.clock if k is None else as_int("k", k, 0)
         return self.qp.theta(np.asarray(x, float), up, self._rho(k))
 
     def _resolve(self, u_prev, k) -> tuple[np.ndarray, int]:
-        up = self.u_prev if u_prev is None else as_vector("u_prev", u_prev, self.problem.n_u)
+        up = self.u_prev if u_prev is None else as_u_prev(u_prev, self.problem.n_u)
         k = self.clock if k is None else as_int("k", k, 0)
         return up, k
 
@@ -373,7 +374,7 @@ class ConstraintHorizonMPC(MPCControllerBase):
         """:meth:`solve` with input rates, a reference, slacks or the sparse QP."""
         params = self._params
         if params:
-            up = self.u_prev if u_prev is None else as_vector("u_prev", u_prev, self._shape[1])
+            up = self.u_prev if u_prev is None else as_u_prev(u_prev, self._shape[1])
             k = self.clock if k is None else as_int("k", k, 0)
         kern = self._kernel
         if kern is None:
@@ -546,3 +547,4 @@ def _batch(sols, m: int) -> SolveBatch:
         if sol.ok:
             value[i], u[i] = sol.value, sol.u
     return SolveBatch(tuple(s.status for s in sols), value, u, its, times)
+

@@ -13,6 +13,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+from chmpc._validation import no_overflow
 from chmpc.linear.condensed import soft_blocks, theta_layout
 from chmpc.model.problem import MPCProblem
 
@@ -65,6 +66,7 @@ class SparseQP:
     soft_blocks : tuple of SoftBlock
     """
 
+    @no_overflow("problem")
     def __init__(self, problem: MPCProblem):
         self.problem = problem
         sysm, cost, cons = problem.system, problem.cost, problem.constraints

@@ -13,7 +13,6 @@ from typing import Any
 
 import numpy as np
 
-from chmpc._validation import as_vector
 from chmpc.control.controller import MPCControllerBase
 from chmpc.control.solution import Solution
 from chmpc.control.status import SolveStatus
@@ -22,6 +21,7 @@ from chmpc.model.constraints import Constraints
 from chmpc.model.cost import QuadraticCost, StageCost
 from chmpc.model.outputs import OutputModel
 from chmpc.model.problem import MPCProblem
+from chmpc.model.rates import as_u_prev
 from chmpc.model.reference import Reference
 from chmpc.model.systems import LinearSystem
 from chmpc.nonlinear._casadi import _casadi, _casadi_error, _eval_time, _first_line, _iterations
@@ -240,7 +240,7 @@ class NonlinearMPC(MPCControllerBase):
         self._nlpsol_extra = dict(extra)
         m = problem.n_u
         if u_prev is not None:
-            self.u_prev0 = as_vector("u_prev", u_prev, m)
+            self.u_prev0 = as_u_prev(u_prev, m)
         elif problem.target is not None:
             self.u_prev0 = np.array(problem.target.u_s, dtype=float)
         else:
@@ -530,7 +530,7 @@ class NonlinearMPC(MPCControllerBase):
         """The NLP's parameter vector ``[x0; u_prev; x_s; u_s]`` (the parts the problem has)."""
         parts = [x]
         if self.problem.has_rates:
-            up = self.u_prev if u_prev is None else as_vector("u_prev", u_prev, self.problem.n_u)
+            up = self.u_prev if u_prev is None else as_u_prev(u_prev, self.problem.n_u)
             parts.append(up)
         t = self.problem.target
         if t is not None:
