@@ -14,11 +14,14 @@ import math
 import re
 import subprocess
 import sys
+import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
 from helpers import run_cli
 
+import chmpc
 from chmpc.certificates.analysis import analyze
 from chmpc.certificates.theorem1 import alpha_from_beta
 from chmpc.scenarios.builtin import builtin_scenarios
@@ -749,3 +752,33 @@ def test_a_second_sweep_on_a_store_gets_an_error_or_waits_and_counts_true(capsys
     assert report["first"].points_computed + computed == total  # nothing counted twice
     with ResultStore.open_existing(db) as st:
         assert st.count() == total
+
+
+def test_small_truths_of_the_third_fuzzing_round(capsys, tmp_path):
+    """A folder is not 'file not found'; -M beyond N names M; an empty group array is refused."""
+    rc, _, err = run_cli(capsys, "simulate", tmp_path)
+    assert rc == 2 and "is a folder, expected a scenario file" in err
+    rc, _, err = run_cli(capsys, "certify-set", "paper", "-N", "20", "-M", "50", "-K", "5")
+    assert rc == 2 and "M: must satisfy 0 <= M <= N = 20, got 50" in err and "grid" not in err
+    text = (Path(chmpc.__file__).parent / "scenarios" / "data" / "paper.toml").read_text()
+    bad = tmp_path / "empty.toml"
+    bad.write_text("barriers = []\n" + text.split("[[barriers]]")[0] + "[horizon]\nN = 6\nM = 1\n")
+    rc, _, err = run_cli(capsys, "simulate", bad)
+    assert rc == 2 and "barriers: an empty array; leave the key out for none" in err
+
+
+def test_names_with_control_and_cjk_characters_draw_without_warnings(capsys, tmp_path):
+    text = (Path(chmpc.__file__).parent / "scenarios" / "data" / "paper.toml").read_text()
+    odd = text.replace(
+        'state_names = ["px", "py", "vx", "vy"]',
+        'state_names = ["p\\u0000x", "p\\ty", "速度", "vy"]',
+    )
+    p = tmp_path / "names.toml"
+    p.write_text(odd)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        rc, out, err = run_cli(
+            capsys, "simulate", p, "-N", "6", "-M", "1", "--steps", "20", "--out", tmp_path / "o"
+        )
+    assert rc == 0 and err == "", err
+    assert (tmp_path / "o" / "trajectory.png").stat().st_size > 0

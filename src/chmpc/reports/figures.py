@@ -413,12 +413,12 @@ def save_figure(fig, stem) -> list:
     stem = Path(stem)
     stem.parent.mkdir(parents=True, exist_ok=True)
     png, svg = stem.with_suffix(".png"), stem.with_suffix(".svg")
-    from chmpc.reports.output import open_output
+    from chmpc.reports.output import open_output, save_clean
 
     with open_output(png, binary=True) as fh:
-        fig.savefig(fh, format="png", dpi=130, metadata={"Software": None})
+        save_clean(fig, fh, format="png", dpi=130, metadata={"Software": None})
     with open_output(svg, binary=True) as fh:
-        fig.savefig(fh, format="svg", metadata={"Date": None, "Creator": None})
+        save_clean(fig, fh, format="svg", metadata={"Date": None, "Creator": None})
     plt.close(fig)
     return [png, svg]
 

@@ -9,7 +9,7 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from chmpc.reports.output import open_output, write_text
+from chmpc.reports.output import open_output, save_clean, write_text
 from chmpc.simulation.result import ClosedLoopResult
 
 __all__ = [
@@ -128,7 +128,7 @@ def write_closed_loop(
     fig = plot_closed_loop(res, scenario)
     p = out / "trajectory.png"
     with open_output(p, binary=True) as fh:
-        fig.savefig(fh, dpi=120, format="png")
+        save_clean(fig, fh, dpi=120, format="png")
     paths.append(p)
     import matplotlib.pyplot as plt
 

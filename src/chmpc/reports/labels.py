@@ -2,11 +2,27 @@
 
 from __future__ import annotations
 
-__all__ = ["axis_label", "input_labels", "output_labels", "state_labels", "time_label"]
+__all__ = [
+    "axis_label",
+    "input_labels",
+    "output_labels",
+    "printable",
+    "state_labels",
+    "time_label",
+]
+
+
+def printable(text: str) -> str:
+    """``text`` with control characters (a NUL, a tab) escaped, as a figure can draw it."""
+    text = str(text)
+    if text.isprintable():
+        return text
+    return "".join(ch if ch.isprintable() else ch.encode("unicode_escape").decode() for ch in text)
 
 
 def axis_label(name: str, unit: str = "") -> str:
-    """``"px (m)"``, or the bare name without a unit."""
+    """``"px (m)"``, or the bare name without a unit (control characters escaped)."""
+    name, unit = printable(name), printable(unit)
     return f"{name} ({unit})" if unit else name
 
 

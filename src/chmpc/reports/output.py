@@ -6,7 +6,7 @@ import errno
 import os
 from pathlib import Path
 
-__all__ = ["open_output", "write_text"]
+__all__ = ["open_output", "save_clean", "write_text"]
 
 _NOFOLLOW = getattr(os, "O_NOFOLLOW", 0)
 
@@ -51,3 +51,27 @@ def write_text(path: Path, text: str) -> Path:
     with open_output(path) as fh:
         fh.write(text)
     return Path(path)
+
+
+def save_clean(fig, fh, **kwargs) -> None:
+    """``fig.savefig(fh, **kwargs)`` with every text printable and no missing-glyph warnings.
+
+    Names from user data reach titles, labels and legends: control characters (a NUL, a tab)
+    are escaped, and characters the font lacks (CJK in the default font) are drawn as boxes
+    without a warning per glyph.
+    """
+    import warnings
+
+    from matplotlib.text import Text
+
+    from chmpc.reports.labels import printable
+
+    for t in fig.findobj(Text):
+        text = t.get_text()
+        if text and not text.isprintable():
+            t.set_text(printable(text))
+    with warnings.catch_warnings():
+        warnings.filterwarnings(
+            "ignore", message="Glyph .* missing from font", category=UserWarning
+        )
+        fig.savefig(fh, **kwargs)

@@ -40,6 +40,8 @@ def load_scenario(spec: str | Path) -> Scenario:
     if path.suffix != ".toml" and not path.exists():
         text, source = builtin_scenario_text(spec_s)
     else:
+        if path.is_dir():
+            raise ScenarioError(f"scenario: {spec_s} is a folder, expected a scenario file")
         if not path.is_file():
             raise ScenarioError(f"scenario: file not found: {spec_s}")
         text, source = read_text(path), str(path)

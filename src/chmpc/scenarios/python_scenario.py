@@ -210,6 +210,8 @@ def load_python_scenario(path: str | Path) -> PythonScenario | Scenario:
     src = str(p)
     if p.suffix != ".py":
         raise ScenarioError(f"scenario: {src} is not a Python file (.py)")
+    if p.is_dir():
+        raise ScenarioError(f"scenario: {src} is a folder, expected a Python scenario file")
     if not p.is_file():
         raise ScenarioError(f"scenario: file not found: {src}")
     digest = hashlib.sha1(str(p.resolve()).encode()).hexdigest()[:10]

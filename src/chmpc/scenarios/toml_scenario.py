@@ -276,6 +276,8 @@ def _build(data: dict[str, Any], source: str) -> Scenario:
             continue
         if sec in _ARRAYS_OF_TABLES:
             _typed(data[sec], sec, (list,), f"an array of tables [[{sec}]]")
+            if not data[sec]:  # arrays are never empty (docs/scenarios.md)
+                raise ScenarioError(f"{sec}: an empty array; leave the key out for none")
             for i, item in enumerate(data[sec]):
                 _check_keys(item, allowed, f"{sec}[{i}]")
         else:

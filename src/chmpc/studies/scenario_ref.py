@@ -80,6 +80,8 @@ def resolve_scenario(spec: str | Path, base_dir: str | Path | None = None) -> Sc
     found = next((p for p in candidates if p.is_file()), None)
     if found is not None:
         text, source = read_text(found), str(found)
+    elif path.is_dir():
+        raise ScenarioError(f"scenario: {text_spec} is a folder, expected a scenario file")
     elif path.suffix == ".toml" or os.sep in text_spec:
         raise ScenarioError(f"scenario: file not found: {text_spec}")
     else:

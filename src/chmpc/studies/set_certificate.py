@@ -92,6 +92,8 @@ def certify_set(
     sc = ref.scenario
     Nv = sc.problem.N if N is None else int(N)
     Mv = (sc.problem.M if N is None else min(sc.problem.M, Nv)) if M is None else int(M)
+    if not 0 <= Mv <= Nv:  # named as the caller gave it (it said grid.M for -M)
+        raise ConfigurationError(f"M: must satisfy 0 <= M <= N = {Nv}, got {Mv}")
     ss = SafeSet.from_scenario(sc, coords, base, lower, upper, margin, default_bound)
     X = ss.sample(K, seed, method)
     spec = SweepSpec.build(

@@ -304,6 +304,8 @@ def load_sweep_spec(path: str | Path) -> SweepSpec:
         Naming the file and the offending key (:class:`ScenarioError` for the scenario).
     """
     p = Path(path)
+    if p.is_dir():
+        raise ConfigurationError(f"sweep spec: {path} is a folder, expected a sweep spec file")
     if not p.is_file():
         raise ConfigurationError(f"sweep spec: file not found: {path}")
     data = read_toml_file(p, ConfigurationError, "sweep spec")
