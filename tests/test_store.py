@@ -403,3 +403,21 @@ def test_writers_that_start_at_the_same_moment_on_a_new_store(tmp_path, wait):
     assert "ok" in got
     with ResultStore.open_existing(path) as st:
         assert st.meta()["spec_hash"] == "a" * 64
+
+
+def test_a_store_on_a_read_only_file_system_is_read(store_path, monkeypatch, capsys):
+    """It was reported as 'corrupt or unreadable' (a WAL store needs its -shm file written)."""
+    import os
+
+    import chmpc.studies.store as store_mod
+
+    with ResultStore.open(store_path, "a" * 64, {"name": "demo", "points": "3"}) as st:
+        st.add_task(_record([_result(1), _result(2)]), st.start_run("serial", 1, 1, 2), 0)
+    real = os.access
+    monkeypatch.setattr(
+        store_mod.os, "access", lambda p, mode: False if mode == os.W_OK else real(p, mode)
+    )
+    with ResultStore.open_existing(store_path) as st:
+        assert [r.key for r in st.results()] == ["k001", "k002"]
+    assert sweep_main(["results", str(store_path)]) == 0
+    assert "demo" in capsys.readouterr().out

@@ -307,6 +307,8 @@ class ResultStore:
                     )
             elif create:
                 p.parent.mkdir(parents=True, exist_ok=True)
+        if not create and spath != ":memory:" and not _writable(Path(spath)):
+            return _connect_read_only(Path(spath))
         try:
             conn = sqlite3.connect(spath, timeout=60.0, isolation_level=None)
             row = conn.execute("PRAGMA quick_check").fetchone()
@@ -770,3 +772,36 @@ def parquet_available() -> bool:
     except ImportError:
         return False
     return True
+
+
+def _writable(path: Path) -> bool:
+    """Whether the store and its folder can be written (not on a read-only file system)."""
+    return os.access(path, os.W_OK) and os.access(path.parent, os.W_OK)
+
+
+def _connect_read_only(path: Path) -> sqlite3.Connection:
+    """A read-only connection to a store that cannot be written (a read-only file system).
+
+    A WAL database needs its ``-shm`` file to be written even to read, so the file is opened
+    as immutable (``?immutable=1``): every committed row is read, nothing is written.
+    """
+    from urllib.parse import quote
+
+    wal = path.with_name(path.name + "-wal")
+    if wal.exists() and wal.stat().st_size > 0:  # rows a killed writer left in its log
+        raise StoreError(
+            f"{path}: its write-ahead log {wal.name} holds rows that a read-only file system"
+            " cannot merge into the store; copy both files somewhere writable and read the copy"
+        )
+    uri = f"file:{quote(str(path.resolve()))}?mode=ro&immutable=1"
+    try:
+        conn = sqlite3.connect(uri, uri=True, timeout=60.0, isolation_level=None)
+        row = conn.execute("PRAGMA quick_check").fetchone()
+    except sqlite3.DatabaseError as exc:
+        raise StoreError(
+            f"{path}: cannot read the store on a read-only file system ({exc})"
+        ) from None
+    if row is None or row[0] != "ok":
+        conn.close()
+        raise StoreError(f"{path}: the SQLite database is corrupt (quick_check: {row and row[0]})")
+    return conn
