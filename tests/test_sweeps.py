@@ -821,3 +821,26 @@ def test_certify_set_refuses_a_sample_count_beyond_the_limit(capsys):
 
     rc = main(["certify-set", "paper", "-K", "1000000000", "--no-progress"])
     assert rc == 2 and "K: 1e+09 samples, more than" in capsys.readouterr().err
+
+
+def test_an_interrupt_right_after_a_commit_counts_what_the_store_holds(tmp_path, monkeypatch):
+    """A Ctrl-C between a task's commit and its count printed fewer points than were stored."""
+    from chmpc.studies.run import SweepInterrupted
+
+    spec = load_sweep_spec(_write(tmp_path, SMALL))
+    real, calls = ResultStore.add_task, []
+
+    def add_then_interrupt(self, rec, run, i):
+        n = real(self, rec, run, i)
+        calls.append(n)
+        if len(calls) == 2:
+            raise KeyboardInterrupt  # after the commit, before the caller counted it
+        return n
+
+    monkeypatch.setattr(ResultStore, "add_task", add_then_interrupt)
+    db = tmp_path / "i.db"
+    with pytest.raises(SweepInterrupted) as ei:
+        run_sweep(spec, db, workers=1, chunk=4, progress=False)
+    with ResultStore.open_existing(db) as st:
+        stored = st.count()
+    assert stored == sum(calls) == 8 and ei.value.report.points_computed == stored

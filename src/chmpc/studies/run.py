@@ -324,6 +324,9 @@ def run_sweep(
             status = "complete"
         except KeyboardInterrupt:
             interrupted = True
+            # the rows the store holds: a Ctrl-C between a task's commit and the count of it
+            # printed "9750 computed" for a store of 10,000 rows
+            computed = store.count() - n_before
             loop = time.perf_counter() - t1 if run is not None else 0.0
             bar.close()
             ex.close(cancel=True)
