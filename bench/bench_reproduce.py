@@ -28,6 +28,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from chmpc.reports.doc_numbers import replace_block
 from chmpc.reports.reproduce import reproduce
 
 PAGE = Path(__file__).resolve().parent.parent / "docs" / "reproduction.md"
@@ -76,11 +77,7 @@ def _write_doc(repeats: int, parts: dict[str, list[float]], totals: list[float])
         + f"; the comparison {med.get('paper/comparison', 0.0):.1f} s; figures, files and the"
         f" report {rest:.1f} s.\n{END}"
     )
-    text = PAGE.read_text()
-    head, sep, tail = text.partition(BEGIN)
-    if not sep or END not in tail:
-        sys.exit(f"{PAGE}: no time markers")
-    PAGE.write_text(head + block + tail.split(END, 1)[1])
+    PAGE.write_text(replace_block(PAGE.read_text(), block, BEGIN, END))
     print(f"wrote the time table into {PAGE}")
 
 

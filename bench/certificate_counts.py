@@ -25,6 +25,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 from test_certificates import FAMILIES, _loop, _VN_final  # noqa: E402
 
 from chmpc.certificates import analyze  # noqa: E402
+from chmpc.reports.doc_numbers import replace_block
 
 
 def _holds(res, alpha: float, VT: float, steps=None) -> bool:
@@ -56,11 +57,7 @@ def _write_doc(doc: dict) -> None:
         "| family | loops | paper | sharp | sharp only | paper only | violations |\n"
         "|---|---|---|---|---|---|---|\n" + "\n".join(rows) + f"\n{END}"
     )
-    text = PAGE.read_text()
-    head, sep, tail = text.partition(BEGIN)
-    if not sep or END not in tail:
-        sys.exit(f"{PAGE}: no count markers")
-    PAGE.write_text(head + block + tail.split(END, 1)[1])
+    PAGE.write_text(replace_block(PAGE.read_text(), block, BEGIN, END))
     print(f"wrote the counts into {PAGE}")
 
 

@@ -14,7 +14,7 @@ import numpy as np
 
 from chmpc._validation import as_vector
 from chmpc.errors import ConfigurationError
-from chmpc.model.systems import MAX_STATE_MAGNITUDE
+from chmpc.model.systems import bounded_vector
 
 __all__ = ["InputRateBox", "as_u_prev"]
 
@@ -58,11 +58,4 @@ class InputRateBox:
 
 def as_u_prev(value, m: int) -> np.ndarray:
     """``u(-1)`` as a finite vector of ``m`` inputs, bounded as states are (``1e100``)."""
-    up = as_vector("u_prev", value, m)
-    big = float(np.abs(up).max(initial=0.0))
-    if big > MAX_STATE_MAGNITUDE:
-        raise ConfigurationError(
-            f"u_prev: an entry of magnitude {big:.3g} is beyond {MAX_STATE_MAGNITUDE:g}"
-            " (its products would overflow double precision)"
-        )
-    return up
+    return bounded_vector("u_prev", value, m)

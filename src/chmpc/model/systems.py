@@ -16,7 +16,7 @@ from scipy.linalg import expm
 from chmpc._validation import as_matrix, as_scalar, as_vector
 from chmpc.errors import ConfigurationError
 
-__all__ = ["MAX_STATE_MAGNITUDE", "LinearSystem", "double_integrator"]
+__all__ = ["MAX_STATE_MAGNITUDE", "LinearSystem", "bounded_vector", "double_integrator"]
 
 #: States with an entry beyond this magnitude are rejected: the QP's products and the stage
 #: cost of such a state would overflow double precision.
@@ -173,18 +173,23 @@ class LinearSystem:
                     return x.copy()
             elif float(np.abs(x).max()) <= MAX_STATE_MAGNITUDE:
                 return x.copy()
-        x = as_vector(name, x, self.n_x)
-        big = float(np.abs(x).max(initial=0.0))
-        if big > MAX_STATE_MAGNITUDE:
-            raise ConfigurationError(
-                f"{name}: an entry of magnitude {big:.3g} is beyond {MAX_STATE_MAGNITUDE:g} "
-                "(rescale the model: the QP's products would overflow)"
-            )
-        return x
+        return bounded_vector(name, x, self.n_x)
 
     def __repr__(self) -> str:
         dt = "" if self.dt is None else f", dt={self.dt:g}"
         return f"LinearSystem(n_x={self.n_x}, n_u={self.n_u}{dt})"
+
+
+def bounded_vector(name: str, value, n: int) -> np.ndarray:
+    """``value`` as a finite vector of ``n`` entries, each at most :data:`MAX_STATE_MAGNITUDE`."""
+    x = as_vector(name, value, n)
+    big = float(np.abs(x).max(initial=0.0))
+    if big > MAX_STATE_MAGNITUDE:
+        raise ConfigurationError(
+            f"{name}: an entry of magnitude {big:.3g} is beyond {MAX_STATE_MAGNITUDE:g} "
+            "(rescale the model: the QP's products would overflow)"
+        )
+    return x
 
 
 def _names(value, size: int, key: str) -> tuple[str, ...]:

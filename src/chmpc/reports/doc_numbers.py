@@ -175,9 +175,13 @@ def reproduction_numbers(table1: dict[str, Any], fig2: dict[str, Any]) -> str:
     return f"{BEGIN}\n{body}{END}"
 
 
-def replace_block(text: str, block: str) -> str:
-    """``text`` with its block between :data:`BEGIN` and :data:`END` replaced by ``block``."""
-    head, sep, rest = text.partition(BEGIN)
-    if not sep or END not in rest:
-        raise ValueError("the page has no block of numbers written by the run")
-    return head + block + rest.split(END, 1)[1]
+def replace_block(text: str, block: str, begin: str = BEGIN, end: str = END) -> str:
+    """``text`` with its block from ``begin`` to ``end`` (markers included) replaced by ``block``.
+
+    ``block`` carries the markers itself.  The default markers are the reproduction page's;
+    the benchmarks that write other pages pass their own.
+    """
+    head, sep, rest = text.partition(begin)
+    if not sep or end not in rest:
+        raise ValueError(f"the page has no block between the markers {begin!r} and {end!r}")
+    return head + block + rest.split(end, 1)[1]
