@@ -483,3 +483,71 @@ def test_the_example_of_docs_scenarios_runs_and_converges_within_its_step_limit(
     res = sc.simulate()
     assert res.status == "ok" and res.converged and res.T < sc.max_steps
     assert sc.state_units == ("m", "m/s") and sc.input_units == ("m/s^2",)
+
+
+# ---------------------------------------------------------------------------------------------
+# the paper's literal index reading (convention "paper") and the fitted set paper-fit
+# ---------------------------------------------------------------------------------------------
+
+
+def test_the_paper_convention_is_chmpcs_with_M_plus_one():
+    """Every loop and certificate under convention 'paper' is chmpc's with M + 1 (capped at N)."""
+    import numpy as np
+
+    import chmpc
+    from chmpc.certificates import analyze
+
+    sc = load_scenario("paper-fit")
+    assert sc.convention == "paper" and sc.problem.M == 2  # the file's N - Ñ = 1
+    p = sc.problem
+    for N, M_paper in ((13, 1), (6, 3), (6, 6)):
+        lit = sc.controller(N, M_paper)
+        assert lit.M == min(M_paper + 1, N)
+        own = chmpc.ConstraintHorizonMPC.from_problem(p.with_horizons(N, min(M_paper + 1, N)))
+        a = chmpc.simulate(lit, sc.x0, 600, sc.tol, "stop")
+        b = chmpc.simulate(own, sc.x0, 600, sc.tol, "stop")
+        assert (a.status, a.T) == (b.status, b.T) and a.J == b.J
+        np.testing.assert_array_equal(a.states, b.states)
+        ca, cb = analyze(lit, a), analyze(own, b)
+        assert (ca.alpha, ca.M_eff, ca.per_inequality.alpha) == (
+            cb.alpha,
+            cb.M_eff,
+            cb.per_inequality.alpha,
+        )
+    # the keyword of the Python API reads M the same way
+    kw = chmpc.ConstraintHorizonMPC(p.system, p.cost, p.constraints, N=13, M=1, convention="paper")
+    assert kw.M == 2
+
+
+def test_the_paper_convention_refuses_per_group_horizons_and_unknown_names():
+    from dataclasses import replace
+
+    import chmpc
+    from chmpc.errors import ConfigurationError
+
+    p = load_scenario("paper-fit").problem
+    c = p.constraints
+    own = replace(c, barriers=(replace(c.barriers[0], horizon=3), c.barriers[1]))
+    with pytest.raises(ConfigurationError, match=r"^h1\.horizon: per-group horizons are in chmpc"):
+        chmpc.ConstraintHorizonMPC(p.system, p.cost, own, N=13, M=1, convention="paper")
+    with pytest.raises(ConfigurationError, match=r"^convention: expected 'chmpc' or 'paper'"):
+        chmpc.ConstraintHorizonMPC(p.system, p.cost, c, N=13, M=1, convention="literal")
+
+
+def test_paper_fit_is_the_stated_fit():
+    """dt, Q, R as the issue states them, and P = 4.22164370175815 x DARE(A, B, Q, R)."""
+    import numpy as np
+    import scipy.linalg as sla
+
+    sc = load_scenario("paper-fit")
+    cost, sysm = sc.problem.cost, sc.problem.system
+    np.testing.assert_allclose(
+        np.diag(cost.Q), [0.1103566370913, 0.1479138368523, 1.1671616139156, 1.1671616139156]
+    )
+    np.testing.assert_allclose(cost.R, 8.1564806876256 * np.eye(2))
+    dare = sla.solve_discrete_are(sysm.A, sysm.B, cost.Q, cost.R)
+    np.testing.assert_allclose(cost.P, 4.22164370175815 * dare, rtol=1e-12)
+    assert sysm.A[0, 2] == pytest.approx(0.10655189276158314, rel=1e-15)
+    assert sc.tol == 1e-12
+    res = sc.simulate(13, 1)  # the paper's N = 13, N - Ñ = 1
+    assert res.status == "ok" and 290 <= res.T <= 450

@@ -9,6 +9,7 @@ import numpy as np
 from chmpc.cli.args import (
     check_solver,
     fmt,
+    paper_note,
     positive_int,
     scenario_args,
     solver_arg,
@@ -47,7 +48,9 @@ def _cmd_analyze(args, out: TextIO, info: TextIO) -> int:
         )
     cert = analyze(ctrl, res, samples=args.samples)
     doc = {"scenario": sc.name, **res.to_dict(), **cert.to_dict()}
-    info.write(f"scenario {sc.name}: N={res.N} M={res.M} solver={res.solver}\n")
+    info.write(
+        f"scenario {sc.name}: N={res.N} M={res.M}{paper_note(sc, res.M)} solver={res.solver}\n"
+    )
     info.write(
         f"  closed loop: status {res.status}, {res.T} steps, J = {fmt(res.J)},"
         f" V_N(x0) = {fmt(res.open_loop_value)}\n"

@@ -12,6 +12,7 @@ from typing import Any, TextIO
 
 __all__ = [
     "FILE_OPTIONS",
+    "paper_note",
     "preflight_outputs",
     "process_wall_time",
     "PY_TRUST",
@@ -246,3 +247,10 @@ def process_wall_time(fallback_start: float) -> float:
     except (OSError, ValueError, IndexError, AttributeError):
         pass
     return time.perf_counter() - fallback_start
+
+
+def paper_note(sc, M: int | None) -> str:
+    """`` (the paper's N - Ñ = 1, convention 'paper')`` for a scenario read in the paper's convention."""
+    if getattr(sc, "convention", "chmpc") != "paper" or M is None:
+        return ""
+    return f" (chmpc's M; the paper's N - Ñ = {sc.paper_M(M)}, convention 'paper')"

@@ -10,6 +10,7 @@ from chmpc.cli.args import (
     check_solver,
     fmt,
     out_path,
+    paper_note,
     positive_int,
     scenario_args,
     solver_arg,
@@ -58,7 +59,7 @@ def _cmd_simulate(args, out: TextIO, info: TextIO) -> int:
     doc = {"scenario": sc.name, **res.to_dict()}
     margin = None if res.max_state_violation is None else -res.max_state_violation
     info.write(
-        f"scenario {sc.name}: N={res.N} M={res.M} solver={res.solver}\n"
+        f"scenario {sc.name}: N={res.N} M={res.M}{paper_note(sc, res.M)} solver={res.solver}\n"
         f"  status {res.status} after {res.T} steps (converged: {res.converged})\n"
         f"  closed-loop cost J = {fmt(res.J if res.T else None)}"
         f"   {'V_N(y(0))' if res.measured_states is not None else 'V_N(x0)'} ="

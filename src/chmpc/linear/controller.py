@@ -20,7 +20,7 @@ from chmpc.linear.sizes import SPARSE_SOLVERS, choose_solver
 from chmpc.model.constraints import Constraints
 from chmpc.model.cost import QuadraticCost
 from chmpc.model.outputs import OutputModel
-from chmpc.model.problem import MPCProblem, stage_cost_about
+from chmpc.model.problem import MPCProblem, chmpc_horizon, stage_cost_about
 from chmpc.model.rates import as_u_prev
 from chmpc.model.reference import Reference, ReferenceTrajectory, SteadyState
 from chmpc.model.systems import MAX_STATE_MAGNITUDE, LinearSystem
@@ -158,6 +158,11 @@ class ConstraintHorizonMPC(MPCControllerBase):
         ``u(-1)``, the input applied before the first solve, for input rates
         (``docs/input_rates.md``).  Default: the target input ``u_s`` of the reference at
         step 0 (zero without a reference).
+    convention : {"chmpc", "paper"}
+        How ``M`` is read: chmpc's convention (default; ``x(1) .. x(M)`` constrained) or the
+        paper's problem (4) read literally, where ``M`` is the paper's ``N - Ñ`` and the
+        constraints span one step more, so that chmpc's ``M`` is ``min(M + 1, N)``
+        (``docs/theory.md``).  The controller's ``M`` is always chmpc's.
 
     Attributes
     ----------
@@ -196,7 +201,10 @@ class ConstraintHorizonMPC(MPCControllerBase):
         outputs: OutputModel | None = None,
         reference: Reference | ReferenceTrajectory | None = None,
         u_prev=None,
+        convention: str = "chmpc",
     ):
+        groups = () if constraints is None else constraints.state_groups
+        M = chmpc_horizon(N, M, convention, groups)
         problem = MPCProblem(system, cost, constraints, N, M, outputs=outputs, reference=reference)
         self._init(problem, solver, solver_options, u_prev)
 

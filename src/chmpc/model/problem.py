@@ -35,7 +35,14 @@ from chmpc.model.reference import (
 from chmpc.model.systems import LinearSystem
 from chmpc.model.terminal import dare_weight
 
-__all__ = ["MPCProblem", "ProblemBase", "resolve_horizons", "shift_horizons"]
+__all__ = [
+    "CONVENTIONS",
+    "MPCProblem",
+    "ProblemBase",
+    "chmpc_horizon",
+    "resolve_horizons",
+    "shift_horizons",
+]
 
 
 def resolve_horizons(N, M, groups) -> tuple[int, int, tuple[int, ...]]:
@@ -59,6 +66,40 @@ def resolve_horizons(N, M, groups) -> tuple[int, int, tuple[int, ...]]:
             )
         horizons.append(h)
     return N, M, tuple(horizons)
+
+
+#: The index conventions a constraint horizon can be given in (``docs/theory.md``).
+CONVENTIONS = ("chmpc", "paper")
+
+
+def chmpc_horizon(N, M, convention: str = "chmpc", groups=()) -> int | None:
+    """The constraint horizon in chmpc's convention of an ``M`` given in ``convention``.
+
+    ``"chmpc"``: ``M`` constrains ``x(1) .. x(M)`` (the CBF conditions ``i = 0 .. M-1``).
+    ``"paper"``: the paper's problem (4) read literally: ``M`` is the paper's ``N - Ñ`` and the
+    conditions hold for ``j = 0 .. N - Ñ``, one step more, so chmpc's ``M`` is
+    ``min(M + 1, N)``.  Per-group horizons are always in chmpc's convention, so a group with
+    its own horizon is refused under ``"paper"`` (``groups``: the state groups).
+    """
+    if convention not in CONVENTIONS:
+        raise ConfigurationError(
+            f"convention: expected 'chmpc' or 'paper', got {convention!r}"
+        )
+    if convention == "chmpc" or M is None:
+        return M
+    N = as_int("N", N, 1)
+    M = as_int("M", M)
+    if not 0 <= M <= N:
+        raise ConfigurationError(
+            f"M: the paper's N - Ñ must satisfy 0 <= N - Ñ <= N = {N}, got {M}"
+        )
+    own = [g.name for g in groups if getattr(g, "horizon", None) is not None]
+    if own:
+        raise ConfigurationError(
+            f"{own[0]}.horizon: per-group horizons are in chmpc's convention; with convention"
+            " 'paper' give the problem's N - Ñ only"
+        )
+    return min(M + 1, N)
 
 
 def shift_horizons(constraints, horizons, shift: int):

@@ -24,7 +24,7 @@ from chmpc.model.constraints import AffineCBF, Constraints, InputBox, InputPolyt
 from chmpc.model.cost import QuadraticCost
 from chmpc.model.disturbance import AdditiveNoise
 from chmpc.model.outputs import OutputModel, OutputPolytope
-from chmpc.model.problem import MPCProblem
+from chmpc.model.problem import MPCProblem, chmpc_horizon
 from chmpc.model.rates import InputRateBox
 from chmpc.model.reference import Reference, ReferenceTrajectory
 from chmpc.model.soft import as_soft
@@ -100,6 +100,7 @@ _V2_KEYS_OF: dict[str, set[str]] = {
     "state_constraints": {"soft"},
     "barriers": {"soft"},
     "simulation": {"u_prev", "seed"},
+    "horizon": {"convention"},
 }
 #: Every key that version 2 added (``table.key`` or a table's name).
 V2_KEYS = frozenset(_V2_TOP | {f"{t}.{k}" for t, ks in _V2_KEYS_OF.items() for k in ks})
@@ -157,6 +158,9 @@ class Scenario(ScenarioRunner):
         ``[disturbance]`` and ``[measurement_noise]`` (see :mod:`chmpc.model.disturbance`).
     seed : int or None
         ``simulation.seed``: the seed of the closed loop's random draws.
+    convention : str
+        ``[horizon] convention``: ``"chmpc"`` (default) or ``"paper"``, how the file's ``M``
+        and the ``M`` given to :meth:`controller` and :meth:`simulate` are read.
     """
 
     name: str
@@ -180,6 +184,7 @@ class Scenario(ScenarioRunner):
     measurement_noise: AdditiveNoise | None = None
     seed: int | None = None
     solver_named: bool = True
+    convention: str = "chmpc"
 
     @property
     def output_names(self) -> tuple[str, ...]:
@@ -199,8 +204,21 @@ class Scenario(ScenarioRunner):
         return self.problem.system
 
     def make_problem(self, N: int | None = None, M: int | None = None) -> MPCProblem:
-        """The scenario's problem with optional other horizons (``M`` defaults to the file's, capped at ``N``)."""
+        """The scenario's problem with optional other horizons (``M`` defaults to the file's, capped at ``N``).
+
+        ``M`` is read in the scenario's :attr:`convention`: under ``"paper"`` it is the
+        paper's ``N - Ñ`` and the problem gets chmpc's ``min(M + 1, N)``
+        (:func:`chmpc.model.problem.chmpc_horizon`).
+        """
+        if M is not None and self.convention != "chmpc":
+            M = chmpc_horizon(self.problem.N if N is None else N, M, self.convention)
         return self.problem.with_horizons(N, M)
+
+    def paper_M(self, M_chmpc: int | None) -> int | None:
+        """The paper's ``N - Ñ`` of chmpc's ``M`` under the ``"paper"`` convention (else ``M``)."""
+        if self.convention != "paper" or M_chmpc is None:
+            return M_chmpc
+        return M_chmpc - 1
 
     def controller(
         self,
@@ -376,6 +394,8 @@ def _build(data: dict[str, Any], source: str) -> Scenario:
         raise ScenarioError("horizon.N: missing")
     N = _int_or_none(hor["N"], "horizon.N")
     M = _int_or_none(hor.get("M"), "horizon.M")
+    convention = _typed(hor.get("convention", "chmpc"), "horizon.convention", (str,), "a string")
+    M = _named("horizon", lambda: chmpc_horizon(N, M, convention, constraints.state_groups))
     reference = _reference(data)
     problem = _problem(system, cost, constraints, N, M, outputs, reference)
 
@@ -448,6 +468,7 @@ def _build(data: dict[str, Any], source: str) -> Scenario:
         uncertain.measurement_noise,
         seed,
         solver_named="name" in solvd,
+        convention=convention,
     )
 
 
