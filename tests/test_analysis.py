@@ -866,7 +866,9 @@ def test_reproduce_progress_counts_every_closed_loop(reproduced):
         len(f["runs"]) for f in res.fig3.values()
     )
     n_cmp = len(res.comparison.rows) + 2 * len(res.comparison.gamma_sweep["gamma"])
-    assert p["closed_loops"] == p["closed_loops_planned"] == n_table + n_fig + n_cmp
+    n_sens = sum(len(s["rows"]) * (1 + len(s["dts"])) for s in res.sensitivity.values())
+    assert res.sensitivity and n_sens  # the fitted set's table runs loops too
+    assert p["closed_loops"] == p["closed_loops_planned"] == n_table + n_fig + n_cmp + n_sens
     assert p["work"] == p["work_planned"]
 
 
@@ -922,7 +924,9 @@ def test_reproduction_page_quotes_a_full_run(reproduced):
 
     res, _ = reproduced
     g = grid(False)
-    fig2 = {k: _fig2(load_scenario(k), g, lambda: None) for k in PAPER_SCENARIOS}
+    quoted_sets = ("paper", "paper-certificate", "paper-terminal")  # the sets the page quotes
+    assert set(quoted_sets) <= set(PAPER_SCENARIOS)
+    fig2 = {k: _fig2(load_scenario(k), g, lambda: None) for k in quoted_sets}
     page = (Path(__file__).resolve().parent.parent / "docs" / "reproduction.md").read_text()
     quoted = BEGIN + page.split(BEGIN, 1)[1].split(END, 1)[0] + END
     assert quoted == reproduction_numbers(res.table1, fig2), (
@@ -944,3 +948,22 @@ def test_reproduce_is_deterministic(reproduced):
     names = sorted({p.name for p in a.files} - {"timings.json"})
     differ = [n for n in names if (a.out / n).read_bytes() != (b.out / n).read_bytes()]
     assert not differ, differ
+
+
+def test_reproduce_labels_the_fitted_set_and_shows_its_fragility(reproduced):
+    """paper-fit: a fit, its literal reading, its terminal weight, and infeasible at dt = 0.1."""
+    res, _ = reproduced
+    sens = res.sensitivity["paper-fit"]
+    by = {(r["N"], r["M_paper"]): r for r in sens["rows"]}
+    assert sens["dts"][-1] == 0.1
+    for N in (6, 13, 20):
+        assert by[N, 1]["dt2"]["status"] == "infeasible"  # the round dt: N - Ñ = 1 infeasible
+        for k in (0, 1):  # dt +- 0.0005 moves J by about 0.5 % (N - Ñ = 3) to 1.7 % (N - Ñ = 1)
+            assert 0.001 < abs(by[N, 3][f"dt{k}"]["change"]) < 0.01
+            assert 0.005 < abs(by[N, 1][f"dt{k}"]["change"]) < 0.02
+    text = (res.out / "report.md").read_text()
+    section = text.split("## Parameter set `paper-fit`", 1)[1].split("\n## ", 1)[0]
+    for needle in ("A fit, not the paper's setting", "literally", "FITTED", "**Fragile**"):
+        assert needle in section, needle
+    t1 = {(r["N"], r["M"]): r for r in res.table1["paper-fit"]["rows"]}
+    assert t1[13, 1]["M_chmpc"] == 2 and t1[13, 0]["M_chmpc"] == 0

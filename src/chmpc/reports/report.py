@@ -87,6 +87,45 @@ def _unconstrained_note(t1: dict, sc) -> list[str]:
     return ["", *L] if L else []
 
 
+def _fit_label(sens: dict | None, stem: str) -> list[str]:
+    """What the fitted set is and is not, and how fragile it is (the sensitivity table)."""
+    L = [
+        "- **A fit, not the paper's setting.** Six numbers (dt, four weights of Q, R, and the"
+        " scale of the terminal weight) were fitted to a table with few independent features."
+        " The set reads the paper's problem (4) literally (`convention = \"paper\"`: the"
+        " constraints span one step more than chmpc's reading), adds a terminal weight"
+        " P = 4.22 x DARE(A, B, Q, R) that the paper says it does not use, and has a sampling"
+        " time that is not a round number. It shows that chmpc's controller can produce the"
+        " paper's Table 1; it is no evidence about the paper's own parameters.",
+    ]
+    if not sens:
+        return L
+    dts = sens["dts"]
+    head = " | ".join(f"dt = {dt:.6g} s" for dt in dts)
+    L += [
+        "",
+        f"**Fragile** (`sensitivity_{stem}.json`): J at the fitted dt = {sens['dt']:.8g} s and at"
+        " nearby sampling times, every other number kept (the terminal weight too); a change is"
+        " relative to the fitted J.",
+        "",
+        f"| N | N - Ñ (paper) | J at the fitted dt | {head} |",
+        "|---|---|---|" + "---|" * len(dts),
+    ]
+    for r in sens["rows"]:
+        cells = []
+        for k in range(len(dts)):
+            c = r[f"dt{k}"]
+            if c["J"] is None:
+                cells.append(f"{c['status']}")
+            elif c["change"] is None:
+                cells.append(f"{c['J']:.4f}")
+            else:
+                cells.append(f"{c['J']:.4f} ({100 * c['change']:+.2f} %)")
+        base = "–" if r["J"] is None else f"{r['J']:.4f}"
+        L.append(f"| {r['N']} | {r['M_paper']} | {base} | " + " | ".join(cells) + " |")
+    return L
+
+
 def _fig2_md(f2: dict) -> list[str]:
     """The certificates of each closed loop of Fig. 2, side by side."""
     lines = [
@@ -246,7 +285,12 @@ def write_report(result, scenarios, g: dict[str, Any], quick: bool) -> Path:
             "",
             f"- dt = {prob.system.dt:g} s, Q = {_matrix(prob.cost.Q)}, R = {_matrix(prob.cost.R)}"
             + ("" if prob.cost.P is None else f", terminal weight P = {_matrix(prob.cost.P)}")
-            + " (chosen by chmpc; not in the paper)",
+            + (
+                " (FITTED to the paper's Table 1 by a search over the unstated parameters; not"
+                " the paper's stated setting)"
+                if sc.convention == "paper"
+                else " (chosen by chmpc; not in the paper)"
+            ),
             f"- x(0) = [{', '.join(f'{v:g}' for v in sc.x0)}], gamma = {prob.constraints.barriers[0].gamma:g},"
             f" step limit {sc.max_steps}, convergence tolerance l(x, u) <= {sc.tol:g}",
         ]
@@ -256,11 +300,19 @@ def write_report(result, scenarios, g: dict[str, Any], quick: bool) -> Path:
                 " hypothesis about the paper's experiments, not its text.** The value functions"
                 " start from V_0(x) = x'Px."
             )
+        if sc.convention == "paper":
+            L += _fit_label(result.sensitivity.get(key), stem)
         L += [
             "",
             f"### Table 1: closed-loop cost J (`table1_{stem}.csv`, `.json`)",
             "",
         ]
+        if sc.convention == "paper":
+            L += [
+                "Here M is the paper's N - Ñ in its literal index reading (chmpc's M is"
+                " min(M + 1, N)); the M = 0 column is chmpc's M = 0, no state constraint.",
+                "",
+            ]
         L += _table1_md(t1)
         L += [
             "",

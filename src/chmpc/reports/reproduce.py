@@ -28,6 +28,7 @@ from typing import Any
 
 from chmpc.certificates.analysis import analyze
 from chmpc.certificates.theorem1 import beta_threshold
+from chmpc.linear.controller import ConstraintHorizonMPC
 from chmpc.reports.claims import check_claims
 from chmpc.reports.files import safe_stem, unique_names, write_csv, write_text
 from chmpc.reports.labels import state_labels
@@ -36,7 +37,14 @@ from chmpc.scenarios.toml_scenario import Scenario
 
 __all__ = ["reproduce", "ReproductionResult", "PAPER_SCENARIOS", "grid"]
 
-PAPER_SCENARIOS = ("paper", "paper-certificate", "paper-terminal")
+PAPER_SCENARIOS = ("paper", "paper-certificate", "paper-terminal", "paper-fit")
+
+#: The sampling times of the sensitivity table of a scenario read in the paper's convention
+#: (the fitted set): its own dt shifted by these, and the round dt = 0.1 (weights kept).
+SENSITIVITY_DT_SHIFTS = (-0.0005, 0.0005)
+SENSITIVITY_DT_ROUND = 0.1
+SENSITIVITY_GRID = ((6, 1), (6, 3), (13, 1), (13, 3), (20, 1), (20, 3))
+"""``(N, N - Ñ)`` of the sensitivity table."""
 
 
 def grid(quick: bool) -> dict[str, Any]:
@@ -97,6 +105,8 @@ class ReproductionResult:
         Per scenario name, the file-name stem of its files (``table1_<stem>.csv``, ...).
     comparison_stem : str
         The stem of the comparison's files.
+    sensitivity : dict
+        Per scenario read in the paper's convention (the fitted set): J at nearby ``dt``.
     progress : dict
         Closed loops run and planned (``closed_loops``, ``closed_loops_planned``) and the
         progress bar's units (``work``, ``work_planned``): equal when every run was counted.
@@ -114,6 +124,7 @@ class ReproductionResult:
     stems: dict[str, str] = field(default_factory=dict)
     comparison_stem: str = ""
     progress: dict[str, int] = field(default_factory=dict)
+    sensitivity: dict[str, Any] = field(default_factory=dict)
 
 
 def _dump(path: Path, doc: Any) -> Path:
@@ -130,7 +141,12 @@ def _table1(sc: Scenario, g: dict, tick: Callable[[], None]) -> dict[str, Any]:
             if M >= N and M > 0:
                 entry.update(status="N.A.", J=None, steps=None)
             else:
-                res = sc.simulate(N, M, on_infeasible="stop")
+                if M == 0 and sc.convention == "paper":  # the reference column: no constraint
+                    ctrl = ConstraintHorizonMPC.from_problem(sc.problem.with_horizons(N, 0))
+                    res = sc.simulate(controller=ctrl, on_infeasible="stop")
+                else:
+                    res = sc.simulate(N, M, on_infeasible="stop")
+                entry["M_chmpc"] = res.M
                 entry.update(
                     status=res.status,
                     J=res.J if res.status == "ok" else None,
@@ -204,6 +220,43 @@ def _fig2(sc: Scenario, g: dict, tick: Callable[[], None]) -> dict[str, Any]:
         )
         tick()
     return {"scenario": sc.name, "N": N, "rows": rows}
+
+
+def _sensitivity(sc: Scenario, tick: Callable[[], None]) -> dict[str, Any]:
+    """J of the fitted set at nearby sampling times (weights and terminal weight kept).
+
+    The set sits on a feasibility edge: this table shows how far its costs move when only
+    ``dt`` moves, and that the round ``dt = 0.1`` makes the ``N - Ñ = 1`` loops infeasible.
+    """
+    from dataclasses import replace
+
+    from chmpc.model.systems import double_integrator
+
+    dt0 = sc.problem.system.dt
+    dts = [dt0 + s for s in SENSITIVITY_DT_SHIFTS] + [SENSITIVITY_DT_ROUND]
+    rows = []
+    for N, Mp in SENSITIVITY_GRID:
+        row: dict[str, Any] = {"N": N, "M_paper": Mp}
+        base = sc.simulate(N, Mp, on_infeasible="stop")
+        row["J"] = base.J if base.status == "ok" else None
+        tick()
+        for k, dt in enumerate(dts):
+            system = replace(double_integrator(2, dt), state_names=sc.system.state_names,
+                             input_names=sc.system.input_names)  # fmt: skip
+            prob = replace(sc.problem.with_horizons(N, min(Mp + 1, N)), system=system)
+            res = sc.simulate(
+                controller=ConstraintHorizonMPC.from_problem(prob), on_infeasible="stop"
+            )
+            tick()
+            J = res.J if res.status == "ok" else None
+            row[f"dt{k}"] = {
+                "dt": dt,
+                "status": res.status,
+                "J": J,
+                "change": None if J is None or row["J"] is None else J / row["J"] - 1.0,
+            }
+        rows.append(row)
+    return {"scenario": sc.name, "dt": dt0, "dts": dts, "rows": rows}
 
 
 def _fig3(sc: Scenario, g: dict, tick: Callable[[], None]) -> tuple[dict[str, Any], list]:
@@ -280,17 +333,23 @@ class _Progress:
         self._bar.close()
 
 
-def _plan(g: dict, keys: list[str]) -> list[tuple[str, list[int]]]:
-    """The parts of the reproduction in order, each with the estimated cost of each run."""
+def _plan(g: dict, keys: list[str], fitted=()) -> list[tuple[str, list[int]]]:
+    """The parts of the reproduction in order, each with the estimated cost of each run.
+
+    ``fitted``: the keys that get the sensitivity table (a scenario in the paper's convention).
+    """
     from chmpc.baselines.compare import comparison_size
 
     w = _Progress.WEIGHTS
     plan = []
+    n_sens = len(SENSITIVITY_GRID) * (2 + len(SENSITIVITY_DT_SHIFTS))
     for key in keys:
         n_table = len(g["table_N"]) * len(g["table_M"])
         plan.append((f"{key}: table 1", [w["table 1"]] * n_table))
         plan.append((f"{key}: fig 2", [5 * m for m in g["fig2_M"]]))
         plan.append((f"{key}: fig 3", [w["fig 3"]] * len(g["fig3_M"])))
+        if key in fitted:
+            plan.append((f"{key}: sensitivity", [w["table 1"]] * n_sens))
     n_cmp = comparison_size(g["compare_N"], g["compare_M"]) + 2 * len(g["compare_gammas"])
     plan.append((f"{keys[0]}: comparison", [w["comparison"]] * n_cmp))
     return plan
@@ -330,7 +389,8 @@ def reproduce(
     keys = unique_names([sc.name for sc in scs])
     stems = unique_names([safe_stem(k) for k in keys])
     result.stems = dict(zip(keys, stems, strict=True))
-    bar = _Progress(_plan(g, keys), progress)
+    fitted = [k for k, sc in zip(keys, scs, strict=True) if sc.convention == "paper"]
+    bar = _Progress(_plan(g, keys, fitted), progress)
 
     import matplotlib.pyplot as plt
 
@@ -427,6 +487,13 @@ def reproduce(
             ax.set_title(f"{key}: N = {f3['N']}; circle start, cross end; red: unsafe")
             result.files += save_figure(fig, out / f"fig3_{stem}")
             result.checks[key] = check_claims(t1, f2, grid(False))
+            if key in fitted:
+                tick = bar.next_part()
+                t0 = time.perf_counter()
+                sens = _sensitivity(sc, tick)
+                result.timings[f"{key}/sensitivity"] = time.perf_counter() - t0
+                result.sensitivity[key] = sens
+                result.files.append(_dump(out / f"sensitivity_{stem}.json", sens))
 
         from chmpc.baselines.compare import compare, gamma_sweep
         from chmpc.reports.comparison import write_comparison
