@@ -172,7 +172,9 @@ def _fig2(sc: Scenario, g: dict, tick: Callable[[], None]) -> dict[str, Any]:
         res = sc.simulate(N, M, on_infeasible="stop")
         cert = analyze(ctrl, res)  # the proof's sample set (a certificate), a posteriori, bracket
         pred = None
-        if M in g.get("fig2_predicted_M", ()):
+        # the predicted states' certificate (about M'^2 solves a step) is shown for the sets
+        # chmpc chose; the fitted set's loops are long (tol 1e-12) and it took 8 s of 32
+        if M in g.get("fig2_predicted_M", ()) and sc.convention != "paper":
             pred = analyze(ctrl, res, samples="predicted", a_posteriori=False, bracket=False)
         est = analyze(ctrl, res, samples="trajectory", a_posteriori=False, bracket=False)
         post, brk = cert.a_posteriori, cert.bracket
