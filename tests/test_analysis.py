@@ -967,3 +967,15 @@ def test_reproduce_labels_the_fitted_set_and_shows_its_fragility(reproduced):
         assert needle in section, needle
     t1 = {(r["N"], r["M"]): r for r in res.table1["paper-fit"]["rows"]}
     assert t1[13, 1]["M_chmpc"] == 2 and t1[13, 0]["M_chmpc"] == 0
+
+
+def test_results_print_in_one_short_line():
+    """``print(loop)`` showed 9.5k characters and ``print(cert)`` 22k (issue 20, item 1)."""
+    sc = load_scenario("paper-certificate")
+    ctrl = sc.controller(20, 10)
+    loop = sc.simulate(20, 10, controller=ctrl)
+    cert = analyze(ctrl, loop)
+    text = {repr(loop), repr(cert), repr(cert.per_inequality), repr(cert.a_posteriori)}
+    assert all(len(t) < 200 and "\n" not in t for t in text)
+    assert repr(loop).startswith("ClosedLoopResult(status='ok', T=33, J=58.2141, N=20, M=10")
+    assert f"alpha={cert.alpha:.6g}" in repr(cert) and "per_inequality_alpha=0.99999" in repr(cert)

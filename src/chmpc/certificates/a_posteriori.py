@@ -55,6 +55,12 @@ class APosterioriBound:
     V_N0: float | None
     alpha_J_le_VN: bool | None
 
+    def __repr__(self) -> str:
+        """One line (the per-step ratios are in ``decrease``)."""
+        a = "None" if self.alpha is None else format(self.alpha, ".6g")
+        b = "None" if self.bound is None else format(self.bound, ".6g")
+        return f"APosterioriBound(alpha={a}, bound={b}, applies={self.applies})"
+
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict."""
         return {

@@ -168,6 +168,28 @@ class Certificate:
         """Whether the sample set makes the bound a certificate (not an estimate)."""
         return self.samples in ("proof", "predicted")
 
+    def __repr__(self) -> str:
+        """One line: each certificate's alpha and bound (``print`` showed 22k characters)."""
+
+        def f(v):
+            return "None" if v is None else format(v, ".6g")
+
+        sharp, post, brk = self.per_inequality, self.a_posteriori, self.bracket
+        parts = [
+            f"samples={self.samples!r}",
+            f"N={self.N}",
+            f"M={self.M}",
+            f"alpha={f(self.alpha)}",
+            f"bound={f(self.bound)}",
+        ]
+        if sharp is not None:
+            parts.append(f"per_inequality_alpha={f(sharp.alpha)}")
+        if post is not None:
+            parts.append(f"a_posteriori_alpha={f(post.alpha)}")
+        if brk is not None:
+            parts.append(f"bracket_ratio={f(brk.ratio if brk.applies else None)}")
+        return f"Certificate({', '.join(parts)})"
+
     def to_dict(self, include_matrix: bool = True) -> dict[str, Any]:
         """A JSON-ready dict (NaN and inf entries of the matrices become ``null``)."""
         out = {

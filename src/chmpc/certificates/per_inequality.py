@@ -165,6 +165,15 @@ class PerInequality:
     candidates: list[dict[str, Any]] = field(default_factory=list)
     alpha_J_le_VN: bool | None = None
 
+    def __repr__(self) -> str:
+        """One line (the per-step alphas are in ``step_alpha``)."""
+        a = "None" if self.alpha is None else format(self.alpha, ".6g")
+        b = "None" if self.bound is None else format(self.bound, ".6g")
+        return (
+            f"PerInequality(alpha={a}, bound={b}, M_eff={self.M_eff}, applies={self.applies},"
+            f" form={self.form!r})"
+        )
+
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict."""
         return {

@@ -141,6 +141,18 @@ class SetCertificate:
     report: Any = None
     extras: dict = field(default_factory=dict)
 
+    def __repr__(self) -> str:
+        """One line: the estimate's alpha over how many samples (it is an estimate)."""
+
+        def f(v):
+            return "None" if v is None else format(v, ".6g")
+
+        return (
+            f"SetCertificate(estimate, scenario={self.scenario!r}, N={self.N}, M={self.M},"
+            f" K={self.K}, feasible={self.feasible_count}, alpha={f(self.alpha)},"
+            f" per_inequality_alpha={f(self.sharp_alpha)})"
+        )
+
     @property
     def feasible_count(self) -> int:
         """How many samples were feasible."""

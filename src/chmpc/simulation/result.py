@@ -197,6 +197,14 @@ class ClosedLoopResult:
         """90th percentile of the solve time in seconds (``None`` when no step was applied)."""
         return float(np.percentile(self.solve_times, 90)) if self.T else None
 
+    def __repr__(self) -> str:
+        """One line: what the loop did (the arrays are in the fields; ``print`` showed 9.5k characters)."""
+        J = "None" if self.J is None else format(self.J, ".6g")
+        return (
+            f"ClosedLoopResult(status={self.status!r}, T={self.T}, J={J}, N={self.N}, M={self.M},"
+            f" safe={self.safe}, controller={self.controller!r})"
+        )
+
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict (the schema of ``chmpc simulate --json``)."""
         return {
