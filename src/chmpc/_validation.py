@@ -187,3 +187,8 @@ def no_overflow(what: str):
         return inner
 
     return wrap
+
+
+def short_number(value: float | None) -> str:
+    """A number as a repr shows it: six significant digits, ``None`` as is."""
+    return "None" if value is None else format(value, ".6g")

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from chmpc._validation import finite_or_none
+from chmpc._validation import finite_or_none, short_number
 from chmpc.certificates.nominal import not_nominal_reason
 
 __all__ = ["APosterioriBound", "a_posteriori_bound"]
@@ -57,8 +57,7 @@ class APosterioriBound:
 
     def __repr__(self) -> str:
         """One line (the per-step ratios are in ``decrease``)."""
-        a = "None" if self.alpha is None else format(self.alpha, ".6g")
-        b = "None" if self.bound is None else format(self.bound, ".6g")
+        a, b = short_number(self.alpha), short_number(self.bound)
         return f"APosterioriBound(alpha={a}, bound={b}, applies={self.applies})"
 
     def to_dict(self) -> dict[str, Any]:

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from chmpc._validation import as_int, as_scalar, finite_or_none
+from chmpc._validation import as_int, as_scalar, finite_or_none, short_number
 from chmpc.certificates.a_posteriori import APosterioriBound, a_posteriori_bound
 from chmpc.certificates.beta import DENOMINATOR_TOL, RatioEvaluator, ValueTable
 from chmpc.certificates.bracket import OptimalityBracket, optimality_bracket
@@ -170,9 +170,7 @@ class Certificate:
 
     def __repr__(self) -> str:
         """One line: each certificate's alpha and bound (``print`` showed 22k characters)."""
-
-        def f(v):
-            return "None" if v is None else format(v, ".6g")
+        f = short_number
 
         sharp, post, brk = self.per_inequality, self.a_posteriori, self.bracket
         parts = [

@@ -40,7 +40,7 @@ from typing import Any
 
 import numpy as np
 
-from chmpc._validation import finite_or_none
+from chmpc._validation import finite_or_none, short_number
 
 __all__ = [
     "VALUE_RTOL",
@@ -167,8 +167,7 @@ class PerInequality:
 
     def __repr__(self) -> str:
         """One line (the per-step alphas are in ``step_alpha``)."""
-        a = "None" if self.alpha is None else format(self.alpha, ".6g")
-        b = "None" if self.bound is None else format(self.bound, ".6g")
+        a, b = short_number(self.alpha), short_number(self.bound)
         return (
             f"PerInequality(alpha={a}, bound={b}, M_eff={self.M_eff}, applies={self.applies},"
             f" form={self.form!r})"

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from chmpc._validation import finite_or_none
+from chmpc._validation import finite_or_none, short_number
 from chmpc.certificates.horizons import AdmissibleHorizons
 from chmpc.certificates.per_inequality import per_row_alpha
 from chmpc.certificates.theorem1 import (
@@ -143,9 +143,7 @@ class SetCertificate:
 
     def __repr__(self) -> str:
         """One line: the estimate's alpha over how many samples (it is an estimate)."""
-
-        def f(v):
-            return "None" if v is None else format(v, ".6g")
+        f = short_number
 
         return (
             f"SetCertificate(estimate, scenario={self.scenario!r}, N={self.N}, M={self.M},"

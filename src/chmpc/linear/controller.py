@@ -555,4 +555,3 @@ def _batch(sols, m: int) -> SolveBatch:
         if sol.ok:
             value[i], u[i] = sol.value, sol.u
     return SolveBatch(tuple(s.status for s in sols), value, u, its, times)
-

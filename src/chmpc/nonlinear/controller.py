@@ -195,10 +195,6 @@ class NonlinearMPC(MPCControllerBase):
             )
         self.problem = problem
         self.solver = solver
-        if solver_options is not None and not isinstance(solver_options, dict):
-            raise ConfigurationError(
-                f"solver_options: expected a table of options (a dict), got {type(solver_options).__name__}"
-            )
         self.solver_options = dict(solver_options or {})
         opts = dict(self.solver_options)
         accept = opts.pop("accept_acceptable", True)

@@ -7,7 +7,7 @@ from typing import Any
 
 import numpy as np
 
-from chmpc._validation import finite_or_none
+from chmpc._validation import finite_or_none, short_number
 from chmpc.control.status import SolveStatus
 
 __all__ = ["SAFETY_TOL", "ClosedLoopResult", "deferred_values"]
@@ -199,7 +199,7 @@ class ClosedLoopResult:
 
     def __repr__(self) -> str:
         """One line: what the loop did (the arrays are in the fields; ``print`` showed 9.5k characters)."""
-        J = "None" if self.J is None else format(self.J, ".6g")
+        J = short_number(self.J)
         return (
             f"ClosedLoopResult(status={self.status!r}, T={self.T}, J={J}, N={self.N}, M={self.M},"
             f" safe={self.safe}, controller={self.controller!r})"
