@@ -140,6 +140,25 @@ def add_parsers(subparsers: Any) -> None:
         metavar="B",
         help="bound |x_i| <= B where the safe set is unbounded and no bound is given (default 1.5)",
     )
+    c.add_argument(
+        "--verified",
+        action="store_true",
+        help="a guarantee for every start in the set (linear problems; branch and bound)"
+        " instead of the sampled estimate: -K, --seed and --method are not used",
+    )
+    c.add_argument(
+        "--rtol",
+        type=float,
+        default=1e-3,
+        help="with --verified: stop each row when its bound is within RTOL of the largest entry met",
+    )
+    c.add_argument(
+        "--max-simplices",
+        type=positive_int,
+        default=20_000,
+        metavar="K",
+        help="with --verified: the budget of simplices per row (default 20000)",
+    )
     c.add_argument("--out", metavar="DIR", help="write certify_set.json, samples.csv and figures")
     c.add_argument(
         "--json", metavar="FILE", help="write the summary as JSON ('-' for standard output)"
@@ -270,6 +289,8 @@ def _cmd_certify_set(args, out: TextIO, info: TextIO) -> int:
         raise ConfigurationError(
             f"--base: expected {ref.scenario.problem.n_x} values (the full state), got {len(base)}"
         )
+    if args.verified:
+        return _verified_set(args, ref, coords, base, out, info)
     cert = certify_set(
         ref,
         args.horizon,
@@ -290,6 +311,39 @@ def _cmd_certify_set(args, out: TextIO, info: TextIO) -> int:
     if args.out:
         files = write_set_certificate(cert, args.out, ref.scenario.problem.constraints)
         info.write("  wrote " + ", ".join(str(f) for f in files) + "\n")
+    write_json(cert.to_dict(), args.json, out)
+    return 0
+
+
+def _verified_set(args, ref, coords, base, out: TextIO, info: TextIO) -> int:
+    """``certify-set --verified``: the guarantee over the set (or a witness)."""
+    import json
+
+    from chmpc.reports.output import write_text
+    from chmpc.studies.verified_set import verify_safe_set
+
+    cert = verify_safe_set(
+        ref,
+        args.horizon,
+        args.constraint_horizon,
+        coords=coords,
+        base=base,
+        lower=args.lower,
+        upper=args.upper,
+        margin=args.margin,
+        default_bound=args.default_bound,
+        rtol=args.rtol,
+        max_simplices=args.max_simplices,
+    )
+    info.write(cert.format())
+    if args.out:
+        from pathlib import Path
+
+        folder = Path(args.out)
+        folder.mkdir(parents=True, exist_ok=True)
+        path = folder / "verified_set.json"
+        write_text(path, json.dumps(cert.to_dict(), indent=2) + "\n")
+        info.write(f"  wrote {path}\n")
     write_json(cert.to_dict(), args.json, out)
     return 0
 

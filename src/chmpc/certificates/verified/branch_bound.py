@@ -1,0 +1,318 @@
+"""A verified upper bound of one inequality of Assumption 1 over a sublevel set (branch and bound).
+
+Row ``("7b", n)``: ``sup V_n(x) / l(x, mu_n(x)) - 1`` over ``D_n = {x : V_n(x) <= c}``.
+Row ``("7a", n)``: ``sup V_{n+1}(x) / V_n(x) - 1`` over ``{x in dom V_{n+1} : V_n(x) <= c}``.
+
+The domain's bounding box (:meth:`TailProgram.box`) is covered by simplices
+(:func:`~chmpc.certificates.verified.simplices.cover_box`, the origin a vertex), and each
+simplex ``T`` gets an upper bound of the ratio over ``T`` and the domain:
+
+* where the *unconstrained* optimum of every tail involved is feasible at each vertex of ``T``,
+  it is feasible on all of ``T`` (the plan is linear in ``x`` and the constraints are convex
+  in ``(x, U)``), so it is the constrained optimum there, ``V_n = x'P_n x``, and the ratio is
+  at most the generalized eigenvalue of :mod:`chmpc.certificates.near_origin` (the only bound
+  near the origin, where the ratio is ``0/0``);
+* otherwise ``V`` is convex, so on ``T`` it is at most the largest vertex value (and at most
+  ``c`` on ``D_n``), and the denominator is at least the least value of
+  :meth:`TailProgram.least_stage` (7b) or :meth:`TailProgram.least_value` (7a) over ``T``.
+
+A simplex with no state of the domain is dropped; the simplex with the largest bound is halved
+(:func:`~chmpc.certificates.verified.simplices.bisect`) until every bound is within ``rtol`` of
+the largest ratio met at a vertex (a sampled *lower* bound of the supremum), or until the
+budget of simplices is spent.  The bound returned is the largest over the simplices left, so it
+is an upper bound of the supremum in either case (``inf`` where some simplex has none).
+"""
+
+from __future__ import annotations
+
+import heapq
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from chmpc.certificates.verified.simplices import bisect, cover_box, split_at_apex
+from chmpc.certificates.verified.tails import SOLVE_RTOL
+
+__all__ = ["RowBound", "bound_row"]
+
+
+@dataclass
+class RowBound:
+    """The verified bound of one row of Assumption 1 over its domain.
+
+    Attributes
+    ----------
+    kind : str
+        ``"7a"`` or ``"7b"``.
+    n : int
+        The horizon: ``V_n / l - 1`` (7b) or ``V_{n+1} / V_n - 1`` (7a).
+    upper : float
+        An upper bound of the row's supremum over its domain (``inf``: none found).
+    lower : float
+        The largest entry met (at a vertex, or the closed form near the origin): a sampled
+        lower bound of the supremum (``nan`` when none was met).
+    lower_at : ndarray or None
+        Where it was met.
+    converged : bool
+        Whether ``upper`` is within the tolerance of ``lower`` (else the budget was spent).
+    simplices : int
+        Simplices bounded.
+    open : int
+        Simplices left unrefined when the budget was spent.
+    solves : int
+        Convex programs and QP solves spent.
+    seconds : float
+    notes : list of str
+    """
+
+    kind: str
+    n: int
+    upper: float
+    lower: float
+    lower_at: np.ndarray | None
+    converged: bool
+    simplices: int
+    open: int
+    solves: int
+    seconds: float
+    notes: list[str] = field(default_factory=list)
+
+    @property
+    def verified(self) -> bool:
+        """Whether a finite upper bound was proved."""
+        return math.isfinite(self.upper)
+
+    @property
+    def label(self) -> str:
+        """``7b n=5`` and the like."""
+        return f"{self.kind} n={self.n}"
+
+    @property
+    def gap(self) -> float:
+        """``upper - lower`` (``nan`` without a lower value)."""
+        return self.upper - self.lower if math.isfinite(self.lower) else math.nan
+
+
+class _Vertices:
+    """The vertex values of the tails a row uses, computed once per vertex."""
+
+    def __init__(self, values, ns: tuple[int, ...]):
+        self.values, self.ns = values, ns
+        self._index: dict[bytes, int] = {}
+        self.X: list[np.ndarray] = []
+        self.V: dict[int, list[float]] = {n: [] for n in ns}
+        self.stage: dict[int, list[float]] = {n: [] for n in ns}
+        self.free: dict[int, list[bool]] = {n: [] for n in ns}
+
+    def add(self, points: list[np.ndarray]) -> None:
+        new = []
+        for p in points:
+            key = p.tobytes()
+            if key not in self._index:
+                self._index[key] = len(self.X) + len(new)
+                new.append(p)
+        if not new:
+            return
+        X = np.array(new)
+        V, stage, free = self.values(X, self.ns)
+        self.X += new
+        for n in self.ns:
+            self.V[n] += list(V[n])
+            self.stage[n] += list(stage[n])
+            self.free[n] += list(free[n])
+
+    def columns(self, S: np.ndarray) -> list[int]:
+        return [self._index[S[:, j].tobytes()] for j in range(S.shape[1])]
+
+
+def bound_row(
+    kind: str,
+    n: int,
+    level: float,
+    programs: dict,
+    values,
+    eig: float,
+    eig_point,
+    region=None,
+    *,
+    rtol: float = 1e-3,
+    max_simplices: int = 20_000,
+    batch: int = 32,
+) -> RowBound:
+    """Branch and bound of one row over its domain (see the module docstring).
+
+    Parameters
+    ----------
+    kind : {"7a", "7b"}
+    n : int
+    level : float
+        ``c``: the domain is ``{V_n <= c}``.
+    programs : dict int -> TailProgram
+        Of the tails ``n`` (and ``n + 1`` for 7a).
+    values : callable
+        ``values(X, ns) -> (V, stage, free)``: dicts ``n -> array`` of ``V_n``, ``l(x, mu_n(x))``
+        and whether the unconstrained optimum of tail ``n`` is feasible, at the rows of ``X``.
+    eig : float
+        The row's supremum where no constraint is active (closed form).
+    eig_point : ndarray or None
+        A state where the row's entry equals ``eig`` (no constraint active there), or ``None``.
+    region : tuple of ndarray, optional
+        ``(A, b)``: a polytope ``{A x <= b}`` around the origin where no constraint of the
+        tails is active.  Each initial simplex at the origin is then split where its edges leave
+        it (:func:`~chmpc.certificates.verified.simplices.split_at_apex`): the inner part is
+        bounded by the closed form at once.
+    rtol : float
+        Stop when every bound is within ``rtol (1 + lower)`` of the largest entry met.
+    max_simplices : int
+        The budget.
+    batch : int
+        Simplices halved per round (their new vertices are solved in one batch).
+
+    Returns
+    -------
+    RowBound
+    """
+    t0 = time.perf_counter()
+    ns = (n,) if kind == "7b" else (n, n + 1)
+    prog = programs[n]
+    solves0 = sum(p.solves for p in programs.values())
+    verts = _Vertices(values, ns)
+    lo, hi = prog.box(level)
+    cover = cover_box(lo, hi)
+    if region is not None:
+        cover = _split_cover(cover, *region)
+    best = [-math.inf, None]
+    if eig_point is not None and math.isfinite(eig):
+        best[:] = [eig, np.asarray(eig_point, dtype=float)]
+    tiny = 1e-10 * level
+    failures = [0]
+    cap = level * (1 + SOLVE_RTOL) + prog.atol
+
+    def sample(idx: int) -> None:
+        Vn = verts.V[n][idx]
+        if not (np.isfinite(Vn) and Vn <= level):
+            return
+        if kind == "7b":
+            den, num = verts.stage[n][idx], Vn
+        else:
+            den, num = Vn, verts.V[n + 1][idx]
+        if den > tiny and np.isfinite(num):
+            r = num / den - 1.0
+            if r > best[0]:
+                best[:] = [r, verts.X[idx]]
+
+    def bound(S: np.ndarray) -> tuple[float, bool]:
+        """The bound over ``S`` and whether halving ``S`` can lower it (closed form: no)."""
+        cols = verts.columns(S)
+        if all(verts.free[k][c] for k in ns for c in cols):
+            return eig, True
+        try:
+            return _bound(S, cols), False
+        except ArithmeticError:  # a program the solver did not finish: no bound, halve it
+            failures[0] += 1
+            return math.inf, False
+
+    def _bound(S: np.ndarray, cols: list[int]) -> float:
+        Vn = np.array([verts.V[n][c] for c in cols])
+        if kind == "7b":
+            caps = Vn if np.isfinite(Vn).all() else None
+            top = (
+                np.full(len(cols), cap)
+                if caps is None
+                else np.minimum(caps * (1 + SOLVE_RTOL) + prog.atol, cap)
+            )
+            r = prog.ratio_bound(S, top, "stage", caps, level)
+        else:
+            if prog.least_value(S) > cap:
+                return -math.inf  # no state of S in the domain
+            Vnum = np.array([verts.V[n + 1][c] for c in cols])
+            if not np.isfinite(Vnum).all():
+                if not math.isfinite(programs[n + 1].least_value(S)):
+                    return -math.inf  # no state of S is feasible for V_{n+1}
+                return math.inf
+            top = Vnum * (1 + SOLVE_RTOL) + programs[n + 1].atol
+            r = prog.ratio_bound(S, top, "value")
+        return r - 1.0 if math.isfinite(r) else r
+
+    verts.add([S[:, j] for S in cover for j in range(S.shape[1])])
+    for i in range(len(verts.X)):
+        sample(i)
+    heap: list[tuple[float, int, np.ndarray]] = []
+    closed = -math.inf
+    count = 0
+
+    def threshold() -> float:
+        b = best[0] if math.isfinite(best[0]) else 0.0
+        return b + rtol * (1.0 + abs(b))
+
+    def place(S: np.ndarray, bu: tuple[float, bool]) -> None:
+        nonlocal closed, count
+        u, final = bu
+        count += 1
+        if u == -math.inf:
+            return
+        if final or u <= threshold():
+            closed = max(closed, u)
+        else:
+            heapq.heappush(heap, (-u, count, S))
+
+    for S in cover:
+        place(S, bound(S))
+    while heap and -heap[0][0] > threshold() and count < max_simplices:
+        todo = [heapq.heappop(heap)[2] for _ in range(min(batch, len(heap)))]
+        halves, mids = [], []
+        for S in todo:
+            a, b, mid = bisect(S)
+            halves += [a, b]
+            mids.append(mid)
+        before = len(verts.X)
+        verts.add(mids)
+        for i in range(before, len(verts.X)):
+            sample(i)
+        for S in halves:
+            place(S, bound(S))
+    top = -heap[0][0] if heap else -math.inf
+    upper = max(closed, top)
+    if upper == -math.inf:  # every simplex dropped: the domain has no state but the origin
+        upper = 0.0
+    notes = []
+    converged = upper <= threshold()
+    if failures[0]:
+        notes.append(f"{failures[0]} simplex programs failed in the solver (halved instead)")
+    if not converged:
+        notes.append(f"budget of {max_simplices} simplices spent with {len(heap)} open")
+    return RowBound(
+        kind,
+        n,
+        float(upper),
+        float(best[0]) if math.isfinite(best[0]) else math.nan,
+        best[1],
+        bool(converged),
+        count,
+        len(heap),
+        sum(p.solves for p in programs.values()) - solves0 + len(verts.X) * len(ns),
+        time.perf_counter() - t0,
+        notes,
+    )
+
+
+def _split_cover(cover: list[np.ndarray], A: np.ndarray, b: np.ndarray) -> list[np.ndarray]:
+    """Split the simplices at the origin where their edges leave ``{A x <= b}`` (``b > 0``)."""
+    if b.size and not (b > 0).all():
+        return cover
+    out = []
+    for S in cover:
+        if np.any(S[:, 0]):
+            out.append(S)
+            continue
+        with np.errstate(divide="ignore", invalid="ignore"):
+            Av = A @ S[:, 1:]  # rows x vertices
+            ratio = np.where(Av > 0, b[:, None] / Av, np.inf)
+        t = float(np.min(ratio, initial=np.inf)) * 0.999
+        if not 0 < t < 1:
+            out.append(S)
+            continue
+        out += split_at_apex(S, t)
+    return out

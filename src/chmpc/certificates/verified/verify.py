@@ -1,0 +1,300 @@
+"""Theorem 1 verified over a polytope of starts (linear problems): :func:`verify_set`.
+
+The argument (``docs/theory.md``, "Verified certificates over a set"):
+
+1. ``V_N`` is convex with a convex domain (the projection of the QP's feasible polyhedron), so
+   the polytope ``S`` lies in the MPC's feasible set iff its vertices do, and
+   ``V_N <= c = max_v V_N(v)`` on ``S``.  An infeasible vertex is returned as a witness.
+2. For a start in ``S`` the proof of Theorem 1 uses (7b, ``N``) at ``x(k)``, with
+   ``V_N(x(k)) <= V_N(x(0)) <= c`` while the decrease holds; (7b, ``N-1-j``) at the predicted
+   ``z_j`` from ``x(k+1)``, whose tail value is at most ``V_{N-1}(x(k+1)) = V_N(x(k)) - l <= c``
+   (Bellman); and (7a) at ``z_{M'-1}``, with ``V_Ñ'(z_{M'-1}) <= c``.  So each row holds at
+   every state where the proof uses it if it holds on its sublevel set, and by induction over
+   ``k`` the decrease holds at every step: the bounds are a guarantee for every start in ``S``.
+3. Each row's supremum over its sublevel set is bounded by branch and bound over simplices
+   (:mod:`chmpc.certificates.verified.branch_bound`), with one QP or cone program per simplex
+   and the Riccati closed form where no constraint is active.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+from chmpc._validation import as_float_array, as_int, as_scalar
+from chmpc.certificates.near_origin import UnconstrainedTails
+from chmpc.certificates.per_inequality import per_row_alpha
+from chmpc.certificates.scope import theorem1_horizons
+from chmpc.certificates.theorem1 import alpha_from_beta
+from chmpc.certificates.value_functions import ValueFunctionEvaluator
+from chmpc.certificates.verified.branch_bound import bound_row
+from chmpc.certificates.verified.result import VerifiedSetCertificate
+from chmpc.certificates.verified.tails import SOLVE_RTOL, TailProgram
+from chmpc.control.status import SolveStatus
+from chmpc.errors import ConfigurationError
+from chmpc.linear.controller import ConstraintHorizonMPC
+from chmpc.model.cost import QuadraticCost
+from chmpc.model.problem import MPCProblem
+
+__all__ = ["verify_set", "polytope_vertices"]
+
+
+def polytope_vertices(A, b) -> np.ndarray:
+    """The vertices of the bounded polytope ``{x : A x <= b}`` (rows of the returned array).
+
+    Raises
+    ------
+    ConfigurationError
+        When the polytope is empty, unbounded or has an empty interior.
+    """
+    from scipy.optimize import linprog
+    from scipy.spatial import HalfspaceIntersection
+
+    A = as_float_array("A", A, "matrix")
+    b = as_float_array("b", b, "vector")
+    if A.ndim != 2 or b.shape != (A.shape[0],):
+        raise ConfigurationError(f"A, b: expected shapes (k, n) and (k,), got {A.shape}, {b.shape}")
+    d = A.shape[1]
+    norms = np.linalg.norm(A, axis=1)
+    res = linprog(
+        np.r_[np.zeros(d), -1.0],
+        A_ub=np.hstack([A, norms[:, None]]),
+        b_ub=b,
+        bounds=[(None, None)] * d + [(0, None)],
+    )
+    if res.status != 0 or res.x[-1] <= 1e-12:
+        raise ConfigurationError("the polytope is empty, unbounded or has an empty interior")
+    for i in range(d):
+        for s in (1.0, -1.0):
+            c = np.zeros(d)
+            c[i] = s
+            if linprog(c, A_ub=A, b_ub=b, bounds=[(None, None)] * d).status == 3:
+                raise ConfigurationError(f"the polytope is unbounded in x{i + 1}")
+    hs = HalfspaceIntersection(np.hstack([A, -b[:, None]]), res.x[:d])
+    V = hs.intersections
+    keep = []
+    for v in V:  # Qhull repeats a vertex where more than d facets meet
+        if not any(np.allclose(v, w, rtol=1e-9, atol=1e-12) for w in keep):
+            keep.append(v)
+    return np.array(keep)
+
+
+def _controller(problem) -> ConstraintHorizonMPC:
+    if isinstance(problem, MPCProblem):
+        return ConstraintHorizonMPC.from_problem(problem)
+    if not isinstance(problem, ConstraintHorizonMPC):
+        raise ConfigurationError(
+            "controller: verified set certificates are for linear problems (ConstraintHorizonMPC"
+            f" or MPCProblem), got {type(problem).__name__}"
+        )
+    return problem
+
+
+def _check_scope(prob) -> None:
+    if not isinstance(prob.cost, QuadraticCost) or getattr(prob, "target", None) is not None:
+        raise ConfigurationError(
+            "controller: verified set certificates need a plain quadratic cost about the origin"
+            " (no set-point, output or rate weights)"
+        )
+    if getattr(prob.cost, "Qy", None) is not None or getattr(prob.cost, "Rdu", None) is not None:
+        raise ConfigurationError(
+            "controller: verified set certificates need x'Qx + u'Ru (no output or rate weights)"
+        )
+
+
+class _Values:
+    """``V_n``, ``l(x, mu_n(x))`` and the unconstrained test of tail ``n`` at many states."""
+
+    def __init__(self, ctrl: ConstraintHorizonMPC, tails: UnconstrainedTails):
+        self.ev = ValueFunctionEvaluator(ctrl)
+        self.tails = tails
+
+    def __call__(self, X: np.ndarray, ns) -> tuple[dict, dict, dict]:
+        batch = self.ev.evaluate_many(X, ns)
+        V, stage, free = {}, {}, {}
+        for i, n in enumerate(ns):
+            ok = np.array([s is SolveStatus.OPTIMAL for s in batch.status[i]])
+            V[n] = np.where(ok, batch.V[i], np.inf)
+            stage[n] = np.where(ok, batch.stage[i], np.nan)
+            free[n] = ok & self.tails.feasible_many(self.ev.tail(n), X)
+        return V, stage, free
+
+
+def _eig_point(values: _Values, ns, direction: np.ndarray, level: float, P: np.ndarray):
+    """A state along ``direction`` near the origin where no constraint of the tails is active."""
+    d = direction / np.linalg.norm(direction)
+    scale = math.sqrt(level / max(float(d @ P @ d), 1e-300))
+    for k in range(1, 40):
+        x = d * scale * 0.5**k
+        _, _, free = values(x[None, :], ns)
+        if all(free[n][0] for n in ns):
+            return x
+    return None
+
+
+def _free_region(values: _Values, ns) -> tuple[np.ndarray, np.ndarray] | None:
+    """``{x : A x <= b}``: where the unconstrained optimum of every tail in ``ns`` is feasible."""
+    A, b = [], []
+    for n in ns:
+        maps = values.tails._feasibility_maps(values.ev.tail(n))
+        qp, gain, rows = maps[1], maps[2], maps[3]
+        if gain is None:
+            return None
+        if rows is not None:
+            A.append(rows)
+            b.append(qp.w)
+        if qp.lb is not None:
+            fu, fl = np.isfinite(qp.ub), np.isfinite(qp.lb)
+            A += [gain[fu], -gain[fl]]
+            b += [qp.ub[fu], -qp.lb[fl]]
+    if not A:
+        return None
+    return np.vstack(A), np.concatenate(b)
+
+
+def _eig(tails: UnconstrainedTails, kind: str, n: int) -> tuple[float, np.ndarray | None]:
+    """The row's supremum without active constraints (``ratio - 1``) and its direction."""
+    import scipy.linalg as sla
+
+    A, B = (tails.P[n], tails.stage_matrix(n)) if kind == "7b" else (tails.P[n + 1], tails.P[n])
+    try:
+        w, vec = sla.eigh(A, B)
+    except np.linalg.LinAlgError:
+        return math.inf, None
+    return float(w[-1]) - 1.0, vec[:, -1]
+
+
+def verify_set(
+    controller: ConstraintHorizonMPC | MPCProblem,
+    vertices=None,
+    *,
+    A=None,
+    b=None,
+    M_eff: int | None = None,
+    rtol: float = 1e-3,
+    max_simplices: int = 20_000,
+) -> VerifiedSetCertificate:
+    """Verify Theorem 1 (one bound per inequality) for every start in a polytope ``S``.
+
+    Parameters
+    ----------
+    controller : ConstraintHorizonMPC or MPCProblem
+        A linear problem with a quadratic cost ``x'Qx + u'Ru`` about the origin, hard
+        polytopic constraints and affine CBFs (no input rates, reference or soft groups).
+    vertices : array_like (V, n_x), optional
+        The vertices of ``S`` (its convex hull is the starting set).
+    A, b : array_like, optional
+        Or ``S = {x : A x <= b}`` (bounded, with an interior).
+    M_eff : int, optional
+        The constraint horizon ``M'`` of the theorem (default: every admissible one is tried,
+        the rows of (7b) shared between them, and the largest guaranteed alpha is returned).
+    rtol : float
+        Each row's branch and bound stops when its bound is within ``rtol (1 + lower)`` of the
+        largest entry met.
+    max_simplices : int
+        The budget of simplices per row (past it the bound is still an upper bound, looser).
+
+    Returns
+    -------
+    VerifiedSetCertificate
+        A guarantee (``guaranteed``), or a witness vertex where the MPC is infeasible, or the
+        reason no guarantee was found.
+    """
+    t0 = time.perf_counter()
+    ctrl = _controller(controller)
+    prob = ctrl.problem
+    _check_scope(prob)
+    if (vertices is None) == (A is None):
+        raise ConfigurationError("S: give either vertices or A and b")
+    Vx = (
+        polytope_vertices(A, b)
+        if vertices is None
+        else as_float_array("vertices", vertices, "array")
+    )
+    if Vx.ndim != 2 or Vx.shape[1] != prob.n_x or Vx.shape[0] < 1 or not np.isfinite(Vx).all():
+        raise ConfigurationError(f"vertices: expected finite numbers of shape (V, {prob.n_x})")
+    rtol = as_scalar("rtol", rtol)
+    if not 0 < rtol < 1:
+        raise ConfigurationError(f"rtol: must lie in (0, 1), got {rtol}")
+    max_simplices = as_int("max_simplices", max_simplices, 1)
+    adm = theorem1_horizons(prob)
+    N, M = prob.N, prob.M
+    out = VerifiedSetCertificate(N, M, None, Vx, np.full(len(Vx), np.nan), None, None)
+    if not adm.applicable:
+        out.reason = f"Theorem 1 does not apply: {adm.reason}"
+        return out
+    if M_eff is None:
+        choices = adm.values[::-1]
+    else:
+        Mp = as_int("M_eff", M_eff, 1)
+        if Mp not in adm.values:
+            raise ConfigurationError(f"M_eff: must be an admissible M' in 1..{adm.M_max}, got {Mp}")
+        choices = (Mp,)
+    tails = UnconstrainedTails(prob)
+    values = _Values(ctrl, tails)
+    VN = values(Vx, (N,))[0][N]
+    out.vertex_VN = VN
+    bad = np.nonzero(~np.isfinite(VN))[0]
+    if bad.size:
+        out.M_eff = choices[0]
+        out.witness = Vx[int(bad[0])].copy()
+        out.reason = "the MPC is infeasible at a vertex of S (the witness)"
+        out.seconds = time.perf_counter() - t0
+        return out
+    c = max(float(VN.max()) * (1 + SOLVE_RTOL) + 1e-12, 1e-12)
+    out.level = c
+    Nmin = N - max(choices)
+    programs = {n: TailProgram(prob.tail(n), c) for n in range(Nmin, N + 1)}
+    rows: dict = {}
+
+    def row(kind: str, n: int):
+        if (kind, n) not in rows:
+            eig, direction = _eig(tails, kind, n)
+            ns = (n,) if kind == "7b" else (n, n + 1)
+            point = None
+            if direction is not None and math.isfinite(eig):
+                point = _eig_point(values, ns, direction, c, tails.P[n])
+            rows[kind, n] = bound_row(
+                kind, n, c, programs, values, eig, point, _free_region(values, ns),
+                rtol=rtol, max_simplices=max_simplices,
+            )  # fmt: skip
+        return rows[kind, n]
+
+    best = None
+    for Mp in choices:
+        Nt = N - Mp
+        trial = VerifiedSetCertificate(N, M, Mp, Vx, VN, None, c)
+        trial.rows = [row("7a", Nt)] + [row("7b", n) for n in range(Nt + 1, N + 1)]
+        _conclude(trial, Mp)
+        out.candidates.append({"M": Mp, "alpha": trial.alpha})
+        key = (trial.guaranteed, -math.inf if trial.alpha is None else trial.alpha)
+        if best is None or key > best[0]:
+            best = (key, trial)
+    trial = best[1]
+    for name in ("M_eff", "rows", "alpha", "beta", "alpha_paper", "sampled_alpha", "guaranteed"):
+        setattr(out, name, getattr(trial, name))
+    out.reason = trial.reason
+    out.solves = sum(r.solves for r in rows.values())
+    out.seconds = time.perf_counter() - t0
+    return out
+
+
+def _conclude(out: VerifiedSetCertificate, Mp: int) -> None:
+    """The alpha of the rows' verified bounds (and the sampled estimate from the largest met)."""
+    up = np.array([[r.upper] for r in out.rows])
+    lo = np.array([[r.lower] for r in out.rows])
+    if np.isfinite(lo).all():
+        out.sampled_alpha = per_row_alpha(lo)
+    missing = [r.label for r in out.rows if not r.verified]
+    if missing:
+        out.reason = "no finite bound for the row(s) " + ", ".join(missing)
+        return
+    out.alpha = per_row_alpha(up)
+    out.beta = float(up.max())
+    out.alpha_paper = alpha_from_beta(max(out.beta, 0.0), Mp)
+    if not out.alpha > 0:
+        out.reason = f"alpha = {out.alpha:.4g} <= 0 with the verified row bounds"
+        return
+    out.guaranteed = True

@@ -1,0 +1,180 @@
+"""Verified certificates over a polytope of starts (chmpc.certificates.verified).
+
+Ground truth: every verified row bound is at least the row's entries at random states of its
+domain (an independent sampled estimate); every closed loop from a start in the set meets the
+guarantee (J <= V_N(x0) / alpha, and the per-step decrease); an infeasible vertex is a witness.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from chmpc import (
+    AffineCBF,
+    ConstraintHorizonMPC,
+    Constraints,
+    InputBox,
+    QuadraticCost,
+    double_integrator,
+    simulate,
+)
+from chmpc.certificates.value_functions import ValueFunctionEvaluator
+from chmpc.certificates.verified import polytope_vertices, verify_set
+from chmpc.certificates.verified.simplices import bisect, cover_box, split_at_apex
+from chmpc.errors import ChmpcError
+
+BOX = np.array([[-0.5, -0.5], [0.5, -0.5], [0.5, 0.5], [-0.5, 0.5]])
+
+
+def _controller(N=8, M=3, gamma=0.5, Q=(1.0, 1.0), umax=1.0):
+    system = double_integrator(1, dt=0.2)
+    cost = QuadraticCost(Q=list(Q), R=[1.0])
+    h = AffineCBF(c=[1.0, 0.0], d=1.0, gamma=gamma, name="h")
+    cons = Constraints(inputs=InputBox([-umax], [umax]), barriers=[h])
+    return ConstraintHorizonMPC(system, cost, cons, N=N, M=M)
+
+
+@pytest.fixture(scope="module")
+def verified():
+    mpc = _controller()
+    return mpc, verify_set(mpc, BOX, rtol=1e-2)
+
+
+def _entries(mpc, cert, X):
+    ev = ValueFunctionEvaluator(mpc)
+    ns = sorted({r.n for r in cert.rows} | {r.n + 1 for r in cert.rows if r.kind == "7a"})
+    B = ev.evaluate_many(X, ns)
+    out = {}
+    for r in cert.rows:
+        V = B.V[B.row(r.n)]
+        if r.kind == "7b":
+            dom = V <= cert.level
+            out[r.label] = V[dom] / B.stage[B.row(r.n)][dom] - 1
+        else:
+            Vn1 = B.V[B.row(r.n + 1)]
+            dom = (V <= cert.level) & np.isfinite(Vn1) & (V > 1e-9)
+            out[r.label] = Vn1[dom] / V[dom] - 1
+    return out
+
+
+def test_verified_rows_bound_every_sampled_entry_of_their_domains(verified):
+    mpc, cert = verified
+    assert cert.guaranteed and cert.alpha > 0
+    X = np.random.default_rng(0).uniform(-3, 3, size=(4000, 2))
+    for label, ent in _entries(mpc, cert, X).items():
+        row = next(r for r in cert.rows if r.label == label)
+        assert ent.size > 50, label  # the sample reaches the domain
+        assert np.nanmax(ent) <= row.upper, label
+        assert row.lower <= row.upper
+    # the set's sampled estimate (what certify-set would report) is never above the guarantee
+    assert cert.sampled_alpha >= cert.alpha - 1e-6
+
+
+def test_every_loop_from_the_set_meets_the_guarantee(verified):
+    mpc, cert = verified
+    starts = np.random.default_rng(1).uniform(-0.5, 0.5, size=(40, 2))
+    starts = np.vstack([starts, BOX])
+    for x0 in starts:
+        loop = simulate(mpc, x0)
+        assert loop.status == "ok"
+        VN = loop.open_loop_value
+        assert cert.alpha * loop.J <= VN * (1 + 1e-9)
+        assert loop.J <= cert.bound(VN) * (1 + 1e-9)
+
+
+def test_the_sharp_form_is_at_least_the_papers_form(verified):
+    _, cert = verified
+    assert cert.alpha >= cert.alpha_paper
+    assert cert.beta == max(r.upper for r in cert.rows)
+
+
+def test_an_infeasible_vertex_is_a_witness():
+    mpc = _controller()
+    S = np.vstack([BOX, [[-1.2, 0.0]]])  # h = x1 + 1 < 0: outside the safe set
+    cert = verify_set(mpc, S)
+    assert not cert.guaranteed and cert.alpha is None
+    np.testing.assert_allclose(cert.witness, [-1.2, 0.0])
+    assert "infeasible" in cert.reason and "NO certificate" in cert.format()
+    assert mpc.solve(cert.witness).ok is False
+
+
+def test_polytope_vertices_of_a_box_and_a_triangle():
+    A = np.vstack([np.eye(2), -np.eye(2)])
+    V = polytope_vertices(A, [1, 2, 3, 4])
+    assert {tuple(v) for v in np.round(V, 9)} == {(1, 2), (1, -4), (-3, 2), (-3, -4)}
+    with pytest.raises(ChmpcError, match="unbounded"):
+        polytope_vertices([[1.0, 0.0]], [1.0])
+
+
+def test_a_vertex_set_gives_the_same_certificate_as_its_inequalities():
+    mpc = _controller(N=4, M=2)
+    A = np.vstack([np.eye(2), -np.eye(2)])
+    small = 0.2 * BOX
+    a = verify_set(mpc, small, rtol=5e-2, max_simplices=3000)
+    b = verify_set(mpc, A=A, b=np.full(4, 0.1), rtol=5e-2, max_simplices=3000)
+    assert a.level == pytest.approx(b.level)
+    assert [r.upper for r in a.rows] == pytest.approx([r.upper for r in b.rows])
+
+
+def test_simplices_cover_the_box_and_halve_its_volume():
+    lo, hi = np.array([-1.0, -2.0, -1.0]), np.array([2.0, 1.0, 1.0])
+    cover = cover_box(lo, hi)
+    vol = sum(abs(np.linalg.det(S[:, 1:] - S[:, :1])) for S in cover) / 6
+    assert vol == pytest.approx(np.prod(hi - lo))
+    assert all(not np.any(S[:, 0]) for S in cover)  # the origin is a vertex of each
+    a, b, mid = bisect(cover[0])
+    v = abs(np.linalg.det(cover[0][:, 1:] - cover[0][:, :1]))
+    assert abs(np.linalg.det(a[:, 1:] - a[:, :1])) == pytest.approx(v / 2)
+    parts = split_at_apex(cover[0], 0.3)
+    assert sum(abs(np.linalg.det(P[:, 1:] - P[:, :1])) for P in parts) == pytest.approx(v)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "match"),
+    [
+        ({"vertices": None}, "either vertices or A and b"),
+        ({"vertices": [[0.0, 0.0, 0.0]]}, "vertices"),
+        ({"vertices": BOX, "rtol": 2.0}, "rtol"),
+        ({"vertices": BOX, "M_eff": 7}, "M_eff"),
+    ],
+)
+def test_bad_input_is_one_clear_error(kwargs, match):
+    with pytest.raises(ChmpcError, match=match):
+        verify_set(_controller(), **kwargs)
+
+
+def test_cli_gives_a_witness_on_the_papers_set(tmp_path, capsys):
+    from chmpc.cli import main
+
+    rc = main(["certify-set", "paper", "--verified", "-N", "6", "-M", "3", "--out", str(tmp_path)])
+    assert rc == 0
+    text = capsys.readouterr()
+    assert "NO certificate" in text.out + text.err
+    assert [p.name for p in tmp_path.iterdir()] == ["verified_set.json"]
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_random_problems_never_break_a_guarantee(seed):
+    """Soundness on random data: a guarantee is held against every sampled loop and entry."""
+    rng = np.random.default_rng(100 + seed)
+    N = int(rng.integers(3, 9))
+    M = int(rng.integers(1, N))
+    mpc = _controller(
+        N=N,
+        M=M,
+        gamma=float(rng.uniform(0.2, 0.9)),
+        Q=tuple(rng.uniform(0.3, 3.0, size=2)),
+        umax=float(rng.uniform(0.5, 2.0)),
+    )
+    w = float(rng.uniform(0.1, 0.4))
+    cert = verify_set(mpc, w * BOX / 0.5, rtol=2e-2, max_simplices=1000)
+    X = np.random.default_rng(seed).uniform(-2, 2, size=(2000, 2))
+    for label, ent in _entries(mpc, cert, X).items():
+        row = next(r for r in cert.rows if r.label == label)
+        if ent.size:
+            assert np.nanmax(ent) <= row.upper, label
+    if cert.guaranteed:
+        for x0 in np.random.default_rng(seed).uniform(-w, w, size=(15, 2)):
+            loop = simulate(mpc, x0)
+            assert cert.alpha * loop.J <= loop.open_loop_value * (1 + 1e-9) + 1e-12
