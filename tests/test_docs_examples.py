@@ -78,3 +78,11 @@ def test_terminal_page():
         mpc.problem.cost.P, sla.solve_discrete_are(A, B, np.diag([1.0, 0.1]), np.eye(1))
     )
     assert np.abs(ns["sol"].states[-1]).max() <= 0.05 + 1e-9
+
+
+def test_verified_page(capsys):
+    ns = _run("verified.md")
+    cert = ns["cert"]
+    assert cert.guaranteed
+    assert capsys.readouterr().out.strip() == f"True {round(cert.alpha, 2)}"
+    assert round(cert.alpha, 2) == 0.39  # the number the page's comment quotes

@@ -44,6 +44,7 @@ def verified():
 def _entries(mpc, cert, X):
     ev = ValueFunctionEvaluator(mpc)
     ns = sorted({r.n for r in cert.rows} | {r.n + 1 for r in cert.rows if r.kind == "7a"})
+    X = X[X[:, 0] + 1.0 >= 0]  # the domains keep the barrier h = x1 + 1 >= 0 (S satisfies it)
     B = ev.evaluate_many(X, ns)
     out = {}
     for r in cert.rows:
@@ -81,6 +82,9 @@ def test_every_loop_from_the_set_meets_the_guarantee(verified):
         VN = loop.open_loop_value
         assert cert.alpha * loop.J <= VN * (1 + 1e-9)
         assert loop.J <= cert.bound(VN) * (1 + 1e-9)
+        # the step-wise conclusion: V_N decreases by at least alpha l at every step
+        dec = loop.values[:-1] - loop.values[1:]
+        assert (dec >= cert.alpha * loop.stage_costs[: len(dec)] - 1e-9 * VN).all()
 
 
 def test_the_sharp_form_is_at_least_the_papers_form(verified):

@@ -1,7 +1,9 @@
 """A verified upper bound of one inequality of Assumption 1 over a sublevel set (branch and bound).
 
 Row ``("7b", n)``: ``sup V_n(x) / l(x, mu_n(x)) - 1`` over ``D_n = {x : V_n(x) <= c}``.
-Row ``("7a", n)``: ``sup V_{n+1}(x) / V_n(x) - 1`` over ``{x in dom V_{n+1} : V_n(x) <= c}``.
+Row ``("7a", n)``: ``sup V_{n+1}(x) / V_n(x) - 1`` over ``D_n = {x : V_n(x) <= c}``: a state of
+``D_n`` where ``V_{n+1}`` is infeasible makes the supremum infinite (the row has no bound).
+Both domains are intersected with the polytope ``{A x <= b}`` of ``in_domain`` when one is given.
 
 The domain's bounding box (:meth:`TailProgram.box`) is covered by simplices
 (:func:`~chmpc.certificates.verified.simplices.cover_box`, the origin a vertex), and each
@@ -136,6 +138,7 @@ def bound_row(
     eig: float,
     eig_point,
     region=None,
+    in_domain=None,
     *,
     rtol: float = 1e-3,
     max_simplices: int = 20_000,
@@ -163,6 +166,9 @@ def bound_row(
         tails is active.  Each initial simplex at the origin is then split where its edges leave
         it (:func:`~chmpc.certificates.verified.simplices.split_at_apex`): the inner part is
         bounded by the closed form at once.
+    in_domain : callable, optional
+        ``in_domain(x) -> bool``: the state constraints of the domain (the programs carry them
+        too, :class:`~chmpc.certificates.verified.tails.TailProgram`); default every state.
     rtol : float
         Stop when every bound is within ``rtol (1 + lower)`` of the largest entry met.
     max_simplices : int
@@ -188,16 +194,21 @@ def bound_row(
         best[:] = [eig, np.asarray(eig_point, dtype=float)]
     tiny = 1e-10 * level
     failures = [0]
+    unbounded: list = [None]
+    inside = in_domain if in_domain is not None else (lambda x: True)
     cap = level * (1 + SOLVE_RTOL) + prog.atol
 
     def sample(idx: int) -> None:
         Vn = verts.V[n][idx]
-        if not (np.isfinite(Vn) and Vn <= level):
+        if not (np.isfinite(Vn) and Vn <= level) or not inside(verts.X[idx]):
             return
         if kind == "7b":
             den, num = verts.stage[n][idx], Vn
         else:
             den, num = Vn, verts.V[n + 1][idx]
+            if not np.isfinite(num):  # a state of the domain where V_{n+1} is infeasible
+                unbounded[0] = verts.X[idx]
+                return
         if den > tiny and np.isfinite(num):
             r = num / den - 1.0
             if r > best[0]:
@@ -228,9 +239,7 @@ def bound_row(
             if prog.least_value(S) > cap:
                 return -math.inf  # no state of S in the domain
             Vnum = np.array([verts.V[n + 1][c] for c in cols])
-            if not np.isfinite(Vnum).all():
-                if not math.isfinite(programs[n + 1].least_value(S)):
-                    return -math.inf  # no state of S is feasible for V_{n+1}
+            if not np.isfinite(Vnum).all():  # S may hold states of D_n outside dom V_{n+1}
                 return math.inf
             top = Vnum * (1 + SOLVE_RTOL) + programs[n + 1].atol
             r = prog.ratio_bound(S, top, "value")
@@ -260,7 +269,7 @@ def bound_row(
 
     for S in cover:
         place(S, bound(S))
-    while heap and -heap[0][0] > threshold() and count < max_simplices:
+    while unbounded[0] is None and heap and -heap[0][0] > threshold() and count < max_simplices:
         todo = [heapq.heappop(heap)[2] for _ in range(min(batch, len(heap)))]
         halves, mids = [], []
         for S in todo:
@@ -274,11 +283,16 @@ def bound_row(
         for S in halves:
             place(S, bound(S))
     top = -heap[0][0] if heap else -math.inf
-    upper = max(closed, top)
+    upper = max(closed, top) if unbounded[0] is None else math.inf
     if upper == -math.inf:  # every simplex dropped: the domain has no state but the origin
         upper = 0.0
     notes = []
     converged = upper <= threshold()
+    if unbounded[0] is not None:
+        notes.append(
+            f"V_{n + 1} is infeasible at x = {np.array2string(unbounded[0], precision=6)}, a state"
+            f" of the domain (V_{n} <= c there): the row is unbounded"
+        )
     if failures[0]:
         notes.append(f"{failures[0]} simplex programs failed in the solver (halved instead)")
     if not converged:

@@ -56,9 +56,12 @@ class TailProgram:
         no input rates, reference or soft groups.
     scale : float
         The scale of the values (the sublevel ``c``): the absolute part of the margins.
+    state_rows : tuple of ndarray, optional
+        ``(A, b)``: every program is restricted to the states with ``A x <= b`` (the domain's
+        state constraints, see :func:`chmpc.certificates.verified.verify_set`).
     """
 
-    def __init__(self, problem, scale: float):
+    def __init__(self, problem, scale: float, state_rows=None):
         qp = CondensedQP(problem)
         if not qp.layout.plain or qp.soft_blocks:
             raise ConfigurationError(
@@ -95,6 +98,9 @@ class TailProgram:
         if qp.n_rows:
             rows.append(np.hstack([-qp.E, qp.G]))
             rhs.append(qp.w)
+        if state_rows is not None and len(state_rows[1]):
+            rows.append(np.hstack([state_rows[0], np.zeros((len(state_rows[1]), nu))]))
+            rhs.append(np.asarray(state_rows[1], dtype=float))
         self.Cz = np.vstack(rows) if rows else np.zeros((0, nx + nu))  # Cz [x; U] <= cz
         self.cz = np.concatenate(rhs) if rhs else np.zeros(0)
         S = np.zeros((nx + nu, nx + nu))

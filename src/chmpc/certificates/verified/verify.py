@@ -122,16 +122,40 @@ class _Values:
         return V, stage, free
 
 
-def _eig_point(values: _Values, ns, direction: np.ndarray, level: float, P: np.ndarray):
-    """A state along ``direction`` near the origin where no constraint of the tails is active."""
+def _eig_point(values: _Values, ns, direction: np.ndarray, level: float, P: np.ndarray, inside):
+    """A state of the domain along ``direction`` near the origin where no constraint is active."""
     d = direction / np.linalg.norm(direction)
     scale = math.sqrt(level / max(float(d @ P @ d), 1e-300))
     for k in range(1, 40):
         x = d * scale * 0.5**k
         _, _, free = values(x[None, :], ns)
-        if all(free[n][0] for n in ns):
+        if all(free[n][0] for n in ns) and inside(x):
             return x
     return None
+
+
+def _state_rows(prob, Vx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(A, b)``: the enforced state polytopes and barriers (``h >= 0``) that ``S`` satisfies.
+
+    Every state where the proof uses Assumption 1 satisfies them: ``x(0)`` is in ``S``, the
+    later loop states and the predicted states the proof uses are constrained successors
+    (every group with ``M_g >= 1`` has ``M_g >= M'``), and a CBF condition keeps ``h >= 0`` from
+    ``h(x(0)) >= 0`` on.  A group that a vertex of ``S`` violates is left out.
+    """
+    cons = prob.constraints
+    hp, hb, _ = cons.split(prob.horizons)
+    A, b = [], []
+    for poly, h in zip(cons.state_polytopes, hp, strict=True):
+        if h >= 1 and (Vx @ poly.H.T <= poly.h + 1e-12).all():
+            A.append(poly.H)
+            b.append(poly.h)
+    for bar, h in zip(cons.barriers, hb, strict=True):
+        if h >= 1 and (Vx @ bar.c + bar.d >= -1e-12).all():
+            A.append(-bar.c[None, :])
+            b.append(np.array([bar.d]))
+    if not A:
+        return np.zeros((0, prob.n_x)), np.zeros(0)
+    return np.vstack(A), np.concatenate(b)
 
 
 def _free_region(values: _Values, ns) -> tuple[np.ndarray, np.ndarray] | None:
@@ -246,7 +270,12 @@ def verify_set(
     c = max(float(VN.max()) * (1 + SOLVE_RTOL) + 1e-12, 1e-12)
     out.level = c
     Nmin = N - max(choices)
-    programs = {n: TailProgram(prob.tail(n), c) for n in range(Nmin, N + 1)}
+    Ax, bx = _state_rows(prob, Vx)
+
+    def inside(x: np.ndarray) -> bool:
+        return bool((Ax @ x <= bx + 1e-12 * (1 + np.abs(bx))).all())
+
+    programs = {n: TailProgram(prob.tail(n), c, (Ax, bx)) for n in range(Nmin, N + 1)}
     rows: dict = {}
 
     def row(kind: str, n: int):
@@ -255,9 +284,9 @@ def verify_set(
             ns = (n,) if kind == "7b" else (n, n + 1)
             point = None
             if direction is not None and math.isfinite(eig):
-                point = _eig_point(values, ns, direction, c, tails.P[n])
+                point = _eig_point(values, ns, direction, c, tails.P[n], inside)
             rows[kind, n] = bound_row(
-                kind, n, c, programs, values, eig, point, _free_region(values, ns),
+                kind, n, c, programs, values, eig, point, _free_region(values, ns), inside,
                 rtol=rtol, max_simplices=max_simplices,
             )  # fmt: skip
         return rows[kind, n]
