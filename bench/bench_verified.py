@@ -19,8 +19,14 @@ from pathlib import Path
 
 import numpy as np
 
-from chmpc import AffineCBF, ConstraintHorizonMPC, Constraints, InputBox, QuadraticCost
-from chmpc import double_integrator
+from chmpc import (
+    AffineCBF,
+    ConstraintHorizonMPC,
+    Constraints,
+    InputBox,
+    QuadraticCost,
+    double_integrator,
+)
 from chmpc.certificates.verified import verify_set
 from chmpc.scenarios.loader import load_scenario
 
