@@ -7,6 +7,8 @@ guarantee (J <= V_N(x0) / alpha, and the per-step decrease); an infeasible verte
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 
@@ -158,7 +160,8 @@ def test_cli_gives_a_witness_on_the_papers_set(tmp_path, capsys):
     assert [p.name for p in tmp_path.iterdir()] == ["verified_set.json"]
 
 
-@pytest.mark.parametrize("seed", range(4))
+# CHMPC_VERIFIED_EXAMPLES=200 for a larger soundness run (4 in CI)
+@pytest.mark.parametrize("seed", range(int(os.environ.get("CHMPC_VERIFIED_EXAMPLES", "4"))))
 def test_random_problems_never_break_a_guarantee(seed):
     """Soundness on random data: a guarantee is held against every sampled loop and entry."""
     rng = np.random.default_rng(100 + seed)

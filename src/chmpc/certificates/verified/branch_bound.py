@@ -34,6 +34,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from chmpc.certificates.verified.regions import (
+    kkt_point,
+    max_ratio_on_simplex,
+    region_forms,
+    same_region,
+)
 from chmpc.certificates.verified.simplices import bisect, cover_box, split_at_apex
 from chmpc.certificates.verified.tails import SOLVE_RTOL
 
@@ -67,6 +73,9 @@ class RowBound:
         Convex programs and QP solves spent.
     seconds : float
     notes : list of str
+    loosest : ndarray or None
+        The vertices (columns) of the open simplex with the largest bound: where the bound is
+        loosest (``None`` when none is open).
     """
 
     kind: str
@@ -80,6 +89,7 @@ class RowBound:
     solves: int
     seconds: float
     notes: list[str] = field(default_factory=list)
+    loosest: np.ndarray | None = None
 
     @property
     def verified(self) -> bool:
@@ -100,8 +110,9 @@ class RowBound:
 class _Vertices:
     """The vertex values of the tails a row uses, computed once per vertex."""
 
-    def __init__(self, values, ns: tuple[int, ...]):
-        self.values, self.ns = values, ns
+    def __init__(self, values, ns: tuple[int, ...], programs: dict):
+        self.values, self.ns, self.programs = values, ns, programs
+        self.kkt: dict[int, list] = {n: [] for n in ns}
         self._index: dict[bytes, int] = {}
         self.X: list[np.ndarray] = []
         self.V: dict[int, list[float]] = {n: [] for n in ns}
@@ -124,6 +135,10 @@ class _Vertices:
             self.V[n] += list(V[n])
             self.stage[n] += list(stage[n])
             self.free[n] += list(free[n])
+            prog = self.programs[n]
+            self.kkt[n] += [
+                kkt_point(prog, x) if np.isfinite(v) else None for x, v in zip(X, V[n], strict=True)
+            ]
 
     def columns(self, S: np.ndarray) -> list[int]:
         return [self._index[S[:, j].tobytes()] for j in range(S.shape[1])]
@@ -139,6 +154,7 @@ def bound_row(
     eig_point,
     region=None,
     in_domain=None,
+    P=None,
     *,
     rtol: float = 1e-3,
     max_simplices: int = 20_000,
@@ -169,6 +185,10 @@ def bound_row(
     in_domain : callable, optional
         ``in_domain(x) -> bool``: the state constraints of the domain (the programs carry them
         too, :class:`~chmpc.certificates.verified.tails.TailProgram`); default every state.
+    P : ndarray, optional
+        A positive definite form close to ``V_n`` (the Riccati ``P_n``): the domain's box is
+        taken in the coordinates that make it the identity, so that the first simplices fit
+        the domain.
     rtol : float
         Stop when every bound is within ``rtol (1 + lower)`` of the largest entry met.
     max_simplices : int
@@ -184,9 +204,10 @@ def bound_row(
     ns = (n,) if kind == "7b" else (n, n + 1)
     prog = programs[n]
     solves0 = sum(p.solves for p in programs.values())
-    verts = _Vertices(values, ns)
-    lo, hi = prog.box(level)
-    cover = cover_box(lo, hi)
+    verts = _Vertices(values, ns, programs)
+    basis = _whitening(P, prog.n_x)
+    lo, hi = prog.box(level, basis)
+    cover = [np.linalg.solve(basis, S) for S in cover_box(lo, hi)]
     if region is not None:
         cover = _split_cover(cover, *region)
     best = [-math.inf, None]
@@ -195,6 +216,7 @@ def bound_row(
     tiny = 1e-10 * level
     failures = [0]
     unbounded: list = [None]
+    probes: list = []  # maximisers of the simplices' programs: states worth sampling
     inside = in_domain if in_domain is not None else (lambda x: True)
     cap = level * (1 + SOLVE_RTOL) + prog.atol
 
@@ -226,6 +248,13 @@ def bound_row(
             return math.inf, False
 
     def _bound(S: np.ndarray, cols: list[int]) -> float:
+        kkts = {k: [verts.kkt[k][c] for c in cols] for k in ns}
+        if all(same_region(kkts[k]) for k in ns):  # the explicit law on S: exact
+            AV, Al = region_forms(programs[n], S, kkts[n])
+            num = region_forms(programs[n + 1], S, kkts[n + 1])[0] if kind == "7a" else AV
+            r = max_ratio_on_simplex(num, AV if kind == "7a" else Al)
+            if math.isfinite(r):
+                return r * (1 + SOLVE_RTOL) + SOLVE_RTOL - 1.0
         Vn = np.array([verts.V[n][c] for c in cols])
         if kind == "7b":
             caps = Vn if np.isfinite(Vn).all() else None
@@ -234,7 +263,7 @@ def bound_row(
                 if caps is None
                 else np.minimum(caps * (1 + SOLVE_RTOL) + prog.atol, cap)
             )
-            r = prog.ratio_bound(S, top, "stage", caps, level)
+            r = prog.ratio_bound(S, top, "stage", caps, level, probe=probes)
         else:
             if prog.least_value(S) > cap:
                 return -math.inf  # no state of S in the domain
@@ -242,7 +271,7 @@ def bound_row(
             if not np.isfinite(Vnum).all():  # S may hold states of D_n outside dom V_{n+1}
                 return math.inf
             top = Vnum * (1 + SOLVE_RTOL) + programs[n + 1].atol
-            r = prog.ratio_bound(S, top, "value")
+            r = prog.ratio_bound(S, top, "value", probe=probes)
         return r - 1.0 if math.isfinite(r) else r
 
     verts.add([S[:, j] for S in cover for j in range(S.shape[1])])
@@ -277,7 +306,8 @@ def bound_row(
             halves += [a, b]
             mids.append(mid)
         before = len(verts.X)
-        verts.add(mids)
+        verts.add(mids + probes)
+        probes.clear()
         for i in range(before, len(verts.X)):
             sample(i)
         for S in halves:
@@ -309,6 +339,7 @@ def bound_row(
         sum(p.solves for p in programs.values()) - solves0 + len(verts.X) * len(ns),
         time.perf_counter() - t0,
         notes,
+        heap[0][2] if heap else None,
     )
 
 
@@ -330,3 +361,17 @@ def _split_cover(cover: list[np.ndarray], A: np.ndarray, b: np.ndarray) -> list[
             continue
         out += split_at_apex(S, t)
     return out
+
+
+def _whitening(P, n: int) -> np.ndarray:
+    """``L'`` with ``P = L L'`` (``y = L'x`` has ``x'Px = |y|^2``), scaled to entries of at most 1.
+
+    The identity where ``P`` is missing or not positive definite.
+    """
+    if P is None:
+        return np.eye(n)
+    try:
+        L = np.linalg.cholesky(0.5 * (P + P.T))
+    except np.linalg.LinAlgError:
+        return np.eye(n)
+    return L.T / np.abs(L).max()

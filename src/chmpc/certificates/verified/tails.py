@@ -98,6 +98,8 @@ class TailProgram:
         if qp.n_rows:
             rows.append(np.hstack([-qp.E, qp.G]))
             rhs.append(qp.w)
+        self.n_qp_rows = sum(len(r) for r in rhs)  # the QP's own rows come first
+        self.H, self.F = qp.H, qp.F
         if state_rows is not None and len(state_rows[1]):
             rows.append(np.hstack([state_rows[0], np.zeros((len(state_rows[1]), nu))]))
             rhs.append(np.asarray(state_rows[1], dtype=float))
@@ -243,6 +245,7 @@ class TailProgram:
         caps: np.ndarray | None = None,
         level: float | None = None,
         iterations: int = 8,
+        probe: list | None = None,
     ) -> float:
         """An upper bound of ``sup (numerators' lambda) / q`` over the simplex (Dinkelbach).
 
@@ -252,6 +255,9 @@ class TailProgram:
         gives ``a'lambda / q <= rho - g / q_min``; Dinkelbach's iteration ``rho <- a'lambda / q``
         at the minimiser drives ``g`` to 0, so the bound approaches the supremum, to second
         order in the simplex's size.
+
+        ``probe``: a list that gets the state of the last maximiser (where the true ratio is
+        worth evaluating: a candidate for the supremum).
 
         Returns
         -------
@@ -283,10 +289,17 @@ class TailProgram:
             if new <= rho * (1 + 1e-9):
                 break
             rho = new
+        if probe is not None and y is not None:
+            lam = np.clip(y[: V.shape[1]], 0.0, None)
+            if lam.sum() > 0:
+                probe.append(V @ (lam / lam.sum()))
         return best
 
-    def box(self, level: float) -> tuple[np.ndarray, np.ndarray]:
-        """A box that contains ``{x : V_n(x) <= level}`` (widened by the solvers' accuracy).
+    def box(self, level: float, basis: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """A box that contains ``{basis @ x : V_n(x) <= level}`` (widened by the solvers' accuracy).
+
+        ``basis`` (n_x, n_x) is invertible (default the identity): a box in the coordinates
+        ``y = basis @ x`` (a whitening of ``V_n`` makes it much tighter than a box in ``x``).
 
         Raises
         ------
@@ -303,7 +316,7 @@ class TailProgram:
                 A, b, cones = self._linear(None)
                 Ac, bc = self._cap_cone(eye, np.zeros(0), level + slack)
                 q = np.zeros(nx + nu)
-                q[i] = sign
+                q[:nx] = sign * (np.eye(nx)[i] if basis is None else basis[i])
                 st, p, d, _ = self._solve(
                     None, q, A + [Ac], b + [bc], cones + [self._cl.SecondOrderConeT(Ac.shape[0])]
                 )

@@ -286,7 +286,7 @@ def verify_set(
             if direction is not None and math.isfinite(eig):
                 point = _eig_point(values, ns, direction, c, tails.P[n], inside)
             rows[kind, n] = bound_row(
-                kind, n, c, programs, values, eig, point, _free_region(values, ns), inside,
+                kind, n, c, programs, values, eig, point, _free_region(values, ns), inside, tails.P[n],
                 rtol=rtol, max_simplices=max_simplices,
             )  # fmt: skip
         return rows[kind, n]

@@ -1,0 +1,123 @@
+"""Exact bounds on a simplex that lies in one critical region of a tail problem.
+
+Where every vertex of a simplex ``T`` has the same active constraints (every constraint with a
+positive multiplier at some vertex is active at all of them), the interpolations of the
+vertices' optimal plans and multipliers satisfy the KKT conditions at every state of ``T``:
+primal feasibility by convexity, stationarity because it is linear in ``(x, U, nu)``, dual
+feasibility as a convex combination, and complementarity because each slack of a constraint in
+the support is linear and zero at every vertex.  So on ``T`` the optimal plan is the
+interpolation ``U(lambda) = U_V lambda`` (the law of the explicit MPC on this region), and
+``V_n``, ``l(x, mu_n(x))`` are quadratic forms of the barycentric coordinates ``lambda``.
+
+The supremum of a ratio of two quadratic forms ``lambda'A lambda / lambda'B lambda`` over the
+simplex (``B`` positive definite on it) is attained where its gradient vanishes on the face of
+the support of ``lambda``: an eigenvector of the face's ``(A_F, B_F)`` with entries of one sign.
+:func:`max_ratio_on_simplex` enumerates the faces, so it is exact (``2^(d+1) - 1`` small
+eigenproblems).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg as sla
+from scipy.optimize import nnls
+
+__all__ = ["KKTPoint", "kkt_point", "same_region", "region_forms", "max_ratio_on_simplex"]
+
+_ACTIVE_TOL = 1e-9
+_STATIONARY_TOL = 1e-8
+_NU_TOL = 1e-10
+
+
+@dataclass(frozen=True)
+class KKTPoint:
+    """The optimal plan of a tail at one state, with its multipliers and active rows."""
+
+    U: np.ndarray
+    nu: np.ndarray
+    active: np.ndarray
+
+
+def kkt_point(prog, x: np.ndarray) -> KKTPoint | None:
+    """Solve the tail's QP at ``x`` (DAQP) and recover its multipliers (``None``: no KKT point).
+
+    The multipliers solve the stationarity ``H U + F x + C_A' nu = 0`` on the active rows by
+    nonnegative least squares; a residual above ``1e-8`` relative gives ``None``.
+    """
+    import daqp
+
+    nx, k = prog.n_x, prog.n_qp_rows
+    C = prog.Cz[:k]
+    Cx, CU = C[:, :nx], C[:, nx:]
+    rhs = prog.cz[:k] - Cx @ x
+    f = prog.F @ x
+    if k:
+        sense = np.zeros(k, dtype=np.int32)
+        U, _, flag, _ = daqp.solve(prog.H, f, CU, rhs, np.full(k, -1e30), sense)
+    else:
+        U, flag = np.linalg.solve(prog.H, -f), 1
+    if flag not in (1, 2):
+        return None
+    U = np.asarray(U, dtype=float)
+    slack = rhs - CU @ U
+    scale = 1.0 + np.abs(rhs) + np.abs(CU @ U)
+    if (slack < -_ACTIVE_TOL * scale).any():
+        return None
+    active = slack <= _ACTIVE_TOL * scale
+    g = prog.H @ U + f
+    nu = np.zeros(k)
+    if active.any():
+        coef, res = nnls(CU[active].T, -g)
+        nu[active] = coef
+    else:
+        res = float(np.linalg.norm(g))
+    if res > _STATIONARY_TOL * (1.0 + np.linalg.norm(prog.H @ U) + np.linalg.norm(f)):
+        return None
+    return KKTPoint(U, nu, active)
+
+
+def same_region(points: list[KKTPoint | None]) -> bool:
+    """Whether the interpolated plans and multipliers are KKT points on the whole simplex."""
+    if any(p is None for p in points):
+        return False
+    nus = np.array([p.nu for p in points])
+    if nus.size == 0:
+        return True
+    support = (nus > _NU_TOL * (1.0 + np.abs(nus).max())).any(axis=0)
+    act = np.array([p.active for p in points])
+    return bool(act[:, support].all())
+
+
+def region_forms(prog, V: np.ndarray, points: list[KKTPoint]) -> tuple[np.ndarray, np.ndarray]:
+    """``(A_V, A_l)``: ``V_n`` and ``l(x, mu_n(x))`` on the simplex as forms of ``lambda``.
+
+    With ``z(lambda) = [V lambda; U_V lambda]``, ``V_n = 0.5 z'Wz`` and ``l = z'Sz``.
+    """
+    Z = np.vstack([V, np.array([p.U for p in points]).T])
+    AV = 0.5 * Z.T @ prog.W @ Z
+    Al = Z.T @ prog.S @ Z
+    return 0.5 * (AV + AV.T), 0.5 * (Al + Al.T)
+
+
+def max_ratio_on_simplex(A: np.ndarray, B: np.ndarray) -> float:
+    """``sup lambda'A lambda / lambda'B lambda`` over the simplex (exact; ``inf`` if B can vanish)."""
+    k = A.shape[0]
+    best = -math.inf
+    for size in range(1, k + 1):
+        for face in itertools.combinations(range(k), size):
+            f = list(face)
+            Af, Bf = A[np.ix_(f, f)], B[np.ix_(f, f)]
+            try:
+                w, vec = sla.eigh(Af, Bf)
+            except np.linalg.LinAlgError:  # B not positive definite on this face
+                return math.inf
+            for j in range(size):
+                v = vec[:, j]
+                tol = 1e-12 * np.abs(v).max()
+                if (v > tol).all() or (v < -tol).all():
+                    best = max(best, float(w[j]))
+    return best
