@@ -63,10 +63,11 @@ class TailProgram:
 
     def __init__(self, problem, scale: float, state_rows=None):
         qp = CondensedQP(problem)
-        if not qp.layout.plain or qp.soft_blocks:
+        if not qp.layout.plain or qp.soft_blocks or qp.n_var != qp.n_inputs:
             raise ConfigurationError(
-                "problem: verified set certificates need a problem without input rates,"
-                " reference or soft groups"
+                "problem: verified set certificates need a problem whose only decision"
+                " variables are the inputs (no input rates, reference, soft groups or relaxed"
+                " decay rates)"
             )
         import clarabel
 
