@@ -11,6 +11,7 @@ from scipy.linalg import solve_discrete_are
 from chmpc.control.solution import Solution
 from chmpc.control.status import SolveStatus
 from chmpc.errors import ConfigurationError
+from chmpc.model.cbf_forms import cbf_condition
 from chmpc.model.constraints import Constraints
 from chmpc.model.cost import QuadraticCost
 from chmpc.model.systems import LinearSystem
@@ -45,11 +46,12 @@ def _one_step_rows(system: LinearSystem, cons: Constraints, include_states: bool
     A, B = system.A, system.B
     G, w, E = [], [], []
     for bar in cons.barriers:
-        keep = 1.0 - bar.gamma
+        c, d, gamma = cbf_condition(bar, A, B)  # psi_{r-1} of a higher-order CBF
+        keep = 1.0 - gamma
         # c(Ax + Bu) + d >= (1-gamma)(c x + d)  <=>  -cB u <= (cA - (1-gamma)c) x + gamma d
-        G.append(-(bar.c @ B)[None, :])
-        w.append([bar.gamma * bar.d])
-        E.append((bar.c @ A - keep * bar.c)[None, :])
+        G.append(-(c @ B)[None, :])
+        w.append([gamma * d])
+        E.append((c @ A - keep * c)[None, :])
     if include_states:
         for poly in cons.state_polytopes:
             G.append(poly.H @ B)

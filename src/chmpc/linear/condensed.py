@@ -28,12 +28,15 @@ import numpy as np
 
 from chmpc._validation import no_overflow
 from chmpc.errors import ConfigurationError
+from chmpc.model.cbf_forms import RelaxedCBF, cbf_condition
 from chmpc.model.problem import MPCProblem
 
 __all__ = [
     "prediction_matrices",
     "CondensedQP",
     "SoftBlock",
+    "OmegaBlock",
+    "omega_blocks",
     "condensed_bytes",
     "soft_blocks",
     "theta_layout",
@@ -177,6 +180,7 @@ class _Rows:
     labels: tuple[tuple[str, int], ...]
     Eup: np.ndarray | None = None
     soft: tuple[tuple[int, int], ...] = ()  # (first row, rows) of each soft group
+    omega: tuple[tuple[int, int], ...] = ()  # (first row, rows) of each relaxed CBF
 
 
 def soft_blocks(problem: MPCProblem, start: int) -> tuple[SoftBlock, ...]:
@@ -202,6 +206,54 @@ def soft_blocks(problem: MPCProblem, start: int) -> tuple[SoftBlock, ...]:
         blk = SoftBlock(g.name, start, tuple(steps), rows, g.soft.l1, g.soft.l2_qp)
         out.append(blk)
         start += blk.size
+    return tuple(out)
+
+
+@dataclass(frozen=True)
+class OmegaBlock:
+    """The lifted decay-rate variables of one relaxed CBF in ``z`` (``docs/cbf_forms.md``).
+
+    ``z[start + j] = s_j = omega_j (1 - gamma) h(x(j))`` for the constrained steps
+    ``j = 0 .. steps - 1``; the condition is ``h(x(j+1)) >= s_j``, ``s_j >= 0``, with the cost
+    ``penalty (s_j - (1 - gamma) h(x(j)))^2``.
+    """
+
+    name: str
+    start: int
+    steps: int
+    gamma: float
+    penalty: float
+
+    def of(self, z: np.ndarray) -> np.ndarray:
+        """The lifted variables ``s_j`` in ``z``."""
+        return np.asarray(z[self.start : self.start + self.steps])
+
+
+def omega_blocks(problem, start: int) -> tuple[OmegaBlock, ...]:
+    """The :class:`OmegaBlock` of every relaxed CBF with a constrained step, from ``z[start]``.
+
+    Raises
+    ------
+    ConfigurationError
+        For a relaxed CBF the QP cannot carry: ``omega="barrier"`` or ``penalty_form="omega"``
+        (bilinear in ``omega`` and the predicted ``h(x(i))``; the NLP path solves those).
+    """
+    cons = problem.constraints
+    _, bh, _ = cons.split(problem.horizons)
+    out = []
+    for bar, hor in zip(cons.barriers, bh, strict=True):
+        if not isinstance(bar, RelaxedCBF):
+            continue
+        if not bar.convex:
+            raise ConfigurationError(
+                f"{bar.name}: omega={bar.omega!r} with penalty_form={bar.penalty_form!r} makes"
+                " omega h(x(i)) bilinear in the decision variables; the QP path carries one"
+                " lifted omega per step with penalty_form='scaled' (use NonlinearMPC for this"
+                " form)"
+            )
+        if hor:
+            out.append(OmegaBlock(bar.name, start, hor, bar.gamma, bar.penalty))
+            start += hor
     return tuple(out)
 
 
@@ -308,29 +360,35 @@ class CondensedQP:
                 )
         self.soft_blocks = soft_blocks(problem, nu)
         ns = sum(b.size for b in self.soft_blocks)
-        self.n_var = nv = nu + ns
+        self.omega_blocks = omega_blocks(problem, nu + ns)
+        ne = ns + sum(b.steps for b in self.omega_blocks)  # slacks and lifted omegas
+        self.n_var = nv = nu + ne
         self.F, self.Y = F, Y
-        if ns:  # slacks: their weights, and -1 in their rows
+        if ne:  # slacks: their weights, and -1 in their rows; omegas: +1 in theirs
             Hs = np.zeros((nv, nv))
             Hs[:nu, :nu] = H
-            l2 = np.concatenate([np.full(b.size, 2.0 * b.l2) for b in self.soft_blocks])
-            Hs[nu:, nu:] = np.diag(l2)
+            if ns:
+                l2 = np.concatenate([np.full(b.size, 2.0 * b.l2) for b in self.soft_blocks])
+                Hs[nu : nu + ns, nu : nu + ns] = np.diag(l2)
             H = Hs
             G = np.zeros((rows.G.shape[0], nv))
             G[:, :nu] = rows.G
             col = nu
-            for first, count in rows.soft:
-                G[first : first + count, col : col + count] = -np.eye(count)
-                col += count
+            for sign, marks in ((-1.0, rows.soft), (1.0, rows.omega)):
+                for first, count in marks:
+                    G[first : first + count, col : col + count] = sign * np.eye(count)
+                    col += count
         else:
             G = rows.G
         self.H = H
         self._theta_maps(F, Y, rows, Fr, Yr)
-        if cons.inputs is not None or ns:
+        if self.omega_blocks:
+            self._add_omega_cost()
+        if cons.inputs is not None or ne:
             lo = np.full(nu, -np.inf) if cons.inputs is None else np.tile(cons.inputs.lower, N)
             hi = np.full(nu, np.inf) if cons.inputs is None else np.tile(cons.inputs.upper, N)
-            self.lb = np.concatenate([lo, np.zeros(ns)]) if ns else lo
-            self.ub = np.concatenate([hi, np.full(ns, np.inf)]) if ns else hi
+            self.lb = np.concatenate([lo, np.zeros(ne)]) if ne else lo
+            self.ub = np.concatenate([hi, np.full(ne, np.inf)]) if ne else hi
         else:
             self.lb = self.ub = None
         self.G, self.w, self.E, self.row_labels = G, rows.w, rows.E, rows.labels
@@ -439,6 +497,41 @@ class CondensedQP:
             col += b.size
         self.Fp, self.Ep, self.Yp = Fp, Ep, Yp
 
+    def _add_omega_cost(self) -> None:
+        """``p (s_i - (1 - gamma) h(x(i)))^2`` of each lifted omega into ``H``, ``Fp``, ``Yp``.
+
+        With ``a_z'z + a_t'theta = s_i - (1 - gamma)(c x(i) + d)``: ``H += 2p a_z a_z'``,
+        ``Fp += 2p a_z a_t'``, ``Yp += p a_t a_t'``.
+        """
+        lay, cons = self.layout, self.problem.constraints
+        bars = {b.name: b for b in cons.barriers}
+        for blk in self.omega_blocks:
+            bar = bars[blk.name]
+            keep, p = 1.0 - blk.gamma, blk.penalty
+            cR = bar.c[None, :] @ self._rev
+            for i in range(blk.steps):
+                a_z = np.zeros(self.n_var)
+                a_z[: self.n_inputs] = -keep * self._gamma_rows(bar.c[None, :], i, cR)[0]
+                a_z[blk.start + i] = 1.0
+                a_t = np.zeros(lay.size)
+                a_t[0] = -keep * bar.d
+                a_t[lay.x] = -keep * (bar.c @ self._Apow[i])
+                self.H += 2.0 * p * np.outer(a_z, a_z)
+                self.Fp += 2.0 * p * np.outer(a_z, a_t)
+                self.Yp += p * np.outer(a_t, a_t)
+
+    def omegas(self, z: np.ndarray, x0: np.ndarray) -> dict[str, np.ndarray]:
+        """``omega_i = s_i / ((1 - gamma) h(x(i)))`` of each relaxed CBF (NaN where h(x(i)) = 0)."""
+        X = self.predict(x0, z)
+        bars = {b.name: b for b in self.problem.constraints.barriers}
+        out = {}
+        for blk in self.omega_blocks:
+            h = np.asarray(bars[blk.name].value(X[: blk.steps]), dtype=float)
+            den = (1.0 - blk.gamma) * h
+            with np.errstate(divide="ignore", invalid="ignore"):
+                out[blk.name] = np.where(np.abs(den) > 1e-12, blk.of(z) / den, np.nan)
+        return out
+
     def _gamma_rows(self, C: np.ndarray, i: int, CR: np.ndarray) -> np.ndarray:
         """``C @ Gamma_i`` (``x(i)``'s block row of ``Gamma``) from ``CR = C @ [A^{N-1}B .. B]``."""
         out = np.zeros((C.shape[0], self.n_inputs))
@@ -454,6 +547,7 @@ class CondensedQP:
         Apow, rev = self._Apow, self._rev
         G_parts, w_parts, E_parts, labels = [], [], [], []
         soft: list[tuple[int, int]] = []
+        omega: list[tuple[int, int]] = []  # (first row, rows) of each relaxed CBF
 
         def mark(group, count: int) -> None:  # after its rows: where a soft group's rows lie
             if getattr(group, "soft", None) is not None and count:
@@ -478,17 +572,23 @@ class CondensedQP:
                 E_parts.append(-poly.H @ Apow[i])
                 labels += [(poly.name, i)] * poly.H.shape[0]
             mark(poly, hor * poly.H.shape[0])
+        A, B = problem.system.A, problem.system.B
         for bar, hor in zip(cons.barriers, bh, strict=True):
-            keep = 1.0 - bar.gamma
-            c = bar.c[None, :]
+            cv, dv, gamma = cbf_condition(bar, A, B)  # psi_{r-1} of a higher-order CBF
+            relaxed = isinstance(bar, RelaxedCBF)
+            # relaxed: -(c x(i+1)) + s_i <= d (the +1 of s_i is put in by __init__)
+            keep = 0.0 if relaxed else 1.0 - gamma
+            c = cv[None, :]
             cR = c @ rev
-            cA = np.einsum("j,ijk->ik", bar.c, Apow[: hor + 1])  # c A^i, i = 0 .. hor
+            cA = np.einsum("j,ijk->ik", cv, Apow[: hor + 1])  # c A^i, i = 0 .. hor
             Gb = np.empty((hor, nv))
             for i in range(hor):
                 # -(c x(i+1)) + (1 - gamma) c x(i) <= gamma d
                 Gb[i] = -self._gamma_rows(c, i + 1, cR)[0] + keep * self._gamma_rows(c, i, cR)[0]
+            if relaxed and hor:
+                omega.append((sum(len(w) for w in w_parts), hor))
             G_parts.append(Gb)
-            w_parts.append(np.full(hor, bar.gamma * bar.d))
+            w_parts.append(np.full(hor, dv if relaxed else gamma * dv))
             E_parts.append(cA[1 : hor + 1] - keep * cA[:hor])
             labels += [(bar.name, i) for i in range(hor)]
             mark(bar, hor)
@@ -522,7 +622,7 @@ class CondensedQP:
             Eup = np.zeros((G.shape[0], m))
             first, block = up_rows
             Eup[first : first + block.shape[0]] = block
-        return _Rows(G, w, E, tuple(labels), Eup, tuple(soft))
+        return _Rows(G, w, E, tuple(labels), Eup, tuple(soft), tuple(omega))
 
     def _rate_rows(self, cons, G_parts, w_parts, E_parts, labels):
         """Rows of the input-rate box: ``+-(u(i) - u(i-1)) <= bound`` (``u(-1)`` in the bound)."""

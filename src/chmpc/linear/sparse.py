@@ -14,7 +14,9 @@ import numpy as np
 import scipy.sparse as sp
 
 from chmpc._validation import no_overflow
+from chmpc.errors import ConfigurationError
 from chmpc.linear.condensed import soft_blocks, theta_layout
+from chmpc.model.cbf_forms import RelaxedCBF, cbf_condition
 from chmpc.model.problem import MPCProblem
 
 __all__ = ["SparseQP", "sparse_bytes"]
@@ -176,18 +178,24 @@ class SparseQP:
             hi.append(np.tile(poly.h, hor).astype(float))
             r0 += hor * p
         for bar, hor in zip(cons.barriers, bh, strict=True):
-            keep = 1.0 - bar.gamma
+            if isinstance(bar, RelaxedCBF) and hor:
+                raise ConfigurationError(
+                    f"{bar.name}: a relaxed CBF's lifted omegas are built by the condensed QP"
+                    " only; choose a condensed solver (solver='daqp' or 'qpmad')"
+                )
+            cv, dv, gamma = cbf_condition(bar, A, B)  # psi_{r-1} of a higher-order CBF
+            keep = 1.0 - gamma
             # c x(i+1) - (1 - gamma) c x(i) >= -gamma d, i = 0 .. hor-1 (x(0) = x0 in the bound)
             if hor:
-                put(_tiled(bar.c[None, :], hor, r0, 1, nu, n))
+                put(_tiled(cv[None, :], hor, r0, 1, nu, n))
             if hor > 1:
-                put(_tiled(-keep * bar.c[None, :], hor - 1, r0 + 1, 1, nu, n))
+                put(_tiled(-keep * cv[None, :], hor - 1, r0 + 1, 1, nu, n))
             if hor:
                 coef = np.zeros(n_q)
-                coef[:n] = keep * bar.c
+                coef[:n] = keep * cv
                 lo_x[r0] = coef
             slack(bar, r0, hor, 1.0)
-            lo.append(np.full(hor, -bar.gamma * bar.d))
+            lo.append(np.full(hor, -gamma * dv))
             hi.append(np.full(hor, np.inf))
             r0 += hor
         if cons.output_polytopes:

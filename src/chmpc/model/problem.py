@@ -22,6 +22,7 @@ import numpy as np
 
 from chmpc._validation import as_int, as_vector
 from chmpc.errors import ConfigurationError
+from chmpc.model.cbf_forms import check_barrier_forms
 from chmpc.model.constraints import Constraints
 from chmpc.model.cost import QuadraticCost, StageCost
 from chmpc.model.outputs import OutputModel
@@ -250,6 +251,7 @@ class MPCProblem(ProblemBase):
             )
         outputs = check_outputs(self.outputs, self.cost, n_x, n_u)
         constraints.check_dimensions(n_x, n_u, None if outputs is None else outputs.n_y)
+        check_barrier_forms(constraints, self.system.A, self.system.B)
         N, M, horizons = resolve_horizons(self.N, self.M, constraints.state_groups)
         check_feedthrough_horizons(constraints, horizons, outputs, N)
         object.__setattr__(self, "constraints", constraints)
