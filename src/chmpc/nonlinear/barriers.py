@@ -9,6 +9,7 @@ import numpy as np
 
 from chmpc._validation import as_int, as_scalar, as_vector
 from chmpc.errors import ConfigurationError
+from chmpc.model.cbf_forms import HigherOrderCBF, RelaxedCBF
 from chmpc.model.constraints import AffineCBF
 from chmpc.model.soft import Soft, as_soft
 from chmpc.nonlinear._casadi import _as_function, _casadi, _in_sizes
@@ -148,3 +149,30 @@ def _barrier_expression(b: Barrier, x):
     if isinstance(b, AffineCBF):
         return ca.dot(ca.DM(b.c), x) + b.d
     return b.h(x)
+
+
+def check_nlp_barriers(bars) -> None:
+    """Raise :class:`ConfigurationError` for a barrier form the NLP path does not build.
+
+    A :class:`~chmpc.model.cbf_forms.HigherOrderCBF` needs ``psi_j`` affine in the state,
+    which the QP path checks on ``(A, B)``; for a nonlinear ``f`` that does not hold in general.
+    """
+    for b in bars:
+        if isinstance(b, HigherOrderCBF):
+            raise ConfigurationError(
+                f"{b.name}: a higher-order CBF is built on the QP path (ConstraintHorizonMPC),"
+                " where psi_j is affine in the state; NonlinearMPC does not build its cascade"
+            )
+
+
+def _omega_penalty(bar: RelaxedCBF, omega, h_i, step: int):
+    """The cost of a relaxed CBF's decay-rate variable at one step (``docs/cbf_forms.md``).
+
+    ``"scaled"``: ``p ((1 - gamma) h(x(i)))^2 (omega - 1)^2`` at every step; ``"omega"``:
+    ``p (omega - 1)^2`` per variable (once for ``omega="barrier"``).
+    """
+    if bar.penalty_form == "scaled":
+        return bar.penalty * ((1.0 - bar.gamma) * h_i) ** 2 * (omega - 1.0) ** 2
+    if bar.omega == "barrier" and step > 0:
+        return 0.0
+    return bar.penalty * (omega - 1.0) ** 2

@@ -17,6 +17,7 @@ from chmpc.control.controller import MPCControllerBase
 from chmpc.control.solution import Solution
 from chmpc.control.status import SolveStatus
 from chmpc.errors import ConfigurationError
+from chmpc.model.cbf_forms import RelaxedCBF
 from chmpc.model.constraints import Constraints
 from chmpc.model.cost import QuadraticCost, StageCost
 from chmpc.model.outputs import OutputModel
@@ -25,7 +26,12 @@ from chmpc.model.rates import as_u_prev
 from chmpc.model.reference import Reference
 from chmpc.model.systems import LinearSystem
 from chmpc.nonlinear._casadi import _casadi, _casadi_error, _eval_time, _first_line, _iterations
-from chmpc.nonlinear.barriers import NonlinearCBF, _barrier_expression
+from chmpc.nonlinear.barriers import (
+    NonlinearCBF,
+    _barrier_expression,
+    _omega_penalty,
+    check_nlp_barriers,
+)
 from chmpc.nonlinear.constraints import NonlinearConstraints
 from chmpc.nonlinear.cost import NonlinearCost, _stage_function, _terminal_function
 from chmpc.nonlinear.problem import NonlinearProblem
@@ -291,6 +297,19 @@ class NonlinearMPC(MPCControllerBase):
             slacks.append((sv, tag, step, rows, group.soft))
             return sv
 
+        omegas: list = []  # (symbol, barrier index, step): appended to w after the slacks
+
+        def omega_var(bar, q: int, step: int):
+            """The decay-rate variable of a relaxed CBF at one step (one per barrier: step 0)."""
+            key = 0 if bar.omega == "barrier" else step
+            for sv, qq, kk in omegas:
+                if qq == q and kk == key:
+                    return sv
+            sv = sym.sym(f"omega_{q}_{key}")
+            omegas.append((sv, q, key))
+            return sv
+
+        check_nlp_barriers(bars)
         obj = 0
         for i in range(N):
             obj = obj + stage(X[i], U[i], U[i - 1] if i else pup)
@@ -323,7 +342,12 @@ class NonlinearMPC(MPCControllerBase):
                     h_next = _barrier_expression(b, X[i + 1])
                     hvals[q] = h_next
                     sv = soft_var(b, f"b{q}", i, 1)
-                    e = h_next - (1.0 - b.gamma) * h_i
+                    rate = (1.0 - b.gamma) * h_i
+                    if isinstance(b, RelaxedCBF):  # h(x(i+1)) >= omega (1 - gamma) h(x(i))
+                        om = omega_var(b, q, i)
+                        rate = om * rate
+                        obj = obj + _omega_penalty(b, om, h_i, i)
+                    e = h_next - rate
                     g.append(e if sv is None else e + sv)
                     lbg.append(np.zeros(1))
                     ubg.append(np.full(1, np.inf))
@@ -361,6 +385,13 @@ class NonlinearMPC(MPCControllerBase):
             var_keys += [("s", tag, step, r) for r in range(rows)]
             self._slack_index.setdefault(groups[tag].name, []).append(np.arange(pos, pos + rows))
             pos += rows
+        self._omega_index: dict[str, np.ndarray] = {}
+        for sv, q, key in omegas:  # omega_i >= 0, after the slacks
+            w.append(sv)
+            var_keys.append(("w", q, key))
+            self._omega_index.setdefault(bars[q].name, []).append(pos)
+            pos += 1
+        self._omega_pos = np.array([i for v in self._omega_index.values() for i in v], np.intp)
         wv = ca.vertcat(*w)
         gv = ca.vertcat(*g) if g else sym(0, 1)
         nlp = {"x": wv, "p": p, "f": obj, "g": gv}
@@ -389,8 +420,11 @@ class NonlinearMPC(MPCControllerBase):
         self._ubg = np.concatenate(ubg) if ubg else np.zeros(0)
         lbx, ubx = np.full(nv, -np.inf), np.full(nv, np.inf)
         ns = sum(r for _, _, _, r, _ in slacks)
+        n_om = len(omegas)
         if ns:
-            lbx[nv - ns :] = 0.0  # s >= 0
+            lbx[nv - ns - n_om : nv - n_om] = 0.0  # s >= 0
+        if n_om:
+            lbx[nv - n_om :] = 0.0  # omega >= 0
         self._n_slack = ns
         stride = n + m
         self._idx_u = (np.arange(N)[:, None] * stride + np.arange(m)[None, :]).astype(np.intp)
@@ -475,7 +509,8 @@ class NonlinearMPC(MPCControllerBase):
     ) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None, str]:
         N = self.N
         prev = self._prev
-        w0 = np.zeros(self._nv)  # slacks start at zero
+        w0 = np.zeros(self._nv)  # slacks start at zero, decay-rate variables at one
+        w0[self._omega_pos] = 1.0
         if prev is None or self._warm == "cold":
             U = np.tile(self._u_cold, (N, 1))
             X = self._rollout(x, U)
@@ -638,6 +673,8 @@ class NonlinearMPC(MPCControllerBase):
         if not (np.isfinite(lam_x).all() and np.isfinite(lam_g).all()):
             lam_x, lam_g = np.zeros_like(lam_x), np.zeros_like(lam_g)
         self._prev = (wopt, lam_x, lam_g, X, U)
+        if self._omega_index:  # the decay-rate variables of the relaxed CBFs
+            info["omega"] = {k: wopt[np.array(v)] for k, v in self._omega_index.items()}
         if self._slack_index:
             slack = {
                 name: np.array([wopt[ix] for ix in parts])
