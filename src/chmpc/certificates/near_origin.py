@@ -124,7 +124,7 @@ class UnconstrainedTails:
         maps = self._maps.get(id(controller))
         if maps is None or maps[0] is not controller:
             qp, theta = _condensed(controller)
-            if qp.layout.plain:  # U = gain @ x and the rows G U - E x are linear in x
+            if _plain(qp):  # U = gain @ x and the rows G U - E x are linear in x
                 gain = -np.linalg.solve(qp.H, qp.F)
                 rows = qp.G @ gain - qp.E if qp.n_rows else None
             else:  # a set-point: theta = [1; x; rho], checked state by state
@@ -180,11 +180,20 @@ def _condensed(controller) -> tuple[CondensedQP, object]:
     return cq, lambda x: cq.theta(x, controller.u_prev, controller._rho(controller.clock))
 
 
+def _plain(qp) -> bool:
+    """``theta = [1; x]`` and ``z = U``: the unconstrained optimum is ``-H^{-1} F x``.
+
+    A relaxed CBF's lifted omegas (``docs/cbf_forms.md``) have a constant term (the barrier's
+    ``d``), so they take the general branch; at the unconstrained optimum their penalty is zero.
+    """
+    return qp.layout.plain and qp.n_var == qp.n_inputs
+
+
 def _feasible_at(theta, qp, x: np.ndarray) -> bool:
     """The feasibility check of the unconstrained optimum at one state (any QP layout)."""
-    if qp.layout.plain:
+    if _plain(qp):
         f, rhs_w, rhs_x = qp.F @ x, qp.w, qp.E @ x
-    else:  # a set-point: theta = [1; x; rho]
+    else:  # a set-point (theta = [1; x; rho]) or a relaxed CBF's lifted omegas
         th = theta(x)
         f, rhs_w, rhs_x = qp.Fp @ th, qp.Ep[:, 0], qp.Ep[:, 1:] @ th[1:]
     U = -np.linalg.solve(qp.H, f)

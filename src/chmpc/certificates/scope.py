@@ -25,6 +25,17 @@ What chmpc does not claim (this module's reasons, tested):
 * **reference trajectories**: the problem changes with the step ``k``; Theorem 1 is for a
   time-invariant problem, and a loop that follows a moving reference has no finite
   infinite-horizon cost: none is claimed;
+* **relaxed CBFs** (:class:`~chmpc.model.cbf_forms.RelaxedCBF`, ``docs/theory.md``, "The
+  CBF forms"): the decay-rate variable is an extra input whose penalty is part of every
+  ``V_n``.  Theorem 1 and the a-posteriori bound are claimed (they bound the loop's cost with
+  the penalty, ``J~ >= J``, and the certificates' ``l`` leaves the penalty out, which only
+  makes beta larger); the bracket is not: ``V_inf`` then counts the penalty and the loop's ``J``
+  does not, so ``V_inf(x0) <= J`` is not shown.  A relaxed CBF the NLP path solves with
+  ``penalty_form="omega"`` or ``omega="barrier"`` couples its steps otherwise: one omega for all
+  steps is no input of one step (the tail problem from ``x(1)`` cannot keep it), and the
+  literal penalty is not a function of the step's state and input alone; nothing is claimed;
+* **higher-order CBFs** are the affine condition on ``psi_{r-1}`` (an :class:`AffineCBF` of
+  another ``c, d``): every certificate applies;
 * **output polytopes with a feedthrough** ``D != 0``: ``y(i)`` involves the planned ``u(i)``,
   so the tail problem started at ``x(1)`` does not keep the constraint the longer problem
   put on ``(x(1), u(1))``: the suboptimality step of the proof fails, and the loop's own
@@ -37,6 +48,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from chmpc.certificates.horizons import AdmissibleHorizons, admissible_horizons
+from chmpc.model.cbf_forms import RelaxedCBF
 
 __all__ = [
     "RATES_NEED_THE_PROOF_SET",
@@ -88,6 +100,24 @@ def certificate_scope(problem) -> CertificateScope:
         )
         return CertificateScope(why, why, why)
     thm = brk = ""
+    coupled = [
+        b for b in getattr(cons, "barriers", ()) if isinstance(b, RelaxedCBF) and not b.convex
+    ]
+    if coupled:
+        why = (
+            f"relaxed CBF(s) {_names(coupled)} with omega='barrier' or penalty_form='omega': one"
+            " omega for all steps is no input of one step (the tail problem from x(1) cannot"
+            " keep it) and the literal penalty p (omega - 1)^2 is no stage cost of the step's"
+            " state and input; none is claimed"
+        )
+        return CertificateScope(why, why, why)
+    relaxed = [b for b in getattr(cons, "barriers", ()) if isinstance(b, RelaxedCBF)]
+    if relaxed:
+        brk = (
+            f"relaxed CBF(s) {_names(relaxed)}: V_inf counts the decay-rate penalty and the"
+            " loop's cost J does not, so V_inf(x0) <= J is not shown; the bracket is not"
+            " claimed"
+        )
     outputs = getattr(problem, "outputs", None)
     if outputs is not None and outputs.has_feedthrough:
         groups = getattr(cons, "output_polytopes", ())
@@ -101,7 +131,7 @@ def certificate_scope(problem) -> CertificateScope:
                 " loop's outputs y(k) are not constrained"
             )
             thm = thm or why + "; Theorem 1 is not claimed"
-            brk = why + "; the bracket is not claimed"
+            brk = brk or why + "; the bracket is not claimed"
     return CertificateScope(thm, "", brk)
 
 

@@ -16,6 +16,8 @@ from typing import Any
 
 import numpy as np
 
+from chmpc.model.cbf_forms import cbf_condition
+
 __all__ = ["feature_fields"]
 
 
@@ -105,7 +107,8 @@ def realised_violation(g, prob, X, U, T: int, Y) -> float | None:
 
     ``X`` (T+1, n) and ``U`` (T, m) are the loop's states and inputs, ``Y`` its outputs (or
     ``None``).  A polytope is measured at ``x(1) .. x(T)``, a CBF condition
-    ``(1 - gamma) h(x(k)) - h(x(k+1))`` at every applied step, an output polytope at the
+    ``(1 - gamma) h(x(k)) - h(x(k+1))`` at every applied step (a higher-order CBF: the same of
+    ``psi_{r-1}``; a relaxed CBF: ``-h(x(k+1))``), an output polytope at the
     outputs it constrains; ``> 0`` is a violation.
     """
     if T == 0:
@@ -113,6 +116,12 @@ def realised_violation(g, prob, X, U, T: int, Y) -> float | None:
     kind = type(g).__name__
     if kind == "StatePolytope":
         return float(g.violation(X[1 : T + 1]).max())
+    if kind == "RelaxedCBF":  # h(x(k+1)) >= omega (1 - gamma) h(x(k)) >= 0, omega free
+        return float(-np.asarray(g.value(X[1 : T + 1]), dtype=float).min())
+    if kind == "HigherOrderCBF":  # the condition on psi_{r-1}
+        c, d, gamma = cbf_condition(g, prob.system.A, prob.system.B)
+        psi = X[: T + 1] @ c + d
+        return float(((1.0 - gamma) * psi[:T] - psi[1 : T + 1]).max())
     if kind in ("AffineCBF", "NonlinearCBF"):
         h = np.asarray(g.value(X[: T + 1]), dtype=float).reshape(-1)
         return float(((1.0 - g.gamma) * h[:T] - h[1 : T + 1]).max())
