@@ -426,6 +426,44 @@ def with_certificate_feature(prob, x0, seed, feature):
     raise ValueError(feature)
 
 
+CBF_FORM_FEATURES = ("relaxed CBF", "higher-order CBF")
+"""The CBF forms of issue 23: scope claims Theorem 1 and the a-posteriori bound for both, the
+bracket for the higher-order CBF only (``chmpc.certificates.scope``)."""
+
+
+def with_cbf_form(prob, x0, seed, form):
+    """``prob`` with its affine CBFs in one of the forms of ``chmpc.model.cbf_forms``.
+
+    ``"relaxed CBF"``: each barrier relaxed (``gamma < 1``, a random penalty ``p`` in
+    0.05 .. 20, so that omega moves).  ``"higher-order CBF"``: each barrier replaced by one of
+    relative degree 2 (``c`` in the left null space of ``B``; none where ``B`` has full row
+    rank), with two random rates and ``d`` such that ``psi_0(x0), psi_1(x0) > 0``.
+    """
+    rng = np.random.default_rng(seed + 2 * 10**7)
+    sysm, cons = prob.system, prob.constraints
+    A, B = sysm.A, sysm.B
+    bars = []
+    for b in cons.barriers:
+        if form == "relaxed CBF":
+            gamma = min(b.gamma, 0.95)
+            p = float(np.exp(rng.uniform(np.log(0.05), np.log(20.0))))
+            bars.append(chmpc.RelaxedCBF(b.c, b.d, gamma, b.horizon, b.name, penalty=p))
+            continue
+        if form != "higher-order CBF":
+            raise ValueError(form)
+        null = np.linalg.svd(B.T)[2][B.shape[1] :]  # rows: a basis of {c : c B = 0}
+        if null.shape[0] == 0:
+            continue
+        c = rng.normal(size=null.shape[0]) @ null
+        c /= np.linalg.norm(c)
+        g1, g2 = (float(v) for v in rng.uniform(0.1, 0.7, size=2))
+        lead = (A.T @ c - (1.0 - g1) * c) @ x0  # psi_1(x0) = lead + g1 d
+        d = max(0.0, -c @ x0, -lead / g1) + float(rng.uniform(0.05, 0.4))
+        bars.append(chmpc.HigherOrderCBF(c, d, horizon=b.horizon, name=b.name, gammas=(g1, g2)))
+    cons = replace(cons, barriers=tuple(bars))
+    return chmpc.MPCProblem(sysm, prob.cost, cons, prob.N, prob.M)
+
+
 def trajectory_counterexample():
     """A loop with alpha > 0 along it but alpha J > V_N(x0): found by a seeded random search."""
     A = np.array(

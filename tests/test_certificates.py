@@ -29,9 +29,11 @@ import cvxpy as cp
 import numpy as np
 import pytest
 from helpers import (
+    CBF_FORM_FEATURES,
     CERTIFICATE_FEATURES,
     random_certificate_case,
     trajectory_counterexample,
+    with_cbf_form,
     with_certificate_feature,
 )
 from hypothesis import given, settings
@@ -62,7 +64,9 @@ def _loop(seed, group_horizons=False, state_groups=True, feature=None):
     if group_horizons == "mixed":
         group_horizons = seed % 2 == 1
     prob, x0 = random_certificate_case(seed, group_horizons, state_groups)
-    if feature is not None:
+    if feature in CBF_FORM_FEATURES:
+        prob = with_cbf_form(prob, x0, seed, feature)
+    elif feature is not None:
         prob = with_certificate_feature(prob, x0, seed, feature)
     ctrl = ConstraintHorizonMPC.from_problem(prob)
     if not ctrl.solve(x0).ok:
@@ -112,6 +116,8 @@ FAMILIES = {
     "no state constraints": dict(group_horizons=False, state_groups=False),
     # the issue-11 features for which chmpc.certificates.scope claims every certificate
     **{f: dict(group_horizons="mixed", feature=f) for f in CERTIFICATE_FEATURES},
+    # the CBF forms of issue 23 (the bracket is refused for the relaxed one)
+    **{f: dict(group_horizons="mixed", feature=f) for f in CBF_FORM_FEATURES},
 }
 
 
@@ -143,6 +149,8 @@ def test_every_certificate_that_applies_holds(family, seed):
     if post.applies:
         _check_relaxed_dp(res, post.alpha, VT)
     brk = cert.bracket
+    if family == "relaxed CBF":  # V_inf counts the omega penalty, J does not
+        assert not brk.applies and "relaxed CBF" in brk.reason
     assert brk.applies <= (res.status == "ok")  # a truncated J bounds nothing about J_inf
     if brk.applies:
         assert brk.V_full <= res.J * (1 + 1e-9) + res.T * res.tol

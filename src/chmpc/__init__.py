@@ -16,6 +16,7 @@ from chmpc.control.status import SolveStatus
 from chmpc.errors import ChmpcError, ConfigurationError, InfeasibleError, ScenarioError
 from chmpc.linear.backends.registry import SOLVERS
 from chmpc.linear.controller import ConstraintHorizonMPC
+from chmpc.model.cbf_forms import HigherOrderCBF, RelaxedCBF
 from chmpc.model.constraints import AffineCBF, Constraints, InputBox, InputPolytope, StatePolytope
 from chmpc.model.cost import QuadraticCost
 from chmpc.model.disturbance import GaussianNoise, NoiseFunction, NoiseSequence, UniformNoise
@@ -37,6 +38,7 @@ __all__ = [
     "ConstraintHorizonMPC",
     "Constraints",
     "GaussianNoise",
+    "HigherOrderCBF",
     "InfeasibleError",
     "InfeasiblePolicy",
     "InputBox",
@@ -51,6 +53,7 @@ __all__ = [
     "QuadraticCost",
     "Reference",
     "ReferenceTrajectory",
+    "RelaxedCBF",
     "SOLVERS",
     "ScenarioError",
     "Soft",

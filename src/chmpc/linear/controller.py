@@ -254,7 +254,8 @@ class ConstraintHorizonMPC(MPCControllerBase):
         self._kernel = SolveKernel(self.qp, self._backend)
         self._solve_at = self._kernel.solve_at
         self._fast = self.qp.layout.plain and self.qp.n_var == self.qp.n_inputs
-        self._n_in, self._soft = self.qp.n_inputs, bool(self.qp.soft_blocks)
+        self._n_in = self.qp.n_inputs
+        self._soft = bool(self.qp.soft_blocks) or bool(getattr(self.qp, "omega_blocks", ()))
         self._up_slot = self._kernel.u_prev if problem.has_rates else None
         if problem.target is not None:  # a set-point: its target pair stays in the kernel
             self._kernel.set_params(self.u_prev0, self._rho(0))
@@ -419,19 +420,24 @@ class ConstraintHorizonMPC(MPCControllerBase):
             text,
             self.qp,
             theta=(kern, kern.params_copy(), None if fval is not None else kern.f_copy()),
-            info=self._soft_info(z) if self._soft else {},
+            info=self._soft_info(z, x) if self._soft else {},
         )
         if params:
             self.u_prev = sol.u  # a view of this solve's own copy of the solution
         return sol
 
-    def _soft_info(self, z: np.ndarray | None) -> dict:
-        """``Solution.info`` of the soft groups: each one's slacks, and the largest."""
+    def _soft_info(self, z: np.ndarray | None, x: np.ndarray | None = None) -> dict:
+        """``Solution.info``: soft groups' slacks (and the largest), relaxed CBFs' ``"omega"``."""
         blocks = getattr(self.qp, "soft_blocks", ())
-        if not blocks or z is None:
-            return {}
-        slack = {b.name: b.of(z).copy() for b in blocks}
-        return {"slack": slack, "max_slack": max(float(v.max()) for v in slack.values())}
+        info: dict = {}
+        if z is None:
+            return info
+        if getattr(self.qp, "omega_blocks", ()) and x is not None:
+            info["omega"] = self.qp.omegas(z, x)
+        if blocks:
+            slack = {b.name: b.of(z).copy() for b in blocks}
+            info |= {"slack": slack, "max_slack": max(float(v.max()) for v in slack.values())}
+        return info
 
     def _solve_sparse(self, x: np.ndarray, t0: float, theta=None) -> Solution:
         res = self._backend.solve(x) if theta is None else self._backend.solve(x, theta)

@@ -5,6 +5,7 @@
   "dare"``) and :class:`StageCost` (what a problem minimises);
 * :mod:`~chmpc.model.constraints` -- input sets (all N steps), state polytopes and affine CBFs
   (on the constraint horizon, each group with its own optional horizon);
+* :mod:`~chmpc.model.cbf_forms` -- the relaxed decay rate and higher-order DCBFs;
 * :mod:`~chmpc.model.outputs` -- :class:`OutputModel` ``y = C x + D u`` and output polytopes;
 * :mod:`~chmpc.model.reference` -- set-points and reference trajectories, steady states;
 * :mod:`~chmpc.model.rates` -- the input-rate box;
@@ -17,6 +18,7 @@
 This wing imports nothing of chmpc but :mod:`chmpc.errors` and the validation helpers.
 """
 
+from chmpc.model.cbf_forms import HigherOrderCBF, RelaxedCBF
 from chmpc.model.constraints import AffineCBF, Constraints, InputBox, InputPolytope, StatePolytope
 from chmpc.model.cost import QuadraticCost, StageCost
 from chmpc.model.disturbance import (
@@ -39,6 +41,7 @@ __all__ = [
     "AffineCBF",
     "Constraints",
     "GaussianNoise",
+    "HigherOrderCBF",
     "InputBox",
     "InputPolytope",
     "InputRateBox",
@@ -52,6 +55,7 @@ __all__ = [
     "QuadraticCost",
     "Reference",
     "ReferenceTrajectory",
+    "RelaxedCBF",
     "Soft",
     "StageCost",
     "StatePolytope",

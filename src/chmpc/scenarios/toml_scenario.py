@@ -20,6 +20,7 @@ from chmpc._validation import as_vector
 from chmpc.errors import ConfigurationError, ScenarioError
 from chmpc.linear.backends.registry import DEFAULT_SOLVER, SOLVERS
 from chmpc.linear.controller import ConstraintHorizonMPC
+from chmpc.model.cbf_forms import HigherOrderCBF, RelaxedCBF, check_barrier_forms
 from chmpc.model.constraints import AffineCBF, Constraints, InputBox, InputPolytope, StatePolytope
 from chmpc.model.cost import QuadraticCost
 from chmpc.model.disturbance import AdditiveNoise
@@ -98,7 +99,7 @@ _V2_SECTIONS: dict[str, set[str]] = {
 _V2_KEYS_OF: dict[str, set[str]] = {
     "cost": {"Qy", "Rdu"},
     "state_constraints": {"soft"},
-    "barriers": {"soft"},
+    "barriers": {"soft", "form", "gammas", "penalty", "omega", "penalty_form"},
     "simulation": {"u_prev", "seed"},
     "horizon": {"convention"},
 }
@@ -362,17 +363,7 @@ def _build(data: dict[str, Any], source: str) -> Scenario:
         for i, t in enumerate(data.get("state_constraints", []))
     )
     bars = tuple(
-        _named(
-            f"barriers[{i}]",
-            lambda t=t, i=i: AffineCBF(
-                _array(_req(t, "c", f"barriers[{i}]"), f"barriers[{i}].c"),
-                _number(_req(t, "d", f"barriers[{i}]"), f"barriers[{i}].d"),
-                _number(_req(t, "gamma", f"barriers[{i}]"), f"barriers[{i}].gamma"),
-                horizon=_int_or_none(t.get("horizon"), f"barriers[{i}].horizon"),
-                name=_label(t.get("name", f"h{i + 1}"), f"barriers[{i}].name"),
-                soft=_soft(t, f"barriers[{i}]"),
-            ),
-        )
+        _named(f"barriers[{i}]", lambda t=t, i=i: _barrier(t, f"barriers[{i}]", i))
         for i, t in enumerate(data.get("barriers", []))
     )
     groups = [
@@ -397,6 +388,11 @@ def _build(data: dict[str, Any], source: str) -> Scenario:
     convention = _typed(hor.get("convention", "chmpc"), "horizon.convention", (str,), "a string")
     M = _named("horizon", lambda: chmpc_horizon(N, M, convention, constraints.state_groups))
     reference = _reference(data)
+    for i, g in enumerate(bars):  # a higher-order barrier's relative degree, on (A, B)
+        _named(
+            f"barriers[{i}]",
+            lambda g=g: check_barrier_forms(Constraints(barriers=(g,)), system.A, system.B),
+        )
     problem = _problem(system, cost, constraints, N, M, outputs, reference)
 
     simd = data.get("simulation", {})
@@ -517,6 +513,47 @@ def _terminal_weight(costd: dict):
             raise ScenarioError(f"cost.P: expected a matrix, a diagonal or 'dare', got {P!r}")
         return P
     return _array(P, "cost.P")
+
+
+#: ``form`` of a ``[[barriers]]`` table (version 2, ``docs/cbf_forms.md``).
+BARRIER_FORMS = ("dcbf", "relaxed", "higher_order")
+
+
+def _barrier(t: dict, where: str, i: int) -> AffineCBF:
+    """One ``[[barriers]]`` table: an AffineCBF, a RelaxedCBF or a HigherOrderCBF (``form``)."""
+    form = _typed(t.get("form", "dcbf"), f"{where}.form", (str,), "a string")
+    if form not in BARRIER_FORMS:
+        raise ScenarioError(
+            f"{where}.form: expected one of {', '.join(BARRIER_FORMS)}, got {form!r}"
+        )
+    own = {"relaxed": ("penalty", "omega", "penalty_form"), "higher_order": ("gammas",)}
+    for other, keys in own.items():
+        bad = [k for k in keys if k in t and other != form]
+        if bad:
+            raise ScenarioError(f"{where}.{bad[0]}: only for form = '{other}'")
+    common = dict(
+        horizon=_int_or_none(t.get("horizon"), f"{where}.horizon"),
+        name=_label(t.get("name", f"h{i + 1}"), f"{where}.name"),
+    )
+    c = _array(_req(t, "c", where), f"{where}.c")
+    d = _number(_req(t, "d", where), f"{where}.d")
+    if form == "higher_order":
+        if "gamma" in t:
+            raise ScenarioError(f"{where}.gamma: a higher-order barrier takes gammas = [...]")
+        gammas = _array(_req(t, "gammas", where), f"{where}.gammas")
+        soft = _soft(t, where)
+        return HigherOrderCBF(c, d, gammas=tuple(gammas), soft=soft, **common)
+    gamma = _number(_req(t, "gamma", where), f"{where}.gamma")
+    if form == "relaxed":
+        opts = {
+            k: _typed(t[k], f"{where}.{k}", (str,), "a string")
+            for k in ("omega", "penalty_form")
+            if k in t
+        }
+        if "penalty" in t:
+            opts["penalty"] = _number(t["penalty"], f"{where}.penalty")
+        return RelaxedCBF(c, d, gamma, soft=_soft(t, where), **common, **opts)
+    return AffineCBF(c, d, gamma, soft=_soft(t, where), **common)
 
 
 def _soft(table: dict, where: str):
