@@ -64,13 +64,17 @@ class DAQPBackend(_CondensedBackend):
         bl = np.concatenate(
             [np.zeros(0) if qp.lb is None else np.maximum(qp.lb, -_BIG), np.full(r, -_BIG)]
         )
+        # General rows that do not depend on U (e.g. a CBF with c B = 0 at step 0) decide
+        # feasibility by themselves; DAQP drops all-zero rows, so they are checked per solve
+        # (their index in the data vector, offset by the box rows), and left open at set-up,
+        # where their constant part alone (theta = [1; 0]) may be negative
+        zero = np.all(qp.G == 0.0, axis=1) if r else np.zeros(0, bool)
+        self._zero_rows = nb + np.flatnonzero(zero)
+        bu0 = self.data_map[: self._m, 0].copy()
+        bu0[self._zero_rows] = _BIG
         self._model = daqp.Model()
         flag = self._model.setup(
-            np.ascontiguousarray(qp.H),
-            np.zeros(qp.n_var),
-            np.ascontiguousarray(qp.G),
-            self.data_map[: self._m, 0].copy(),
-            bl,
+            np.ascontiguousarray(qp.H), np.zeros(qp.n_var), np.ascontiguousarray(qp.G), bu0, bl
         )
         flag = flag[0] if isinstance(flag, tuple) else flag
         if flag < 0:
@@ -80,12 +84,6 @@ class DAQPBackend(_CondensedBackend):
         settings.update(self.options)
         self._model.settings = settings
         self._sense0 = np.zeros(self._m, dtype=np.int32)
-        # General rows that do not depend on U (e.g. a CBF with c B = 0 at step 0) decide
-        # feasibility by themselves; DAQP drops all-zero rows, so they are checked here (their
-        # index in the data vector, offset by the box rows).
-        self._zero_rows = (
-            nb + np.flatnonzero(np.all(qp.G == 0.0, axis=1)) if r else np.zeros(0, int)
-        )
 
     def bind(self, data, z):
         """DAQP's update + solve over ``data`` (``[bupper; f]``), solution copied into ``z``."""
