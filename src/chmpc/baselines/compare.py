@@ -10,7 +10,7 @@ import numpy as np
 
 from chmpc.baselines.cbf_filter import CBFQPFilter
 from chmpc.baselines.clf_cbf import CLFCBFQP
-from chmpc.baselines.mpc_variants import DistanceConstraintMPC, with_gamma
+from chmpc.baselines.mpc_variants import CBF_FORMS, DistanceConstraintMPC, with_cbf_form, with_gamma
 from chmpc.errors import ConfigurationError
 from chmpc.linear.controller import ConstraintHorizonMPC
 from chmpc.model.problem import MPCProblem
@@ -104,15 +104,39 @@ def _row(name: str, res: ClosedLoopResult) -> dict[str, Any]:
     }
 
 
-def comparison_size(N: int, Ms: Sequence[int], clf_rates: Sequence[float] = (0.1, 0.5)) -> int:
+def comparison_size(
+    N: int, Ms: Sequence[int], clf_rates: Sequence[float] = (0.1, 0.5), forms: Sequence[str] = ()
+) -> int:
     """The number of closed loops (controllers) that :func:`compare` runs for these arguments.
 
     One CBF-QP filter, a hard and a relaxed CLF-CBF program per rate, one MPC-CBF per ``M``
     (and the full horizon ``M = N`` if it is not among them), one MPC-DC per distinct ``M``
-    and ``N``.  For progress bars that know their total before the loops run.
+    and ``N``, and one MPC per CBF form and ``M``.  For progress bars that know their total
+    before the loops run.
     """
     Ms = tuple(int(m) for m in Ms)
-    return 1 + 2 * len(clf_rates) + len(Ms) + (N not in Ms) + len(set(Ms) | {N})
+    base = 1 + 2 * len(clf_rates) + len(Ms) + (N not in Ms) + len(set(Ms) | {N})
+    return base + len(tuple(forms)) * len(Ms)
+
+
+def _form_controllers(scenario, prob, N: int, Ms, forms, penalty: float) -> list:
+    """The MPC with the scenario's CBFs in each of ``forms`` (``docs/cbf_forms.md``), per ``M``."""
+    out = []
+    for form in forms:
+        if form not in CBF_FORMS:
+            raise ConfigurationError(f"forms: expected 'relaxed' or 'higher_order', got {form!r}")
+        cons = with_cbf_form(prob.constraints, form, penalty)
+        base = MPCProblem(prob.system, prob.cost, cons, N, min(prob.M, N))
+        solver = scenario.solver
+        if form == "relaxed" and solver == "osqp":  # the lifted omegas: condensed QP only
+            solver = None
+        for m in Ms:
+            label = "relaxed" if form == "relaxed" else "higher-order"
+            ctrl = ConstraintHorizonMPC.from_problem(
+                base.with_horizons(N, m), solver, scenario.solver_options if solver else None
+            )
+            out.append((f"MPC-CBF {label} N={N} M={m}", ctrl))
+    return out
 
 
 def compare(
@@ -123,12 +147,18 @@ def compare(
     max_steps: int | None = None,
     x0=None,
     progress=None,
+    forms: Sequence[str] = (),
+    penalty: float = 1.0,
 ) -> Comparison:
     """Run every controller from the scenario's start and tabulate the closed loops.
 
     Controllers: the one-step CBF-QP filter (LQR nominal), the hard and the relaxed CLF-CBF
     programs for each CLF rate, the constraint-horizon MPC for each ``M``, the full-horizon
-    MPC-CBF (``M = N``) and MPC-DC at each ``M`` and at ``M = N``.
+    MPC-CBF (``M = N``) and MPC-DC at each ``M`` and at ``M = N``; with ``forms`` also the MPC
+    with the scenario's plain CBFs in each CBF form (``"relaxed"`` with ``penalty``,
+    ``"higher_order"`` with ``gammas = (gamma, gamma)``) for each ``M``.  The one-step
+    baselines impose a higher-order CBF's condition on ``psi_{r-1}`` and a relaxed CBF's fixed
+    rate (they have no omega).
 
     Parameters
     ----------
@@ -213,6 +243,7 @@ def compare(
                 ),
             )
         )
+    ctrls += _form_controllers(scenario, prob, N, Ms, forms, penalty)
     rows, results = [], []
     for name, c in ctrls:
         res = simulate(c, start, max_steps=steps, tol=scenario.tol, on_infeasible="stop")

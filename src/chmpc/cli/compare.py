@@ -27,7 +27,13 @@ def _cmd_compare(args, out: TextIO, info: TextIO) -> int:
 
     sc = load_scenario(args.scenario)
     cmp = compare(
-        sc, args.horizon, args.constraint_horizon, clf_rates=args.clf_rate, max_steps=args.steps
+        sc,
+        args.horizon,
+        args.constraint_horizon,
+        clf_rates=args.clf_rate,
+        max_steps=args.steps,
+        forms=args.cbf_form or (),
+        penalty=args.omega_penalty,
     )
     if args.gamma_M is not None and not args.gamma_sweep:
         raise ConfigurationError("--gamma-M: only with --gamma-sweep")
@@ -108,6 +114,21 @@ def add_parsers(sub: Any) -> None:
     )
     c.add_argument(
         "--steps", type=positive_int, metavar="T", help="step limit (default: the scenario's)"
+    )
+    c.add_argument(
+        "--cbf-form",
+        choices=("relaxed", "higher_order"),
+        nargs="+",
+        metavar="FORM",
+        help="also run the MPC with the scenario's CBFs relaxed (omega per step) or of order 2"
+        " (docs/cbf_forms.md), at each -M",
+    )
+    c.add_argument(
+        "--omega-penalty",
+        type=float,
+        default=1.0,
+        metavar="P",
+        help="penalty p of the relaxed decay rate (default: 1.0)",
     )
     c.add_argument(
         "--gamma-sweep",

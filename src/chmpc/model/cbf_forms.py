@@ -93,8 +93,7 @@ class RelaxedCBF(AffineCBF):
             )
         if self.penalty_form not in PENALTY_FORMS:
             raise ConfigurationError(
-                f"{self.name}.penalty_form: expected 'scaled' or 'omega', got"
-                f" {self.penalty_form!r}"
+                f"{self.name}.penalty_form: expected 'scaled' or 'omega', got {self.penalty_form!r}"
             )
 
     @property
