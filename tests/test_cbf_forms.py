@@ -188,8 +188,10 @@ def test_scope_of_the_relaxed_forms():
     scope = certificate_scope(_problem(B_ZOH, _wall(RelaxedCBF), 6, 2))
     assert not scope.theorem1 and not scope.a_posteriori
     assert "V_inf counts the decay-rate penalty" in scope.bracket
+    scope = certificate_scope(_problem(B_ZOH, _wall(RelaxedCBF, penalty_form="omega"), 6, 2))
+    assert not scope.theorem1 and not scope.a_posteriori and scope.bracket
     scope = certificate_scope(_problem(B_ZOH, _wall(RelaxedCBF, omega="barrier"), 6, 2))
-    assert scope.theorem1 and scope.a_posteriori and scope.bracket
+    assert scope.theorem1 and not scope.a_posteriori and scope.bracket
     assert "no input of one step" in scope.theorem1
     assert not certificate_scope(
         _problem(B_EULER, _wall(HigherOrderCBF, gammas=(0.3, 0.3)), 6, 2)

@@ -26,14 +26,15 @@ What chmpc does not claim (this module's reasons, tested):
   time-invariant problem, and a loop that follows a moving reference has no finite
   infinite-horizon cost: none is claimed;
 * **relaxed CBFs** (:class:`~chmpc.model.cbf_forms.RelaxedCBF`, ``docs/theory.md``, "The
-  CBF forms"): the decay-rate variable is an extra input whose penalty is part of every
-  ``V_n``.  Theorem 1 and the a-posteriori bound are claimed (they bound the loop's cost with
-  the penalty, ``J~ >= J``, and the certificates' ``l`` leaves the penalty out, which only
-  makes beta larger); the bracket is not: ``V_inf`` then counts the penalty and the loop's ``J``
-  does not, so ``V_inf(x0) <= J`` is not shown.  A relaxed CBF the NLP path solves with
-  ``penalty_form="omega"`` or ``omega="barrier"`` couples its steps otherwise: one omega for all
-  steps is no input of one step (the tail problem from ``x(1)`` cannot keep it), and the
-  literal penalty is not a function of the step's state and input alone; nothing is claimed;
+  CBF forms"): the decay-rate variable of a step is an extra input of that step, its penalty
+  an extra stage cost (``l~ = l + penalty >= l``) that every ``V_n`` contains.  Theorem 1 is
+  claimed (it bounds ``J~ >= J``; the certificates' ``l`` leaves the penalty out, which only
+  makes beta larger), and the a-posteriori bound (arithmetic on the values, ``V_N >= 0``); the
+  bracket is not: ``V_inf`` then counts the penalty and the loop's ``J`` does not, so
+  ``V_inf(x0) <= J`` is not shown.  With ``omega="barrier"`` (one omega for all of a barrier's
+  steps, the NLP path) no step owns the omega: the proof's suboptimality step (first input of
+  the ``n``-step optimum, then the ``n``-step optimum from its successor) would need two omegas
+  in one barrier, so Theorem 1 is not claimed either;
 * **higher-order CBFs** are the affine condition on ``psi_{r-1}`` (an :class:`AffineCBF` of
   another ``c, d``): every certificate applies;
 * **output polytopes with a feedthrough** ``D != 0``: ``y(i)`` involves the planned ``u(i)``,
@@ -100,23 +101,20 @@ def certificate_scope(problem) -> CertificateScope:
         )
         return CertificateScope(why, why, why)
     thm = brk = ""
-    coupled = [
-        b for b in getattr(cons, "barriers", ()) if isinstance(b, RelaxedCBF) and not b.convex
-    ]
-    if coupled:
-        why = (
-            f"relaxed CBF(s) {_names(coupled)} with omega='barrier' or penalty_form='omega': one"
-            " omega for all steps is no input of one step (the tail problem from x(1) cannot"
-            " keep it) and the literal penalty p (omega - 1)^2 is no stage cost of the step's"
-            " state and input; none is claimed"
-        )
-        return CertificateScope(why, why, why)
     relaxed = [b for b in getattr(cons, "barriers", ()) if isinstance(b, RelaxedCBF)]
     if relaxed:
         brk = (
             f"relaxed CBF(s) {_names(relaxed)}: V_inf counts the decay-rate penalty and the"
             " loop's cost J does not, so V_inf(x0) <= J is not shown; the bracket is not"
             " claimed"
+        )
+    shared = [b for b in relaxed if b.omega == "barrier"]
+    if shared:
+        thm = (
+            f"relaxed CBF(s) {_names(shared)} with omega='barrier': one omega for all steps is"
+            " no input of one step, so the proof's suboptimality step (the n-step optimum's first"
+            " input, then the n-step optimum from its successor) would need two omegas in one"
+            " barrier; Theorem 1 is not claimed"
         )
     outputs = getattr(problem, "outputs", None)
     if outputs is not None and outputs.has_feedthrough:
