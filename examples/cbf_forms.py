@@ -47,7 +47,7 @@ def loop(B, barrier, N, M, x0, max_steps=400):
     return simulate(ConstraintHorizonMPC.from_problem(prob), x0, max_steps, on_infeasible="stop")
 
 
-def relaxed_table(Ns=(3, 4, 5, 6, 8)):
+def relaxed_table(Ns=range(3, 9)):
     """Plain against relaxed DCBF from the fast start, M = N: ``{N: (plain, relaxed)}``."""
     x0 = np.array([-1.0, 2.0])
     wall = dict(c=[-1.0, 0.0], d=0.5, gamma=0.1, name="wall")

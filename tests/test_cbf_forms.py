@@ -19,6 +19,9 @@ The soundness family (a claimed certificate is never exceeded by the closed loop
 
 from __future__ import annotations
 
+import importlib.util
+from pathlib import Path
+
 import cvxpy as cp
 import numpy as np
 import pytest
@@ -40,6 +43,8 @@ from chmpc import (
     simulate,
 )
 from chmpc.certificates.scope import certificate_scope
+
+ROOT = Path(__file__).resolve().parents[1]
 
 PROPS = settings(max_examples=15, deadline=None, derandomize=True, database=None)
 DT = 0.1
@@ -350,3 +355,52 @@ def test_higher_order_needs_its_relative_degree():
     x = np.array([0.3, -0.7])
     h = lambda z: c0 @ z + d0  # noqa: E731
     assert c1 @ x + d1 == pytest.approx(h(A_DI @ x) - 0.8 * h(x))
+
+
+# ---------------------------------------------------------------------------------------------
+# the example and the statements of docs/cbf_forms.md
+# ---------------------------------------------------------------------------------------------
+
+
+def _example():
+    spec = importlib.util.spec_from_file_location(
+        "cbf_forms_example", ROOT / "examples" / "cbf_forms.py"
+    )
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_the_example_does_what_its_docstring_says():
+    ex = _example()
+    table = ex.relaxed_table()
+    assert sorted(table) == [3, 4, 5, 6, 7, 8]
+    for plain, relaxed in table.values():
+        assert plain.status == "infeasible" and plain.T == 0  # at x(0), for every N
+        assert relaxed.status in ("ok", "max_steps") and relaxed.min_barrier >= -1e-9
+    assert [table[N][1].status for N in (5, 6, 7, 8)] == ["ok"] * 4
+    plain, high, bar = ex.relative_degree_two()
+    assert plain.status == "infeasible" and plain.T == 5  # "infeasible after five steps"
+    assert high.status == "max_steps" and high.T == 60
+    assert bar.psi_values(ex.A, ex.B_EULER, high.states).min() >= -1e-9
+
+
+def test_relaxing_does_not_give_recursive_feasibility():
+    """docs/cbf_forms.md: from x0 = [-1, 1], penalty 10, N = M = 2 the plain loop runs 300
+    steps, the relaxed one is infeasible at step 15."""
+    x0 = np.array([-1.0, 1.0])
+    plain = simulate(
+        ConstraintHorizonMPC.from_problem(_problem(B_ZOH, _wall(), 2, 2)),
+        x0,
+        300,
+        on_infeasible="stop",
+    )
+    relaxed = simulate(
+        ConstraintHorizonMPC.from_problem(_problem(B_ZOH, _wall(RelaxedCBF, penalty=10.0), 2, 2)),
+        x0,
+        300,
+        on_infeasible="stop",
+    )
+    assert plain.status == "max_steps" and plain.T == 300
+    assert relaxed.status == "infeasible" and relaxed.T == 15
+    assert relaxed.min_barrier >= -1e-9  # infeasible, never unsafe

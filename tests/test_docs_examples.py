@@ -78,3 +78,12 @@ def test_terminal_page():
         mpc.problem.cost.P, sla.solve_discrete_are(A, B, np.diag([1.0, 0.1]), np.eye(1))
     )
     assert np.abs(ns["sol"].states[-1]).max() <= 0.05 + 1e-9
+
+
+def test_cbf_forms_page(capsys):
+    ns = _run("cbf_forms.md")
+    out = capsys.readouterr().out.splitlines()
+    assert out[0] == "AffineCBF infeasible" and out[1] == "RelaxedCBF optimal"
+    omega = ns["sol"].info["omega"]["wall"]
+    assert omega.shape == (5,) and omega[0] < 1.0 and (omega >= -1e-9).all()
+    assert out[3] == "ok True" and out[4] == "max_steps True"
