@@ -404,3 +404,163 @@ def test_relaxing_does_not_give_recursive_feasibility():
     assert plain.status == "max_steps" and plain.T == 300
     assert relaxed.status == "infeasible" and relaxed.T == 15
     assert relaxed.min_barrier >= -1e-9  # infeasible, never unsafe
+
+
+# ---------------------------------------------------------------------------------------------
+# scenario files and sweeps
+# ---------------------------------------------------------------------------------------------
+
+SCENARIO = """
+version = 2
+name = "cbf-forms"
+[system]
+A = [[1.0, 0.1], [0.0, 1.0]]
+B = [[0.0], [0.1]]
+[cost]
+Q = [[1.0, 0.0], [0.0, 0.1]]
+R = [[0.1]]
+[inputs]
+lower = [-2.0]
+upper = [2.0]
+[[barriers]]
+name = "floor"
+form = "higher_order"
+c = [-1.0, 0.0]
+d = -0.3
+gammas = [0.2, 0.2]
+[[barriers]]
+name = "ceiling"
+form = "relaxed"
+c = [1.0, 0.0]
+d = 3.0
+gamma = 0.5
+penalty = 5.0
+horizon = 2
+[horizon]
+N = 10
+M = 1
+[simulation]
+x0 = [-1.5, 1.0]
+max_steps = 40
+"""
+
+SWEEP = """
+version = 1
+name = "cbf-forms"
+[scenario]
+file = "cbf_forms.toml"
+[grid]
+N = [6, 10]
+M = [1]
+gamma = [0.2, 1.0]
+[compute]
+certificate = true
+"""
+
+
+def test_scenario_file_and_sweep_with_the_forms(tmp_path):
+    from chmpc.baselines.mpc_variants import with_gamma
+    from chmpc.certificates import analyze
+    from chmpc.scenarios.loader import load_scenario
+    from chmpc.studies.run import run_sweep
+    from chmpc.studies.spec import load_sweep_spec
+
+    (tmp_path / "cbf_forms.toml").write_text(SCENARIO)
+    sc = load_scenario(str(tmp_path / "cbf_forms.toml"))
+    floor, ceiling = sc.problem.constraints.barriers
+    assert isinstance(floor, HigherOrderCBF) and floor.gammas == (0.2, 0.2)
+    assert (
+        isinstance(ceiling, RelaxedCBF) and ceiling.penalty == 5.0 and sc.problem.horizons == (1, 2)
+    )
+    (tmp_path / "sweep.toml").write_text(SWEEP)
+    rep = run_sweep(
+        load_sweep_spec(tmp_path / "sweep.toml"),
+        tmp_path / "s.db",
+        workers=1,
+        progress=False,
+        keep_results=True,
+    )
+    assert rep.points_computed == 4
+    for r in rep.results:  # each point equals a fresh controller of the scenario at (N, M, gamma)
+        cons = with_gamma(sc.problem.constraints, r.gamma)
+        bars = cons.barriers
+        assert bars[0].gammas == (r.gamma, r.gamma)
+        assert isinstance(bars[1], RelaxedCBF) == (r.gamma < 1.0)
+        prob = MPCProblem(sc.problem.system, sc.problem.cost, cons, r.N, r.M)
+        ctrl = ConstraintHorizonMPC.from_problem(prob)
+        cl = simulate(ctrl, np.array(r.x0), sc.max_steps, sc.tol, "stop")
+        assert (r.status, r.T, r.J, r.min_barrier) == (cl.status, cl.T, cl.J, cl.min_barrier)
+        assert r.cert_theorem_applies == analyze(ctrl, cl).theorem_applies
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ('form = "relaxed"', "barriers[0].gammas: only for form = 'higher_order'"),
+        ('form = "stacked"', "barriers[0].form: expected one of dcbf, relaxed, higher_order"),
+        ("B = [[0.005], [0.1]]", "barriers[0].floor: psi_0 depends on the input"),
+    ],
+)
+def test_scenario_errors_name_the_key(tmp_path, change, message):
+    from chmpc.errors import ScenarioError
+    from chmpc.scenarios.loader import load_scenario
+
+    key = change.split(" =")[0]
+    text = SCENARIO.replace('form = "higher_order"', change) if key == "form" else SCENARIO
+    if key == "B":
+        text = text.replace("B = [[0.0], [0.1]]", change)
+    (tmp_path / "s.toml").write_text(text)
+    with pytest.raises(ScenarioError, match=message.replace("[", r"\[").replace("]", r"\]")):
+        load_scenario(str(tmp_path / "s.toml"))
+
+
+def test_comparison_with_the_forms(tmp_path, capsys):
+    from helpers import run_cli
+
+    from chmpc.baselines.compare import compare, comparison_size
+    from chmpc.scenarios.loader import load_scenario
+
+    text = SCENARIO.replace('form = "higher_order"', "gamma = 0.2").replace(
+        "gammas = [0.2, 0.2]\n", ""
+    )
+    text = text.replace('form = "relaxed"\n', "").replace("penalty = 5.0\n", "")
+    path = tmp_path / "plain.toml"
+    path.write_text(text)
+    sc = load_scenario(str(path))
+    assert all(type(b) is AffineCBF for b in sc.problem.constraints.barriers)
+    cmp = compare(sc, Ms=[1, 2], forms=("relaxed", "higher_order"), penalty=5.0)
+    assert len(cmp.rows) == comparison_size(10, [1, 2], forms=("relaxed", "higher_order"))
+    rows = {r["name"]: r for r in cmp.rows}
+    for M in (1, 2):  # each form's row is the loop of a controller built here with that form
+        for label, bars in (
+            (
+                "relaxed",
+                [
+                    RelaxedCBF(b.c, b.d, b.gamma, b.horizon, b.name, penalty=5.0)
+                    for b in sc.problem.constraints.barriers
+                ],
+            ),
+            (
+                "higher-order",
+                [
+                    HigherOrderCBF(
+                        b.c, b.d, horizon=b.horizon, name=b.name, gammas=(b.gamma, b.gamma)
+                    )
+                    for b in sc.problem.constraints.barriers
+                ],
+            ),
+        ):
+            cons = Constraints(sc.problem.constraints.inputs, barriers=bars)
+            ctrl = ConstraintHorizonMPC.from_problem(
+                MPCProblem(sc.problem.system, sc.problem.cost, cons, 10, M)
+            )
+            cl = simulate(ctrl, sc.x0, sc.max_steps, sc.tol, "stop")
+            row = rows[f"MPC-CBF {label} N=10 M={M}"]
+            assert (row["status"], row["steps"]) == (cl.status, cl.T)
+            assert row["closed_loop_cost"] == cl.J and row["min_barrier"] == cl.min_barrier
+    assert rows["MPC-CBF N=10 M=1"]["status"] == "infeasible"  # the plain form at relative degree 2
+    assert rows["MPC-CBF higher-order N=10 M=1"]["safe"]
+    rc, out, err = run_cli(
+        capsys, "compare", path, "-M", "1", "--cbf-form", "higher_order", "--steps", "20"
+    )
+    assert rc == 0 and "MPC-CBF higher-order N=10 M=1" in out + err

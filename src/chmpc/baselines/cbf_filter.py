@@ -131,11 +131,13 @@ class CBFQPFilter:
         self._model = daqp.Model()
         if self._bu.size == 0:
             return
+        bu0 = self._bu.copy()  # rows without u are checked per solve: open at set-up
+        bu0[self._nb + self._zero_rows] = _BIG
         self._model.setup(
             np.ascontiguousarray(self._H),
             np.zeros(m),
             np.ascontiguousarray(self._G),
-            self._bu.copy(),
+            bu0,
             self._bl.copy(),
         )
         settings = self._model.settings
