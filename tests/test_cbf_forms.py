@@ -564,3 +564,20 @@ def test_comparison_with_the_forms(tmp_path, capsys):
         capsys, "compare", path, "-M", "1", "--cbf-form", "higher_order", "--steps", "20"
     )
     assert rc == 0 and "MPC-CBF higher-order N=10 M=1" in out + err
+
+
+def test_the_forms_get_panels_of_their_own():
+    from chmpc.reports.figures import trajectory_panels
+
+    x0 = np.array([-1.0, 1.0])
+    names = ["MPC-CBF N=4 M=2", "MPC-CBF relaxed N=4 M=2", "MPC-CBF higher-order N=4 M=2"]
+    bars = [_wall(), _wall(RelaxedCBF), _beyond(HigherOrderCBF, gammas=(0.2, 0.2))]
+    systems = [B_ZOH, B_ZOH, B_EULER]
+    loops = [
+        simulate(
+            ConstraintHorizonMPC.from_problem(_problem(B, b, 4, 2)), x0, 5, on_infeasible="stop"
+        )
+        for B, b in zip(systems, bars, strict=True)
+    ]
+    fams = [p["family"] for p in trajectory_panels(names, loops)]
+    assert fams == ["MPC-CBF relaxed", "MPC-CBF higher-order", "MPC-CBF"]

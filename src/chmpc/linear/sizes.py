@@ -6,7 +6,8 @@ the number of constraint rows:
 * with ``solver=None`` (the default of :class:`~chmpc.linear.controller.ConstraintHorizonMPC`)
   the condensed QP and DAQP are used up to :data:`CONDENSED_MAX_VARIABLES` decision
   variables (``N m``), the sparse QP and OSQP beyond (the controller's ``solver_note`` says so);
-  an explicitly chosen solver is always used;
+  an explicitly chosen solver is always used; a problem with a relaxed CBF keeps the
+  condensed QP (the sparse one does not carry its lifted omegas);
 * a horizon whose estimated memory exceeds the machine's physical memory is a
   :class:`~chmpc.errors.ConfigurationError` that names ``N``, raised before any allocation.
 """
@@ -19,6 +20,7 @@ from chmpc.errors import ConfigurationError
 from chmpc.linear.backends.registry import DEFAULT_SOLVER, SOLVERS
 from chmpc.linear.condensed import condensed_bytes, theta_layout
 from chmpc.linear.sparse import sparse_bytes
+from chmpc.model.cbf_forms import RelaxedCBF
 from chmpc.model.problem import MPCProblem
 
 __all__ = ["CONDENSED_MAX_VARIABLES", "SPARSE_SOLVERS", "choose_solver", "memory_limit"]
@@ -56,7 +58,8 @@ def _rows(problem: MPCProblem) -> tuple[int, int, int]:
     for bar, hor in zip(cons.barriers, bh, strict=True):
         rows += hor
         per_step += 1
-        slacks += hor if bar.soft is not None else 0
+        # a soft barrier's slacks, a relaxed one's lifted omegas (both one per step)
+        slacks += hor if bar.soft is not None or isinstance(bar, RelaxedCBF) else 0
     rows += sum(t.H.shape[0] for t in cons.terminal_polytopes)
     return rows, per_step, slacks
 
@@ -96,7 +99,8 @@ def choose_solver(problem: MPCProblem, solver: str | None, options: dict | None)
     note = ""
     if solver is None:
         solver = DEFAULT_SOLVER
-        if n_var > CONDENSED_MAX_VARIABLES and not options:
+        relaxed = any(isinstance(b, RelaxedCBF) for b in problem.constraints.barriers)
+        if n_var > CONDENSED_MAX_VARIABLES and not options and not relaxed:
             solver = "osqp"
             note = (
                 f"solver osqp (sparse QP) chosen for N = {N}: the condensed QP would have "

@@ -531,8 +531,17 @@ def plot_gamma_sweep(sweep: dict, title: str = ""):
     return fig
 
 
-FAMILIES = ("CBF-QP filter", "CLF-CBF QP", "MPC-CBF", "MPC-DC")
-"""The controller families of a comparison, by the start of their names (one panel each)."""
+FAMILIES = (
+    "CBF-QP filter",
+    "CLF-CBF QP",
+    "MPC-CBF relaxed",
+    "MPC-CBF higher-order",
+    "MPC-CBF",
+    "MPC-DC",
+)
+"""The controller families of a comparison, by the start of their names (one panel each; the
+first family whose name starts a controller's name takes it, so the CBF forms precede
+``MPC-CBF``)."""
 
 
 def trajectory_panels(
