@@ -581,3 +581,16 @@ def test_the_forms_get_panels_of_their_own():
     ]
     fams = [p["family"] for p in trajectory_panels(names, loops)]
     assert fams == ["MPC-CBF relaxed", "MPC-CBF higher-order", "MPC-CBF"]
+
+
+def test_safe_set_samples_keep_every_level_of_the_cascade():
+    from chmpc.studies.sampling import SafeSet
+
+    bar = _beyond(HigherOrderCBF, gammas=(0.2, 0.2))
+    cons = Constraints(inputs=BOX, barriers=[bar])
+    box = dict(lower=[-3.0, -3.0], upper=[3.0, 3.0])
+    X = SafeSet(cons, 2, system=LinearSystem(A_DI, B_EULER), **box).sample(200, seed=4)
+    psi = bar.psi_values(A_DI, B_EULER, X)
+    assert psi.min() >= -1e-9
+    Xh = SafeSet(cons, 2, **box).sample(200, seed=4)  # h >= 0 only: some starts have psi_1 < 0
+    assert bar.value(Xh).min() >= -1e-9 and bar.psi_values(A_DI, B_EULER, Xh)[:, 1].min() < 0

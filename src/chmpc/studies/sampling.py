@@ -25,6 +25,7 @@ import numpy as np
 from scipy.optimize import linprog
 
 from chmpc.errors import ConfigurationError
+from chmpc.model.cbf_forms import HigherOrderCBF
 from chmpc.model.constraints import Constraints
 
 __all__ = ["SafeSet", "METHODS", "resolve_coordinates", "grid_states"]
@@ -123,6 +124,10 @@ class SafeSet:
     default_bound : float, optional
         Where the set is unbounded and no bound is given, use ``-default_bound`` /
         ``default_bound`` instead of raising.
+    system : LinearSystem, optional
+        With it, a :class:`~chmpc.model.cbf_forms.HigherOrderCBF` also keeps
+        ``psi_j(x) >= margin`` for ``j = 1 .. r - 1`` (the starts from which its cascade keeps
+        ``h >= 0``); without it only ``h >= margin``.
 
     Raises
     ------
@@ -142,6 +147,7 @@ class SafeSet:
         margin: float = 0.0,
         state_names: Sequence[str] | None = None,
         default_bound: float | None = None,
+        system=None,
     ):
         if not isinstance(constraints, Constraints):
             raise ConfigurationError(
@@ -175,9 +181,14 @@ class SafeSet:
             rhs.append(poly.h)
             labels += [poly.name] * poly.H.shape[0]
         for bar in constraints.barriers:
-            rows.append(-bar.c[None, :])
-            rhs.append(np.array([bar.d - self.margin]))
-            labels.append(bar.name)
+            # psi_0 = h, and with the system a higher-order CBF's psi_1 .. psi_{r-1} as well
+            levels = [(bar.c, bar.d)]
+            if system is not None and isinstance(bar, HigherOrderCBF):
+                levels = bar.cascade(system.A, system.B)
+            for j, (c, d) in enumerate(levels):
+                rows.append(-np.asarray(c)[None, :])
+                rhs.append(np.array([d - self.margin]))
+                labels.append(bar.name if j == 0 else f"{bar.name} (psi_{j})")
         if rows:
             A = np.vstack(rows)
             b = np.concatenate(rhs)

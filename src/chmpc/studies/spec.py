@@ -708,7 +708,17 @@ def _states_block(b: Any, where: str, sc, names: Sequence[str], seed: int) -> np
     if not _is_num(margin):
         raise ConfigurationError(f"{where}.margin: expected a number, got {margin!r}")
     try:
-        ss = SafeSet(sc.problem.constraints, n, coords, base, lower, upper, float(margin), names)
+        ss = SafeSet(
+            sc.problem.constraints,
+            n,
+            coords,
+            base,
+            lower,
+            upper,
+            float(margin),
+            names,
+            system=sc.problem.system if hasattr(sc.problem.system, "A") else None,
+        )
         return ss.sample(
             K,
             _int(b.get("seed", seed), f"{where}.seed", 0),
