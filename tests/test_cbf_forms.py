@@ -255,6 +255,31 @@ def test_nlp_omega_per_barrier_is_one_variable_and_keeps_safety():
     assert om >= -1e-8 and (h[1:] >= om * 0.9 * h[:-1] - 1e-6).all() and h.min() >= -1e-6
 
 
+def test_nlp_literal_penalty_certificates_hold_along_the_loop():
+    """omega per step with p (omega - 1)^2 (the NLP path): Theorem 1 (one bound per inequality)
+    and the a-posteriori bound are claimed; their conclusions hold along the loop."""
+    from chmpc.certificates import analyze
+
+    dt = 0.2
+    A = np.array([[1.0, dt], [0.0, 1.0]])
+    system = LinearSystem(A, np.array([[0.5 * dt**2], [dt]]))
+    bar = RelaxedCBF([1.0, 0.0], 0.3, 0.1, name="wall", penalty=2.0, penalty_form="omega")
+    cons = Constraints(inputs=BOX, barriers=[bar])
+    ctrl = _nlp(MPCProblem(system, COST, cons, 5, 3))
+    x0 = np.array([0.5, -1.0])
+    assert ctrl.solve(x0).info["omega"]["wall"].max() < 0.9  # the relaxation is used
+    loop = simulate(ctrl, x0, max_steps=100, tol=1e-6, on_infeasible="stop")
+    assert loop.status == "ok" and loop.min_barrier >= -1e-7
+    cert = analyze(ctrl, loop, bracket=False)
+    sharp, post = cert.per_inequality, cert.a_posteriori
+    assert sharp.applies and post.applies
+    for alpha in (sharp.alpha, post.alpha):
+        assert alpha > 0 and alpha * loop.J <= loop.open_loop_value * (1 + 1e-9)
+    V = loop.values  # V_N(x(k)), k = 0 .. T-1: the decrease the a-posteriori alpha claims
+    slack = 1e-9 * (1 + np.abs(V[:-1]))
+    assert (V[:-1] - V[1:] >= post.alpha * loop.stage_costs[:-1] - slack).all()
+
+
 def test_nlp_refuses_the_higher_order_cbf():
     pytest.importorskip("casadi")
     with pytest.raises(ConfigurationError, match="QP path"):
