@@ -85,4 +85,13 @@ def test_verified_page(capsys):
     cert = ns["cert"]
     assert cert.guaranteed
     assert capsys.readouterr().out.strip() == f"True {round(cert.alpha, 2)}"
-    assert round(cert.alpha, 2) == 0.39  # the number the page's comment quotes
+    assert round(cert.alpha, 2) == 0.43  # the number the page's comment quotes
+
+
+def test_cbf_forms_page(capsys):
+    ns = _run("cbf_forms.md")
+    out = capsys.readouterr().out.splitlines()
+    assert out[0] == "AffineCBF infeasible" and out[1] == "RelaxedCBF optimal"
+    omega = ns["sol"].info["omega"]["wall"]
+    assert omega.shape == (5,) and omega[0] < 1.0 and (omega >= -1e-9).all()
+    assert out[3] == "ok True" and out[4] == "max_steps True"

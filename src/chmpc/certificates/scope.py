@@ -25,6 +25,18 @@ What chmpc does not claim (this module's reasons, tested):
 * **reference trajectories**: the problem changes with the step ``k``; Theorem 1 is for a
   time-invariant problem, and a loop that follows a moving reference has no finite
   infinite-horizon cost: none is claimed;
+* **relaxed CBFs** (:class:`~chmpc.model.cbf_forms.RelaxedCBF`, ``docs/theory.md``, "The
+  CBF forms"): the decay-rate variable of a step is an extra input of that step, its penalty
+  an extra stage cost (``l~ = l + penalty >= l``) that every ``V_n`` contains.  Theorem 1 is
+  claimed (it bounds ``J~ >= J``; the certificates' ``l`` leaves the penalty out, which only
+  makes beta larger), and the a-posteriori bound (arithmetic on the values, ``V_N >= 0``); the
+  bracket is not: ``V_inf`` then counts the penalty and the loop's ``J`` does not, so
+  ``V_inf(x0) <= J`` is not shown.  With ``omega="barrier"`` (one omega for all of a barrier's
+  steps, the NLP path) no step owns the omega: the proof's suboptimality step (first input of
+  the ``n``-step optimum, then the ``n``-step optimum from its successor) would need two omegas
+  in one barrier, so Theorem 1 is not claimed either;
+* **higher-order CBFs** are the affine condition on ``psi_{r-1}`` (an :class:`AffineCBF` of
+  another ``c, d``): every certificate applies;
 * **output polytopes with a feedthrough** ``D != 0``: ``y(i)`` involves the planned ``u(i)``,
   so the tail problem started at ``x(1)`` does not keep the constraint the longer problem
   put on ``(x(1), u(1))``: the suboptimality step of the proof fails, and the loop's own
@@ -37,6 +49,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from chmpc.certificates.horizons import AdmissibleHorizons, admissible_horizons
+from chmpc.model.cbf_forms import RelaxedCBF
 
 __all__ = [
     "RATES_NEED_THE_PROOF_SET",
@@ -88,6 +101,21 @@ def certificate_scope(problem) -> CertificateScope:
         )
         return CertificateScope(why, why, why)
     thm = brk = ""
+    relaxed = [b for b in getattr(cons, "barriers", ()) if isinstance(b, RelaxedCBF)]
+    if relaxed:
+        brk = (
+            f"relaxed CBF(s) {_names(relaxed)}: V_inf counts the decay-rate penalty and the"
+            " loop's cost J does not, so V_inf(x0) <= J is not shown; the bracket is not"
+            " claimed"
+        )
+    shared = [b for b in relaxed if b.omega == "barrier"]
+    if shared:
+        thm = (
+            f"relaxed CBF(s) {_names(shared)} with omega='barrier': one omega for all steps is"
+            " no input of one step, so the proof's suboptimality step (the n-step optimum's first"
+            " input, then the n-step optimum from its successor) would need two omegas in one"
+            " barrier; Theorem 1 is not claimed"
+        )
     outputs = getattr(problem, "outputs", None)
     if outputs is not None and outputs.has_feedthrough:
         groups = getattr(cons, "output_polytopes", ())
@@ -101,7 +129,7 @@ def certificate_scope(problem) -> CertificateScope:
                 " loop's outputs y(k) are not constrained"
             )
             thm = thm or why + "; Theorem 1 is not claimed"
-            brk = why + "; the bracket is not claimed"
+            brk = brk or why + "; the bracket is not claimed"
     return CertificateScope(thm, "", brk)
 
 
