@@ -185,3 +185,31 @@ def test_random_problems_never_break_a_guarantee(seed):
         for x0 in np.random.default_rng(seed).uniform(-w, w, size=(15, 2)):
             loop = simulate(mpc, x0)
             assert cert.alpha * loop.J <= loop.open_loop_value * (1 + 1e-9) + 1e-12
+
+
+def test_a_relaxed_cbf_is_refused_with_its_reason():
+    from chmpc import RelaxedCBF
+
+    system = double_integrator(1, dt=0.2)
+    h = RelaxedCBF(c=[1.0, 0.0], d=1.0, gamma=0.5, name="h", penalty=10.0)
+    cons = Constraints(inputs=InputBox([-1.0], [1.0]), barriers=[h])
+    mpc = ConstraintHorizonMPC(system, QuadraticCost(Q=[1, 1], R=[1]), cons, N=5, M=2)
+    with pytest.raises(ChmpcError, match="relaxed decay rates"):
+        verify_set(mpc, BOX)
+
+
+def test_a_higher_order_cbf_is_verified_without_assuming_h_is_kept():
+    from chmpc import HigherOrderCBF, LinearSystem
+    from chmpc.certificates.verified.verify import _state_rows
+
+    system = LinearSystem(A=[[1.0, 0.2], [0.0, 1.0]], B=[[0.0], [0.2]])  # Euler: relative degree 2
+    h = HigherOrderCBF(c=[1.0, 0.0], d=1.0, gammas=(0.5, 0.5), name="h")
+    cons = Constraints(inputs=InputBox([-1.0], [1.0]), barriers=[h])
+    mpc = ConstraintHorizonMPC(system, QuadraticCost(Q=[1, 1], R=[1]), cons, N=8, M=3)
+    assert _state_rows(mpc.problem, BOX)[0].shape[0] == 0  # h >= 0 is not a domain constraint
+    cert = verify_set(mpc, 0.4 * BOX, rtol=5e-2, max_simplices=1500)
+    assert cert.guaranteed
+    if cert.guaranteed:
+        for x0 in np.random.default_rng(3).uniform(-0.2, 0.2, size=(10, 2)):
+            loop = simulate(mpc, x0)
+            assert cert.alpha * loop.J <= loop.open_loop_value * (1 + 1e-9)

@@ -35,6 +35,7 @@ from chmpc.certificates.verified.tails import SOLVE_RTOL, TailProgram
 from chmpc.control.status import SolveStatus
 from chmpc.errors import ConfigurationError
 from chmpc.linear.controller import ConstraintHorizonMPC
+from chmpc.model.constraints import AffineCBF
 from chmpc.model.cost import QuadraticCost
 from chmpc.model.problem import MPCProblem
 
@@ -150,7 +151,8 @@ def _state_rows(prob, Vx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
             A.append(poly.H)
             b.append(poly.h)
     for bar, h in zip(cons.barriers, hb, strict=True):
-        if h >= 1 and (Vx @ bar.c + bar.d >= -1e-12).all():
+        plain = type(bar) is AffineCBF  # a higher-order CBF keeps psi_{r-1} >= 0, not h itself
+        if plain and h >= 1 and (Vx @ bar.c + bar.d >= -1e-12).all():
             A.append(-bar.c[None, :])
             b.append(np.array([bar.d]))
     if not A:
