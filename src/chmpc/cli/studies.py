@@ -289,8 +289,16 @@ def _cmd_certify_set(args, out: TextIO, info: TextIO) -> int:
         raise ConfigurationError(
             f"--base: expected {ref.scenario.problem.n_x} values (the full state), got {len(base)}"
         )
+    the_set = {
+        "coords": coords,
+        "base": base,
+        "lower": args.lower,
+        "upper": args.upper,
+        "margin": args.margin,
+        "default_bound": args.default_bound,
+    }
     if args.verified:
-        return _verified_set(args, ref, coords, base, out, info)
+        return _verified_set(args, ref, the_set, out, info)
     cert = certify_set(
         ref,
         args.horizon,
@@ -298,13 +306,8 @@ def _cmd_certify_set(args, out: TextIO, info: TextIO) -> int:
         args.samples,
         args.seed,
         method=args.method,
-        coords=coords,
-        base=base,
-        lower=args.lower,
-        upper=args.upper,
-        margin=args.margin,
-        default_bound=args.default_bound,
         db=args.db,
+        **the_set,
         **run_kwargs(args),
     )
     info.write(cert.format())
@@ -315,7 +318,7 @@ def _cmd_certify_set(args, out: TextIO, info: TextIO) -> int:
     return 0
 
 
-def _verified_set(args, ref, coords, base, out: TextIO, info: TextIO) -> int:
+def _verified_set(args, ref, the_set: dict, out: TextIO, info: TextIO) -> int:
     """``certify-set --verified``: the guarantee over the set (or a witness)."""
     import json
 
@@ -326,14 +329,9 @@ def _verified_set(args, ref, coords, base, out: TextIO, info: TextIO) -> int:
         ref,
         args.horizon,
         args.constraint_horizon,
-        coords=coords,
-        base=base,
-        lower=args.lower,
-        upper=args.upper,
-        margin=args.margin,
-        default_bound=args.default_bound,
         rtol=args.rtol,
         max_simplices=args.max_simplices,
+        **the_set,
     )
     info.write(cert.format())
     if args.out:
