@@ -323,7 +323,7 @@ def test_counterexample_of_the_trajectory_estimate():
     post = analyze(ctrl, res).a_posteriori
     assert not post.applies or post.alpha * res.J <= res.open_loop_value * (1 + 1e-9)
     # and the table says that the estimate failed on this loop (it printed "holds: yes")
-    from chmpc.cli.analyze import certificate_table
+    from chmpc.certificates.summary import certificate_table
 
     row = next(
         line

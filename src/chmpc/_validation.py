@@ -189,6 +189,48 @@ def no_overflow(what: str):
     return wrap
 
 
+def fmt(v: float | None, spec: str = ".6g") -> str:
+    """Format a number for the text summaries (``n/a`` for ``None``)."""
+    return "n/a" if v is None else format(v, spec)
+
+
 def short_number(value: float | None) -> str:
     """A number as a repr shows it: six significant digits, ``None`` as is."""
     return "None" if value is None else format(value, ".6g")
+
+
+class Summary(str):
+    """The text table of a result (what the CLI prints for it), as returned by ``summary()``.
+
+    A ``str`` in every respect; its ``repr`` is the text itself, so that an interactive
+    session shows the table, not one long quoted line.
+    """
+
+    __slots__ = ()
+
+    def __repr__(self) -> str:
+        """The text itself (without a trailing newline)."""
+        return str(self).rstrip("\n")
+
+
+def duration(seconds: float | None) -> str:
+    """A measured time in a unit that reads well: ``812.4 us``, ``14.3 ms``, ``2.51 s``.
+
+    Parameters
+    ----------
+    seconds : float or None
+        The time; ``None`` or a value that is not finite: nothing was measured.
+
+    Returns
+    -------
+    str
+        ``"-"`` where nothing was measured; microseconds below 1 ms, milliseconds below
+        1 s, seconds above.
+    """
+    if seconds is None or not math.isfinite(seconds):
+        return "-"
+    if seconds < 1e-3:
+        return f"{seconds * 1e6:.1f} us"
+    if seconds < 1.0:
+        return f"{seconds * 1e3:.1f} ms"
+    return f"{seconds:.3g} s"

@@ -8,9 +8,11 @@ from typing import Any
 
 import numpy as np
 
+from chmpc._validation import Summary, short_number
 from chmpc.baselines.cbf_filter import CBFQPFilter
 from chmpc.baselines.clf_cbf import CLFCBFQP
 from chmpc.baselines.mpc_variants import DistanceConstraintMPC, with_gamma
+from chmpc.baselines.summary import comparison_table
 from chmpc.errors import ConfigurationError
 from chmpc.linear.controller import ConstraintHorizonMPC
 from chmpc.model.problem import MPCProblem
@@ -51,6 +53,20 @@ class Comparison:
     rows: list[dict[str, Any]]
     results: list[ClosedLoopResult] = field(repr=False, default_factory=list)
     gamma_sweep: dict[str, Any] | None = None
+
+    def __repr__(self) -> str:
+        """One line: the scenario, the horizons and the lowest-cost controller."""
+        best = self.lowest_cost()
+        low = "None" if best is None else f"{best['name']!r} (J={short_number(best['closed_loop_cost'])})"
+        gs = "" if self.gamma_sweep is None else ", gamma_sweep=True"
+        return (
+            f"Comparison(scenario={self.scenario!r}, N={self.N}, Ms={list(self.Ms)},"
+            f" controllers={len(self.rows)}, lowest_cost={low}{gs})"
+        )
+
+    def summary(self) -> Summary:
+        """The table ``chmpc compare`` prints (:func:`chmpc.baselines.summary.comparison_table`)."""
+        return Summary(comparison_table(self))
 
     def to_dict(self, include_times: bool = True) -> dict[str, Any]:
         """JSON-ready: ``scenario``, ``N``, ``M``, ``controllers`` (the rows), ``gamma_sweep``.

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from chmpc._validation import as_int, as_scalar, finite_or_none, short_number
+from chmpc._validation import Summary, as_int, as_scalar, finite_or_none, short_number
 from chmpc.certificates.a_posteriori import APosterioriBound, a_posteriori_bound
 from chmpc.certificates.beta import DENOMINATOR_TOL, RatioEvaluator, ValueTable
 from chmpc.certificates.bracket import OptimalityBracket, optimality_bracket
@@ -27,6 +27,7 @@ from chmpc.certificates.per_inequality import PerInequality
 from chmpc.certificates.per_inequality import assemble as per_inequality_of
 from chmpc.certificates.proof_set import ProofSetData, evaluate_proof_set
 from chmpc.certificates.scope import certificate_scope, theorem1_horizons
+from chmpc.certificates.summary import certificate_table
 from chmpc.certificates.theorem1 import (
     alpha_from_beta,
     beta_threshold,
@@ -162,6 +163,7 @@ class Certificate:
     bracket: OptimalityBracket | None = None
     per_inequality: PerInequality | None = None
     extras: dict = field(default_factory=dict)
+    """E.g. ``nonlinear`` (the NLP path's loop) and ``entries`` (over states)."""
 
     @property
     def is_certificate(self) -> bool:
@@ -187,6 +189,10 @@ class Certificate:
         if brk is not None:
             parts.append(f"bracket_ratio={f(brk.ratio if brk.applies else None)}")
         return f"Certificate({', '.join(parts)})"
+
+    def summary(self) -> Summary:
+        """The table ``chmpc analyze`` prints (:func:`chmpc.certificates.summary.certificate_table`)."""
+        return Summary(certificate_table(self, nonlinear=self.extras.get("nonlinear", False)))
 
     def to_dict(self, include_matrix: bool = True) -> dict[str, Any]:
         """A JSON-ready dict (NaN and inf entries of the matrices become ``null``)."""
@@ -391,6 +397,8 @@ def _assemble(
         }
         for c in cands
     ]
+    # the NLP path's certificates assume that IPOPT's local optima are global (summary marks them)
+    extra["extras"] = {"nonlinear": not isinstance(ev.problem, MPCProblem), **extra.get("extras", {})}
     return Certificate(
         N=N,
         M=M,

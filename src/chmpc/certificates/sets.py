@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from chmpc._validation import finite_or_none, short_number
+from chmpc._validation import Summary, finite_or_none, short_number
 from chmpc.certificates.horizons import AdmissibleHorizons
 from chmpc.certificates.per_inequality import per_row_alpha
 from chmpc.certificates.theorem1 import (
@@ -195,6 +195,10 @@ class SetCertificate:
             "x0_per_inequality_bound_estimate": self.x0_sharp_bound,
             "what_the_bound_means": WHAT_THE_BOUND_MEANS,
         }
+
+    def summary(self) -> Summary:
+        """The text ``chmpc certify-set`` prints (:meth:`format`)."""
+        return Summary(self.format())
 
     def format(self) -> str:
         """Human-readable summary."""

@@ -10,6 +10,8 @@ import time
 from pathlib import Path
 from typing import Any, TextIO
 
+from chmpc._validation import fmt
+
 __all__ = [
     "FILE_OPTIONS",
     "paper_note",
@@ -183,11 +185,6 @@ def write_json(doc: dict[str, Any], target: str | None, stdout: TextIO) -> None:
         stdout.write(text + "\n")
     else:
         Path(target).write_text(text + "\n")
-
-
-def fmt(v: float | None, spec: str = ".6g") -> str:
-    """Format a number for the summaries (``n/a`` for ``None``)."""
-    return "n/a" if v is None else format(v, spec)
 
 
 def one_line(exc: BaseException) -> str:

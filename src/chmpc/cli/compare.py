@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -22,6 +21,7 @@ __all__ = ["add_parsers"]
 
 def _cmd_compare(args, out: TextIO, info: TextIO) -> int:
     from chmpc.baselines.compare import compare, gamma_sweep
+    from chmpc.baselines.summary import comparison_table
     from chmpc.reports.comparison import write_comparison
     from chmpc.scenarios.loader import load_scenario
 
@@ -36,57 +36,12 @@ def _cmd_compare(args, out: TextIO, info: TextIO) -> int:
         if M > cmp.N:
             raise ConfigurationError(f"--gamma-M: must satisfy M <= N = {cmp.N}, got {M}")
         cmp.gamma_sweep = gamma_sweep(sc, cmp.N, M, max_steps=args.steps)
-    info.write(f"scenario {sc.name}: N={cmp.N}, M in {list(cmp.Ms)}\n")
-    info.write(uncertainty_note(sc, used=False))
-    info.write(
-        f"  {'controller':34s} {'status':10s} {'J':>10s} {'margin':>9s} {'steps':>6s} {'inf/rel':>8s}"
-        f" {'max|u|':>7s} {'median':>9s} {'p90':>9s}\n"
-    )
-    for r in cmp.rows:
-        med = "-" if r["solve_time_median_s"] is None else f"{r['solve_time_median_s'] * 1e6:.1f}us"
-        p90 = "-" if r["solve_time_p90_s"] is None else f"{r['solve_time_p90_s'] * 1e6:.1f}us"
-        J = r["closed_loop_cost"] if r["status"] in ("ok", "max_steps") else None
-        info.write(
-            f"  {r['name']:34s} {r['status']:10s} {dash(J, '10.4f'):>10s}"
-            f" {dash(r['min_barrier'], '9.4g'):>9s} {r['steps']:6d}"
-            f" {r['infeasible_steps']:>3d}/{r['relaxed_steps']:<4d}"
-            f" {dash(r['max_abs_input'], '7.3f'):>7s} {med:>9s} {p90:>9s}\n"
-        )
-    best = cmp.lowest_cost()
-    if best is not None:
-        info.write(
-            f"  lowest cost among safe, converged loops: {best['name']} (J = {best['closed_loop_cost']:.4f})\n"
-        )
-    if cmp.gamma_sweep is not None:
-        _print_gamma(cmp.gamma_sweep, info)
+    info.write(comparison_table(cmp, note=uncertainty_note(sc, used=False)))
     write_json(cmp.to_dict(), args.json, out)
     if args.out:
         files = write_comparison(cmp, sc, Path(args.out))
         info.write("  wrote " + ", ".join(str(p) for p in files) + "\n")
     return 0
-
-
-def dash(v: float | None, spec: str) -> str:
-    """``v`` formatted, or ``-`` where nothing was measured (``None`` or not finite)."""
-    return "-" if v is None or not math.isfinite(v) else format(v, spec)
-
-
-def _print_gamma(gs: dict, info: TextIO) -> None:
-    from chmpc.reports.figures import gamma_sweep_series
-
-    series = gamma_sweep_series(gs)
-    info.write(f"  gamma sweep at N={gs['N']}, M={gs['M']} (J / margin; - where none):\n")
-    info.write(f"  {'gamma':>6s}" + "".join(f"  {n[:30]:>30s}" for n in series) + "\n")
-    for i, g in enumerate(gs["gamma"]):
-        cells = []
-        for d in series.values():
-            cell = (
-                f"{dash(d['J'][i], '.4f')} / {dash(d['margin'][i], '.4g')}"
-                if d["outcome"][i] in ("ok",) or d["margin"][i] is not None
-                else d["outcome"][i]
-            )
-            cells.append(f"  {cell:>30s}")
-        info.write(f"  {g:6g}" + "".join(cells) + "\n")
 
 
 def add_parsers(sub: Any) -> None:

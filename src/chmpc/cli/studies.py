@@ -299,6 +299,7 @@ def _cmd_map(args, out: TextIO, info: TextIO) -> int:
     from chmpc.reports.map_figures import write_map
     from chmpc.studies.maps import feasibility_map
     from chmpc.studies.scenario_ref import resolve_scenario
+    from chmpc.studies.summary import map_table
 
     ref = resolve_scenario(args.scenario)
     if len(args.grid) > 2:
@@ -322,31 +323,10 @@ def _cmd_map(args, out: TextIO, info: TextIO) -> int:
         **run_kwargs(args),
     )
     doc = fmap.to_dict()
-    info.write(
-        f"scenario {fmap.scenario}: {fmap.xs.size} x {fmap.ys.size} starts over"
-        f" {fmap.names[0]} in [{fmap.xs[0]:g}, {fmap.xs[-1]:g}], {fmap.names[1]} in"
-        f" [{fmap.ys[0]:g}, {fmap.ys[-1]:g}]\n"
-    )
     sc = ref.scenario
     random = any(getattr(sc, k) is not None for k in ("disturbance", "measurement_noise"))
     seed = (0 if sc.seed is None else sc.seed) if random else None  # the map's spec seed is 0
-    info.write(uncertainty_note(sc, used=True, seed=seed))
-    info.write(
-        f"  {'N':>4s} {'M':>4s} {'feasible':>9s} {'converged':>10s} {'infeas. at start':>17s} {'J min':>10s} {'J max':>10s}\n"
-    )
-    for s in doc["settings"]:
-        jmin = "-" if s["J_min"] is None else f"{s['J_min']:.5g}"
-        jmax = "-" if s["J_max"] is None else f"{s['J_max']:.5g}"
-        info.write(
-            f"  {s['N']:4d} {s['M']:4d} {s['feasible']:5d}/{s['points']:<3d} {s['converged']:10d}"
-            f" {s['infeasible_at_start']:17d} {jmin:>10s} {jmax:>10s}\n"
-        )
-    if fmap.report is not None and fmap.report.skipped_pairs:
-        info.write(
-            "  skipped (N, M) with M > N: "
-            + ", ".join(f"({n}, {m})" for n, m in fmap.report.skipped_pairs)
-            + "\n"
-        )
+    info.write(map_table(fmap, note=uncertainty_note(sc, used=True, seed=seed)))
     if args.out:
         info.write(f"  writing map.csv, map.json and 3 heat maps (PNG, SVG) to {args.out} ...\n")
         info.flush()

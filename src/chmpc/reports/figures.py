@@ -11,6 +11,7 @@ matplotlib.rcParams["svg.hashsalt"] = "chmpc"  # deterministic SVG ids
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+from chmpc.baselines.summary import gamma_sweep_series  # noqa: E402
 from chmpc.model.constraints import Constraints  # noqa: E402
 from chmpc.reports.labels import input_labels, output_labels, state_labels, time_label  # noqa: E402
 from chmpc.simulation.result import ClosedLoopResult  # noqa: E402
@@ -421,66 +422,6 @@ def save_figure(fig, stem) -> list:
         save_clean(fig, fh, format="svg", metadata={"Date": None, "Creator": None})
     plt.close(fig)
     return [png, svg]
-
-
-def _outcome(status: str, steps: int) -> str:
-    """Why a run has no value: ``"infeasible at step 3"``, ``"no convergence in 200 steps"``."""
-    if status == "ok":
-        return "ok"
-    if status == "max_steps":
-        return f"no convergence in {steps} steps"
-    return f"{status} at step {steps}"
-
-
-def gamma_sweep_series(sweep: dict) -> dict[str, dict]:
-    """What the gamma-sweep figure draws, per controller (the data behind the plot).
-
-    A converged loop gives its cost J and its margin (the smallest barrier value); a loop that
-    did not converge gives its margin but no J; a loop stopped by a failed solve gives
-    neither: it is drawn as a failure marker, never as a value (the barrier value at the state
-    where it stopped is not a safety margin of a closed loop).
-
-    Parameters
-    ----------
-    sweep : dict
-        From :func:`chmpc.baselines.compare.gamma_sweep`.
-
-    Returns
-    -------
-    dict
-        Per controller name: ``gamma`` (list), ``J`` and ``margin`` (lists, ``None`` where
-        nothing is drawn), ``outcome`` (one text per gamma: ``"ok"``, ``"infeasible at step
-        0"``, ``"no convergence in T steps"``), ``failed`` (the gammas of the failure markers)
-        and ``unconverged`` (the gammas where only J is missing).
-    """
-    g = [float(v) for v in sweep["gamma"]]
-    out = {}
-    for name, d in sweep["controllers"].items():
-        J, margin, outcome, failed, unconverged = [], [], [], [], []
-        for gi, j, mb, st, T in zip(
-            g, d["J"], d["min_barrier"], d["status"], d["steps"], strict=True
-        ):
-            outcome.append(_outcome(st, T))
-            if st == "ok":
-                J.append(j)
-                margin.append(mb)
-            elif st == "max_steps":
-                J.append(None)
-                margin.append(mb)
-                unconverged.append(gi)
-            else:
-                J.append(None)
-                margin.append(None)
-                failed.append(gi)
-        out[name] = {
-            "gamma": g,
-            "J": J,
-            "margin": margin,
-            "outcome": outcome,
-            "failed": failed,
-            "unconverged": unconverged,
-        }
-    return out
 
 
 def plot_gamma_sweep(sweep: dict, title: str = ""):

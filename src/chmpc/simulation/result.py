@@ -7,8 +7,9 @@ from typing import Any
 
 import numpy as np
 
-from chmpc._validation import finite_or_none, short_number
+from chmpc._validation import Summary, finite_or_none, short_number
 from chmpc.control.status import SolveStatus
+from chmpc.simulation.summary import closed_loop_summary
 
 __all__ = ["SAFETY_TOL", "ClosedLoopResult", "deferred_values"]
 
@@ -204,6 +205,10 @@ class ClosedLoopResult:
             f"ClosedLoopResult(status={self.status!r}, T={self.T}, J={J}, N={self.N}, M={self.M},"
             f" safe={self.safe}, controller={self.controller!r})"
         )
+
+    def summary(self) -> Summary:
+        """The text ``chmpc simulate`` prints for this loop (:mod:`chmpc.simulation.summary`)."""
+        return Summary(closed_loop_summary(self))
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict (the schema of ``chmpc simulate --json``)."""

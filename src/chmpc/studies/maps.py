@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from chmpc._validation import finite_or_none
+from chmpc._validation import Summary, finite_or_none, short_number
 from chmpc.errors import ConfigurationError
 from chmpc.studies.plan import plan_sweep
 from chmpc.studies.records import PointResult
@@ -17,6 +17,7 @@ from chmpc.studies.run import run_sweep
 from chmpc.studies.sampling import grid_states, resolve_coordinates
 from chmpc.studies.scenario_ref import ScenarioRef, resolve_scenario
 from chmpc.studies.spec import ComputeOptions, SweepSpec
+from chmpc.studies.summary import map_table
 
 __all__ = ["STATUS_CODES", "DEFAULT_WINDOW", "MAX_POINTS", "FeasibilityMap", "feasibility_map"]
 
@@ -90,6 +91,20 @@ class FeasibilityMap:
     report: Any = None
     state_names: tuple[str, ...] = ()
     state_units: tuple[str, ...] = ()
+
+    def __repr__(self) -> str:
+        """One line: the grid, the settings and the share of feasible starts of each."""
+        share = ", ".join(
+            f"({N}, {M}): {short_number(self.fraction_feasible(N, M))}" for N, M in self.settings
+        )
+        return (
+            f"FeasibilityMap(scenario={self.scenario!r}, grid={self.xs.size}x{self.ys.size} over"
+            f" {self.names[0]}, {self.names[1]}, feasible share per (N, M)={{{share}}})"
+        )
+
+    def summary(self) -> Summary:
+        """The table ``chmpc map`` prints (:func:`chmpc.studies.summary.map_table`)."""
+        return Summary(map_table(self))
 
     def fraction_feasible(self, N: int, M: int) -> float:
         """Share of the grid from which the closed loop stays feasible."""

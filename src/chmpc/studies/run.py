@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TextIO
 
+from chmpc._validation import Summary, short_number
 from chmpc.studies.executors import _executor, check_executor_args
 from chmpc.studies.plan import SweepPlan, default_chunk, default_workers, make_tasks, plan_sweep
 from chmpc.studies.records import PointResult
@@ -109,6 +110,18 @@ class SweepReport:
     def solves_per_second(self) -> float | None:
         """QP solves per second of ``loop_seconds``."""
         return self.solves / self.loop_seconds if self.loop_seconds > 0 else None
+
+    def __repr__(self) -> str:
+        """One line: the points, what this run computed, and where (``results`` stay in the field)."""
+        return (
+            f"SweepReport(name={self.name!r}, points={self.points_total},"
+            f" already_stored={self.points_done_before}, computed={self.points_computed},"
+            f" executor={self.executor!r}, seconds={short_number(self.seconds)}, db={self.db!r})"
+        )
+
+    def summary(self) -> Summary:
+        """The text ``chmpc sweep`` prints at the end (:meth:`format`)."""
+        return Summary(self.format())
 
     def format(self) -> str:
         """The short summary printed at the end of ``chmpc sweep``."""

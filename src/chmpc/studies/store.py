@@ -13,6 +13,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any, get_type_hints
 
+from chmpc._validation import Summary
 from chmpc.errors import ChmpcError, ConfigurationError
 from chmpc.studies.records import PointResult, TaskRecord
 
@@ -136,6 +137,18 @@ class StoreSummary:
     runs: list[dict[str, Any]] = field(default_factory=list)
     compute_seconds: float = 0.0
     solves: int = 0
+
+    def __repr__(self) -> str:
+        """One line: the store, its sweep and how many points are done."""
+        return (
+            f"StoreSummary(path={self.path!r}, sweep={self.meta.get('name')!r},"
+            f" points_done={self.points_done}, points_total={self.points_total},"
+            f" settings={len(self.settings)})"
+        )
+
+    def summary(self) -> Summary:
+        """The text ``chmpc results`` prints (:meth:`format`)."""
+        return Summary(self.format())
 
     def format(self) -> str:
         """Human-readable text."""
