@@ -234,3 +234,27 @@ def duration(seconds: float | None) -> str:
     if seconds < 1.0:
         return f"{seconds * 1e3:.1f} ms"
     return f"{seconds:.3g} s"
+
+
+def did_you_mean(word: str, choices: Sequence[str]) -> str:
+    """``" (did you mean 'paper'?)"`` for a misspelt ``word``, or ``""`` where none is close.
+
+    Parameters
+    ----------
+    word : str
+        What the user wrote.
+    choices : sequence of str
+        What is allowed.
+
+    Returns
+    -------
+    str
+        The closest choice by :func:`difflib.get_close_matches` (ratio >= 0.6), as a clause
+        to append to an error message; ``""`` when none is close or ``word`` is a choice.
+    """
+    import difflib
+
+    if word in choices:
+        return ""
+    close = difflib.get_close_matches(str(word), [str(c) for c in choices], n=1)
+    return f" (did you mean '{close[0]}'?)" if close else ""

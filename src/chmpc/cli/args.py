@@ -10,7 +10,7 @@ import time
 from pathlib import Path
 from typing import Any, TextIO
 
-from chmpc._validation import fmt
+from chmpc._validation import did_you_mean, fmt
 
 __all__ = [
     "FILE_OPTIONS",
@@ -43,6 +43,16 @@ class Parser(argparse.ArgumentParser):
 
     def error(self, message: str):  # noqa: D102
         self.exit(2, f"{self.prog}: error: {message}\n")
+
+    def _check_value(self, action, value):
+        """Argparse's check of a choice, with the closest choice where one is close."""
+        try:
+            super()._check_value(action, value)
+        except argparse.ArgumentError as exc:
+            hint = did_you_mean(str(value), [str(c) for c in action.choices or ()])
+            if not hint:
+                raise
+            raise argparse.ArgumentError(action, f"{exc.message}{hint}") from None
 
 
 def scenario_args(p: argparse.ArgumentParser, several_M: bool = False) -> None:
@@ -81,6 +91,66 @@ def uncertainty_args(p: argparse.ArgumentParser) -> None:
         help="leave out the scenario's [plant], [disturbance] and [measurement_noise]: the"
         " nominal closed loop",
     )
+
+
+def gamma_value(text: str) -> float:
+    """Argument type: a CBF decay rate, ``0 < gamma <= 1``."""
+    v = finite_float(text)
+    if not 0.0 < v <= 1.0:
+        raise argparse.ArgumentTypeError(f"expected a decay rate with 0 < gamma <= 1, got {v:g}")
+    return v
+
+
+def start_args(p: argparse.ArgumentParser) -> None:
+    """Add ``--x0`` (the initial state) and ``--gamma`` (every barrier's decay rate) to ``p``."""
+    p.add_argument(
+        "--x0",
+        type=finite_float,
+        nargs="+",
+        metavar="X",
+        help="the initial state, one number per state (default: the scenario's simulation.x0)",
+    )
+    p.add_argument(
+        "--gamma",
+        type=gamma_value,
+        metavar="G",
+        help="the CBF decay rate of every barrier, 0 < G <= 1 (default: the scenario's)",
+    )
+
+
+def apply_start(sc, args) -> tuple[Any, Any, str]:
+    """The scenario with ``--gamma`` applied, and ``--x0`` checked against its state.
+
+    Returns ``(scenario, x0, note)``; ``x0`` is ``None`` without ``--x0`` (the scenario's
+    start); ``note`` says in lines what was overridden (``""``: nothing).  Raises :class:`ConfigurationError` naming the
+    option: ``--x0`` with the wrong number of values, ``--gamma`` for a scenario without
+    barriers.
+    """
+    from chmpc.errors import ConfigurationError
+
+    note = ""
+    x0 = getattr(args, "x0", None)
+    if x0 is not None:
+        n = sc.problem.n_x
+        if len(x0) != n:
+            names = ", ".join(getattr(sc, "state_names", ()) or ())
+            raise ConfigurationError(
+                f"--x0: expected {n} numbers (the state{': ' + names if names else ''}),"
+                f" got {len(x0)}"
+            )
+        note += f"  start x0 = [{', '.join(f'{v:g}' for v in x0)}] (--x0)\n"
+    gamma = getattr(args, "gamma", None)
+    if gamma is not None:
+        from dataclasses import replace
+
+        from chmpc.baselines.mpc_variants import with_gamma
+
+        cons = sc.problem.constraints
+        if not getattr(cons, "barriers", ()):
+            raise ConfigurationError(f"--gamma: scenario '{sc.name}' has no barrier (CBF)")
+        sc = replace(sc, problem=replace(sc.problem, constraints=with_gamma(cons, gamma)))
+        note += f"  gamma = {gamma:g} for every barrier (--gamma)\n"
+    return sc, x0, note
 
 
 def uncertainty_note(sc, used: bool, seed: int | None = None) -> str:
@@ -135,7 +205,7 @@ def out_path(text: str) -> str:
 
 
 #: The options that name one output file (``'-'``: standard output where it is allowed).
-FILE_OPTIONS = ("json", "csv", "parquet")
+FILE_OPTIONS = ("json", "csv", "parquet", "plot")
 
 
 def preflight_outputs(args) -> None:

@@ -6,6 +6,7 @@ import re
 import tomllib
 from importlib import resources
 
+from chmpc._validation import did_you_mean
 from chmpc.errors import ScenarioError
 
 __all__ = ["builtin_scenarios", "builtin_scenario_text"]
@@ -34,8 +35,9 @@ def builtin_scenario_text(name: str) -> tuple[str, str]:
     """
     res = _DATA.joinpath(f"{name}.toml") if _NAME.fullmatch(name) else None
     if res is None or not res.is_file():
-        names = ", ".join(builtin_scenarios())
+        known = list(builtin_scenarios())
         raise ScenarioError(
-            f"scenario: no file '{name}' and no built-in scenario of that name (built-in: {names})"
+            f"scenario: no file '{name}' and no built-in scenario of that name"
+            f"{did_you_mean(name, known)} (built-in: {', '.join(known)})"
         )
     return res.read_text(), f"builtin:{name}"

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from chmpc._validation import as_int, as_scalar
+from chmpc._validation import as_int, as_scalar, did_you_mean
 from chmpc.errors import ConfigurationError, ScenarioError
 from chmpc.linear.backends.registry import DEFAULT_SOLVER
 from chmpc.linear.controller import ConstraintHorizonMPC
@@ -254,7 +254,8 @@ def load_python_scenario(path: str | Path) -> PythonScenario | Scenario:
             unknown = sorted(set(out) - known)
             if unknown:
                 raise ConfigurationError(
-                    f"{unknown[0]}: unknown key (allowed: {', '.join(sorted(known))})"
+                    f"{unknown[0]}: unknown key{did_you_mean(unknown[0], sorted(known))}"
+                    f" (allowed: {', '.join(sorted(known))})"
                 )
             out = PythonScenario(**out)
     except ScenarioError:

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from chmpc._validation import as_vector
+from chmpc._validation import as_vector, did_you_mean
 from chmpc.errors import ConfigurationError, ScenarioError
 from chmpc.linear.backends.registry import DEFAULT_SOLVER, SOLVERS
 from chmpc.linear.controller import ConstraintHorizonMPC
@@ -271,7 +271,10 @@ def _check_keys(table: Any, allowed: set[str], where: str) -> dict:
     unknown = sorted(set(table) - allowed)
     if unknown:
         key = f"{where}.{unknown[0]}" if where else unknown[0]
-        raise ScenarioError(f"{key}: unknown key (allowed here: {', '.join(sorted(allowed))})")
+        raise ScenarioError(
+            f"{key}: unknown key{did_you_mean(unknown[0], sorted(allowed))}"
+            f" (allowed here: {', '.join(sorted(allowed))})"
+        )
     return table
 
 

@@ -23,6 +23,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+from chmpc._validation import did_you_mean
 from chmpc.errors import ConfigurationError, ScenarioError
 from chmpc.model.disturbance import AdditiveNoise, GaussianNoise, NoiseSequence, UniformNoise
 from chmpc.model.systems import LinearSystem
@@ -134,7 +135,8 @@ def _table(value: Any, where: str, allowed: set[str]) -> dict:
     bad = sorted(set(value) - allowed)
     if bad:
         raise ConfigurationError(
-            f"{where}.{bad[0]}: unknown key (allowed here: {', '.join(sorted(allowed))})"
+            f"{where}.{bad[0]}: unknown key{did_you_mean(bad[0], sorted(allowed))}"
+            f" (allowed here: {', '.join(sorted(allowed))})"
         )
     return value
 

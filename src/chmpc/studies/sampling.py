@@ -24,6 +24,7 @@ from collections.abc import Sequence
 import numpy as np
 from scipy.optimize import linprog
 
+from chmpc._validation import did_you_mean
 from chmpc.errors import ConfigurationError
 from chmpc.model.constraints import Constraints
 
@@ -69,7 +70,10 @@ def resolve_coordinates(coords, names: Sequence[str], key: str = "coordinates") 
             elif c.isdigit() and int(c) < n:
                 i = int(c)
             else:
-                raise ConfigurationError(f"{key}: unknown state {c!r} (states: {', '.join(names)})")
+                raise ConfigurationError(
+                    f"{key}: unknown state {c!r}{did_you_mean(c, list(names))}"
+                    f" (states: {', '.join(names)})"
+                )
         else:
             raise ConfigurationError(f"{key}: expected state names or indices, got {c!r}")
         if i in out:

@@ -11,6 +11,7 @@ from typing import Any
 
 import numpy as np
 
+from chmpc._validation import did_you_mean
 from chmpc.errors import ConfigurationError, ScenarioError
 from chmpc.scenarios.toml_file import read_toml_file
 from chmpc.scenarios.uncertainty import UNCERTAINTY_SECTIONS, Uncertainty, parse_uncertainty
@@ -418,7 +419,10 @@ def _keys(table: Any, allowed: set[str], where: str) -> dict:
     bad = sorted(set(table) - allowed)
     if bad:
         key = f"{where}.{bad[0]}" if where else bad[0]
-        raise ConfigurationError(f"{key}: unknown key (allowed here: {', '.join(sorted(allowed))})")
+        raise ConfigurationError(
+            f"{key}: unknown key{did_you_mean(bad[0], sorted(allowed))}"
+            f" (allowed here: {', '.join(sorted(allowed))})"
+        )
     return table
 
 
@@ -499,7 +503,29 @@ def _vector(v: Any, key: str, n: int | None = None) -> list[float]:
     return [float(x) for x in v]
 
 
+#: Tables of a scenario file that a sweep spec never has (a scenario file given as a spec).
+_SCENARIO_TABLES = ("system", "cost", "inputs", "barriers", "state_constraints", "horizon")
+
+SPEC_EXAMPLE = (
+    "[scenario] file = 'my-scenario.toml'; [grid] N = [6, 13], M = [1, 3];"
+    " [[initial_states]] kind = 'scenario'"
+)
+"""What a minimal sweep spec holds, in one line (the error of a scenario file given as one)."""
+
+
+def _not_a_scenario_file(data: dict[str, Any], source: str) -> None:
+    """Raise saying that a sweep spec is expected where ``data`` is a scenario file."""
+    found = [t for t in _SCENARIO_TABLES if t in data]
+    if found and "grid" not in data:
+        raise ConfigurationError(
+            f"{source} is a scenario file ([{found[0]}]), not a sweep spec: chmpc sweep runs a"
+            f" sweep spec that names the scenario and the grid, e.g. {SPEC_EXAMPLE}; see"
+            " examples/sweep_paper.toml and docs/sweeps.md"
+        )
+
+
 def _parse_spec(data: dict[str, Any], source: str, base_dir) -> SweepSpec:
+    _not_a_scenario_file(data, source)
     _keys(data, _TOP, "")
     _spec_version(data)
     name = data.get("name", Path(source).stem)
