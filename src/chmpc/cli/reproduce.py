@@ -33,7 +33,14 @@ def _cmd_reproduce(args, out: TextIO, info: TextIO) -> int:
 def add_parsers(sub: Any) -> None:
     """Add ``reproduce`` to the subcommands ``sub`` (``parser.add_subparsers(...)``)."""
     r = sub.add_parser(
-        "reproduce", help="reproduce the paper's tables and figures (writes report.md)"
+        "reproduce",
+        help="reproduce the paper's tables and figures (writes report.md)",
+        description="Recompute the paper's Table 1, Fig. 2 (J and the bound against M) and"
+        " Fig. 3 (the trajectories) for the four built-in parameter sets, compare with the"
+        " alternatives on 'paper', check each claim of the paper (holds, fails, not checked)"
+        " and write the tables, figures and report.md into --out. Deterministic: every file"
+        " but timings.json is byte-identical across runs. docs/reproduction.md describes every"
+        " file.",
     )
     r.add_argument(
         "--out",

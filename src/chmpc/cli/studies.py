@@ -59,14 +59,26 @@ def add_parsers(subparsers: Any) -> None:
     s = subparsers.add_parser(
         "sweep",
         help="run a sweep spec (TOML) into a resumable SQLite store",
-        description="Run every point of a sweep spec; finished tasks are committed to the"
-        " store as they arrive, and rerunning the same command resumes.",
+        description="Run every point of a sweep spec (a TOML file naming a scenario, the"
+        " grid of N, M and gamma, and the initial states: examples/sweep_paper.toml,"
+        " docs/sweeps.md); finished tasks are committed to the store as they arrive, and"
+        " rerunning the same command resumes. A small sweep runs serially in this process, a"
+        " large one on a process pool (the output says which); --dask runs it on a Dask"
+        " cluster. To start afresh, delete the store or give another --db.",
     )
     s.add_argument("spec", metavar="SPEC", help="a sweep spec (.toml), see docs/sweeps.md")
     exec_args(s, "the results store (default: SPEC's file name with .db, in the current folder)")
     s.set_defaults(handler=_cmd_sweep)
 
-    r = subparsers.add_parser("results", help="summarise or export a sweep's results store")
+    r = subparsers.add_parser(
+        "results",
+        help="summarise or export a sweep's results store",
+        description="Summarise a results store written by chmpc sweep, certify-set --db or map"
+        " --db: points done, status counts and, per (N, M, gamma), the converged loops, mean J,"
+        " safety and the largest betas (the columns are in docs/sweeps.md). Where settings"
+        " converged from different starts, it says so and adds the mean J over the starts"
+        " that converged in every setting. --csv and --parquet export one row per point.",
+    )
     r.add_argument("db", metavar="DB", help="a results store written by chmpc sweep")
     r.add_argument("--csv", type=out_path, metavar="FILE", help="export the results to CSV")
     r.add_argument(
@@ -80,6 +92,11 @@ def add_parsers(subparsers: Any) -> None:
     c = subparsers.add_parser(
         "certify-set",
         help="Theorem 1's beta over K samples of the safe set (figure of beta against K)",
+        description="Sample K states of the scenario's safe set (the barriers and state"
+        " constraints, within a box where the set is unbounded), evaluate Assumption 1 at"
+        " each and report beta and alpha over the samples. This is an ESTIMATE for the set,"
+        " not a guarantee (a finite sample can miss the worst state); the beta-against-K"
+        " figure shows whether it has settled. docs/theory.md says what it means.",
     )
     c.add_argument(
         "scenario", metavar="SCENARIO", help="a scenario file (.toml) or a built-in name"
@@ -148,7 +165,13 @@ def add_parsers(subparsers: Any) -> None:
     c.set_defaults(handler=_cmd_certify_set)
 
     m = subparsers.add_parser(
-        "map", help="feasibility, cost and safety-margin maps over a grid of initial positions"
+        "map",
+        help="feasibility, cost and safety-margin maps over a grid of initial positions",
+        description="Run the closed loop from every point of a grid over two state"
+        " coordinates (the others from --base), for each (N, M), and map where it stays"
+        " feasible, what it costs and its smallest barrier value. Prints one row per (N, M);"
+        " --out writes map.csv, map.json and the heat maps. Runs as a sweep (resumable with"
+        " --db).",
     )
     m.add_argument(
         "scenario", metavar="SCENARIO", help="a scenario file (.toml) or a built-in name"

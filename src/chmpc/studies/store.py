@@ -121,11 +121,16 @@ class StoreSummary:
         and state polytope: a loop stopped by a failed solve is not counted as safe, as what
         its plant does next is unknown), ``safe_states`` (the loops whose states, as far as
         they ran, are safe) and ``safe_fraction = safe / loops``, smallest barrier value,
-        largest betas.
+        largest betas; ``J_mean_common`` where ``common_converged`` is set.
     runs : list of dict
     compute_seconds : float
         Sum of the per-point compute times.
     solves : int
+    common_converged : int or None
+        Set when the settings converged from different starts (their mean J are over
+        different subsets): how many starts converged in every setting with a mean J; each
+        such setting's ``J_mean_common`` is the mean J over those.  ``None``: the same starts
+        everywhere.
     """
 
     path: str
@@ -137,6 +142,7 @@ class StoreSummary:
     runs: list[dict[str, Any]] = field(default_factory=list)
     compute_seconds: float = 0.0
     solves: int = 0
+    common_converged: int | None = None
 
     def __repr__(self) -> str:
         """One line: the store, its sweep and how many points are done."""
@@ -189,8 +195,49 @@ class StoreSummary:
                     f" {f(s['safe_fraction'], '6.3f'):>6s} {f(s['min_barrier'], '10.4g'):>10s}"
                     f" {f(s['cert_beta_max'], '10.4g'):>10s} {f(s['state_beta_max'], '10.4g'):>10s}"
                     f" {f(s['theorem1_certified'], 'd'):>7s} {f(s['post_certified'], 'd'):>7s}"
+                    + (
+                        f" {f(s['J_mean_common'], '12.6g'):>12s}"
+                        if self.common_converged is not None
+                        else ""
+                    )
+                )
+            if self.common_converged is not None:
+                lines[-len(self.settings) - 1] += f" {'J (common)':>12s}"
+                lines.append(
+                    "  note: the settings converged from different starts, so 'mean J (ok)'"
+                    " compares different subsets; "
+                    + (
+                        f"'J (common)' is the mean over the {self.common_converged} start(s)"
+                        " that converged in every setting with a mean J"
+                        if self.common_converged
+                        else "no start converged in every setting with a mean J (no common mean)"
+                    )
                 )
         return "\n".join(lines) + "\n"
+
+
+def _common_converged(groups: dict[tuple, list], settings: list[dict[str, Any]]) -> int | None:
+    """Where the settings' mean J are over different converged starts: the common ones.
+
+    A start is its ``(x0, seed)``.  When two settings' converged starts differ, their mean J
+    compare different subsets; then each setting gets ``J_mean_common``, the mean J over the
+    starts that converged in every setting with a mean J, and the count of those starts is
+    returned (``None``: every mean is over the same starts, nothing to say).
+    """
+    conv = [
+        {(tuple(r.x0), r.seed): r.J for r in rs if r.status == "ok" and r.J is not None}
+        for _, rs in sorted(
+            groups.items(),
+            key=lambda kv: (kv[0][0], kv[0][1], -1.0 if kv[0][2] is None else kv[0][2]),
+        )
+    ]
+    means = [c for c in conv if c]  # the settings with a mean J at all
+    if len(means) < 2 or all(c.keys() == means[0].keys() for c in means):
+        return None
+    shared = set.intersection(*(set(c) for c in means))
+    for s, c in zip(settings, conv, strict=True):
+        s["J_mean_common"] = sum(c[k] for k in shared) / len(shared) if shared and c else None
+    return len(shared)
 
 
 class ResultStore:
@@ -640,6 +687,7 @@ class ResultStore:
                     else None,
                 }
             )
+        common = _common_converged(groups, settings)
         secs = self._conn.execute("SELECT COALESCE(SUM(seconds), 0) FROM timings").fetchone()[0]
         return StoreSummary(
             self.path,
@@ -651,6 +699,7 @@ class ResultStore:
             self.runs(),
             float(secs),
             sum(r.solves for r in res),
+            common,
         )
 
     # -- export -----------------------------------------------------------------------------
