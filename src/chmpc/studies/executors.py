@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import concurrent.futures as cf
 import contextlib
+import math
 import multiprocessing
 import os
 import signal
@@ -258,6 +259,89 @@ class _DaskExecutor(_Executor):
             cluster.close()
 
 
+#: About how long a local process pool takes to start (``spawn``: each worker imports chmpc,
+#: NumPy, SciPy and the solvers), in seconds: ``bench/bench_executor_choice.py`` measures it
+#: beside the serial time of the example sweeps (4.8-7.8 s on 2 shared cores, docs/sweeps.md).
+POOL_STARTUP_S = 6.0
+
+
+def pool_pays(serial_seconds: float, workers: int, startup: float | None = None) -> bool:
+    """Whether a pool of ``workers`` beats running ``serial_seconds`` of work in this process.
+
+    The pool finishes after about ``startup + serial_seconds / workers``; it pays where that is
+    less than ``serial_seconds``, i.e. ``serial_seconds > startup * workers / (workers - 1)``.
+
+    Parameters
+    ----------
+    serial_seconds : float
+        Estimated time of the remaining work run serially.
+    workers : int
+        Pool size.
+    startup : float, optional
+        The pool's start-up (default :data:`POOL_STARTUP_S`).
+
+    Returns
+    -------
+    bool
+    """
+    if workers < 2:
+        return False
+    s = POOL_STARTUP_S if startup is None else startup
+    return serial_seconds > s * workers / (workers - 1)
+
+
+class _AutoExecutor(_Executor):
+    """The default: the first tasks run here; a pool starts for the rest only where it pays.
+
+    The smaller time per point of the first two tasks (the first one pays for building the
+    scenario and the QP; on a busy machine either may stall), times the points left, estimates the serial time of the rest (:func:`pool_pays`
+    decides).  ``name``, ``workers`` and ``note`` say afterwards what
+    ran; ``late_startup`` is the pool's start-up inside :meth:`run`.
+    """
+
+    def __init__(self, workers: int, sizes: list[int]):
+        self.pool_workers = workers
+        self.sizes = sizes
+        self.note = ""
+        self.late_startup = 0.0
+        self._pool: _ProcessExecutor | None = None
+
+    def run(self, payloads):
+        it = iter(payloads)
+        per_point, probed = math.inf, 0
+        for i, p in it:  # the first task pays the build-up (scenario, QP); a busy machine
+            t0 = time.perf_counter()  # may stall one: the faster of the first two decides
+            yield i, run_chunk(p)
+            per_point = min(per_point, (time.perf_counter() - t0) / max(1, self.sizes[probed]))
+            probed += 1
+            if probed == min(2, len(self.sizes)):
+                break
+        rest = per_point * sum(self.sizes[probed:])
+        if not pool_pays(rest, self.pool_workers):
+            self.note = (
+                f"serial: about {rest:.2g} s of work left after {probed} task(s), too little for"
+                f" a process pool's start-up of about {POOL_STARTUP_S:g} s to pay (--workers N"
+                " forces a pool)"
+            )
+            for i, p in it:
+                yield i, run_chunk(p)
+            return
+        t1 = time.perf_counter()
+        self._pool = _ProcessExecutor(self.pool_workers)
+        self._pool.start()
+        self.late_startup = time.perf_counter() - t1
+        self.name, self.workers = self._pool.name, self._pool.workers
+        self.note = (
+            f"process pool: about {rest:.2g} s of work left after {probed} task(s) run here"
+        )
+        yield from self._pool.run(it)
+
+    def close(self, cancel: bool = False) -> None:
+        if self._pool is not None:
+            self._pool.close(cancel)
+            self._pool = None
+
+
 def check_executor_args(dask: str | None, workers: int | None, chunk: int | None = None) -> None:
     """Raise on a bad ``--workers``, ``--dask`` or ``--chunk``.
 
@@ -280,8 +364,17 @@ def check_executor_args(dask: str | None, workers: int | None, chunk: int | None
 
 
 def _executor(
-    dask: str | None, workers: int | None, n_tasks: int, dask_processes: bool
+    dask: str | None,
+    workers: int | None,
+    n_tasks: int,
+    dask_processes: bool,
+    sizes: list[int] | None = None,
 ) -> _Executor:
+    """The executor of a run: Dask, a pool of ``workers``, serial, or (default) the choice.
+
+    ``sizes``: the points of each task; with ``workers=None`` (and no Dask) the run starts
+    serially and takes a pool only where it pays (:class:`_AutoExecutor`).
+    """
     check_executor_args(dask, workers)
     if dask:
         return _DaskExecutor(dask, workers, dask_processes)
@@ -289,4 +382,6 @@ def _executor(
     w = min(w, max(1, n_tasks))
     if w <= 1:
         return _Executor()
+    if workers is None and sizes is not None:
+        return _AutoExecutor(w, sizes)
     return _ProcessExecutor(w)

@@ -76,6 +76,8 @@ class SweepReport:
         All results in sweep order (with ``keep_results=True``).
     duplicates : int
         Points left out because an earlier point of the sweep has the same key.
+    executor_note : str
+        Why the default ran serially or on a pool (empty for ``--workers`` or ``--dask``).
     """
 
     name: str
@@ -100,6 +102,7 @@ class SweepReport:
     interrupted: bool = False
     results: list[PointResult] = field(default_factory=list)
     duplicates: int = 0
+    executor_note: str = ""
 
     @property
     def closed_loops_per_second(self) -> float | None:
@@ -131,14 +134,22 @@ class SweepReport:
             f" {self.points_done_before} already in the store, {self.points_computed} computed"
             + (" (interrupted: rerun the same command to resume)" if self.interrupted else ""),
         ]
-        if self.tasks == 0:
-            lines.append("  nothing to compute: every point is in the store")
+        if self.tasks == 0 and self.points_total:
+            lines.append(
+                f"  nothing to compute: all {self.points_total} points are in the store {self.db}"
+                " already (this sweep ran into it before; `chmpc results` shows them); to start"
+                " afresh, delete the store or write to another one (--db FILE)"
+            )
+        elif self.tasks == 0:
+            lines.append("  nothing to compute: the sweep has no points")
         else:
             lines += [
                 f"  {self.executor}, {self.workers} worker(s), {self.tasks} task(s) of <= {self.chunk}"
                 f" points; {self.seconds:.2f} s (start-up {self.startup_seconds:.2f} s)",
                 f"  status of the computed points: {st}",
             ]
+            if self.executor_note:
+                lines.insert(-1, f"  {self.executor_note}")
         if self.loop_seconds > 0 and self.points_computed:
             cl = self.closed_loops_per_second or 0.0
             sps = self.solves_per_second or 0.0
@@ -239,7 +250,7 @@ def run_sweep(
         w_guess = 1 if (workers == 1 and not dask) else (workers or default_workers())
         size = chunk if chunk is not None else default_chunk(len(pending), w_guess)
         tasks = make_tasks(pending, size)
-        ex = _executor(dask, workers, len(tasks), dask_processes)
+        ex = _executor(dask, workers, len(tasks), dask_processes, [len(t) for t in tasks])
         ref = sp.scenario
         trace = os.environ.get(_TRACE_ENV) or None
 
@@ -280,7 +291,7 @@ def run_sweep(
         t1 = time.perf_counter()
 
         def report() -> SweepReport:
-            lp = loop
+            lp = loop - getattr(ex, "late_startup", 0.0)  # a pool started after a first task
             over = frac = None
             n_done = len(done_tasks)
             if n_done and lp > 0:
@@ -302,13 +313,14 @@ def run_sweep(
                 closed,
                 solves,
                 time.perf_counter() - t_start,
-                startup,
+                startup + getattr(ex, "late_startup", 0.0),
                 lp,
                 compute_s,
                 over,
                 frac,
                 interrupted,
                 duplicates=plan.duplicates,
+                executor_note=getattr(ex, "note", ""),
             )
 
         done_tasks: list[int] = []
