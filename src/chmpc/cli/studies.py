@@ -311,7 +311,9 @@ def _cmd_certify_set(args, out: TextIO, info: TextIO) -> int:
     )
     info.write(cert.format())
     if args.out:
-        files = write_set_certificate(cert, args.out, ref.scenario.problem.constraints)
+        files = write_set_certificate(
+            cert, args.out, ref.scenario.problem.constraints, ref.scenario.state_units
+        )
         info.write("  wrote " + ", ".join(str(f) for f in files) + "\n")
     write_json(cert.to_dict(), args.json, out)
     return 0

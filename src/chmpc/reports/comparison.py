@@ -148,7 +148,7 @@ def write_comparison(
 
     from chmpc.reports.figures import plot_gamma_sweep, plot_trajectory_panels, save_figure
     from chmpc.reports.files import safe_stem, write_csv, write_text
-    from chmpc.reports.labels import state_labels
+    from chmpc.reports.labels import barrier_unit, state_labels
 
     out = Path(out)
     stem = safe_stem(stem, default="compare")
@@ -189,7 +189,9 @@ def write_comparison(
     files += save_figure(fig, out / f"{stem}_trajectories")
     names = {"trajectories": f"{stem}_trajectories.png"}
     if cmp.gamma_sweep is not None:
-        files += save_figure(plot_gamma_sweep(cmp.gamma_sweep, cmp.scenario), out / f"{stem}_gamma")
+        unit = barrier_unit(scenario.problem.constraints, getattr(scenario, "state_units", ()))
+        fig = plot_gamma_sweep(cmp.gamma_sweep, cmp.scenario, barrier_unit=unit)
+        files += save_figure(fig, out / f"{stem}_gamma")
         names["gamma"] = f"{stem}_gamma.png"
     md = out / f"{stem}.md"
     write_text(md, "\n".join(comparison_markdown(cmp, names, include_times=include_times)) + "\n")

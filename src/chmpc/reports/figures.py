@@ -13,7 +13,13 @@ import numpy as np  # noqa: E402
 
 from chmpc.baselines.summary import gamma_sweep_series  # noqa: E402
 from chmpc.model.constraints import Constraints  # noqa: E402
-from chmpc.reports.labels import input_labels, output_labels, state_labels, time_label  # noqa: E402
+from chmpc.reports.labels import (  # noqa: E402
+    COST_UNIT,
+    input_labels,
+    output_labels,
+    state_labels,
+    time_label,
+)
 from chmpc.simulation.result import ClosedLoopResult  # noqa: E402
 
 __all__ = [
@@ -268,14 +274,23 @@ def _arr(v) -> np.ndarray:
     return np.array([np.nan if x is None else x for x in v], dtype=float)
 
 
-def _mark_off_scale(ax, x, y, top: float, color, marker: str, text: bool) -> None:
-    """Draw values above ``top`` as markers on the top edge (with the value if ``text``)."""
+#: The marker of a value above the axis: an arrow on the top edge, unlike any series' marker
+#: (a triangle there read as one more legend glyph).
+OFF_SCALE_MARKER = r"$\uparrow$"
+
+
+def _mark_off_scale(ax, x, y, top: float, color, text: bool) -> bool:
+    """Draw values above ``top`` as arrows on the top edge (with the value if ``text``).
+
+    Returns whether there was one (the panel's legend then explains the arrow).
+    """
     off = np.isfinite(y) & (y > top)
     if not off.any():
-        return
+        return False
     ax.plot(
-        x[off], np.full(off.sum(), top), marker=marker, ls="none", color=color, ms=5, clip_on=False
-    )
+        x[off], np.full(off.sum(), top), marker=OFF_SCALE_MARKER, ls="none", color=color, ms=11,
+        clip_on=False,
+    )  # fmt: skip
     if text:
         for xi, yi in zip(x[off], y[off], strict=True):
             ax.annotate(
@@ -289,17 +304,20 @@ def _mark_off_scale(ax, x, y, top: float, color, marker: str, text: bool) -> Non
                 fontsize=6,
                 color=color,
             )
+    return True
 
 
 def _bound_panel(ax, Ms, J, rows, suffixes, top, with_full: bool) -> None:
     """J and the bounds of the certificates ``suffixes`` (of CERTIFICATE_SERIES) on ``ax``."""
-    ax.plot(Ms, J, "k.-", lw=1.5, label="closed-loop cost J (converged loops)")
+    # J on top of everything (zorder): a bound equal to J (a posteriori, alpha = 1) hid it
+    ax.plot(Ms, J, "k.-", lw=1.5, zorder=5, label="closed-loop cost J (converged loops)")
     Vf = _arr([r.get("V_full") for r in rows])
     if with_full and np.isfinite(Vf).any():
         ax.plot(
             Ms, Vf, color="0.5", lw=1, ls=(0, (1, 1)), label=r"$V_N^{full}(x_0) \leq V_\infty(x_0)$"
         )
     keys = list(CERTIFICATE_SERIES)
+    off_scale = False
     for suffix in suffixes:
         label, marker, ls, dx, filled = CERTIFICATE_SERIES[suffix]
         color = f"C{keys.index(suffix)}"
@@ -316,7 +334,12 @@ def _bound_panel(ax, Ms, J, rows, suffixes, top, with_full: bool) -> None:
             mfc=color if filled else "none",
             label=f"bound, {label}",
         )
-        _mark_off_scale(ax, Ms + dx, b, top, color, "^", text=suffix in ("", "_post", "_sharp"))
+        off_scale |= _mark_off_scale(ax, Ms + dx, b, top, color, suffix in ("", "_post", "_sharp"))
+    if off_scale:
+        ax.plot(
+            [], [], marker=OFF_SCALE_MARKER, ls="none", color="0.3", ms=11,
+            label="bound above the axis (arrow on the top edge, its value below it)",
+        )  # fmt: skip
     ax.set_ylim(0.0, top)
     ax.set_xlabel("constraint horizon M")
     ax.set_ylabel("cost (dimensionless, l = x'Qx + u'Ru)")
@@ -329,7 +352,8 @@ def plot_certificate_sweep(rows: Sequence[dict], title: str = ""):
     paper's form (one beta: proof set, predicted states, trajectory estimate); (b) J with the
     bounds of the sharp certificates (one bound per inequality, a posteriori) and the lower end
     ``V_N^full(x0)`` of the bracket on the infinite-horizon optimum (bounds above the axis are
-    triangles on its top edge, with their value; an M without a bound has no marker for it);
+    arrows on its top edge, with their value, named in the legend; an M without a bound has no
+    marker for it);
     (c) alpha of all five on a symmetric log scale, so that values from -100 to 1 can be read
     (alpha > 0 gives a bound); (d) beta with the threshold ``beta*(M')``.
 
@@ -424,12 +448,14 @@ def save_figure(fig, stem) -> list:
     return [png, svg]
 
 
-def plot_gamma_sweep(sweep: dict, title: str = ""):
+def plot_gamma_sweep(sweep: dict, title: str = "", barrier_unit: str = ""):
     """Closed-loop cost and safety margin against gamma for each controller of a sweep.
 
     Only loops with a value are drawn as values (see :func:`gamma_sweep_series`); a strip
     under each panel shows every loop's outcome: a dot where it converged, an open circle
     where it did not converge (no J), a red cross where a solve failed (no J, no margin).
+    ``barrier_unit``: the unit of the barrier values (:func:`chmpc.reports.labels.barrier_unit`;
+    ``""``: the axis says that the margin is in the barriers' own units).
     """
     fig, axes = plt.subplots(
         2,
@@ -462,10 +488,10 @@ def plot_gamma_sweep(sweep: dict, title: str = ""):
         fontsize=7,
         loc="left",
     )
-    ax1.set_ylabel("closed-loop cost J")
+    ax1.set_ylabel(f"closed-loop cost J ({COST_UNIT})")
     ax1.legend(fontsize=8)
     ax2.axhline(0.0, color="k", lw=0.8)
-    ax2.set_ylabel("smallest barrier value (safety margin)")
+    ax2.set_ylabel(f"safety margin: smallest h(x(k)) ({barrier_unit or 'units of h'})")
     ax2.legend(fontsize=8)
     if title:
         fig.suptitle(f"{title}: effect of gamma")
@@ -537,6 +563,9 @@ def plot_trajectory_panels(
     fig, axes = plt.subplots(
         rows, cols, figsize=(6.2 * cols, 5.0 * rows), layout="constrained", squeeze=False
     )
+    # the layout places equal-aspect axes before their aspect is applied: without a pad the
+    # top row's axis labels overlapped the bottom row's titles
+    fig.get_layout_engine().set(h_pad=0.15)
     window = plane_window(results)
     for ax, p in zip(axes.flat, panels, strict=False):
         runs = [results[e["index"]] for e in p["entries"]]

@@ -3,13 +3,44 @@
 from __future__ import annotations
 
 __all__ = [
+    "COST_UNIT",
     "axis_label",
+    "barrier_unit",
     "input_labels",
     "output_labels",
     "printable",
     "state_labels",
     "time_label",
 ]
+
+
+COST_UNIT = "no unit"
+"""The unit written beside a cost (``J``, ``V_N``, ``l``): a weighted sum of squares, dimensionless."""
+
+
+def barrier_unit(constraints, units) -> str:
+    """The unit of the barrier values ``h(x) = c.x + d``, or ``""`` where none is known.
+
+    The unit of the state coordinates every affine barrier depends on, where they all share
+    one (``m`` for the paper's barriers in ``px``, ``py``); the coefficients ``c`` are taken as
+    pure numbers.  ``""`` for nonlinear barriers, mixed units or a scenario without units.
+
+    Parameters
+    ----------
+    constraints : Constraints or None
+    units : sequence of str
+        The state units (empty: none given).
+
+    Returns
+    -------
+    str
+    """
+    bars = getattr(constraints, "barriers", ()) or ()
+    units = list(units or ())
+    if not bars or not units or not all(hasattr(b, "c") for b in bars):
+        return ""
+    used = {units[i] for b in bars for i, ci in enumerate(b.c) if ci != 0 and i < len(units)}
+    return used.pop() if len(used) == 1 and "" not in used else ""
 
 
 def printable(text: str) -> str:

@@ -10,7 +10,7 @@ import numpy as np
 from chmpc.certificates.sets import SetCertificate
 from chmpc.errors import ConfigurationError
 from chmpc.reports.figures import plt, save_figure, shade_unsafe
-from chmpc.reports.labels import axis_label
+from chmpc.reports.labels import COST_UNIT, axis_label, barrier_unit
 from chmpc.studies.maps import STATUS_CODES, FeasibilityMap
 
 __all__ = ["plot_map", "write_map", "plot_beta_vs_K", "plot_set_samples", "write_set_certificate"]
@@ -153,9 +153,17 @@ def plot_map(fmap: FeasibilityMap, quantity: str = "status", constraints=None):
             cb.set_ticks(list(STATUS_CODES.values()))
             cb.set_ticklabels(list(STATUS_CODES))
         else:
-            cb.set_label("closed-loop cost J" if quantity == "J" else "smallest barrier value")
+            unit = barrier_unit(constraints, _units_of(fmap)) or "units of h"
+            cb.set_label(
+                f"closed-loop cost J ({COST_UNIT})"
+                if quantity == "J"
+                else f"smallest barrier value h ({unit})"
+            )
+    units = _units_of(fmap) or [""] * fmap.base.size
     others = ", ".join(
-        f"{i}={fmap.base[k]:g}" for k, i in enumerate(_names_of(fmap)) if k not in fmap.coords
+        f"{i}={fmap.base[k]:g}{' ' + units[k] if units[k] else ''}"
+        for k, i in enumerate(_names_of(fmap))
+        if k not in fmap.coords
     )
     what = {
         "status": "closed-loop outcome",
@@ -166,8 +174,13 @@ def plot_map(fmap: FeasibilityMap, quantity: str = "status", constraints=None):
     return fig
 
 
+def _units_of(fmap: FeasibilityMap) -> list[str]:
+    """The state units of the map's scenario (empty where it gives none)."""
+    return list(fmap.state_units) if len(fmap.state_units) == fmap.base.size else []
+
+
 def _axis_labels(fmap: FeasibilityMap) -> tuple[str, str]:
-    units = fmap.state_units if len(fmap.state_units) == fmap.base.size else ()
+    units = _units_of(fmap)
     i, j = fmap.coords
     return (
         axis_label(fmap.names[0], units[i] if units else ""),
@@ -231,19 +244,20 @@ def plot_beta_vs_K(cert: SetCertificate):
     ax.set_xscale("log")
     ax.set_xlabel("number of samples k")
     ax.set_ylabel(r"$\beta$")
-    ax.set_title(
-        f"{cert.scenario}: N={cert.N}, M={cert.M}: beta over samples of the safe set"
-        " (an estimate for the set, not a guarantee)",
-        fontsize=9,
+    # two lines (a figure title and the axes' title): on one it ran past the figure's edge
+    fig.suptitle(
+        f"{cert.scenario}: N={cert.N}, M={cert.M}: beta over samples of the safe set", fontsize=10
     )
+    ax.set_title("an estimate for the set, not a guarantee", fontsize=9)
     ax.legend(fontsize=8)
     return fig
 
 
-def plot_set_samples(cert: SetCertificate, constraints=None):
+def plot_set_samples(cert: SetCertificate, constraints=None, units=()):
     """The samples in the plane of the first two sampled coordinates, coloured by their beta.
 
-    The sample that attains beta is a star; infeasible samples are grey crosses.
+    The sample that attains beta is a star; infeasible samples are grey crosses.  ``units``:
+    the scenario's state units, for the axis labels (empty: none).
     """
     i, j = (cert.coords + cert.coords)[:2] if len(cert.coords) == 1 else cert.coords[:2]
     fig, ax = plt.subplots(figsize=(6.0, 5.0), layout="constrained")
@@ -277,15 +291,21 @@ def plot_set_samples(cert: SetCertificate, constraints=None):
     fig.colorbar(sc, ax=ax, label=r"$\beta$ at the sample")
     ax.set_xlim(xlim)
     ax.set_ylim(ylim)
-    ax.set_xlabel(cert.names[i])
-    ax.set_ylabel(cert.names[j])
+    units = list(units) if len(units or ()) == len(cert.names) else [""] * len(cert.names)
+    ax.set_xlabel(axis_label(cert.names[i], units[i]))
+    ax.set_ylabel(axis_label(cert.names[j], units[j]))
     ax.set_title(f"{cert.scenario}: {cert.K} samples (N={cert.N}, M={cert.M})", fontsize=9)
     ax.legend(fontsize=8, loc="best")
     return fig
 
 
-def write_set_certificate(cert: SetCertificate, out: str | Path, constraints=None) -> list[Path]:
-    """Write ``certify_set.json``, ``samples.csv`` and the two figures to ``out``."""
+def write_set_certificate(
+    cert: SetCertificate, out: str | Path, constraints=None, units=()
+) -> list[Path]:
+    """Write ``certify_set.json``, ``samples.csv`` and the two figures to ``out``.
+
+    ``units``: the scenario's state units (axis labels of the samples' figure).
+    """
     from chmpc.reports.files import write_csv, write_text
 
     out = Path(out)
@@ -318,5 +338,5 @@ def write_set_certificate(cert: SetCertificate, out: str | Path, constraints=Non
     ]
     files.append(write_csv(out / "samples.csv", header, rows))
     files += save_figure(plot_beta_vs_K(cert), out / "beta_vs_K")
-    files += save_figure(plot_set_samples(cert, constraints), out / "samples")
+    files += save_figure(plot_set_samples(cert, constraints, units), out / "samples")
     return files
