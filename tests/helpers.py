@@ -725,3 +725,30 @@ def ref_closed_loop_x(ref: RefMPCX, x0, u_prev, targets_at, max_steps, tol):
         if lk <= tol:
             return np.array(X), np.array(U), J, "ok"
     return np.array(X), np.array(U), J, "max_steps"
+
+
+# a double integrator with an input box only: no barriers, no state constraints (issue 20)
+FREE_TOML = """
+name = "free"
+description = "a double integrator with an input box only"
+
+[system]
+Ac = [[0.0, 1.0], [0.0, 0.0]]
+Bc = [[0.0], [1.0]]
+dt = 0.2
+
+[cost]
+Q = [1.0, 1.0]
+R = [1.0]
+
+[inputs]
+lower = [-1.0]
+upper = [1.0]
+
+[horizon]
+N = 4
+M = 0
+
+[simulation]
+x0 = [0.5, 0.0]
+"""

@@ -18,7 +18,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from helpers import run_cli
+from helpers import FREE_TOML, run_cli
 
 from chmpc.baselines.mpc_variants import with_gamma
 from chmpc.scenarios.builtin import builtin_scenarios
@@ -26,25 +26,6 @@ from chmpc.scenarios.loader import load_scenario
 from chmpc.studies.run import run_sweep
 from chmpc.studies.spec import load_sweep_spec
 from chmpc.studies.store import ResultStore, StoreSummary, _common_converged
-
-NO_BARRIERS = """
-name = "free"
-[system]
-Ac = [[0.0, 1.0], [0.0, 0.0]]
-Bc = [[0.0], [1.0]]
-dt = 0.2
-[cost]
-Q = [1.0, 1.0]
-R = [1.0]
-[inputs]
-lower = [-1.0]
-upper = [1.0]
-[horizon]
-N = 4
-M = 0
-[simulation]
-x0 = [0.5, 0.0]
-"""
 
 TINY_SWEEP = """
 version = 1
@@ -112,7 +93,7 @@ def test_no_suggestion_where_nothing_is_close(capsys):
 
 def test_a_misspelt_toml_key_gets_the_closest_key(capsys, tmp_path):
     p = tmp_path / "typo.toml"
-    p.write_text(NO_BARRIERS.replace("[cost]", "[cots]"))
+    p.write_text(FREE_TOML.replace("[cost]", "[cots]"))
     rc, out, err = run_cli(capsys, "simulate", p)
     _one_error_line(rc, out, err, "cots: unknown key (did you mean 'cost'?)")
     sweep = tmp_path / "s.toml"
@@ -123,7 +104,7 @@ def test_a_misspelt_toml_key_gets_the_closest_key(capsys, tmp_path):
 
 def test_sweep_given_a_scenario_file_says_a_sweep_spec_is_expected(capsys, tmp_path):
     p = tmp_path / "scenario.toml"
-    p.write_text(NO_BARRIERS)
+    p.write_text(FREE_TOML)
     rc, out, err = run_cli(capsys, "sweep", p, "--no-progress", "--db", tmp_path / "x.db")
     _one_error_line(rc, out, err, "is a scenario file", "not a sweep spec", "[grid]",
                     "examples/sweep_paper.toml")  # fmt: skip
@@ -216,7 +197,7 @@ def test_gamma_replaces_every_barriers_decay_rate(capsys):
 
 def test_gamma_without_barriers_is_one_line(capsys, tmp_path):
     p = tmp_path / "free.toml"
-    p.write_text(NO_BARRIERS)
+    p.write_text(FREE_TOML)
     rc, out, err = run_cli(capsys, "simulate", p, "--gamma", "0.5")
     _one_error_line(rc, out, err, "--gamma: scenario 'free' has no barrier (CBF)")
 

@@ -10,43 +10,18 @@ from __future__ import annotations
 import math
 
 import pytest
-from helpers import run_cli
+from helpers import FREE_TOML, run_cli
 
 from chmpc._validation import Summary, duration
 from chmpc.baselines.compare import Comparison
 from chmpc.certificates.analysis import analyze
 from chmpc.scenarios.loader import load_scenario
 
-NO_STATE_CONSTRAINTS = """
-name = "free"
-description = "a double integrator with an input box only"
-
-[system]
-Ac = [[0.0, 1.0], [0.0, 0.0]]
-Bc = [[0.0], [1.0]]
-dt = 0.2
-
-[cost]
-Q = [1.0, 1.0]
-R = [1.0]
-
-[inputs]
-lower = [-1.0]
-upper = [1.0]
-
-[horizon]
-N = 4
-M = 0
-
-[simulation]
-x0 = [0.5, 0.0]
-"""
-
 
 @pytest.fixture
 def free_toml(tmp_path):
     p = tmp_path / "free.toml"
-    p.write_text(NO_STATE_CONSTRAINTS)
+    p.write_text(FREE_TOML)
     return p
 
 
