@@ -84,7 +84,7 @@ def test_certificate_summary_is_what_analyze_prints(capsys, paper_scenario):
 def _comparison(gamma_sweep=None) -> Comparison:
     def row(name, status, J, margin, t):
         return {
-            "name": name, "status": status, "closed_loop_cost": J, "min_barrier": margin,
+            "name": name, "status": status, "closed_loop_cost": J, "min_barrier": margin, "safe": True,
             "steps": 12, "converged": status == "ok", "infeasible_steps": 0,
             "relaxed_steps": 0, "shifted_steps": 0, "max_abs_input": 1.5,
             "solve_time_median_s": t, "solve_time_p90_s": t, "failure_step": None,
@@ -155,3 +155,12 @@ def test_set_certificate_summary_is_its_format():
     cert = certify_set("paper", 3, 1, 4, 0, workers=1, progress=False)
     assert cert.summary() == cert.format() and "ESTIMATE" in cert.summary()
     assert f"{cert.K} samples" in cert.summary() and cert.K == 4
+
+
+def test_comparison_markdown_times_in_readable_units():
+    from chmpc.reports.comparison import comparison_markdown
+
+    lines = comparison_markdown(_comparison(), {})
+    a = next(line for line in lines if line.startswith("| A |"))
+    b = next(line for line in lines if line.startswith("| B |"))
+    assert a.endswith("| 14.3 ms | 14.3 ms |") and b.endswith("| 5.0 us | 5.0 us |")

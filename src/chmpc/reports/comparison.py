@@ -39,10 +39,16 @@ def _md_table(rows: list[dict[str, Any]], include_times: bool = True) -> list[st
         L.append(
             f"| {r['name']} | {st} | {f(J)} | {margin} | {r['steps']} |"
             f" {r['infeasible_steps']} / {r['relaxed_steps']} | {f(r['max_abs_input'], '.3f')} |"
-            f" {f(None if r['solve_time_median_s'] is None else r['solve_time_median_s'] * 1e6, '.1f')} us |"
-            f" {f(None if r['solve_time_p90_s'] is None else r['solve_time_p90_s'] * 1e6, '.1f')} us |"
+            f" {_time(r['solve_time_median_s'])} | {_time(r['solve_time_p90_s'])} |"
         )
     return L
+
+
+def _time(seconds: float | None) -> str:
+    """A solve time in us, ms or s (:func:`chmpc._validation.duration`), "–" where none."""
+    from chmpc._validation import duration
+
+    return "–" if seconds is None else duration(seconds)
 
 
 def comparison_markdown(
