@@ -310,6 +310,8 @@ def test_certificate_of_the_nlp_path_equals_the_qp_path(paper_scenario):
     assert pb.a_posteriori.alpha == pytest.approx(pa.a_posteriori.alpha, rel=1e-5, abs=1e-6)
     assert pb.bracket.V_full == pytest.approx(pa.bracket.V_full, rel=1e-6)
     assert pb.bracket.applies == pa.bracket.applies
+    # summary(): the NLP path's table marks what assumes IPOPT's optima are global (issue 20)
+    assert "IPOPT found are global" in pb.summary() and "IPOPT" not in pa.summary()
 
 
 def test_value_function_evaluator_builds_each_tail_once(example_loops):
