@@ -44,7 +44,10 @@ def test_trajectory_panels_labels_clear_the_titles_below():
         xlabel = top.xaxis.label.get_window_extent(r)
         ticks = top.xaxis.get_tightbbox(r)
         title = bottom.title.get_window_extent(r)
-        assert min(xlabel.y0, ticks.y0) > title.y1, (xlabel, title)
+        legend = top.get_legend().get_window_extent(r)  # below the panel, above the next title
+        assert min(xlabel.y0, ticks.y0) > legend.y1 - 1 and legend.y0 > title.y1, (legend, title)
+        # the failure squares are not under a legend any more: it is outside the panel
+        assert legend.y1 <= top.get_window_extent(r).y0 + 1
     sup = fig._suptitle.get_window_extent(r)
     assert all(sup.y0 > ax.title.get_window_extent(r).y1 for ax in axes[0])
     plt.close(fig)

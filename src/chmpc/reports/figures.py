@@ -561,7 +561,7 @@ def plot_trajectory_panels(
     cols = 2 if n > 1 else 1
     rows = (n + cols - 1) // cols
     fig, axes = plt.subplots(
-        rows, cols, figsize=(6.2 * cols, 5.0 * rows), layout="constrained", squeeze=False
+        rows, cols, figsize=(6.4 * cols, 5.8 * rows), layout="constrained", squeeze=False
     )
     # the layout places equal-aspect axes before their aspect is applied: without a pad the
     # top row's axis labels overlapped the bottom row's titles
@@ -579,6 +579,8 @@ def plot_trajectory_panels(
             for e in p["entries"]
         ]
         plot_plane(ax, runs, tags, cons, labels, window=window)
+        # below the panel: inside it the legend hid the failure squares at the barrier corner
+        ax.legend(fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.13), frameon=False)
         ax.set_title(p["family"])
     for ax in list(axes.flat)[n:]:
         ax.set_axis_off()
