@@ -7,24 +7,32 @@ from typing import Any, TextIO
 import numpy as np
 
 from chmpc.cli.args import (
+    PY_TRUST,
+    apply_start,
     check_solver,
     fmt,
+    out_path,
     paper_note,
     positive_int,
     scenario_args,
     solver_arg,
+    start_args,
     uncertainty_args,
     write_json,
 )
 
-__all__ = ["add_parsers", "certificate_table"]
+__all__ = ["add_parsers"]
 
 
 def _cmd_analyze(args, out: TextIO, info: TextIO) -> int:
     from chmpc.certificates.analysis import analyze
     from chmpc.scenarios.loader import load_scenario
 
-    sc = load_scenario(args.scenario)
+    if args.plot:  # before any work: the figure's format is its suffix
+        from chmpc.reports.certificate_figure import check_figure_path
+
+        check_figure_path(args.plot, "--plot")
+    sc, x0, start_note = apply_start(load_scenario(args.scenario), args)
     check_solver(sc, args.solver)
     ctrl = sc.controller(args.horizon, args.constraint_horizon, args.solver)
     res = sc.simulate(
@@ -33,6 +41,7 @@ def _cmd_analyze(args, out: TextIO, info: TextIO) -> int:
         seed=args.seed,
         nominal=args.nominal,
         controller=ctrl,  # the loop and its certificates share one built QP
+        x0=x0,
     )
     if res.T == 0 and res.failure is not None:  # as simulate: nothing ran, nothing to certify
         from chmpc.errors import InfeasibleError
@@ -50,6 +59,7 @@ def _cmd_analyze(args, out: TextIO, info: TextIO) -> int:
     doc = {"scenario": sc.name, **res.to_dict(), **cert.to_dict()}
     info.write(
         f"scenario {sc.name}: N={res.N} M={res.M}{paper_note(sc, res.M)} solver={res.solver}\n"
+        + start_note
     )
     info.write(
         f"  closed loop: status {res.status}, {res.T} steps, J = {fmt(res.J)},"
@@ -61,174 +71,17 @@ def _cmd_analyze(args, out: TextIO, info: TextIO) -> int:
             f" {res.T} step(s) it ran, not an infinite-horizon cost\n"
         )
     if not res.is_nominal:
-        from chmpc.cli.simulate import uncertainty_lines
+        from chmpc.simulation.summary import uncertainty_lines
 
         info.write(uncertainty_lines(res))
-    info.write(certificate_table(cert, nonlinear=not hasattr(ctrl, "qp")))
+    info.write(cert.summary())
     write_json(doc, args.json, out)
+    if args.plot:
+        from chmpc.reports.certificate_figure import write_certificate_figure
+
+        path = write_certificate_figure(res, cert, args.plot, title=f"scenario {sc.name}")
+        info.write(f"  wrote {path}\n")
     return 0
-
-
-def _status(applies: bool, is_certificate: bool, check: bool | None, nonlinear: bool) -> str:
-    """The status column: what the row establishes, in words."""
-    if not applies:
-        return "not claimed"
-    if not is_certificate:  # an estimate: say whether its own conclusion held on this loop
-        return "estimate, fails" if check is False else "estimate"
-    return "certified*" if nonlinear else "certified"
-
-
-def _headline(cert, nonlinear: bool) -> list[str]:
-    """What a user asks first: how large J may be, and how far above the optimum."""
-    J = cert.J
-    star = " (* if IPOPT's local optima are global)" if nonlinear else ""
-    out = []
-    best = []
-    sharp = cert.per_inequality
-    if sharp is not None and sharp.applies and sharp.is_certificate and sharp.bound is not None:
-        best.append(
-            (
-                sharp.bound,
-                f"Theorem 1 with one bound per inequality (alpha = {fmt(sharp.alpha, '.6g')}, M' = {sharp.M_eff})",
-            )
-        )
-    if cert.theorem_applies and cert.is_certificate and cert.bound is not None:
-        best.append(
-            (
-                cert.bound,
-                f"Theorem 1 in the paper's form (alpha = {fmt(cert.alpha, '.4g')}, M' = {cert.M_eff})",
-            )
-        )
-    post = cert.a_posteriori
-    if post is not None and post.applies and post.bound is not None:
-        best.append((post.bound, f"the a-posteriori alpha = {fmt(post.alpha, '.6g')}"))
-    if best and J is not None:
-        b, why = min(best, key=lambda t: t[0])
-        out.append(
-            f"  certified: the closed-loop cost is at most {fmt(b, '.6g')} (J = {fmt(J)}), by {why}{star}"
-        )
-    elif J is not None:
-        out.append("  certified: no bound on the closed-loop cost (see the reasons below)")
-    brk = cert.bracket
-    if brk is not None and brk.applies:
-        pct = 100.0 * (brk.ratio - 1.0)
-        out.append(
-            f"  certified: J is at most {pct:.3g}% above the infinite-horizon optimum V_inf(x0),"
-            f" because V_N^full(x0) = {fmt(brk.V_full, '.6g')} <= V_inf(x0){star}"
-        )
-    return out
-
-
-def certificate_table(cert, nonlinear: bool = False) -> str:
-    """The certificates of one closed loop side by side, as text (what ``analyze`` prints).
-
-    Leads with what they certify in a user's words; the table keeps the proof's vocabulary.
-    ``nonlinear``: the loop is the NLP path's, whose certificates assume that the local optima
-    IPOPT found are global (marked ``*``).
-    """
-    kind = "certificate" if cert.is_certificate else "estimate"
-    Mp = "-" if cert.M_eff is None else f"M' = {cert.M_eff}, Ñ' = {cert.N_tilde}"
-    rows = []
-    sharp = cert.per_inequality
-    if sharp is not None:
-        form = "per step" if sharp.form == "per step" else "per row of the matrix"
-        where = f"; smallest alpha_k at step {sharp.argmin}" if sharp.argmin is not None else ""
-        rows.append(
-            (
-                f"Theorem 1, one bound per inequality ({cert.samples} set, {kind})",
-                fmt(sharp.alpha, ".6g"),
-                fmt(sharp.bound, ".6g"),
-                _status(sharp.applies, sharp.is_certificate, sharp.alpha_J_le_VN, nonlinear),
-                f"({sharp.reason})"
-                if not sharp.applies
-                else f"constants {form}; M' = {sharp.M_eff}{where}",
-            )
-        )
-    thm_detail = (
-        f"({cert.bound_reason})"
-        if not cert.theorem_applies
-        else f"beta = {fmt(cert.beta, '.6g')} at {_where(cert.beta_at)}; {Mp}"
-    )
-    if cert.theorem_applies and cert.alpha_J_le_VN is False:
-        thm_detail += "; alpha J > V_N(x0) on this loop: the estimate is wrong here"
-    rows.append(
-        (
-            f"Theorem 1, the paper's one beta ({cert.samples} set, {kind})",
-            fmt(cert.alpha, ".4g"),
-            fmt(cert.bound, ".6g"),
-            _status(cert.theorem_applies, cert.is_certificate, cert.alpha_J_le_VN, nonlinear),
-            thm_detail,
-        )
-    )
-    post = cert.a_posteriori
-    if post is not None:
-        rows.append(
-            (
-                "a posteriori alpha (certificate)",
-                fmt(post.alpha, ".6g"),
-                fmt(post.bound, ".6g"),
-                _status(post.applies, True, post.alpha_J_le_VN, nonlinear),
-                f"({post.reason})"
-                if not post.applies
-                else f"smallest decrease ratio at step {post.argmin}",
-            )
-        )
-    brk = cert.bracket
-    if brk is not None:
-        if brk.applies:
-            detail = (
-                f"J / V_N^full(x0) = {fmt(brk.ratio, '.8g')} with V_N^full(x0) ="
-                f" {fmt(brk.V_full, '.6g')} <= V_inf(x0)"
-            )
-            if brk.clipped is not None:
-                detail += f" (computed {brk.clipped:.10g} < 1 from the tail of J: shown as 1)"
-        else:
-            detail = f"({brk.reason})"
-        rows.append(
-            (
-                "bracket on the infinite-horizon optimum (certificate)",
-                "-",
-                "-",
-                _status(brk.applies, True, None, nonlinear),
-                detail,
-            )
-        )
-    w = max(len(r[0]) for r in rows)
-    lines = _headline(cert, nonlinear)
-    lines.append(f"  {'':{w}s}  {'alpha':>9s}  {'bound on J':>11s}  {'status':15s}  detail")
-    lines += [f"  {a:{w}s}  {b:>9s}  {c:>11s}  {d:15s}  {e}" for a, b, c, d, e in rows]
-    if nonlinear:
-        lines.append(
-            "  * NLP path: these certificates assume that the local optima IPOPT found are"
-            " global (a nonconvex problem may have others); docs/nonlinear.md"
-        )
-    adm = cert.admissible
-    if adm is not None:
-        lines.append(f"  admissible M' for Theorem 1: {_span(adm.values)} ({adm.reason})")
-    n_cf = sum(e["how"] == "closed form" for e in cert.excluded)
-    if cert.excluded:
-        lines.append(
-            f"  {len(cert.excluded)} entr{'y' if len(cert.excluded) == 1 else 'ies'} at"
-            f" {cert.excluded_samples} state(s) not taken from the solver (denominator below"
-            f" tolerance): {n_cf} in closed form near the origin, {cert.uncovered} uncovered"
-        )
-    if cert.beta_trajectory is not None and cert.samples != "trajectory":
-        lines.append(
-            f"  beta over the closed-loop states only (the paper's estimate): {fmt(cert.beta_trajectory, '.6g')}"
-        )
-    return "\n".join(lines) + "\n"
-
-
-def _where(at: dict | None) -> str:
-    if not at:
-        return "-"
-    return f"({at['condition']}, n = {at['n']}) at {at['state']}"
-
-
-def _span(values: tuple[int, ...]) -> str:
-    if not values:
-        return "none"
-    return f"{values[0]}..{values[-1]}" if len(values) > 1 else str(values[0])
 
 
 def add_parsers(sub: Any) -> None:
@@ -236,12 +89,20 @@ def add_parsers(sub: Any) -> None:
     a = sub.add_parser(
         "analyze",
         help="closed loop plus its certificates (Theorem 1, a posteriori, optimum bracket)",
+        description="Run one closed loop of a scenario (as chmpc simulate) and compute what"
+        " certifies its cost: Theorem 1 of the paper (beta over the inequalities its proof"
+        " uses, in the paper's form and with one bound per inequality), the a-posteriori"
+        " alpha of the decrease of V_N along the loop, and the bracket J / V_N^full(x0) on the"
+        " infinite-horizon optimum. Prints what is certified first, then the table; --plot"
+        " draws the decrease of V_N against alpha l and the bounds. What each certificate"
+        " means: docs/theory.md. " + PY_TRUST,
     )
     scenario_args(a)
     a.add_argument(
         "--steps", type=positive_int, metavar="T", help="step limit (default: the scenario's)"
     )
     solver_arg(a)
+    start_args(a)
     uncertainty_args(a)
     a.add_argument(
         "--samples",
@@ -254,5 +115,12 @@ def add_parsers(sub: Any) -> None:
     )
     a.add_argument(
         "--json", metavar="FILE", help="write the result as JSON to FILE ('-' for standard output)"
+    )
+    a.add_argument(
+        "--plot",
+        type=out_path,
+        metavar="FILE",
+        help="draw the decrease of V_N along the loop against alpha l, and the bounds on J, to"
+        " FILE (.png, .svg or .pdf; only that file is written, its folder must exist)",
     )
     a.set_defaults(handler=_cmd_analyze)

@@ -7,13 +7,15 @@ from typing import Any, TextIO
 
 from chmpc.cli.args import (
     PY_TRUST,
+    Parser,
+    apply_start,
     check_solver,
-    fmt,
     out_path,
     paper_note,
     positive_int,
     scenario_args,
     solver_arg,
+    start_args,
     uncertainty_args,
     write_json,
 )
@@ -31,15 +33,19 @@ def _cmd_scenarios(args, out: TextIO, info: TextIO) -> int:
     return 0
 
 
-def _us(seconds: float | None) -> str:
-    """A solve time in microseconds, or "-" where nothing was measured."""
-    return "-" if seconds is None else f"{seconds * 1e6:.1f} us"
+def _cmd_scenarios_show(args, out: TextIO, info: TextIO) -> int:
+    from chmpc.scenarios.builtin import builtin_scenario_text
+
+    text, _ = builtin_scenario_text(args.name)
+    out.write(text if text.endswith("\n") else text + "\n")
+    return 0
 
 
 def _cmd_simulate(args, out: TextIO, info: TextIO) -> int:
     from chmpc.scenarios.loader import load_scenario
+    from chmpc.simulation.summary import closed_loop_summary
 
-    sc = load_scenario(args.scenario)
+    sc, x0, start_note = apply_start(load_scenario(args.scenario), args)
     check_solver(sc, args.solver)
     N = args.horizon
     M = args.constraint_horizon
@@ -55,29 +61,13 @@ def _cmd_simulate(args, out: TextIO, info: TextIO) -> int:
         seed=args.seed,
         nominal=args.nominal,
         controller=ctrl,
+        x0=x0,
     )
     doc = {"scenario": sc.name, **res.to_dict()}
-    margin = None if res.max_state_violation is None else -res.max_state_violation
-    info.write(
-        f"scenario {sc.name}: N={res.N} M={res.M}{paper_note(sc, res.M)} solver={res.solver}\n"
-        f"  status {res.status} after {res.T} steps (converged: {res.converged})\n"
-        f"  closed-loop cost J = {fmt(res.J if res.T else None)}"
-        f"   {'V_N(y(0))' if res.measured_states is not None else 'V_N(x0)'} ="
-        f" {fmt(res.open_loop_value)}\n"
-        f"  smallest barrier value {fmt(res.min_barrier)}"
-        f"   smallest state-constraint margin {fmt(margin)} (>= 0: satisfied)\n"
-        f"  solve time median {_us(res.solve_time_median)}, p90 {_us(res.solve_time_p90)}\n"
+    head, rest = closed_loop_summary(res, f"scenario {sc.name}", paper_note(sc, res.M)).split(
+        "\n", 1
     )
-    info.write(uncertainty_lines(res))
-    info.write(feature_summary(res))
-    if res.failure is not None and res.status == "diverged":
-        info.write(f"  stopped: the state diverged at step {res.failure['step']}\n")
-    elif res.failure is not None:
-        info.write(
-            f"  stopped: solve failed at step {res.failure['step']} ({res.failure['status']})\n"
-        )
-    if res.shifted.any():
-        info.write(f"  {int(res.shifted.sum())} step(s) applied a shifted previous plan\n")
+    info.write(f"{head}\n{start_note}{rest}")
     write_json(doc, args.json, out)
     if args.out:
         from chmpc.reports.files import write_closed_loop
@@ -87,51 +77,30 @@ def _cmd_simulate(args, out: TextIO, info: TextIO) -> int:
     return 0
 
 
-def feature_summary(res) -> str:
-    """Lines on the tracking error, the steady state and the soft groups of a closed loop."""
-    lines = []
-    ss = res.steady_state
-    if ss is not None and not ss.exact:
-        lines.append(f"  set-point not reached exactly: {ss.note}")
-    if res.tracking_error is not None:
-        what = "outputs" if res.outputs is not None else "states"
-        names = res.output_names if res.outputs is not None else res.state_names
-        lines.append(
-            f"  tracking error ({what} {', '.join(names)}): rms {fmt(res.tracking_error_rms)},"
-            f" largest {fmt(res.tracking_error_max)}, at the last step {fmt(res.tracking_error_final)}"
-        )
-    for name, g in res.soft.items():
-        slack = g["slack"]
-        top = float(max((v for v in slack if v == v), default=float("nan")))
-        viol = g["max_violation"]
-        kept = "kept" if viol is not None and viol <= 1e-9 else "violated"
-        lines.append(
-            f"  soft '{name}': largest slack {fmt(top if top == top else None)}, largest"
-            f" violation along the loop {fmt(viol)} ({kept})"
-        )
-    return "".join(line + "\n" for line in lines)
-
-
-def uncertainty_lines(res) -> str:
-    """What a loop with a plant, a disturbance or measurement noise ran with, and its safety."""
-    safe = "yes" if res.safe else "no"
-    if res.is_nominal:
-        return f"  safe (every state satisfies every barrier and state constraint): {safe}\n"
-    unc = res.uncertainty
-    parts = [f"plant {unc['plant'] or 'the model'}"]
-    for key, label in (("disturbance", "disturbance"), ("measurement_noise", "measurement noise")):
-        parts.append(f"{label} {unc[key]['kind'] if unc[key] else 'none'}")
-    seed = "-" if res.seed is None else str(res.seed)
-    return (
-        f"  not the nominal loop: {', '.join(parts)}; seed {seed}\n"
-        f"  safe on the true states (every barrier and state constraint): {safe}\n"
-    )
-
-
 def add_parsers(sub: Any) -> None:
     """Add ``scenarios`` and ``simulate`` to the subcommands ``sub`` (``parser.add_subparsers(...)``)."""
-    sc = sub.add_parser("scenarios", help="list the built-in scenarios")
+    sc = sub.add_parser(
+        "scenarios",
+        help="list the built-in scenarios, or print one's TOML (scenarios show NAME)",
+        description="List the built-in scenarios with their descriptions (chmpc scenarios or"
+        " chmpc scenarios list), or print the TOML file of one (chmpc scenarios show NAME >"
+        " my.toml) as a starting point for your own scenario: every command takes the file"
+        " in place of the name. The schema is in docs/scenarios.md.",
+    )
     sc.set_defaults(handler=_cmd_scenarios)
+    actions = sc.add_subparsers(dest="action", metavar="ACTION", parser_class=Parser)
+    actions.add_parser(
+        "list", help="list the built-in scenarios (the default)", description="List the"
+        " built-in scenarios with their descriptions."
+    ).set_defaults(handler=_cmd_scenarios)
+    show = actions.add_parser(
+        "show",
+        help="print a built-in scenario's TOML",
+        description="Print the TOML file of a built-in scenario on standard output (redirect"
+        " it to a file to start a scenario of your own).",
+    )
+    show.add_argument("name", metavar="NAME", help="a built-in scenario (chmpc scenarios)")
+    show.set_defaults(handler=_cmd_scenarios_show)
 
     s = sub.add_parser(
         "simulate",
@@ -143,6 +112,7 @@ def add_parsers(sub: Any) -> None:
         "--steps", type=positive_int, metavar="T", help="step limit (default: the scenario's)"
     )
     solver_arg(s)
+    start_args(s)
     uncertainty_args(s)
     s.add_argument(
         "--on-infeasible",

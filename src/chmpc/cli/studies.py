@@ -59,14 +59,26 @@ def add_parsers(subparsers: Any) -> None:
     s = subparsers.add_parser(
         "sweep",
         help="run a sweep spec (TOML) into a resumable SQLite store",
-        description="Run every point of a sweep spec; finished tasks are committed to the"
-        " store as they arrive, and rerunning the same command resumes.",
+        description="Run every point of a sweep spec (a TOML file naming a scenario, the"
+        " grid of N, M and gamma, and the initial states: examples/sweep_paper.toml,"
+        " docs/sweeps.md); finished tasks are committed to the store as they arrive, and"
+        " rerunning the same command resumes. A small sweep runs serially in this process, a"
+        " large one on a process pool (the output says which); --dask runs it on a Dask"
+        " cluster. To start afresh, delete the store or give another --db.",
     )
     s.add_argument("spec", metavar="SPEC", help="a sweep spec (.toml), see docs/sweeps.md")
     exec_args(s, "the results store (default: SPEC's file name with .db, in the current folder)")
     s.set_defaults(handler=_cmd_sweep)
 
-    r = subparsers.add_parser("results", help="summarise or export a sweep's results store")
+    r = subparsers.add_parser(
+        "results",
+        help="summarise or export a sweep's results store",
+        description="Summarise a results store written by chmpc sweep, certify-set --db or map"
+        " --db: points done, status counts and, per (N, M, gamma), the converged loops, mean J,"
+        " safety and the largest betas (the columns are in docs/sweeps.md). Where settings"
+        " converged from different starts, it says so and adds the mean J over the starts"
+        " that converged in every setting. --csv and --parquet export one row per point.",
+    )
     r.add_argument("db", metavar="DB", help="a results store written by chmpc sweep")
     r.add_argument("--csv", type=out_path, metavar="FILE", help="export the results to CSV")
     r.add_argument(
@@ -80,6 +92,11 @@ def add_parsers(subparsers: Any) -> None:
     c = subparsers.add_parser(
         "certify-set",
         help="Theorem 1's beta over K samples of the safe set (figure of beta against K)",
+        description="Sample K states of the scenario's safe set (the barriers and state"
+        " constraints, within a box where the set is unbounded), evaluate Assumption 1 at"
+        " each and report beta and alpha over the samples. This is an ESTIMATE for the set,"
+        " not a guarantee (a finite sample can miss the worst state); the beta-against-K"
+        " figure shows whether it has settled. docs/theory.md says what it means.",
     )
     c.add_argument(
         "scenario", metavar="SCENARIO", help="a scenario file (.toml) or a built-in name"
@@ -167,7 +184,13 @@ def add_parsers(subparsers: Any) -> None:
     c.set_defaults(handler=_cmd_certify_set)
 
     m = subparsers.add_parser(
-        "map", help="feasibility, cost and safety-margin maps over a grid of initial positions"
+        "map",
+        help="feasibility, cost and safety-margin maps over a grid of initial positions",
+        description="Run the closed loop from every point of a grid over two state"
+        " coordinates (the others from --base), for each (N, M), and map where it stays"
+        " feasible, what it costs and its smallest barrier value. Prints one row per (N, M);"
+        " --out writes map.csv, map.json and the heat maps. Runs as a sweep (resumable with"
+        " --db).",
     )
     m.add_argument(
         "scenario", metavar="SCENARIO", help="a scenario file (.toml) or a built-in name"
@@ -312,7 +335,9 @@ def _cmd_certify_set(args, out: TextIO, info: TextIO) -> int:
     )
     info.write(cert.format())
     if args.out:
-        files = write_set_certificate(cert, args.out, ref.scenario.problem.constraints)
+        files = write_set_certificate(
+            cert, args.out, ref.scenario.problem.constraints, ref.scenario.state_units
+        )
         info.write("  wrote " + ", ".join(str(f) for f in files) + "\n")
     write_json(cert.to_dict(), args.json, out)
     return 0
@@ -351,6 +376,7 @@ def _cmd_map(args, out: TextIO, info: TextIO) -> int:
     from chmpc.reports.map_figures import write_map
     from chmpc.studies.maps import feasibility_map
     from chmpc.studies.scenario_ref import resolve_scenario
+    from chmpc.studies.summary import map_table
 
     ref = resolve_scenario(args.scenario)
     if len(args.grid) > 2:
@@ -374,31 +400,10 @@ def _cmd_map(args, out: TextIO, info: TextIO) -> int:
         **run_kwargs(args),
     )
     doc = fmap.to_dict()
-    info.write(
-        f"scenario {fmap.scenario}: {fmap.xs.size} x {fmap.ys.size} starts over"
-        f" {fmap.names[0]} in [{fmap.xs[0]:g}, {fmap.xs[-1]:g}], {fmap.names[1]} in"
-        f" [{fmap.ys[0]:g}, {fmap.ys[-1]:g}]\n"
-    )
     sc = ref.scenario
     random = any(getattr(sc, k) is not None for k in ("disturbance", "measurement_noise"))
     seed = (0 if sc.seed is None else sc.seed) if random else None  # the map's spec seed is 0
-    info.write(uncertainty_note(sc, used=True, seed=seed))
-    info.write(
-        f"  {'N':>4s} {'M':>4s} {'feasible':>9s} {'converged':>10s} {'infeas. at start':>17s} {'J min':>10s} {'J max':>10s}\n"
-    )
-    for s in doc["settings"]:
-        jmin = "-" if s["J_min"] is None else f"{s['J_min']:.5g}"
-        jmax = "-" if s["J_max"] is None else f"{s['J_max']:.5g}"
-        info.write(
-            f"  {s['N']:4d} {s['M']:4d} {s['feasible']:5d}/{s['points']:<3d} {s['converged']:10d}"
-            f" {s['infeasible_at_start']:17d} {jmin:>10s} {jmax:>10s}\n"
-        )
-    if fmap.report is not None and fmap.report.skipped_pairs:
-        info.write(
-            "  skipped (N, M) with M > N: "
-            + ", ".join(f"({n}, {m})" for n, m in fmap.report.skipped_pairs)
-            + "\n"
-        )
+    info.write(map_table(fmap, note=uncertainty_note(sc, used=True, seed=seed)))
     if args.out:
         info.write(f"  writing map.csv, map.json and 3 heat maps (PNG, SVG) to {args.out} ...\n")
         info.flush()

@@ -39,10 +39,16 @@ def _md_table(rows: list[dict[str, Any]], include_times: bool = True) -> list[st
         L.append(
             f"| {r['name']} | {st} | {f(J)} | {margin} | {r['steps']} |"
             f" {r['infeasible_steps']} / {r['relaxed_steps']} | {f(r['max_abs_input'], '.3f')} |"
-            f" {f(None if r['solve_time_median_s'] is None else r['solve_time_median_s'] * 1e6, '.1f')} us |"
-            f" {f(None if r['solve_time_p90_s'] is None else r['solve_time_p90_s'] * 1e6, '.1f')} us |"
+            f" {_time(r['solve_time_median_s'])} | {_time(r['solve_time_p90_s'])} |"
         )
     return L
+
+
+def _time(seconds: float | None) -> str:
+    """A solve time in us, ms or s (:func:`chmpc._validation.duration`), "–" where none."""
+    from chmpc._validation import duration
+
+    return "–" if seconds is None else duration(seconds)
 
 
 def comparison_markdown(
@@ -148,7 +154,7 @@ def write_comparison(
 
     from chmpc.reports.figures import plot_gamma_sweep, plot_trajectory_panels, save_figure
     from chmpc.reports.files import safe_stem, write_csv, write_text
-    from chmpc.reports.labels import state_labels
+    from chmpc.reports.labels import barrier_unit, state_labels
 
     out = Path(out)
     stem = safe_stem(stem, default="compare")
@@ -189,7 +195,9 @@ def write_comparison(
     files += save_figure(fig, out / f"{stem}_trajectories")
     names = {"trajectories": f"{stem}_trajectories.png"}
     if cmp.gamma_sweep is not None:
-        files += save_figure(plot_gamma_sweep(cmp.gamma_sweep, cmp.scenario), out / f"{stem}_gamma")
+        unit = barrier_unit(scenario.problem.constraints, getattr(scenario, "state_units", ()))
+        fig = plot_gamma_sweep(cmp.gamma_sweep, cmp.scenario, barrier_unit=unit)
+        files += save_figure(fig, out / f"{stem}_gamma")
         names["gamma"] = f"{stem}_gamma.png"
     md = out / f"{stem}.md"
     write_text(md, "\n".join(comparison_markdown(cmp, names, include_times=include_times)) + "\n")
