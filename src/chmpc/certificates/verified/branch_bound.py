@@ -258,12 +258,10 @@ def bound_row(
         Vn = np.array([verts.V[n][c] for c in cols])
         if kind == "7b":
             caps = Vn if np.isfinite(Vn).all() else None
-            top = (
-                np.full(len(cols), cap)
-                if caps is None
-                else np.minimum(caps * (1 + SOLVE_RTOL) + prog.atol, cap)
-            )
-            r = prog.ratio_bound(S, top, "stage", caps, level, probe=probes)
+            # V_n <= its vertex interpolation on S (convex), and <= c on the domain; never
+            # clip the vertex values themselves: that interpolation would bound nothing
+            top = np.full(len(cols), cap) if caps is None else caps * (1 + SOLVE_RTOL) + prog.atol
+            r = prog.ratio_bound(S, top, "stage", caps, level, probe=probes, ceiling=cap)
         else:
             if prog.least_value(S) > cap:
                 return -math.inf  # no state of S in the domain

@@ -247,15 +247,18 @@ class TailProgram:
         level: float | None = None,
         iterations: int = 8,
         probe: list | None = None,
+        ceiling: float = math.inf,
     ) -> float:
-        """An upper bound of ``sup (numerators' lambda) / q`` over the simplex (Dinkelbach).
+        """An upper bound of ``sup min(a'lambda, ceiling) / q`` over the simplex (Dinkelbach).
 
-        The numerator is the interpolation of upper bounds of a convex function at the vertices
-        (so it bounds the function on the simplex), the denominator ``q`` that of
-        :meth:`_program`.  For any ``rho``, ``min (rho q - a'lambda) >= g`` over the program
-        gives ``a'lambda / q <= rho - g / q_min``; Dinkelbach's iteration ``rho <- a'lambda / q``
-        at the minimiser drives ``g`` to 0, so the bound approaches the supremum, to second
-        order in the simplex's size.
+        ``a = numerators`` are upper bounds of a convex function at the vertices, so ``a'lambda``
+        bounds it on the whole simplex (the values must not be clipped: an interpolation of
+        clipped values is no bound); ``ceiling`` is a bound that holds on the domain (``c``).
+        The denominator ``q`` is that of :meth:`_program`.  With ``t <= a'lambda``,
+        ``t <= ceiling``: for any ``rho``, ``min (rho q - t) >= g`` over the program gives
+        ``min(a'lambda, ceiling) / q <= rho - g / q_min``; Dinkelbach's iteration
+        ``rho <- t / q`` at the minimiser drives ``g`` to 0, so the bound approaches the
+        supremum, to second order in the simplex's size.
 
         ``probe``: a list that gets the state of the last maximiser (where the true ratio is
         worth evaluating: a candidate for the supremum).
@@ -270,28 +273,48 @@ class TailProgram:
         qmin, y = self._least(Pq, A, b, cones, "ratio bound")
         if not math.isfinite(qmin):
             return -math.inf
-        a = np.zeros(Pq.shape[0])
-        a[: V.shape[1]] = numerators
         if qmin <= 0:
             return math.inf
-        best = float(np.max(numerators)) / qmin
-        rho = float(a @ y) / max(float(y @ Pq @ y), qmin)
+        k, ny = V.shape[1], Pq.shape[0]
+        a = np.asarray(numerators, dtype=float)
+        best = min(float(a.max()), ceiling) / qmin
+        # y' = [y; t]: the rows of the program with a zero column, then t - a'lambda <= 0, t <= ceiling
+        Ae = [np.hstack([blk, np.zeros((blk.shape[0], 1))]) for blk in A]
+        rows = np.zeros((2 if math.isfinite(ceiling) else 1, ny + 1))
+        rows[0, :k], rows[0, -1] = -a, 1.0
+        rhs = [0.0]
+        if math.isfinite(ceiling):
+            rows[1, -1] = 1.0
+            rhs.append(ceiling)
+        Ae.append(rows)
+        be = [*b, np.array(rhs)]
+        ce = [*cones, self._cl.NonnegativeConeT(len(rhs))]
+        P2 = np.zeros((ny + 1, ny + 1))
+        q = np.zeros(ny + 1)
+        q[-1] = -1.0
+
+        def t_of(y: np.ndarray) -> float:
+            return min(float(a @ y[:k]), ceiling)
+
+        rho = t_of(y) / max(float(y @ Pq @ y), qmin)
         for _ in range(iterations):
-            st, p, d, y = self._solve(2.0 * rho * Pq, -a, A, b, cones)
+            P2[:ny, :ny] = 2.0 * rho * Pq
+            st, p, d, ye = self._solve(P2, q, Ae, be, ce)
             if not self._ok(st):
                 break
+            y = ye[:ny]
             g = min(p, d)
             g -= SOLVE_RTOL * (abs(g) + rho * qmin) + self.atol
             best = min(best, rho + max(0.0, -g) / qmin)
             qy = float(y @ Pq @ y)
             if qy <= 0:
                 break
-            new = float(a @ y) / qy
+            new = t_of(y) / qy
             if new <= rho * (1 + 1e-9):
                 break
             rho = new
         if probe is not None and y is not None:
-            lam = np.clip(y[: V.shape[1]], 0.0, None)
+            lam = np.clip(y[:k], 0.0, None)
             if lam.sum() > 0:
                 probe.append(V @ (lam / lam.sum()))
         return best
