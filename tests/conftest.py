@@ -43,7 +43,7 @@ def rng():
 
 OPTIONAL_TEST_MODULES = {
     "casadi": "the nonlinear tests (tests/test_nonlinear.py)",
-    "pandas": "the Parquet export test",
+    "pandas": "the Parquet export test and the to_pandas tests (tests/test_result_views.py)",
     "pyarrow": "the Parquet export test",
 }
 """Packages of the optional test group ``test-all`` and the tests that skip without them."""

@@ -57,16 +57,43 @@ def _resolve(name: str) -> str | None:
     return None
 
 
+HOOKS = {"plot", "to_pandas", "to_dataframe"}
+"""Presentation hooks: a result's methods that draw it or make a DataFrame of it."""
+HOOK_TARGETS = {"chmpc.reports.plotting", "chmpc.reports.frames"}
+"""The only modules a hook may import, and only inside its body (at call time)."""
+
+
+def _hook_imports(tree: ast.AST) -> set[int]:
+    """The ``id`` of every import statement inside the body of a presentation hook."""
+    return {
+        id(node)
+        for fn in ast.walk(tree)
+        if isinstance(fn, ast.FunctionDef) and fn.name in HOOKS
+        for node in ast.walk(fn)
+        if isinstance(node, ast.Import | ast.ImportFrom)
+    }
+
+
+HOOK_EDGES: dict[str, list[tuple[str, int]]] = {}
+"""Per module, the imports of its presentation hooks (left out of the layer and cycle checks)."""
+
+
 def _imports(mod: str) -> list[tuple[str, int]]:
-    """Every chmpc module that ``mod`` imports (at any depth), with the line."""
+    """Every chmpc module that ``mod`` imports (at any depth), with the line.
+
+    A result's ``plot()`` / ``to_pandas()`` may import :data:`HOOK_TARGETS` inside its body:
+    the one way up the layers (the figure and table code lives in ``reports``, the results
+    below it).  Those imports go to :data:`HOOK_EDGES`, not into the graph.
+    """
     tree = ast.parse(MODULES[mod].read_text())
     is_pkg = MODULES[mod].name == "__init__.py"
+    hooks = _hook_imports(tree)
     out = []
     for node in ast.walk(tree):
         if isinstance(node, ast.Import):
             for a in node.names:
                 if a.name == "chmpc" or a.name.startswith("chmpc."):
-                    out.append((_resolve(a.name), node.lineno))
+                    out.append((_resolve(a.name), node.lineno, node))
         elif isinstance(node, ast.ImportFrom):
             if node.level:
                 base = mod.split(".") if is_pkg else mod.split(".")[:-1]
@@ -78,8 +105,10 @@ def _imports(mod: str) -> list[tuple[str, int]]:
                 continue
             for a in node.names:  # "from pkg import submodule" imports the submodule
                 sub = f"{target}.{a.name}"
-                out.append((sub if sub in MODULES else _resolve(target), node.lineno))
-    return [(t, line) for t, line in out if t is not None]
+                out.append((sub if sub in MODULES else _resolve(target), node.lineno, node))
+    found = [(t, line, id(n)) for t, line, n in out if t is not None]
+    HOOK_EDGES[mod] = [(t, line) for t, line, n in found if n in hooks and t in HOOK_TARGETS]
+    return [(t, line) for t, line, n in found if not (n in hooks and t in HOOK_TARGETS)]
 
 
 GRAPH = {m: _imports(m) for m in MODULES}
@@ -124,6 +153,21 @@ def test_imports_go_down_the_layers():
             if _layer(tw) >= _layer(w):
                 bad.append(f"{mod}:{line} imports {target} (layer {_layer(tw)} >= {_layer(w)})")
     assert not bad, "\n".join(bad)
+
+
+def test_presentation_hooks_import_only_their_modules():
+    """The hooks' way up is narrow: a hook imports plotting/frames only, and those never the CLI."""
+    hooked = {m for m, edges in HOOK_EDGES.items() if edges}
+    assert "chmpc.simulation.result" in hooked  # the check sees them
+    for mod in HOOK_TARGETS:
+        assert all(_wing(t) != "cli" for t, _ in GRAPH[mod]), mod
+    for mod in hooked:
+        tree = ast.parse(MODULES[mod].read_text())
+        hooks = _hook_imports(tree)
+        for node in ast.walk(tree):  # nothing else of reports is imported by a hook
+            if id(node) in hooks and isinstance(node, ast.ImportFrom) and node.module:
+                if node.module.startswith("chmpc.reports"):
+                    assert node.module in HOOK_TARGETS, f"{mod}:{node.lineno}"
 
 
 def test_model_imports_only_errors_and_validation():

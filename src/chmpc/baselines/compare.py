@@ -52,6 +52,27 @@ class Comparison:
     results: list[ClosedLoopResult] = field(repr=False, default_factory=list)
     gamma_sweep: dict[str, Any] | None = None
 
+    def plot(self, kind: str = "trajectories", scenario: Any = None) -> Any:
+        """The closed loops per family (``"trajectories"``) or the gamma sweep (``"gamma"``).
+
+        As ``chmpc compare`` draws them: :func:`chmpc.reports.plotting.plot_comparison`.
+        Returns the Matplotlib Figure.
+        """
+        from chmpc.reports.plotting import plot_comparison
+
+        return plot_comparison(self, kind, scenario)
+
+    def to_pandas(self, table: str = "controllers") -> Any:
+        """One row per controller (``"controllers"``) or per gamma and controller (``"gamma"``).
+
+        See :func:`chmpc.reports.frames.comparison_frame` (needs pandas).
+        """
+        from chmpc.reports.frames import comparison_frame
+
+        return comparison_frame(self, table)
+
+    to_dataframe = to_pandas
+
     def to_dict(self, include_times: bool = True) -> dict[str, Any]:
         """JSON-ready: ``scenario``, ``N``, ``M``, ``controllers`` (the rows), ``gamma_sweep``.
 

@@ -188,6 +188,26 @@ class Certificate:
             parts.append(f"bracket_ratio={f(brk.ratio if brk.applies else None)}")
         return f"Certificate({', '.join(parts)})"
 
+    def plot(self) -> Any:
+        """The certificate's figure: beta's entries, the per-step decrease and the bounds.
+
+        See :func:`chmpc.reports.plotting.plot_certificate`.  Returns the Matplotlib Figure.
+        """
+        from chmpc.reports.plotting import plot_certificate
+
+        return plot_certificate(self)
+
+    def to_pandas(self, table: str = "entries") -> Any:
+        """One row per beta-matrix entry (``"entries"``) or per closed-loop step (``"steps"``).
+
+        See :func:`chmpc.reports.frames.certificate_frame` (needs pandas).
+        """
+        from chmpc.reports.frames import certificate_frame
+
+        return certificate_frame(self, table)
+
+    to_dataframe = to_pandas
+
     def to_dict(self, include_matrix: bool = True) -> dict[str, Any]:
         """A JSON-ready dict (NaN and inf entries of the matrices become ``null``)."""
         out = {

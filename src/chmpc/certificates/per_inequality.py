@@ -173,6 +173,26 @@ class PerInequality:
             f" form={self.form!r})"
         )
 
+    def plot(self, ax: Any = None) -> Any:
+        """The per-step ``alpha_k`` and its minimum (``ax``: draw into these axes).
+
+        See :func:`chmpc.reports.plotting.plot_step_ratios`.  Returns the Matplotlib Figure.
+        """
+        from chmpc.reports.plotting import plot_step_ratios
+
+        return plot_step_ratios(self, ax)
+
+    def to_pandas(self) -> Any:
+        """One row per closed-loop step: ``k`` and ``alpha_k``.
+
+        See :func:`chmpc.reports.frames.ratios_frame` (needs pandas).
+        """
+        from chmpc.reports.frames import ratios_frame
+
+        return ratios_frame(self)
+
+    to_dataframe = to_pandas
+
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict."""
         return {

@@ -151,6 +151,23 @@ class SetCertificate:
             f" per_inequality_alpha={f(self.sharp_alpha)})"
         )
 
+    def plot(self, kind: str = "beta_vs_K", scenario: Any = None, ax: Any = None) -> Any:
+        """Beta against the number of samples (``"beta_vs_K"``) or the samples (``"samples"``).
+
+        See :func:`chmpc.reports.plotting.plot_set_certificate`.  Returns the Matplotlib Figure.
+        """
+        from chmpc.reports.plotting import plot_set_certificate
+
+        return plot_set_certificate(self, kind, scenario, ax)
+
+    def to_pandas(self) -> Any:
+        """One row per sample: see :func:`chmpc.reports.frames.set_certificate_frame` (pandas)."""
+        from chmpc.reports.frames import set_certificate_frame
+
+        return set_certificate_frame(self)
+
+    to_dataframe = to_pandas
+
     @property
     def feasible_count(self) -> int:
         """How many samples were feasible."""

@@ -201,9 +201,15 @@ def write_map(fmap: FeasibilityMap, out: str | Path, constraints=None) -> list[P
     return files
 
 
-def plot_beta_vs_K(cert: SetCertificate):
-    """Beta over the first ``k`` samples against ``k``, the samples' own betas and ``beta*(M)``."""
-    fig, ax = plt.subplots(figsize=(6.4, 4.2), layout="constrained")
+def plot_beta_vs_K(cert: SetCertificate, ax=None):
+    """Beta over the first ``k`` samples against ``k``, the samples' own betas and ``beta*(M)``.
+
+    ``ax``: draw into these axes (default: a new figure); the figure is returned.
+    """
+    if ax is None:
+        fig, ax = plt.subplots(figsize=(6.4, 4.2), layout="constrained")
+    else:
+        fig = ax.figure
     k = np.arange(1, cert.K + 1)
     ax.plot(k, cert.state_beta, ".", color="C0", alpha=0.35, ms=4, label="beta at each sample")
     ax.step(

@@ -205,6 +205,27 @@ class ClosedLoopResult:
             f" safe={self.safe}, controller={self.controller!r})"
         )
 
+    def plot(self, scenario: Any = None) -> Any:
+        """The closed loop's figure: path or states, inputs, barrier values (and outputs).
+
+        See :func:`chmpc.reports.figures.plot_closed_loop`; ``scenario`` (optional) supplies
+        the names, units and safe set.  Returns the Matplotlib Figure.
+        """
+        from chmpc.reports.plotting import plot_closed_loop
+
+        return plot_closed_loop(self, scenario)
+
+    def to_pandas(self) -> Any:
+        """One row per state ``x(0) .. x(T)``: states, inputs, costs, barrier values, ...
+
+        See :func:`chmpc.reports.frames.closed_loop_frame` (needs pandas).
+        """
+        from chmpc.reports.frames import closed_loop_frame
+
+        return closed_loop_frame(self)
+
+    to_dataframe = to_pandas
+
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict (the schema of ``chmpc simulate --json``)."""
         return {

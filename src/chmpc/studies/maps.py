@@ -95,6 +95,26 @@ class FeasibilityMap:
         """Share of the grid from which the closed loop stays feasible."""
         return float(self.feasible[(N, M)].mean())
 
+    def plot(self, quantity: str = "status", scenario: Any = None) -> Any:
+        """Heat maps of ``quantity`` (``"status"``, ``"J"``, ``"min_barrier"``) per ``(N, M)``.
+
+        See :func:`chmpc.reports.plotting.plot_feasibility_map`.  Returns the Matplotlib Figure.
+        """
+        from chmpc.reports.plotting import plot_feasibility_map
+
+        return plot_feasibility_map(self, quantity, scenario)
+
+    def to_pandas(self) -> Any:
+        """One row per grid point and ``(N, M)``.
+
+        See :func:`chmpc.reports.frames.map_frame` (needs pandas).
+        """
+        from chmpc.reports.frames import map_frame
+
+        return map_frame(self)
+
+    to_dataframe = to_pandas
+
     def rows(self) -> list[dict[str, Any]]:
         """One dict per grid point and setting (the CSV rows)."""
         out = []

@@ -137,6 +137,23 @@ class StoreSummary:
     compute_seconds: float = 0.0
     solves: int = 0
 
+    def plot(self, quantity: str = "J_mean", ax: Any = None) -> Any:
+        """``quantity`` against M, one line per N (and gamma).
+
+        See :func:`chmpc.reports.plotting.plot_sweep_summary`.  Returns the Matplotlib Figure.
+        """
+        from chmpc.reports.plotting import plot_sweep_summary
+
+        return plot_sweep_summary(self, quantity, ax)
+
+    def to_pandas(self) -> Any:
+        """One row per ``(N, M, gamma)``: see :func:`chmpc.reports.frames.summary_frame` (pandas)."""
+        from chmpc.reports.frames import summary_frame
+
+        return summary_frame(self)
+
+    to_dataframe = to_pandas
+
     def format(self) -> str:
         """Human-readable text."""
 
@@ -640,8 +657,21 @@ class ResultStore:
             sum(r.solves for r in res),
         )
 
+    def plot(self, quantity: str = "J_mean", ax: Any = None) -> Any:
+        """The summary's figure: ``quantity`` against M per N (:meth:`StoreSummary.plot`)."""
+        return self.summary().plot(quantity, ax)
+
+    def to_pandas(self) -> Any:
+        """Every result, one row per point: see :func:`chmpc.reports.frames.store_frame` (pandas)."""
+        from chmpc.reports.frames import store_frame
+
+        return store_frame(self)
+
+    to_dataframe = to_pandas
+
     # -- export -----------------------------------------------------------------------------
-    def _table(self) -> tuple[list[str], list[list[Any]]]:
+    def table(self) -> tuple[list[str], list[list[Any]]]:
+        """The results as ``(header, rows)``: one row per point, ``x0`` one column per state."""
         res = self.results()
         n = len(res[0].x0) if res else 0
         names = self.state_names(n)
@@ -658,7 +688,7 @@ class ResultStore:
 
     def export_csv(self, path: str | Path) -> Path:
         """Write the results (``x0`` as one column per state, sweep order) to a CSV file."""
-        header, rows = self._table()
+        header, rows = self.table()
         p = Path(path)
         p.parent.mkdir(parents=True, exist_ok=True)
         with p.open("w", newline="") as fh:
@@ -682,7 +712,7 @@ class ResultStore:
             raise ConfigurationError(
                 "--parquet: needs pandas and pyarrow (pip install pandas pyarrow)"
             ) from None
-        header, rows = self._table()
+        header, rows = self.table()
         df = pd.DataFrame(rows, columns=header)
         p = Path(path)
         p.parent.mkdir(parents=True, exist_ok=True)
