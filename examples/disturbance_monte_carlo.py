@@ -1,4 +1,7 @@
-"""How the constraint horizon M trades cost against safety under a disturbance (Monte Carlo).
+"""Constraint horizon against a disturbance: cost and safety (Monte Carlo)
+=======================================================================
+
+How the constraint horizon M trades cost against safety under a disturbance::
 
     python examples/disturbance_monte_carlo.py            # writes examples/out/disturbance_monte_carlo.png
     python examples/disturbance_monte_carlo.py --out results/ --workers 1 --runs 20
@@ -35,7 +38,8 @@ from chmpc.studies.run import run_sweep
 from chmpc.studies.spec import load_sweep_spec
 from chmpc.studies.store import ResultStore
 
-HERE = Path(__file__).resolve().parent
+# The folder of this file (the docs' gallery runs the script there, without __file__).
+HERE = Path(__file__).resolve().parent if "__file__" in globals() else Path.cwd()
 SPEC = HERE / "sweep_disturbance.toml"
 
 
@@ -126,12 +130,13 @@ def figure(rows: list[dict], nominal: dict[int, float], path: Path, title: str) 
     fig.suptitle(title)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return path  # the figure stays open: a notebook or the docs' gallery shows it
 
 
 def main(argv=None) -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = argparse.ArgumentParser(
+        description="Constraint horizon against a disturbance: cost and safety (Monte Carlo)"
+    )
     p.add_argument("--out", default=str(HERE / "out"))
     p.add_argument("--workers", type=int, default=None, help="default: one per core")
     p.add_argument("--runs", type=int, default=None, help="seeds per M (default: the spec's)")

@@ -1,6 +1,7 @@
-"""The paper's double integrator steered past two circular obstacles (nonlinear CBFs).
+"""The paper's double integrator past two circular obstacles (nonlinear CBFs)
+==========================================================================
 
-A scenario file for ``chmpc``: ``scenario()`` returns the problem, so that
+A scenario file for ``chmpc``: ``scenario()`` returns the problem, so that::
 
     chmpc simulate examples/double_integrator_obstacles.py
     chmpc analyze examples/double_integrator_obstacles.py -N 10 -M 3
@@ -27,6 +28,9 @@ import numpy as np
 from chmpc import InputBox, QuadraticCost, StatePolytope, double_integrator
 from chmpc.nonlinear import NonlinearCBF, NonlinearConstraints, NonlinearProblem, NonlinearSystem
 from chmpc.scenarios.python_scenario import PythonScenario
+
+# The folder of this file (the docs' gallery runs the script there, without __file__).
+HERE = Path(__file__).resolve().parent if "__file__" in globals() else Path.cwd()
 
 OBSTACLES = (((-2.2, 0.25), 0.6), ((-0.9, -0.45), 0.45))
 """(centre, radius) of each obstacle in the (px, py) plane."""
@@ -101,13 +105,14 @@ def figure(results, labels, obstacles, path: Path, title: str) -> Path:
     fig.suptitle(title)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return path  # the figure stays open: a notebook or the docs' gallery shows it
 
 
 def main(argv=None) -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--out", default=str(Path(__file__).resolve().parent / "out"))
+    p = argparse.ArgumentParser(
+        description="The paper's double integrator past two circular obstacles (nonlinear CBFs)"
+    )
+    p.add_argument("--out", default=str(HERE / "out"))
     args = p.parse_args(argv)
     sc = scenario()
     Ms = (1, 5, 20)

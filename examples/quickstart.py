@@ -1,4 +1,9 @@
-"""The README example: a constraint-horizon MPC on the paper's double integrator."""
+"""Quick start: the README example
+================================
+
+A constraint-horizon MPC on the paper's double integrator (Section IV): the closed loop, its
+certificates, and the figures that ``loop.plot()`` and ``cert.plot()`` draw.
+"""
 
 from chmpc import (
     AffineCBF,
@@ -25,3 +30,13 @@ mpc = ConstraintHorizonMPC(system, cost, cons, N=20, M=10)  # CBFs on x(1..10) o
 loop = simulate(mpc, x0=[-0.8, 0.6, -0.45, 0.65])  # ClosedLoopResult: J, states, status, ...
 cert = analyze(mpc, loop)  # Certificate: beta, alpha, bound, ...
 print(loop.J, cert.alpha, cert.bound)  # 58.21..., 0.859..., 67.73...
+
+# %%
+# The closed loop: the path in the plane (the unsafe set shaded when a scenario is given, as
+# ``loop.plot(scenario)``), the inputs and the barrier values ``h(x(k))``.
+fig = loop.plot()
+
+# %%
+# The certificates: the largest beta-matrix entry per step against ``beta*(M')``, the decrease
+# of ``V_N`` per step against ``alpha l``, and J with every bound.
+fig = cert.plot()

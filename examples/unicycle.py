@@ -1,6 +1,7 @@
-"""A unicycle reaching a goal past two circular obstacles (nonlinear dynamics and CBFs).
+"""A unicycle past two circular obstacles (nonlinear dynamics and CBFs)
+====================================================================
 
-A scenario file for ``chmpc``: ``scenario()`` returns the problem, so that
+A scenario file for ``chmpc``: ``scenario()`` returns the problem, so that::
 
     chmpc simulate examples/unicycle.py
     chmpc analyze examples/unicycle.py -N 10 -M 3
@@ -33,6 +34,9 @@ import numpy as np
 from chmpc import InputBox, QuadraticCost
 from chmpc.nonlinear import NonlinearCBF, NonlinearConstraints, NonlinearProblem, NonlinearSystem
 from chmpc.scenarios.python_scenario import PythonScenario
+
+# The folder of this file (the docs' gallery runs the script there, without __file__).
+HERE = Path(__file__).resolve().parent if "__file__" in globals() else Path.cwd()
 
 OBSTACLES = (((-2.6, 0.35), 0.55), ((-1.1, -0.45), 0.45))
 """(centre, radius) of each obstacle in the (px, py) plane."""
@@ -122,13 +126,14 @@ def figure(results, labels, obstacles, path: Path, title: str) -> Path:
     fig.suptitle(title)
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return path  # the figure stays open: a notebook or the docs' gallery shows it
 
 
 def main(argv=None) -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--out", default=str(Path(__file__).resolve().parent / "out"))
+    p = argparse.ArgumentParser(
+        description="A unicycle past two circular obstacles (nonlinear dynamics and CBFs)"
+    )
+    p.add_argument("--out", default=str(HERE / "out"))
     args = p.parse_args(argv)
     sc = scenario()
     Ms = (1, 5, 20)

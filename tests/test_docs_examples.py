@@ -1,5 +1,5 @@
 """The examples of the README and of the feature pages (docs/tracking.md, input_rates.md,
-soft_constraints.md, outputs.md, terminal.md) run, and do what their comments say."""
+soft_constraints.md, outputs.md, terminal.md, results.md) run, and do what their comments say."""
 
 from __future__ import annotations
 
@@ -78,3 +78,27 @@ def test_terminal_page():
         mpc.problem.cost.P, sla.solve_discrete_are(A, B, np.diag([1.0, 0.1]), np.eye(1))
     )
     assert np.abs(ns["sol"].states[-1]).max() <= 0.05 + 1e-9
+
+
+def test_results_page(capsys):
+    """docs/results.md: a python-control model, plot_closed_loop, plot(), and the tables."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    from matplotlib.figure import Figure
+
+    ns = _run("results.md")
+    loop, cert = ns["loop"], ns["cert"]
+    assert loop.status == "ok" and loop.safe and loop.min_barrier > 0
+    assert capsys.readouterr().out.startswith("ClosedLoopResult(status='ok'")
+    A = ns["system"].A
+    np.testing.assert_allclose(A, [[1.0, 0.2], [0.0, 1.0]])  # the exact ZOH of p'' = u
+    np.testing.assert_allclose(ns["system"].B[:, 0], [0.02, 0.2])
+    assert isinstance(ns["fig"], Figure) and len(ns["fig"].axes) == 3  # cert.plot()
+    assert cert.a_posteriori.applies and cert.per_inequality.applies
+    pytest.importorskip("pandas", reason="the tables of docs/results.md need pandas")
+    text = (DOCS / "results.md").read_text()
+    tables = re.findall(r"```python\n(.*?)```", text, re.S)[1]
+    exec(compile(tables, str(DOCS / "results.md"), "exec"), ns)  # noqa: S102 - our own docs
+    assert capsys.readouterr().out.split() == ["True", "True", "True"]
+

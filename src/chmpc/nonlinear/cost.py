@@ -20,10 +20,10 @@ class NonlinearCost:
 
     Parameters
     ----------
-    stage : casadi.Function or callable
+    stage_function : casadi.Function or callable
         ``(x, u) -> scalar``; a callable is written with CasADi operations and needs ``n_x``
         and ``n_u``.  The theory assumes ``l >= 0`` with ``l(0, 0) = 0``.
-    terminal : casadi.Function or callable, optional
+    terminal_function : casadi.Function or callable, optional
         ``x -> scalar`` on ``x(N)``; none by default, as in the paper.
     n_x, n_u : int, optional
         Dimensions (read off a ``casadi.Function``).
