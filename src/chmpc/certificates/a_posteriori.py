@@ -18,12 +18,13 @@ import numpy as np
 
 from chmpc._validation import finite_or_none, short_number
 from chmpc.certificates.nominal import not_nominal_reason
+from chmpc.certificates.step_ratios import StepRatios
 
 __all__ = ["APosterioriBound", "a_posteriori_bound"]
 
 
 @dataclass(frozen=True)
-class APosterioriBound:
+class APosterioriBound(StepRatios):
     """``alpha_post`` along one closed loop and the bound it gives.
 
     Attributes
@@ -59,26 +60,6 @@ class APosterioriBound:
         """One line (the per-step ratios are in ``decrease``)."""
         a, b = short_number(self.alpha), short_number(self.bound)
         return f"APosterioriBound(alpha={a}, bound={b}, applies={self.applies})"
-
-    def plot(self, ax: Any = None) -> Any:
-        """The per-step decrease ratio and its minimum (``ax``: draw into these axes).
-
-        See :func:`chmpc.reports.plotting.plot_step_ratios`.  Returns the Matplotlib Figure.
-        """
-        from chmpc.reports.plotting import plot_step_ratios
-
-        return plot_step_ratios(self, ax)
-
-    def to_pandas(self) -> Any:
-        """One row per closed-loop step: ``k`` and ``ratio``.
-
-        See :func:`chmpc.reports.frames.ratios_frame` (needs pandas).
-        """
-        from chmpc.reports.frames import ratios_frame
-
-        return ratios_frame(self)
-
-    to_dataframe = to_pandas
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict."""

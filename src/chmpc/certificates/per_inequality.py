@@ -41,6 +41,7 @@ from typing import Any
 import numpy as np
 
 from chmpc._validation import finite_or_none, short_number
+from chmpc.certificates.step_ratios import StepRatios
 
 __all__ = [
     "VALUE_RTOL",
@@ -124,7 +125,7 @@ def per_row_alpha(matrix: np.ndarray) -> float:
 
 
 @dataclass(frozen=True)
-class PerInequality:
+class PerInequality(StepRatios):
     """Theorem 1 with one constant per inequality (see the module docstring).
 
     Attributes
@@ -172,26 +173,6 @@ class PerInequality:
             f"PerInequality(alpha={a}, bound={b}, M_eff={self.M_eff}, applies={self.applies},"
             f" form={self.form!r})"
         )
-
-    def plot(self, ax: Any = None) -> Any:
-        """The per-step ``alpha_k`` and its minimum (``ax``: draw into these axes).
-
-        See :func:`chmpc.reports.plotting.plot_step_ratios`.  Returns the Matplotlib Figure.
-        """
-        from chmpc.reports.plotting import plot_step_ratios
-
-        return plot_step_ratios(self, ax)
-
-    def to_pandas(self) -> Any:
-        """One row per closed-loop step: ``k`` and ``alpha_k``.
-
-        See :func:`chmpc.reports.frames.ratios_frame` (needs pandas).
-        """
-        from chmpc.reports.frames import ratios_frame
-
-        return ratios_frame(self)
-
-    to_dataframe = to_pandas
 
     def to_dict(self) -> dict[str, Any]:
         """A JSON-ready dict."""
