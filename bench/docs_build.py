@@ -77,8 +77,9 @@ def mkdocs(exe: str) -> dict:
         tmp = Path(tmp)
         (tmp / "docs").mkdir()
         pages = sorted(p.name for p in (ROOT / "docs").glob("*.md") if p.name not in SPHINX_ONLY)
-        for name in pages:
-            shutil.copy(ROOT / "docs" / name, tmp / "docs" / name)
+        for name in pages:  # the API page is api.md here (Sphinx's is api.rst)
+            text = (ROOT / "docs" / name).read_text().replace("(api.rst)", "(api.md)")
+            (tmp / "docs" / name).write_text(text)
         (tmp / "docs" / "index.md").write_text("# chmpc\n")
         (tmp / "docs" / "api.md").write_text(
             "# API reference\n\n::: chmpc\n    options:\n      show_submodules: true\n"
@@ -94,7 +95,16 @@ def mkdocs(exe: str) -> dict:
             "            docstring_style: numpy\n            show_submodules: true\n"
             f"nav:\n{nav}\n"
         )
-        return _run([exe, "build", "--strict", "-q"], tmp)
+        return _run([exe, "build", "--strict"], tmp)  # no -q: it would hide the warnings
+
+
+def _warning_list(warnings: list[str]) -> str:
+    """The MkDocs warnings as a Markdown list (or a line saying there were none)."""
+    if not warnings:
+        return "\n\nThe MkDocs build printed no warning."
+    return "\n\nThe warnings of the MkDocs build:\n\n" + "\n".join(
+        f"* `{w.strip()}`" for w in warnings
+    )
 
 
 def _row(name: str, mode: str, r: dict) -> str:
@@ -113,7 +123,9 @@ def main(argv=None) -> None:
     results = {"Sphinx": ("-W --keep-going", sphinx())}
     if args.mkdocs:
         results["MkDocs"] = ("--strict", mkdocs(args.mkdocs))
-    sphinx()  # leave this tree's gallery and API pages as a Sphinx build makes them
+        # once more, after MkDocs (the load may change), and so that this tree keeps the
+        # gallery and API pages of a Sphinx build
+        results["Sphinx, again"] = ("-W --keep-going", sphinx())
     for name, (mode, r) in results.items():
         print(_row(name, mode, r))
         for w in r["warnings"][:20]:
@@ -123,13 +135,12 @@ def main(argv=None) -> None:
             sys.exit("--write-doc compares the two: give --mkdocs")
         block = (
             f"{BEGIN}\nMeasured by that command on {platform.processor() or platform.machine()}"
-            f" ({os.cpu_count()} cores), load average {load} at the start, one build each from"
-            " scratch (every example runs):\n\n"
+            f" ({os.cpu_count()} cores), load average {load} at the start; each build from"
+            " scratch (every example runs), Sphinx before and after MkDocs:\n\n"
             "| tool | wall time | CPU time (user + sys) | warnings-as-errors build |\n"
             "|---|---|---|---|\n"
             + "\n".join(_row(n, m, r) for n, (m, r) in results.items())
-            + "\n\nThe warnings of the MkDocs build:\n\n"
-            + "\n".join(f"* `{w.strip()}`" for w in results["MkDocs"][1]["warnings"])
+            + _warning_list(results["MkDocs"][1]["warnings"])
             + f"\n{END}"
         )
         PAGE.write_text(replace_block(PAGE.read_text(), block, BEGIN, END))

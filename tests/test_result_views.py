@@ -3,6 +3,7 @@ figures draw what they say (labels with units, one line per series), and pandas 
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 
 import matplotlib
@@ -155,6 +156,9 @@ def test_certificate_plot_draws_each_bound_that_exists(loop_and_cert):
     assert len(_lines(fig.axes[0])) == 1 and fig.axes[0].get_ylabel() == "ratio (dimensionless)"
     fig, ax = plt.subplots()
     assert cert.per_inequality.plot(ax=ax) is fig
+    over_states = dataclasses.replace(cert.per_inequality, form="per row", step_alpha=np.zeros(0))
+    with pytest.raises(ConfigurationError, match="has no per-step alpha"):
+        over_states.plot()
 
 
 # -- comparison ------------------------------------------------------------------------------

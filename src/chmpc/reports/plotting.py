@@ -78,8 +78,17 @@ def plot_step_ratios(bound: APosterioriBound | PerInequality, ax=None) -> Figure
     Returns
     -------
     matplotlib.figure.Figure
+
+    Raises
+    ------
+    ConfigurationError
+        For a ``PerInequality`` over states (``form="per row"``): it has no steps.
     """
     post = type(bound).__name__ == "APosterioriBound"
+    if not post and bound.form != "per step":
+        raise ConfigurationError(
+            f"plot: the {bound.form} form (a certificate over states) has no per-step alpha"
+        )
     values = np.asarray(bound.decrease if post else bound.step_alpha, dtype=float)
     fig, ax = _figure(ax, (6.4, 4.0))
     name = "a posteriori" if post else "one bound per inequality"

@@ -67,8 +67,11 @@ class PythonScenario(ScenarioRunner):
         As in :func:`~chmpc.simulation.simulate` (see :mod:`chmpc.model.disturbance`).
     seed : int, optional
         The seed of the closed loop's random draws.
+
+    Attributes
+    ----------
     solver_named : bool
-        Set from ``solver``: whether the file chose the solver (read only).
+        Set from ``solver``: whether the file chose the solver (read only, not a parameter).
     """
 
     name: str
