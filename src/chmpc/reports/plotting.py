@@ -297,12 +297,12 @@ def plot_comparison(cmp: Comparison, kind: str = "trajectories", scenario=None) 
 
 
 SWEEP_QUANTITIES: dict[str, str] = {
-    "J_mean": "mean closed-loop cost J over the converged starts (dimensionless)",
-    "J_mean_run": "mean J over the loops not stopped by a failure (dimensionless)",
+    "J_mean": "mean J, converged starts (dimensionless)",
+    "J_mean_run": "mean J, loops not stopped (dimensionless)",
     "converged_fraction": "fraction of the starts that converged",
     "safe_fraction": "fraction of safe loops",
-    "min_barrier": "smallest barrier value over the starts",
-    "cert_beta_max": r"largest $\beta$ of the certificates (dimensionless)",
+    "min_barrier": "smallest barrier value",
+    "cert_beta_max": r"largest certificate $\beta$ (dimensionless)",
 }
 """What :func:`plot_sweep_summary` can draw against ``M``, with its axis label."""
 
@@ -362,6 +362,7 @@ def plot_sweep_summary(summary: StoreSummary, quantity: str = "J_mean", ax=None)
             full[:] = True
         ax.plot(M[full], y[full], "o", color=line.get_color())
         ax.plot(M[~full], y[~full], "o", mfc="none", color=line.get_color())
+    ax.set_xticks(sorted({s["M"] for s in summary.settings}))
     ax.set_xlabel("constraint horizon M")
     ax.set_ylabel(SWEEP_QUANTITIES[quantity])
     name = summary.meta.get("name", "sweep")
