@@ -18,12 +18,13 @@ import numpy as np
 
 from chmpc._validation import finite_or_none, short_number
 from chmpc.certificates.nominal import not_nominal_reason
+from chmpc.certificates.step_ratios import StepRatios
 
 __all__ = ["APosterioriBound", "a_posteriori_bound"]
 
 
 @dataclass(frozen=True)
-class APosterioriBound:
+class APosterioriBound(StepRatios):
     """``alpha_post`` along one closed loop and the bound it gives.
 
     Attributes

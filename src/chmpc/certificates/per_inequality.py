@@ -41,6 +41,7 @@ from typing import Any
 import numpy as np
 
 from chmpc._validation import finite_or_none, short_number
+from chmpc.certificates.step_ratios import StepRatios
 
 __all__ = [
     "VALUE_RTOL",
@@ -124,7 +125,7 @@ def per_row_alpha(matrix: np.ndarray) -> float:
 
 
 @dataclass(frozen=True)
-class PerInequality:
+class PerInequality(StepRatios):
     """Theorem 1 with one constant per inequality (see the module docstring).
 
     Attributes
