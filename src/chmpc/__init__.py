@@ -26,12 +26,14 @@ from chmpc.model.reference import Reference, ReferenceTrajectory
 from chmpc.model.soft import Soft
 from chmpc.model.systems import LinearSystem, double_integrator
 from chmpc.model.terminal import TerminalPolytope
+from chmpc.simulation.batch import ClosedLoopBatch, simulate_many
 from chmpc.simulation.closed_loop import InfeasiblePolicy, simulate
 from chmpc.simulation.result import ClosedLoopResult
 
 __all__ = [
     "AffineCBF",
     "ChmpcError",
+    "ClosedLoopBatch",
     "ClosedLoopResult",
     "ConfigurationError",
     "ConstraintHorizonMPC",
@@ -61,5 +63,6 @@ __all__ = [
     "UniformNoise",
     "double_integrator",
     "simulate",
+    "simulate_many",
     "__version__",
 ]

@@ -4,7 +4,16 @@ The nominal loop and, with a plant, disturbances or measurement noise, the loop 
 :mod:`chmpc.simulation.uncertain`.
 """
 
+from chmpc.simulation.batch import ClosedLoopBatch, simulate_many
 from chmpc.simulation.closed_loop import DEFAULT_TOL, InfeasiblePolicy, simulate
 from chmpc.simulation.result import SAFETY_TOL, ClosedLoopResult
 
-__all__ = ["ClosedLoopResult", "DEFAULT_TOL", "InfeasiblePolicy", "SAFETY_TOL", "simulate"]
+__all__ = [
+    "ClosedLoopBatch",
+    "ClosedLoopResult",
+    "DEFAULT_TOL",
+    "InfeasiblePolicy",
+    "SAFETY_TOL",
+    "simulate",
+    "simulate_many",
+]

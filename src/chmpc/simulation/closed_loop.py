@@ -115,24 +115,10 @@ def simulate(
         On a bad ``controller``, ``x0``, ``max_steps``, ``tol``, policy, ``plant``,
         ``disturbance``, ``measurement_noise`` or ``seed`` (the message names it).
     """
-    try:
-        policy = InfeasiblePolicy(on_infeasible)
-    except ValueError:
-        raise ConfigurationError(
-            f"on_infeasible: unknown policy {on_infeasible!r} (choose raise, stop or shifted)"
-        ) from None
-    missing = [a for a in ("system", "cost", "constraints", "solve") if not hasattr(controller, a)]
-    if missing:
-        raise ConfigurationError(
-            f"controller: expected a controller (e.g. ConstraintHorizonMPC), got "
-            f"{type(controller).__name__} without {', '.join(missing)}"
-        )
+    policy = as_policy(on_infeasible)
+    check_controller(controller)
     x = controller.system.check_state(x0, "x0")
-    max_steps = as_int("max_steps", max_steps, 1)
-    check_capacity(controller, max_steps)
-    tol = as_scalar("tol", tol)
-    if tol <= 0:
-        raise ConfigurationError(f"tol: must be positive, got {tol}")
+    max_steps, tol = check_limits(controller, max_steps, tol)
     if plant is not None or disturbance is not None or measurement_noise is not None:
         res = _uncertain_loop(
             controller, x, max_steps, tol, policy, plant, disturbance, measurement_noise, seed
@@ -141,11 +127,53 @@ def simulate(
             return res
     elif seed is not None:
         loop_seed(seed, False)  # checked, though nothing is drawn
+    rec, T, converged, failure = nominal_loop(
+        controller, loop_stepper(controller), x, max_steps, tol, policy
+    )
+    return _result(controller, rec, T, converged, failure, tol)
+
+
+def as_policy(on_infeasible: str | InfeasiblePolicy) -> InfeasiblePolicy:
+    """The :class:`InfeasiblePolicy` named by ``on_infeasible`` (a one-line error otherwise)."""
+    try:
+        return InfeasiblePolicy(on_infeasible)
+    except ValueError:
+        raise ConfigurationError(
+            f"on_infeasible: unknown policy {on_infeasible!r} (choose raise, stop or shifted)"
+        ) from None
+
+
+def check_controller(controller) -> None:
+    """Raise unless ``controller`` has what a closed loop needs."""
+    missing = [a for a in ("system", "cost", "constraints", "solve") if not hasattr(controller, a)]
+    if missing:
+        raise ConfigurationError(
+            f"controller: expected a controller (e.g. ConstraintHorizonMPC), got "
+            f"{type(controller).__name__} without {', '.join(missing)}"
+        )
+
+
+def check_limits(controller, max_steps, tol) -> tuple[int, float]:
+    """``max_steps`` (>= 1, records that fit) and ``tol`` (> 0), checked."""
+    max_steps = as_int("max_steps", max_steps, 1)
+    check_capacity(controller, max_steps)
+    tol = as_scalar("tol", tol)
+    if tol <= 0:
+        raise ConfigurationError(f"tol: must be positive, got {tol}")
+    return max_steps, tol
+
+
+def loop_stepper(controller):
+    """The controller's lean stepper, or the generic one that drives its ``solve``."""
     make = getattr(controller, "closed_loop_stepper", None)
     stepper = make() if callable(make) else None
-    if stepper is None:
-        stepper = SolutionStepper(controller)
+    return SolutionStepper(controller) if stepper is None else stepper
 
+
+def nominal_loop(
+    controller, stepper, x: np.ndarray, max_steps: int, tol: float, policy: InfeasiblePolicy
+) -> tuple[StepRecords, int, bool, dict | None]:
+    """One nominal closed loop on ``stepper``: ``(records, T, converged, failure)``."""
     steps = stepper.start(x, max_steps, policy is InfeasiblePolicy.SHIFTED)
     solve, advance, shift = steps.solve, steps.advance, steps.shift
     shifted_policy = policy is InfeasiblePolicy.SHIFTED
@@ -161,7 +189,20 @@ def simulate(
                 converged = True
                 break
         rec = steps.finish(T)
-    return _result(controller, rec, T, converged, failure, tol)
+    return rec, T, converged, failure
+
+
+def loop_status(converged: bool, failure: dict | None) -> str:
+    """``ok``, ``infeasible``, ``solver_failed``, ``diverged`` or ``max_steps``."""
+    if converged:
+        return "ok"
+    if failure is not None:
+        # a solver that failed (an iteration limit, a numerical error, a solution that fails
+        # the check) says nothing about feasibility: only an infeasible problem is "infeasible"
+        return {"diverged": "diverged", "infeasible": "infeasible"}.get(
+            str(failure["status"]), "solver_failed"
+        )
+    return "max_steps"
 
 
 def _uncertain_loop(
@@ -265,16 +306,7 @@ def _result(
     """
     X = rec.states if states is None else states
     cons = controller.constraints
-    if converged:
-        status = "ok"
-    elif failure is not None:
-        # a solver that failed (an iteration limit, a numerical error, a solution that fails
-        # the check) says nothing about feasibility: only an infeasible problem is "infeasible"
-        status = {"diverged": "diverged", "infeasible": "infeasible"}.get(
-            str(failure["status"]), "solver_failed"
-        )
-    else:
-        status = "max_steps"
+    status = loop_status(converged, failure)
     shifted = np.array([s is not SolveStatus.OPTIMAL for s in rec.statuses], dtype=bool)
     v0 = rec.value0 if T and not shifted[0] else None
     with np.errstate(over="ignore", invalid="ignore"):  # a diverged loop has huge states

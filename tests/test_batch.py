@@ -1,0 +1,137 @@
+"""``simulate_many``: closed loops from many starts in one call (issue 22, item 1).
+
+Ground truth: a Python loop of ``simulate`` on the same (reset) controller, start by start.
+On the lean path the loops run the same code, so states, inputs, costs and statuses must be
+equal to the bit; the table's safety fields are compared with ``ClosedLoopResult``'s own.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+import chmpc
+from chmpc import (
+    ConstraintHorizonMPC,
+    GaussianNoise,
+    InfeasibleError,
+    InputRateBox,
+    QuadraticCost,
+    simulate,
+    simulate_many,
+)
+from chmpc.errors import ConfigurationError
+
+
+def _starts(sc, K=12, seed=3):
+    """Starts around the scenario's x0: some converge, some are infeasible at once or later."""
+    rng = np.random.default_rng(seed)
+    X = np.tile(sc.x0, (K, 1))
+    X[:, :2] += rng.uniform(-0.8, 0.8, (K, 2))
+    X[0] = sc.x0
+    return X
+
+
+def _loop(ctrl, X, policy="stop", **kw):
+    out = []
+    for x in X:
+        ctrl.reset()
+        out.append(simulate(ctrl, x, 400, 1e-9, policy, **kw))
+    return out
+
+
+def _assert_equal(batch, loops, atol=0.0):
+    assert len(batch) == len(loops)
+    for i, r in enumerate(loops):
+        assert batch.status[i] == r.status
+        assert batch.T[i] == r.T and batch.converged[i] == r.converged
+        assert batch.safe[i] == r.safe
+        assert batch.failure_step[i] == (-1 if r.failure is None else r.failure["step"])
+        np.testing.assert_allclose(batch.states_of(i), r.states, rtol=0, atol=atol)
+        np.testing.assert_allclose(batch.inputs_of(i), r.inputs, rtol=0, atol=atol)
+        np.testing.assert_allclose(batch.stage_costs_of(i), r.stage_costs, rtol=0, atol=atol)
+        np.testing.assert_allclose(batch.J[i], r.J, rtol=1e-12, atol=atol)
+        if r.open_loop_value is None:
+            assert np.isnan(batch.V_N0[i])
+        else:
+            np.testing.assert_allclose(batch.V_N0[i], r.open_loop_value, rtol=1e-12, atol=atol)
+        np.testing.assert_allclose(batch.min_barrier[i], r.min_barrier, rtol=0, atol=atol)
+        assert batch.iterations[i] == int(r.iterations.sum())
+
+
+@pytest.mark.parametrize("solver", ["daqp", "qpmad"])
+def test_equals_a_loop_of_simulate(paper_scenario, solver):
+    sc = paper_scenario
+    ctrl = sc.controller(13, 3, solver=solver)
+    assert ctrl.closed_loop_stepper() is not None  # the lean path is what is tested
+    X = _starts(sc)
+    batch = simulate_many(ctrl, X, 400, 1e-9)
+    loops = _loop(ctrl, X)
+    _assert_equal(batch, loops)
+    st = set(batch.status.tolist())
+    assert "ok" in st and "infeasible" in st  # a failed start did not stop the others
+    assert (batch.failure_step == 0).any()
+    assert not batch.safe[batch.failure_step == 0].any()
+    # order does not matter: every loop starts from a reset controller
+    rev = simulate_many(ctrl, X[::-1], 400, 1e-9)
+    np.testing.assert_array_equal(rev.J[::-1], batch.J)
+    np.testing.assert_array_equal(rev.states_of(0), batch.states_of(len(X) - 1))
+
+
+def test_shifted_policy_and_rates(paper_problem, paper_scenario):
+    """The non-plain kernel (input rates, u(-1)) and the shifted policy."""
+    prob = paper_problem
+    m = prob.system.n_u
+    cost = QuadraticCost(prob.cost.Q, prob.cost.R, Rdu=np.eye(m))
+    ctrl = ConstraintHorizonMPC(
+        prob.system,
+        cost,
+        replace(prob.constraints, input_rates=InputRateBox(-1.5 * np.ones(m), 1.5 * np.ones(m))),
+        N=10,
+        M=3,
+    )
+    X = _starts(paper_scenario, K=6, seed=5)
+    _assert_equal(simulate_many(ctrl, X, 400, 1e-9, "shifted"), _loop(ctrl, X, "shifted"))
+
+
+def test_generic_stepper_osqp(paper_scenario):
+    """A controller without a lean stepper (OSQP on the sparse QP) gives the same table."""
+    ctrl = paper_scenario.controller(6, 3, solver="osqp")
+    assert ctrl.closed_loop_stepper() is None
+    X = _starts(paper_scenario, K=4, seed=7)
+    _assert_equal(simulate_many(ctrl, X, 400, 1e-9), _loop(ctrl, X))
+
+
+def test_monte_carlo_seeds(paper_scenario):
+    """One seed per start: each loop is ``simulate`` with that seed."""
+    ctrl = paper_scenario.controller(13, 3)
+    X = np.tile(paper_scenario.x0, (3, 1))
+    noise = GaussianNoise(std=1e-3 * np.ones(4))
+    batch = simulate_many(ctrl, X, 400, 1e-9, disturbance=noise, seeds=[1, 2, 1])
+    loops = [
+        _loop(ctrl, X[i : i + 1], disturbance=noise, seed=s)[0] for i, s in enumerate([1, 2, 1])
+    ]
+    _assert_equal(batch, loops)
+    assert batch.J[0] == batch.J[2] and batch.J[0] != batch.J[1]
+    assert batch.T[0] > 1
+
+
+def test_table_only_and_errors(paper_scenario):
+    ctrl = paper_scenario.controller(6, 3)
+    X = _starts(paper_scenario, K=3)
+    b = simulate_many(ctrl, X, 400, 1e-9, trajectories=False)
+    assert b.states is None and b.T.shape == (3,)
+    with pytest.raises(ConfigurationError, match="trajectories"):
+        b.states_of(0)
+    with pytest.raises(ConfigurationError, match="x0s"):
+        simulate_many(ctrl, np.zeros((2, 3)))
+    with pytest.raises(ConfigurationError, match=r"x0s\[1\]"):
+        simulate_many(ctrl, [[0, 0, 0, 0], [np.nan, 0, 0, 0]])
+    with pytest.raises(ConfigurationError, match="seeds"):
+        simulate_many(ctrl, X, seeds=[1])
+    with pytest.raises(InfeasibleError):
+        simulate_many(ctrl, X, 400, 1e-9, "raise")
+    assert "ClosedLoopBatch(K=3" in repr(b)
+    assert chmpc.ClosedLoopBatch is type(b)
