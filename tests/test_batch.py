@@ -59,6 +59,8 @@ def _assert_equal(batch, loops, atol=0.0):
             np.testing.assert_allclose(batch.V_N0[i], r.open_loop_value, rtol=1e-12, atol=atol)
         np.testing.assert_allclose(batch.min_barrier[i], r.min_barrier, rtol=0, atol=atol)
         assert batch.iterations[i] == int(r.iterations.sum())
+        assert batch.solves[i] == r.T + (r.failure is not None)
+        assert (batch.solve_seconds[i] > 0) == (r.T > 0)
 
 
 @pytest.mark.parametrize("solver", ["daqp", "qpmad"])
@@ -135,3 +137,27 @@ def test_table_only_and_errors(paper_scenario):
         simulate_many(ctrl, X, 400, 1e-9, "raise")
     assert "ClosedLoopBatch(K=3" in repr(b)
     assert chmpc.ClosedLoopBatch is type(b)
+
+
+def test_sweep_tasks_use_the_batch_and_match_simulate(paper_scenario, monkeypatch):
+    """A map's closed loops run as one simulate_many per task, with simulate's results."""
+    import chmpc.studies.worker as worker
+    from chmpc.studies import feasibility_map
+
+    calls = []
+    real = worker.batch_points
+    monkeypatch.setattr(worker, "batch_points", lambda *a: calls.append(len(a[1])) or real(*a))
+    fm = feasibility_map("paper", 6, 3, nx=4, max_steps=300, workers=1, chunk=8, progress=False)
+    assert calls == [8, 8]
+    ctrl = paper_scenario.controller(6, 3)
+    by_x0 = {r.x0: r for r in fm.report.results}
+    assert len(by_x0) == 16
+    for x0, r in by_x0.items():
+        ctrl.reset()
+        ref = simulate(ctrl, np.array(x0), 300, paper_scenario.tol, "stop")
+        assert (r.status, r.T, r.J, r.safe) == (ref.status, ref.T, ref.J, ref.safe)
+        assert r.failure_step == (None if ref.failure is None else ref.failure["step"])
+        assert r.solves == ref.T + (ref.failure is not None)
+        assert r.min_barrier == ref.min_barrier and r.V_N0 == ref.open_loop_value
+    st = set(fm.status[(6, 3)].ravel())
+    assert "infeasible at start" in st and st & {"ok", "max_steps"}

@@ -65,6 +65,8 @@ class ClosedLoopBatch:
         Step of the failed solve (-1: none; 0: an infeasible start).
     solves, iterations : ndarray of int
         Solver calls (applied steps plus a failed solve) and their iterations.
+    solve_seconds : ndarray
+        The loop's time in the solver (the sum of :attr:`ClosedLoopResult.solve_times`).
     states : ndarray (sum(T + 1), n) or None
         The loops' states, one after another (``None`` with ``trajectories=False``); loop
         ``i`` is ``states_of(i)``.
@@ -87,6 +89,7 @@ class ClosedLoopBatch:
     failure_step: np.ndarray
     solves: np.ndarray
     iterations: np.ndarray
+    solve_seconds: np.ndarray
     states: np.ndarray | None = None
     inputs: np.ndarray | None = None
     stage_costs: np.ndarray | None = None
@@ -243,8 +246,9 @@ def _table(controller, X0, loops, tol, trajectories) -> ClosedLoopBatch:
         hmin, viol = _safety_stats(controller.constraints, X, T + 1)
     safe = _safe(hmin, viol, T, status)
     iters = np.array([int(r.iterations.sum()) for r in recs], dtype=np.int64)
+    secs = np.array([float(r.solve_times.sum()) for r in recs])
     out = ClosedLoopBatch(
-        X0, status, conv, safe, J, T, V0, hmin, viol, fail, T + (fail >= 0), iters,
+        X0, status, conv, safe, J, T, V0, hmin, viol, fail, T + (fail >= 0), iters, secs,
         controller=controller.name, solver=getattr(controller, "solver", ""),
         N=getattr(controller, "N", None), M=getattr(controller, "M", None), tol=tol,
     )  # fmt: skip
@@ -296,6 +300,7 @@ def _by_simulate(controller, X0, max_steps, tol, policy, trajectories, unc, seed
         arr(lambda r: np.nan if r.min_barrier is None else r.min_barrier),
         arr(lambda r: np.nan if r.max_state_violation is None else r.max_state_violation),
         fail, T + (fail >= 0), arr(lambda r: int(r.iterations.sum()), np.int64),
+        arr(lambda r: float(r.solve_times.sum())),
         controller=controller.name, solver=getattr(controller, "solver", ""),
         N=getattr(controller, "N", None), M=getattr(controller, "M", None), tol=tol,
     )  # fmt: skip

@@ -11,6 +11,7 @@ import numpy as np
 
 from chmpc.errors import ChmpcError
 from chmpc.linear.controller import ConstraintHorizonMPC
+from chmpc.studies.batch_points import batch_points
 from chmpc.studies.records import PointResult, PointTiming, TaskRecord
 from chmpc.studies.scenario_ref import _canonical
 from chmpc.studies.store import append_trace, worker_id
@@ -75,15 +76,12 @@ def run_chunk(payload: dict) -> TaskRecord:
     build = 0.0
     results, timings = [], []
     trace = payload.get("trace")
-    for key, idx, params in payload["points"]:
+    points = payload["points"]
+    i = 0
+    while i < len(points):
+        key, idx, params = points[i]
         tp = time.perf_counter()
-        ckey = (
-            params["N"],
-            params["M"],
-            params["gamma"],
-            params["solver"],
-            _canonical(params["solver_options"]),
-        )
+        ckey = _controller_key(params)
         ctrl = controllers.get(ckey)
         if ctrl is None:
             tb = time.perf_counter()
@@ -95,14 +93,56 @@ def run_chunk(payload: dict) -> TaskRecord:
             )
             controllers[ckey] = ctrl
             build += time.perf_counter() - tb
-        res, solve_s = _compute_point(ctrl, key, idx, params, sc, payload["scenario_digest"])
-        results.append(res)
-        timings.append(PointTiming(key, time.perf_counter() - tp, solve_s))
-        if trace:
-            append_trace(trace, key)
+        run = _nominal_run(points, i, ckey, sc, payload["scenario_digest"])
+        done = batch_points(ctrl, run, tp) if len(run) > 1 else None  # one simulate_many call
+        if done is None:
+            res, solve_s = _compute_point(ctrl, key, idx, params, sc, payload["scenario_digest"])
+            done = [(res, PointTiming(key, time.perf_counter() - tp, solve_s))]
+            run = run[:1]
+        for res, timing in done:
+            results.append(res)
+            timings.append(timing)
+            if trace:
+                append_trace(trace, res.key)
+        i += len(run)
     return TaskRecord(
         results, timings, worker_id(), time.perf_counter() - t0, build, started, time.time()
     )
+
+
+def _controller_key(params: dict) -> tuple:
+    """The points with one key share one controller in a task."""
+    return (
+        params["N"],
+        params["M"],
+        params["gamma"],
+        params["solver"],
+        _canonical(params["solver_options"]),
+    )
+
+
+def _nominal_run(points: list, i: int, ckey: tuple, sc, digest: str) -> list:
+    """The points from ``i`` on that one :func:`batch_points` call can compute.
+
+    Consecutive points of one controller that ask for the nominal closed loop alone (no
+    certificate, no plant, disturbance or measurement noise); at least point ``i`` itself.
+    """
+    run = []
+    for key, idx, params in points[i:]:
+        if not (_controller_key(params) == ckey and _loop_only(params, sc, digest)):
+            break
+        run.append((key, idx, params))
+    return run or [points[i]]
+
+
+def _loop_only(params: dict, sc, digest: str) -> bool:
+    if not params["closed_loop"] or params["certificate"] or params["state_certificate"]:
+        return False
+    try:
+        unc = _loop_uncertainty(params, sc, digest)
+    except ChmpcError:
+        return False  # the point reports its error itself
+    return not (set(unc) - {"seed"})
 
 
 def _finite(v) -> float | None:
