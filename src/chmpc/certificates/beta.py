@@ -185,6 +185,22 @@ class RatioEvaluator:
                 return self.tails.ratio_7a(x, n) - 1.0, "closed form"
         return math.nan, "uncovered"
 
+    def _near_target(self, kind: str, n: int, Xs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`ratio` of entries below the tolerance at the rows ``Xs``, all of horizon ``n``."""
+        vals = np.full(Xs.shape[0], np.nan)
+        how = np.full(Xs.shape[0], "uncovered", dtype=object)
+        zero = ~(Xs - self.tails.x_s).any(axis=1)
+        vals[zero], how[zero] = 0.0, "trivial"
+        rest, Xr = np.flatnonzero(~zero), Xs[~zero]
+        if kind == "7b":
+            feas = self._feasible_many(Xr, n)
+            cf = self.tails.ratio_7b_many(Xr[feas], n) - 1.0 if feas.any() else []
+        else:
+            feas = self._feasible_many(Xr, n) & self._feasible_many(Xr, n + 1)
+            cf = self.tails.ratio_7a_many(Xr[feas], n) - 1.0 if feas.any() else []
+        vals[rest[feas]], how[rest[feas]] = cf, "closed form"
+        return vals, how
+
     def ratio_many(
         self, kind: str, n, X: np.ndarray, num: np.ndarray, den: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
@@ -205,21 +221,12 @@ class RatioEvaluator:
         vals[~fin] = math.inf
         how[~fin] = "failed"
         small = np.flatnonzero(fin & ~big)
-        if small.size and self.tails is not None and np.ndim(n) == 0:
-            # near the target, in closed form where the unconstrained optimum is feasible
-            n = int(n)
-            Xs = X[small]
-            zero = ~(Xs - self.tails.x_s).any(axis=1)
-            vals[small[zero]], how[small[zero]] = 0.0, "trivial"
-            rest, Xr = small[~zero], Xs[~zero]
-            if kind == "7b":
-                feas = self._feasible_many(Xr, n)
-                cf = self.tails.ratio_7b_many(Xr[feas], n) - 1.0 if feas.any() else []
-            else:
-                feas = self._feasible_many(Xr, n) & self._feasible_many(Xr, n + 1)
-                cf = self.tails.ratio_7a_many(Xr[feas], n) - 1.0 if feas.any() else []
-            vals[rest[feas]], how[rest[feas]] = cf, "closed form"
-            vals[rest[~feas]], how[rest[~feas]] = math.nan, "uncovered"
+        if small.size and self.tails is not None:
+            # near the target, in closed form where the unconstrained optimum is feasible;
+            # one pass per horizon among the small entries
+            for nv in np.unique(ns[small]).tolist():
+                idx = small[ns[small] == nv]
+                vals[idx], how[idx] = self._near_target(kind, int(nv), X[idx])
             return vals, how
         for i in small:
             vals[i], how[i] = self.ratio(kind, int(ns[i]), X[i], float(num[i]), float(den[i]))

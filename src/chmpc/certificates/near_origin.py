@@ -157,14 +157,14 @@ class UnconstrainedTails:
         D = self._directions(X)
         num = np.einsum("ki,ij,kj->k", D, self.P[n], D)
         den = np.einsum("ki,ij,kj->k", D, self.stage_matrix(n), D)
-        return np.array([_quotient(a, b) for a, b in zip(num, den, strict=True)])
+        return _quotients(num, den)
 
     def ratio_7a_many(self, X: np.ndarray, n: int) -> np.ndarray:
         """:meth:`ratio_7a` at each row of ``X`` (none of them the target)."""
         D = self._directions(X)
         num = np.einsum("ki,ij,kj->k", D, self.P[n + 1], D)
         den = np.einsum("ki,ij,kj->k", D, self.P[n], D)
-        return np.array([_quotient(a, b) for a, b in zip(num, den, strict=True)])
+        return _quotients(num, den)
 
 
 def _condensed(controller) -> tuple[CondensedQP, object]:
@@ -203,6 +203,13 @@ def _quotient(num: float, den: float) -> float:
     if den > 0:
         return num / den
     return 1.0 if num <= 0 else np.inf
+
+
+def _quotients(num: np.ndarray, den: np.ndarray) -> np.ndarray:
+    """:func:`_quotient` of each pair, in one pass."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        q = num / den
+    return np.where(den > 0, q, np.where(num <= 0, 1.0, np.inf))
 
 
 def _gen_eig_max(A: np.ndarray, B: np.ndarray) -> float:

@@ -201,12 +201,19 @@ def evaluate_proof_set(
             + _terminal_costs(cost, zs[:, N - 1])[:, None]
         )  # V_{N-1-j}(z_j)
         Z[ok] = zs[:, :M_max]
-        for j in range(M_max - 1):  # (7b) with n = N-1-j at z_j
-            pred_7b[ok, j], how_7b[ok, j] = ratios.ratio_many(
-                "7b", N - 1 - j, zs[:, j], tail[:, j], stage[:, j]
+        K, J = zs.shape[0], M_max - 1
+        if J:  # (7b) with n = N-1-j at z_j, all j in one pass
+            v, h = ratios.ratio_many(
+                "7b",
+                np.tile(N - 1 - np.arange(J), K),
+                zs[:, :J].reshape(K * J, n_x),
+                tail[:, :J].reshape(-1),
+                stage[:, :J].reshape(-1),
             )
+            pred_7b[ok], how_7b[ok] = v.reshape(K, J), h.reshape(K, J)
         steps = np.flatnonzero(ok)
-        for Mp in range(1, M_max + 1):  # (7a) with Ñ' = N - M' at z_{M'-1}
+        nums = np.empty((K, M_max))
+        for Mp in range(1, M_max + 1):  # the numerators of (7a), one pass per M'
             Nt, zj = N - Mp, zs[:, Mp - 1]
             if Mp == 1:
                 num = values[steps + 1]
@@ -224,9 +231,16 @@ def evaluate_proof_set(
                             "what": f"V_{Nt + 1}(z_{Mp - 1}) ({batch.status[i]})",
                         }
                     )
-            pred_7a[ok, Mp - 1], how_7a[ok, Mp - 1] = ratios.ratio_many(
-                "7a", Nt, zj, num, tail[:, Mp - 1]
-            )
+            nums[:, Mp - 1] = num
+        # (7a) with Ñ' = N - M' at z_{M'-1}, all M' in one pass
+        v, h = ratios.ratio_many(
+            "7a",
+            np.tile(N - np.arange(1, M_max + 1), K),
+            zs[:, :M_max].reshape(K * M_max, n_x),
+            nums.reshape(-1),
+            tail[:, :M_max].reshape(-1),
+        )
+        pred_7a[ok], how_7a[ok] = v.reshape(K, M_max), h.reshape(K, M_max)
     return ProofSetData(
         T,
         M_max,
