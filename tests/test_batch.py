@@ -161,3 +161,24 @@ def test_sweep_tasks_use_the_batch_and_match_simulate(paper_scenario, monkeypatc
         assert r.min_barrier == ref.min_barrier and r.V_N0 == ref.open_loop_value
     st = set(fm.status[(6, 3)].ravel())
     assert "infeasible at start" in st and st & {"ok", "max_steps"}
+
+
+def test_kept_sweep_controllers_give_the_results_of_fresh_ones(monkeypatch):
+    """The worker keeps its controllers across tasks and calls; every result stays the same."""
+    import chmpc.studies.worker as worker
+    from chmpc.studies import certify_set
+
+    worker._CONTROLLER_CACHE.clear()
+    with monkeypatch.context() as mp:  # a fresh controller for every point (one per task)
+        mp.setattr(worker, "_keep", lambda *a: None)
+        fresh = certify_set("paper-certificate", 8, 4, 6, workers=1, chunk=1, progress=False)
+    assert not next(iter(worker._CONTROLLER_CACHE.values()))
+    certify_set("paper-certificate", 8, 4, 2, workers=1, progress=False)
+    assert len(next(iter(worker._CONTROLLER_CACHE.values()))) == 1  # one setting, one kept
+    kept = certify_set("paper-certificate", 8, 4, 6, workers=1, chunk=3, progress=False)
+    np.testing.assert_array_equal(fresh.state_beta, kept.state_beta)
+    np.testing.assert_array_equal(fresh.state_VN, kept.state_VN)
+    assert [r.state_entries for r in fresh.report.results] == [
+        r.state_entries for r in kept.report.results
+    ]
+    assert fresh.alpha == kept.alpha and fresh.sharp_alpha == kept.sharp_alpha

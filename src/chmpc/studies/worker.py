@@ -35,13 +35,35 @@ def _problem(sc, N: int, M: int, gamma: float | None):
 
 
 class SweepController(ConstraintHorizonMPC):
-    """The controller of a sweep task: built once per task and reset before every use.
+    """The controller of a sweep task: kept by the worker process and reset before every use.
 
     Its tail controllers are kept on it by the certificates' evaluator and reset on every
     certificate (:meth:`chmpc.certificates.ValueFunctionEvaluator.tail`), so every certificate
     starts from cold solvers, exactly as with freshly built controllers, while the QPs are
     built once per task.
     """
+
+
+#: Controllers kept per worker process, across tasks: (scenario digest, controller key) ->
+#: SweepController, at most this many (the oldest goes first).  Every use resets them (the
+#: closed loop's controller, and each certificate its tail controllers), so a kept controller
+#: gives the results of a fresh one, and its tail QPs are built once per process, not per task.
+MAX_KEPT_CONTROLLERS = 16
+_CONTROLLER_CACHE: dict[str, dict[tuple, Any]] = {}
+
+
+def _controllers_of(digest: str) -> dict[tuple, Any]:
+    """The kept controllers of one scenario (the other scenarios' are dropped)."""
+    if digest not in _CONTROLLER_CACHE:
+        _CONTROLLER_CACHE.clear()
+        _CONTROLLER_CACHE[digest] = {}
+    return _CONTROLLER_CACHE[digest]
+
+
+def _keep(controllers: dict, ckey: tuple, ctrl) -> None:
+    while len(controllers) >= MAX_KEPT_CONTROLLERS:
+        controllers.pop(next(iter(controllers)))
+    controllers[ckey] = ctrl
 
 
 def _scenario_from_payload(payload: dict):
@@ -72,7 +94,7 @@ def run_chunk(payload: dict) -> TaskRecord:
     t0 = time.perf_counter()
     started = time.time()
     sc = _scenario_from_payload(payload)
-    controllers: dict[tuple, Any] = {}
+    controllers = _controllers_of(payload["scenario_digest"])
     build = 0.0
     results, timings = [], []
     trace = payload.get("trace")
@@ -91,7 +113,7 @@ def run_chunk(payload: dict) -> TaskRecord:
                 params["solver_options"],
                 getattr(sc, "u_prev", None),
             )
-            controllers[ckey] = ctrl
+            _keep(controllers, ckey, ctrl)
             build += time.perf_counter() - tb
         run = _nominal_run(points, i, ckey, sc, payload["scenario_digest"])
         done = batch_points(ctrl, run, tp) if len(run) > 1 else None  # one simulate_many call

@@ -1,0 +1,166 @@
+"""``certify_set`` throughput in QP solves per second, against a bare DAQP replay (issue 22).
+
+Reproduce (from the repository root)::
+
+    python bench/bench_certify_set.py                    # paper-certificate, N = 20, M = 8, K = 100
+    python bench/bench_certify_set.py --K 200 --repeats 5 --json cs.json
+
+One recording run of ``certify_set(scenario, N, M, K, workers=1)`` logs every DAQP call it
+makes, in order, per backend (the solver's data vector of each solve, and each reset to a cold
+start).  Timed, in turns (one warm-up round discarded, garbage collector off):
+
+* ``certify_set``: the whole call (sampling, the sweep of one state certificate per sample in
+  a fresh in-memory store, the estimate and the scenario's x0 loop);
+* ``bare replay``: the same solves on bare ``daqp.Model`` objects set up before timing
+  (``update(f, bupper)`` + ``solve()``, resets as recorded), vectors precomputed: the floor.
+
+Reported: the solves, solves per second of both (medians) and the ratio of the times per solve
+(median of per-round ratios).
+"""
+
+from __future__ import annotations
+
+import argparse
+import gc
+import json
+import os
+import statistics
+import sys
+import time
+
+import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+
+from bench_throughput import _bare_model  # noqa: E402
+
+import chmpc  # noqa: E402
+from chmpc.linear.backends.daqp import DAQPBackend  # noqa: E402
+from chmpc.studies import certify_set  # noqa: E402
+
+
+def record(run):
+    """Run ``run()`` logging the DAQP calls: ``[(backend, data or None for a reset)]``."""
+    log: list = []
+    orig_bind, orig_reset = DAQPBackend._bind_plain, DAQPBackend.reset
+
+    def bind(self, data, z):
+        inner = orig_bind(self, data, z)
+
+        def run_logged():
+            log.append((self, data.copy()))
+            return inner()
+
+        return run_logged
+
+    def reset(self):
+        log.append((self, None))
+        return orig_reset(self)
+
+    DAQPBackend._bind_plain, DAQPBackend.reset = bind, reset
+    try:
+        out = run()
+    finally:
+        DAQPBackend._bind_plain, DAQPBackend.reset = orig_bind, orig_reset
+    return out, log
+
+
+def replayer(log):
+    """The bare replay of ``log`` (models set up now) and its number of solves."""
+    models = {}
+    steps = []
+    for be, data in log:
+        if id(be) not in models:
+            models[id(be)] = _bare_model(be)
+        model, m, sense0 = models[id(be)]
+        if data is None:
+            if m:
+                steps.append((model.update, {"sense": sense0}))
+        else:
+            f, bu = np.ascontiguousarray(data[m:]), np.ascontiguousarray(data[:m])
+            steps.append((model, (f, bu) if m else (f, None)))
+    n = sum(1 for _, d in log if d is not None)
+
+    def run():
+        gc.disable()
+        try:
+            t0 = time.perf_counter()
+            for a, b in steps:
+                if isinstance(b, dict):
+                    a(sense=b["sense"].copy())
+                else:
+                    f, bu = b
+                    if bu is None:
+                        a.update(f=f)
+                    else:
+                        a.update(f=f, bupper=bu)
+                    a.solve()
+            return time.perf_counter() - t0
+        finally:
+            gc.enable()
+
+    return run, n
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--scenario", default="paper-certificate")
+    ap.add_argument("-N", type=int, default=20)
+    ap.add_argument("-M", type=int, default=8)
+    ap.add_argument("--K", type=int, default=100, help="samples (default 100)")
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--json", metavar="FILE")
+    args = ap.parse_args(argv)
+    load0 = os.getloadavg()
+    print(
+        f"python bench/bench_certify_set.py --scenario {args.scenario} -N {args.N} -M {args.M}"
+        f" --K {args.K} --repeats {args.repeats}\n  chmpc {chmpc.__version__},"
+        f" {os.cpu_count()} cores, load average " + " ".join(f"{v:.2f}" for v in load0)
+    )
+
+    def run_chmpc():
+        t0 = time.perf_counter()
+        cert = certify_set(args.scenario, args.N, args.M, args.K, workers=1, progress=False)
+        return time.perf_counter() - t0, cert
+
+    (_, cert), log = record(run_chmpc)
+    bare, n_bare = replayer(log)
+    rounds = []
+    for r in range(args.repeats + 1):
+        pair = [("chmpc", lambda: run_chmpc()[0]), ("bare", bare)]
+        out = {k: fn() for k, fn in (pair if r % 2 else pair[::-1])}
+        if r:
+            rounds.append(out)
+    med = statistics.median
+    t_c, t_b = med(o["chmpc"] for o in rounds), med(o["bare"] for o in rounds)
+    ratio = med(o["chmpc"] / o["bare"] for o in rounds)
+    reported = int(cert.report.solves) if cert.report is not None else None
+    doc = {
+        "scenario": args.scenario,
+        "N": args.N,
+        "M": args.M,
+        "K": args.K,
+        "solves": n_bare,
+        "sweep_reported_solves": reported,
+        "certify_set_s": t_c,
+        "bare_s": t_b,
+        "solves_per_s": n_bare / t_c,
+        "bare_solves_per_s": n_bare / t_b,
+        "ratio": ratio,
+        "load": [load0, os.getloadavg()],
+    }
+    print(
+        f"\ncertify_set {args.scenario} N = {args.N}, M = {args.M}, K = {args.K}:"
+        f" {n_bare} DAQP solves ({reported} counted by the sweep)\n"
+        f"  certify_set  {1e3 * t_c:8.1f} ms  {doc['solves_per_s']:9.0f} solves/s\n"
+        f"  bare replay  {1e3 * t_b:8.1f} ms  {doc['bare_solves_per_s']:9.0f} solves/s\n"
+        f"  time per solve, certify_set / bare: {ratio:.2f}x"
+    )
+    if args.json:
+        with open(args.json, "w", encoding="utf-8") as fh:
+            json.dump(doc, fh, indent=2)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
