@@ -97,12 +97,16 @@ def case(sc, N: int, M: int, K: int):
     def run_replay():
         return _replay([(model, sense0 if m else None, fs, bus) for fs, bus in data])
 
-    return ref, n_solves, {
-        "simulate_many": run_many,
-        "loop of simulate": run_loop,
-        "bare formed": run_formed,
-        "bare replay": run_replay,
-    }
+    return (
+        ref,
+        n_solves,
+        {
+            "simulate_many": run_many,
+            "loop of simulate": run_loop,
+            "bare formed": run_formed,
+            "bare replay": run_replay,
+        },
+    )
 
 
 def measure(fns: dict, repeats: int) -> list[dict]:

@@ -11,6 +11,8 @@ start).  Timed, in turns (one warm-up round discarded, garbage collector off):
 
 * ``certify_set``: the whole call (sampling, the sweep of one state certificate per sample in
   a fresh in-memory store, the estimate and the scenario's x0 loop);
+* ``certify_set, per task``: the same with the worker's controllers built anew in every task
+  (what chmpc did before issue 22: the tail QPs of the certificates were built per task);
 * ``bare replay``: the same solves on bare ``daqp.Model`` objects set up before timing
   (``update(f, bupper)`` + ``solve()``, resets as recorded), vectors precomputed: the floor.
 
@@ -35,6 +37,7 @@ sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from bench_throughput import _bare_model  # noqa: E402
 
 import chmpc  # noqa: E402
+import chmpc.studies.worker as worker  # noqa: E402
 from chmpc.linear.backends.daqp import DAQPBackend  # noqa: E402
 from chmpc.studies import certify_set  # noqa: E402
 
@@ -123,17 +126,28 @@ def main(argv=None) -> int:
         cert = certify_set(args.scenario, args.N, args.M, args.K, workers=1, progress=False)
         return time.perf_counter() - t0, cert
 
+    def run_per_task():
+        keep = worker._keep
+        worker._CONTROLLER_CACHE.clear()
+        worker._keep = lambda *a: None
+        try:
+            return run_chmpc()[0]
+        finally:
+            worker._keep = keep
+
     (_, cert), log = record(run_chmpc)
     bare, n_bare = replayer(log)
     rounds = []
     for r in range(args.repeats + 1):
-        pair = [("chmpc", lambda: run_chmpc()[0]), ("bare", bare)]
-        out = {k: fn() for k, fn in (pair if r % 2 else pair[::-1])}
+        fns = [("chmpc", lambda: run_chmpc()[0]), ("per task", run_per_task), ("bare", bare)]
+        out = {k: fn() for k, fn in (fns if r % 2 else fns[::-1])}
         if r:
             rounds.append(out)
     med = statistics.median
     t_c, t_b = med(o["chmpc"] for o in rounds), med(o["bare"] for o in rounds)
+    t_p = med(o["per task"] for o in rounds)
     ratio = med(o["chmpc"] / o["bare"] for o in rounds)
+    ratio_p = med(o["per task"] / o["bare"] for o in rounds)
     reported = int(cert.report.solves) if cert.report is not None else None
     doc = {
         "scenario": args.scenario,
@@ -147,14 +161,20 @@ def main(argv=None) -> int:
         "solves_per_s": n_bare / t_c,
         "bare_solves_per_s": n_bare / t_b,
         "ratio": ratio,
+        "per_task_s": t_p,
+        "per_task_solves_per_s": n_bare / t_p,
+        "per_task_ratio": ratio_p,
         "load": [load0, os.getloadavg()],
     }
     print(
         f"\ncertify_set {args.scenario} N = {args.N}, M = {args.M}, K = {args.K}:"
         f" {n_bare} DAQP solves ({reported} counted by the sweep)\n"
-        f"  certify_set  {1e3 * t_c:8.1f} ms  {doc['solves_per_s']:9.0f} solves/s\n"
-        f"  bare replay  {1e3 * t_b:8.1f} ms  {doc['bare_solves_per_s']:9.0f} solves/s\n"
-        f"  time per solve, certify_set / bare: {ratio:.2f}x"
+        f"  certify_set, controllers per task (before)  {1e3 * t_p:8.1f} ms"
+        f"  {doc['per_task_solves_per_s']:9.0f} solves/s  {ratio_p:6.2f}x the bare replay\n"
+        f"  certify_set, controllers kept               {1e3 * t_c:8.1f} ms"
+        f"  {doc['solves_per_s']:9.0f} solves/s  {ratio:6.2f}x the bare replay\n"
+        f"  bare replay                                 {1e3 * t_b:8.1f} ms"
+        f"  {doc['bare_solves_per_s']:9.0f} solves/s"
     )
     if args.json:
         with open(args.json, "w", encoding="utf-8") as fh:
