@@ -233,7 +233,7 @@ def test_shifted_policy_on_the_lean_path_uses_the_plan(paper_scenario, solver, f
         assert a.status == "infeasible" and a.T == 3 + 8 - 1
 
 
-@pytest.mark.parametrize("solver", ["daqp", "qpmad", "osqp"])
+@pytest.mark.parametrize("solver", ["daqp", "qpmad", "osqp", "piqp"])
 def test_solve_many_equals_solve_state_by_state(paper_scenario, solver):
     states = paper_scenario.simulate(6, 3).states[:40]
     a = ConstraintHorizonMPC.from_problem(paper_scenario.make_problem(6, 3), solver)
@@ -467,13 +467,14 @@ def test_long_horizons_get_the_sparse_qp_unless_a_solver_is_chosen(monkeypatch):
     system = LinearSystem([[1.0, 0.1], [0.0, 1.0]], [[0.005], [0.1]])
     cost, cons = QuadraticCost([1.0, 1.0], [1.0]), Constraints(inputs=InputBox([-1.0], [1.0]))
     auto = ConstraintHorizonMPC(system, cost, cons, N=12)
-    assert auto.solver == "osqp" and "12 variables (> 10)" in auto.solver_note
+    assert auto.solver == sizes.LONG_HORIZON_SOLVER == "piqp"
+    assert "12 variables (> 10)" in auto.solver_note
     res = simulate(auto, [0.5, 0.0], 200)
     assert res.status == "ok" and res.extras["solver_note"] == auto.solver_note
     chosen = ConstraintHorizonMPC(system, cost, cons, N=12, solver="daqp")
     assert (chosen.solver, chosen.solver_note) == ("daqp", "")
     ref = simulate(chosen, [0.5, 0.0], 200)
-    assert abs(res.J - ref.J) <= 1e-6 * ref.J  # the same closed loop (OSQP's precision)
+    assert abs(res.J - ref.J) <= 1e-6 * ref.J  # the same closed loop (PIQP's precision)
     assert ConstraintHorizonMPC(system, cost, cons, N=8).solver == "daqp"
 
 
@@ -637,17 +638,17 @@ def test_scenarios_without_a_named_solver_let_chmpc_choose(monkeypatch, capsys):
     assert paper.solver == "daqp" and not paper.solver_named
     assert paper.controller(15, 5).solver == "daqp"  # N m = 30 variables
     auto = paper.controller(16, 5)  # 32 variables
-    assert auto.solver == "osqp" and "32 variables (> 30)" in auto.solver_note
+    assert auto.solver == "piqp" and "32 variables (> 30)" in auto.solver_note
     assert paper.controller(16, 5, "daqp").solver == "daqp"  # an explicit choice wins
     text = (Path(chmpc.__file__).parent / "scenarios" / "data" / "paper.toml").read_text()
     named = scenario_from_dict(tomllib.loads(text + '\n[solver]\nname = "daqp"\n'))
     assert named.solver_named and named.controller(16, 5).solver == "daqp"
     py = PythonScenario("p", paper.problem, paper.x0)
-    assert not py.solver_named and py.controller(16, 5).solver == "osqp"
+    assert not py.solver_named and py.controller(16, 5).solver == "piqp"
     chosen = PythonScenario("p", paper.problem, paper.x0, solver="qpmad")
     assert chosen.solver_named and chosen.controller(16, 5).solver == "qpmad"
     rc, out, _ = run_cli(capsys, "simulate", "paper", "-N", 16, "-M", 5, "--steps", 2)
-    assert rc == 0 and "solver=osqp" in out and out.count("chosen for N = 16") == 1
+    assert rc == 0 and "solver=piqp" in out and out.count("chosen for N = 16") == 1
     assert out.index("chosen for N = 16") < out.index("status")  # said before the loop runs
     argv = ("simulate", "paper", "-N", 16, "-M", 5, "--steps", 2, "--solver", "daqp")
     rc, out, _ = run_cli(capsys, *argv)

@@ -43,7 +43,7 @@ def _case(seed):
     return sysm, Q, R, S, H
 
 
-@pytest.mark.parametrize("solver", ["daqp", "qpmad", "osqp"])
+@pytest.mark.parametrize("solver", ["daqp", "qpmad", "osqp", "piqp"])
 def test_rate_weight_and_box_closed_loop_match_cvxpy(solver):
     sysm, Q, R, S, H = _case(0)
     x0, up0 = np.array([1.0, -1.0, 0.5]), np.array([0.2, -0.1])

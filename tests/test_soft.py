@@ -111,7 +111,7 @@ def test_penalty_below_the_threshold_is_not_exact():
     assert found == 4
 
 
-@pytest.mark.parametrize("solver", ["daqp", "qpmad", "osqp"])
+@pytest.mark.parametrize("solver", ["daqp", "qpmad", "osqp", "piqp"])
 def test_soft_closed_loop_matches_cvxpy_through_an_infeasible_start(solver):
     """The hard problem is infeasible at x0 (too fast for the wall); the soft one matches CVXPY."""
     cons = Constraints(

@@ -148,7 +148,7 @@ def _case(seed):
     return sysm, C, Q, R, Qy, box, H
 
 
-@pytest.mark.parametrize("solver", ["daqp", "qpmad", "osqp"])
+@pytest.mark.parametrize("solver", ["daqp", "qpmad", "osqp", "piqp"])
 def test_set_point_closed_loop_matches_cvxpy(solver):
     sysm, C, Q, R, Qy, box, H = _case(0)
     r = np.array([0.3, -0.2])

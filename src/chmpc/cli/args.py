@@ -218,14 +218,15 @@ def check_solver(sc, solver: str | None) -> None:
 def solver_arg(p: argparse.ArgumentParser) -> None:
     """Add ``--solver`` (a QP solver for linear scenarios, ipopt for nonlinear ones)."""
     from chmpc.linear.backends.registry import SOLVERS
-    from chmpc.linear.sizes import CONDENSED_MAX_VARIABLES
+    from chmpc.linear.sizes import CONDENSED_MAX_VARIABLES, LONG_HORIZON_SOLVER
 
     p.add_argument(
         "--solver",
         choices=[*sorted(SOLVERS), "ipopt"],
         help=f"solver: {', '.join(sorted(SOLVERS))} for a linear scenario (a QP), ipopt for a"
         " nonlinear one (an NLP); default: the scenario's, or where it names none, daqp up to"
-        f" {CONDENSED_MAX_VARIABLES} condensed variables (N m) and osqp on the sparse QP beyond",
+        f" {CONDENSED_MAX_VARIABLES} condensed variables (N m) and {LONG_HORIZON_SOLVER} on the"
+        " sparse QP beyond",
     )
 
 

@@ -5,7 +5,8 @@ the number of constraint rows:
 
 * with ``solver=None`` (the default of :class:`~chmpc.linear.controller.ConstraintHorizonMPC`)
   the condensed QP and DAQP are used up to :data:`CONDENSED_MAX_VARIABLES` decision
-  variables (``N m``), the sparse QP and OSQP beyond (the controller's ``solver_note`` says so);
+  variables (``N m``), the sparse QP and PIQP beyond (the controller's ``solver_note`` says so;
+  :data:`LONG_HORIZON_SOLVER`, chosen by ``bench/bench_long_solvers.py``);
   an explicitly chosen solver is always used;
 * a horizon whose estimated memory exceeds the machine's physical memory is a
   :class:`~chmpc.errors.ConfigurationError` that names ``N``, raised before any allocation.
@@ -21,13 +22,24 @@ from chmpc.linear.condensed import condensed_bytes, theta_layout
 from chmpc.linear.sparse import sparse_bytes
 from chmpc.model.problem import MPCProblem
 
-__all__ = ["CONDENSED_MAX_VARIABLES", "SPARSE_SOLVERS", "choose_solver", "memory_limit"]
+__all__ = [
+    "CONDENSED_MAX_VARIABLES",
+    "LONG_HORIZON_SOLVER",
+    "SPARSE_SOLVERS",
+    "choose_solver",
+    "memory_limit",
+]
 
 #: With ``solver=None``, problems with more decision variables ``N m`` use the sparse QP.
 CONDENSED_MAX_VARIABLES = 2000
 
 #: The backends that solve the sparse QP (the others solve the condensed QP).
-SPARSE_SOLVERS = frozenset({"osqp"})
+SPARSE_SOLVERS = frozenset({"osqp", "piqp"})
+
+#: The backend of ``solver=None`` beyond :data:`CONDENSED_MAX_VARIABLES`: PIQP's interior
+#: point took 9-11 iterations at every N from 1e3 to 1e5 (time linear in N), OSQP's ADMM
+#: thousands (``python bench/bench_long_solvers.py``, docs/solvers.md).
+LONG_HORIZON_SOLVER = "piqp"
 
 _FALLBACK_MEMORY = 8 * 2**30
 
@@ -97,9 +109,9 @@ def choose_solver(problem: MPCProblem, solver: str | None, options: dict | None)
     if solver is None:
         solver = DEFAULT_SOLVER
         if n_var > CONDENSED_MAX_VARIABLES and not options:
-            solver = "osqp"
+            solver = LONG_HORIZON_SOLVER
             note = (
-                f"solver osqp (sparse QP) chosen for N = {N}: the condensed QP would have "
+                f"solver {solver} (sparse QP) chosen for N = {N}: the condensed QP would have "
                 f"{n_var} variables (> {CONDENSED_MAX_VARIABLES}); pass a solver to override"
             )
     n_theta = theta_layout(problem).size
@@ -114,7 +126,7 @@ def choose_solver(problem: MPCProblem, solver: str | None, options: dict | None)
         hint = (
             ""
             if solver in SPARSE_SOLVERS
-            else "; the sparse formulation (solver 'osqp') needs far less"
+            else f"; the sparse formulation (solver '{LONG_HORIZON_SOLVER}') needs far less"
         )
         raise ConfigurationError(
             f"N: a horizon of {N} steps needs about {_gib(need)} of memory for the {form} QP "

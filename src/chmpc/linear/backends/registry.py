@@ -2,7 +2,9 @@
 
 * ``"daqp"`` (default): DAQP, a dual active-set solver, on the condensed QP.
 * ``"qpmad"``: qpmad (Goldfarb-Idnani) on the condensed QP (optional ``pyqpmad``).
-* ``"osqp"``: OSQP on the sparse QP, for long horizons and cross-checks.
+* ``"osqp"``: OSQP on the sparse QP, for cross-checks.
+* ``"piqp"``: PIQP (interior point) on the sparse QP, for long horizons (the default beyond
+  :data:`~chmpc.linear.sizes.CONDENSED_MAX_VARIABLES`).
 
 The default was chosen by measurement (``bench/bench_solve.py``; numbers in the README).
 """
@@ -15,6 +17,7 @@ from chmpc.errors import ConfigurationError
 from chmpc.linear.backends.base import Backend
 from chmpc.linear.backends.daqp import DAQPBackend
 from chmpc.linear.backends.osqp import OSQPBackend
+from chmpc.linear.backends.piqp import PIQPBackend
 from chmpc.linear.backends.qpmad import QPMADBackend
 from chmpc.model.problem import MPCProblem
 
@@ -25,6 +28,7 @@ SOLVERS: dict[str, type[Backend]] = {
     "daqp": DAQPBackend,
     "qpmad": QPMADBackend,
     "osqp": OSQPBackend,
+    "piqp": PIQPBackend,
 }
 
 
@@ -34,7 +38,7 @@ def make_backend(name: str, problem: MPCProblem, options: dict[str, Any] | None 
     Parameters
     ----------
     name : str
-        One of :data:`SOLVERS` (``"daqp"``, ``"qpmad"``, ``"osqp"``).
+        One of :data:`SOLVERS` (``"daqp"``, ``"qpmad"``, ``"osqp"``, ``"piqp"``).
     problem : MPCProblem
     options : dict, optional
         Solver settings; unknown keys raise :class:`ConfigurationError`.
