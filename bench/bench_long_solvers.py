@@ -15,6 +15,11 @@ later (bounds updated, warm where the solver can).  Printed: the build time of t
 + first solve, the second solve, the iterations, the peak RSS and ``V_N(x0)``, which every
 solver must give to 1e-5 relative (the objective ``0.5 z'Pz + q'z + c``).
 
+With ``--crossover``: chmpc's own controllers, ``chmpc-daqp`` (condensed QP) and
+``chmpc-piqp`` (sparse QP), build included, and the median of 7 solves along the loop after
+the first; the time of a 200-step closed loop is estimated as build + first solve + 199 times
+that median, which is what the size rule of ``chmpc.linear.sizes`` decides between.
+
 Solvers: ``osqp`` (ADMM, QDLDL; eps 1e-7 with polishing, as chmpc's backend), ``clarabel``
 (interior point, QDLDL), ``piqp`` (proximal interior point, its sparse LDL'), ``piqp-ms``
 (PIQP's ``sparse_multistage`` KKT solver, which exploits the block-tridiagonal structure).
@@ -97,6 +102,22 @@ def make():
         import piqp
         return solve_piqp(piqp.KKTSolver.sparse_multistage)
     raise SystemExit(f"unknown solver {solver}")
+if solver.startswith("chmpc-"):  # chmpc's controller: its build, then two solves
+    from chmpc import ConstraintHorizonMPC
+    t0 = time.perf_counter()
+    c = ConstraintHorizonMPC.from_problem(prob, solver[6:])
+    build = time.perf_counter() - t0
+    t0 = time.perf_counter(); s1 = c.solve(x0); first = time.perf_counter() - t0
+    x, ts, s2 = prob.system.A @ x0 + prob.system.B @ s1.u, [], s1
+    for _ in range(7):  # the next solves along the loop: their median
+        t0 = time.perf_counter(); s2 = c.solve(x); ts.append(time.perf_counter() - t0)
+        x = prob.system.A @ x + prob.system.B @ s2.u
+    second = float(np.median(ts))
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    print(json.dumps(dict(N=N, solver=solver, build_s=build, first_s=first, second_s=second,
+        iters=[s1.iterations, s2.iterations], status=[str(s1.status), str(s2.status)],
+        rss_mb=rss, V=float(s1.value), n_var=int(c.qp.n_var))))
+    raise SystemExit(0)
 t0 = time.perf_counter()
 run = make()
 z, it1, st1 = run(l, u, True)
@@ -119,7 +140,18 @@ def main(argv=None) -> int:
     ap.add_argument("--solver", nargs="+", default=["osqp", "clarabel", "piqp", "piqp-ms"])
     ap.add_argument("--timeout", type=float, default=300.0, help="seconds per case")
     ap.add_argument("--json", metavar="FILE")
+    ap.add_argument(
+        "--crossover",
+        action="store_true",
+        help="chmpc's controllers chmpc-daqp (condensed) and chmpc-piqp (sparse), build"
+        " included, at N = 250 .. 2000: where the size rule should switch",
+    )
     args = ap.parse_args(argv)
+    if args.crossover:
+        if args.N == ap.get_default("N"):
+            args.N = [250, 500, 1000, 1500, 2000]
+        if args.solver == ap.get_default("solver"):
+            args.solver = ["chmpc-daqp", "chmpc-piqp"]
     print("python bench/bench_long_solvers.py --N " + " ".join(map(str, args.N)))
     rows = []
     for N in args.N:
@@ -160,10 +192,30 @@ def main(argv=None) -> int:
             f"N = {N}: V_N(x0) agrees to {spread:.1e} relative; fastest next solve:"
             f" {best['solver']} ({best['second_s']:.3f} s)"
         )
+    if args.crossover:
+        _crossover(rows, T=200)
     if args.json:
         with open(args.json, "w", encoding="utf-8") as fh:
             json.dump(rows, fh, indent=2)
     return 0
+
+
+def _crossover(rows: list, T: int) -> None:
+    """A closed loop of ``T`` steps per controller: build + first solve + (T - 1) next solves."""
+    loop: dict[int, dict[str, float]] = {}
+    for r in rows:
+        if "V" in r:
+            t = r["build_s"] + r["first_s"] + (T - 1) * r["second_s"]
+            loop.setdefault(r["N"], {})[r["solver"]] = t
+    print(f"\na closed loop of {T} steps (build + first solve + {T - 1} x the next solve):")
+    first_sparse = None
+    for N in sorted(loop):
+        ts = loop[N]
+        print(f"  N = {N:5d}: " + ", ".join(f"{k} {v:.2f} s" for k, v in sorted(ts.items())))
+        d, p = ts.get("chmpc-daqp"), ts.get("chmpc-piqp")
+        if first_sparse is None and d is not None and p is not None and p < d:
+            first_sparse = N
+    print(f"  the sparse QP (PIQP) is faster from N = {first_sparse} on (of those measured)")
 
 
 if __name__ == "__main__":

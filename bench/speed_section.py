@@ -83,9 +83,9 @@ closed loop of `simulate` runs on a lean path: per step the solver call, the che
 product that advances the model, gives the stage cost and the next step's data; records go to
 preallocated buffers and the typed result is built once per loop (`chmpc.linear.kernel`).
 Backends: `daqp` (dual active-set, exact infeasibility flags), `qpmad` (optional
-`chmpc[qpmad]`), `osqp` (sparse formulation).  By default (`solver=None`, and for scenario
-files that name no solver) chmpc uses DAQP on the condensed QP, and OSQP on the sparse QP
-beyond 2000 condensed variables; a horizon that cannot fit in memory is an error naming `N`
+`chmpc[qpmad]`), `osqp` and `piqp` (sparse formulation).  By default (`solver=None`, and for
+scenario files that name no solver) chmpc uses DAQP on the condensed QP, and PIQP on the
+sparse QP beyond 600 condensed variables; a horizon that cannot fit in memory is an error naming `N`
 before anything is built.
 
 Measured in one run on this project's 2-core machine ({env.get("cpu", "CPU")}, load average

@@ -144,8 +144,8 @@ class ConstraintHorizonMPC(MPCControllerBase):
     M : int, optional
         Constraint horizon, ``0 <= M <= N`` (default ``N``).  The paper's ``Ñ`` is ``N - M``.
     solver : str, optional
-        Backend name: ``"daqp"``, ``"qpmad"`` or ``"osqp"``.  ``None`` (default): DAQP on the
-        condensed QP, or OSQP on the sparse QP beyond
+        Backend name: ``"daqp"``, ``"qpmad"``, ``"osqp"`` or ``"piqp"``.  ``None`` (default):
+        DAQP on the condensed QP, or PIQP on the sparse QP beyond
         :data:`~chmpc.linear.sizes.CONDENSED_MAX_VARIABLES` variables (``solver_note`` says
         so).  A horizon that cannot fit in memory raises before anything is built.
     solver_options : dict, optional

@@ -31,7 +31,10 @@ __all__ = [
 ]
 
 #: With ``solver=None``, problems with more decision variables ``N m`` use the sparse QP.
-CONDENSED_MAX_VARIABLES = 2000
+#: Measured (``python bench/bench_long_solvers.py --crossover``, paper, M = 5, a 200-step loop
+#: with the build): DAQP on the condensed QP 1.20 s and PIQP on the sparse QP 1.27 s at
+#: N = 300 (600 variables), 3.42 s and 1.59 s at N = 400, 28.8 s and 2.4 s at N = 800.
+CONDENSED_MAX_VARIABLES = 600
 
 #: The backends that solve the sparse QP (the others solve the condensed QP).
 SPARSE_SOLVERS = frozenset({"osqp", "piqp"})
