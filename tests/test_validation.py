@@ -400,7 +400,7 @@ def test_dt_not_positive():
 @pytest.mark.parametrize("solver", ["gurobi", "DAQP", ""])
 def test_unknown_solver(di, cost, solver):
     with pytest.raises(
-        ConfigurationError, match=r"^solver: unknown solver .*choose from daqp, osqp, qpmad"
+        ConfigurationError, match=r"^solver: unknown solver .*choose from daqp, osqp, piqp, qpmad"
     ):
         ConstraintHorizonMPC(di, cost, N=3, solver=solver)
 
