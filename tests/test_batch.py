@@ -57,7 +57,11 @@ def _assert_equal(batch, loops, atol=0.0):
             assert np.isnan(batch.V_N0[i])
         else:
             np.testing.assert_allclose(batch.V_N0[i], r.open_loop_value, rtol=1e-12, atol=atol)
-        np.testing.assert_allclose(batch.min_barrier[i], r.min_barrier, rtol=0, atol=atol)
+        for got, want in (
+            (batch.min_barrier[i], r.min_barrier),
+            (batch.max_state_violation[i], r.max_state_violation),
+        ):
+            assert np.isnan(got) if want is None else abs(got - want) <= atol
         assert batch.iterations[i] == int(r.iterations.sum())
         assert batch.solves[i] == r.T + (r.failure is not None)
         assert (batch.solve_seconds[i] > 0) == (r.T > 0)
@@ -182,3 +186,29 @@ def test_kept_sweep_controllers_give_the_results_of_fresh_ones(monkeypatch):
         r.state_entries for r in kept.report.results
     ]
     assert fresh.alpha == kept.alpha and fresh.sharp_alpha == kept.sharp_alpha
+
+
+def test_reference_trajectory_loops_each_start_from_the_clock_zero():
+    """A previewed trajectory (the kernel's reference slot moves on): every loop from r(0)."""
+    from chmpc import Constraints, InputBox, LinearSystem, OutputModel, ReferenceTrajectory
+
+    A = np.array([[1.0, 0.1], [0.0, 1.0]])
+    sysm = LinearSystem(A, np.array([[0.005], [0.1]]))
+    rows = np.sin(0.3 * np.arange(40))[:, None] * 0.5
+    ctrl = ConstraintHorizonMPC(
+        sysm,
+        QuadraticCost(np.eye(2), [[0.1]], Qy=[5.0]),
+        Constraints(inputs=InputBox([-1.0], [1.0])),
+        N=6,
+        outputs=OutputModel([[1.0, 0.0]]),
+        reference=ReferenceTrajectory(rows),
+    )
+    assert ctrl.closed_loop_stepper() is not None
+    X = np.array([[0.5, 0.0], [-0.3, 0.2], [0.5, 0.0]])
+    batch = simulate_many(ctrl, X, 30, 1e-12)
+    loops = []
+    for x in X:
+        ctrl.reset()
+        loops.append(simulate(ctrl, x, 30, 1e-12, "stop"))
+    _assert_equal(batch, loops)
+    np.testing.assert_array_equal(batch.states_of(0), batch.states_of(2))

@@ -207,11 +207,11 @@ def simulate_many(
             dict(plant=plant, disturbance=disturbance, measurement_noise=measurement_noise),
             seeds, reset,
         )  # fmt: skip
-    stepper = loop_stepper(controller)
     loops = []
     for x in X0:
         if callable(reset):
             reset()
+        stepper = loop_stepper(controller)  # as simulate: u(-1), reference and clock from 0
         loops.append(nominal_loop(controller, stepper, x, max_steps, tol, policy))
     return _table(controller, X0, loops, tol, trajectories)
 
