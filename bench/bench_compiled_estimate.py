@@ -6,10 +6,10 @@ Reproduce (from the repository root)::
     python bench/bench_compiled_estimate.py --N 20 50 --repeats 9
 
 Not adopted (see bench/README.md); this measures its bounds along the ``paper`` loop (M = 5), per
-step, medians over repeats:
+step (means over the loop's steps), the fastest of the repeats (the least disturbed by other
+processes):
 
-* ``simulate``: one step of ``chmpc.simulate`` (the whole call over its T steps; the fastest
-  repeat, the others medians of the per-step times, so that other processes distort less);
+* ``simulate``: one step of ``chmpc.simulate`` (the whole call over its T steps);
 * ``bare Python``: ``model.update(f, bupper)`` + ``model.solve()`` from Python on precomputed
   vectors (what is left of a step when chmpc's own work is gone, Python's call overhead kept);
 * ``DAQP inside``: DAQP's own ``solve_time`` (its ``info``), the solve in C without the update
@@ -28,7 +28,6 @@ import argparse
 import gc
 import json
 import os
-import statistics
 import sys
 import time
 
@@ -75,16 +74,15 @@ def case(sc, N: int, repeats: int) -> dict:
                 np.dot(SA, w, out=o2)
                 np.dot(CL, wc, out=o3)
                 prods.append(perf() - t0)
-            bare, prods = float(np.median(bare)), float(np.median(prods))
+            bare, prods = float(np.mean(bare)), float(np.mean(prods))
         finally:
             gc.enable()
         if r:
             out["sim"].append(sim)
             out["bare"].append(bare)
-            out["inside"].append(float(np.median(inside)))
+            out["inside"].append(float(np.mean(inside)))
             out["products"].append(prods)
-    med = {k: statistics.median(v) for k, v in out.items()}
-    med["sim"] = min(out["sim"])  # the whole call: the least disturbed repeat
+    med = {k: min(v) for k, v in out.items()}  # the least disturbed repeat
     med["N"], med["T"], med["n_var"] = N, T, int(ctrl.qp.n_var)
     return med
 
