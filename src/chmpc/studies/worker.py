@@ -48,7 +48,9 @@ class SweepController(ConstraintHorizonMPC):
 #: SweepController, at most this many (the oldest goes first).  Every use resets them (the
 #: closed loop's controller, and each certificate its tail controllers), so a kept controller
 #: gives the results of a fresh one, and its tail QPs are built once per process, not per task.
-MAX_KEPT_CONTROLLERS = 16
+#: A sweep's points come setting by setting, so a few suffice; each can hold a condensed QP
+#: and its tail controllers (hundreds of MB at N = 1000), hence no more.
+MAX_KEPT_CONTROLLERS = 4
 _CONTROLLER_CACHE: dict[str, dict[tuple, Any]] = {}
 
 
