@@ -1,0 +1,214 @@
+"""``simulate_many``: closed loops from many starts in one call (issue 22, item 1).
+
+Ground truth: a Python loop of ``simulate`` on the same (reset) controller, start by start.
+On the lean path the loops run the same code, so states, inputs, costs and statuses must be
+equal to the bit; the table's safety fields are compared with ``ClosedLoopResult``'s own.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+import chmpc
+from chmpc import (
+    ConstraintHorizonMPC,
+    GaussianNoise,
+    InfeasibleError,
+    InputRateBox,
+    QuadraticCost,
+    simulate,
+    simulate_many,
+)
+from chmpc.errors import ConfigurationError
+
+
+def _starts(sc, K=12, seed=3):
+    """Starts around the scenario's x0: some converge, some are infeasible at once or later."""
+    rng = np.random.default_rng(seed)
+    X = np.tile(sc.x0, (K, 1))
+    X[:, :2] += rng.uniform(-0.8, 0.8, (K, 2))
+    X[0] = sc.x0
+    return X
+
+
+def _loop(ctrl, X, policy="stop", **kw):
+    out = []
+    for x in X:
+        ctrl.reset()
+        out.append(simulate(ctrl, x, 400, 1e-9, policy, **kw))
+    return out
+
+
+def _assert_equal(batch, loops, atol=0.0):
+    assert len(batch) == len(loops)
+    for i, r in enumerate(loops):
+        assert batch.status[i] == r.status
+        assert batch.T[i] == r.T and batch.converged[i] == r.converged
+        assert batch.safe[i] == r.safe
+        assert batch.failure_step[i] == (-1 if r.failure is None else r.failure["step"])
+        np.testing.assert_allclose(batch.states_of(i), r.states, rtol=0, atol=atol)
+        np.testing.assert_allclose(batch.inputs_of(i), r.inputs, rtol=0, atol=atol)
+        np.testing.assert_allclose(batch.stage_costs_of(i), r.stage_costs, rtol=0, atol=atol)
+        np.testing.assert_allclose(batch.J[i], r.J, rtol=1e-12, atol=atol)
+        if r.open_loop_value is None:
+            assert np.isnan(batch.V_N0[i])
+        else:
+            np.testing.assert_allclose(batch.V_N0[i], r.open_loop_value, rtol=1e-12, atol=atol)
+        for got, want in (
+            (batch.min_barrier[i], r.min_barrier),
+            (batch.max_state_violation[i], r.max_state_violation),
+        ):
+            assert np.isnan(got) if want is None else abs(got - want) <= atol
+        assert batch.iterations[i] == int(r.iterations.sum())
+        assert batch.solves[i] == r.T + (r.failure is not None)
+        assert (batch.solve_seconds[i] > 0) == (r.T > 0)
+
+
+@pytest.mark.parametrize("solver", ["daqp", "qpmad"])
+def test_equals_a_loop_of_simulate(paper_scenario, solver):
+    sc = paper_scenario
+    ctrl = sc.controller(13, 3, solver=solver)
+    assert ctrl.closed_loop_stepper() is not None  # the lean path is what is tested
+    X = _starts(sc)
+    batch = simulate_many(ctrl, X, 400, 1e-9)
+    loops = _loop(ctrl, X)
+    _assert_equal(batch, loops)
+    st = set(batch.status.tolist())
+    assert "ok" in st and "infeasible" in st  # a failed start did not stop the others
+    assert (batch.failure_step == 0).any()
+    assert not batch.safe[batch.failure_step == 0].any()
+    # order does not matter: every loop starts from a reset controller
+    rev = simulate_many(ctrl, X[::-1], 400, 1e-9)
+    np.testing.assert_array_equal(rev.J[::-1], batch.J)
+    np.testing.assert_array_equal(rev.states_of(0), batch.states_of(len(X) - 1))
+
+
+def test_shifted_policy_and_rates(paper_problem, paper_scenario):
+    """The non-plain kernel (input rates, u(-1)) and the shifted policy."""
+    prob = paper_problem
+    m = prob.system.n_u
+    cost = QuadraticCost(prob.cost.Q, prob.cost.R, Rdu=np.eye(m))
+    ctrl = ConstraintHorizonMPC(
+        prob.system,
+        cost,
+        replace(prob.constraints, input_rates=InputRateBox(-1.5 * np.ones(m), 1.5 * np.ones(m))),
+        N=10,
+        M=3,
+    )
+    X = _starts(paper_scenario, K=6, seed=5)
+    _assert_equal(simulate_many(ctrl, X, 400, 1e-9, "shifted"), _loop(ctrl, X, "shifted"))
+
+
+def test_generic_stepper_osqp(paper_scenario):
+    """A controller without a lean stepper (OSQP on the sparse QP) gives the same table."""
+    ctrl = paper_scenario.controller(6, 3, solver="osqp")
+    assert ctrl.closed_loop_stepper() is None
+    X = _starts(paper_scenario, K=4, seed=7)
+    _assert_equal(simulate_many(ctrl, X, 400, 1e-9), _loop(ctrl, X))
+
+
+def test_monte_carlo_seeds(paper_scenario):
+    """One seed per start: each loop is ``simulate`` with that seed."""
+    ctrl = paper_scenario.controller(13, 3)
+    X = np.tile(paper_scenario.x0, (3, 1))
+    noise = GaussianNoise(std=1e-3 * np.ones(4))
+    batch = simulate_many(ctrl, X, 400, 1e-9, disturbance=noise, seeds=[1, 2, 1])
+    loops = [
+        _loop(ctrl, X[i : i + 1], disturbance=noise, seed=s)[0] for i, s in enumerate([1, 2, 1])
+    ]
+    _assert_equal(batch, loops)
+    assert batch.J[0] == batch.J[2] and batch.J[0] != batch.J[1]
+    assert batch.T[0] > 1
+
+
+def test_table_only_and_errors(paper_scenario):
+    ctrl = paper_scenario.controller(6, 3)
+    X = _starts(paper_scenario, K=3)
+    b = simulate_many(ctrl, X, 400, 1e-9, trajectories=False)
+    assert b.states is None and b.T.shape == (3,)
+    with pytest.raises(ConfigurationError, match="trajectories"):
+        b.states_of(0)
+    with pytest.raises(ConfigurationError, match="x0s"):
+        simulate_many(ctrl, np.zeros((2, 3)))
+    with pytest.raises(ConfigurationError, match=r"x0s\[1\]"):
+        simulate_many(ctrl, [[0, 0, 0, 0], [np.nan, 0, 0, 0]])
+    with pytest.raises(ConfigurationError, match="seeds"):
+        simulate_many(ctrl, X, seeds=[1])
+    with pytest.raises(InfeasibleError):
+        simulate_many(ctrl, X, 400, 1e-9, "raise")
+    assert "ClosedLoopBatch(K=3" in repr(b)
+    assert chmpc.ClosedLoopBatch is type(b)
+
+
+def test_sweep_tasks_use_the_batch_and_match_simulate(paper_scenario, monkeypatch):
+    """A map's closed loops run as one simulate_many per task, with simulate's results."""
+    import chmpc.studies.worker as worker
+    from chmpc.studies import feasibility_map
+
+    calls = []
+    real = worker.batch_points
+    monkeypatch.setattr(worker, "batch_points", lambda *a: calls.append(len(a[1])) or real(*a))
+    fm = feasibility_map("paper", 6, 3, nx=4, max_steps=300, workers=1, chunk=8, progress=False)
+    assert calls == [8, 8]
+    ctrl = paper_scenario.controller(6, 3)
+    by_x0 = {r.x0: r for r in fm.report.results}
+    assert len(by_x0) == 16
+    for x0, r in by_x0.items():
+        ctrl.reset()
+        ref = simulate(ctrl, np.array(x0), 300, paper_scenario.tol, "stop")
+        assert (r.status, r.T, r.J, r.safe) == (ref.status, ref.T, ref.J, ref.safe)
+        assert r.failure_step == (None if ref.failure is None else ref.failure["step"])
+        assert r.solves == ref.T + (ref.failure is not None)
+        assert r.min_barrier == ref.min_barrier and r.V_N0 == ref.open_loop_value
+    st = set(fm.status[(6, 3)].ravel())
+    assert "infeasible at start" in st and st & {"ok", "max_steps"}
+
+
+def test_kept_sweep_controllers_give_the_results_of_fresh_ones(monkeypatch):
+    """The worker keeps its controllers across tasks and calls; every result stays the same."""
+    import chmpc.studies.worker as worker
+    from chmpc.studies import certify_set
+
+    worker._CONTROLLER_CACHE.clear()
+    with monkeypatch.context() as mp:  # a fresh controller for every point (one per task)
+        mp.setattr(worker, "_keep", lambda *a: None)
+        fresh = certify_set("paper-certificate", 8, 4, 6, workers=1, chunk=1, progress=False)
+    assert not next(iter(worker._CONTROLLER_CACHE.values()))
+    certify_set("paper-certificate", 8, 4, 2, workers=1, progress=False)
+    assert len(next(iter(worker._CONTROLLER_CACHE.values()))) == 1  # one setting, one kept
+    kept = certify_set("paper-certificate", 8, 4, 6, workers=1, chunk=3, progress=False)
+    np.testing.assert_array_equal(fresh.state_beta, kept.state_beta)
+    np.testing.assert_array_equal(fresh.state_VN, kept.state_VN)
+    assert [r.state_entries for r in fresh.report.results] == [
+        r.state_entries for r in kept.report.results
+    ]
+    assert fresh.alpha == kept.alpha and fresh.sharp_alpha == kept.sharp_alpha
+
+
+def test_reference_trajectory_loops_each_start_from_the_clock_zero():
+    """A previewed trajectory (the kernel's reference slot moves on): every loop from r(0)."""
+    from chmpc import Constraints, InputBox, LinearSystem, OutputModel, ReferenceTrajectory
+
+    A = np.array([[1.0, 0.1], [0.0, 1.0]])
+    sysm = LinearSystem(A, np.array([[0.005], [0.1]]))
+    rows = np.sin(0.3 * np.arange(40))[:, None] * 0.5
+    ctrl = ConstraintHorizonMPC(
+        sysm,
+        QuadraticCost(np.eye(2), [[0.1]], Qy=[5.0]),
+        Constraints(inputs=InputBox([-1.0], [1.0])),
+        N=6,
+        outputs=OutputModel([[1.0, 0.0]]),
+        reference=ReferenceTrajectory(rows),
+    )
+    assert ctrl.closed_loop_stepper() is not None
+    X = np.array([[0.5, 0.0], [-0.3, 0.2], [0.5, 0.0]])
+    batch = simulate_many(ctrl, X, 30, 1e-12)
+    loops = []
+    for x in X:
+        ctrl.reset()
+        loops.append(simulate(ctrl, x, 30, 1e-12, "stop"))
+    _assert_equal(batch, loops)
+    np.testing.assert_array_equal(batch.states_of(0), batch.states_of(2))
