@@ -1,4 +1,7 @@
-"""The CBF forms of the MPC-DCBF literature on a double integrator (docs/cbf_forms.md).
+"""CBF forms: relaxed decay rates and higher-order barriers
+=========================================================
+
+The CBF forms of the MPC-DCBF literature on a double integrator (docs/cbf_forms.md).
 
 1. **Relaxed decay rate.**  A wall ``h = 0.5 - p >= 0`` ahead of a double integrator (exact
    ZOH, dt = 0.1 s, ``|a| <= 2``) that starts at ``p = -1`` moving at 2 towards it.  With
