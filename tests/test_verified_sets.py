@@ -213,3 +213,11 @@ def test_a_higher_order_cbf_is_verified_without_assuming_h_is_kept():
         for x0 in np.random.default_rng(3).uniform(-0.2, 0.2, size=(10, 2)):
             loop = simulate(mpc, x0)
             assert cert.alpha * loop.J <= loop.open_loop_value * (1 + 1e-9)
+
+
+def test_rows_on_a_process_pool_give_the_same_certificate():
+    mpc = _controller(N=4, M=2)
+    serial = verify_set(mpc, 0.2 * BOX, rtol=5e-2, max_simplices=500)
+    pooled = verify_set(mpc, 0.2 * BOX, rtol=5e-2, max_simplices=500, workers=2)
+    assert [r.upper for r in pooled.rows] == [r.upper for r in serial.rows]
+    assert pooled.alpha == serial.alpha and pooled.candidates == serial.candidates

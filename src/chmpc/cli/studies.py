@@ -161,7 +161,8 @@ def add_parsers(subparsers: Any) -> None:
         "--verified",
         action="store_true",
         help="a guarantee for every start in the set (linear problems; branch and bound)"
-        " instead of the sampled estimate: -K, --seed and --method are not used",
+        " instead of the sampled estimate: -K, --seed and --method are not used, --workers and"
+        " --dask spread the rows of Assumption 1",
     )
     c.add_argument(
         "--rtol",
@@ -356,6 +357,8 @@ def _verified_set(args, ref, the_set: dict, out: TextIO, info: TextIO) -> int:
         args.constraint_horizon,
         rtol=args.rtol,
         max_simplices=args.max_simplices,
+        workers=args.workers or 1,
+        dask=args.dask,
         **the_set,
     )
     info.write(cert.format())

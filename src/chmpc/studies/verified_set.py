@@ -27,6 +27,8 @@ def verify_safe_set(
     default_bound: float | None = DEFAULT_WINDOW[1],
     rtol: float = 1e-3,
     max_simplices: int = 20_000,
+    workers: int = 1,
+    dask: str | None = None,
 ) -> VerifiedSetCertificate:
     """Verify Theorem 1 for every start in a scenario's safe set (a guarantee, or a witness).
 
@@ -41,7 +43,7 @@ def verify_safe_set(
         Default: the scenario's.
     coords, base, lower, upper, margin, default_bound
         The set, as for :func:`~chmpc.studies.set_certificate.certify_set`.
-    rtol, max_simplices
+    rtol, max_simplices, workers, dask
         For :func:`~chmpc.certificates.verified.verify_set`.
 
     Returns
@@ -55,4 +57,11 @@ def verify_safe_set(
         raise ConfigurationError(f"M: must satisfy 0 <= M <= N = {Nv}, got {Mv}")
     ss = SafeSet.from_scenario(sc, coords, base, lower, upper, margin, default_bound)
     vertices = ss.full(polytope_vertices(ss._A, ss._b))
-    return verify_set(sc.controller(Nv, Mv), vertices, rtol=rtol, max_simplices=max_simplices)
+    return verify_set(
+        sc.controller(Nv, Mv),
+        vertices,
+        rtol=rtol,
+        max_simplices=max_simplices,
+        workers=workers,
+        dask=dask,
+    )

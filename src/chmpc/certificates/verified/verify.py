@@ -28,11 +28,9 @@ from chmpc.certificates.near_origin import UnconstrainedTails
 from chmpc.certificates.per_inequality import per_row_alpha
 from chmpc.certificates.scope import theorem1_horizons
 from chmpc.certificates.theorem1 import alpha_from_beta
-from chmpc.certificates.value_functions import ValueFunctionEvaluator
-from chmpc.certificates.verified.branch_bound import bound_row
 from chmpc.certificates.verified.result import VerifiedSetCertificate
-from chmpc.certificates.verified.tails import SOLVE_RTOL, TailProgram
-from chmpc.control.status import SolveStatus
+from chmpc.certificates.verified.rows import RowTask, Values, bound_rows
+from chmpc.certificates.verified.tails import SOLVE_RTOL
 from chmpc.errors import ConfigurationError
 from chmpc.linear.controller import ConstraintHorizonMPC
 from chmpc.model.constraints import AffineCBF
@@ -105,36 +103,6 @@ def _check_scope(prob) -> None:
         )
 
 
-class _Values:
-    """``V_n``, ``l(x, mu_n(x))`` and the unconstrained test of tail ``n`` at many states."""
-
-    def __init__(self, ctrl: ConstraintHorizonMPC, tails: UnconstrainedTails):
-        self.ev = ValueFunctionEvaluator(ctrl)
-        self.tails = tails
-
-    def __call__(self, X: np.ndarray, ns) -> tuple[dict, dict, dict]:
-        batch = self.ev.evaluate_many(X, ns)
-        V, stage, free = {}, {}, {}
-        for i, n in enumerate(ns):
-            ok = np.array([s is SolveStatus.OPTIMAL for s in batch.status[i]])
-            V[n] = np.where(ok, batch.V[i], np.inf)
-            stage[n] = np.where(ok, batch.stage[i], np.nan)
-            free[n] = ok & self.tails.feasible_many(self.ev.tail(n), X)
-        return V, stage, free
-
-
-def _eig_point(values: _Values, ns, direction: np.ndarray, level: float, P: np.ndarray, inside):
-    """A state of the domain along ``direction`` near the origin where no constraint is active."""
-    d = direction / np.linalg.norm(direction)
-    scale = math.sqrt(level / max(float(d @ P @ d), 1e-300))
-    for k in range(1, 40):
-        x = d * scale * 0.5**k
-        _, _, free = values(x[None, :], ns)
-        if all(free[n][0] for n in ns) and inside(x):
-            return x
-    return None
-
-
 def _state_rows(prob, Vx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``(A, b)``: the enforced state polytopes and barriers (``h >= 0``) that ``S`` satisfies.
 
@@ -160,38 +128,6 @@ def _state_rows(prob, Vx: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return np.vstack(A), np.concatenate(b)
 
 
-def _free_region(values: _Values, ns) -> tuple[np.ndarray, np.ndarray] | None:
-    """``{x : A x <= b}``: where the unconstrained optimum of every tail in ``ns`` is feasible."""
-    A, b = [], []
-    for n in ns:
-        maps = values.tails._feasibility_maps(values.ev.tail(n))
-        qp, gain, rows = maps[1], maps[2], maps[3]
-        if gain is None:
-            return None
-        if rows is not None:
-            A.append(rows)
-            b.append(qp.w)
-        if qp.lb is not None:
-            fu, fl = np.isfinite(qp.ub), np.isfinite(qp.lb)
-            A += [gain[fu], -gain[fl]]
-            b += [qp.ub[fu], -qp.lb[fl]]
-    if not A:
-        return None
-    return np.vstack(A), np.concatenate(b)
-
-
-def _eig(tails: UnconstrainedTails, kind: str, n: int) -> tuple[float, np.ndarray | None]:
-    """The row's supremum without active constraints (``ratio - 1``) and its direction."""
-    import scipy.linalg as sla
-
-    A, B = (tails.P[n], tails.stage_matrix(n)) if kind == "7b" else (tails.P[n + 1], tails.P[n])
-    try:
-        w, vec = sla.eigh(A, B)
-    except np.linalg.LinAlgError:
-        return math.inf, None
-    return float(w[-1]) - 1.0, vec[:, -1]
-
-
 def verify_set(
     controller: ConstraintHorizonMPC | MPCProblem,
     vertices=None,
@@ -201,6 +137,8 @@ def verify_set(
     M_eff: int | None = None,
     rtol: float = 1e-3,
     max_simplices: int = 20_000,
+    workers: int = 1,
+    dask: str | None = None,
 ) -> VerifiedSetCertificate:
     """Verify Theorem 1 (one bound per inequality) for every start in a polytope ``S``.
 
@@ -221,6 +159,11 @@ def verify_set(
         largest entry met.
     max_simplices : int
         The budget of simplices per row (past it the bound is still an upper bound, looser).
+    workers : int
+        Rows bounded in parallel on this many processes (each row is independent).
+    dask : str, optional
+        Or on a Dask cluster: a scheduler address, or ``"local"`` for a ``LocalCluster`` of
+        ``workers`` processes.
 
     Returns
     -------
@@ -245,6 +188,9 @@ def verify_set(
     if not 0 < rtol < 1:
         raise ConfigurationError(f"rtol: must lie in (0, 1), got {rtol}")
     max_simplices = as_int("max_simplices", max_simplices, 1)
+    workers = as_int("workers", workers, 1)
+    if dask is not None and (not isinstance(dask, str) or not dask.strip()):
+        raise ConfigurationError(f"dask: expected a scheduler address or 'local', got {dask!r}")
     adm = theorem1_horizons(prob)
     N, M = prob.N, prob.M
     out = VerifiedSetCertificate(N, M, None, Vx, np.full(len(Vx), np.nan), None, None)
@@ -258,8 +204,7 @@ def verify_set(
         if Mp not in adm.values:
             raise ConfigurationError(f"M_eff: must be an admissible M' in 1..{adm.M_max}, got {Mp}")
         choices = (Mp,)
-    tails = UnconstrainedTails(prob)
-    values = _Values(ctrl, tails)
+    values = Values(ctrl, UnconstrainedTails(prob))
     VN = values(Vx, (N,))[0][N]
     out.vertex_VN = VN
     bad = np.nonzero(~np.isfinite(VN))[0]
@@ -271,26 +216,15 @@ def verify_set(
         return out
     c = max(float(VN.max()) * (1 + SOLVE_RTOL) + 1e-12, 1e-12)
     out.level = c
-    Nmin = N - max(choices)
-    Ax, bx = _state_rows(prob, Vx)
-
-    def inside(x: np.ndarray) -> bool:
-        return bool((Ax @ x <= bx + 1e-12 * (1 + np.abs(bx))).all())
-
-    programs = {n: TailProgram(prob.tail(n), c, (Ax, bx)) for n in range(Nmin, N + 1)}
-    rows: dict = {}
+    specs = [("7a", N - Mp) for Mp in choices]
+    specs += [("7b", n) for n in range(N - max(choices) + 1, N + 1)]
+    common = (prob, ctrl.solver, dict(ctrl.solver_options or {}))
+    tasks = [
+        RowTask(*common, k, n, c, _state_rows(prob, Vx), rtol, max_simplices) for k, n in specs
+    ]
+    rows = dict(zip(specs, bound_rows(tasks, workers, dask), strict=True))
 
     def row(kind: str, n: int):
-        if (kind, n) not in rows:
-            eig, direction = _eig(tails, kind, n)
-            ns = (n,) if kind == "7b" else (n, n + 1)
-            point = None
-            if direction is not None and math.isfinite(eig):
-                point = _eig_point(values, ns, direction, c, tails.P[n], inside)
-            rows[kind, n] = bound_row(
-                kind, n, c, programs, values, eig, point, _free_region(values, ns), inside, tails.P[n],
-                rtol=rtol, max_simplices=max_simplices,
-            )  # fmt: skip
         return rows[kind, n]
 
     best = None
