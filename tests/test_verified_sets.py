@@ -221,3 +221,49 @@ def test_rows_on_a_process_pool_give_the_same_certificate():
     pooled = verify_set(mpc, 0.2 * BOX, rtol=5e-2, max_simplices=500, workers=2)
     assert [r.upper for r in pooled.rows] == [r.upper for r in serial.rows]
     assert pooled.alpha == serial.alpha and pooled.candidates == serial.candidates
+
+
+# CHMPC_VERIFIED_SYSTEMS=170 for the soundness run of the closing note (3 in CI: seed 2 is a
+# 3-state problem that takes 2,400 simplices; seeds 0 and 1 lie where no constraint is active)
+@pytest.mark.parametrize("seed", range(int(os.environ.get("CHMPC_VERIFIED_SYSTEMS", "3"))))
+def test_random_systems_never_break_a_guarantee(seed):
+    """Random 2-3 state systems, full Q, a random CBF, a terminal weight on half of them."""
+    from helpers import random_cost, random_system
+
+    import chmpc
+
+    rng = np.random.default_rng(5000 + seed)
+    nx = int(rng.integers(2, 4))
+    system = random_system(seed, n=nx, m=1, rho=float(rng.uniform(0.7, 1.05)))
+    cost = random_cost(seed, nx, 1, terminal=bool(rng.integers(0, 2)))
+    c, d = rng.normal(size=nx), float(rng.uniform(0.3, 1.5))
+    h = AffineCBF(c=c, d=d, gamma=float(rng.uniform(0.2, 0.9)), name="h")
+    cons = Constraints(inputs=InputBox([-1.0], [1.0]), barriers=[h])
+    N = int(rng.integers(3, 8))
+    mpc = chmpc.ConstraintHorizonMPC(system, cost, cons, N=N, M=int(rng.integers(1, N)))
+    w = float(rng.uniform(0.05, 0.3))
+    S = w * np.array(np.meshgrid(*[[-1, 1]] * nx)).reshape(nx, -1).T
+    cert = verify_set(mpc, S, rtol=2e-2, max_simplices=800)
+    if cert.witness is not None:
+        return
+    X = np.random.default_rng(seed).uniform(-1.5, 1.5, size=(3000, nx)) * np.sqrt(cert.level)
+    if (S @ c + d >= 0).all():  # then the domains keep h >= 0
+        X = X[X @ c + d >= 0]
+    B = ValueFunctionEvaluator(mpc).evaluate_many(
+        X, sorted({r.n for r in cert.rows} | {r.n + 1 for r in cert.rows if r.kind == "7a"})
+    )
+    for r in cert.rows:
+        V = B.V[B.row(r.n)]
+        dom = V <= cert.level
+        if r.kind == "7b":
+            ent = V[dom] / B.stage[B.row(r.n)][dom] - 1
+        else:  # a state of the domain where V_{n+1} is infeasible counts as an infinite entry
+            dom &= V > 1e-9 * cert.level
+            ent = np.nan_to_num(B.V[B.row(r.n + 1)][dom] / V[dom] - 1, nan=np.inf)
+        assert ent.size == 0 or ent.max() <= r.upper, r.label
+    if cert.guaranteed:
+        for x0 in np.random.default_rng(seed).uniform(-w, w, size=(10, nx)):
+            loop = simulate(mpc, x0)
+            dec = loop.values[:-1] - loop.values[1:]
+            assert cert.alpha * loop.J <= loop.open_loop_value * (1 + 1e-9) + 1e-12
+            assert (dec >= cert.alpha * loop.stage_costs[: len(dec)] - 1e-9 * loop.values[0]).all()
