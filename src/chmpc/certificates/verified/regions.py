@@ -30,7 +30,9 @@ __all__ = ["KKTPoint", "kkt_point", "same_region", "region_forms", "max_ratio_on
 
 _ACTIVE_TOL = 1e-9
 _STATIONARY_TOL = 1e-8
-_NU_TOL = 1e-10
+_NU_TOL = 0.0
+"""Multipliers above this count in the support: every positive one (NNLS gives exact zeros off
+the support), since ignoring a small one would leave the interpolated plan only nearly optimal."""
 
 
 @dataclass(frozen=True)
