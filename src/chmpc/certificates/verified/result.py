@@ -19,8 +19,8 @@ WHAT_IS_VERIFIED = (
     " least alpha l(x(k), u(k)) at every step, and J(x0) <= V_N(x0) / alpha. Each row of"
     " Assumption 1 is bounded over a sublevel set that contains every state at which the proof"
     " of Theorem 1 uses it, for every such start: (7b, n) over {V_n <= c}, (7a) over"
-    " {V_Ñ' <= c} within the domain of V_{Ñ'+1} (docs/theory.md, 'Verified certificates over a"
-    " set'). It assumes, as every certificate of chmpc does, that the solvers' optimal values are"
+    " {V_Ñ' <= c}, both cut by the enforced state constraints that S satisfies (docs/verified.md,"
+    " 'What is verified'). It assumes, as every certificate of chmpc does, that the solvers' optimal values are"
     " accurate to their tolerance (margins of 1e-6 relative are added)."
 )
 
