@@ -175,15 +175,7 @@ def verify_set(
     ctrl = _controller(controller)
     prob = ctrl.problem
     _check_scope(prob)
-    if (vertices is None) == (A is None):
-        raise ConfigurationError("S: give either vertices or A and b")
-    Vx = (
-        polytope_vertices(A, b)
-        if vertices is None
-        else as_float_array("vertices", vertices, "array")
-    )
-    if Vx.ndim != 2 or Vx.shape[1] != prob.n_x or Vx.shape[0] < 1 or not np.isfinite(Vx).all():
-        raise ConfigurationError(f"vertices: expected finite numbers of shape (V, {prob.n_x})")
+    Vx = _vertices(prob, vertices, A, b)
     rtol = as_scalar("rtol", rtol)
     if not 0 < rtol < 1:
         raise ConfigurationError(f"rtol: must lie in (0, 1), got {rtol}")
@@ -224,14 +216,33 @@ def verify_set(
     ]
     rows = dict(zip(specs, bound_rows(tasks, workers, dask), strict=True))
 
-    def row(kind: str, n: int):
-        return rows[kind, n]
+    _choose(out, rows, choices)
+    out.solves = sum(r.solves for r in rows.values())
+    out.seconds = time.perf_counter() - t0
+    return out
 
+
+def _vertices(prob, vertices, A, b) -> np.ndarray:
+    """The vertices of ``S`` from either form, checked."""
+    if (vertices is None) == (A is None):
+        raise ConfigurationError("S: give either vertices or A and b")
+    if vertices is None:
+        Vx = polytope_vertices(A, b)
+    else:
+        Vx = as_float_array("vertices", vertices, "array")
+    if Vx.ndim != 2 or Vx.shape[1] != prob.n_x or Vx.shape[0] < 1 or not np.isfinite(Vx).all():
+        raise ConfigurationError(f"vertices: expected finite numbers of shape (V, {prob.n_x})")
+    return Vx
+
+
+def _choose(out: VerifiedSetCertificate, rows: dict, choices) -> None:
+    """Fill ``out`` with the ``M'`` of largest guaranteed alpha (every candidate recorded)."""
     best = None
+    N = out.N
     for Mp in choices:
         Nt = N - Mp
-        trial = VerifiedSetCertificate(N, M, Mp, Vx, VN, None, c)
-        trial.rows = [row("7a", Nt)] + [row("7b", n) for n in range(Nt + 1, N + 1)]
+        trial = VerifiedSetCertificate(N, out.M, Mp, out.vertices, out.vertex_VN, None, out.level)
+        trial.rows = [rows["7a", Nt]] + [rows["7b", n] for n in range(Nt + 1, N + 1)]
         _conclude(trial, Mp)
         out.candidates.append({"M": Mp, "alpha": trial.alpha})
         key = (trial.guaranteed, -math.inf if trial.alpha is None else trial.alpha)
@@ -241,9 +252,6 @@ def verify_set(
     for name in ("M_eff", "rows", "alpha", "beta", "alpha_paper", "sampled_alpha", "guaranteed"):
         setattr(out, name, getattr(trial, name))
     out.reason = trial.reason
-    out.solves = sum(r.solves for r in rows.values())
-    out.seconds = time.perf_counter() - t0
-    return out
 
 
 def _conclude(out: VerifiedSetCertificate, Mp: int) -> None:
