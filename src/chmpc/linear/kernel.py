@@ -51,6 +51,7 @@ from chmpc.linear.condensed import CondensedQP
 __all__ = ["SolveKernel"]
 
 _NO_INFO: dict = {}
+_OPTIMAL = STATUS_OF_CODE[0]
 
 
 class SolveKernel:
@@ -600,9 +601,7 @@ class SolveKernel:
         X[T] = self.x
         ok = codes[:T] == 0
         if sols is None:  # DAQP reports 0.5 U'HU + f'U: the values cost one pass over x'Yx
-            Xs = X[:T][ok]
-            values = np.full(T, np.nan)
-            values[ok] = np.array(fvals[:T], dtype=float)[ok] + np.einsum("ij,ij->i", Xs @ qp.Y, Xs)
+            values = _fval_values(T, ok, fvals, X[:T], qp.Y)
             value0 = float(values[0]) if T and ok[0] else None
         else:  # an Nm x Nm product per step: computed when read (most studies never do)
             sols = sols[:T].copy()
@@ -659,9 +658,25 @@ class SolveKernel:
         return _step_records(T, X, U, stage, values, times, iters, codes, value0, slacks)
 
 
+def _fval_values(T: int, ok: np.ndarray, fvals: list, X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """``V_N`` of each step from the solver's values: ``fval + x'Yx`` (NaN where not ``ok``)."""
+    values = np.full(T, np.nan)
+    if not T:
+        return values
+    if ok.all():  # the common case: the same products without the masks
+        return np.array(fvals[:T], dtype=float) + np.einsum("ij,ij->i", X @ Y, X)
+    Xs = X[ok]
+    values[ok] = np.array(fvals[:T], dtype=float)[ok] + np.einsum("ij,ij->i", Xs @ Y, Xs)
+    return values
+
+
 def _step_records(T, X, U, stage, values, times, iters, codes, value0, slacks=None):
     """The :class:`StepRecords` of ``T`` applied steps from the loop's buffers."""
-    statuses = tuple(STATUS_OF_CODE[c] for c in codes[:T].tolist())
+    c = codes[:T]
+    if np.count_nonzero(c):
+        statuses = tuple(STATUS_OF_CODE[k] for k in c.tolist())
+    else:  # every step solved: one status object, T times
+        statuses = (_OPTIMAL,) * T
     return StepRecords(
         X,
         U.copy(),
@@ -670,7 +685,7 @@ def _step_records(T, X, U, stage, values, times, iters, codes, value0, slacks=No
         np.array(times[:T], dtype=float),
         np.array(iters[:T], dtype=int),
         statuses,
-        tuple({} for _ in range(T)),
+        tuple([{} for _ in range(T)]),
         value0,
         slacks,
     )
