@@ -14,9 +14,12 @@ simplex ``T`` gets an upper bound of the ratio over ``T`` and the domain:
   in ``(x, U)``), so it is the constrained optimum there, ``V_n = x'P_n x``, and the ratio is
   at most the generalized eigenvalue of :mod:`chmpc.certificates.near_origin` (the only bound
   near the origin, where the ratio is ``0/0``);
-* otherwise ``V`` is convex, so on ``T`` it is at most the largest vertex value (and at most
-  ``c`` on ``D_n``), and the denominator is at least the least value of
-  :meth:`TailProgram.least_stage` (7b) or :meth:`TailProgram.least_value` (7a) over ``T``.
+* where every vertex of ``T`` has the same active constraints, the explicit law is affine on
+  ``T`` and the ratio's supremum over ``T`` is exact
+  (:mod:`chmpc.certificates.verified.regions`);
+* otherwise ``V`` is convex, so on ``T`` it is at most the interpolation of its vertex values
+  (and at most ``c`` on ``D_n``), and :meth:`TailProgram.ratio_bound` bounds the ratio of that
+  interpolation to ``l(x, mu_n(x))`` (7b) or ``V_n`` (7a) over ``T``.
 
 A simplex with no state of the domain is dropped; the simplex with the largest bound is halved
 (:func:`~chmpc.certificates.verified.simplices.bisect`) until every bound is within ``rtol`` of

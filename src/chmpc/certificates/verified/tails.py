@@ -10,10 +10,12 @@ simplex) three convex programs give what the branch and bound of
 
 * :meth:`TailProgram.least_value`: ``min_{x in T} V_n(x)`` (a QP in ``(lambda, U)``; ``inf``
   when no state of ``T`` is feasible);
-* :meth:`TailProgram.least_stage`: a lower bound of ``l(x, mu_n(x))`` over the states of ``T``
-  with ``V_n(x) <= cap(x)``, for a cap that is an upper bound of ``V_n`` there: the optimal
-  plan ``U*(x)`` satisfies ``J(x, U*(x)) = V_n(x) <= cap``, so the least ``x'Qx + u_0'Ru_0``
-  over the plans with ``J <= cap`` is at most ``l(x, mu_n(x))`` (a second-order cone program);
+* :meth:`TailProgram.ratio_bound`: an upper bound of a ratio over ``T`` whose numerator is
+  the interpolation of vertex bounds of a convex function and whose denominator is ``V_n``
+  itself or a lower bound of ``l(x, mu_n(x))``: over the plans with ``J <= cap`` for a cap
+  that bounds ``V_n`` on ``T`` (the optimal plan ``U*(x)`` has ``J(x, U*(x)) = V_n(x) <= cap``),
+  the least ``x'Qx + u_0'Ru_0`` is at most ``l(x, mu_n(x))`` (second-order cone programs,
+  Dinkelbach's iteration);
 * :meth:`TailProgram.box`: the bounding box of ``{x : V_n(x) <= c}`` (``2 n_x`` cone programs).
 
 Each result is taken from Clarabel's primal and dual objectives and widened by the solvers'
@@ -217,26 +219,6 @@ class TailProgram:
             When the solver returns neither an optimum nor a proof of infeasibility.
         """
         return self._least(*self._program(V, "value", None, None), "least value")[0]
-
-    def least_stage(self, V: np.ndarray, caps: np.ndarray | None, level: float) -> float:
-        """A lower bound of ``l(x, mu_n(x))`` over the ``x`` in ``conv(V)`` with ``V_n(x) <= level``.
-
-        Parameters
-        ----------
-        V : ndarray (n_x, d+1)
-            The simplex's vertices (columns).
-        caps : ndarray (d+1,) or None
-            Upper bounds of ``V_n`` at the vertices (``V_n`` is convex, so their interpolation
-            bounds it on the simplex); ``None`` when a vertex is infeasible.
-        level : float
-            The sublevel ``c`` of the domain.
-
-        Returns
-        -------
-        float
-            ``inf`` when no state of the simplex has ``V_n <= level``.
-        """
-        return self._least(*self._program(V, "stage", caps, level), "least stage cost")[0]
 
     def ratio_bound(
         self,
