@@ -357,6 +357,140 @@ def _plan(g: dict, keys: list[str], fitted=()) -> list[tuple[str, list[int]]]:
     return plan
 
 
+def _table1_part(result, sc, key: str, stem: str, g: dict[str, Any], tick):
+    """Table 1 of one parameter set: run, record and write its JSON and CSV."""
+    out = result.out
+    t0 = time.perf_counter()
+    t1 = _table1(sc, g, tick)
+    result.timings[f"{key}/table1"] = time.perf_counter() - t0
+    result.table1[key] = t1
+    result.files.append(_dump(out / f"table1_{stem}.json", t1))
+    header = ["N"] + [f"M={m}" for m in g["table_M"]]
+    J = {(r["N"], r["M"]): r for r in t1["rows"]}
+    csv_rows = [
+        [N]
+        + [
+            (
+                "N.A."
+                if J[N, M]["status"] == "N.A."
+                else (J[N, M]["J"] if J[N, M]["J"] is not None else J[N, M]["status"])
+            )
+            for M in g["table_M"]
+        ]
+        for N in g["table_N"]
+    ]
+    result.files.append(write_csv(out / f"table1_{stem}.csv", header, csv_rows))
+    return t1
+
+
+def _fig2_part(result, sc, key: str, stem: str, g: dict[str, Any], tick):
+    """Fig. 2 of one parameter set: the certificates of each closed loop, written and plotted."""
+    from chmpc.reports.figures import plot_certificate_sweep, save_figure
+
+    out = result.out
+    t0 = time.perf_counter()
+    f2 = _fig2(sc, g, tick)
+    result.timings[f"{key}/fig2"] = time.perf_counter() - t0
+    result.fig2[key] = f2
+    result.files.append(_dump(out / f"fig2_{stem}.json", f2))
+    cols = [
+        "M",
+        "J",
+        "V_N_x0",
+        "M_eff",
+        "bound",
+        "alpha",
+        "beta",
+        "beta_threshold",
+        "stability_constraint_horizon",
+        "bound_predicted",
+        "alpha_predicted",
+        "beta_predicted",
+        "beta_trajectory",
+        "alpha_trajectory",
+        "bound_trajectory",
+        "alpha_post",
+        "bound_post",
+        "V_full",
+        "ratio_full",
+        "excluded_samples",
+        "uncovered",
+        "samples",
+        "predicted_samples",
+    ]
+    result.files.append(
+        write_csv(
+            out / f"fig2_{stem}.csv",
+            cols,
+            [[r[c] if r[c] is not None else "" for c in cols] for r in f2["rows"]],
+        )
+    )
+    fig = plot_certificate_sweep(
+        f2["rows"], title=f"{key}: N = {f2['N']}, the certificates of each closed loop"
+    )
+    result.files += save_figure(fig, out / f"fig2_{stem}")
+    return f2
+
+
+def _fig3_part(result, sc, key: str, stem: str, g: dict[str, Any], tick):
+    """Fig. 3 of one parameter set: the trajectories, written and plotted in the plane."""
+    import matplotlib.pyplot as plt
+
+    from chmpc.reports.figures import plot_plane, save_figure
+
+    out = result.out
+    t0 = time.perf_counter()
+    f3, runs = _fig3(sc, g, tick)
+    result.timings[f"{key}/fig3"] = time.perf_counter() - t0
+    result.fig3[key] = f3
+    result.files.append(_dump(out / f"fig3_{stem}.json", f3))
+    rows = [[r["M"], k, p[0], p[1]] for r in f3["runs"] for k, p in enumerate(r["positions"])]
+    names = list(sc.state_names[:2])
+    result.files.append(write_csv(out / f"fig3_{stem}.csv", ["M", "k", *names], rows))
+    fig, ax = plt.subplots(figsize=(6.5, 5.5), layout="constrained")
+    plot_plane(
+        ax,
+        runs,
+        [
+            f"M = {r['M']} (" + (f"J = {r['J']:.2f})" if r["status"] == "ok" else f"{r['status']})")
+            for r in f3["runs"]
+        ],
+        sc.problem.constraints,
+        state_labels(sc)[:2],
+    )
+    ax.set_title(f"{key}: N = {f3['N']}; circle start, cross end; red: unsafe")
+    result.files += save_figure(fig, out / f"fig3_{stem}")
+
+
+def _sensitivity_part(result, sc, key: str, stem: str, tick):
+    """The fit's sensitivity of a fitted parameter set, recorded and written."""
+    out = result.out
+    t0 = time.perf_counter()
+    sens = _sensitivity(sc, tick)
+    result.timings[f"{key}/sensitivity"] = time.perf_counter() - t0
+    result.sensitivity[key] = sens
+    result.files.append(_dump(out / f"sensitivity_{stem}.json", sens))
+
+
+def _comparison_part(result, sc, key: str, stem: str, g: dict[str, Any], tick):
+    """The comparison with the usual alternatives on the first parameter set."""
+    from chmpc.baselines.compare import compare, gamma_sweep
+    from chmpc.reports.comparison import write_comparison
+
+    out = result.out
+
+    t0 = time.perf_counter()
+    cmp = compare(sc, g["compare_N"], g["compare_M"], progress=tick)
+    cmp.gamma_sweep = gamma_sweep(
+        sc, g["compare_N"], max(g["compare_M"]), g["compare_gammas"], progress=tick
+    )
+    result.comparison_stem = f"compare_{stem}"
+    result.files += write_comparison(cmp, sc, out, stem=result.comparison_stem, include_times=False)
+    result.comparison = cmp
+    result.timings[f"{key}/comparison"] = time.perf_counter() - t0
+    result.solve_times = cmp.times()
+
+
 def reproduce(
     out: str | Path = "results",
     quick: bool = False,
@@ -381,8 +515,6 @@ def reproduce(
     -------
     ReproductionResult
     """
-    from chmpc.reports.figures import plot_certificate_sweep, plot_plane, save_figure
-
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     g = grid(quick)
@@ -393,127 +525,15 @@ def reproduce(
     result.stems = dict(zip(keys, stems, strict=True))
     fitted = [k for k, sc in zip(keys, scs, strict=True) if sc.convention == "paper"]
     bar = _Progress(_plan(g, keys, fitted), progress)
-
-    import matplotlib.pyplot as plt
-
     try:
         for sc, key, stem in zip(scs, keys, stems, strict=True):
-            tick = bar.next_part()
-            t0 = time.perf_counter()
-            t1 = _table1(sc, g, tick)
-            result.timings[f"{key}/table1"] = time.perf_counter() - t0
-            result.table1[key] = t1
-            result.files.append(_dump(out / f"table1_{stem}.json", t1))
-            header = ["N"] + [f"M={m}" for m in g["table_M"]]
-            J = {(r["N"], r["M"]): r for r in t1["rows"]}
-            csv_rows = [
-                [N]
-                + [
-                    (
-                        "N.A."
-                        if J[N, M]["status"] == "N.A."
-                        else (J[N, M]["J"] if J[N, M]["J"] is not None else J[N, M]["status"])
-                    )
-                    for M in g["table_M"]
-                ]
-                for N in g["table_N"]
-            ]
-            result.files.append(write_csv(out / f"table1_{stem}.csv", header, csv_rows))
-
-            tick = bar.next_part()
-            t0 = time.perf_counter()
-            f2 = _fig2(sc, g, tick)
-            result.timings[f"{key}/fig2"] = time.perf_counter() - t0
-            result.fig2[key] = f2
-            result.files.append(_dump(out / f"fig2_{stem}.json", f2))
-            cols = [
-                "M",
-                "J",
-                "V_N_x0",
-                "M_eff",
-                "bound",
-                "alpha",
-                "beta",
-                "beta_threshold",
-                "stability_constraint_horizon",
-                "bound_predicted",
-                "alpha_predicted",
-                "beta_predicted",
-                "beta_trajectory",
-                "alpha_trajectory",
-                "bound_trajectory",
-                "alpha_post",
-                "bound_post",
-                "V_full",
-                "ratio_full",
-                "excluded_samples",
-                "uncovered",
-                "samples",
-                "predicted_samples",
-            ]
-            result.files.append(
-                write_csv(
-                    out / f"fig2_{stem}.csv",
-                    cols,
-                    [[r[c] if r[c] is not None else "" for c in cols] for r in f2["rows"]],
-                )
-            )
-            fig = plot_certificate_sweep(
-                f2["rows"], title=f"{key}: N = {f2['N']}, the certificates of each closed loop"
-            )
-            result.files += save_figure(fig, out / f"fig2_{stem}")
-
-            tick = bar.next_part()
-            t0 = time.perf_counter()
-            f3, runs = _fig3(sc, g, tick)
-            result.timings[f"{key}/fig3"] = time.perf_counter() - t0
-            result.fig3[key] = f3
-            result.files.append(_dump(out / f"fig3_{stem}.json", f3))
-            rows = [
-                [r["M"], k, p[0], p[1]] for r in f3["runs"] for k, p in enumerate(r["positions"])
-            ]
-            names = list(sc.state_names[:2])
-            result.files.append(write_csv(out / f"fig3_{stem}.csv", ["M", "k", *names], rows))
-            fig, ax = plt.subplots(figsize=(6.5, 5.5), layout="constrained")
-            plot_plane(
-                ax,
-                runs,
-                [
-                    f"M = {r['M']} ("
-                    + (f"J = {r['J']:.2f})" if r["status"] == "ok" else f"{r['status']})")
-                    for r in f3["runs"]
-                ],
-                sc.problem.constraints,
-                state_labels(sc)[:2],
-            )
-            ax.set_title(f"{key}: N = {f3['N']}; circle start, cross end; red: unsafe")
-            result.files += save_figure(fig, out / f"fig3_{stem}")
+            t1 = _table1_part(result, sc, key, stem, g, bar.next_part())
+            f2 = _fig2_part(result, sc, key, stem, g, bar.next_part())
+            _fig3_part(result, sc, key, stem, g, bar.next_part())
             result.checks[key] = check_claims(t1, f2, grid(False))
             if key in fitted:
-                tick = bar.next_part()
-                t0 = time.perf_counter()
-                sens = _sensitivity(sc, tick)
-                result.timings[f"{key}/sensitivity"] = time.perf_counter() - t0
-                result.sensitivity[key] = sens
-                result.files.append(_dump(out / f"sensitivity_{stem}.json", sens))
-
-        from chmpc.baselines.compare import compare, gamma_sweep
-        from chmpc.reports.comparison import write_comparison
-
-        sc = scs[0]
-        tick = bar.next_part()
-        t0 = time.perf_counter()
-        cmp = compare(sc, g["compare_N"], g["compare_M"], progress=tick)
-        cmp.gamma_sweep = gamma_sweep(
-            sc, g["compare_N"], max(g["compare_M"]), g["compare_gammas"], progress=tick
-        )
-        result.comparison_stem = f"compare_{stems[0]}"
-        result.files += write_comparison(
-            cmp, sc, out, stem=result.comparison_stem, include_times=False
-        )
-        result.comparison = cmp
-        result.timings[f"{keys[0]}/comparison"] = time.perf_counter() - t0
-        result.solve_times = cmp.times()
+                _sensitivity_part(result, sc, key, stem, bar.next_part())
+        _comparison_part(result, scs[0], keys[0], stems[0], g, bar.next_part())
     finally:
         bar.close()
     result.progress = {
