@@ -228,12 +228,9 @@ def run_sweep(
         (a ``KeyboardInterrupt``) on Ctrl-C, after committing what had arrived; the store
         records the run as interrupted.
     """
-    from tqdm import tqdm
-
     t_start = time.perf_counter()
     check_executor_args(dask, workers, chunk)  # before anything is written
     plan = spec if isinstance(spec, SweepPlan) else plan_sweep(spec)
-    sp = plan.spec
 
     def waiting(lock) -> None:
         (stream or sys.stderr).write(
@@ -246,130 +243,154 @@ def run_sweep(
     try:
         done = store.done_keys()
         pending = [p for p in plan.points if p.key not in done]
-        n_before = len(plan.points) - len(pending)
         w_guess = 1 if (workers == 1 and not dask) else (workers or default_workers())
         size = chunk if chunk is not None else default_chunk(len(pending), w_guess)
         tasks = make_tasks(pending, size)
         ex = _executor(dask, workers, len(tasks), dask_processes, [len(t) for t in tasks])
-        ref = sp.scenario
-        trace = os.environ.get(_TRACE_ENV) or None
-
-        def payloads():
-            for i, t in enumerate(tasks):
-                yield (
-                    i,
-                    {
-                        "scenario_doc": ref.doc,
-                        "scenario_source": ref.source,
-                        "scenario_digest": ref.digest,
-                        "points": [(p.key, p.idx, p.params) for p in t],
-                        "trace": trace,
-                    },
-                )
-
-        counts: dict[str, int] = {}
-        computed = closed = solves = 0
-        compute_s = 0.0
-        startup = loop = 0.0
-        interrupted = False
-        status = "interrupted"
-        run = None
-
-        def new_bar(show: bool):
-            return tqdm(
-                total=len(pending),
-                unit="pt",
-                desc=sp.name,
-                file=stream or sys.stderr,
-                disable=not show,
-                smoothing=0.05,
-                mininterval=0.5,
-                dynamic_ncols=True,
-            )
-
-        bar = new_bar(False)  # shown once the workers are up (a failed start prints one line)
-        t1 = time.perf_counter()
-
-        def report() -> SweepReport:
-            lp = loop - getattr(ex, "late_startup", 0.0)  # a pool started after a first task
-            over = frac = None
-            n_done = len(done_tasks)
-            if n_done and lp > 0:
-                over = max(0.0, lp * ex.workers - compute_s) / n_done
-                mean = compute_s / n_done
-                frac = over / mean if mean > 0 else None
-            return SweepReport(
-                sp.name,
-                ":memory:" if db is None else str(db),
-                ex.name,
-                ex.workers,
-                size,
-                len(tasks),
-                len(plan.points),
-                n_before,
-                computed,
-                sp.skipped_pairs(),
-                counts,
-                closed,
-                solves,
-                time.perf_counter() - t_start,
-                startup + getattr(ex, "late_startup", 0.0),
-                lp,
-                compute_s,
-                over,
-                frac,
-                interrupted,
-                duplicates=plan.duplicates,
-                executor_note=getattr(ex, "note", ""),
-            )
-
-        done_tasks: list[int] = []
-        try:
-            if tasks:
-                t0 = time.perf_counter()
-                ex.start()
-                bar = new_bar(progress and bool(pending))
-                startup = time.perf_counter() - t0
-                run = store.start_run(ex.name, ex.workers, size, len(pending))
-                t1 = time.perf_counter()
-                for i, rec in ex.run(payloads()):
-                    computed += store.add_task(rec, run, i)
-                    done_tasks.append(i)
-                    compute_s += rec.compute_seconds
-                    for r in rec.results:
-                        s = r.status or "state values only"
-                        counts[s] = counts.get(s, 0) + 1
-                        closed += r.status is not None and r.status != "error"
-                        solves += r.solves
-                    bar.update(len(rec.results))
-                    bar.set_postfix_str(
-                        ", ".join(f"{k} {v}" for k, v in sorted(counts.items())), refresh=False
-                    )
-                loop = time.perf_counter() - t1
-            status = "complete"
-        except KeyboardInterrupt:
-            interrupted = True
-            # the rows the store holds: a Ctrl-C between a task's commit and the count of it
-            # printed "9750 computed" for a store of 10,000 rows
-            computed = store.count() - n_before
-            loop = time.perf_counter() - t1 if run is not None else 0.0
-            bar.close()
-            ex.close(cancel=True)
-            if run is not None:
-                store.finish_run(run, "interrupted")
-                run = None
-            raise SweepInterrupted(report()) from None
-        finally:
-            bar.close()
-            ex.close(cancel=status != "complete")
-            if run is not None:
-                store.finish_run(run, status)
-        rep = report()
+        state = _Run(plan, ":memory:" if db is None else str(db), ex, size, tasks, pending)
+        state.t_start = t_start
+        state.execute(store, progress, stream)
+        rep = state.report()
         if keep_results:
             rep.results = store.results()
         return rep
     finally:
         store.close()
+
+
+class _Run:
+    """One run of a sweep: its tasks, the executor, and the tallies of what has arrived."""
+
+    def __init__(self, plan: SweepPlan, db: str, ex, size: int, tasks: list, pending: list):
+        self.plan, self.db, self.ex, self.size = plan, db, ex, size
+        self.tasks, self.pending = tasks, pending
+        self.n_before = len(plan.points) - len(pending)
+        self.counts: dict[str, int] = {}
+        self.computed = self.closed = self.solves = 0
+        self.compute_s = self.startup = self.loop = 0.0
+        self.interrupted = False
+        self.done_tasks: list[int] = []
+        self.t_start = time.perf_counter()
+
+    def payloads(self):
+        """``(index, payload)`` of each task, as the workers take them."""
+        ref = self.plan.spec.scenario
+        trace = os.environ.get(_TRACE_ENV) or None
+        for i, t in enumerate(self.tasks):
+            yield (
+                i,
+                {
+                    "scenario_doc": ref.doc,
+                    "scenario_source": ref.source,
+                    "scenario_digest": ref.digest,
+                    "points": [(p.key, p.idx, p.params) for p in t],
+                    "trace": trace,
+                },
+            )
+
+    def new_bar(self, show: bool, stream: TextIO | None):
+        """The progress bar over the pending points (hidden when ``show`` is false)."""
+        from tqdm import tqdm
+
+        return tqdm(
+            total=len(self.pending),
+            unit="pt",
+            desc=self.plan.spec.name,
+            file=stream or sys.stderr,
+            disable=not show,
+            smoothing=0.05,
+            mininterval=0.5,
+            dynamic_ncols=True,
+        )
+
+    def record(self, rec, i: int, store: ResultStore, run) -> None:
+        """Commit one finished task and count its results."""
+        self.computed += store.add_task(rec, run, i)
+        self.done_tasks.append(i)
+        self.compute_s += rec.compute_seconds
+        for r in rec.results:
+            s = r.status or "state values only"
+            self.counts[s] = self.counts.get(s, 0) + 1
+            self.closed += r.status is not None and r.status != "error"
+            self.solves += r.solves
+
+    def execute(self, store: ResultStore, progress: bool, stream: TextIO | None) -> None:
+        """Run the tasks, committing each as it arrives; on Ctrl-C raise ``SweepInterrupted``."""
+        ex = self.ex
+        bar = self.new_bar(
+            False, stream
+        )  # shown once the workers are up (a failed start prints one line)
+        status, run = "interrupted", None
+        t1 = time.perf_counter()
+        try:
+            if self.tasks:
+                t0 = time.perf_counter()
+                ex.start()
+                bar = self.new_bar(progress and bool(self.pending), stream)
+                self.startup = time.perf_counter() - t0
+                run = store.start_run(ex.name, ex.workers, self.size, len(self.pending))
+                t1 = time.perf_counter()
+                for i, rec in ex.run(self.payloads()):
+                    self.record(rec, i, store, run)
+                    bar.update(len(rec.results))
+                    bar.set_postfix_str(
+                        ", ".join(f"{k} {v}" for k, v in sorted(self.counts.items())),
+                        refresh=False,
+                    )
+                self.loop = time.perf_counter() - t1
+            status = "complete"
+        except KeyboardInterrupt:
+            self.interrupted = True
+            # the rows the store holds: a Ctrl-C between a task's commit and the count of it
+            # printed "9750 computed" for a store of 10,000 rows
+            self.computed = store.count() - self.n_before
+            self.loop = time.perf_counter() - t1 if run is not None else 0.0
+            bar.close()
+            ex.close(cancel=True)
+            if run is not None:
+                store.finish_run(run, "interrupted")
+                run = None
+            raise SweepInterrupted(self.report()) from None
+        finally:
+            bar.close()
+            ex.close(cancel=status != "complete")
+            if run is not None:
+                store.finish_run(run, status)
+
+    def report(self) -> SweepReport:
+        """The report of what the run did so far (true counts, the executor's overhead)."""
+        ex, sp = self.ex, self.plan.spec
+        lp = self.loop - getattr(ex, "late_startup", 0.0)  # a pool started after a first task
+        over = frac = None
+        n_done = len(self.done_tasks)
+        if n_done and lp > 0:
+            over = max(0.0, lp * ex.workers - self.compute_s) / n_done
+            mean = self.compute_s / n_done
+            frac = over / mean if mean > 0 else None
+        return SweepReport(
+            sp.name,
+            self.db,
+            ex.name,
+            ex.workers,
+            self.size,
+            len(self.tasks),
+            len(self.plan.points),
+            self.n_before,
+            self.computed,
+            sp.skipped_pairs(),
+            self.counts,
+            self.closed,
+            self.solves,
+            time.perf_counter() - self.t_start,
+            self.startup + getattr(ex, "late_startup", 0.0),
+            lp,
+            self.compute_s,
+            over,
+            frac,
+            self.interrupted,
+            duplicates=self.plan.duplicates,
+            executor_note=getattr(ex, "note", ""),
+        )
 
 
 def results_by_key(results: Iterable[PointResult]) -> dict[str, PointResult]:
