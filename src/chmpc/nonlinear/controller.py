@@ -17,7 +17,6 @@ from chmpc.control.controller import MPCControllerBase
 from chmpc.control.solution import Solution
 from chmpc.control.status import SolveStatus
 from chmpc.errors import ConfigurationError
-from chmpc.model.cbf_forms import RelaxedCBF
 from chmpc.model.constraints import Constraints
 from chmpc.model.cost import QuadraticCost, StageCost
 from chmpc.model.outputs import OutputModel
@@ -26,16 +25,11 @@ from chmpc.model.rates import as_u_prev
 from chmpc.model.reference import Reference
 from chmpc.model.systems import LinearSystem
 from chmpc.nonlinear._casadi import _casadi, _casadi_error, _eval_time, _first_line, _iterations
-from chmpc.nonlinear.barriers import (
-    NonlinearCBF,
-    _barrier_expression,
-    _omega_penalty,
-    check_nlp_barriers,
-)
 from chmpc.nonlinear.constraints import NonlinearConstraints
-from chmpc.nonlinear.cost import NonlinearCost, _stage_function, _terminal_function
+from chmpc.nonlinear.cost import NonlinearCost
 from chmpc.nonlinear.problem import NonlinearProblem
 from chmpc.nonlinear.system import NonlinearSystem
+from chmpc.nonlinear.transcription import Transcription
 
 __all__ = ["IPOPT_DEFAULTS", "NLPInfo", "NonlinearMPC"]
 
@@ -258,143 +252,18 @@ class NonlinearMPC(MPCControllerBase):
         ca = _casadi()
         t0 = time.perf_counter()
         prob = self.problem
-        sysm, cost, cons = prob.system, prob.cost, prob.constraints
         n, m, N = prob.n_x, prob.n_u, prob.N
-        funcs = [sysm.f]
-        if isinstance(cost, NonlinearCost):
-            funcs += [f for f in (cost.stage_function, cost.terminal_function) if f is not None]
-        funcs += [b.h for b in cons.barriers if isinstance(b, NonlinearCBF)]
-        sym = ca.SX if all(f.is_a("SXFunction") for f in funcs) else ca.MX
-        px0 = sym.sym("x0", n)
-        pup = sym.sym("u_prev", m) if prob.has_rates else None
-        pt = sym.sym("target", n + m) if prob.target is not None else None
-        p = ca.vertcat(*[v for v in (px0, pup, pt) if v is not None])
-        self._n_p = int(p.shape[0])
-        U = [sym.sym(f"u{i}", m) for i in range(N)]
-        X = [px0] + [sym.sym(f"x{i + 1}", n) for i in range(N)]
-        w: list = []
-        var_keys: list[tuple] = []
-        for i in range(N):
-            w.append(U[i])
-            var_keys += [("u", i, j) for j in range(m)]
-            w.append(X[i + 1])
-            var_keys += [("x", i + 1, j) for j in range(n)]
-        hor_poly, hor_bar, hor_out = cons.split(prob.horizons)
-        bars = cons.barriers
-        hvals = [None] * len(bars)  # h_j(x(i)) of the previous step, reused for the next row
-        g: list = []
-        lbg: list[np.ndarray] = []
-        ubg: list[np.ndarray] = []
-        row_keys: list[tuple] = []
-        slacks: list = []  # (symbol, key prefix, step, rows, soft): appended to w at the end
-        stage = _stage_function(prob, pup, pt)
-
-        def soft_var(group, tag: str, step: int, rows: int):
-            """A slack vector for a soft group's rows at one step (``None`` when hard)."""
-            if getattr(group, "soft", None) is None:
-                return None
-            sv = sym.sym(f"s_{tag}_{step}", rows)
-            slacks.append((sv, tag, step, rows, group.soft))
-            return sv
-
-        omegas: list = []  # (symbol, barrier index, step): appended to w after the slacks
-
-        def omega_var(bar, q: int, step: int):
-            """The decay-rate variable of a relaxed CBF at one step (one per barrier: step 0)."""
-            key = 0 if bar.omega == "barrier" else step
-            for sv, qq, kk in omegas:
-                if qq == q and kk == key:
-                    return sv
-            sv = sym.sym(f"omega_{q}_{key}")
-            omegas.append((sv, q, key))
-            return sv
-
-        check_nlp_barriers(bars)
-        obj = 0
-        for i in range(N):
-            obj = obj + stage(X[i], U[i], U[i - 1] if i else pup)
-            g.append(sysm.f(X[i], U[i]) - X[i + 1])
-            lbg.append(np.zeros(n))
-            ubg.append(np.zeros(n))
-            row_keys += [("dyn", i, j) for j in range(n)]
-            for q, ip in enumerate(cons.input_polytopes):
-                g.append(ca.mtimes(ca.DM(ip.G), U[i]))
-                lbg.append(np.full(ip.g.shape[0], -np.inf))
-                ubg.append(np.asarray(ip.g, float))
-                row_keys += [("ipoly", q, i, r) for r in range(ip.g.shape[0])]
-            if cons.input_rates is not None:  # lower <= u(i) - u(i-1) <= upper
-                g.append(U[i] - (U[i - 1] if i else pup))
-                lbg.append(np.asarray(cons.input_rates.lower, float))
-                ubg.append(np.asarray(cons.input_rates.upper, float))
-                row_keys += [("rate", 0, i, j) for j in range(m)]
-            for q, (sp, hq) in enumerate(zip(cons.state_polytopes, hor_poly, strict=True)):
-                if i + 1 <= hq:
-                    rows = sp.h.shape[0]
-                    sv = soft_var(sp, f"p{q}", i + 1, rows)
-                    e = ca.mtimes(ca.DM(sp.H), X[i + 1])
-                    g.append(e if sv is None else e - sv)
-                    lbg.append(np.full(rows, -np.inf))
-                    ubg.append(np.asarray(sp.h, float))
-                    row_keys += [("poly", q, i + 1, r) for r in range(rows)]
-            for q, (b, hq) in enumerate(zip(bars, hor_bar, strict=True)):
-                if i < hq:
-                    h_i = hvals[q] if hvals[q] is not None else _barrier_expression(b, X[i])
-                    h_next = _barrier_expression(b, X[i + 1])
-                    hvals[q] = h_next
-                    sv = soft_var(b, f"b{q}", i, 1)
-                    rate = (1.0 - b.gamma) * h_i
-                    if isinstance(b, RelaxedCBF):  # h(x(i+1)) >= omega (1 - gamma) h(x(i))
-                        om = omega_var(b, q, i)
-                        rate = om * rate
-                        obj = obj + _omega_penalty(b, om, h_i, i)
-                    e = h_next - rate
-                    g.append(e if sv is None else e + sv)
-                    lbg.append(np.zeros(1))
-                    ubg.append(np.full(1, np.inf))
-                    row_keys.append(("cbf", q, i))
-            for q, (op, hq) in enumerate(zip(cons.output_polytopes, hor_out, strict=True)):
-                if i + 1 <= hq:  # y(i+1) = C x(i+1) + D u(i+1) (u(N) does not exist: D = 0)
-                    o = prob.outputs
-                    y = ca.mtimes(ca.DM(o.C), X[i + 1])
-                    if o.has_feedthrough:
-                        y = y + ca.mtimes(ca.DM(o.D), U[i + 1])
-                    rows = op.h.shape[0]
-                    sv = soft_var(op, f"o{q}", i + 1, rows)
-                    e = ca.mtimes(ca.DM(op.H), y)
-                    g.append(e if sv is None else e - sv)
-                    lbg.append(np.full(rows, -np.inf))
-                    ubg.append(np.asarray(op.h, float))
-                    row_keys += [("opoly", q, i + 1, r) for r in range(rows)]
-        for q, tp in enumerate(cons.terminal_polytopes):  # H x(N) <= h
-            g.append(ca.mtimes(ca.DM(tp.H), X[N]))
-            lbg.append(np.full(tp.h.shape[0], -np.inf))
-            ubg.append(np.asarray(tp.h, float))
-            row_keys += [("term", q, N, r) for r in range(tp.h.shape[0])]
-        term = _terminal_function(prob, pt)(X[N])
-        if term is not None:
-            obj = obj + term
-        # the slacks after every input and state: per group name its indices in w (steps x rows)
-        groups = {f"p{q}": g for q, g in enumerate(cons.state_polytopes)}
-        groups |= {f"b{q}": g for q, g in enumerate(bars)}
-        groups |= {f"o{q}": g for q, g in enumerate(cons.output_polytopes)}
-        self._slack_index: dict[str, list[np.ndarray]] = {}
-        pos = N * (n + m)
-        for sv, tag, step, rows, soft in slacks:
-            obj = obj + soft.l1 * ca.sum1(sv) + soft.l2_qp * ca.sumsqr(sv)
-            w.append(sv)
-            var_keys += [("s", tag, step, r) for r in range(rows)]
-            self._slack_index.setdefault(groups[tag].name, []).append(np.arange(pos, pos + rows))
-            pos += rows
-        self._omega_index: dict[str, np.ndarray] = {}
-        for sv, q, key in omegas:  # omega_i >= 0, after the slacks
-            w.append(sv)
-            var_keys.append(("w", q, key))
-            self._omega_index.setdefault(bars[q].name, []).append(pos)
-            pos += 1
+        tr = Transcription(prob)
+        sym, w, g, lbg, ubg = tr.sym, tr.w, tr.g, tr.lbg, tr.ubg
+        self._n_p = int(tr.p.shape[0])
+        self._slack_index = tr.slack_index
+        self._omega_index = tr.omega_index
         self._omega_pos = np.array([i for v in self._omega_index.values() for i in v], np.intp)
+        var_keys, row_keys = tr.var_keys, tr.row_keys
+        cons = prob.constraints
         wv = ca.vertcat(*w)
         gv = ca.vertcat(*g) if g else sym(0, 1)
-        nlp = {"x": wv, "p": p, "f": obj, "g": gv}
+        nlp = {"x": wv, "p": tr.p, "f": tr.obj, "g": gv}
         opts: dict[str, Any] = {
             "ipopt": dict(self._ipopt_options),
             "print_time": False,
@@ -419,8 +288,7 @@ class NonlinearMPC(MPCControllerBase):
         self._lbg = np.concatenate(lbg) if lbg else np.zeros(0)
         self._ubg = np.concatenate(ubg) if ubg else np.zeros(0)
         lbx, ubx = np.full(nv, -np.inf), np.full(nv, np.inf)
-        ns = sum(r for _, _, _, r, _ in slacks)
-        n_om = len(omegas)
+        ns, n_om = tr.n_slack, tr.n_omega
         if ns:
             lbx[nv - ns - n_om : nv - n_om] = 0.0  # s >= 0
         if n_om:
