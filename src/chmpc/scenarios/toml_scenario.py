@@ -288,6 +288,66 @@ def _label(value: Any, key: str) -> str:
 
 
 def _build(data: dict[str, Any], source: str) -> Scenario:
+    version = _check_tables(data)
+    name = _label(data.get("name", Path(source).stem), "name")
+    description = str(_typed(data.get("description", ""), "description", (str,), "a string"))
+    system, state_names, input_names, state_units, input_units = _system(data["system"])
+    n, m = system.n_x, system.n_u
+    cost = _cost(data["cost"], n, m)
+    constraints, outputs, bars = _constraints(data, n, m)
+
+    hor = data["horizon"]
+    if "N" not in hor:
+        raise ScenarioError("horizon.N: missing")
+    N = _int_or_none(hor["N"], "horizon.N")
+    M = _int_or_none(hor.get("M"), "horizon.M")
+    convention = _typed(hor.get("convention", "chmpc"), "horizon.convention", (str,), "a string")
+    M = _named("horizon", lambda: chmpc_horizon(N, M, convention, constraints.state_groups))
+    reference = _reference(data)
+    for i, g in enumerate(bars):  # a higher-order barrier's relative degree, on (A, B)
+        _named(
+            f"barriers[{i}]",
+            lambda g=g: check_barrier_forms(Constraints(barriers=(g,)), system.A, system.B),
+        )
+    problem = _problem(system, cost, constraints, N, M, outputs, reference)
+
+    simd = data.get("simulation", {})
+    x0, u_prev, max_steps, tol, policy = _simulation(simd, system)
+    seed = _int_or_none(simd.get("seed"), "simulation.seed")
+    if seed is not None and seed < 0:
+        raise ScenarioError(f"simulation.seed: must be >= 0, got {seed}")
+    uncertain = parse_uncertainty(data, system)
+    solvd = data.get("solver", {})
+    solver, options = _solver(solvd)
+
+    return Scenario(
+        name,
+        description,
+        problem,
+        x0,
+        max_steps,
+        tol,
+        policy,
+        solver,
+        options,
+        state_names,
+        input_names,
+        source,
+        state_units,
+        input_units,
+        u_prev,
+        version,
+        uncertain.plant,
+        uncertain.disturbance,
+        uncertain.measurement_noise,
+        seed,
+        solver_named="name" in solvd,
+        convention=convention,
+    )
+
+
+def _check_tables(data: dict[str, Any]) -> int:
+    """Every table and key known, the required ones present; the schema version."""
     _check_keys(data, _TOP, "")
     version = _version(data)
     for req in _REQUIRED:
@@ -306,11 +366,11 @@ def _build(data: dict[str, Any], source: str) -> Scenario:
             _check_keys(data[sec], allowed, sec)
     if version == 1:
         _only_v1(data)
+    return version
 
-    name = _label(data.get("name", Path(source).stem), "name")
-    description = str(_typed(data.get("description", ""), "description", (str,), "a string"))
 
-    sysd = data["system"]
+def _system(sysd: dict[str, Any]):
+    """The ``[system]`` table: the system with its names, and the state and input units."""
     system = linear_system(sysd, "system")
     n, m = system.n_x, system.n_u
     state_names = _names(sysd.get("state_names"), n, "system.state_names", "x")
@@ -318,8 +378,11 @@ def _build(data: dict[str, Any], source: str) -> Scenario:
     state_units = _names(sysd.get("state_units"), n, "system.state_units", None)
     input_units = _names(sysd.get("input_units"), m, "system.input_units", None)
     system = replace(system, state_names=state_names, input_names=input_names)
+    return system, state_names, input_names, state_units, input_units
 
-    costd = data["cost"]
+
+def _cost(costd: dict[str, Any], n: int, m: int) -> QuadraticCost:
+    """The ``[cost]`` table, its dimensions checked against the system's."""
     for k in ("Q", "R"):
         if k not in costd:
             raise ScenarioError(f"cost.{k}: missing")
@@ -339,7 +402,11 @@ def _build(data: dict[str, Any], source: str) -> Scenario:
         raise ScenarioError(f"cost.Q: is {cost.n_x}x{cost.n_x}, the system has {n} states")
     if cost.n_u != m:
         raise ScenarioError(f"cost.R: is {cost.n_u}x{cost.n_u}, the system has {m} inputs")
+    return cost
 
+
+def _constraints(data: dict[str, Any], n: int, m: int):
+    """Every constraint table: the constraints, the outputs, and the barriers."""
     box = _bounds(data, "inputs", InputBox, m)
     ipolys = tuple(
         _named(
@@ -382,23 +449,12 @@ def _build(data: dict[str, Any], source: str) -> Scenario:
     v2 = _v2_constraints(data, n, m, outputs)
     # (two soft groups of one name: an error that names the group)
     constraints = _named("", lambda: Constraints(box, ipolys, spolys, bars, **v2))
+    return constraints, outputs, bars
 
-    hor = data["horizon"]
-    if "N" not in hor:
-        raise ScenarioError("horizon.N: missing")
-    N = _int_or_none(hor["N"], "horizon.N")
-    M = _int_or_none(hor.get("M"), "horizon.M")
-    convention = _typed(hor.get("convention", "chmpc"), "horizon.convention", (str,), "a string")
-    M = _named("horizon", lambda: chmpc_horizon(N, M, convention, constraints.state_groups))
-    reference = _reference(data)
-    for i, g in enumerate(bars):  # a higher-order barrier's relative degree, on (A, B)
-        _named(
-            f"barriers[{i}]",
-            lambda g=g: check_barrier_forms(Constraints(barriers=(g,)), system.A, system.B),
-        )
-    problem = _problem(system, cost, constraints, N, M, outputs, reference)
 
-    simd = data.get("simulation", {})
+def _simulation(simd: dict[str, Any], system):
+    """The ``[simulation]`` table: ``x0``, ``u_prev``, ``max_steps``, ``tol`` and the policy."""
+    m = system.n_u
     x0 = None
     if "x0" in simd:
         x0 = _named(
@@ -423,13 +479,11 @@ def _build(data: dict[str, Any], source: str) -> Scenario:
         raise ScenarioError(
             f"simulation.on_infeasible: unknown policy {policy!r} (raise, stop or shifted)"
         )
+    return x0, u_prev, max_steps, tol, policy
 
-    seed = _int_or_none(simd.get("seed"), "simulation.seed")
-    if seed is not None and seed < 0:
-        raise ScenarioError(f"simulation.seed: must be >= 0, got {seed}")
-    uncertain = parse_uncertainty(data, system)
 
-    solvd = data.get("solver", {})
+def _solver(solvd: dict[str, Any]) -> tuple[str, dict]:
+    """The ``[solver]`` table: the solver's name and its checked options."""
     solver = str(_typed(solvd.get("name", DEFAULT_SOLVER), "solver.name", (str,), "a string"))
     if solver not in SOLVERS:
         raise ScenarioError(
@@ -444,31 +498,7 @@ def _build(data: dict[str, Any], source: str) -> Scenario:
         options = SOLVERS[solver].check_options(options, "solver.options")
     except ConfigurationError as exc:
         raise ScenarioError(str(exc)) from None
-
-    return Scenario(
-        name,
-        description,
-        problem,
-        x0,
-        max_steps,
-        tol,
-        policy,
-        solver,
-        options,
-        state_names,
-        input_names,
-        source,
-        state_units,
-        input_units,
-        u_prev,
-        version,
-        uncertain.plant,
-        uncertain.disturbance,
-        uncertain.measurement_noise,
-        seed,
-        solver_named="name" in solvd,
-        convention=convention,
-    )
+    return solver, options
 
 
 # ------------------------------------------------------------------------------------------
