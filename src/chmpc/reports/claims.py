@@ -161,12 +161,22 @@ def check_claims(t1: dict, f2: dict, full: dict[str, Any]) -> list[dict[str, Any
     J = _table_values(t1)
     Ns = list(full["table_N"])
     Ms = [m for m in full["table_M"] if m >= 1]
-    out = []
+    rows = {r["M"]: r for r in f2["rows"]}  # Fig. 2 (alpha, the bound, Theorem 1)
+    fig_M = list(full["fig2_M"])
+    return [
+        _non_increasing(J, Ns, Ms, "M"),  # 1. for every N, J is non-increasing in M
+        _claim_m1_costlier(J, Ns, Ms),
+        _non_increasing(J, Ns, Ms, "N"),  # 3. for fixed M, J is non-increasing in N
+        _claim_flat_in_N(J, Ns, Ms),
+        _claim_alpha_threshold(rows, fig_M, f2),
+        _claim_bound_monotone(rows, fig_M),
+        _claim_bound_tight(rows, fig_M),
+        _claim_theorem1(rows, fig_M, f2),
+    ]
 
-    # 1. for every N, J is non-increasing in M
-    out.append(_non_increasing(J, Ns, Ms, "M"))
 
-    # 2. M = 1 is 10-13% costlier than M >= 3 (half a percent of slack on each side)
+def _claim_m1_costlier(J: dict, Ns: list, Ms: list) -> dict[str, Any]:
+    """Claim 2: M = 1 is 10-13% costlier than M >= 3 (half a percent of slack on each side)."""
     ch = _Checks.new()
     for N in Ns:
         for m in (m for m in Ms if 3 <= m < N):
@@ -177,13 +187,15 @@ def check_claims(t1: dict, f2: dict, full: dict[str, Any]) -> list[dict[str, Any
                 continue
             gap = 100.0 * (pair[0] / pair[1] - 1.0)
             ch.add(9.5 <= gap <= 13.5, f"{what}: {gap:.1f}%")
-    out.append(ch.verdict("M = 1 is 10-13% costlier than M >= 3", "no M >= 3 in the table"))
+    return ch.verdict("M = 1 is 10-13% costlier than M >= 3", "no M >= 3 in the table")
 
-    # 3. for fixed M, J is non-increasing in N
-    out.append(_non_increasing(J, Ns, Ms, "N"))
 
-    # 4. J is almost flat in N for M >= 3: the spread over N only grows with more points, so a
-    # spread >= 5% among the values present is a counterexample for the full grid too
+def _claim_flat_in_N(J: dict, Ns: list, Ms: list) -> dict[str, Any]:
+    """Claim 4: J almost flat in N for M >= 3 (spread below 5%).
+
+    A spread >= 5% among the values present is a counterexample for the full grid too: the
+    spread only grows with more points.
+    """
     ch = _Checks.new()
     for M in (m for m in Ms if m >= 3):
         keys = [(N, M) for N in Ns if M < N]
@@ -197,14 +209,11 @@ def check_claims(t1: dict, f2: dict, full: dict[str, Any]) -> list[dict[str, Any
             ch.add(True, f"M={M}: spread {spread:.1f}%")
         else:
             ch.add(None, f"M={M}", _NOT_RUN if any(k not in J for k in keys) else _NO_VALUE)
-    out.append(
-        ch.verdict("J is almost flat in N for M >= 3 (spread below 5%)", "no M >= 3 with two N")
-    )
+    return ch.verdict("J is almost flat in N for M >= 3 (spread below 5%)", "no M >= 3 with two N")
 
-    # 5.-8.: Fig. 2 (alpha, the bound, Theorem 1)
-    rows = {r["M"]: r for r in f2["rows"]}
-    fig_M = list(full["fig2_M"])
 
+def _claim_alpha_threshold(rows: dict, fig_M: list, f2: dict) -> dict[str, Any]:
+    """Claim 5: alpha <= 0 for M = 1 .. 7 and alpha > 0 for M >= 8 (Fig. 2)."""
     ch = _Checks.new()
     for M in fig_M:
         a = rows[M]["alpha"] if M in rows else None
@@ -222,9 +231,11 @@ def check_claims(t1: dict, f2: dict, full: dict[str, Any]) -> list[dict[str, Any
     rec["detail"] += (
         f" (alpha > 0 for M in {pos}" if pos else " (alpha <= 0 for every M run"
     ) + "; beta over the inequalities the proof uses along the loop)"
-    out.append(rec)
+    return rec
 
-    # the bound over M = 8 .. 19; a lost bound (alpha <= 0) counts as an infinite one
+
+def _claim_bound_monotone(rows: dict, fig_M: list) -> dict[str, Any]:
+    """Claim 6: the bound improves monotonically in M = 8 .. 19 (a lost bound is infinite)."""
     big = [M for M in fig_M if M >= 8]
     bound = {
         M: (float("inf") if rows[M]["bound"] is None else rows[M]["bound"])
@@ -241,8 +252,11 @@ def check_claims(t1: dict, f2: dict, full: dict[str, Any]) -> list[dict[str, Any
         rec["detail"] += "; bound/J: " + ", ".join(
             f"M={M}: {b / rows[M]['J']:.4f}" for M, b in finite.items()
         )
-    out.append(rec)
+    return rec
 
+
+def _claim_bound_tight(rows: dict, fig_M: list) -> dict[str, Any]:
+    """Claim 7: the bound is within 10% of J at the largest M."""
     last = max(fig_M)
     ch = _Checks.new()
     if last not in rows:
@@ -250,13 +264,17 @@ def check_claims(t1: dict, f2: dict, full: dict[str, Any]) -> list[dict[str, Any
     elif rows[last]["bound"] is not None:
         ratio = rows[last]["bound"] / rows[last]["J"]
         ch.add(ratio <= 1.10, f"M={last}: bound/J = {ratio:.4f}")
-    out.append(
-        ch.verdict(
-            "the bound is reasonably tight (within 10% of J at the largest M)",
-            f"no bound at M = {last} (alpha <= 0)",
-        )
+    return ch.verdict(
+        "the bound is reasonably tight (within 10% of J at the largest M)",
+        f"no bound at M = {last} (alpha <= 0)",
     )
 
+
+def _claim_theorem1(rows: dict, fig_M: list, f2: dict) -> dict[str, Any]:
+    """Claim 8: alpha J <= V_N(x0) whenever alpha > 0.
+
+    The detail also says whether the trajectory-only estimate would violate it.
+    """
     ch = _Checks.new()
     for M in fig_M:
         if M not in rows:
@@ -282,8 +300,7 @@ def check_claims(t1: dict, f2: dict, full: dict[str, Any]) -> list[dict[str, Any
             if est
             else "; the trajectory-only estimate satisfies it too"
         )
-    out.append(rec)
-    return out
+    return rec
 
 
 def count_verdicts(checks: Sequence[dict[str, Any]]) -> dict[str, int]:
