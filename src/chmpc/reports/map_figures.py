@@ -58,8 +58,6 @@ def plot_map(fmap: FeasibilityMap, quantity: str = "status", constraints=None):
     -------
     matplotlib.figure.Figure
     """
-    from matplotlib.colors import BoundaryNorm, ListedColormap, LogNorm, TwoSlopeNorm
-
     if quantity not in ("status", "J", "min_barrier"):
         raise ConfigurationError(f"quantity: expected status, J or min_barrier, got {quantity!r}")
     Ns = sorted({n for n, _ in fmap.settings})
@@ -71,8 +69,37 @@ def plot_map(fmap: FeasibilityMap, quantity: str = "status", constraints=None):
         layout="constrained",
         squeeze=False,
     )
-    ex, ey = _edges(fmap.xs), _edges(fmap.ys)
-    labels = _axis_labels(fmap)
+    cmap, norm = _color_scale(fmap, quantity)
+    mesh = None
+    for r, Nv in enumerate(Ns):
+        for col, Mv in enumerate(Ms):
+            ax = axes[r, col]
+            if (Nv, Mv) not in fmap.status:
+                ax.set_axis_off()
+                ax.set_title(f"N={Nv}, M={Mv}: M > N")
+                continue
+            mesh = _panel(ax, fmap, quantity, (Nv, Mv), cmap, norm, constraints)
+    if mesh is not None:
+        _colorbar(fig.colorbar(mesh, ax=axes, shrink=0.8), fmap, quantity, constraints)
+    units = _units_of(fmap) or [""] * fmap.base.size
+    others = ", ".join(
+        f"{i}={fmap.base[k]:g}{' ' + units[k] if units[k] else ''}"
+        for k, i in enumerate(_names_of(fmap))
+        if k not in fmap.coords
+    )
+    what = {
+        "status": "closed-loop outcome",
+        "J": "closed-loop cost J",
+        "min_barrier": "smallest barrier value",
+    }
+    fig.suptitle(f"{fmap.scenario}: {what[quantity]}" + (f" ({others})" if others else ""))
+    return fig
+
+
+def _color_scale(fmap: FeasibilityMap, quantity: str):
+    """The colour map and norm of one quantity, shared by every panel (grey: no value)."""
+    from matplotlib.colors import BoundaryNorm, ListedColormap, LogNorm, TwoSlopeNorm
+
     vals_all = [
         v
         for k in fmap.settings
@@ -93,85 +120,69 @@ def plot_map(fmap: FeasibilityMap, quantity: str = "status", constraints=None):
         hi = float(finite.max()) if finite.size else 1.0
         lo, hi = min(lo, -1e-9), max(hi, 1e-9)
         norm = TwoSlopeNorm(0.0, lo, hi)
-    cmap = cmap.with_extremes(bad="#dddddd")
-    mesh = None
+    return cmap.with_extremes(bad="#dddddd"), norm
+
+
+def _panel(ax, fmap: FeasibilityMap, quantity: str, setting, cmap, norm, constraints):
+    """One ``(N, M)`` panel: the cells, the barriers (or the hatched unsafe set), x0."""
+    Nv, Mv = setting
+    ex, ey = _edges(fmap.xs), _edges(fmap.ys)
+    labels = _axis_labels(fmap)
     planar = (
         constraints is not None
         and fmap.coords == (0, 1)
         and bool(constraints.barriers)
         and all(np.allclose(b.c[2:], 0.0) for b in constraints.barriers)
     )
-    for r, Nv in enumerate(Ns):
-        for col, Mv in enumerate(Ms):
-            ax = axes[r, col]
-            if (Nv, Mv) not in fmap.status:
-                ax.set_axis_off()
-                ax.set_title(f"N={Nv}, M={Mv}: M > N")
-                continue
-            if quantity == "status":
-                data = np.vectorize(lambda s: STATUS_CODES.get(s, np.nan), otypes=[float])(
-                    fmap.status[(Nv, Mv)]
-                )
-                title = f"N={Nv}, M={Mv}: {100 * fmap.fraction_feasible(Nv, Mv):.0f}% feasible"
-            else:
-                data = getattr(fmap, quantity)[(Nv, Mv)]
-                title = f"N={Nv}, M={Mv}"
-            mesh = ax.pcolormesh(
-                ex,
-                ey,
-                np.ma.masked_invalid(data),
-                cmap=cmap,
-                norm=norm,
-                shading="flat",
-                edgecolors="none",
-                antialiased=False,  # exact cell colours, no blend at the cell borders
-            )
-            if constraints is not None:
-                if quantity == "status" and planar:
-                    shade_unsafe(
-                        ax,
-                        constraints,
-                        (ex[0], ex[-1]),
-                        (ey[0], ey[-1]),
-                        resolution=150,
-                        hatch=True,
-                    )
-                else:
-                    _barrier_lines(ax, constraints, fmap)
-            if fmap.x0 is not None:
-                px, py = fmap.x0[fmap.coords[0]], fmap.x0[fmap.coords[1]]
-                if ex[0] <= px <= ex[-1] and ey[0] <= py <= ey[-1]:
-                    ax.plot(px, py, "*", color="k", ms=10, mfc="w", label="scenario x0")
-            ax.set_xlim(ex[0], ex[-1])
-            ax.set_ylim(ey[0], ey[-1])
-            ax.set_title(title, fontsize=9)
-            ax.set_xlabel(labels[0])
-            ax.set_ylabel(labels[1])
-    if mesh is not None:
-        cb = fig.colorbar(mesh, ax=axes, shrink=0.8)
-        if quantity == "status":
-            cb.set_ticks(list(STATUS_CODES.values()))
-            cb.set_ticklabels(list(STATUS_CODES))
-        else:
-            unit = barrier_unit(constraints, _units_of(fmap)) or "units of h"
-            cb.set_label(
-                f"closed-loop cost J ({COST_UNIT})"
-                if quantity == "J"
-                else f"smallest barrier value h ({unit})"
-            )
-    units = _units_of(fmap) or [""] * fmap.base.size
-    others = ", ".join(
-        f"{i}={fmap.base[k]:g}{' ' + units[k] if units[k] else ''}"
-        for k, i in enumerate(_names_of(fmap))
-        if k not in fmap.coords
+    if quantity == "status":
+        data = np.vectorize(lambda s: STATUS_CODES.get(s, np.nan), otypes=[float])(
+            fmap.status[(Nv, Mv)]
+        )
+        title = f"N={Nv}, M={Mv}: {100 * fmap.fraction_feasible(Nv, Mv):.0f}% feasible"
+    else:
+        data = getattr(fmap, quantity)[(Nv, Mv)]
+        title = f"N={Nv}, M={Mv}"
+    mesh = ax.pcolormesh(
+        ex,
+        ey,
+        np.ma.masked_invalid(data),
+        cmap=cmap,
+        norm=norm,
+        shading="flat",
+        edgecolors="none",
+        antialiased=False,  # exact cell colours, no blend at the cell borders
     )
-    what = {
-        "status": "closed-loop outcome",
-        "J": "closed-loop cost J",
-        "min_barrier": "smallest barrier value",
-    }
-    fig.suptitle(f"{fmap.scenario}: {what[quantity]}" + (f" ({others})" if others else ""))
-    return fig
+    if constraints is not None:
+        if quantity == "status" and planar:
+            shade_unsafe(
+                ax, constraints, (ex[0], ex[-1]), (ey[0], ey[-1]), resolution=150, hatch=True
+            )
+        else:
+            _barrier_lines(ax, constraints, fmap)
+    if fmap.x0 is not None:
+        px, py = fmap.x0[fmap.coords[0]], fmap.x0[fmap.coords[1]]
+        if ex[0] <= px <= ex[-1] and ey[0] <= py <= ey[-1]:
+            ax.plot(px, py, "*", color="k", ms=10, mfc="w", label="scenario x0")
+    ax.set_xlim(ex[0], ex[-1])
+    ax.set_ylim(ey[0], ey[-1])
+    ax.set_title(title, fontsize=9)
+    ax.set_xlabel(labels[0])
+    ax.set_ylabel(labels[1])
+    return mesh
+
+
+def _colorbar(cb, fmap: FeasibilityMap, quantity: str, constraints) -> None:
+    """The colour bar's ticks (status) or its label with the unit."""
+    if quantity == "status":
+        cb.set_ticks(list(STATUS_CODES.values()))
+        cb.set_ticklabels(list(STATUS_CODES))
+    else:
+        unit = barrier_unit(constraints, _units_of(fmap)) or "units of h"
+        cb.set_label(
+            f"closed-loop cost J ({COST_UNIT})"
+            if quantity == "J"
+            else f"smallest barrier value h ({unit})"
+        )
 
 
 def _units_of(fmap: FeasibilityMap) -> list[str]:
