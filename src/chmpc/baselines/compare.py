@@ -57,7 +57,11 @@ class Comparison:
     def __repr__(self) -> str:
         """One line: the scenario, the horizons and the lowest-cost controller."""
         best = self.lowest_cost()
-        low = "None" if best is None else f"{best['name']!r} (J={short_number(best['closed_loop_cost'])})"
+        low = (
+            "None"
+            if best is None
+            else f"{best['name']!r} (J={short_number(best['closed_loop_cost'])})"
+        )
         gs = "" if self.gamma_sweep is None else ", gamma_sweep=True"
         return (
             f"Comparison(scenario={self.scenario!r}, N={self.N}, Ms={list(self.Ms)},"
@@ -217,6 +221,21 @@ def compare(
     -------
     Comparison
     """
+    prob, N, Ms, start, steps = _check_compare(scenario, N, Ms, x0, max_steps)
+    ctrls = _baseline_controllers(scenario, prob, N, Ms, clf_rates)
+    ctrls += _form_controllers(scenario, prob, N, Ms, forms, penalty)
+    rows, results = [], []
+    for name, c in ctrls:
+        res = simulate(c, start, max_steps=steps, tol=scenario.tol, on_infeasible="stop")
+        rows.append(_row(name, res))
+        results.append(res)
+        if progress is not None:
+            progress()
+    return Comparison(scenario.name, N, Ms, rows, results)
+
+
+def _check_compare(scenario: Scenario, N, Ms, x0, max_steps):
+    """The problem, ``N``, the ``M`` values, the start and the step limit, checked."""
     prob = scenario.problem
     if not isinstance(prob, MPCProblem):
         raise ConfigurationError(
@@ -240,6 +259,15 @@ def compare(
     if start is None:
         raise ConfigurationError(f"x0: scenario '{scenario.name}' gives no initial state")
     steps = scenario.max_steps if max_steps is None else max_steps
+    return prob, N, Ms, start, steps
+
+
+def _baseline_controllers(scenario: Scenario, prob, N: int, Ms, clf_rates) -> list:
+    """The controllers of the table, ``(name, controller)``, in its order.
+
+    The one-step baselines, the MPC-CBF at each ``M`` and at ``M = N``, and MPC-DC at each
+    ``M`` and at ``M = N``.
+    """
     sysm, cost, cons = prob.system, prob.cost, prob.constraints
     ctrls: list[tuple[str, Any]] = [("CBF-QP filter (LQR nominal)", CBFQPFilter(sysm, cost, cons))]
     for lam in clf_rates:
@@ -280,15 +308,7 @@ def compare(
                 ),
             )
         )
-    ctrls += _form_controllers(scenario, prob, N, Ms, forms, penalty)
-    rows, results = [], []
-    for name, c in ctrls:
-        res = simulate(c, start, max_steps=steps, tol=scenario.tol, on_infeasible="stop")
-        rows.append(_row(name, res))
-        results.append(res)
-        if progress is not None:
-            progress()
-    return Comparison(scenario.name, N, Ms, rows, results)
+    return ctrls
 
 
 def gamma_sweep(
