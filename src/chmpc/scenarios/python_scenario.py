@@ -211,6 +211,21 @@ def load_python_scenario(path: str | Path) -> PythonScenario | Scenario:
     """
     p = Path(path)
     src = str(p)
+    module = _import_file(p)
+    out = _call_scenario(module, src)
+    if isinstance(out, (PythonScenario, Scenario)):
+        if not out.source:
+            object.__setattr__(out, "source", src)
+        return out
+    raise ScenarioError(
+        f"scenario: {src}: scenario() returned {type(out).__name__}; expected a PythonScenario,"
+        " a dict of its fields, or a Scenario"
+    )
+
+
+def _import_file(p: Path):
+    """Import the scenario file as a module of its own, its folder on ``sys.path`` meanwhile."""
+    src = str(p)
     if p.suffix != ".py":
         raise ScenarioError(f"scenario: {src} is not a Python file (.py)")
     if p.is_dir():
@@ -247,6 +262,11 @@ def load_python_scenario(path: str | Path) -> PythonScenario | Scenario:
             sys.path.remove(folder)
         except ValueError:  # pragma: no cover - the module removed it itself
             pass
+    return module
+
+
+def _call_scenario(module, src: str) -> Any:
+    """What the module's ``scenario()`` returns (a dict made a :class:`PythonScenario`)."""
     make = getattr(module, "scenario", None)
     if not callable(make):
         raise ScenarioError(f"scenario: {src} defines no function scenario()")
@@ -265,8 +285,7 @@ def load_python_scenario(path: str | Path) -> PythonScenario | Scenario:
         raise
     except SystemExit as exc:
         raise ScenarioError(
-            f"scenario: {src}: scenario() called sys.exit({exc.code!r}); it must return a"
-            " scenario"
+            f"scenario: {src}: scenario() called sys.exit({exc.code!r}); it must return a scenario"
         ) from None
     except ConfigurationError as exc:
         raise ScenarioError(f"{src}: {_oneline(exc)}") from None
@@ -274,18 +293,7 @@ def load_python_scenario(path: str | Path) -> PythonScenario | Scenario:
         raise ScenarioError(
             f"scenario: {src}: scenario() failed ({type(exc).__name__}: {_oneline(exc)})"
         ) from exc
-    if isinstance(out, PythonScenario):
-        if not out.source:
-            object.__setattr__(out, "source", src)
-        return out
-    if isinstance(out, Scenario):
-        if not out.source:
-            object.__setattr__(out, "source", src)
-        return out
-    raise ScenarioError(
-        f"scenario: {src}: scenario() returned {type(out).__name__}; expected a PythonScenario,"
-        " a dict of its fields, or a Scenario"
-    )
+    return out
 
 
 _EXTRAS = {
