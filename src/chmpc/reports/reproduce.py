@@ -357,13 +357,18 @@ def _plan(g: dict, keys: list[str], fitted=()) -> list[tuple[str, list[int]]]:
     return plan
 
 
+def _timed(result, label: str, fn, *args):
+    """``fn(*args)``, its time recorded in ``result.timings[label]``."""
+    t0 = time.perf_counter()
+    value = fn(*args)
+    result.timings[label] = time.perf_counter() - t0
+    return value
+
+
 def _table1_part(result, sc, key: str, stem: str, g: dict[str, Any], tick):
     """Table 1 of one parameter set: run, record and write its JSON and CSV."""
     out = result.out
-    t0 = time.perf_counter()
-    t1 = _table1(sc, g, tick)
-    result.timings[f"{key}/table1"] = time.perf_counter() - t0
-    result.table1[key] = t1
+    t1 = result.table1[key] = _timed(result, f"{key}/table1", _table1, sc, g, tick)
     result.files.append(_dump(out / f"table1_{stem}.json", t1))
     header = ["N"] + [f"M={m}" for m in g["table_M"]]
     J = {(r["N"], r["M"]): r for r in t1["rows"]}
@@ -388,10 +393,7 @@ def _fig2_part(result, sc, key: str, stem: str, g: dict[str, Any], tick):
     from chmpc.reports.figures import plot_certificate_sweep, save_figure
 
     out = result.out
-    t0 = time.perf_counter()
-    f2 = _fig2(sc, g, tick)
-    result.timings[f"{key}/fig2"] = time.perf_counter() - t0
-    result.fig2[key] = f2
+    f2 = result.fig2[key] = _timed(result, f"{key}/fig2", _fig2, sc, g, tick)
     result.files.append(_dump(out / f"fig2_{stem}.json", f2))
     cols = [
         "M",
@@ -439,9 +441,7 @@ def _fig3_part(result, sc, key: str, stem: str, g: dict[str, Any], tick):
     from chmpc.reports.figures import plot_plane, save_figure
 
     out = result.out
-    t0 = time.perf_counter()
-    f3, runs = _fig3(sc, g, tick)
-    result.timings[f"{key}/fig3"] = time.perf_counter() - t0
+    f3, runs = _timed(result, f"{key}/fig3", _fig3, sc, g, tick)
     result.fig3[key] = f3
     result.files.append(_dump(out / f"fig3_{stem}.json", f3))
     rows = [[r["M"], k, p[0], p[1]] for r in f3["runs"] for k, p in enumerate(r["positions"])]
@@ -465,10 +465,7 @@ def _fig3_part(result, sc, key: str, stem: str, g: dict[str, Any], tick):
 def _sensitivity_part(result, sc, key: str, stem: str, tick):
     """The fit's sensitivity of a fitted parameter set, recorded and written."""
     out = result.out
-    t0 = time.perf_counter()
-    sens = _sensitivity(sc, tick)
-    result.timings[f"{key}/sensitivity"] = time.perf_counter() - t0
-    result.sensitivity[key] = sens
+    sens = result.sensitivity[key] = _timed(result, f"{key}/sensitivity", _sensitivity, sc, tick)
     result.files.append(_dump(out / f"sensitivity_{stem}.json", sens))
 
 
