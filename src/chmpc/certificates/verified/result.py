@@ -65,6 +65,9 @@ class VerifiedSetCertificate:
         result is the one with the largest guaranteed alpha.
     seconds : float
     solves : int
+    bounded : list of RowBound
+        Every row bounded, for all the ``M'`` tried (the (7a) rows first, then the shared (7b)
+        rows), in the order they were given to the workers: each one task.
     """
 
     N: int
@@ -84,6 +87,7 @@ class VerifiedSetCertificate:
     candidates: list = field(default_factory=list)
     seconds: float = 0.0
     solves: int = 0
+    bounded: list[RowBound] = field(default_factory=list)
 
     @property
     def factor(self) -> float | None:

@@ -215,6 +215,7 @@ def verify_set(
         RowTask(*common, k, n, c, _state_rows(prob, Vx), rtol, max_simplices) for k, n in specs
     ]
     rows = dict(zip(specs, bound_rows(tasks, workers, dask), strict=True))
+    out.bounded = list(rows.values())
 
     _choose(out, rows, choices)
     out.solves = sum(r.solves for r in rows.values())
