@@ -320,3 +320,41 @@ def test_without_pandas_the_error_says_how_to_install_it(loop_and_cert, monkeypa
         msg = str(err.value)
         assert "needs pandas (pip install pandas" in msg and "\n" not in msg
         assert msg.split(":")[0].endswith("to_pandas")
+
+
+_SWEEP = """
+version = 1
+name = "frame"
+[scenario]
+name = "paper"
+[grid]
+N = [4]
+M = [1, 2]
+[[initial_states]]
+kind = "list"
+states = [[-1.0, 0.5, 0.0, 0.0], [0.5, 0.5, 0.0, 0.0]]
+"""
+
+
+def test_sweep_report_frame_reads_the_store_and_keeps_earlier_points(tmp_path):
+    from chmpc.studies.run import run_sweep
+    from chmpc.studies.spec import load_sweep_spec
+
+    _pandas()
+    path = tmp_path / "frame.toml"
+    path.write_text(_SWEEP)
+    spec = load_sweep_spec(path)
+    db = tmp_path / "frame.db"
+    rep = run_sweep(spec, db, workers=1, progress=False)
+    with ResultStore.open_existing(db) as st:
+        header, rows = st.table()
+    df = rep.to_pandas()
+    assert list(df.columns) == header and len(df) == 4 == rep.points_total
+    assert df["M"].tolist() == [r[header.index("M")] for r in rows]
+    again = run_sweep(spec, db, workers=1, progress=False)  # computes nothing: same frame
+    assert again.points_computed == 0 and again.to_pandas().equals(df)
+    # in memory: the frame of the kept results is the store's; without them, one clear error
+    kept = run_sweep(spec, None, workers=1, progress=False, keep_results=True).to_pandas()
+    assert kept.equals(df) and "x0_px" in df.columns
+    with pytest.raises(ConfigurationError, match="keep_results=True"):
+        run_sweep(spec, None, workers=1, progress=False).to_pandas()

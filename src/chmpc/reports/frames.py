@@ -27,6 +27,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from chmpc.certificates.sets import SetCertificate
     from chmpc.simulation.result import ClosedLoopResult
     from chmpc.studies.maps import FeasibilityMap
+    from chmpc.studies.run import SweepReport
     from chmpc.studies.store import ResultStore, StoreSummary
 
 __all__ = [
@@ -338,6 +339,39 @@ def store_frame(store: ResultStore) -> pandas.DataFrame:
     """
     pd = require_pandas("ResultStore.to_pandas")
     header, rows = store.table()
+    return pd.DataFrame(rows, columns=header)
+
+
+def sweep_frame(rep: SweepReport) -> pandas.DataFrame:
+    """Every result of a sweep run, one row per point (the columns of ``export_csv``).
+
+    Parameters
+    ----------
+    rep : SweepReport
+        Read from its store file; an in-memory sweep needs ``keep_results=True``.
+
+    Returns
+    -------
+    pandas.DataFrame
+
+    Raises
+    ------
+    ConfigurationError
+        For an in-memory sweep run without ``keep_results=True`` (its results are gone).
+    """
+    from chmpc.studies.store import ResultStore, results_table
+
+    pd = require_pandas("SweepReport.to_pandas")
+    if rep.db != ":memory:":
+        with ResultStore.open_existing(rep.db) as store:
+            header, rows = store.table()
+    elif rep.results or not rep.points_total:
+        header, rows = results_table(rep.results, rep.state_names)
+    else:
+        raise ConfigurationError(
+            "SweepReport.to_pandas: an in-memory sweep (db=None) keeps its results only with"
+            " run_sweep(..., keep_results=True)"
+        )
     return pd.DataFrame(rows, columns=header)
 
 

@@ -54,11 +54,16 @@ class SweepPlan:
     spec_hash: str
     duplicates: int = 0
 
+    @property
+    def state_names(self) -> list[str]:
+        """The scenario's state names (``x1 .. xn`` where it has none)."""
+        sc = self.spec.scenario.scenario
+        return list(sc.state_names or [f"x{i + 1}" for i in range(sc.problem.n_x)])
+
     def meta(self) -> dict[str, Any]:
         """What the store's ``meta`` table records about the sweep."""
         sp, ref = self.spec, self.spec.scenario
-        sc = ref.scenario
-        names = list(sc.state_names or [f"x{i + 1}" for i in range(sc.problem.n_x)])
+        names = self.state_names
         return {
             "name": sp.name,
             "description": sp.description,

@@ -8,7 +8,7 @@ import time
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TextIO
+from typing import Any, TextIO
 
 from chmpc._validation import Summary, short_number
 from chmpc.studies.executors import _executor, check_executor_args
@@ -78,6 +78,8 @@ class SweepReport:
         Points left out because an earlier point of the sweep has the same key.
     executor_note : str
         Why the default ran serially or on a pool (empty for ``--workers`` or ``--dask``).
+    state_names : list of str
+        The scenario's state names (the ``x0_<name>`` columns of :meth:`to_pandas`).
     """
 
     name: str
@@ -103,6 +105,7 @@ class SweepReport:
     results: list[PointResult] = field(default_factory=list)
     duplicates: int = 0
     executor_note: str = ""
+    state_names: list[str] = field(default_factory=list)
 
     @property
     def closed_loops_per_second(self) -> float | None:
@@ -121,6 +124,16 @@ class SweepReport:
             f" already_stored={self.points_done_before}, computed={self.points_computed},"
             f" executor={self.executor!r}, seconds={short_number(self.seconds)}, db={self.db!r})"
         )
+
+    def to_pandas(self) -> Any:
+        """Every result of the sweep as a DataFrame, one row per point (needs pandas).
+
+        The rows are read from the store ``db``, so points stored by earlier runs are there
+        too; an in-memory sweep (``db=None``) has them only with ``keep_results=True``.
+        """
+        from chmpc.reports.frames import sweep_frame
+
+        return sweep_frame(self)
 
     def summary(self) -> Summary:
         """The text ``chmpc sweep`` prints at the end (:meth:`format`)."""
@@ -390,6 +403,7 @@ class _Run:
             self.interrupted,
             duplicates=self.plan.duplicates,
             executor_note=getattr(ex, "note", ""),
+            state_names=self.plan.state_names,
         )
 
 

@@ -735,18 +735,7 @@ class ResultStore:
     def table(self) -> tuple[list[str], list[list[Any]]]:
         """The results as ``(header, rows)``: one row per point, ``x0`` one column per state."""
         res = self.results()
-        n = len(res[0].x0) if res else 0
-        names = self.state_names(n)
-        header = [c for c in RESULT_COLUMNS if c != "x0"]
-        pos = header.index("gamma") + 1
-        header = header[:pos] + [f"x0_{s}" for s in names] + header[pos:]
-        rows = []
-        for r in res:
-            d = r.to_dict()
-            x0 = d.pop("x0")
-            vals = [d[c] for c in RESULT_COLUMNS if c != "x0"]
-            rows.append(vals[:pos] + list(x0) + vals[pos:])
-        return header, rows
+        return results_table(res, self.state_names(len(res[0].x0) if res else 0))
 
     def export_csv(self, path: str | Path) -> Path:
         """Write the results (``x0`` as one column per state, sweep order) to a CSV file."""
@@ -869,6 +858,27 @@ def parquet_available() -> bool:
 def _writable(path: Path) -> bool:
     """Whether the store and its folder can be written (not on a read-only file system)."""
     return os.access(path, os.W_OK) and os.access(path.parent, os.W_OK)
+
+
+def results_table(res: list[PointResult], names: list[str]) -> tuple[list[str], list[list[Any]]]:
+    """Point results as ``(header, rows)``: the columns of ``export_csv``, ``x0`` one per state.
+
+    Parameters
+    ----------
+    res : list of PointResult
+    names : list of str
+        The state names (``x0_<name>`` columns).
+    """
+    header = [c for c in RESULT_COLUMNS if c != "x0"]
+    pos = header.index("gamma") + 1
+    header = header[:pos] + [f"x0_{s}" for s in names] + header[pos:]
+    rows = []
+    for r in res:
+        d = r.to_dict()
+        x0 = d.pop("x0")
+        vals = [d[c] for c in RESULT_COLUMNS if c != "x0"]
+        rows.append(vals[:pos] + list(x0) + vals[pos:])
+    return header, rows
 
 
 def _connect_read_only(path: Path) -> sqlite3.Connection:
