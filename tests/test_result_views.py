@@ -358,3 +358,9 @@ def test_sweep_report_frame_reads_the_store_and_keeps_earlier_points(tmp_path):
     assert kept.equals(df) and "x0_px" in df.columns
     with pytest.raises(ConfigurationError, match="keep_results=True"):
         run_sweep(spec, None, workers=1, progress=False).to_pandas()
+    fig = rep.plot()  # the store's summary: one line for N = 4 over M = 1, 2
+    assert fig.axes[0].get_xlabel() == "constraint horizon M"
+    assert list(fig.axes[0].get_lines()[0].get_xdata()) == [1, 2]
+    plt.close(fig)
+    with pytest.raises(ConfigurationError, match="keeps no store"):
+        run_sweep(spec, None, workers=1, progress=False).plot()

@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any, TextIO
 
 from chmpc._validation import Summary, short_number
+from chmpc.errors import ConfigurationError
 from chmpc.studies.executors import _executor, check_executor_args
 from chmpc.studies.plan import SweepPlan, default_chunk, default_workers, make_tasks, plan_sweep
 from chmpc.studies.records import PointResult
@@ -134,6 +135,22 @@ class SweepReport:
         from chmpc.reports.frames import sweep_frame
 
         return sweep_frame(self)
+
+    to_dataframe = to_pandas
+
+    def plot(self, quantity: str = "J_mean", ax: Any = None) -> Any:
+        """``quantity`` against M, one line per N, over every point of the store ``db``.
+
+        See :meth:`chmpc.studies.store.StoreSummary.plot`; an in-memory sweep has no store
+        left to plot (``ConfigurationError``).  Returns the Matplotlib Figure.
+        """
+        if self.db == ":memory:":
+            raise ConfigurationError(
+                "SweepReport.plot: an in-memory sweep (db=None) keeps no store to plot; run it"
+                " with a db file"
+            )
+        with ResultStore.open_existing(self.db) as store:
+            return store.summary().plot(quantity, ax)
 
     def summary(self) -> Summary:
         """The text ``chmpc sweep`` prints at the end (:meth:`format`)."""
