@@ -230,8 +230,45 @@ def feasibility_map(
     """
     ref = _ref(scenario)
     sc = ref.scenario
+    names = sc.state_names or tuple(f"x{i + 1}" for i in range(sc.problem.n_x))
+    c, gx, gy, b = _map_grid(sc, names, N, M, nx, ny, xlim, ylim, xs, ys, coords, base)
+    X = grid_states(b, c, [gx, gy])  # gx slowest
+    spec = SweepSpec.build(
+        ref,
+        N,
+        M,
+        X,
+        gamma=None if gamma is None else [gamma],
+        compute=ComputeOptions(max_steps=max_steps),
+        name=f"map {sc.name}",
+    )
+    plan = plan_sweep(spec)
+    rep = run_sweep(plan, db, keep_results=True, **run_kwargs)
+    settings = [(Nv, Mv) for Nv, Mv, _ in spec.settings()]
+    status, feas, Jm, hm = _map_tables(rep, plan, settings, X.shape[0], (gx.size, gy.size))
+    return FeasibilityMap(
+        sc.name,
+        (c[0], c[1]),
+        (names[c[0]], names[c[1]]),
+        gx,
+        gy,
+        b,
+        gamma,
+        settings,
+        status,
+        feas,
+        Jm,
+        hm,
+        None if sc.x0 is None else sc.x0.copy(),
+        rep,
+        tuple(names),
+        tuple(getattr(sc, "state_units", ())),
+    )
+
+
+def _map_grid(sc, names, N, M, nx, ny, xlim, ylim, xs, ys, coords, base):
+    """The gridded coordinates, the two axes and the base state, checked (and the size)."""
     n = sc.problem.n_x
-    names = sc.state_names or tuple(f"x{i + 1}" for i in range(n))
     c = resolve_coordinates(list(coords), names, "coords")
     if len(c) != 2:
         raise ConfigurationError(f"coords: a map needs two coordinates, got {len(c)}")
@@ -252,21 +289,12 @@ def feasibility_map(
     b = np.zeros(n) if base is None else np.asarray(base, dtype=float)
     if b.shape != (n,):
         raise ConfigurationError(f"base: expected {n} numbers, got {len(b)}")
-    X = grid_states(b, c, [gx, gy])  # gx slowest
-    spec = SweepSpec.build(
-        ref,
-        N,
-        M,
-        X,
-        gamma=None if gamma is None else [gamma],
-        compute=ComputeOptions(max_steps=max_steps),
-        name=f"map {sc.name}",
-    )
-    plan = plan_sweep(spec)
-    rep = run_sweep(plan, db, keep_results=True, **run_kwargs)
+    return c, gx, gy, b
+
+
+def _map_tables(rep, plan, settings, K: int, shape: tuple[int, int]):
+    """Per ``(N, M)``: the status, feasibility, J and smallest-barrier arrays over the grid."""
     by_key = {r.key: r for r in rep.results}
-    K = X.shape[0]
-    settings = [(Nv, Mv) for Nv, Mv, _ in spec.settings()]
     status, feas, Jm, hm = {}, {}, {}, {}
     for s, (Nv, Mv) in enumerate(settings):
         st = np.empty(K, dtype=object)
@@ -282,29 +310,11 @@ def feasibility_map(
                 J[k] = r.J
             if r.min_barrier is not None and r.failure_step != 0:
                 h[k] = r.min_barrier
-        shape = (gx.size, gy.size)
         status[(Nv, Mv)] = st.reshape(shape).T.astype(str)
         feas[(Nv, Mv)] = np.isin(status[(Nv, Mv)], ("ok", "max_steps"))
         Jm[(Nv, Mv)] = J.reshape(shape).T
         hm[(Nv, Mv)] = h.reshape(shape).T
-    return FeasibilityMap(
-        sc.name,
-        (c[0], c[1]),
-        (names[c[0]], names[c[1]]),
-        gx,
-        gy,
-        b,
-        gamma,
-        settings,
-        status,
-        feas,
-        Jm,
-        hm,
-        None if sc.x0 is None else sc.x0.copy(),
-        rep,
-        tuple(names),
-        tuple(getattr(sc, "state_units", ())),
-    )
+    return status, feas, Jm, hm
 
 
 def _axis(lim: Sequence[float], num: int, key: str, nkey: str) -> np.ndarray:
