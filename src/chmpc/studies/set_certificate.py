@@ -79,21 +79,10 @@ def certify_set(
     -------
     SetCertificate
     """
-    K = as_int("K", K, 1)
-    check_count("K", K, "samples")
-    margin = as_scalar("margin", margin)
-    if default_bound is not None:
-        default_bound = as_scalar("default_bound", default_bound)
-        if default_bound <= 0:
-            raise ConfigurationError(
-                f"default_bound: must be a positive number, got {default_bound}"
-            )
+    K, margin, default_bound = _check_counts(K, margin, default_bound)
     ref = _ref(scenario)
     sc = ref.scenario
-    Nv = sc.problem.N if N is None else int(N)
-    Mv = (sc.problem.M if N is None else min(sc.problem.M, Nv)) if M is None else int(M)
-    if not 0 <= Mv <= Nv:  # named as the caller gave it (it said grid.M for -M)
-        raise ConfigurationError(f"M: must satisfy 0 <= M <= N = {Nv}, got {Mv}")
+    Nv, Mv = _horizons(sc, N, M)
     ss = SafeSet.from_scenario(sc, coords, base, lower, upper, margin, default_bound)
     X = ss.sample(K, seed, method)
     spec = SweepSpec.build(
@@ -137,18 +126,46 @@ def certify_set(
         **est,
     )
     if sc.x0 is not None:
-        from chmpc.simulation.closed_loop import simulate
-
-        ctrl = sc.controller(Nv, Mv)
-        cl = simulate(ctrl, sc.x0, sc.max_steps, sc.tol, "stop")
-        cert.x0 = sc.x0.copy()
-        cert.x0_in_set = bool(ss.contains(sc.x0[None, :])[0])
-        cert.x0_J = cl.J if cl.status == "ok" else None
-        cert.x0_VN = cl.open_loop_value
-        # the estimate speaks only of the sampled set: no bound for a start outside it
-        if cert.theorem_applies and cert.x0_in_set and cl.open_loop_value is not None:
-            cert.x0_bound = cl.open_loop_value / cert.alpha
-        sharp = cert.sharp_alpha
-        if sharp is not None and sharp > 0 and cert.x0_in_set and cl.open_loop_value is not None:
-            cert.x0_sharp_bound = cl.open_loop_value / sharp
+        _start_bound(cert, sc, ss, Nv, Mv)
     return cert
+
+
+def _check_counts(K, margin, default_bound):
+    """``K``, ``margin`` and ``default_bound``, checked."""
+    K = as_int("K", K, 1)
+    check_count("K", K, "samples")
+    margin = as_scalar("margin", margin)
+    if default_bound is not None:
+        default_bound = as_scalar("default_bound", default_bound)
+        if default_bound <= 0:
+            raise ConfigurationError(
+                f"default_bound: must be a positive number, got {default_bound}"
+            )
+    return K, margin, default_bound
+
+
+def _horizons(sc, N, M) -> tuple[int, int]:
+    """``(N, M)``: the scenario's where not given (``M`` capped at a given ``N``), checked."""
+    Nv = sc.problem.N if N is None else int(N)
+    Mv = (sc.problem.M if N is None else min(sc.problem.M, Nv)) if M is None else int(M)
+    if not 0 <= Mv <= Nv:  # named as the caller gave it (it said grid.M for -M)
+        raise ConfigurationError(f"M: must satisfy 0 <= M <= N = {Nv}, got {Mv}")
+    return Nv, Mv
+
+
+def _start_bound(cert: SetCertificate, sc, ss, Nv: int, Mv: int) -> None:
+    """The scenario's own start: its loop, whether it lies in the set, and its bounds."""
+    from chmpc.simulation.closed_loop import simulate
+
+    ctrl = sc.controller(Nv, Mv)
+    cl = simulate(ctrl, sc.x0, sc.max_steps, sc.tol, "stop")
+    cert.x0 = sc.x0.copy()
+    cert.x0_in_set = bool(ss.contains(sc.x0[None, :])[0])
+    cert.x0_J = cl.J if cl.status == "ok" else None
+    cert.x0_VN = cl.open_loop_value
+    # the estimate speaks only of the sampled set: no bound for a start outside it
+    if cert.theorem_applies and cert.x0_in_set and cl.open_loop_value is not None:
+        cert.x0_bound = cl.open_loop_value / cert.alpha
+    sharp = cert.sharp_alpha
+    if sharp is not None and sharp > 0 and cert.x0_in_set and cl.open_loop_value is not None:
+        cert.x0_sharp_bound = cl.open_loop_value / sharp
