@@ -46,6 +46,188 @@ def _tiled(block: np.ndarray, count: int, row0: int, row_step: int, col0: int, c
     return rows, cols, vals
 
 
+class _Rows:
+    """The constraint rows of the sparse QP, built group by group.
+
+    COO entries of ``A``, the constant bounds and, per row that depends on the parameters
+    ``q = [x0, u(-1)]``, the coefficient of ``q`` in its lower (``lo_x``) and upper (``hi_x``)
+    bound.  ``r0`` is the next row.
+    """
+
+    def __init__(self, n_q: int):
+        self.n_q = n_q
+        self.rows: list = []
+        self.cols: list = []
+        self.vals: list = []
+        self.lo: list = []
+        self.hi: list = []
+        self.lo_x: dict[int, np.ndarray] = {}
+        self.hi_x: dict[int, np.ndarray] = {}
+        self.r0 = 0
+
+    def put(self, entries) -> None:
+        """Add COO entries ``(rows, cols, vals)``."""
+        self.rows.append(entries[0])
+        self.cols.append(entries[1])
+        self.vals.append(entries[2])
+
+    def bounds(self, lo: np.ndarray, hi: np.ndarray) -> None:
+        """The bounds of the next ``len(lo)`` rows (``r0`` moves past them)."""
+        self.lo.append(lo)
+        self.hi.append(hi)
+        self.r0 += len(lo)
+
+    def coef(self, values: np.ndarray, at: int = 0) -> np.ndarray:
+        """A coefficient row of ``q`` with ``values`` from position ``at``."""
+        c = np.zeros(self.n_q)
+        c[at : at + len(values)] = values
+        return c
+
+    def matrices(self, n_var: int):
+        """``A`` (CSC), the constant bounds and the bounds' maps from ``q``."""
+        r0 = self.r0
+        A = sp.csc_matrix(
+            (np.concatenate(self.vals), (np.concatenate(self.rows), np.concatenate(self.cols))),
+            shape=(r0, n_var),
+        )
+        Lx, Ux = np.zeros((r0, self.n_q)), np.zeros((r0, self.n_q))
+        for r, c in self.lo_x.items():
+            Lx[r] = c
+        for r, c in self.hi_x.items():
+            Ux[r] = c
+        return A, np.concatenate(self.lo), np.concatenate(self.hi), Lx, Ux
+
+
+def _hessian(problem: MPCProblem, nu: int, nx: int, blocks) -> sp.csc_matrix:
+    """``P`` of ``1/2 z'Pz``: the stage and terminal weights, slacks, cross and rate terms."""
+    sysm, cost, N = problem.system, problem.cost, problem.N
+    n, m = sysm.n_x, sysm.n_u
+    ns = sum(b.size for b in blocks)
+    Qe, Re, Ne = problem.weights
+    P_term = np.zeros((n, n)) if cost.P is None else cost.P
+    blocks_P = [sp.kron(sp.identity(N), sp.csr_matrix(Re))]
+    if N > 1:
+        blocks_P.append(sp.kron(sp.identity(N - 1), sp.csr_matrix(Qe)))
+    blocks_P.append(sp.csr_matrix(P_term))
+    if ns:
+        blocks_P.append(sp.diags(np.concatenate([np.full(b.size, b.l2) for b in blocks])))
+    P = 2.0 * sp.block_diag(blocks_P, format="csc")
+    extra = []
+    if np.any(Ne) and N > 1:  # 2 x(i)'Ne u(i), i = 1 .. N-1 (x(0) is a parameter)
+        r, c, v = _tiled(2.0 * Ne, N - 1, nu, n, m, m)  # rows x(i), columns u(i)
+        extra.append(sp.csc_matrix((v, (r, c)), shape=P.shape))
+        extra.append(sp.csc_matrix((v, (c, r)), shape=P.shape))
+    if cost.Rdu is not None:
+        S = cost.Rdu
+        d = np.full(N, 4.0)
+        d[-1] = 2.0
+        extra.append(sp.kron(sp.diags(d), sp.csr_matrix(S)))
+        if N > 1:
+            off = sp.kron(sp.diags(np.ones(N - 1), -1), sp.csr_matrix(-2.0 * S))
+            extra += [off, off.T]
+        extra = [
+            e if e.shape == P.shape else sp.block_diag([e, sp.csc_matrix((nx + ns, nx + ns))])
+            for e in extra
+        ]
+    for e in extra:
+        P = P + e
+    P = P.tocsc()
+    P.eliminate_zeros()
+    return P
+
+
+def _dynamics_and_input_rows(rb: _Rows, problem: MPCProblem) -> None:
+    """The dynamics (``x(0) = x0`` moved to the bounds), the input box, polytopes and rates."""
+    A, B, N = problem.system.A, problem.system.B, problem.N
+    n, m = problem.system.n_x, problem.system.n_u
+    nu, nx = N * m, N * n
+    cons = problem.constraints
+    # dynamics: x(i+1) - A x(i) - B u(i) = 0
+    rb.put(_tiled(np.eye(n), N, 0, n, nu, n))
+    rb.put(_tiled(-B, N, 0, n, 0, m))
+    if N > 1:
+        rb.put(_tiled(-A, N - 1, n, n, nu, n))
+    for a in range(n):
+        rb.lo_x[a] = rb.hi_x[a] = rb.coef(A[a])
+    rb.bounds(np.zeros(nx), np.zeros(nx))
+    if cons.inputs is not None:
+        rb.put(_tiled(np.eye(m), N, rb.r0, m, 0, m))
+        rb.bounds(
+            np.tile(cons.inputs.lower, N).astype(float),
+            np.tile(cons.inputs.upper, N).astype(float),
+        )
+    for poly in cons.input_polytopes:
+        p = poly.G.shape[0]
+        rb.put(_tiled(poly.G, N, rb.r0, p, 0, m))
+        rb.bounds(np.full(N * p, -np.inf), np.tile(poly.g, N).astype(float))
+    if cons.input_rates is not None:  # lower <= u(i) - u(i-1) <= upper, u(-1) in q
+        r0 = rb.r0
+        rb.put(_tiled(np.eye(m), N, r0, m, 0, m))
+        if N > 1:
+            rb.put(_tiled(-np.eye(m), N - 1, r0 + m, m, 0, m))
+        for j in range(m):
+            rb.lo_x[r0 + j] = rb.hi_x[r0 + j] = rb.coef(np.ones(1), n + j)
+        rb.bounds(
+            np.tile(cons.input_rates.lower, N).astype(float),
+            np.tile(cons.input_rates.upper, N).astype(float),
+        )
+
+
+def _state_rows(rb: _Rows, problem: MPCProblem, soft_col: dict) -> None:
+    """The state polytopes, the CBF conditions and the output polytopes up to their horizons."""
+    A, B, N = problem.system.A, problem.system.B, problem.N
+    n, m = problem.system.n_x, problem.system.n_u
+    nu = N * m
+    cons = problem.constraints
+
+    def slack(group, first_row: int, count: int, sign: float) -> None:
+        b = soft_col.get(group.name) if getattr(group, "soft", None) is not None else None
+        if b is not None and count:
+            rb.put(
+                (
+                    np.arange(first_row, first_row + count),
+                    np.arange(b.start, b.start + count),
+                    np.full(count, sign),
+                )
+            )
+
+    ph, bh, oh = cons.split(problem.horizons)
+    for poly, hor in zip(cons.state_polytopes, ph, strict=True):
+        p = poly.H.shape[0]
+        if hor:
+            rb.put(_tiled(poly.H, hor, rb.r0, p, nu, n))
+        slack(poly, rb.r0, hor * p, -1.0)
+        rb.bounds(np.full(hor * p, -np.inf), np.tile(poly.h, hor).astype(float))
+    for bar, hor in zip(cons.barriers, bh, strict=True):
+        if isinstance(bar, RelaxedCBF) and hor:
+            raise ConfigurationError(
+                f"{bar.name}: a relaxed CBF's lifted omegas are built by the condensed QP"
+                " only; choose a condensed solver (solver='daqp' or 'qpmad')"
+            )
+        cv, dv, gamma = cbf_condition(bar, A, B)  # psi_{r-1} of a higher-order CBF
+        keep = 1.0 - gamma
+        r0 = rb.r0
+        # c x(i+1) - (1 - gamma) c x(i) >= -gamma d, i = 0 .. hor-1 (x(0) = x0 in the bound)
+        if hor:
+            rb.put(_tiled(cv[None, :], hor, r0, 1, nu, n))
+        if hor > 1:
+            rb.put(_tiled(-keep * cv[None, :], hor - 1, r0 + 1, 1, nu, n))
+        if hor:
+            rb.lo_x[r0] = rb.coef(keep * cv)
+        slack(bar, r0, hor, 1.0)
+        rb.bounds(np.full(hor, -gamma * dv), np.full(hor, np.inf))
+    if cons.output_polytopes:
+        C, D = problem.outputs.C, problem.outputs.D_matrix(m)
+    for poly, hor in zip(cons.output_polytopes, oh, strict=True):
+        p = poly.H.shape[0]
+        if hor:  # H (C x(i) + D u(i)) <= h, i = 1 .. hor (hor <= N - 1 when D != 0)
+            rb.put(_tiled(poly.H @ C, hor, rb.r0, p, nu, n))
+            if np.any(D):
+                rb.put(_tiled(poly.H @ D, hor, rb.r0, p, m, m))
+        slack(poly, rb.r0, hor * p, -1.0)
+        rb.bounds(np.full(hor * p, -np.inf), np.tile(poly.h, hor).astype(float))
+
+
 class SparseQP:
     """The sparse (states kept) QP of an :class:`~chmpc.model.problem.MPCProblem`.
 
@@ -71,173 +253,33 @@ class SparseQP:
     @no_overflow("problem")
     def __init__(self, problem: MPCProblem):
         self.problem = problem
-        sysm, cost, cons = problem.system, problem.cost, problem.constraints
-        A, B, N = sysm.A, sysm.B, problem.N
-        n, m = sysm.n_x, sysm.n_u
+        sysm = problem.system
+        n, m, N = sysm.n_x, sysm.n_u, problem.N
         nu, nx = N * m, N * n
         self.n_inputs = nu
         self.layout = lay = theta_layout(problem)
         self.soft_blocks = blocks = soft_blocks(problem, nu + nx)
         ns = sum(b.size for b in blocks)
         self.n_var = nu + nx + ns
-        Qe, Re, Ne = problem.weights
-        P_term = np.zeros((n, n)) if cost.P is None else cost.P
-        blocks_P = [sp.kron(sp.identity(N), sp.csr_matrix(Re))]
-        if N > 1:
-            blocks_P.append(sp.kron(sp.identity(N - 1), sp.csr_matrix(Qe)))
-        blocks_P.append(sp.csr_matrix(P_term))
-        if ns:
-            blocks_P.append(sp.diags(np.concatenate([np.full(b.size, b.l2) for b in blocks])))
-        P = 2.0 * sp.block_diag(blocks_P, format="csc")
-        extra = []
-        if np.any(Ne) and N > 1:  # 2 x(i)'Ne u(i), i = 1 .. N-1 (x(0) is a parameter)
-            r, c, v = _tiled(2.0 * Ne, N - 1, nu, n, m, m)  # rows x(i), columns u(i)
-            extra.append(sp.csc_matrix((v, (r, c)), shape=P.shape))
-            extra.append(sp.csc_matrix((v, (c, r)), shape=P.shape))
-        if cost.Rdu is not None:
-            S = cost.Rdu
-            d = np.full(N, 4.0)
-            d[-1] = 2.0
-            extra.append(sp.kron(sp.diags(d), sp.csr_matrix(S)))
-            if N > 1:
-                off = sp.kron(sp.diags(np.ones(N - 1), -1), sp.csr_matrix(-2.0 * S))
-                extra += [off, off.T]
-            extra = [
-                e if e.shape == P.shape else sp.block_diag([e, sp.csc_matrix((nx + ns, nx + ns))])
-                for e in extra
-            ]
-        for e in extra:
-            P = P + e
-        self.P = P.tocsc()
-        self.P.eliminate_zeros()
-
-        rows, cols, vals = [], [], []
-        n_q = n + lay.n_up
-        lo, hi, lo_x, hi_x = [], [], {}, {}  # lo_x / hi_x: row -> (n_q,) coefficient of q
-        r0 = 0
-
-        def put(entries):
-            rows.append(entries[0])
-            cols.append(entries[1])
-            vals.append(entries[2])
-
-        # dynamics: x(i+1) - A x(i) - B u(i) = 0, with x(0) = x0 moved to the bounds
-        put(_tiled(np.eye(n), N, 0, n, nu, n))
-        put(_tiled(-B, N, 0, n, 0, m))
-        if N > 1:
-            put(_tiled(-A, N - 1, n, n, nu, n))
-        lo.append(np.zeros(nx))
-        hi.append(np.zeros(nx))
-        for a in range(n):
-            coef = np.zeros(n_q)
-            coef[:n] = A[a]
-            lo_x[a] = hi_x[a] = coef
-        r0 = nx
-        if cons.inputs is not None:
-            put(_tiled(np.eye(m), N, r0, m, 0, m))
-            lo.append(np.tile(cons.inputs.lower, N).astype(float))
-            hi.append(np.tile(cons.inputs.upper, N).astype(float))
-            r0 += nu
-        for poly in cons.input_polytopes:
-            p = poly.G.shape[0]
-            put(_tiled(poly.G, N, r0, p, 0, m))
-            lo.append(np.full(N * p, -np.inf))
-            hi.append(np.tile(poly.g, N).astype(float))
-            r0 += N * p
-        if cons.input_rates is not None:  # lower <= u(i) - u(i-1) <= upper, u(-1) in q
-            put(_tiled(np.eye(m), N, r0, m, 0, m))
-            if N > 1:
-                put(_tiled(-np.eye(m), N - 1, r0 + m, m, 0, m))
-            lo.append(np.tile(cons.input_rates.lower, N).astype(float))
-            hi.append(np.tile(cons.input_rates.upper, N).astype(float))
-            for j in range(m):
-                coef = np.zeros(n_q)
-                coef[n + j] = 1.0
-                lo_x[r0 + j] = hi_x[r0 + j] = coef
-            r0 += nu
-        soft_col = {b.name: b for b in blocks}
-
-        def slack(group, first_row: int, count: int, sign: float) -> None:
-            b = soft_col.get(group.name) if getattr(group, "soft", None) is not None else None
-            if b is not None and count:
-                put(
-                    (
-                        np.arange(first_row, first_row + count),
-                        np.arange(b.start, b.start + count),
-                        np.full(count, sign),
-                    )
-                )
-
-        ph, bh, oh = cons.split(problem.horizons)
-        for poly, hor in zip(cons.state_polytopes, ph, strict=True):
-            p = poly.H.shape[0]
-            if hor:
-                put(_tiled(poly.H, hor, r0, p, nu, n))
-            slack(poly, r0, hor * p, -1.0)
-            lo.append(np.full(hor * p, -np.inf))
-            hi.append(np.tile(poly.h, hor).astype(float))
-            r0 += hor * p
-        for bar, hor in zip(cons.barriers, bh, strict=True):
-            if isinstance(bar, RelaxedCBF) and hor:
-                raise ConfigurationError(
-                    f"{bar.name}: a relaxed CBF's lifted omegas are built by the condensed QP"
-                    " only; choose a condensed solver (solver='daqp' or 'qpmad')"
-                )
-            cv, dv, gamma = cbf_condition(bar, A, B)  # psi_{r-1} of a higher-order CBF
-            keep = 1.0 - gamma
-            # c x(i+1) - (1 - gamma) c x(i) >= -gamma d, i = 0 .. hor-1 (x(0) = x0 in the bound)
-            if hor:
-                put(_tiled(cv[None, :], hor, r0, 1, nu, n))
-            if hor > 1:
-                put(_tiled(-keep * cv[None, :], hor - 1, r0 + 1, 1, nu, n))
-            if hor:
-                coef = np.zeros(n_q)
-                coef[:n] = keep * cv
-                lo_x[r0] = coef
-            slack(bar, r0, hor, 1.0)
-            lo.append(np.full(hor, -gamma * dv))
-            hi.append(np.full(hor, np.inf))
-            r0 += hor
-        if cons.output_polytopes:
-            C, D = problem.outputs.C, problem.outputs.D_matrix(m)
-        for poly, hor in zip(cons.output_polytopes, oh, strict=True):
-            p = poly.H.shape[0]
-            if hor:  # H (C x(i) + D u(i)) <= h, i = 1 .. hor (hor <= N - 1 when D != 0)
-                put(_tiled(poly.H @ C, hor, r0, p, nu, n))
-                if np.any(D):
-                    put(_tiled(poly.H @ D, hor, r0, p, m, m))
-            slack(poly, r0, hor * p, -1.0)
-            lo.append(np.full(hor * p, -np.inf))
-            hi.append(np.tile(poly.h, hor).astype(float))
-            r0 += hor * p
-        for term in cons.terminal_polytopes:  # H x(N) <= h
+        self.P = _hessian(problem, nu, nx, blocks)
+        rb = _Rows(n + lay.n_up)
+        _dynamics_and_input_rows(rb, problem)
+        _state_rows(rb, problem, {b.name: b for b in blocks})
+        for term in problem.constraints.terminal_polytopes:  # H x(N) <= h
             q = term.H.shape[0]
-            put(_tiled(term.H, 1, r0, q, nu + (N - 1) * n, n))
-            lo.append(np.full(q, -np.inf))
-            hi.append(term.h.astype(float))
-            r0 += q
+            rb.put(_tiled(term.H, 1, rb.r0, q, nu + (N - 1) * n, n))
+            rb.bounds(np.full(q, -np.inf), term.h.astype(float))
         if ns:  # s >= 0
-            put(_tiled(np.eye(ns), 1, r0, ns, nu + nx, ns))
-            lo.append(np.zeros(ns))
-            hi.append(np.full(ns, np.inf))
-            r0 += ns
-        self.A = sp.csc_matrix(
-            (np.concatenate(vals), (np.concatenate(rows), np.concatenate(cols))),
-            shape=(r0, self.n_var),
-        )
-        self.l0, self.u0 = np.concatenate(lo), np.concatenate(hi)
-        self.Lx, self.Ux = np.zeros((r0, n_q)), np.zeros((r0, n_q))
-        for r, coef in lo_x.items():
-            self.Lx[r] = coef
-        for r, coef in hi_x.items():
-            self.Ux[r] = coef
+            rb.put(_tiled(np.eye(ns), 1, rb.r0, ns, nu + nx, ns))
+            rb.bounds(np.zeros(ns), np.full(ns, np.inf))
+        self.A, self.l0, self.u0, self.Lx, self.Ux = rb.matrices(self.n_var)
         self.q = np.zeros(self.n_var)
         col = nu + nx
         for b in blocks:
             self.q[col : col + b.size] = b.l1
             col += b.size
         # the linear term depends on theta with rates, a reference or a cross weight C'QyD
-        self.Qp = None if lay.plain and not np.any(Ne) else self._linear_map()
+        self.Qp = None if lay.plain and not np.any(problem.weights[2]) else self._linear_map()
 
     def _linear_map(self):
         """``q(theta) = Qp @ theta`` (sparse): targets, ``x0`` cross term and ``u(-1)``."""
