@@ -235,47 +235,11 @@ def _compute_point(
             solves += res.T + (1 if res.failure is not None else 0)
             solve_s = float(res.solve_times.sum())
             VN0 = res.open_loop_value
-            out.update(
-                status=res.status,
-                converged=res.converged,
-                T=res.T,
-                J=_finite(res.J),
-                V_N0=_finite(res.open_loop_value),
-                min_barrier=_finite(res.min_barrier),
-                max_state_violation=_finite(res.max_state_violation),
-                safe=res.safe,
-                failure_step=None if res.failure is None else int(res.failure["step"]),
-                iterations=int(res.iterations.sum()),
-            )
+            out.update(_loop_fields(res))
             if params["certificate"]:
                 cert = analyze(ctrl, res, samples=params["certificate_samples"])
                 solves += cert.solves
-                out.update(
-                    cert_beta=_finite(cert.beta),
-                    cert_alpha=_finite(cert.alpha),
-                    cert_bound=_finite(cert.bound),
-                    cert_beta_trajectory=_finite(cert.beta_trajectory),
-                    cert_theorem_applies=cert.theorem_applies,
-                    cert_alpha_J_le_VN=cert.alpha_J_le_VN,
-                    cert_stability_M=cert.stability_constraint_horizon,
-                    cert_bound_reason=cert.bound_reason,
-                    cert_samples=cert.samples,
-                    cert_M_eff=cert.M_eff,
-                    cert_uncovered=cert.uncovered,
-                )
-                sharp = cert.per_inequality
-                if sharp is not None:
-                    out.update(
-                        cert_sharp_alpha=_finite(sharp.alpha),
-                        cert_sharp_bound=_finite(sharp.bound),
-                        cert_sharp_M_eff=sharp.M_eff,
-                    )
-                post, brk = cert.a_posteriori, cert.bracket
-                if post is not None:
-                    out.update(post_alpha=_finite(post.alpha), post_bound=_finite(post.bound))
-                if brk is not None:
-                    ratio = brk.ratio if brk.applies else None  # a bound only where it applies
-                    out.update(full_V=_finite(brk.V_full), full_ratio=_finite(ratio))
+                out.update(_certificate_fields(cert))
         if params["state_certificate"]:
             if not params["closed_loop"]:
                 ctrl.reset()
@@ -284,18 +248,70 @@ def _compute_point(
                 VN0 = sol.value if sol.ok else None
             cert = analyze_states(ctrl, x0[None, :])
             solves += cert.solves
-            out.update(
-                state_beta=_finite(cert.beta),
-                state_beta_row=None if cert.beta_argmax is None else int(cert.beta_argmax[0]),
-                state_VN=_finite(VN0),
-                state_values_computed=bool(cert.hypotheses.get("values computed", False)),
-                state_excluded=len(cert.excluded),
-                state_uncovered=cert.uncovered,
-                state_entries=_entries_json(cert.extras.get("entries")),
-            )
+            out.update(_state_certificate_fields(cert, VN0))
     except ChmpcError as exc:
         out = {"status": "error", "error": " ".join(str(exc).split())}
     return PointResult(**base, **out, solves=solves), solve_s
+
+
+def _loop_fields(res) -> dict[str, Any]:
+    """The closed loop's columns of a point."""
+    return dict(
+        status=res.status,
+        converged=res.converged,
+        T=res.T,
+        J=_finite(res.J),
+        V_N0=_finite(res.open_loop_value),
+        min_barrier=_finite(res.min_barrier),
+        max_state_violation=_finite(res.max_state_violation),
+        safe=res.safe,
+        failure_step=None if res.failure is None else int(res.failure["step"]),
+        iterations=int(res.iterations.sum()),
+    )
+
+
+def _certificate_fields(cert) -> dict[str, Any]:
+    """The closed loop's certificate columns (Theorem 1, the sharp form, a posteriori, bracket)."""
+    out: dict[str, Any] = dict(
+        cert_beta=_finite(cert.beta),
+        cert_alpha=_finite(cert.alpha),
+        cert_bound=_finite(cert.bound),
+        cert_beta_trajectory=_finite(cert.beta_trajectory),
+        cert_theorem_applies=cert.theorem_applies,
+        cert_alpha_J_le_VN=cert.alpha_J_le_VN,
+        cert_stability_M=cert.stability_constraint_horizon,
+        cert_bound_reason=cert.bound_reason,
+        cert_samples=cert.samples,
+        cert_M_eff=cert.M_eff,
+        cert_uncovered=cert.uncovered,
+    )
+    sharp = cert.per_inequality
+    if sharp is not None:
+        out.update(
+            cert_sharp_alpha=_finite(sharp.alpha),
+            cert_sharp_bound=_finite(sharp.bound),
+            cert_sharp_M_eff=sharp.M_eff,
+        )
+    post, brk = cert.a_posteriori, cert.bracket
+    if post is not None:
+        out.update(post_alpha=_finite(post.alpha), post_bound=_finite(post.bound))
+    if brk is not None:
+        ratio = brk.ratio if brk.applies else None  # a bound only where it applies
+        out.update(full_V=_finite(brk.V_full), full_ratio=_finite(ratio))
+    return out
+
+
+def _state_certificate_fields(cert, VN0) -> dict[str, Any]:
+    """The columns of the certificate at the start alone (``analyze_states``)."""
+    return dict(
+        state_beta=_finite(cert.beta),
+        state_beta_row=None if cert.beta_argmax is None else int(cert.beta_argmax[0]),
+        state_VN=_finite(VN0),
+        state_values_computed=bool(cert.hypotheses.get("values computed", False)),
+        state_excluded=len(cert.excluded),
+        state_uncovered=cert.uncovered,
+        state_entries=_entries_json(cert.extras.get("entries")),
+    )
 
 
 def _entries_json(entries: dict | None) -> str | None:
