@@ -250,17 +250,7 @@ def run_uncertain(
     stepper = make() if callable(make) else None
     steps = None
     gw, gv = loop_generators(seed)
-    # the realisations: drawn at once, or (functions) filled in step by step
-    W = V = draw_w = draw_v = None
-    if disturbance is not None:
-        W = disturbance.realize(gw, max_steps, "disturbance")
-        if W is None:
-            W, draw_w = np.zeros((max_steps, n)), disturbance.draw
-    if noise is not None:
-        V = noise.realize(gv, max_steps + 1, "measurement_noise")
-        if V is None:
-            V, draw_v = np.zeros((max_steps + 1, n)), noise.draw
-            V[0] = _finite(draw_v(0, x0.copy(), None, gv), n, "measurement_noise", 0)
+    W, draw_w, V, draw_v = _realizations(disturbance, noise, gw, gv, max_steps, x0)
 
     X = np.empty((max_steps + 1, n))
     X[0] = x0
@@ -312,12 +302,37 @@ def run_uncertain(
         "measured_states": None if noise is None else rec.states,
         "disturbances": None if W is None else W[:T].copy(),
         "measurement_noise": None if V is None else V[: T + 1].copy(),
-        "uncertainty": {
-            "plant": None if plant is None else plant.description,
-            "disturbance": None if disturbance is None else disturbance.describe(),
-            "measurement_noise": None if noise is None else noise.describe(),
-            "seed": seed,
-        },
+        "uncertainty": _description(plant, disturbance, noise, seed),
         "seed": seed,
     }
     return UncertainRun(rec, X[: T + 1].copy(), T, converged, failure, fields)
+
+
+def _realizations(disturbance, noise, gw, gv, max_steps: int, x0: np.ndarray):
+    """``W, draw_w, V, draw_v``: the disturbance and noise realisations of one loop.
+
+    Drawn at once, or (functions) zeros that ``draw_w`` / ``draw_v`` fill in step by step
+    (``V[0]`` is drawn here).
+    """
+    n = x0.shape[0]
+    W = V = draw_w = draw_v = None
+    if disturbance is not None:
+        W = disturbance.realize(gw, max_steps, "disturbance")
+        if W is None:
+            W, draw_w = np.zeros((max_steps, n)), disturbance.draw
+    if noise is not None:
+        V = noise.realize(gv, max_steps + 1, "measurement_noise")
+        if V is None:
+            V, draw_v = np.zeros((max_steps + 1, n)), noise.draw
+            V[0] = _finite(draw_v(0, x0.copy(), None, gv), n, "measurement_noise", 0)
+    return W, draw_w, V, draw_v
+
+
+def _description(plant, disturbance, noise, seed) -> dict:
+    """What the result's ``uncertainty`` field says of the run."""
+    return {
+        "plant": None if plant is None else plant.description,
+        "disturbance": None if disturbance is None else disturbance.describe(),
+        "measurement_noise": None if noise is None else noise.describe(),
+        "seed": seed,
+    }
