@@ -38,7 +38,7 @@ from chmpc.certificates.value_functions import (
     stage_cost_of,
 )
 
-__all__ = ["DENOMINATOR_TOL", "ValueTable", "RatioEvaluator", "HOW"]
+__all__ = ["DENOMINATOR_TOL", "ValueTable", "RatioEvaluator", "HOW", "HOW_NAMES"]
 
 DENOMINATOR_TOL = 1e-10
 """Entries whose denominator (``V_Ñ`` or ``l(x, mu_n(x))``) is below this times a scale
@@ -47,6 +47,11 @@ from the solver: near the origin the ratios are 0/0 and dominated by solver tole
 are evaluated in closed form where that is exact, and are otherwise reported as uncovered."""
 
 HOW = ("solver", "closed form", "trivial", "uncovered", "failed")
+"""How an entry was evaluated (module docstring); the codes of :meth:`RatioEvaluator.ratio_codes`
+index this tuple."""
+SOLVER, CLOSED_FORM, TRIVIAL, UNCOVERED, FAILED = range(len(HOW))
+HOW_NAMES = np.array(HOW, dtype=object)
+"""``HOW_NAMES[codes]``: the names of an array of codes."""
 
 
 @dataclass
@@ -159,11 +164,6 @@ class RatioEvaluator:
             return True
         return self.tails.optimum_is_feasible(self.ev.tail(n), x)
 
-    def _feasible_many(self, X: np.ndarray, n: int) -> np.ndarray:
-        if n == 0:
-            return np.ones(X.shape[0], dtype=bool)
-        return self.tails.feasible_many(self.ev.tail(n), X)
-
     def ratio(self, kind: str, n: int, x: np.ndarray, num: float, den: float) -> tuple[float, str]:
         """``(num / den - 1, how)`` for condition ``kind`` ("7a": n is Ñ; "7b": n is n) at ``x``.
 
@@ -185,49 +185,70 @@ class RatioEvaluator:
                 return self.tails.ratio_7a(x, n) - 1.0, "closed form"
         return math.nan, "uncovered"
 
-    def _near_target(self, kind: str, n: int, Xs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`ratio` of entries below the tolerance at the rows ``Xs``, all of horizon ``n``."""
-        vals = np.full(Xs.shape[0], np.nan)
-        how = np.full(Xs.shape[0], "uncovered", dtype=object)
-        zero = ~(Xs - self.tails.x_s).any(axis=1)
-        vals[zero], how[zero] = 0.0, "trivial"
-        rest, Xr = np.flatnonzero(~zero), Xs[~zero]
-        if kind == "7b":
-            feas = self._feasible_many(Xr, n)
-            cf = self.tails.ratio_7b_many(Xr[feas], n) - 1.0 if feas.any() else []
-        else:
-            feas = self._feasible_many(Xr, n) & self._feasible_many(Xr, n + 1)
-            cf = self.tails.ratio_7a_many(Xr[feas], n) - 1.0 if feas.any() else []
-        vals[rest[feas]], how[rest[feas]] = cf, "closed form"
-        return vals, how
-
     def ratio_many(
         self, kind: str, n, X: np.ndarray, num: np.ndarray, den: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`ratio` for many entries at once: ``(values, hows)`` of the rows of ``X``.
 
-        ``n`` is one horizon or an array of one per row.  Entries with a denominator at or
-        above the tolerance are formed in one pass; the others go through :meth:`ratio`.
+        ``n`` is one horizon or an array of one per row (see :meth:`ratio_codes`).
+        """
+        num = np.asarray(num, dtype=float)
+        is_7a = np.full(num.shape, kind == "7a")
+        vals, codes = self.ratio_codes(is_7a, n, X, num, den)
+        return vals, HOW_NAMES[codes]
+
+    def ratio_codes(
+        self, is_7a: np.ndarray, n, X: np.ndarray, num: np.ndarray, den: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`ratio` of entries of both conditions at once: values and codes into :data:`HOW`.
+
+        Entry ``i`` is (7a) with ``Ñ = n[i]`` where ``is_7a[i]``, else (7b) with ``n[i]``, at
+        ``X[i]``.  Entries with a denominator at or above the tolerance are formed in one
+        pass; those below it near the target in closed form, in one pass for all horizons
+        (:meth:`UnconstrainedTails.feasible_where` and ``ratios_where``): each entry is what
+        :meth:`ratio` gives it.
         """
         num = np.asarray(num, dtype=float)
         den = np.asarray(den, dtype=float)
         ns = np.broadcast_to(np.asarray(n), num.shape)
         vals = np.full(num.shape, np.nan)
-        how = np.full(num.shape, "solver", dtype=object)
+        codes = np.zeros(num.shape, dtype=np.int8)
         fin = np.isfinite(num) & np.isfinite(den)
         big = fin & (den >= self.tol_abs) & (den > 0)
         with np.errstate(divide="ignore", invalid="ignore"):
             vals[big] = num[big] / den[big] - 1.0
         vals[~fin] = math.inf
-        how[~fin] = "failed"
+        codes[~fin] = FAILED
         small = np.flatnonzero(fin & ~big)
-        if small.size and self.tails is not None:
-            # near the target, in closed form where the unconstrained optimum is feasible;
-            # one pass per horizon among the small entries
-            for nv in np.unique(ns[small]).tolist():
-                idx = small[ns[small] == nv]
-                vals[idx], how[idx] = self._near_target(kind, int(nv), X[idx])
-            return vals, how
-        for i in small:
-            vals[i], how[i] = self.ratio(kind, int(ns[i]), X[i], float(num[i]), float(den[i]))
-        return vals, how
+        if not small.size:
+            return vals, codes
+        if self.tails is None:
+            for i in small:
+                kind = "7a" if is_7a[i] else "7b"
+                vals[i], how = self.ratio(kind, int(ns[i]), X[i], float(num[i]), float(den[i]))
+                codes[i] = HOW.index(how)
+            return vals, codes
+        vals[small], codes[small] = self._near_target(is_7a[small], ns[small], X[small])
+        return vals, codes
+
+    def _near_target(
+        self, is_7a: np.ndarray, ns: np.ndarray, Xs: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`ratio` of entries below the tolerance at the rows ``Xs`` (both conditions)."""
+        vals = np.full(Xs.shape[0], np.nan)
+        codes = np.full(Xs.shape[0], UNCOVERED, dtype=np.int8)
+        zero = ~(Xs - self.tails.x_s).any(axis=1)
+        vals[zero], codes[zero] = 0.0, TRIVIAL
+        rest = np.flatnonzero(~zero)
+        if not rest.size:
+            return vals, codes
+        Xr, nr, ar = Xs[rest], ns[rest], is_7a[rest]
+        # (7b) needs the n-step tail's optimum unconstrained at x, (7a) the n- and (n+1)-step's
+        tail = self.ev.tail
+        feas = self.tails.feasible_where(tail, nr, Xr)
+        if ar.any():
+            feas[ar] &= self.tails.feasible_where(tail, nr[ar] + 1, Xr[ar])
+        if feas.any():
+            vals[rest[feas]] = self.tails.ratios_where(ar[feas], nr[feas], Xr[feas]) - 1.0
+            codes[rest[feas]] = CLOSED_FORM
+        return vals, codes

@@ -53,6 +53,8 @@ class UnconstrainedTails:
         xs = getattr(cost, "x_s", None)
         self.x_s = np.zeros(Q.shape[0]) if xs is None else np.asarray(xs, dtype=float)
         self._maps: dict[int, tuple] = {}
+        self._sure: dict[int, tuple] = {}
+        self._stack: np.ndarray | None = None
         self._stage: dict[int, np.ndarray] = {}
         self.P = [P]
         self.K: list[np.ndarray | None] = [None]
@@ -132,6 +134,95 @@ class UnconstrainedTails:
             maps = (controller, qp, gain, rows, theta)
             self._maps[id(controller)] = maps
         return maps
+
+    def _sure_constant(self, controller) -> float:
+        """``c`` with: ``|x|_inf c <= 1/2`` implies the unconstrained optimum is feasible at ``x``.
+
+        With ``U = gain x`` and the rows ``rows x <= w``: ``|U_i| <= |gain_i|_1 |x|_inf`` and
+        ``|r_i| <= |rows_i|_1 |x|_inf``, so at half the distance to every bound (``lb < 0 < ub``,
+        ``w > 0``) each test of :meth:`feasible_many` passes with room for the round-off of
+        the products (a few ulps of ``|row|_1 |x|_inf``): the same decision, without the
+        products.  ``inf`` where a bound is not on the far side of the origin.
+        """
+        kept = self._sure.get(id(controller))
+        if kept is not None and kept[0] is controller:
+            return kept[1]
+        _, qp, gain, rows, _ = self._feasibility_maps(controller)
+        c = np.inf
+        if gain is not None:
+            parts = [0.0]
+            if qp.lb is not None:
+                reach = np.minimum(qp.ub, -qp.lb)
+                g1 = np.abs(gain).sum(axis=1)
+                with np.errstate(divide="ignore"):
+                    parts.append(float(np.max(np.where(g1 > 0, g1 / reach, 0.0), initial=0.0)))
+                if (reach <= 0).any():
+                    parts.append(np.inf)
+            if rows is not None:
+                r1 = np.abs(rows).sum(axis=1)
+                w = qp.w
+                if ((r1 > 0) & (w <= 0)).any() or ((r1 == 0) & (w < 0)).any():
+                    parts.append(np.inf)
+                else:
+                    with np.errstate(divide="ignore", invalid="ignore"):
+                        parts.append(float(np.max(np.where(r1 > 0, r1 / w, 0.0), initial=0.0)))
+            c = max(parts)
+        self._sure[id(controller)] = (controller, c)
+        return c
+
+    def feasible_where(self, tail_of, ns: np.ndarray, X: np.ndarray) -> np.ndarray:
+        """:meth:`feasible_many` of each row ``X[k]`` with the ``ns[k]``-step tail, in one pass.
+
+        ``tail_of(n)`` gives the tail controller of ``n`` (``n = 0``: feasible).  Rows near
+        the origin are decided by :meth:`_sure_constant` (one product for all horizons); the
+        others by :meth:`feasible_many`, one pass per horizon among them.
+        """
+        ns = np.asarray(ns)
+        ok = ns == 0
+        if not X.shape[0]:
+            return ok
+        hs = np.unique(ns[~ok]).tolist()
+        if not hs:
+            return ok
+        consts = np.zeros(max(hs) + 1)
+        for h in hs:
+            consts[h] = self._sure_constant(tail_of(h))
+        xinf = np.abs(X).max(axis=1)
+        with np.errstate(invalid="ignore"):
+            sure = ~ok & (xinf * consts[ns] <= 0.5)
+        ok |= sure
+        rest = np.flatnonzero(~ok & (ns > 0))
+        if rest.size:
+            for h in np.unique(ns[rest]).tolist():
+                idx = rest[ns[rest] == h]
+                ok[idx] = self.feasible_many(tail_of(h), X[idx])
+        return ok
+
+    def ratios_where(self, is_7a: np.ndarray, ns: np.ndarray, X: np.ndarray) -> np.ndarray:
+        """:meth:`ratio_7a_many` (``is_7a``) or :meth:`ratio_7b_many` per row, in one pass.
+
+        The quadratic forms of every row's horizon are gathered (``P_n`` stacked with the
+        stage matrices): the same numbers as one pass per horizon.
+        """
+        if not X.shape[0]:
+            return np.zeros(0)
+        C = self._stacked()
+        top = len(self.P)
+        num_idx = np.where(is_7a, ns + 1, ns)
+        den_idx = np.where(is_7a, ns, top + ns)
+        D = self._directions(X)
+        num = np.einsum("ki,kij,kj->k", D, C[num_idx], D)
+        den = np.einsum("ki,kij,kj->k", D, C[den_idx], D)
+        return _quotients(num, den)
+
+    def _stacked(self) -> np.ndarray:
+        """``[P_0 .. P_N, S_0 .. S_N]`` (``S_n`` the stage matrix, ``S_0`` unused: zero)."""
+        C = self._stack
+        if C is None:
+            zero = np.zeros_like(self.Q)
+            S = [zero] + [self.stage_matrix(n) for n in range(1, len(self.P))]
+            C = self._stack = np.stack(self.P + S)
+        return C
 
     def feasible_many(self, controller, X: np.ndarray) -> np.ndarray:
         """:meth:`optimum_is_feasible` at each row of ``X`` (K, n): a boolean array.

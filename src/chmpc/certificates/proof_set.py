@@ -28,7 +28,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from chmpc.certificates.beta import RatioEvaluator
+from chmpc.certificates.beta import FAILED, RatioEvaluator
 from chmpc.certificates.value_functions import ValueFunctionEvaluator, stage_cost_of
 from chmpc.control.status import SolveStatus
 
@@ -48,8 +48,8 @@ class ProofSetData:
         Column ``j``: (7b) with ``n = N-1-j`` at ``z_j`` of step ``k``.
     pred_7a : ndarray (T, M_max)
         Column ``M' - 1``: (7a) with ``Ñ' = N - M'`` at ``z_{M'-1}`` of step ``k``.
-    how_loop, how_7b, how_7a : ndarrays of str
-        How each entry was evaluated (:data:`chmpc.certificates.beta.HOW`).
+    how_loop, how_7b, how_7a : ndarrays of int8
+        How each entry was evaluated: indices into :data:`chmpc.certificates.beta.HOW`.
     Z : ndarray (T, M_max, n_x)
         ``z_0 .. z_{M_max-1}`` of every step (NaN where the prediction failed).
     V_N_final : float
@@ -127,6 +127,36 @@ def _terminal_costs(cost, Z: np.ndarray) -> np.ndarray:
     return np.array([cost.terminal(z) for z in Z])
 
 
+def _numerators_7a(ev, zs, ws, values, steps, M_max: int, failures: list) -> tuple[np.ndarray, int]:
+    """``V_{Ñ'+1}(z_{M'-1})`` for every ``M' <= M_max`` (columns), one pass per ``M'``.
+
+    ``M' = 1`` is ``V_N(x(k+1))`` from the loop; the others are solved in the loop's order (so
+    that the warm starts stay useful), with rates state by state.  Failed solves are ``inf``
+    and recorded in ``failures``.  Returns the numerators and the solves spent.
+    """
+    N = ev.problem.N
+    rates = bool(getattr(ev.problem, "has_rates", False))
+    nums = np.empty((zs.shape[0], M_max))
+    solves = 0
+    for Mp in range(1, M_max + 1):
+        Nt, zj = N - Mp, zs[:, Mp - 1]
+        if Mp == 1:
+            nums[:, 0] = values[steps + 1]
+            continue
+        if rates:  # V_{Ñ'+1}(z_{M'-1}, w_{M'-2}), state by state
+            batch = _solve_each(ev.tail(Nt + 1), zj, ws[:, Mp - 2])
+        else:
+            batch = ev.tail(Nt + 1).solve_many(zj)
+        solves += len(zj)
+        bad = ~np.isfinite(batch.value)
+        nums[:, Mp - 1] = np.where(bad, np.inf, batch.value)
+        for i in np.flatnonzero(bad):
+            failures.append(
+                {"step": int(steps[i]), "what": f"V_{Nt + 1}(z_{Mp - 1}) ({batch.status[i]})"}
+            )
+    return nums, solves
+
+
 def evaluate_proof_set(
     ev: ValueFunctionEvaluator,
     closed_loop,
@@ -138,7 +168,8 @@ def evaluate_proof_set(
     The predictions from ``x(1) .. x(T)`` are solved in one pass of the ``(N-1)``-step tail
     controller (``plan_many``), and the numerators of (7a) in one pass per ``M'``
     (``solve_many``), each in the loop's order so that the warm starts stay useful; the
-    ratios are formed for all steps at once.
+    ratios of every entry, all steps and horizons, are formed in one pass
+    (:meth:`~chmpc.certificates.beta.RatioEvaluator.ratio_codes`).
 
     Parameters
     ----------
@@ -171,10 +202,6 @@ def evaluate_proof_set(
         else:
             failures.append({"step": T, "what": f"V_N(x({T})) ({sol.status})"})
     values = np.append(np.asarray(closed_loop.values, dtype=float)[:T], V_N_final)
-    # (7b) with n = N at x(k)
-    loop_7b, how_loop = ratios.ratio_many(
-        "7b", N, X[:T], values[:T], np.asarray(closed_loop.stage_costs, dtype=float)[:T]
-    )
     # the (N-1)-step predictions from x(1) .. x(T)
     if not T:
         plans = None
@@ -186,12 +213,11 @@ def evaluate_proof_set(
     ok = np.array([s is SolveStatus.OPTIMAL for s in plans.status], dtype=bool) if T else []
     for k in np.flatnonzero(~np.asarray(ok, dtype=bool)):
         failures.append({"step": int(k), "what": f"V_{N - 1}(x({k + 1})) ({plans.status[k]})"})
+    # every entry in one ratio pass: (7b) with n = N at x(k), then those along the predictions
+    entries = [(False, np.full(T, N), X[:T], values[:T], closed_loop.stage_costs[:T])]
     Z = np.full((T, M_max, n_x), np.nan)
-    pred_7b = np.full((T, max(M_max - 1, 0)), np.inf)
-    pred_7a = np.full((T, M_max), np.inf)
-    how_7b = np.full(pred_7b.shape, "failed", dtype=object)
-    how_7a = np.full(pred_7a.shape, "failed", dtype=object)
-    if T and ok.any():
+    K = int(np.count_nonzero(ok)) if T else 0
+    if K:
         zs, ws = plans.states[ok, :N], plans.inputs[ok]  # z_0 .. z_{N-1}, w_0 .. w_{N-2}
         # with rates, w_{j-1} of each predicted state (w_{-1} = u(k), the input before z_0)
         wprev = np.concatenate([U[:T][ok][:, None, :], ws[:, :-1]], axis=1) if rates else None
@@ -201,46 +227,46 @@ def evaluate_proof_set(
             + _terminal_costs(cost, zs[:, N - 1])[:, None]
         )  # V_{N-1-j}(z_j)
         Z[ok] = zs[:, :M_max]
-        K, J = zs.shape[0], M_max - 1
-        if J:  # (7b) with n = N-1-j at z_j, all j in one pass
-            v, h = ratios.ratio_many(
-                "7b",
+        J = M_max - 1
+        # (7b) with n = N-1-j at z_j
+        entries.append(
+            (
+                False,
                 np.tile(N - 1 - np.arange(J), K),
                 zs[:, :J].reshape(K * J, n_x),
                 tail[:, :J].reshape(-1),
                 stage[:, :J].reshape(-1),
             )
-            pred_7b[ok], how_7b[ok] = v.reshape(K, J), h.reshape(K, J)
-        steps = np.flatnonzero(ok)
-        nums = np.empty((K, M_max))
-        for Mp in range(1, M_max + 1):  # the numerators of (7a), one pass per M'
-            Nt, zj = N - Mp, zs[:, Mp - 1]
-            if Mp == 1:
-                num = values[steps + 1]
-            else:
-                if rates:  # V_{Ñ'+1}(z_{M'-1}, w_{M'-2}), state by state
-                    batch = _solve_each(ev.tail(Nt + 1), zj, ws[:, Mp - 2])
-                else:
-                    batch = ev.tail(Nt + 1).solve_many(zj)
-                solves += len(zj)
-                num = np.where(np.isfinite(batch.value), batch.value, np.inf)
-                for i in np.flatnonzero(~np.isfinite(batch.value)):
-                    failures.append(
-                        {
-                            "step": int(steps[i]),
-                            "what": f"V_{Nt + 1}(z_{Mp - 1}) ({batch.status[i]})",
-                        }
-                    )
-            nums[:, Mp - 1] = num
-        # (7a) with Ñ' = N - M' at z_{M'-1}, all M' in one pass
-        v, h = ratios.ratio_many(
-            "7a",
-            np.tile(N - np.arange(1, M_max + 1), K),
-            zs[:, :M_max].reshape(K * M_max, n_x),
-            nums.reshape(-1),
-            tail[:, :M_max].reshape(-1),
         )
-        pred_7a[ok], how_7a[ok] = v.reshape(K, M_max), h.reshape(K, M_max)
+        nums, n_solves = _numerators_7a(ev, zs, ws, values, np.flatnonzero(ok), M_max, failures)
+        solves += n_solves
+        # (7a) with Ñ' = N - M' at z_{M'-1}
+        entries.append(
+            (
+                True,
+                np.tile(N - np.arange(1, M_max + 1), K),
+                zs[:, :M_max].reshape(K * M_max, n_x),
+                nums.reshape(-1),
+                tail[:, :M_max].reshape(-1),
+            )
+        )
+    sizes = [e[1].size for e in entries]
+    v, h = ratios.ratio_codes(
+        np.repeat([e[0] for e in entries], sizes),
+        np.concatenate([e[1] for e in entries]),
+        np.concatenate([e[2] for e in entries]),
+        np.concatenate([np.asarray(e[3], dtype=float) for e in entries]),
+        np.concatenate([np.asarray(e[4], dtype=float) for e in entries]),
+    )
+    loop_7b, how_loop = v[:T], h[:T]
+    pred_7b = np.full((T, max(M_max - 1, 0)), np.inf)
+    pred_7a = np.full((T, M_max), np.inf)
+    how_7b = np.full(pred_7b.shape, FAILED, dtype=np.int8)
+    how_7a = np.full(pred_7a.shape, FAILED, dtype=np.int8)
+    if K:
+        i, j = T, T + sizes[1]
+        pred_7b[ok], how_7b[ok] = v[i:j].reshape(K, M_max - 1), h[i:j].reshape(K, M_max - 1)
+        pred_7a[ok], how_7a[ok] = v[j:].reshape(K, M_max), h[j:].reshape(K, M_max)
     return ProofSetData(
         T,
         M_max,
