@@ -27,6 +27,7 @@ from chmpc.certificates.certificate import Certificate
 from chmpc.certificates.loop_checks import OWN_LOOP_RTOL, check_loop, check_own_loop
 from chmpc.certificates.nominal import not_nominal_reason
 from chmpc.certificates.per_inequality import assemble as per_inequality_of
+from chmpc.certificates.per_inequality import proof_step_alphas
 from chmpc.certificates.proof_set import evaluate_proof_set
 from chmpc.certificates.sample_sets import evaluate_sample_set, predicted_states
 from chmpc.certificates.scope import certificate_scope, theorem1_horizons
@@ -136,13 +137,15 @@ def analyze(
     ratios = RatioEvaluator(ev, tol_abs)
     cands: list[Candidate] = []
     extra: dict[str, Any] = {}
-    V_N_final, tags = None, []
+    V_N_final, tags, step_alphas = None, [], None
     if adm.applicable and T:
         if samples == "proof":
             data = evaluate_proof_set(ev, closed_loop, adm.M_max, ratios)
             solves += data.solves
             V_N_final = data.V_N_final
             cands = proof_candidates(data, adm.values, controller.N)
+            steps = proof_step_alphas(data.loop_7b, data.pred_7b, data.pred_7a, adm.values)
+            step_alphas = dict(zip(adm.values, steps, strict=True))
             extra["beta_argmax_set"] = "proof"
         else:
             res = evaluate_sample_set(controller, closed_loop, ev, ratios, adm.values, samples)
@@ -165,7 +168,9 @@ def analyze(
         else:
             extra["bracket"] = optimality_bracket(ev, closed_loop)
             solves += extra["bracket"].solves
-    cert = assemble_certificate(ev, adm, cands, samples, tol_abs, solves, J, V0, M_eff, **extra)
+    cert = assemble_certificate(
+        ev, adm, cands, samples, tol_abs, solves, J, V0, M_eff, step_alphas, **extra
+    )
     if samples == "predicted" and cert.beta_matrix.shape[1] > T:
         cert = _split_predicted(cert, T, extra["predicted_states"], tags)
     return cert

@@ -34,6 +34,7 @@ def assemble_certificate(
     J: float | None,
     V0: float | None,
     force_M: int | None = None,
+    step_alphas: dict | None = None,
     **extra: Any,
 ) -> Certificate:
     """The certificate of the best candidate (or of ``M' = force_M``) with ``extra`` fields.
@@ -54,6 +55,8 @@ def assemble_certificate(
     J, V0 : float or None
         The loop's cost and ``V_N(x(0))`` (``None`` over states).
     force_M : int, optional
+    step_alphas : dict, optional
+        ``{M': per-step alphas}`` of the per-inequality form where the caller has them.
     **extra
         Further :class:`Certificate` fields (``a_posteriori``, ``bracket``,
         ``per_inequality``, ``extras``, ...).
@@ -94,6 +97,7 @@ def assemble_certificate(
             J=J,
             V0=V0,
             refused=refused,
+            step_alphas=step_alphas,
         )
     candidates = [
         {

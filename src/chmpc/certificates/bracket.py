@@ -197,11 +197,7 @@ def optimality_bracket(ev: ValueFunctionEvaluator, closed_loop) -> OptimalityBra
         reason = (
             f"J = {J:.6g} is below V_N^full(x0) = {V:.6g} by more than the tail of J and solver"
             " tolerance, so V_N^full(x0) is not the optimum it stands for"
-            + (
-                " (a nonconvex NLP: IPOPT found a local optimum)"
-                if not hasattr(ctrl, "qp")
-                else ""
-            )
+            + (" (a nonconvex NLP: IPOPT found a local optimum)" if not hasattr(ctrl, "qp") else "")
         )
         return OptimalityBracket(V, J, ratio, False, reason, prob.N, groups)
     return OptimalityBracket(V, J, ratio, True, "", prob.N, groups)

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import InitVar, dataclass
 from typing import Any
 
 import numpy as np
@@ -71,14 +71,21 @@ class Candidate:
     alpha: float | None = None
     uncovered: int = 0
     failed: int = 0
+    stats: InitVar[tuple | None] = None
+    """``(uncovered, failed, argmax or None)`` when the caller has them (:func:`_row_stats`)."""
 
-    def __post_init__(self) -> None:
+    def __post_init__(self, stats: tuple | None = None) -> None:
         m = self.matrix
-        self.uncovered = int(np.count_nonzero(self.how == UNCOVERED))
-        self.failed = int(np.count_nonzero(self.how == FAILED))
-        nan = np.isnan(m)
-        if m.size and not nan.all():
-            idx = np.unravel_index(int(np.argmax(np.where(nan, -np.inf, m))), m.shape)
+        if stats is None:
+            self.uncovered = int(np.count_nonzero(self.how == UNCOVERED))
+            self.failed = int(np.count_nonzero(self.how == FAILED))
+            nan = np.isnan(m)
+            idx = None
+            if m.size and not nan.all():
+                idx = np.unravel_index(int(np.argmax(np.where(nan, -np.inf, m))), m.shape)
+        else:
+            self.uncovered, self.failed, idx = stats
+        if idx is not None:
             self.beta = float(m[idx])
             self.argmax = (int(idx[0]), int(idx[1]))
             if math.isfinite(self.beta):
@@ -125,14 +132,48 @@ def proof_candidates(data: ProofSetData, Ms: Sequence[int], N: int) -> list[Cand
     b_how = np.vstack([data.how_loop[None, :], data.how_7b.T])
     a_vals, a_how = data.pred_7a.T, data.how_7a.T
     out = []
-    for Mp in Ms:
-        if data.T == 0:
+    if data.T == 0:
+        for Mp in Ms:
             mat, how = np.full((Mp + 1, 0), np.nan), np.full((Mp + 1, 0), SOLVER, dtype=np.int8)
-        else:
-            mat = np.concatenate([b_vals[:Mp], a_vals[Mp - 1 : Mp]])
-            how = np.concatenate([b_how[:Mp], a_how[Mp - 1 : Mp]])
-        out.append(Candidate(Mp, mat, how, _proof_labels(Mp, N), _proof_describe(Mp, N)))
+            out.append(Candidate(Mp, mat, how, _proof_labels(Mp, N), _proof_describe(Mp, N)))
+        return out
+    b_stats, a_stats = _row_stats(b_vals, b_how), _row_stats(a_vals, a_how)
+    for Mp in Ms:
+        mat = np.concatenate([b_vals[:Mp], a_vals[Mp - 1 : Mp]])
+        how = np.concatenate([b_how[:Mp], a_how[Mp - 1 : Mp]])
+        rows = [s for s in b_stats[:Mp]] + [a_stats[Mp - 1]]
+        stats = _stats_of(rows)
+        out.append(
+            Candidate(Mp, mat, how, _proof_labels(Mp, N), _proof_describe(Mp, N), stats=stats)
+        )
     return out
+
+
+def _row_stats(vals: np.ndarray, how: np.ndarray) -> list[tuple]:
+    """Per row: ``(uncovered, failed, largest usable entry or None, its first column)``."""
+    nan = np.isnan(vals)
+    usable = np.where(nan, -np.inf, vals)
+    arg = np.argmax(usable, axis=1).tolist()
+    top = usable[np.arange(vals.shape[0]), arg].tolist()
+    has = (~nan).any(axis=1).tolist()
+    unc = np.count_nonzero(how == UNCOVERED, axis=1).tolist()
+    fail = np.count_nonzero(how == FAILED, axis=1).tolist()
+    return [
+        (u, f, t if h else None, a) for u, f, t, h, a in zip(unc, fail, top, has, arg, strict=True)
+    ]
+
+
+def _stats_of(rows: list[tuple]) -> tuple:
+    """The ``stats`` of a matrix of these rows: what ``np.argmax`` over it (row-major) finds."""
+    best = None
+    for r, (_, _, top, col) in enumerate(rows):
+        if top is not None and (best is None or top > best[0]):
+            best = (top, r, col)
+    return (
+        sum(s[0] for s in rows),
+        sum(s[1] for s in rows),
+        None if best is None else (best[1], best[2]),
+    )
 
 
 def _proof_labels(Mp: int, N: int) -> tuple[str, ...]:

@@ -49,6 +49,7 @@ __all__ = [
     "assemble",
     "per_step_alpha",
     "per_row_alpha",
+    "proof_step_alphas",
     "chain_factor",
 ]
 
@@ -99,6 +100,42 @@ def per_step_alpha(matrix: np.ndarray) -> np.ndarray:
     m = np.asarray(matrix, dtype=float)
     out = _alpha(m[0], m[-1], m[1:-1].T)
     return np.where(np.isnan(m).any(axis=0), np.nan, out)
+
+
+def proof_step_alphas(loop_7b: np.ndarray, pred_7b: np.ndarray, pred_7a: np.ndarray, Ms) -> list:
+    """:func:`per_step_alpha` of the proof-set matrix of every ``M'`` in ``Ms``, in one pass.
+
+    The matrix of ``M'`` has the rows ``loop_7b``, ``pred_7b[:, :M'-1].T`` and
+    ``pred_7a[:, M'-1]`` (:func:`chmpc.certificates.candidates.proof_candidates`); the chain
+    factors of all ``M'`` are the running products along the prediction (the products
+    :func:`chain_factor` forms, in the same order).
+
+    Returns
+    -------
+    list of ndarray (T,)
+        One per ``M'``.
+    """
+    top = np.maximum(np.asarray(loop_7b, dtype=float), 0.0)
+    T, J = pred_7b.shape
+    b = np.maximum(pred_7b, 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        f = np.where(np.isinf(b), 1.0, b / (1.0 + b))
+    chain = np.ones((T, J + 1))
+    np.cumprod(f, axis=1, out=chain[:, 1:])  # chain[:, j]: the product over the first j levels
+    nan_run = np.zeros((T, J + 1), dtype=bool)
+    np.logical_or.accumulate(np.isnan(pred_7b), axis=1, out=nan_run[:, 1:])
+    nan_run |= np.isnan(loop_7b)[:, None]
+    out = []
+    margin = VALUE_RTOL * (1.0 + top)
+    for Mp in Ms:
+        a = np.maximum(pred_7a[:, Mp - 1], 0.0)
+        with np.errstate(invalid="ignore"):
+            prod = top * a * chain[:, Mp - 1]
+        prod = np.where((top == 0) | (a == 0), 0.0, prod)
+        alpha = np.where(np.isfinite(prod) & np.isfinite(margin), 1.0 - prod - margin, -np.inf)
+        nan = nan_run[:, Mp - 1] | np.isnan(pred_7a[:, Mp - 1])
+        out.append(np.where(nan, np.nan, alpha))
+    return out
 
 
 def per_row_alpha(matrix: np.ndarray) -> float:
@@ -200,19 +237,22 @@ def assemble(
     J: float | None,
     V0: float | None,
     refused: str = "",
+    step_alphas: dict | None = None,
 ) -> PerInequality:
-    """The per-inequality certificate from the paper-form candidates (``_Candidate`` objects).
+    """The per-inequality certificate from the paper-form candidates (``Candidate`` objects).
 
     ``cands`` have ``M``, ``matrix``, ``uncovered`` and ``failed``; a candidate with an
     uncovered or failed entry is not claimed, as in the paper's form.  ``refused``: a reason
     that voids every candidate (the paper's form does not apply for it either).
+    ``step_alphas``: ``{M': per_step_alpha(matrix)}`` where the caller has them
+    (:func:`proof_step_alphas`).
     """
     scored = []
     for c in cands:
         if c.matrix.shape[1] == 0:
             continue
         if form == "per step":
-            steps = per_step_alpha(c.matrix)
+            steps = per_step_alpha(c.matrix) if step_alphas is None else step_alphas[c.M]
             a = math.nan if np.isnan(steps).any() else float(steps.min())
         else:
             steps, a = np.zeros(0), per_row_alpha(c.matrix)
