@@ -125,17 +125,16 @@ def proof_step_alphas(loop_7b: np.ndarray, pred_7b: np.ndarray, pred_7a: np.ndar
     nan_run = np.zeros((T, J + 1), dtype=bool)
     np.logical_or.accumulate(np.isnan(pred_7b), axis=1, out=nan_run[:, 1:])
     nan_run |= np.isnan(loop_7b)[:, None]
-    out = []
-    margin = VALUE_RTOL * (1.0 + top)
-    for Mp in Ms:
-        a = np.maximum(pred_7a[:, Mp - 1], 0.0)
-        with np.errstate(invalid="ignore"):
-            prod = top * a * chain[:, Mp - 1]
-        prod = np.where((top == 0) | (a == 0), 0.0, prod)
-        alpha = np.where(np.isfinite(prod) & np.isfinite(margin), 1.0 - prod - margin, -np.inf)
-        nan = nan_run[:, Mp - 1] | np.isnan(pred_7a[:, Mp - 1])
-        out.append(np.where(nan, np.nan, alpha))
-    return out
+    cols = np.asarray(Ms, dtype=int) - 1
+    top_ = top[:, None]
+    a = np.maximum(pred_7a[:, cols], 0.0)
+    with np.errstate(invalid="ignore"):
+        prod = top_ * a * chain[:, cols]
+    prod = np.where((top_ == 0) | (a == 0), 0.0, prod)
+    margin = VALUE_RTOL * (1.0 + top_)
+    alpha = np.where(np.isfinite(prod) & np.isfinite(margin), 1.0 - prod - margin, -np.inf)
+    alpha[nan_run[:, cols] | np.isnan(pred_7a[:, cols])] = np.nan
+    return list(np.ascontiguousarray(alpha.T))
 
 
 def per_row_alpha(matrix: np.ndarray) -> float:

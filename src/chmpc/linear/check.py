@@ -124,6 +124,7 @@ class CondensedCheck:
         Returns the status codes per row: 0 passes, 3 a NaN (numerical error), 4 a violation.
         """
         K = X.shape[0]
+        fin = np.isfinite(Z).all(axis=1)
         with np.errstate(invalid="ignore"):
             bad = np.zeros(K, dtype=bool)
             if self.C.shape[0]:
@@ -133,12 +134,16 @@ class CondensedCheck:
                 mag = np.maximum(1.0, np.maximum(Xm.max(axis=1), np.abs(Z).max(axis=1)))
                 bad |= ~(R.max(axis=1) <= CHECK_TOL * mag)
             if self.has_box:
-                off = ~((Z <= self.hi).all(axis=1) & (Z >= self.lo).all(axis=1))
-                for k in np.flatnonzero(off & np.isfinite(Z).all(axis=1)):  # the allowance
+                if self.uniform:  # every entry within [lo, hi]: the extremes are (NaN fails both)
+                    off = ~((Z.max(axis=1) <= self.hi) & (Z.min(axis=1) >= self.lo))
+                else:
+                    off = ~((Z <= self.hi).all(axis=1) & (Z >= self.lo).all(axis=1))
+                for k in np.flatnonzero(off & fin):  # the allowance
                     off[k] = not self.violation(X[k], Z[k]) <= CHECK_TOL
                 bad |= off
-            nan = ~np.isfinite(Z).all(axis=1)
-        return np.where(nan, 3, np.where(bad, 4, 0)).astype(np.int8)
+        codes = bad.astype(np.int8) * np.int8(4)
+        codes[~fin] = 3
+        return codes
 
 
 class SparseCheck:
