@@ -251,3 +251,38 @@ def test_rates_against_do_mpc_rterm():
     dU = np.diff(np.vstack([up0, U]), axis=0)
     J = sum(X[k] @ Q @ X[k] + U[k] @ R @ U[k] + dU[k] @ S @ dU[k] for k in range(T))
     assert rel_err(res.J, J) < 1e-6
+
+
+# ---------------------------------------------------------------------------------------------
+# one u(-1) per state in a batch (issue 22, item 2: the proof set of a loop with input rates)
+# ---------------------------------------------------------------------------------------------
+
+
+def test_batch_with_one_u_prev_per_state_is_state_by_state():
+    """``solve_many`` / ``plan_many`` with rows of ``u(-1)``: the numbers of ``solve`` one by one."""
+    from chmpc.scenarios.loader import load_scenario
+
+    sc = load_scenario("tracking")
+    res = chmpc.simulate(sc.controller(20, 5, "daqp"), sc.x0, sc.max_steps, sc.tol)
+    X, U = res.states[1 : res.T + 1], res.inputs[: res.T]
+    one, many = sc.controller(20, 5, "daqp"), sc.controller(20, 5, "daqp")
+    sols = [one.solve(x, u_prev=u) for x, u in zip(X, U, strict=True)]
+    assert all(s.ok for s in sols) and len({tuple(u) for u in U}) > 10
+    batch = many.solve_many(X, u_prev=U)
+    assert batch.status == tuple(s.status for s in sols)
+    np.testing.assert_array_equal(batch.value, [s.value for s in sols])
+    np.testing.assert_array_equal(batch.u, [s.u for s in sols])
+    # the same u(-1) for every state is another problem: the rows matter
+    same = sc.controller(20, 5, "daqp").solve_many(X, u_prev=U[0])
+    assert not np.allclose(same.value, batch.value, rtol=1e-6)
+    fresh = sc.controller(20, 5, "daqp")
+    plans = fresh.plan_many(X, u_prev=U)
+    ref = sc.controller(20, 5, "daqp")
+    sols = [ref.solve(x, u_prev=u) for x, u in zip(X, U, strict=True)]
+    np.testing.assert_array_equal(plans.value, [s.value for s in sols])
+    np.testing.assert_array_equal(plans.inputs, [s.inputs for s in sols])
+    np.testing.assert_array_equal(plans.states, [s.states for s in sols])
+    with pytest.raises(ConfigurationError, match="u_prev"):
+        fresh.solve_many(X, u_prev=U[:-1])
+    with pytest.raises(ConfigurationError, match="u_prev"):
+        fresh.plan_many(X, u_prev=U[0])

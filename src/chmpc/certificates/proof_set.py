@@ -31,6 +31,7 @@ import numpy as np
 from chmpc.certificates.beta import FAILED, RatioEvaluator
 from chmpc.certificates.value_functions import ValueFunctionEvaluator, stage_cost_of
 from chmpc.control.status import SolveStatus
+from chmpc.linear.controller import ConstraintHorizonMPC
 
 __all__ = ["ProofSetData", "evaluate_proof_set"]
 
@@ -143,10 +144,13 @@ def _numerators_7a(ev, zs, ws, values, steps, M_max: int, failures: list) -> tup
         if Mp == 1:
             nums[:, 0] = values[steps + 1]
             continue
-        if rates:  # V_{Ñ'+1}(z_{M'-1}, w_{M'-2}), state by state
-            batch = _solve_each(ev.tail(Nt + 1), zj, ws[:, Mp - 2])
+        tail = ev.tail(Nt + 1)
+        if rates and isinstance(tail, ConstraintHorizonMPC):  # V_{Ñ'+1}(z_{M'-1}, w_{M'-2})
+            batch = tail.solve_many(zj, u_prev=ws[:, Mp - 2])
+        elif rates:  # state by state
+            batch = _solve_each(tail, zj, ws[:, Mp - 2])
         else:
-            batch = ev.tail(Nt + 1).solve_many(zj)
+            batch = tail.solve_many(zj)
         solves += len(zj)
         bad = ~np.isfinite(batch.value)
         nums[:, Mp - 1] = np.where(bad, np.inf, batch.value)
@@ -205,8 +209,10 @@ def evaluate_proof_set(
     # the (N-1)-step predictions from x(1) .. x(T)
     if not T:
         plans = None
-    elif rates:
+    elif rates and not isinstance(ev.tail(N - 1), ConstraintHorizonMPC):
         plans = _plans_from(ev.tail(N - 1), X[1 : T + 1], U[:T], N, n_x, prob.n_u)
+    elif rates:  # one u(-1) per state: u(k) before x(k+1)
+        plans = ev.tail(N - 1).plan_many(X[1 : T + 1], u_prev=U[:T])
     else:
         plans = ev.tail(N - 1).plan_many(X[1 : T + 1])
     solves += T

@@ -468,13 +468,28 @@ class ConstraintHorizonMPC(MPCControllerBase):
         On the lean path (DAQP, qpmad) the data of all states come from one product and the
         solutions are checked and valued in one pass; results equal those of :meth:`solve`
         state by state.  Every state is solved with the same ``u_prev`` and ``k`` (defaults:
-        the memory, see :meth:`solve`), and the memory is left as it is.
+        the memory, see :meth:`solve`), and the memory is left as it is.  With input rates
+        ``u_prev`` may also be an array (K, m): row ``i`` is ``u(-1)`` of state ``i``.
 
         Returns
         -------
         SolveBatch
         """
         X = _check_states(self.problem.system, states)
+        rows = self._u_prev_rows(u_prev, X.shape[0])
+        if rows is not None:  # input rates, one u(-1) per state
+            _, k = self._resolve(None, k)
+            if self._kernel is None:
+                out = [
+                    self._solve_sparse(x, 0.0, self.theta(x, up, k))
+                    for x, up in zip(X, rows, strict=True)
+                ]
+                return _batch(out, self.problem.n_u)
+            if self.problem.time_varying:
+                self._kernel.set_params(None, self._rho(k))
+            codes, values, Z, iters, times = self._kernel.solve_many(X, rows)
+            status = tuple(STATUS_OF_CODE[c] for c in codes.tolist())
+            return SolveBatch(status, values, Z[:, : self.problem.n_u].copy(), iters, times)
         if self._params:
             up, k = self._resolve(u_prev, k)
             if self._kernel is None:
@@ -489,8 +504,11 @@ class ConstraintHorizonMPC(MPCControllerBase):
         status = tuple(STATUS_OF_CODE[c] for c in codes.tolist())
         return SolveBatch(status, values, Z[:, : self.problem.n_u].copy(), iters, times)
 
-    def plan_many(self, states) -> PlanBatch:
+    def plan_many(self, states, *, u_prev=None) -> PlanBatch:
         """The optimal plan at each row of ``states`` (K, n), in order (see :meth:`solve_many`).
+
+        ``u_prev`` (input rates): an array (K, m), row ``i`` the ``u(-1)`` of state ``i``
+        (default: the memory, as :meth:`solve`).
 
         Returns
         -------
@@ -498,14 +516,35 @@ class ConstraintHorizonMPC(MPCControllerBase):
             Statuses, ``V_N``, input sequences (K, N, m) and predicted states (K, N+1, n).
         """
         X = _check_states(self.problem.system, states)
+        rows = self._u_prev_rows(u_prev, X.shape[0])
+        if u_prev is not None and rows is None:
+            raise ConfigurationError(
+                "u_prev: plan_many takes one u(-1) per state (an array (K, m)) of a problem"
+                " with input rates"
+            )
         if self._kernel is None:
-            return super().plan_many(X)
-        codes, values, Z, _, _ = self._kernel.solve_many(X)
+            return super().plan_many(X) if rows is None else _plans(self, X, rows)
+        codes, values, Z, _, _ = self._kernel.solve_many(X, rows)
         status = tuple(STATUS_OF_CODE[c] for c in codes.tolist())
         N, m = self.problem.N, self.problem.n_u
         U = Z[:, : N * m]
-        pred = self.qp.predict_many(X, U)
+        if rows is None:
+            pred = self.qp.predict_many(X, U)
+        else:  # state by state, as the solves were (Solution.states)
+            pred = np.array([self.qp.predict(x, u) for x, u in zip(X, U, strict=True)])
         return PlanBatch(status, values, U.reshape(-1, N, m).copy(), pred)
+
+    def _u_prev_rows(self, u_prev, K: int) -> np.ndarray | None:
+        """``u_prev`` as rows (K, m) when it is an array of one ``u(-1)`` per state, else None."""
+        if u_prev is None or not self.problem.has_rates or np.ndim(u_prev) != 2:
+            return None
+        rows = as_float_array("u_prev", u_prev, "array")
+        if rows.shape != (K, self.problem.n_u) or not np.isfinite(rows).all():
+            raise ConfigurationError(
+                f"u_prev: expected a finite array of shape ({K}, {self.problem.n_u}), got"
+                f" {np.shape(u_prev)}"
+            )
+        return np.ascontiguousarray(rows, dtype=float)
 
     def closed_loop_stepper(self) -> SolveKernel | None:
         """The lean closed loop of this controller (``None`` for the sparse backend).
@@ -550,6 +589,20 @@ class ConstraintHorizonMPC(MPCControllerBase):
         return (
             f"ConstraintHorizonMPC(N={self.N}, M={self.M}, solver={self.solver!r}, {self.system!r})"
         )
+
+
+def _plans(ctrl, X: np.ndarray, rows: np.ndarray) -> PlanBatch:
+    """:meth:`ConstraintHorizonMPC.plan_many` state by state, ``u(-1)`` from ``rows``."""
+    K, N, m, n = X.shape[0], ctrl.problem.N, ctrl.problem.n_u, ctrl.problem.n_x
+    value = np.full(K, np.nan)
+    inputs, pred = np.full((K, N, m), np.nan), np.full((K, N + 1, n), np.nan)
+    status = []
+    for k in range(K):
+        sol = ctrl.solve(X[k], u_prev=rows[k])
+        status.append(sol.status)
+        if sol.status is SolveStatus.OPTIMAL:
+            value[k], inputs[k], pred[k] = sol.value, sol.inputs, sol.states
+    return PlanBatch(tuple(status), value, inputs, pred)
 
 
 def _batch(sols, m: int) -> SolveBatch:

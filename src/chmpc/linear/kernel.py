@@ -380,15 +380,18 @@ class SolveKernel:
         return float(0.5 * z @ (self.qp.H @ z) + self._data[self.backend.f_slice].dot(z)) + xYx
 
     # ------------------------------------------------------------------ many states
-    def solve_many(self, X: np.ndarray):
+    def solve_many(self, X: np.ndarray, U_prev: np.ndarray | None = None):
         """Solve at the rows of ``X`` (checked states), in order: warm starts follow it.
 
         The data of all states come from one product; per state the loop copies one data
         row and calls the solver; the solutions are checked, and the values and first inputs
         formed, for all states at once.  Returns ``(codes, values, Z, iterations, times)``.
         With input rates or a reference every state has the ``u(-1)`` and reference last set
-        by :meth:`set_params`.
+        by :meth:`set_params`, or with input rates row ``k`` of ``U_prev`` (checked, (K, m)):
+        then state by state as :meth:`solve_at` (:meth:`_solve_rows`).
         """
+        if U_prev is not None and self._n_up:
+            return self._solve_rows(X, U_prev)
         K, n, d = X.shape[0], self.n_x, self._data.size
         if self.plain:
             P = np.empty((K, 1 + n))
@@ -433,6 +436,34 @@ class SolveKernel:
             values = np.einsum("ij,ij->i", 0.5 * (Z @ self.qp.H) + f, Z) + xYx
         values[~ok] = np.nan
         Z[~ok] = np.nan
+        return codes, values, Z, iters, times
+
+    def _solve_rows(self, X: np.ndarray, U_prev: np.ndarray):
+        """:meth:`solve_many` with ``u(-1) = U_prev[k]`` at state ``k``, state by state.
+
+        Each state is solved by :meth:`solve_at` and valued as ``Solution.value`` values a
+        controller's solve (``fval`` plus :meth:`constant`): the numbers of solving the
+        states one by one, without a ``Solution`` per state.
+        """
+        K = X.shape[0]
+        Z = np.full((K, self.n_var), np.nan)
+        values = np.full(K, np.nan)
+        codes = np.zeros(K, dtype=np.int8)
+        iters, times = np.zeros(K, dtype=int), np.zeros(K)
+        up, solve_at, z, perf = self.u_prev, self.solve_at, self.U, time.perf_counter
+        p, H, f = self._W[: self._n_p], self.qp.H, self._data[self.backend.f_slice]
+        for k in range(K):
+            up[:] = U_prev[k]
+            t0 = perf()
+            code, fval, iters[k], _ = solve_at(X[k])
+            times[k] = perf() - t0
+            if code:
+                codes[k] = code
+                continue
+            Z[k] = z
+            if fval is None:
+                fval = 0.5 * z @ (H @ z) + f @ z
+            values[k] = float(fval) + self.constant(p)
         return codes, values, Z, iters, times
 
     # ------------------------------------------------------------------ closed loops
