@@ -71,6 +71,8 @@ class Candidate:
     alpha: float | None = None
     uncovered: int = 0
     failed: int = 0
+    row_tops: list | None = None
+    """The largest entry of each row (``None``: none) where the caller has them."""
     stats: InitVar[tuple | None] = None
     """``(uncovered, failed, argmax or None)`` when the caller has them (:func:`_row_stats`)."""
 
@@ -247,6 +249,7 @@ def table_candidates(
     """
     M_max = max(Ms)
     vals, codes = table_entries(table, ratios, M_max, N)
+    shared = _row_stats(vals, codes) if columns is None and vals.shape[1] else None
     out = []
     for i, Mp in enumerate(Ms):
         cols = None if columns is None else columns[i]
@@ -254,10 +257,13 @@ def table_candidates(
         mat, how = vals[rows], codes[rows]
         if cols is not None:
             mat, how = mat[:, cols], how[:, cols]
+        stats = None if shared is None else _stats_of([shared[r] for r in rows])
         cols = np.arange(table.states.shape[0]) if cols is None else cols
-        out.append(
-            Candidate(Mp, mat, how, _table_labels(Mp, N), _table_describe(Mp, N, cols, names))
-        )
+        describe = _table_describe(Mp, N, cols, names)
+        cand = Candidate(Mp, mat, how, _table_labels(Mp, N), describe, stats=stats)
+        if shared is not None:
+            cand.row_tops = [shared[r][2] for r in rows]
+        out.append(cand)
     return out
 
 

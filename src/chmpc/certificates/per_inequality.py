@@ -160,6 +160,24 @@ def per_row_alpha(matrix: np.ndarray) -> float:
     return float(_alpha(rows[-1], rows[0], rows[1:-1]))
 
 
+def _row_alpha_of(tops: list) -> float:
+    """:func:`per_row_alpha` from the rows' largest entries (``None``: a row without one).
+
+    The same operations on Python floats, in the same order (``chain_factor``'s product from
+    the first level on).
+    """
+    if any(t is None for t in tops):
+        return math.nan
+    top, a = max(tops[-1], 0.0), max(tops[0], 0.0)
+    chain = 1.0
+    for level in tops[1:-1]:
+        b = max(level, 0.0)
+        chain *= 1.0 if math.isinf(b) else b / (1.0 + b)
+    prod = 0.0 if top == 0 or a == 0 else top * a * chain
+    margin = VALUE_RTOL * (1.0 + top)
+    return 1.0 - prod - margin if math.isfinite(prod) and math.isfinite(margin) else -math.inf
+
+
 @dataclass(frozen=True)
 class PerInequality(StepRatios):
     """Theorem 1 with one constant per inequality (see the module docstring).
@@ -253,6 +271,8 @@ def assemble(
         if form == "per step":
             steps = per_step_alpha(c.matrix) if step_alphas is None else step_alphas[c.M]
             a = math.nan if np.isnan(steps).any() else float(steps.min())
+        elif getattr(c, "row_tops", None) is not None:
+            steps, a = np.zeros(0), _row_alpha_of(c.row_tops)
         else:
             steps, a = np.zeros(0), per_row_alpha(c.matrix)
         usable = not (c.uncovered or c.failed or math.isnan(a))
