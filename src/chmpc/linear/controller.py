@@ -223,7 +223,10 @@ class ConstraintHorizonMPC(MPCControllerBase):
         self._init(problem, solver, solver_options, u_prev)
         return self
 
-    def _init(self, problem: MPCProblem, solver: str | None, solver_options, u_prev=None) -> None:
+    def _init(
+        self, problem: MPCProblem, solver: str | None, solver_options, u_prev=None, qp=None
+    ) -> None:
+        """Set the controller up (``qp``: the condensed QP of ``problem``, when already built)."""
         if solver_options is not None and not isinstance(solver_options, dict):
             raise ConfigurationError(
                 f"solver_options: expected a table of options (a dict), got {type(solver_options).__name__}"
@@ -249,7 +252,7 @@ class ConstraintHorizonMPC(MPCControllerBase):
             self.qp = self._backend.qp
             self._kernel = None
             return
-        self.qp = CondensedQP(problem)
+        self.qp = CondensedQP(problem) if qp is None else qp
         self._backend = SOLVERS[solver](problem, options, qp=self.qp)
         self._kernel = SolveKernel(self.qp, self._backend)
         self._solve_at = self._kernel.solve_at
@@ -524,7 +527,10 @@ class ConstraintHorizonMPC(MPCControllerBase):
             )
         if self._kernel is None:
             return super().plan_many(X) if rows is None else _plans(self, X, rows)
-        codes, values, Z, _, _ = self._kernel.solve_many(X, rows)
+        if rows is None:
+            codes, values, Z, _, _ = self._kernel.solve_many(X)
+        else:
+            codes, values, Z, _, _ = self._kernel.solve_many(X, rows)
         status = tuple(STATUS_OF_CODE[c] for c in codes.tolist())
         N, m = self.problem.N, self.problem.n_u
         U = Z[:, : N * m]
@@ -568,9 +574,12 @@ class ConstraintHorizonMPC(MPCControllerBase):
         ``problem`` (with ``N``, ``M``, ``n_x``, ``n_u``, ``cost.stage``,
         ``system.check_state``), ``solve`` and ``tail_controller`` can be analysed.
         """
-        return ConstraintHorizonMPC.from_problem(
-            self.problem.tail(n), self.solver, self.solver_options, self.u_prev0
-        )
+        tail = self.problem.tail(n)
+        if tail is self.problem and self._kernel is not None:  # n = N: the same condensed QP
+            out = ConstraintHorizonMPC.__new__(ConstraintHorizonMPC)
+            out._init(tail, self.solver, self.solver_options, self.u_prev0, qp=self.qp)
+            return out
+        return ConstraintHorizonMPC.from_problem(tail, self.solver, self.solver_options, self.u_prev0)
 
     def with_solver(self, solver: str, solver_options: dict | None = None) -> ConstraintHorizonMPC:
         """The same problem with another solver."""
