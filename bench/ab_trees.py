@@ -15,11 +15,19 @@ min(5, N)) and the parent asks them in turn, alternating which goes first, to ti
 * ``ctrl daqp`` / ``ctrl qpmad``: ``controller.solve(x)`` + reading ``sol.u`` over the
   loop's states, in order, on a fresh controller (median per solve); best of ``--reps``;
 * ``sweep``: the first ``--sweep-points`` points of ``examples/sweep_paper.toml`` run serially
-  (``run_sweep(plan, workers=1)``, in-memory store), seconds per point.
+  (``run_sweep(plan, workers=1)``, in-memory store), seconds per point;
+* with ``--analyze``: ``analyze(controller, loop)`` (the proof set, a posteriori and bracket) on
+  ``paper-certificate`` (N = 20, M = 10), ``paper`` (20, 5) and ``tracking`` (20, 5), with a
+  controller analysed before (``kept``: its tail controllers kept, as in a sweep task) and a
+  fresh one (``fresh``: the tail QPs built in the call); best of ``--reps``.  Only these with
+  ``--only-analyze``.
 
 A ratio ``this / base`` is formed per round and its median over the rounds is reported with
 the smallest and largest; the garbage collector is off while timing.  Both trees must agree
-on every result (same T and J of the loop to the bit, same stored rows of the sweep).
+on every result (same T and J of the loop to the bit, same stored rows of the sweep; the
+certificates' solves, beta, alpha and per-inequality alpha to 1e-9 relative).
+
+    python bench/ab_trees.py --base /tmp/base/src --only-analyze --rounds 9    # issue 22, item 2
 """
 
 from __future__ import annotations
@@ -51,6 +59,7 @@ def _worker() -> None:  # pragma: no cover - runs in the child processes
 
     sc = load_scenario("paper")
     states: dict[tuple, np.ndarray] = {}
+    loops: dict[tuple, tuple] = {}
     for line in sys.stdin:
         cmd = json.loads(line)
         gc.collect()
@@ -64,6 +73,8 @@ def _worker() -> None:  # pragma: no cover - runs in the child processes
                 dt = (time.perf_counter() - t0) / len(sub.points)
                 check = [(r.idx, r.status, r.T, r.J) for r in rep.results]
                 out = {"seconds": dt, "check": check}
+            elif cmd["what"] == "analyze":
+                out = _time_analyze(cmd, loops)
             else:
                 N, solver, best = cmd["N"], cmd["solver"], []
                 for _ in range(cmd["reps"]):  # best of reps, each on a fresh controller
@@ -89,6 +100,40 @@ def _worker() -> None:  # pragma: no cover - runs in the child processes
             gc.enable()
         sys.stdout.write(json.dumps(out) + "\n")
         sys.stdout.flush()
+
+
+def _time_analyze(cmd: dict, loops: dict) -> dict:  # pragma: no cover - in the children
+    """``analyze`` on a kept or a fresh controller: best of ``reps`` seconds and the numbers."""
+    from chmpc.certificates.analysis import analyze
+    from chmpc.scenarios.loader import load_scenario
+    from chmpc.simulation.closed_loop import simulate
+
+    key = (cmd["scenario"], cmd["N"], cmd["M"])
+    if key not in loops:
+        sc = load_scenario(cmd["scenario"])
+        ctrl = sc.controller(cmd["N"], cmd["M"], "daqp")
+        loop = simulate(ctrl, sc.x0, sc.max_steps, sc.tol)
+        analyze(ctrl, loop)  # its tail controllers are built now and kept
+        loops[key] = (sc, ctrl, loop)
+    sc, kept, loop = loops[key]
+    best = []
+    for _ in range(cmd["reps"]):
+        ctrl = kept if cmd["mode"] == "kept" else sc.controller(cmd["N"], cmd["M"], "daqp")
+        t0 = time.perf_counter()
+        cert = analyze(ctrl, loop)
+        best.append(time.perf_counter() - t0)
+    sharp = cert.per_inequality
+    check = [cert.solves, cert.beta, cert.alpha, None if sharp is None else sharp.alpha]
+    return {"seconds": min(best), "check": check}
+
+
+def _same(a, b) -> bool:
+    """The workers' checks agree (floats to 1e-9 relative: the certificates' numbers)."""
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(_same(u, v) for u, v in zip(a, b, strict=True))
+    if isinstance(a, float) and isinstance(b, float):
+        return a == b or abs(a - b) <= 1e-9 * max(abs(a), abs(b))
+    return a == b
 
 
 # ------------------------------------------------------------------------------------- parent
@@ -121,6 +166,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--rounds", type=int, default=15)
     ap.add_argument("--reps", type=int, default=5, help="best of REPS per round (sim, ctrl)")
     ap.add_argument("--sweep-points", type=int, default=60)
+    ap.add_argument("--analyze", action="store_true", help="time analyze too (issue 22)")
+    ap.add_argument("--only-analyze", action="store_true", help="time analyze only")
     ap.add_argument("--json", metavar="FILE")
     ap.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
@@ -131,20 +178,30 @@ def main(argv: list[str] | None = None) -> int:
         ap.error("--base is required")
     procs = {"base": _start(args.base.resolve()), "this": _start(SRC)}
     cmds = []
-    for N in args.N:
+    for N in [] if args.only_analyze else args.N:
         for solver in ("daqp", "qpmad"):
             cmds += [{"what": "sim", "N": N, "solver": solver, "reps": args.reps}]
             cmds += [{"what": "ctrl", "N": N, "solver": solver, "reps": args.reps}]
-    if args.sweep_points:
+    if args.sweep_points and not args.only_analyze:
         cmds.append({"what": "sweep", "points": args.sweep_points})
+    if args.analyze or args.only_analyze:
+        for name, N, M in (("paper-certificate", 20, 10), ("paper", 20, 5), ("tracking", 20, 5)):
+            for mode in ("kept", "fresh"):
+                cmds.append(
+                    {"what": "analyze", "scenario": name, "N": N, "M": M, "mode": mode,
+                     "reps": args.reps}
+                )  # fmt: skip
     times: dict[str, dict[str, list[float]]] = {}
     try:
         for r in range(args.rounds + 1):  # round 0 warms up and is discarded
             order = ["base", "this"] if r % 2 else ["this", "base"]
             for cmd in cmds:
-                label = cmd["what"] + (f" {cmd['solver']} N={cmd['N']}" if "N" in cmd else "")
+                if cmd["what"] == "analyze":
+                    label = f"analyze {cmd['mode']} {cmd['scenario']}"
+                else:
+                    label = cmd["what"] + (f" {cmd['solver']} N={cmd['N']}" if "N" in cmd else "")
                 got = {tree: _ask(procs[tree], cmd) for tree in order}
-                if got["base"]["check"] != got["this"]["check"]:
+                if not _same(got["base"]["check"], got["this"]["check"]):
                     raise SystemExit(f"{label}: the trees disagree on the result")
                 if r:
                     for tree in order:
@@ -155,17 +212,19 @@ def main(argv: list[str] | None = None) -> int:
         for p in procs.values():
             p.stdin.close()
             p.wait(timeout=30)
+    load = " ".join(f"{v:.2f}" for v in os.getloadavg())
     print(f"this tree ({SRC}) against --base {args.base}, {args.rounds} rounds, interleaved")
-    print(f"  {'':22s} {'base':>10s} {'this':>10s}  ratio this/base: median [min, max]")
+    print(f"  load average at the end: {load}")
+    print(f"  {'':32s} {'base':>10s} {'this':>10s}  ratio this/base: median [min, max]")
     doc = {}
     for label, t in times.items():
         ratios = [a / b for a, b in zip(t["this"], t["base"], strict=True)]
-        unit = 1e6 if not label.startswith("sweep") else 1e3
+        unit = 1e6 if not label.startswith(("sweep", "analyze")) else 1e3
         u = "us" if unit == 1e6 else "ms"
         mb, mt = statistics.median(t["base"]) * unit, statistics.median(t["this"]) * unit
         rm = statistics.median(ratios)
         print(
-            f"  {label:22s} {mb:8.2f}{u} {mt:8.2f}{u}  {rm:.3f} [{min(ratios):.3f},"
+            f"  {label:32s} {mb:8.2f}{u} {mt:8.2f}{u}  {rm:.3f} [{min(ratios):.3f},"
             f" {max(ratios):.3f}]"
         )
         doc[label] = {"base_s": t["base"], "this_s": t["this"], "ratio_median": rm}
