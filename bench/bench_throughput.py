@@ -50,7 +50,7 @@ from chmpc.studies.worker import _problem
 
 ROOT = Path(__file__).resolve().parent.parent
 SWEEP_TARGET = 1.5
-ANALYZE_TARGET = 1.5
+ANALYZE_TARGET = 2.0  # issue 22, item 2 (it was 1.5 before the issue)
 
 
 def _bare_model(backend: DAQPBackend):
@@ -264,6 +264,7 @@ def main(argv=None) -> int:
         "kept_wall_s": k_wall,
         "kept_us_per_solve": 1e6 * k_wall / cert.solves,
         "kept_ratio": k_ratio,
+        "kept_met": k_ratio <= ANALYZE_TARGET,
     }
     load1 = os.getloadavg()
     print(
@@ -286,7 +287,8 @@ def main(argv=None) -> int:
         f"  ratio (time per solve): {a_ratio:.2f}x; target <= {ANALYZE_TARGET}x:"
         f" {'MET' if an['met'] else 'MISSED'}\n"
         f"  with a controller analysed before (its tail controllers kept, as in a sweep task):"
-        f" {1e3 * k_wall:.1f} ms, {an['kept_us_per_solve']:.2f} us per solve, {k_ratio:.2f}x"
+        f" {1e3 * k_wall:.1f} ms, {an['kept_us_per_solve']:.2f} us per solve, {k_ratio:.2f}x;"
+        f" target <= {ANALYZE_TARGET}x: {'MET' if an['kept_met'] else 'MISSED'}"
     )
     print(
         "\nload average before "
