@@ -185,18 +185,6 @@ class RatioEvaluator:
                 return self.tails.ratio_7a(x, n) - 1.0, "closed form"
         return math.nan, "uncovered"
 
-    def ratio_many(
-        self, kind: str, n, X: np.ndarray, num: np.ndarray, den: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """:meth:`ratio` for many entries at once: ``(values, hows)`` of the rows of ``X``.
-
-        ``n`` is one horizon or an array of one per row (see :meth:`ratio_codes`).
-        """
-        num = np.asarray(num, dtype=float)
-        is_7a = np.full(num.shape, kind == "7a")
-        vals, codes = self.ratio_codes(is_7a, n, X, num, den)
-        return vals, HOW_NAMES[codes]
-
     def ratio_codes(
         self, is_7a: np.ndarray, n, X: np.ndarray, num: np.ndarray, den: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:

@@ -199,7 +199,7 @@ class UnconstrainedTails:
         return ok
 
     def ratios_where(self, is_7a: np.ndarray, ns: np.ndarray, X: np.ndarray) -> np.ndarray:
-        """:meth:`ratio_7a_many` (``is_7a``) or :meth:`ratio_7b_many` per row, in one pass.
+        """:meth:`ratio_7a` (``is_7a``) or :meth:`ratio_7b` at each row ``X[k]`` (none the target).
 
         The quadratic forms of every row's horizon are gathered (``P_n`` stacked with the
         stage matrices): the same numbers as one pass per horizon.
@@ -242,20 +242,6 @@ class UnconstrainedTails:
             tol = _FEAS_TOL * (1.0 + np.abs(qp.w) + np.abs(r))
             ok &= ~(r - qp.w > tol).any(axis=1)
         return ok
-
-    def ratio_7b_many(self, X: np.ndarray, n: int) -> np.ndarray:
-        """:meth:`ratio_7b` at each row of ``X`` (none of them the target)."""
-        D = self._directions(X)
-        num = np.einsum("ki,ij,kj->k", D, self.P[n], D)
-        den = np.einsum("ki,ij,kj->k", D, self.stage_matrix(n), D)
-        return _quotients(num, den)
-
-    def ratio_7a_many(self, X: np.ndarray, n: int) -> np.ndarray:
-        """:meth:`ratio_7a` at each row of ``X`` (none of them the target)."""
-        D = self._directions(X)
-        num = np.einsum("ki,ij,kj->k", D, self.P[n + 1], D)
-        den = np.einsum("ki,ij,kj->k", D, self.P[n], D)
-        return _quotients(num, den)
 
 
 def _condensed(controller) -> tuple[CondensedQP, object]:

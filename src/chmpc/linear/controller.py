@@ -579,7 +579,9 @@ class ConstraintHorizonMPC(MPCControllerBase):
             out = ConstraintHorizonMPC.__new__(ConstraintHorizonMPC)
             out._init(tail, self.solver, self.solver_options, self.u_prev0, qp=self.qp)
             return out
-        return ConstraintHorizonMPC.from_problem(tail, self.solver, self.solver_options, self.u_prev0)
+        return ConstraintHorizonMPC.from_problem(
+            tail, self.solver, self.solver_options, self.u_prev0
+        )
 
     def with_solver(self, solver: str, solver_options: dict | None = None) -> ConstraintHorizonMPC:
         """The same problem with another solver."""
