@@ -85,3 +85,20 @@ def test_the_comparison_sees_a_changed_entry(reference):
     assert _diffs(doc, reference["paper-certificate 20 10 proof"])
     data[r][c] = reference["paper-certificate 20 10 proof"]["beta_matrix"]["data"][r][c]
     assert not _diffs(doc, reference["paper-certificate 20 10 proof"])
+
+
+@pytest.mark.parametrize("name,N,M", [("paper-certificate", 20, 10), ("tracking", 20, 5)])
+def test_a_kept_controller_gives_the_reference(reference, name, N, M):
+    """Analysed a second time (its tail controllers kept and reset): the same certificate."""
+    from chmpc.certificates.analysis import analyze
+    from chmpc.scenarios.loader import load_scenario
+    from chmpc.simulation.closed_loop import simulate
+
+    sc = load_scenario(name)
+    ctrl = sc.controller(N, M)
+    loop = simulate(ctrl, sc.x0, sc.max_steps, sc.tol)
+    analyze(ctrl, loop, samples="trajectory" if name == "paper-certificate" else "proof")
+    assert ctrl.__dict__.get("_tail_cache")  # kept
+    again = maker.fingerprint(analyze(ctrl, loop))
+    diffs = _diffs(again, reference[f"{name} {N} {M} proof"])
+    assert not diffs, diffs[:5]

@@ -27,7 +27,7 @@ from chmpc.certificates.beta import (
 from chmpc.certificates.proof_set import ProofSetData
 from chmpc.certificates.theorem1 import alpha_from_beta
 
-__all__ = ["Candidate", "excluded_entries", "proof_candidates", "table_candidates"]
+__all__ = ["Candidate", "excluded_entries", "proof_candidates", "table_candidates", "table_entries"]
 
 _REASON = {
     "closed form": "denominator below tolerance: evaluated in closed form",
