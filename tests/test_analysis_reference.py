@@ -4,7 +4,8 @@ Ground truth: every field of the certificates (beta matrices, how each entry was
 candidates, per-inequality, a-posteriori and bracket parts) of the cases of
 ``data/make_analyze_reference.py`` as the code before the restructuring computed them
 (``data/analyze_reference.json.gz``, written by that script at 01a0c8c).  Numbers must agree
-to ``RTOL`` relative (``ATOL`` near zero), everything else exactly.
+to ``RTOL`` relative (``ATOL`` near zero), everything else exactly; on the machine that wrote
+the file they agree bit for bit (the tolerances are for another machine's BLAS).
 """
 
 from __future__ import annotations

@@ -93,6 +93,13 @@ def test_ratio_codes_is_ratio_entry_by_entry(case):
         else:  # the closed form's quadratic forms differ from the one-state form in round-off
             assert vals[i] == pytest.approx(v, rel=1e-12, abs=1e-14), i
     assert {"solver", "closed form", "trivial", "failed"} <= seen
+    # one by one (the table sample sets): ratio() itself, to the bit
+    exact, exact_codes = ratios.ratio_codes(is_7a, ns, X, num, den, one_by_one=True)
+    for i in range(K):
+        v, how = ratios.ratio("7a" if is_7a[i] else "7b", int(ns[i]), X[i], num[i], den[i])
+        assert HOW[exact_codes[i]] == how and (
+            exact[i] == v or (math.isnan(v) and math.isnan(exact[i]))
+        )
 
 
 @settings(max_examples=60, deadline=None)

@@ -186,7 +186,13 @@ class RatioEvaluator:
         return math.nan, "uncovered"
 
     def ratio_codes(
-        self, is_7a: np.ndarray, n, X: np.ndarray, num: np.ndarray, den: np.ndarray
+        self,
+        is_7a: np.ndarray,
+        n,
+        X: np.ndarray,
+        num: np.ndarray,
+        den: np.ndarray,
+        one_by_one: bool = False,
     ) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`ratio` of entries of both conditions at once: values and codes into :data:`HOW`.
 
@@ -194,7 +200,10 @@ class RatioEvaluator:
         ``X[i]``.  Entries with a denominator at or above the tolerance are formed in one
         pass; those below it near the target in closed form, in one pass for all horizons
         (:meth:`UnconstrainedTails.feasible_where` and ``ratios_where``): each entry is what
-        :meth:`ratio` gives it.
+        :meth:`ratio` gives it, up to the round-off of the closed form's quadratic forms (a few
+        ulps of the ratio).  ``one_by_one``: the entries below the tolerance through
+        :meth:`ratio` itself, bit for bit (the sample sets over tables of states, whose entries
+        were always formed so).
         """
         num = np.asarray(num, dtype=float)
         den = np.asarray(den, dtype=float)
@@ -210,7 +219,7 @@ class RatioEvaluator:
         small = np.flatnonzero(fin & ~big)
         if not small.size:
             return vals, codes
-        if self.tails is None:
+        if self.tails is None or one_by_one:
             for i in small:
                 kind = "7a" if is_7a[i] else "7b"
                 vals[i], how = self.ratio(kind, int(ns[i]), X[i], float(num[i]), float(den[i]))

@@ -219,7 +219,9 @@ def table_entries(
     """Every entry any ``M' <= M_max`` needs at the table's states, in one pass.
 
     Returns ``(values, codes)`` of shape ``(2 M_max, S)``: row ``M' - 1`` is (7a) with
-    ``Ñ' = N - M'``, row ``M_max + i`` (7b) with ``n = N - M_max + 1 + i``.
+    ``Ñ' = N - M'``, row ``M_max + i`` (7b) with ``n = N - M_max + 1 + i``.  The entries below
+    the denominator tolerance are formed one by one (:meth:`RatioEvaluator.ratio`), as these
+    sample sets always formed them.
     """
     S = table.states.shape[0]
     n7a = N - np.arange(1, M_max + 1)  # Ñ' of row M' - 1
@@ -230,7 +232,9 @@ def table_entries(
     ns = np.repeat(np.concatenate([n7a, n7b]), S)
     is_7a = np.repeat(np.arange(2 * M_max) < M_max, S)
     X = np.tile(table.states, (2 * M_max, 1))
-    vals, codes = ratios.ratio_codes(is_7a, ns, X, num.reshape(-1), den.reshape(-1))
+    vals, codes = ratios.ratio_codes(
+        is_7a, ns, X, num.reshape(-1), den.reshape(-1), one_by_one=True
+    )
     return vals.reshape(2 * M_max, S), codes.reshape(2 * M_max, S)
 
 
