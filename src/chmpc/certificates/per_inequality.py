@@ -49,6 +49,7 @@ __all__ = [
     "assemble",
     "per_step_alpha",
     "per_row_alpha",
+    "proof_step_alphas",
     "chain_factor",
 ]
 
@@ -101,6 +102,41 @@ def per_step_alpha(matrix: np.ndarray) -> np.ndarray:
     return np.where(np.isnan(m).any(axis=0), np.nan, out)
 
 
+def proof_step_alphas(loop_7b: np.ndarray, pred_7b: np.ndarray, pred_7a: np.ndarray, Ms) -> list:
+    """:func:`per_step_alpha` of the proof-set matrix of every ``M'`` in ``Ms``, in one pass.
+
+    The matrix of ``M'`` has the rows ``loop_7b``, ``pred_7b[:, :M'-1].T`` and
+    ``pred_7a[:, M'-1]`` (:func:`chmpc.certificates.candidates.proof_candidates`); the chain
+    factors of all ``M'`` are the running products along the prediction (the products
+    :func:`chain_factor` forms, in the same order).
+
+    Returns
+    -------
+    list of ndarray (T,)
+        One per ``M'``.
+    """
+    top = np.maximum(np.asarray(loop_7b, dtype=float), 0.0)
+    T, J = pred_7b.shape
+    b = np.maximum(pred_7b, 0.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        f = np.where(np.isinf(b), 1.0, b / (1.0 + b))
+    chain = np.ones((T, J + 1))
+    np.cumprod(f, axis=1, out=chain[:, 1:])  # chain[:, j]: the product over the first j levels
+    nan_run = np.zeros((T, J + 1), dtype=bool)
+    np.logical_or.accumulate(np.isnan(pred_7b), axis=1, out=nan_run[:, 1:])
+    nan_run |= np.isnan(loop_7b)[:, None]
+    cols = np.asarray(Ms, dtype=int) - 1
+    top_ = top[:, None]
+    a = np.maximum(pred_7a[:, cols], 0.0)
+    with np.errstate(invalid="ignore"):
+        prod = top_ * a * chain[:, cols]
+    prod = np.where((top_ == 0) | (a == 0), 0.0, prod)
+    margin = VALUE_RTOL * (1.0 + top_)
+    alpha = np.where(np.isfinite(prod) & np.isfinite(margin), 1.0 - prod - margin, -np.inf)
+    alpha[nan_run[:, cols] | np.isnan(pred_7a[:, cols])] = np.nan
+    return list(np.ascontiguousarray(alpha.T))
+
+
 def per_row_alpha(matrix: np.ndarray) -> float:
     """The per-inequality alpha of a state-sample matrix, each row bounded by its largest entry.
 
@@ -122,6 +158,24 @@ def per_row_alpha(matrix: np.ndarray) -> float:
         return math.nan
     rows = np.nanmax(m, axis=1)
     return float(_alpha(rows[-1], rows[0], rows[1:-1]))
+
+
+def _row_alpha_of(tops: list) -> float:
+    """:func:`per_row_alpha` from the rows' largest entries (``None``: a row without one).
+
+    The same operations on Python floats, in the same order (``chain_factor``'s product from
+    the first level on).
+    """
+    if any(t is None for t in tops):
+        return math.nan
+    top, a = max(tops[-1], 0.0), max(tops[0], 0.0)
+    chain = 1.0
+    for level in tops[1:-1]:
+        b = max(level, 0.0)
+        chain *= 1.0 if math.isinf(b) else b / (1.0 + b)
+    prod = 0.0 if top == 0 or a == 0 else top * a * chain
+    margin = VALUE_RTOL * (1.0 + top)
+    return 1.0 - prod - margin if math.isfinite(prod) and math.isfinite(margin) else -math.inf
 
 
 @dataclass(frozen=True)
@@ -200,20 +254,25 @@ def assemble(
     J: float | None,
     V0: float | None,
     refused: str = "",
+    step_alphas: dict | None = None,
 ) -> PerInequality:
-    """The per-inequality certificate from the paper-form candidates (``_Candidate`` objects).
+    """The per-inequality certificate from the paper-form candidates (``Candidate`` objects).
 
     ``cands`` have ``M``, ``matrix``, ``uncovered`` and ``failed``; a candidate with an
     uncovered or failed entry is not claimed, as in the paper's form.  ``refused``: a reason
     that voids every candidate (the paper's form does not apply for it either).
+    ``step_alphas``: ``{M': per_step_alpha(matrix)}`` where the caller has them
+    (:func:`proof_step_alphas`).
     """
     scored = []
     for c in cands:
         if c.matrix.shape[1] == 0:
             continue
         if form == "per step":
-            steps = per_step_alpha(c.matrix)
+            steps = per_step_alpha(c.matrix) if step_alphas is None else step_alphas[c.M]
             a = math.nan if np.isnan(steps).any() else float(steps.min())
+        elif getattr(c, "row_tops", None) is not None:
+            steps, a = np.zeros(0), _row_alpha_of(c.row_tops)
         else:
             steps, a = np.zeros(0), per_row_alpha(c.matrix)
         usable = not (c.uncovered or c.failed or math.isnan(a))
