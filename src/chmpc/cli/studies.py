@@ -160,7 +160,7 @@ def add_parsers(subparsers: Any) -> None:
     c.add_argument(
         "--verified",
         action="store_true",
-        help="a guarantee for every start in the set (linear problems; branch and bound)"
+        help="a guarantee for every start in the set (linear problems; explicit MPC or branch and bound)"
         " instead of the sampled estimate: -K, --seed and --method are not used, --workers and"
         " --dask spread the rows of Assumption 1",
     )
@@ -176,6 +176,14 @@ def add_parsers(subparsers: Any) -> None:
         default=20_000,
         metavar="K",
         help="with --verified: the budget of simplices per row (default 20000)",
+    )
+    c.add_argument(
+        "--route",
+        choices=["auto", "explicit", "simplices"],
+        default="auto",
+        help="with --verified: bound each row from the explicit MPC's critical regions"
+        " (explicit; rows whose coverage is not proved fall back to branch and bound), by branch"
+        " and bound over simplices, or choose by size (auto, the default)",
     )
     c.add_argument("--out", metavar="DIR", help="write certify_set.json, samples.csv and figures")
     c.add_argument(
@@ -359,6 +367,7 @@ def _verified_set(args, ref, the_set: dict, out: TextIO, info: TextIO) -> int:
         max_simplices=args.max_simplices,
         workers=args.workers or 1,
         dask=args.dask,
+        route=args.route,
         **the_set,
     )
     info.write(cert.format())

@@ -29,6 +29,7 @@ def verify_safe_set(
     max_simplices: int = 20_000,
     workers: int = 1,
     dask: str | None = None,
+    route: str = "auto",
 ) -> VerifiedSetCertificate:
     """Verify Theorem 1 for every start in a scenario's safe set (a guarantee, or a witness).
 
@@ -43,7 +44,7 @@ def verify_safe_set(
         Default: the scenario's.
     coords, base, lower, upper, margin, default_bound
         The set, as for :func:`~chmpc.studies.set_certificate.certify_set`.
-    rtol, max_simplices, workers, dask
+    rtol, max_simplices, workers, dask, route
         For :func:`~chmpc.certificates.verified.verify_set`.
 
     Returns
@@ -64,4 +65,5 @@ def verify_safe_set(
         max_simplices=max_simplices,
         workers=workers,
         dask=dask,
+        route=route,
     )

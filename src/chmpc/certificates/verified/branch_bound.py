@@ -79,6 +79,11 @@ class RowBound:
     loosest : ndarray or None
         The vertices (columns) of the open simplex with the largest bound: where the bound is
         loosest (``None`` when none is open).
+    route : str
+        Which route gave the bound: ``"simplices"`` (this branch and bound) or ``"explicit"``
+        (the critical regions, :mod:`chmpc.certificates.verified.explicit`).
+    regions : tuple of int
+        The explicit route's critical regions per tail (``n``, then ``n + 1`` for 7a).
     """
 
     kind: str
@@ -93,6 +98,8 @@ class RowBound:
     seconds: float
     notes: list[str] = field(default_factory=list)
     loosest: np.ndarray | None = None
+    route: str = "simplices"
+    regions: tuple[int, ...] = ()
 
     @property
     def verified(self) -> bool:

@@ -26,7 +26,14 @@ import numpy as np
 import scipy.linalg as sla
 from scipy.optimize import nnls
 
-__all__ = ["KKTPoint", "kkt_point", "same_region", "region_forms", "max_ratio_on_simplex"]
+__all__ = [
+    "KKTPoint",
+    "kkt_point",
+    "same_region",
+    "region_forms",
+    "max_ratio_on_simplex",
+    "max_ratio_and_point",
+]
 
 _ACTIVE_TOL = 1e-9
 _STATIONARY_TOL = 1e-8
@@ -107,19 +114,57 @@ def region_forms(prog, V: np.ndarray, points: list[KKTPoint]) -> tuple[np.ndarra
 
 def max_ratio_on_simplex(A: np.ndarray, B: np.ndarray) -> float:
     """``sup lambda'A lambda / lambda'B lambda`` over the simplex (exact; ``inf`` if B can vanish)."""
+    return max_ratio_and_point(A, B)[0]
+
+
+def max_ratio_and_point(A: np.ndarray, B: np.ndarray) -> tuple[float, np.ndarray | None]:
+    """The supremum of :func:`max_ratio_on_simplex` and a maximiser ``lambda`` (sums to 1).
+
+    On a face where ``B`` is singular but ``A`` is positive definite (a denominator that is a
+    form of ``x`` alone, e.g. ``V_n`` under a linear law, has ``B``'s null vector ``T lambda =
+    0``), the stationary points solve the definite pencil ``B lambda = s A lambda`` instead,
+    with ``r = 1 / s``; a null vector of ``B`` with entries of one sign (``B`` vanishes on the
+    face) or a null space of dimension two or more gives ``inf``.  ``(inf, None)`` where neither
+    form is positive definite on a face.
+    """
     k = A.shape[0]
-    best = -math.inf
+    best, arg = -math.inf, None
     for size in range(1, k + 1):
         for face in itertools.combinations(range(k), size):
             f = list(face)
             Af, Bf = A[np.ix_(f, f)], B[np.ix_(f, f)]
-            try:
-                w, vec = sla.eigh(Af, Bf)
-            except np.linalg.LinAlgError:  # B not positive definite on this face
-                return math.inf
-            for j in range(size):
-                v = vec[:, j]
-                tol = 1e-12 * np.abs(v).max()
-                if (v > tol).all() or (v < -tol).all():
-                    best = max(best, float(w[j]))
-    return best
+            for r, v in _face_stationary(Af, Bf):
+                if not math.isfinite(r):
+                    return math.inf, None
+                if r > best:
+                    best = r
+                    arg = np.zeros(k)
+                    arg[f] = np.abs(v) / np.abs(v).sum()
+    return best, arg
+
+
+def _one_sign(v: np.ndarray) -> bool:
+    tol = 1e-12 * np.abs(v).max()
+    return bool((v > tol).all() or (v < -tol).all())
+
+
+def _face_stationary(Af: np.ndarray, Bf: np.ndarray) -> list[tuple[float, np.ndarray]]:
+    """The ratio's stationary points with entries of one sign on a face: ``(r, lambda)``."""
+    try:
+        w, vec = sla.eigh(Af, Bf)
+    except np.linalg.LinAlgError:  # B not positive definite on this face
+        pass
+    else:
+        return [(float(w[j]), vec[:, j]) for j in range(len(w)) if _one_sign(vec[:, j])]
+    try:
+        s, vec = sla.eigh(Bf, Af)
+    except np.linalg.LinAlgError:  # neither form definite: no bound
+        return [(math.inf, Bf[0])]
+    null = np.abs(s) <= 1e-12 * max(np.abs(s).max(), 1e-300)
+    if null.sum() > 1 or any(_one_sign(vec[:, j]) for j in np.nonzero(null)[0]):
+        return [(math.inf, Bf[0])]
+    return [
+        (1.0 / float(s[j]), vec[:, j])
+        for j in range(len(s))
+        if not null[j] and s[j] > 0 and _one_sign(vec[:, j])
+    ]

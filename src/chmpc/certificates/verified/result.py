@@ -125,6 +125,8 @@ class VerifiedSetCertificate:
                     "simplices": r.simplices,
                     "open": r.open,
                     "solves": r.solves,
+                    "route": r.route,
+                    "regions": list(r.regions),
                     "seconds": r.seconds,
                     "notes": r.notes,
                 }
@@ -175,11 +177,19 @@ class VerifiedSetCertificate:
         lines.append(
             f"  V_N <= c = {f(self.level)} on S; {self.solves} solves in {self.seconds:.1f} s"
         )
-        lines.append("  row        verified upper   largest met      gap        simplices  status")
+        lines.append(
+            "  row        verified upper   largest met      gap        route     regions"
+            "    simplices  status"
+        )
         for r in self.rows:
             st = "converged" if r.converged else ("bounded" if r.verified else "no bound")
+            regs = "+".join(map(str, r.regions)) or "-"
             lines.append(
                 f"  {r.label:<10} {f(r.upper, '<16.8g')} {f(r.lower, '<16.8g')}"
-                f" {f(r.gap, '<10.3g')} {r.simplices:<10d} {st}"
+                f" {f(r.gap, '<10.3g')} {r.route:<9} {regs:<10} {r.simplices:<10d} {st}"
             )
+        for r in self.rows:
+            lines += [
+                f"  {r.label}: {note}" for note in r.notes if note.startswith("explicit route:")
+            ]
         return "\n".join(lines) + "\n"

@@ -11,6 +11,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 import math
 import multiprocessing
+import time
 from dataclasses import dataclass
 from typing import Any
 
@@ -20,11 +21,19 @@ import scipy.linalg as sla
 from chmpc.certificates.near_origin import UnconstrainedTails
 from chmpc.certificates.value_functions import ValueFunctionEvaluator
 from chmpc.certificates.verified.branch_bound import RowBound, bound_row
+from chmpc.certificates.verified.explicit import ExplicitFailure, bound_row_explicit
 from chmpc.certificates.verified.tails import TailProgram
 from chmpc.control.status import SolveStatus
 from chmpc.errors import ConfigurationError
 
-__all__ = ["RowTask", "Values", "bound_rows", "bound_one_row"]
+__all__ = ["ROUTES", "EXPLICIT_REGIONS", "RowTask", "Values", "bound_rows", "bound_one_row"]
+
+#: The routes of a row's bound: the explicit MPC's critical regions (falling back to branch and
+#: bound where coverage is not proved), branch and bound over simplices, or the automatic choice.
+ROUTES = ("auto", "explicit", "simplices")
+
+#: The budget of critical regions per tail of each route that tries the explicit MPC first.
+EXPLICIT_REGIONS = {"explicit": 2000, "auto": 300}
 
 
 class Values:
@@ -78,6 +87,7 @@ class RowTask:
     state_rows: tuple[np.ndarray, np.ndarray]
     rtol: float
     max_simplices: int
+    route: str = "simplices"
 
     def inside(self, x: np.ndarray) -> bool:
         """Whether ``x`` satisfies the domain's state constraints."""
@@ -122,10 +132,26 @@ def bound_one_row(task: RowTask) -> RowBound:
     point = None
     if direction is not None and math.isfinite(eig):
         point = _eig_point(values, ns, direction, task, tails.P[n])
-    return bound_row(
+    why, t0 = None, time.perf_counter()
+    if task.route in ("explicit", "auto"):
+        try:
+            return bound_row_explicit(
+                task.kind, n, task.level, programs, tails.P[n], task.state_rows,
+                rtol=task.rtol, max_simplices=task.max_simplices,
+                max_regions=EXPLICIT_REGIONS[task.route],
+            )  # fmt: skip
+        except ExplicitFailure as e:
+            why = str(e)
+        except ArithmeticError as e:  # a convex program the solver did not finish
+            why = f"a solver failed ({e})"
+    row = bound_row(
         task.kind, n, task.level, programs, values, eig, point, values.free_region(ns),
         task.inside, tails.P[n], rtol=task.rtol, max_simplices=task.max_simplices,
     )  # fmt: skip
+    if why is not None:
+        row.notes.insert(0, f"explicit route: {why}; branch and bound over simplices instead")
+        row.seconds = time.perf_counter() - t0  # the explicit try included
+    return row
 
 
 def bound_rows(tasks: list[RowTask], workers: int = 1, dask: str | None = None) -> list[RowBound]:

@@ -91,8 +91,12 @@ class TailProgram:
         self.L = (np.sqrt(np.maximum(ev, 0.0))[:, None] * vec.T)[ev > 1e-14 * max(ev.max(), 1)]
         self.W = W
         rows, rhs = [], []
+        #: A bound of ``|U|_inf`` on every feasible plan (``inf`` without finite input bounds).
+        self.u_bound = math.inf
         if qp.lb is not None:
             fin_u, fin_l = np.isfinite(qp.ub), np.isfinite(qp.lb)
+            if fin_u.all() and fin_l.all():
+                self.u_bound = float(max(np.abs(qp.ub).max(), np.abs(qp.lb).max()))
             eye = np.eye(nu)
             rows += [np.hstack([np.zeros((fin_u.sum(), nx)), eye[fin_u]])]
             rhs += [qp.ub[fin_u]]

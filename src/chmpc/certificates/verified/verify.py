@@ -11,7 +11,9 @@ The argument (``docs/theory.md``, "Verified certificates over a set"):
    (Bellman); and (7a) at ``z_{M'-1}``, with ``V_Ñ'(z_{M'-1}) <= c``.  So each row holds at
    every state where the proof uses it if it holds on its sublevel set, and by induction over
    ``k`` the decrease holds at every step: the bounds are a guarantee for every start in ``S``.
-3. Each row's supremum over its sublevel set is bounded by branch and bound over simplices
+3. Each row's supremum over its sublevel set is bounded from the explicit MPC's critical
+   regions where they provably cover the set's outer polytope
+   (:mod:`chmpc.certificates.verified.explicit`), else by branch and bound over simplices
    (:mod:`chmpc.certificates.verified.branch_bound`), with one QP or cone program per simplex
    and the Riccati closed form where no constraint is active.
 """
@@ -29,7 +31,7 @@ from chmpc.certificates.per_inequality import per_row_alpha
 from chmpc.certificates.scope import theorem1_horizons
 from chmpc.certificates.theorem1 import alpha_from_beta
 from chmpc.certificates.verified.result import VerifiedSetCertificate
-from chmpc.certificates.verified.rows import RowTask, Values, bound_rows
+from chmpc.certificates.verified.rows import ROUTES, RowTask, Values, bound_rows
 from chmpc.certificates.verified.tails import SOLVE_RTOL
 from chmpc.errors import ConfigurationError
 from chmpc.linear.controller import ConstraintHorizonMPC
@@ -139,6 +141,7 @@ def verify_set(
     max_simplices: int = 20_000,
     workers: int = 1,
     dask: str | None = None,
+    route: str = "auto",
 ) -> VerifiedSetCertificate:
     """Verify Theorem 1 (one bound per inequality) for every start in a polytope ``S``.
 
@@ -164,6 +167,13 @@ def verify_set(
     dask : str, optional
         Or on a Dask cluster: a scheduler address, or ``"local"`` for a ``LocalCluster`` of
         ``workers`` processes.
+    route : {"auto", "explicit", "simplices"}
+        How each row is bounded: ``"explicit"`` from the critical regions of the explicit MPC
+        (:mod:`chmpc.certificates.verified.explicit`; a row whose coverage is not proved falls
+        back to branch and bound, and says so), ``"simplices"`` by branch and bound over
+        simplices only, ``"auto"`` the explicit route with a budget of
+        ``EXPLICIT_REGIONS["auto"]`` critical regions per tail, then branch and bound
+        (``docs/verified.md``, "Scale"). ``RowBound.route`` tells which route gave each row.
 
     Returns
     -------
@@ -181,6 +191,8 @@ def verify_set(
         raise ConfigurationError(f"rtol: must lie in (0, 1), got {rtol}")
     max_simplices = as_int("max_simplices", max_simplices, 1)
     workers = as_int("workers", workers, 1)
+    if route not in ROUTES:
+        raise ConfigurationError(f"route: expected one of {', '.join(ROUTES)}, got {route!r}")
     if dask is not None and (not isinstance(dask, str) or not dask.strip()):
         raise ConfigurationError(f"dask: expected a scheduler address or 'local', got {dask!r}")
     adm = theorem1_horizons(prob)
@@ -212,7 +224,8 @@ def verify_set(
     specs += [("7b", n) for n in range(N - max(choices) + 1, N + 1)]
     common = (prob, ctrl.solver, dict(ctrl.solver_options or {}))
     tasks = [
-        RowTask(*common, k, n, c, _state_rows(prob, Vx), rtol, max_simplices) for k, n in specs
+        RowTask(*common, k, n, c, _state_rows(prob, Vx), rtol, max_simplices, route)
+        for k, n in specs
     ]
     rows = dict(zip(specs, bound_rows(tasks, workers, dask), strict=True))
 
