@@ -7,6 +7,7 @@ guarantee (J <= V_N(x0) / alpha, and the per-step decrease); an infeasible verte
 
 from __future__ import annotations
 
+import math
 import os
 
 import numpy as np
@@ -267,3 +268,164 @@ def test_random_systems_never_break_a_guarantee(seed):
             dec = loop.values[:-1] - loop.values[1:]
             assert cert.alpha * loop.J <= loop.open_loop_value * (1 + 1e-9) + 1e-12
             assert (dec >= cert.alpha * loop.stage_costs[: len(dec)] - 1e-9 * loop.values[0]).all()
+
+
+# ---------------------------------------------------------------- the explicit-MPC route
+
+
+def _sampled_entries(mpc, cert, X, level=None):
+    """The rows' entries at the states ``X`` of their domains (7a: infeasible V_{n+1} is inf)."""
+    ev = ValueFunctionEvaluator(mpc)
+    ns = sorted({r.n for r in cert.rows} | {r.n + 1 for r in cert.rows if r.kind == "7a"})
+    B = ev.evaluate_many(X, ns)
+    level = cert.level if level is None else level
+    out = {}
+    for r in cert.rows:
+        V = B.V[B.row(r.n)]
+        dom = V <= level
+        if r.kind == "7b":
+            out[r.label] = V[dom] / B.stage[B.row(r.n)][dom] - 1
+        else:
+            dom &= V > 1e-9 * level
+            out[r.label] = np.nan_to_num(B.V[B.row(r.n + 1)][dom] / V[dom] - 1, nan=np.inf)
+    return out
+
+
+@pytest.fixture(scope="module")
+def explicit_and_simplices():
+    mpc = _controller(N=8, M=3)
+    a = verify_set(mpc, BOX, rtol=1e-2, route="explicit", M_eff=2)
+    b = verify_set(mpc, BOX, rtol=1e-2, route="simplices", M_eff=2, max_simplices=3000)
+    return mpc, a, b
+
+
+def test_explicit_rows_bound_every_sampled_entry(explicit_and_simplices):
+    mpc, cert, _ = explicit_and_simplices
+    assert [r.route for r in cert.rows] == ["explicit"] * len(cert.rows)
+    assert all(r.regions and min(r.regions) >= 1 for r in cert.rows)
+    X = np.random.default_rng(7).uniform(-2.5, 2.5, size=(6000, 2))
+    X = X[X[:, 0] + 1.0 >= 0]  # the barrier h = x1 + 1 >= 0 is a domain row (S satisfies it)
+    for label, ent in _sampled_entries(mpc, cert, X).items():
+        row = next(r for r in cert.rows if r.label == label)
+        assert ent.size > 100, label
+        assert ent.max() <= row.upper, label
+        assert row.lower <= row.upper and row.converged, label
+
+
+def test_explicit_and_simplices_routes_agree(explicit_and_simplices):
+    mpc, a, b = explicit_and_simplices
+    assert [r.label for r in a.rows] == [r.label for r in b.rows]
+    X = np.random.default_rng(8).uniform(-2.5, 2.5, size=(6000, 2))
+    ent = _sampled_entries(mpc, a, X[X[:, 0] + 1.0 >= 0])
+    for ra, rb in zip(a.rows, b.rows, strict=True):
+        assert rb.route == "simplices"
+        assert ra.upper <= rb.upper * (1 + 1e-2) + 1e-9, ra.label  # exact per piece: not looser
+        assert min(ra.upper, rb.upper) >= ent[ra.label].max(), ra.label
+        met = max(ra.lower, rb.lower)  # entries met by either route (the same closed form
+        assert min(ra.upper, rb.upper) >= met * (1 - 1e-12), ra.label  # to rounding near 0)
+    assert a.alpha >= b.alpha - 1e-9
+
+
+def test_explicit_guarantee_holds_on_loops_from_the_set(explicit_and_simplices):
+    mpc, cert, _ = explicit_and_simplices
+    assert cert.guaranteed
+    for x0 in np.vstack([np.random.default_rng(9).uniform(-0.5, 0.5, size=(25, 2)), BOX]):
+        loop = simulate(mpc, x0)
+        VN = loop.open_loop_value
+        assert cert.alpha * loop.J <= VN * (1 + 1e-9)
+        dec = loop.values[:-1] - loop.values[1:]
+        assert (dec >= cert.alpha * loop.stage_costs[: len(dec)] - 1e-9 * VN).all()
+
+
+def test_explicit_regions_hold_the_qp_solution_at_random_states():
+    """Every state of P lies in a found region whose law is the QP's solution there (DAQP)."""
+    from chmpc.certificates.near_origin import UnconstrainedTails
+    from chmpc.certificates.verified.critical_regions import explore, polytope_geometry
+    from chmpc.certificates.verified.explicit import row_polytope
+    from chmpc.certificates.verified.regions import kkt_point
+    from chmpc.certificates.verified.tails import TailProgram
+
+    mpc = _controller(N=8, M=3)
+    prob = mpc.problem
+    n, level = 8, 12.0
+    prog = TailProgram(prob.tail(n), level)
+    PA, Pb, _ = row_polytope(prog, level, UnconstrainedTails(prob).P[n], None)
+    ex = explore(prog, PA, Pb)
+    assert ex.covered and len(ex.regions) >= 3
+    assert sum(g.volume for g in ex.regions) == pytest.approx(ex.volume_P, rel=1e-8)
+    V = polytope_geometry(PA, Pb)[0]
+    X = np.random.default_rng(3).uniform(V.min(0), V.max(0), size=(3000, 2))
+    X = X[(X @ PA.T <= Pb).all(axis=1)]
+    assert len(X) > 500
+    for x in X:
+        holders = [g for g in ex.regions if g.contains(x, 1e-9)]
+        assert holders, x
+        p = kkt_point(prog, x)
+        assert p is not None
+        np.testing.assert_allclose(holders[0].plan(x[None])[0], p.U, atol=1e-6)
+
+
+def test_a_coverage_failure_falls_back_to_branch_and_bound(monkeypatch):
+    from chmpc.certificates.verified import rows
+
+    monkeypatch.setitem(rows.EXPLICIT_REGIONS, "explicit", 1)  # no row's regions fit: no proof
+    mpc = _controller(N=8, M=3)
+    cert = verify_set(mpc, BOX, rtol=5e-2, route="explicit", M_eff=1, max_simplices=1500)
+    assert cert.guaranteed
+    fell = [r for r in cert.rows if r.route == "simplices"]
+    assert fell, "every row had a single region"
+    assert all("explicit route:" in r.notes[0] and "coverage" in r.notes[0] for r in fell)
+    text = cert.format()
+    assert "simplices" in text and "explicit route:" in text
+    assert cert.to_dict()["rows"][0]["route"] in ("explicit", "simplices")
+
+
+def test_explicit_route_refuses_a_row_that_may_leave_dom_of_the_next_tail():
+    """A 7a row whose domain reaches past dom V_{n+1} is not given an explicit bound."""
+    mpc = _controller(N=4, M=2)
+    cert = verify_set(mpc, BOX, rtol=5e-2, route="explicit", M_eff=2, max_simplices=500)
+    row = cert.rows[0]
+    assert row.label == "7a n=2" and row.route == "simplices"
+    assert "outside dom V_3" in row.notes[0]
+    assert row.upper == math.inf and not cert.guaranteed  # branch and bound finds the state
+    x = next(n for n in row.notes if "infeasible at x" in n)
+    assert "the row is unbounded" in x
+
+
+def test_papers_certificate_regression_numbers():
+    """paper-certificate, S = box 0.03 (the issue): 7b n=3 is the Riccati bound 2.041206."""
+    from chmpc.certificates.near_origin import UnconstrainedTails
+    from chmpc.certificates.verified.rows import _eig
+    from chmpc.scenarios.loader import load_scenario
+
+    S = 0.03 * np.array(np.meshgrid(*[[-1, 1]] * 4)).reshape(4, -1).T
+    ctrl = load_scenario("paper-certificate").controller(3, 1)
+    cert = verify_set(ctrl, S, rtol=1e-2, route="explicit", max_simplices=300)
+    r7a, r7b = cert.rows
+    assert (r7a.route, r7b.route) == ("explicit", "explicit")
+    assert (r7a.regions, r7b.regions) == ((1, 2), (2,))
+    eig = _eig(UnconstrainedTails(ctrl.problem), "7b", 3)[0]
+    assert eig == pytest.approx(2.041206, abs=5e-7)
+    assert r7b.lower == pytest.approx(eig, rel=1e-12)  # met at a state of the domain
+    assert eig <= r7b.upper <= eig * (1 + 3e-6)
+    ent = _sampled_entries(ctrl, cert, np.random.default_rng(0).uniform(-0.2, 0.2, (4000, 4)))
+    assert 2.0 < ent["7b n=3"].max() <= r7b.upper  # the issue's sampled 2.040894 is below it
+    assert ent["7a n=2"].max() <= r7a.upper
+    ctrl = load_scenario("paper-certificate").controller(4, 2)
+    cert = verify_set(ctrl, S, rtol=1e-2, route="explicit", M_eff=1, max_simplices=300)
+    assert [r.regions for r in cert.rows] == [(2, 4), (4,)]  # tails 3, 4 (tail 2 has 1 region)
+    assert all(r.converged for r in cert.rows)
+    # branch and bound gives alpha = -6.7 at 3,000 simplices per row; the sampled estimate 0.353
+    assert cert.guaranteed and cert.alpha == pytest.approx(cert.sampled_alpha, abs=1e-4)
+    assert cert.alpha == pytest.approx(0.35298, abs=1e-4)
+
+
+def test_bad_route_is_one_clear_error(capsys):
+    from chmpc.cli import main
+
+    with pytest.raises(ChmpcError, match="route"):
+        verify_set(_controller(), BOX, route="regions")
+    with pytest.raises(SystemExit):
+        main(["certify-set", "paper", "--verified", "--route", "regions"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "--route" in err[-1] and "invalid choice" in err[-1]

@@ -29,13 +29,13 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import linprog
 
-from chmpc.certificates.verified.regions import kkt_point
-
 __all__ = [
     "VOLUME_RTOL",
     "CriticalRegion",
     "Exploration",
     "explore",
+    "infeasible_vertex",
+    "law_is_optimal",
     "outer_polytope",
     "region_of",
     "polytope_geometry",
@@ -207,40 +207,57 @@ def law_is_optimal(prog, region: CriticalRegion, X: np.ndarray) -> bool:
     return bool(np.abs(g).max(initial=0.0) <= tol)
 
 
-def outer_polytope(prog, PA: np.ndarray, Pb: np.ndarray, max_cuts: int = 40):
+def outer_polytope(prog, PA: np.ndarray, Pb: np.ndarray, max_cuts: int = 40, accept=None):
     """``P`` cut by Farkas half-spaces of the tail's domain until its vertices are feasible.
 
     For a vertex ``v`` where no plan is feasible, the linear program
     ``min y'(c - Cx v)`` over ``y >= 0, CU'y = 0, sum y <= 1`` has a negative value; then
     ``y'(c - Cx x) >= y'CU U`` for every feasible ``(x, U)``, so ``(y'Cx) x <= y'c + r`` holds on
     the whole domain, ``r`` bounding ``|y'CU U|`` by the input bounds and the residual of
-    ``CU'y = 0``.  Returns ``(PA, Pb, cuts)`` or ``None`` when no cut can be made sound (no
-    input bounds) or the budget is spent.
+    ``CU'y = 0``.  ``accept(a, beta)``, when given, must confirm each cut ``a'x <= beta`` before
+    it is made (for 7a: that the row's domain lies in it, so that no state of the domain is
+    cut away).
+
+    Returns
+    -------
+    tuple or None
+        ``(PA, Pb, cuts)``; ``None`` when no cut can be made sound (no input bounds),
+        ``accept`` refuses one or the budget is spent.
     """
     Cx, CU, c = _rows(prog)
-    qp_lb = getattr(prog, "u_bound", None)
     cuts = 0
     while True:
-        geo = polytope_geometry(PA, Pb)
-        if geo is None:
-            return None
-        bad = None
-        for v in geo[0]:
-            if kkt_point(prog, v) is None and _farkas(CU, c - Cx @ v) is not None:
-                bad = v
-                break
+        bad = infeasible_vertex(prog, PA, Pb)
         if bad is None:
             return PA, Pb, cuts
-        if cuts >= max_cuts or qp_lb is None or not math.isfinite(qp_lb):
+        if cuts >= max_cuts or not math.isfinite(prog.u_bound):
             return None
         y = _farkas(CU, c - Cx @ bad)
-        resid = float(np.abs(CU.T @ y).sum()) * qp_lb
+        resid = float(np.abs(CU.T @ y).sum()) * prog.u_bound
         row, rhs = y @ Cx, float(y @ c) + resid + 1e-12 * (1.0 + abs(float(y @ c)))
         nrm = float(np.linalg.norm(row))
-        if nrm <= 1e-12:
+        if nrm <= 1e-12 or (accept is not None and not accept(row / nrm, rhs / nrm)):
             return None
         PA, Pb = np.vstack([PA, row / nrm]), np.append(Pb, rhs / nrm)
         cuts += 1
+        if polytope_geometry(PA, Pb) is None:
+            return None
+
+
+def infeasible_vertex(prog, PA: np.ndarray, Pb: np.ndarray) -> np.ndarray | None:
+    """A vertex of ``P`` where the tail has no feasible plan (a Farkas certificate), or ``None``.
+
+    ``None`` proves (to the linear program's accuracy) that every vertex, hence by convexity of
+    the tail's domain all of ``P``, is feasible.
+    """
+    Cx, CU, c = _rows(prog)
+    geo = polytope_geometry(PA, Pb)
+    if geo is None:
+        return None
+    for v in geo[0]:
+        if _farkas(CU, c - Cx @ v) is not None:
+            return v
+    return None
 
 
 def _farkas(CU: np.ndarray, rhs: np.ndarray) -> np.ndarray | None:

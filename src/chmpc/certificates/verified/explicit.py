@@ -36,12 +36,14 @@ from chmpc.certificates.verified.branch_bound import RowBound, _whitening
 from chmpc.certificates.verified.critical_regions import (
     VOLUME_RTOL,
     explore,
+    infeasible_vertex,
     law_is_optimal,
     outer_polytope,
     polytope_geometry,
 )
 from chmpc.certificates.verified.regions import max_ratio_and_point
 from chmpc.certificates.verified.simplices import bisect
+from chmpc.certificates.verified.sublevel import sublevel_ratio_bound
 from chmpc.certificates.verified.tails import SOLVE_RTOL
 
 __all__ = ["ExplicitFailure", "bound_row_explicit", "row_polytope"]
@@ -154,8 +156,23 @@ def bound_row_explicit(
     prog = programs[n]
     solves0 = sum(p.solves for p in programs.values())
     PA, Pb, cuts = row_polytope(prog, level, P, state_rows)
+    if kind == "7a":  # cut by dom V_{n+1} too, each cut checked to keep all of D_n
+        out = outer_polytope(
+            programs[n + 1], PA, Pb, accept=lambda a, beta: prog.support(level, a) <= beta
+        )
+        if out is None:
+            raise ExplicitFailure(
+                f"a state of the domain may lie outside dom V_{n + 1} (the row may be unbounded)"
+            )
+        PA, Pb, more = out
+        cuts += more
     regions, qp_solves, volP = {}, 0, math.nan
     for k in ns:
+        bad = infeasible_vertex(programs[k], PA, Pb)
+        if bad is not None:  # then P is not inside dom V_k (7a: the row may be unbounded)
+            raise ExplicitFailure(
+                f"tail {k} is infeasible at the vertex {np.array2string(bad, precision=6)} of P"
+            )
         ex = explore(programs[k], PA, Pb, max_regions=max_regions)
         qp_solves += ex.solves
         if not ex.covered:
@@ -185,7 +202,8 @@ def bound_row_explicit(
         AV, Al = _forms(prog, laws[n], T)
         num, den = (_forms(programs[n + 1], laws[n + 1], T)[0], AV) if kind == "7a" else (AV, Al)
         vals = np.diag(AV)
-        if vals.max() > cap and prog.least_value(T) > cap:  # V_n is convex, not concave
+        least = prog.least_value(T) if vals.max() > cap else math.nan
+        if least > cap:  # V_n is convex, not concave: the vertices alone cannot tell
             return  # no state of T in the domain
         inside = vals <= cap
         dd = np.diag(den)
@@ -199,6 +217,16 @@ def bound_row_explicit(
         r = r * (1 + SOLVE_RTOL) + SOLVE_RTOL
         if float(lam @ AV @ lam) <= cap:
             entry(float((lam @ num @ lam) / (lam @ den @ lam)), T @ lam)
+            closed = max(closed, r)
+            return
+        # the maximiser lies outside D_n: the S-procedure over T cut by {V_n <= c}
+        if kind == "7a":
+            den_min = least
+        else:
+            den_min = float(np.linalg.eigvalsh(den)[0]) / den.shape[0]
+        G = AV - cap * np.ones_like(AV)
+        r = min(r, sublevel_ratio_bound(num, den, G, den_min) * (1 + SOLVE_RTOL) + SOLVE_RTOL)
+        if r <= threshold():
             closed = max(closed, r)
         else:
             heapq.heappush(heap, (-r, count, T, laws))
@@ -262,4 +290,4 @@ def _origin_piece(kind, n, programs, laws, V, level, entry) -> float:
         if (A @ x <= b).all() and float(x @ Pn @ x) <= level:
             entry(float(w[-1]), x)
             break
-    return float(w[-1])
+    return float(w[-1]) * (1 + 1e-12) + 1e-12  # the eigenvalue's rounding

@@ -317,27 +317,37 @@ class TailProgram:
             When the sublevel set is unbounded (a state weight ``Q`` that is not positive
             definite can allow that).
         """
-        nx, nu = self.n_x, self.nu
+        nx = self.n_x
         lo, hi = np.empty(nx), np.empty(nx)
-        eye = np.eye(nx + nu)
-        slack = self.atol + SOLVE_RTOL * level
         for i in range(nx):
-            for sign, out in ((1.0, lo), (-1.0, hi)):
-                A, b, cones = self._linear(None)
-                Ac, bc = self._cap_cone(eye, np.zeros(0), level + slack)
-                q = np.zeros(nx + nu)
-                q[:nx] = sign * (np.eye(nx)[i] if basis is None else basis[i])
-                st, p, d, _ = self._solve(
-                    None, q, A + [Ac], b + [bc], cones + [self._cl.SecondOrderConeT(Ac.shape[0])]
-                )
-                if st in ("DualInfeasible",):
-                    raise ConfigurationError(
-                        f"the sublevel set of V_{self.n} is unbounded in x{i + 1} (is Q positive"
-                        " definite?): no verified bound over it"
-                    )
-                if not self._ok(st):
-                    raise ArithmeticError(f"bounding box of V_{self.n}: Clarabel {st}")
-                v = sign * min(p, d)
-                width = 1e-6 * (1.0 + abs(v))
-                out[i] = v - width if sign > 0 else v + width
+            row = np.eye(nx)[i] if basis is None else basis[i]
+            lo[i] = -self.support(level, -row, f"x{i + 1}")
+            hi[i] = self.support(level, row, f"x{i + 1}")
         return lo, hi
+
+    def support(self, level: float, direction: np.ndarray, name: str = "a direction") -> float:
+        """An upper bound of ``max direction'x`` over ``{V_n(x) <= level}`` and the state rows.
+
+        Raises
+        ------
+        ConfigurationError
+            When the sublevel set is unbounded in that direction.
+        """
+        nx, nu = self.n_x, self.nu
+        slack = self.atol + SOLVE_RTOL * level
+        A, b, cones = self._linear(None)
+        Ac, bc = self._cap_cone(np.eye(nx + nu), np.zeros(0), level + slack)
+        q = np.zeros(nx + nu)
+        q[:nx] = -np.asarray(direction, dtype=float)
+        st, p, d, _ = self._solve(
+            None, q, A + [Ac], b + [bc], cones + [self._cl.SecondOrderConeT(Ac.shape[0])]
+        )
+        if st in ("DualInfeasible",):
+            raise ConfigurationError(
+                f"the sublevel set of V_{self.n} is unbounded in {name} (is Q positive"
+                " definite?): no verified bound over it"
+            )
+        if not self._ok(st):
+            raise ArithmeticError(f"bounding box of V_{self.n}: Clarabel {st}")
+        v = -min(p, d)
+        return v + 1e-6 * (1.0 + abs(v))
