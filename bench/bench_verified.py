@@ -1,10 +1,14 @@
-"""Scale of the verified set certificates (issue 21): time, simplices and gap against N and M.
+"""Scale of the verified set certificates (issue 21): both routes, time, counts and gap against N, M.
 
     python bench/bench_verified.py              # prints the table
     python bench/bench_verified.py --write-doc  # and writes it into docs/verified.md
 
-Each case runs :func:`chmpc.certificates.verified.verify_set` once (single process) on a box of
-starts; "gap" is the verified alpha against the sampled estimate from the largest entries met.
+Each case runs :func:`chmpc.certificates.verified.verify_set` once per route (single process)
+on a box of starts, the explicit MPC's critical regions (``route="explicit"``, rows without a
+coverage proof fall back to branch and bound: "rows explicit" counts those that did not) and
+branch and bound over simplices (``route="simplices"``); the verified alpha stands against the
+sampled estimate from the largest entries met.  The counts and times cover every row of every
+``M'`` tried; "regions" is the most critical regions of one tail in an explicit row.
 """
 
 from __future__ import annotations
@@ -50,36 +54,60 @@ def _di(N: int, M: int):
 
 
 CASES = [
-    ("double integrator 1-D", lambda N, M: _di(N, M), 0.5, [(4, 2), (8, 3), (15, 5), (30, 10)]),
+    (
+        "double integrator 1-D",
+        lambda N, M: _di(N, M),
+        0.5,
+        [(4, 2), (8, 3), (15, 5), (30, 10)],
+        ("explicit", "simplices"),
+    ),
     (
         "paper-certificate",
         lambda N, M: load_scenario("paper-certificate").controller(N, M),
         0.03,
-        [(3, 1), (4, 2)],
+        [(3, 1), (4, 2), (5, 2), (6, 3)],
+        ("explicit", "simplices"),
+    ),
+    (
+        "paper-certificate",
+        lambda N, M: load_scenario("paper-certificate").controller(N, M),
+        0.03,
+        [(8, 4), (10, 5)],
+        ("explicit",),
     ),
 ]
 
 
+def _regions(c) -> str:
+    """The most critical regions of one tail over the explicit rows (``-`` where none)."""
+    counts = [k for r in c.rows if r.route == "explicit" for k in r.regions]
+    return str(max(counts)) if counts else "-"
+
+
 def run(budget: int, rtol: float) -> list[str]:
     rows = [
-        "| problem | n_x | N | M | M' | guaranteed | alpha (verified) | alpha (sampled) |"
-        " simplices | solves | time (s) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| problem | n_x | N | M | route | M' | guaranteed | alpha (verified) | alpha (sampled) |"
+        " rows explicit | regions (largest tail) | simplices | solves | time (s) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for name, make, w, grid in CASES:
+    for name, make, w, grid, routes in CASES:
         for N, M in grid:
             ctrl = make(N, M)
-            t = time.perf_counter()
-            c = verify_set(ctrl, _box(w, ctrl.problem.n_x), rtol=rtol, max_simplices=budget)
-            dt = time.perf_counter() - t
-            f = lambda v: "n/a" if v is None else f"{v:.5g}"  # noqa: E731
-            rows.append(
-                f"| {name} (S = box {w:g}) | {ctrl.problem.n_x} | {N} | {M} | {c.M_eff} |"
-                f" {'yes' if c.guaranteed else 'no: ' + c.reason} | {f(c.alpha)} |"
-                f" {f(c.sampled_alpha)} | {sum(r.simplices for r in c.rows)} | {c.solves} |"
-                f" {dt:.1f} |"
-            )
-            print(rows[-1], flush=True)
+            for route in routes:
+                t = time.perf_counter()
+                c = verify_set(
+                    ctrl, _box(w, ctrl.problem.n_x), rtol=rtol, max_simplices=budget, route=route
+                )
+                dt = time.perf_counter() - t
+                f = lambda v: "n/a" if v is None else f"{v:.5g}"  # noqa: E731
+                n_exp = sum(r.route == "explicit" for r in c.rows)
+                rows.append(
+                    f"| {name} (S = box {w:g}) | {ctrl.problem.n_x} | {N} | {M} | {route} |"
+                    f" {c.M_eff} | {'yes' if c.guaranteed else 'no: ' + c.reason} | {f(c.alpha)} |"
+                    f" {f(c.sampled_alpha)} | {n_exp}/{len(c.rows)} | {_regions(c)} |"
+                    f" {sum(r.simplices for r in c.rows)} | {c.solves} | {dt:.1f} |"
+                )
+                print(rows[-1], flush=True)
     return rows
 
 
@@ -92,8 +120,8 @@ def main() -> None:
     rows = run(a.budget, a.rtol)
     head = (
         f"Measured by `python bench/bench_verified.py --write-doc` (budget {a.budget} simplices"
-        f" per row, rtol {a.rtol:g}, one process, {os.cpu_count()} cores, Python"
-        f" {platform.python_version()}):"
+        f" per row, rtol {a.rtol:g}, one process, {os.cpu_count()} cores, load average"
+        f" {os.getloadavg()[0]:.2f} at the end, Python {platform.python_version()}):"
     )
     text = "\n".join([BEGIN, head, "", *rows, END])
     if a.write_doc:

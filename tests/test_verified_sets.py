@@ -12,6 +12,8 @@ import os
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from chmpc import (
     AffineCBF,
@@ -224,11 +226,8 @@ def test_rows_on_a_process_pool_give_the_same_certificate():
     assert pooled.alpha == serial.alpha and pooled.candidates == serial.candidates
 
 
-# CHMPC_VERIFIED_SYSTEMS=170 for the soundness run of the closing note (3 in CI: seed 2 is a
-# 3-state problem that takes 2,400 simplices; seeds 0 and 1 lie where no constraint is active)
-@pytest.mark.parametrize("seed", range(int(os.environ.get("CHMPC_VERIFIED_SYSTEMS", "3"))))
-def test_random_systems_never_break_a_guarantee(seed):
-    """Random 2-3 state systems, full Q, a random CBF, a terminal weight on half of them."""
+def _random_system_problem(seed):
+    """A random 2-3 state system, full Q, a random CBF, a terminal weight on half of them."""
     from helpers import random_cost, random_system
 
     import chmpc
@@ -244,6 +243,15 @@ def test_random_systems_never_break_a_guarantee(seed):
     mpc = chmpc.ConstraintHorizonMPC(system, cost, cons, N=N, M=int(rng.integers(1, N)))
     w = float(rng.uniform(0.05, 0.3))
     S = w * np.array(np.meshgrid(*[[-1, 1]] * nx)).reshape(nx, -1).T
+    return mpc, S, w, nx, c, d
+
+
+# CHMPC_VERIFIED_SYSTEMS=170 for the soundness run of the closing note (3 in CI: seed 2 is a
+# 3-state problem that takes 2,400 simplices; seeds 0 and 1 lie where no constraint is active)
+@pytest.mark.parametrize("seed", range(int(os.environ.get("CHMPC_VERIFIED_SYSTEMS", "3"))))
+def test_random_systems_never_break_a_guarantee(seed):
+    """Random 2-3 state systems, full Q, a random CBF, a terminal weight on half of them."""
+    mpc, S, w, nx, c, d = _random_system_problem(seed)
     cert = verify_set(mpc, S, rtol=2e-2, max_simplices=800)
     if cert.witness is not None:
         return
@@ -429,3 +437,80 @@ def test_bad_route_is_one_clear_error(capsys):
         main(["certify-set", "paper", "--verified", "--route", "regions"])
     err = capsys.readouterr().err.strip().splitlines()
     assert "--route" in err[-1] and "invalid choice" in err[-1]
+
+
+def _random_forms(seed, k, singular=False):
+    """Forms of lambda on a simplex; ``singular``: B = V'PV of k vertices in k-1 dimensions
+    away from the origin (a denominator that is a form of x alone, as under a linear law)."""
+    rng = np.random.default_rng(seed)
+    Z = rng.normal(size=(k + 1, k))
+    A = Z.T @ Z + 0.1 * np.eye(k)
+    if singular:
+        V = rng.normal(size=(k - 1, k))
+        V[0] += 6.0  # every vertex has x1 > 0: the origin is not in the simplex
+        Y = rng.normal(size=(k - 1, k - 1))
+        B = V.T @ (Y.T @ Y + 0.1 * np.eye(k - 1)) @ V
+    else:
+        Y = rng.normal(size=(k + 1, k))
+        B = Y.T @ Y + 0.1 * np.eye(k)
+    return A, B
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(0, 10_000), st.integers(2, 5), st.booleans())
+def test_max_ratio_on_a_simplex_is_exact(seed, k, singular):
+    from chmpc.certificates.verified.regions import max_ratio_and_point
+
+    A, B = _random_forms(seed, k, singular)
+    r, lam = max_ratio_and_point(A, B)
+    L = np.random.default_rng(seed + 1).dirichlet(np.full(k, 0.3), size=4000)
+    L = np.vstack([L, np.eye(k)])
+    sampled = np.einsum("ij,jk,ik->i", L, A, L) / np.einsum("ij,jk,ik->i", L, B, L)
+    assert sampled.max() <= r * (1 + 1e-9)
+    assert lam.min() >= 0 and lam.sum() == pytest.approx(1.0)
+    assert float(lam @ A @ lam / (lam @ B @ lam)) == pytest.approx(r, rel=1e-9)  # attained
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(0, 10_000), st.integers(2, 4), st.floats(0.2, 0.9))
+def test_the_sublevel_bound_holds_on_the_cut_simplex(seed, k, frac):
+    from chmpc.certificates.verified.regions import max_ratio_and_point
+    from chmpc.certificates.verified.sublevel import sublevel_ratio_bound
+
+    A, B = _random_forms(seed, k)
+    rng = np.random.default_rng(seed + 2)
+    Y = rng.normal(size=(k, k))
+    AV = Y.T @ Y + 0.05 * np.eye(k)  # V on the simplex (convex); the cut {V <= c}
+    L = rng.dirichlet(np.ones(k), size=6000)
+    vals = np.einsum("ij,jk,ik->i", L, AV, L)
+    c = float(np.quantile(vals, frac))
+    den_min = float(np.linalg.eigvalsh(B)[0]) / k
+    ub = sublevel_ratio_bound(A, B, AV - c * np.ones((k, k)), den_min)
+    inside = L[vals <= c]
+    sampled = np.einsum("ij,jk,ik->i", inside, A, inside) / np.einsum(
+        "ij,jk,ik->i", inside, B, inside
+    )
+    assert sampled.max() <= ub * (1 + 1e-9)
+    assert ub <= max_ratio_and_point(A, B)[0] * (1 + 1e-6) + 1e-9 or math.isinf(ub)
+
+
+# the same family, both routes (CHMPC_VERIFIED_SYSTEMS of them; 3 in CI)
+@pytest.mark.parametrize("seed", range(int(os.environ.get("CHMPC_VERIFIED_SYSTEMS", "3"))))
+def test_random_systems_routes_agree(seed):
+    """explicit <= branch and bound (1 + rtol) where both converge; both >= every sampled entry."""
+    mpc, S, _, nx, c, d = _random_system_problem(seed)
+    rtol = 2e-2
+    a = verify_set(mpc, S, rtol=rtol, route="explicit", M_eff=1, max_simplices=400)
+    if a.witness is not None:
+        return
+    b = verify_set(mpc, S, rtol=rtol, route="simplices", M_eff=1, max_simplices=400)
+    X = np.random.default_rng(seed + 1).uniform(-1.5, 1.5, size=(3000, nx)) * np.sqrt(a.level)
+    if (S @ c + d >= 0).all():
+        X = X[X @ c + d >= 0]
+    ent = _sampled_entries(mpc, a, X)
+    for ra, rb in zip(a.rows, b.rows, strict=True):
+        top = ent[ra.label].max(initial=-np.inf)
+        assert ra.upper >= top and rb.upper >= top, ra.label
+        assert ra.upper >= rb.lower * (1 - 1e-12) and rb.upper >= ra.lower * (1 - 1e-12), ra.label
+        if ra.route == "explicit" and ra.converged and rb.converged:  # within rtol of the sup
+            assert ra.upper <= rb.upper + rtol * (1 + abs(rb.upper)) + 1e-9, ra.label
