@@ -205,7 +205,7 @@ def bound_row_explicit(
         least = prog.least_value(T) if vals.max() > cap else math.nan
         if least > cap:  # V_n is convex, not concave: the vertices alone cannot tell
             return  # no state of T in the domain
-        inside = vals <= cap
+        inside = vals <= level  # entries only at states of the domain itself
         dd = np.diag(den)
         for j in np.nonzero(inside & (dd > 1e-10 * level))[0]:
             entry(float(num[j, j] / dd[j]), T[:, j])
@@ -215,8 +215,10 @@ def bound_row_explicit(
                 "a ratio's denominator vanishes on a simplex away from the origin"
             )
         r = r * (1 + SOLVE_RTOL) + SOLVE_RTOL
-        if float(lam @ AV @ lam) <= cap:
-            entry(float((lam @ num @ lam) / (lam @ den @ lam)), T @ lam)
+        vstar = float(lam @ AV @ lam)
+        if vstar <= cap:
+            if vstar <= level:
+                entry(float((lam @ num @ lam) / (lam @ den @ lam)), T @ lam)
             closed = max(closed, r)
             return
         # the maximiser lies outside D_n: the S-procedure over T cut by {V_n <= c}
@@ -240,9 +242,13 @@ def bound_row_explicit(
         if all(not g.active for g in laws.values()):
             closed = max(closed, _origin_piece(kind, n, programs, laws, V, level, entry))
             continue
-        from scipy.spatial import Delaunay
+        from scipy.spatial import Delaunay, QhullError
 
-        for s in Delaunay(V).simplices:
+        try:
+            simplices = Delaunay(V).simplices
+        except QhullError as e:
+            raise ExplicitFailure(f"qhull could not triangulate a piece ({e})") from None
+        for s in simplices:
             T = V[s].T
             if abs(np.linalg.det(T[:, 1:] - T[:, :1])) > 1e-14 * volP:
                 place(T, laws)

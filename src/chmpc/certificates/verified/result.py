@@ -20,7 +20,9 @@ WHAT_IS_VERIFIED = (
     " Assumption 1 is bounded over a sublevel set that contains every state at which the proof"
     " of Theorem 1 uses it, for every such start: (7b, n) over {V_n <= c}, (7a) over"
     " {V_Ñ' <= c}, both cut by the enforced state constraints that S satisfies (docs/verified.md,"
-    " 'What is verified'). It assumes, as every certificate of chmpc does, that the solvers' optimal values are"
+    " 'What is verified'), from the explicit MPC's critical regions where they are proved to cover"
+    " the row's polytope (route 'explicit', to a relative volume of 1e-8) or by branch and bound"
+    " over simplices (route 'simplices'). It assumes, as every certificate of chmpc does, that the solvers' optimal values are"
     " accurate to their tolerance (margins of 1e-6 relative are added)."
 )
 
