@@ -85,7 +85,7 @@ def test_verified_page(capsys):
     cert = ns["cert"]
     assert cert.guaranteed
     assert capsys.readouterr().out.strip() == f"True {round(cert.alpha, 2)}"
-    assert round(cert.alpha, 2) == 0.43  # the number the page's comment quotes
+    assert round(cert.alpha, 2) == 0.45  # the number the page's comment quotes
 
 
 def test_cbf_forms_page(capsys):

@@ -330,7 +330,7 @@ def test_explicit_and_simplices_routes_agree(explicit_and_simplices):
         assert ra.upper <= rb.upper * (1 + 1e-2) + 1e-9, ra.label  # exact per piece: not looser
         assert min(ra.upper, rb.upper) >= ent[ra.label].max(), ra.label
         met = max(ra.lower, rb.lower)  # entries met by either route (the same closed form
-        assert min(ra.upper, rb.upper) >= met * (1 - 1e-12), ra.label  # to rounding near 0)
+        assert min(ra.upper, rb.upper) >= met - 1e-12 * (1 + abs(met)), ra.label  # to rounding)
     assert a.alpha >= b.alpha - 1e-9
 
 
@@ -511,6 +511,9 @@ def test_random_systems_routes_agree(seed):
     for ra, rb in zip(a.rows, b.rows, strict=True):
         top = ent[ra.label].max(initial=-np.inf)
         assert ra.upper >= top and rb.upper >= top, ra.label
-        assert ra.upper >= rb.lower * (1 - 1e-12) and rb.upper >= ra.lower * (1 - 1e-12), ra.label
+        # each route's entries met are below the other's bound (to the rounding of the ratio,
+        # 1 + the row: both meet the same Riccati closed form, computed two ways)
+        assert ra.upper >= rb.lower - 1e-12 * (1 + abs(rb.lower)), ra.label
+        assert rb.upper >= ra.lower - 1e-12 * (1 + abs(ra.lower)), ra.label
         if ra.route == "explicit" and ra.converged and rb.converged:  # within rtol of the sup
             assert ra.upper <= rb.upper + rtol * (1 + abs(rb.upper)) + 1e-9, ra.label
