@@ -153,10 +153,51 @@ def bound_row_explicit(
     """
     t0 = time.perf_counter()
     ns = (n,) if kind == "7b" else (n, n + 1)
-    prog = programs[n]
     solves0 = sum(p.solves for p in programs.values())
+    PA, Pb, cuts = _row_domain(kind, n, level, programs, P, state_rows)
+    regions, qp_solves, volP = _covering_regions(ns, programs, PA, Pb, max_regions)
+    ref = _Refiner(kind, n, level, programs, rtol)
+    n_pieces = 0
+    for laws, V in _pieces(kind, n, regions, volP):
+        for k, g in laws.items():
+            if not law_is_optimal(programs[k], g, V):
+                raise ExplicitFailure(f"tail {k}: the law of active set {g.active} fails its check")
+        n_pieces += 1
+        if all(not g.active for g in laws.values()):
+            ref.close(_origin_piece(kind, n, programs, laws, V, level, ref.entry))
+            continue
+        for T in _triangulate(V, volP):
+            ref.place(T, laws)
+    ref.refine(max_simplices)
+    upper = max(ref.closed, -ref.heap[0][0] if ref.heap else -math.inf)
+    upper = 0.0 if upper == -math.inf else upper - 1.0
+    lower = ref.best[0] - 1.0 if math.isfinite(ref.best[0]) else math.nan
+    converged = math.isfinite(lower) and upper <= lower + rtol * (1.0 + abs(lower))
+    notes = [
+        f"explicit MPC: {' + '.join(str(len(regions[k])) for k in ns)} critical regions"
+        f" (tails {', '.join(map(str, ns))}), {n_pieces} pieces, {cuts} Farkas cuts of P"
+    ]
+    if ref.heap and not converged:
+        notes.append(f"budget of {max_simplices} simplices spent with {len(ref.heap)} open")
+    solves = sum(p.solves for p in programs.values()) - solves0 + qp_solves
+    out = RowBound(
+        kind, n, float(upper), lower, ref.best[1], bool(converged), ref.count, len(ref.heap),
+        solves, time.perf_counter() - t0, notes, ref.heap[0][2] if ref.heap else None,
+    )  # fmt: skip
+    out.route = "explicit"
+    out.regions = tuple(len(regions[k]) for k in ns)
+    return out
+
+
+def _row_domain(kind, n, level, programs, P, state_rows) -> tuple[np.ndarray, np.ndarray, int]:
+    """The row's polytope: :func:`row_polytope`, for 7a also cut by ``dom V_{n+1}``.
+
+    Each cut of ``dom V_{n+1}`` is made only where the support of ``D_n`` shows that it keeps
+    all of ``D_n`` (else a state of ``D_n`` may lie outside ``dom V_{n+1}``).
+    """
+    prog = programs[n]
     PA, Pb, cuts = row_polytope(prog, level, P, state_rows)
-    if kind == "7a":  # cut by dom V_{n+1} too, each cut checked to keep all of D_n
+    if kind == "7a":
         out = outer_polytope(
             programs[n + 1], PA, Pb, accept=lambda a, beta: prog.support(level, a) <= beta
         )
@@ -166,6 +207,11 @@ def bound_row_explicit(
             )
         PA, Pb, more = out
         cuts += more
+    return PA, Pb, cuts
+
+
+def _covering_regions(ns, programs, PA, Pb, max_regions) -> tuple[dict, int, float]:
+    """``(regions, QP solves, vol(P))``: each tail's regions, with the proof that they cover P."""
     regions, qp_solves, volP = {}, 0, math.nan
     for k in ns:
         bad = infeasible_vertex(programs[k], PA, Pb)
@@ -181,26 +227,56 @@ def bound_row_explicit(
             )
         regions[k] = ex.regions
         volP = ex.volume_P
-    cap = level * (1 + SOLVE_RTOL) + prog.atol
-    best: list = [-math.inf, None]
-    closed = -math.inf
-    heap: list = []
-    count = 0
+    return regions, qp_solves, volP
 
-    def entry(r: float, x: np.ndarray) -> None:
-        if r > best[0]:
-            best[:] = [r, x]
 
-    def threshold() -> float:
-        b = best[0] - 1.0 if math.isfinite(best[0]) else 0.0
-        return b + 1.0 + rtol * (1.0 + abs(b))
+def _triangulate(V: np.ndarray, volP: float) -> list[np.ndarray]:
+    """The triangulation (qhull) of the piece with vertices ``V`` (simplices as vertex columns)."""
+    from scipy.spatial import Delaunay, QhullError
 
-    def place(T: np.ndarray, laws: dict) -> None:
+    try:
+        simplices = Delaunay(V).simplices
+    except QhullError as e:
+        raise ExplicitFailure(f"qhull could not triangulate a piece ({e})") from None
+    out = [V[s].T for s in simplices]
+    return [T for T in out if abs(np.linalg.det(T[:, 1:] - T[:, :1])) > 1e-14 * volP]
+
+
+class _Refiner:
+    """The simplices of a row's pieces: exact bounds, entries met, and the halving of open ones."""
+
+    def __init__(self, kind: str, n: int, level: float, programs: dict, rtol: float):
+        self.kind, self.n, self.level, self.programs, self.rtol = kind, n, level, programs, rtol
+        self.prog = programs[n]
+        self.cap = level * (1 + SOLVE_RTOL) + self.prog.atol
+        self.best: list = [-math.inf, None]
+        self.closed = -math.inf
+        self.heap: list = []
+        self.count = 0
+
+    def entry(self, r: float, x: np.ndarray) -> None:
+        """A ratio met at a state of the domain."""
+        if r > self.best[0]:
+            self.best[:] = [r, x]
+
+    def close(self, r: float) -> None:
+        """A simplex (or piece) done with the bound ``r``."""
+        self.closed = max(self.closed, r)
+
+    def threshold(self) -> float:
+        """Open simplices above this ratio are halved (``rtol`` of the largest row entry met)."""
+        b = self.best[0] - 1.0 if math.isfinite(self.best[0]) else 0.0
+        return b + 1.0 + self.rtol * (1.0 + abs(b))
+
+    def place(self, T: np.ndarray, laws: dict) -> None:
         """Bound the ratio on ``T`` (exact); close it, drop it or keep it open."""
-        nonlocal closed, count
-        count += 1
+        n, prog, cap, level = self.n, self.prog, self.cap, self.level
+        self.count += 1
         AV, Al = _forms(prog, laws[n], T)
-        num, den = (_forms(programs[n + 1], laws[n + 1], T)[0], AV) if kind == "7a" else (AV, Al)
+        if self.kind == "7a":
+            num, den = _forms(self.programs[n + 1], laws[n + 1], T)[0], AV
+        else:
+            num, den = AV, Al
         vals = np.diag(AV)
         least = prog.least_value(T) if vals.max() > cap else math.nan
         if least > cap:  # V_n is convex, not concave: the vertices alone cannot tell
@@ -208,7 +284,7 @@ def bound_row_explicit(
         inside = vals <= level  # entries only at states of the domain itself
         dd = np.diag(den)
         for j in np.nonzero(inside & (dd > 1e-10 * level))[0]:
-            entry(float(num[j, j] / dd[j]), T[:, j])
+            self.entry(float(num[j, j] / dd[j]), T[:, j])
         r, lam = max_ratio_and_point(num, den)
         if not math.isfinite(r):
             raise ExplicitFailure(
@@ -218,64 +294,28 @@ def bound_row_explicit(
         vstar = float(lam @ AV @ lam)
         if vstar <= cap:
             if vstar <= level:
-                entry(float((lam @ num @ lam) / (lam @ den @ lam)), T @ lam)
-            closed = max(closed, r)
+                self.entry(float((lam @ num @ lam) / (lam @ den @ lam)), T @ lam)
+            self.close(r)
             return
         # the maximiser lies outside D_n: the S-procedure over T cut by {V_n <= c}
-        if kind == "7a":
+        if self.kind == "7a":
             den_min = least
         else:
             den_min = float(np.linalg.eigvalsh(den)[0]) / den.shape[0]
         G = AV - cap * np.ones_like(AV)
         r = min(r, sublevel_ratio_bound(num, den, G, den_min) * (1 + SOLVE_RTOL) + SOLVE_RTOL)
-        if r <= threshold():
-            closed = max(closed, r)
+        if r <= self.threshold():
+            self.close(r)
         else:
-            heapq.heappush(heap, (-r, count, T, laws))
+            heapq.heappush(self.heap, (-r, self.count, T, laws))
 
-    n_pieces = 0
-    for laws, V in _pieces(kind, n, regions, volP):
-        for k, g in laws.items():
-            if not law_is_optimal(programs[k], g, V):
-                raise ExplicitFailure(f"tail {k}: the law of active set {g.active} fails its check")
-        n_pieces += 1
-        if all(not g.active for g in laws.values()):
-            closed = max(closed, _origin_piece(kind, n, programs, laws, V, level, entry))
-            continue
-        from scipy.spatial import Delaunay, QhullError
-
-        try:
-            simplices = Delaunay(V).simplices
-        except QhullError as e:
-            raise ExplicitFailure(f"qhull could not triangulate a piece ({e})") from None
-        for s in simplices:
-            T = V[s].T
-            if abs(np.linalg.det(T[:, 1:] - T[:, :1])) > 1e-14 * volP:
-                place(T, laws)
-    while heap and -heap[0][0] > threshold() and count < max_simplices:
-        _, _, T, laws = heapq.heappop(heap)
-        a, b, _ = bisect(T)
-        place(a, laws)
-        place(b, laws)
-    top = -heap[0][0] if heap else -math.inf
-    upper = max(closed, top)
-    upper = 0.0 if upper == -math.inf else upper - 1.0
-    lower = best[0] - 1.0 if math.isfinite(best[0]) else math.nan
-    converged = math.isfinite(lower) and upper <= lower + rtol * (1.0 + abs(lower))
-    notes = [
-        f"explicit MPC: {' + '.join(str(len(regions[k])) for k in ns)} critical regions"
-        f" (tails {', '.join(map(str, ns))}), {n_pieces} pieces, {cuts} Farkas cuts of P"
-    ]
-    if heap and not converged:
-        notes.append(f"budget of {max_simplices} simplices spent with {len(heap)} open")
-    solves = sum(p.solves for p in programs.values()) - solves0 + qp_solves
-    out = RowBound(
-        kind, n, float(upper), lower, best[1], bool(converged), count, len(heap), solves,
-        time.perf_counter() - t0, notes, heap[0][2] if heap else None,
-    )  # fmt: skip
-    out.route = "explicit"
-    out.regions = tuple(len(regions[k]) for k in ns)
-    return out
+    def refine(self, max_simplices: int) -> None:
+        """Halve the open simplex with the largest bound until all are within ``rtol``."""
+        while self.heap and -self.heap[0][0] > self.threshold() and self.count < max_simplices:
+            _, _, T, laws = heapq.heappop(self.heap)
+            a, b, _ = bisect(T)
+            self.place(a, laws)
+            self.place(b, laws)
 
 
 def _origin_piece(kind, n, programs, laws, V, level, entry) -> float:
