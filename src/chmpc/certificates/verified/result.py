@@ -20,7 +20,9 @@ WHAT_IS_VERIFIED = (
     " Assumption 1 is bounded over a sublevel set that contains every state at which the proof"
     " of Theorem 1 uses it, for every such start: (7b, n) over {V_n <= c}, (7a) over"
     " {V_Ñ' <= c}, both cut by the enforced state constraints that S satisfies (docs/verified.md,"
-    " 'What is verified'). It assumes, as every certificate of chmpc does, that the solvers' optimal values are"
+    " 'What is verified'), from the explicit MPC's critical regions where they are proved to cover"
+    " the row's polytope (route 'explicit', to a relative volume of 1e-8) or by branch and bound"
+    " over simplices (route 'simplices'). It assumes, as every certificate of chmpc does, that the solvers' optimal values are"
     " accurate to their tolerance (margins of 1e-6 relative are added)."
 )
 
@@ -129,6 +131,8 @@ class VerifiedSetCertificate:
                     "simplices": r.simplices,
                     "open": r.open,
                     "solves": r.solves,
+                    "route": r.route,
+                    "regions": list(r.regions),
                     "seconds": r.seconds,
                     "notes": r.notes,
                 }
@@ -179,11 +183,19 @@ class VerifiedSetCertificate:
         lines.append(
             f"  V_N <= c = {f(self.level)} on S; {self.solves} solves in {self.seconds:.1f} s"
         )
-        lines.append("  row        verified upper   largest met      gap        simplices  status")
+        lines.append(
+            "  row        verified upper   largest met      gap        route     regions"
+            "    simplices  status"
+        )
         for r in self.rows:
             st = "converged" if r.converged else ("bounded" if r.verified else "no bound")
+            regs = "+".join(map(str, r.regions)) or "-"
             lines.append(
                 f"  {r.label:<10} {f(r.upper, '<16.8g')} {f(r.lower, '<16.8g')}"
-                f" {f(r.gap, '<10.3g')} {r.simplices:<10d} {st}"
+                f" {f(r.gap, '<10.3g')} {r.route:<9} {regs:<10} {r.simplices:<10d} {st}"
             )
+        for r in self.rows:
+            lines += [
+                f"  {r.label}: {note}" for note in r.notes if note.startswith("explicit route:")
+            ]
         return "\n".join(lines) + "\n"
