@@ -246,11 +246,13 @@ def bound_row(
             if r > best[0]:
                 best[:] = [r, verts.X[idx]]
 
+    eig_up = (eig + 1.0) * (1 + 1e-12) + 1e-12 - 1.0  # the eigenvalue's rounding, upwards
+
     def bound(S: np.ndarray) -> tuple[float, bool]:
         """The bound over ``S`` and whether halving ``S`` can lower it (closed form: no)."""
         cols = verts.columns(S)
         if all(verts.free[k][c] for k in ns for c in cols):
-            return eig, True
+            return eig_up, True
         try:
             return _bound(S, cols), False
         except ArithmeticError:  # a program the solver did not finish: no bound, halve it

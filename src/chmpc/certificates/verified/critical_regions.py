@@ -42,7 +42,10 @@ __all__ = [
 ]
 
 #: Relative tolerance of the coverage proof: the regions' volumes must sum to vol(P) within it.
-VOLUME_RTOL = 1e-8
+#: The sums met on the benchmark's cases (2-D N = 15, 30; 4-D N = 4, 6) differ from vol(P) by at
+#: most 1.3e-15 relative, and by 1.4e-12 on a random problem of the tests (rounding of qhull's
+#: volumes): 1e-10 leaves a margin of about 70 over the largest rounding seen.
+VOLUME_RTOL = 1e-10
 _LAW_TOL = 1e-9  # primal and dual feasibility of a law at a vertex, relative to the row's scale
 
 
