@@ -212,3 +212,195 @@ def test_reference_trajectory_loops_each_start_from_the_clock_zero():
         loops.append(simulate(ctrl, x, 30, 1e-12, "stop"))
     _assert_equal(batch, loops)
     np.testing.assert_array_equal(batch.states_of(0), batch.states_of(2))
+
+
+# ---------------------------------------------------------------------------------------------
+# the deferred solution check (issue 22, item 1): the loop of chmpc.linear.deferred against the
+# loop that checks every solution before applying it (DEFERRED_CHECKS off), to the bit
+# ---------------------------------------------------------------------------------------------
+
+
+def _pair(monkeypatch, ctrl, x0, steps, policy="stop"):
+    """``simulate`` with the deferred check and with the check per step (each after a reset).
+
+    Also the controller's next solve at ``x0`` after each loop (what the loop left behind:
+    the solver's working set, the kernel's vector).
+    """
+    import chmpc.simulation.closed_loop as cl
+
+    out = []
+    for deferred in (True, False):
+        with monkeypatch.context() as mp:
+            mp.setattr(cl, "DEFERRED_CHECKS", deferred)
+            ctrl.reset()
+            try:
+                res = simulate(ctrl, x0, steps, 1e-9, policy)
+            except InfeasibleError as exc:
+                res = exc
+            kern = ctrl.closed_loop_stepper()
+            left = (kern._W.copy(), kern._buf.copy())
+            after = ctrl.solve(np.asarray(x0, dtype=float))
+        out.append((res, left, after))
+    return out
+
+
+def _assert_identical(a, b):
+    """Two loops equal to the bit (every record, the failure, the controller left behind)."""
+    (ra, la, sa), (rb, lb, sb) = a, b
+    if isinstance(rb, InfeasibleError):
+        assert isinstance(ra, InfeasibleError) and str(ra) == str(rb) and ra.step == rb.step
+    else:
+        assert (ra.status, ra.T, ra.converged) == (rb.status, rb.T, rb.converged)
+        assert ra.statuses == rb.statuses
+        for f in ("states", "inputs", "stage_costs", "values", "iterations", "barrier_values"):
+            np.testing.assert_array_equal(getattr(ra, f), getattr(rb, f), err_msg=f)
+        assert ra.soft.keys() == rb.soft.keys()
+        for g in rb.soft:
+            np.testing.assert_array_equal(ra.soft[g]["slack"], rb.soft[g]["slack"])
+            assert ra.soft[g]["max_violation"] == rb.soft[g]["max_violation"]
+        assert ra.J == rb.J and ra.open_loop_value == rb.open_loop_value
+        assert (ra.failure is None) == (rb.failure is None)
+        if rb.failure is not None:
+            assert ra.failure["step"] == rb.failure["step"]
+            assert ra.failure["status"] == rb.failure["status"]
+            np.testing.assert_array_equal(ra.failure["state"], rb.failure["state"])
+    for p, q in zip(la, lb, strict=True):
+        np.testing.assert_array_equal(p, q)
+    assert (sa.status, sa.iterations) == (sb.status, sb.iterations)
+    if sb.ok:
+        np.testing.assert_array_equal(sa.inputs, sb.inputs)
+
+
+@pytest.mark.parametrize("name", ["paper", "paper-certificate", "paper-terminal", "tracking"])
+@pytest.mark.parametrize("solver", ["daqp", "qpmad"])
+def test_deferred_check_equals_the_check_per_step(monkeypatch, name, solver):
+    """Builtin scenarios at three (N, M), starts that converge and that are infeasible at once."""
+    from chmpc.scenarios.loader import load_scenario
+
+    sc = load_scenario(name)
+    seen = set()
+    for N, M in ((6, 3), (13, 3), (20, 5)):
+        ctrl = sc.controller(N, M, solver=solver)
+        for x in _starts(sc, K=6, seed=N):
+            a, b = _pair(monkeypatch, ctrl, x, 400)
+            _assert_identical(a, b)
+            seen.add(b[0].status)
+    assert "ok" in seen or "max_steps" in seen
+
+
+@pytest.mark.parametrize("primal_tol", [1e-4, 1e-3])
+@pytest.mark.parametrize("policy", ["stop", "raise"])
+def test_deferred_check_cuts_the_loop_back_at_the_first_failed_check(
+    monkeypatch, paper_scenario, primal_tol, policy
+):
+    """DAQP with a loose primal tolerance: solutions that fail the check in the middle of a loop.
+
+    The deferred loop ran on past them; it must end where the per-step loop ended (same step,
+    status, state, records), raise the same error, and leave the solver as that loop did.
+    """
+    prob = paper_scenario.controller(13, 3).problem
+    ctrl = ConstraintHorizonMPC.from_problem(prob, "daqp", {"primal_tol": primal_tol})
+    mid = 0
+    for x in _starts(paper_scenario, K=10, seed=11):
+        a, b = _pair(monkeypatch, ctrl, x, 400, policy)
+        _assert_identical(a, b)
+        rb = b[0]
+        step = rb.step if isinstance(rb, InfeasibleError) else (rb.failure or {}).get("step", 0)
+        status = (
+            str(rb.status)
+            if isinstance(rb, InfeasibleError)
+            else str(rb.failure and rb.failure["status"])
+        )
+        mid += step > 0 and "constraint_violation" in status
+    assert mid >= 2  # not vacuous: loops whose check failed after some applied steps
+
+
+def _unstable(solver):
+    from chmpc import Constraints, InputBox, LinearSystem
+
+    system = LinearSystem([[1.5, 0.0], [0.0, 0.5]], [[1.0], [0.0]])
+    cons = Constraints(inputs=InputBox([-0.01], [0.01]))
+    return ConstraintHorizonMPC(system, QuadraticCost([1.0, 1.0], [1.0]), cons, N=4, solver=solver)
+
+
+@pytest.mark.parametrize("solver", ["daqp", "qpmad"])
+def test_deferred_check_of_diverging_and_runaway_loops(monkeypatch, solver):
+    """A loop beyond the divergence bound stops there (the deferred run went on past it); a
+    start whose stage cost is beyond the guard (1e150) ends the deferred run at once, and the
+    loop goes on with a check per step (qpmad: DAQP calls that start infeasible)."""
+    from chmpc.linear import deferred
+
+    segments = []
+    real = deferred._Loop.steps
+
+    def spy(self, k0, tol, check_each):
+        out = real(self, k0, tol, check_each)
+        segments.append((k0, check_each, out))
+        return out
+
+    monkeypatch.setattr(deferred._Loop, "steps", spy)
+    ctrl = _unstable(solver)
+    for x0, steps in (([1.0, 1.0], 300), ([1.0, 1.0], 1000), ([1e80, 1e80], 300)):
+        segments.clear()
+        a, b = _pair(monkeypatch, ctrl, x0, steps)
+        _assert_identical(a, b)
+        ran_on = segments[0][2][0]  # steps of the deferred run
+        if x0[0] == 1.0:
+            assert b[0].status == "diverged" and b[0].T == 57 < ran_on
+        elif solver == "qpmad":
+            assert b[0].status == "diverged"
+            assert [s[:2] for s in segments] == [(0, False), (1, True)]  # guard, then per step
+        else:
+            assert b[0].status == "infeasible" and b[0].T == 0
+
+
+def test_deferred_check_with_slacks_rates_and_random_problems(monkeypatch, paper_problem):
+    """The kernel with parameters (input rates), soft groups (slacks) and random problems."""
+    from helpers import random_constrained_problem
+
+    from chmpc import Soft
+
+    prob = paper_problem
+    m = prob.system.n_u
+    c = prob.constraints
+    soft = replace(
+        c,
+        barriers=tuple(replace(g, soft=Soft(l1=10.0, l2=1.0)) for g in c.barriers),
+        input_rates=InputRateBox(-1.5 * np.ones(m), 1.5 * np.ones(m)),
+    )
+    cost = QuadraticCost(prob.cost.Q, prob.cost.R, Rdu=np.eye(m))
+    for solver in ("daqp", "qpmad"):
+        ctrl = ConstraintHorizonMPC(prob.system, cost, soft, N=10, M=3, solver=solver)
+        assert ctrl.qp.n_var > ctrl.qp.n_inputs  # slacks
+        for x in _starts(chmpc.scenarios.loader.load_scenario("paper"), K=4, seed=2):
+            a, b = _pair(monkeypatch, ctrl, x, 400)
+            _assert_identical(a, b)
+            assert b[0].soft
+    for seed in range(12):
+        rprob, x0 = random_constrained_problem(seed)
+        for solver in ("daqp", "qpmad"):
+            ctrl = ConstraintHorizonMPC.from_problem(rprob, solver)
+            a, b = _pair(monkeypatch, ctrl, x0, 150)
+            _assert_identical(a, b)
+
+
+def test_batch_equals_simulate_on_failing_and_diverging_loops(paper_scenario):
+    """simulate_many on the deferred loop: mid-loop check failures, infeasible starts,
+    divergence, and soft groups with tracking (the table against a loop of simulate)."""
+    from chmpc.scenarios.loader import load_scenario
+
+    prob = paper_scenario.controller(13, 3).problem
+    ctrl = ConstraintHorizonMPC.from_problem(prob, "daqp", {"primal_tol": 1e-3})
+    X = _starts(paper_scenario, K=10, seed=11)
+    batch = simulate_many(ctrl, X, 400, 1e-9)
+    _assert_equal(batch, _loop(ctrl, X))
+    assert ((batch.status == "solver_failed") & (batch.failure_step > 0)).any()
+    ctrl = _unstable("daqp")
+    X = np.array([[1.0, 1.0], [0.5, -1.0], [1e80, 1e80]])
+    batch = simulate_many(ctrl, X, 1000, 1e-9)
+    _assert_equal(batch, _loop(ctrl, X))
+    assert (batch.status[:2] == "diverged").all()
+    sc = load_scenario("tracking")
+    ctrl = sc.controller(13, 3)
+    X = _starts(sc, K=6, seed=4)
+    _assert_equal(simulate_many(ctrl, X, 400, 1e-9), _loop(ctrl, X))

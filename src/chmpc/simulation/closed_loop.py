@@ -22,6 +22,11 @@ __all__ = ["DEFAULT_TOL", "InfeasiblePolicy", "simulate"]
 
 DEFAULT_TOL = 1e-9
 
+#: Whether nominal loops on a lean kernel check their solutions at the loop's end
+#: (:mod:`chmpc.linear.deferred`; the same results) rather than step by step.  Tests switch it
+#: off to compare the two.
+DEFERRED_CHECKS = True
+
 
 class InfeasiblePolicy(enum.StrEnum):
     """What the closed loop does when a solve fails.
@@ -173,7 +178,19 @@ def loop_stepper(controller):
 def nominal_loop(
     controller, stepper, x: np.ndarray, max_steps: int, tol: float, policy: InfeasiblePolicy
 ) -> tuple[StepRecords, int, bool, dict | None]:
-    """One nominal closed loop on ``stepper``: ``(records, T, converged, failure)``."""
+    """One nominal closed loop on ``stepper``: ``(records, T, converged, failure)``.
+
+    A stepper with ``run_nominal`` (the lean kernel: checks deferred to the loop's end, see
+    :mod:`chmpc.linear.deferred`) runs the loop itself unless the policy shifts plans.
+    """
+    run = getattr(stepper, "run_nominal", None)
+    if run is not None and policy is not InfeasiblePolicy.SHIFTED and DEFERRED_CHECKS:
+        with np.errstate(over="ignore", invalid="ignore"):
+            out = run(x, max_steps, tol)
+        failure = None
+        if out.code:
+            failure = _failure(controller, policy, out.T, out.code, out.state, {})
+        return out.records, out.T, out.converged, failure
     steps = stepper.start(x, max_steps, policy is InfeasiblePolicy.SHIFTED)
     solve, advance, shift = steps.solve, steps.advance, steps.shift
     shifted_policy = policy is InfeasiblePolicy.SHIFTED

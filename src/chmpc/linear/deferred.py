@@ -1,0 +1,249 @@
+"""The nominal closed loop of a :class:`~chmpc.linear.kernel.SolveKernel`, its checks deferred.
+
+:meth:`SolveKernel.start <chmpc.linear.kernel.SolveKernel.start>` checks every solution before
+the step applies it (one product and three reductions a step).  A nominal loop that does not
+shift a plan after a failure (``on_infeasible`` ``"stop"`` or ``"raise"``) can check them all
+after the fact, because the check never changes what the loop computes: only *whether* it goes
+on.  :func:`run_nominal` therefore runs the loop with the solver's own failures as the only stop
+(besides convergence and ``max_steps``), records the whole kernel vector ``W`` of every step,
+and then checks all steps at once:
+
+* one product ``R = W_rows @ C'`` for the check's rows; the round-off of a row's sum in any
+  order is at most ``gamma_n |w|_inf |a|_1`` (``gamma_n = n eps / (1 - n eps)``, Higham,
+  *Accuracy and Stability of Numerical Algorithms*, 2nd ed., eq. 3.5), so a step whose
+  residuals plus twice that bound (four times, for the rounding of the test itself) are within
+  the tolerance passes the per-step check for certain, whatever order the per-step product
+  sums in;
+* the loop's divergence rows ``+-x_i - bound`` have two nonzero terms: one rounding in any
+  order, so ``|x|_inf - bound`` is exactly the largest of them;
+* the input box compared entry by entry (exact, as per step);
+* every other step, in order, goes through the per-step check itself on its recorded ``W``
+  (:meth:`SolveKernel._make_check`), so that the decision is that check's, bit for bit.
+
+At the first step that fails, the loop is cut back there: ``T`` is that step, the kernel's
+vector and buffer are those the per-step loop would have left, and the solver is reset (no
+warm start from a failed solve), as after the per-step loop's failure.  Before that step the
+two loops did the same arithmetic in the same order, so states, inputs, stage costs, values and
+iterations are identical (``tests/test_batch.py`` checks it against the per-step loop).
+
+A loop that runs away without a failed check (a stage cost beyond :data:`GUARD`: a state far
+beyond anything the divergence rows let through, or NaN) stops the deferred run; its steps so
+far are checked as above, and when they all pass the loop goes on with a check per step.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import NamedTuple
+
+import numpy as np
+
+from chmpc.control.stepper import DIVERGED, StepRecords, divergence_bound
+from chmpc.linear.check import CHECK_TOL
+
+__all__ = ["GUARD", "NominalRun", "run_nominal"]
+
+#: A stage cost beyond this (or NaN) ends the deferred part of a loop (see the module docstring).
+GUARD = 1e150
+
+_EPS = float(np.finfo(float).eps)
+
+
+class NominalRun(NamedTuple):
+    """One nominal closed loop: its records, ``T`` applied steps, and how it ended.
+
+    ``code`` is 0 unless a solve failed (then at step ``T``, a code of
+    :data:`~chmpc.control.status.STATUS_OF_CODE` or :data:`~chmpc.control.stepper.DIVERGED`);
+    ``state`` is the state of the failed solve (``None`` without one).
+    """
+
+    records: StepRecords
+    T: int
+    converged: bool
+    code: int
+    state: np.ndarray | None
+
+
+def run_nominal(kern, x0: np.ndarray, capacity: int, tol: float) -> NominalRun:
+    """Run the nominal closed loop of ``kern`` from ``x0`` (see the module docstring).
+
+    Parameters
+    ----------
+    kern : SolveKernel
+    x0 : ndarray (n,)
+        The checked start.
+    capacity : int
+        ``max_steps``.
+    tol : float
+        Convergence tolerance on the stage cost.
+
+    Returns
+    -------
+    NominalRun
+        What :meth:`SolveKernel.start`'s loop with its check per step gives, to the bit.
+    """
+    loop = _Loop(kern, x0, capacity)
+    k0, check_each = 0, False
+    while True:
+        end, converged, code = loop.steps(k0, tol, check_each)
+        if not check_each:
+            k_bad, bad_code = loop.first_failed_check(end)
+            if k_bad is not None:
+                loop.cut_back(k_bad, bad_code)
+                return loop.result(k_bad, False, bad_code)
+        if code is None:  # the guard stopped the deferred run: go on, checked per step
+            k0, check_each = end, True
+            continue
+        return loop.result(end, converged, code)
+
+
+class _Loop:
+    """The buffers of one loop and its steps (one object per loop, no closures per step)."""
+
+    def __init__(self, kern, x0: np.ndarray, capacity: int):
+        self.kern = kern
+        n, np_, vl = kern.n_x, kern._n_p, kern._v_len
+        W, buf = kern._W, kern._buf
+        bound = divergence_bound(x0)
+        kern._bound = bound
+        kern._CL[kern._r :, 0] = -bound
+        kern.x[:] = x0
+        self.ref_flat = None if kern.plain else kern._loop_params(capacity)
+        np.dot(kern._K1, W[:np_], out=buf[n + vl :])
+        self.wrec = np.empty((capacity, W.shape[0]))  # W of every step, after its solve
+        self.codes = np.zeros(capacity, dtype=np.int8)
+        self.stage: list = []
+        self.times: list = []
+        self.iters: list = []
+        self.fvals: list = []
+        self.capacity = capacity
+
+    # ------------------------------------------------------------------ the steps
+    def steps(self, k0: int, tol: float, check_each: bool) -> tuple[int, bool, int | None]:
+        """Steps from ``k0``: ``(end, converged, code)``.
+
+        ``end`` is the number of applied steps; ``code`` is 0 (converged or ``max_steps``), the
+        failure code of the solve at step ``end``, or ``None`` when the guard stopped the run.
+        """
+        kern = self.kern
+        n, m, np_, vl = kern.n_x, kern.n_u, kern._n_p, kern._v_len
+        W, buf, x = kern._W, kern._buf, kern.x
+        run, check, diverged = kern._run, kern._check_loop, kern._diverged
+        dot, perf = np.dot, time.perf_counter
+        SA, w1, sa_out = kern._SA, W[: np_ + m], buf[: n + vl + kern._data.size]
+        if kern.plain:
+            v, Lv = W[1 : 1 + n + m], buf[n : 2 * n + m]
+        else:
+            v, Lv = w1, buf[n : n + vl]
+        xp, u = buf[:n], W[np_ : np_ + m]
+        up, nup, rho, nr = kern.u_prev, kern._n_up, kern.rho, kern._n_rho
+        ref_flat, block = self.ref_flat, kern.layout.block
+        moves = not kern.plain
+        fval_kind = kern.backend.reports_fval
+        wrec, codes = self.wrec, self.codes
+        add_stage, add_time = self.stage.append, self.times.append
+        add_iter, add_fval = self.iters.append, self.fvals.append
+        guard = GUARD
+        for k in range(k0, self.capacity):
+            t0 = perf()
+            code, fval, it, _ = run()
+            add_time(perf() - t0)
+            add_iter(it)
+            if code == 0 and check_each:
+                code = check()
+            elif code and diverged():
+                code = DIVERGED
+            if code:
+                if fval_kind:
+                    add_fval(0.0)
+                codes[k] = code
+                kern.backend.reset()  # no warm start from a failed solve
+                return k, False, code
+            if fval_kind:
+                add_fval(fval)
+            dot(SA, w1, out=sa_out)
+            lk = v.dot(Lv)
+            wrec[k] = W
+            add_stage(lk)
+            x[:] = xp
+            if moves:
+                if nup:
+                    up[:] = u
+                if ref_flat is not None:
+                    rho[:] = ref_flat[(k + 1) * block : (k + 1) * block + nr]
+            if lk <= tol:
+                return k + 1, True, 0
+            if not lk <= guard and not check_each:
+                return k + 1, False, None
+        return self.capacity, False, 0
+
+    # ------------------------------------------------------------------ the deferred check
+    def first_failed_check(self, end: int) -> tuple[int | None, int]:
+        """The first of the steps ``0 .. end - 1`` whose solution fails the check, and its code."""
+        if not end:
+            return None, 0
+        kern = self.kern
+        nr, np_, n, r = kern._n_rho, kern._n_p, kern.n_x, kern._r
+        rows = self.wrec[:end]
+        Wc = rows[:, nr:]  # the check's vector [1; x; u_prev; z] of each step
+        with np.errstate(over="ignore", invalid="ignore"):
+            w_inf = np.abs(Wc).max(axis=1)
+            sure = w_inf < np.inf  # a NaN or an infinity: the per-step check decides
+            # the divergence rows +-x_i - bound: two nonzero terms, one rounding in any order
+            sure &= np.abs(Wc[:, 1 : 1 + n]).max(axis=1) - kern._bound <= CHECK_TOL
+            if r:
+                # |a'w computed in any order - a'w| <= gamma_n |w|_inf |a|_1 (Higham, eq. 3.5)
+                m_terms = Wc.shape[1] + 2
+                gamma = m_terms * _EPS / (1.0 - m_terms * _EPS)
+                slack = (4.0 * gamma * kern._c1) * w_inf + 1e-300
+                sure &= (Wc @ kern._C.T).max(axis=1) + slack <= CHECK_TOL
+            sure &= _box_passes(kern, rows[:, np_:])
+        undecided = np.flatnonzero(~sure)
+        if not undecided.size:
+            return None, 0
+        W, check = kern._W, kern._check_loop
+        keep = W.copy()
+        for k in undecided.tolist():
+            W[:] = rows[k]
+            code = check()
+            if code:
+                return k, code
+        W[:] = keep
+        return None, 0
+
+    def cut_back(self, k: int, code: int) -> None:
+        """Leave the kernel as the per-step loop leaves it after a failed check at step ``k``."""
+        kern = self.kern
+        n, m, np_, vl = kern.n_x, kern.n_u, kern._n_p, kern._v_len
+        W, buf = kern._W, kern._buf
+        if k:  # the buffer of the last applied step: x(k), its stage terms, the data at x(k)
+            np.dot(kern._SA, self.wrec[k - 1, : np_ + m], out=buf[: n + vl + kern._data.size])
+        W[:] = self.wrec[k]
+        self.codes[k + 1 :] = 0
+        self.codes[k] = code
+        del self.stage[k:], self.times[k + 1 :], self.iters[k + 1 :], self.fvals[k:]
+        if kern.backend.reports_fval:
+            self.fvals.append(0.0)
+        kern.backend.reset()
+
+    def result(self, T: int, converged: bool, code: int) -> NominalRun:
+        kern = self.kern
+        np_, nu, nv = kern._n_p, kern.qp.n_inputs, kern.n_var
+        wrec = self.wrec
+        rec = wrec[:, 1 : 1 + kern.n_x + kern.n_u] if kern.plain else wrec[:, : np_ + kern.n_u]
+        sols = None if kern.backend.reports_fval else wrec[:, np_:]
+        srec = wrec[:, np_ + nu :] if nv > nu else None
+        records = kern._records(
+            T, rec, self.stage, self.times, self.iters, self.codes, self.fvals, sols, srec
+        )
+        return NominalRun(records, T, converged, code, kern.x.copy() if code else None)
+
+
+def _box_passes(kern, Z: np.ndarray) -> np.ndarray:
+    """Per row of solutions ``Z``: the per-step check's box test passes (exact comparisons)."""
+    has_box, uniform, hi, lo = kern._box
+    if has_box and uniform:
+        return (Z <= hi).all(axis=1) & (Z >= lo).all(axis=1)
+    if has_box:
+        return ((Z - hi) <= 0.0).all(axis=1) & ((lo - Z) <= 0.0).all(axis=1)
+    return ~np.isnan(Z).any(axis=1)
