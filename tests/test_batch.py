@@ -23,6 +23,7 @@ from chmpc import (
     simulate_many,
 )
 from chmpc.errors import ConfigurationError
+from chmpc.linear.check import CHECK_TOL
 
 
 def _starts(sc, K=12, seed=3):
@@ -404,3 +405,72 @@ def test_batch_equals_simulate_on_failing_and_diverging_loops(paper_scenario):
     ctrl = sc.controller(13, 3)
     X = _starts(sc, K=6, seed=4)
     _assert_equal(simulate_many(ctrl, X, 400, 1e-9), _loop(ctrl, X))
+
+
+def test_kept_step_rows_never_change_an_earlier_loops_records(paper_problem, paper_scenario):
+    """The kernel keeps its step rows for the next loop: what a loop returned (the values too,
+    which a loop with slacks computes when read) stays as a fresh controller gives it."""
+    from chmpc import Soft
+
+    prob = paper_problem
+    m = prob.system.n_u
+    c = prob.constraints
+    soft = replace(
+        c,
+        barriers=tuple(replace(g, soft=Soft(l1=10.0, l2=1.0)) for g in c.barriers),
+        input_rates=InputRateBox(-1.5 * np.ones(m), 1.5 * np.ones(m)),
+    )
+    cost = QuadraticCost(prob.cost.Q, prob.cost.R, Rdu=np.eye(m))
+
+    def make():
+        return ConstraintHorizonMPC(prob.system, cost, soft, N=10, M=3, solver="daqp")
+
+    ctrl = make()
+    X = _starts(paper_scenario, K=3, seed=9)
+    first = simulate(ctrl, X[0], 400, 1e-9, "stop")
+    for x in X[1:]:
+        ctrl.reset()
+        simulate(ctrl, x, 400, 1e-9, "stop")
+    fresh = simulate(make(), X[0], 400, 1e-9, "stop")
+    assert first.T > 10
+    for f in ("values", "states", "inputs", "stage_costs"):
+        np.testing.assert_array_equal(getattr(first, f), getattr(fresh, f))
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_sure_pass_of_the_deferred_check_is_a_pass_of_the_check_per_step(seed):
+    """Soundness of the bulk decision: recorded step rows moved so that constraint rows sit
+    within round-off of the tolerance (both sides, by a few ulps up to 1e-9): every row the
+    bulk test calls a sure pass passes the per-step check, and both outcomes occur."""
+    from chmpc.linear import deferred
+    from chmpc.scenarios.loader import load_scenario
+
+    sc = load_scenario("paper")
+    ctrl = sc.controller(13, 3)
+    ctrl.reset()
+    simulate(ctrl, sc.x0, 400, 1e-9, "stop")
+    kern = ctrl.closed_loop_stepper()
+    rows = kern._loop_rows[:60].copy()  # the loop's step vectors [1; x; U]
+    rng = np.random.default_rng(seed)
+    n = kern.n_x
+    C = kern._C
+    moved = []
+    for w in rows:
+        j = int(np.argmax(C @ w))  # move U along the gradient of its most active row
+        a = C[j, 1 + n :]
+        gap = CHECK_TOL - float(C[j] @ w)
+        for eps in rng.choice([0.0, 1e-16, -1e-16, 1e-13, -1e-13, 1e-9, -1e-9], size=3):
+            v = w.copy()
+            v[1 + n :] += (gap + eps) * a / float(a @ a)
+            moved.append(v)
+    moved = np.array(moved)
+    with np.errstate(over="ignore", invalid="ignore"):
+        sure = deferred._sure_passes(kern, moved, moved[:, 1 + n :])
+    W = kern._W
+    exact = []
+    for v in moved:
+        W[:] = v
+        exact.append(kern._check_loop() == 0)
+    exact = np.array(exact)
+    assert not (sure & ~exact).any()  # never a sure pass that the per-step check fails
+    assert sure.any() and (~sure).any() and (~exact).any()

@@ -57,7 +57,7 @@ DIVERGENCE_FACTOR = 1e10
 
 def divergence_bound(x0: np.ndarray) -> float:
     """The divergence bound of a closed loop started at ``x0`` (see :data:`DIVERGENCE_FACTOR`)."""
-    scale = max(1.0, float(np.abs(x0).max(initial=0.0)))
+    scale = max(1.0, float(np.abs(x0).max())) if x0.size else 1.0  # (the method: no wrapper)
     return min(DIVERGENCE_FACTOR * scale, MAX_STATE_MAGNITUDE)
 
 

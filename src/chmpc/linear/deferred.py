@@ -40,8 +40,12 @@ import numpy as np
 
 from chmpc.control.stepper import DIVERGED, StepRecords, divergence_bound
 from chmpc.linear.check import CHECK_TOL
+from chmpc.linear.kernel import SolveKernel, _fval_values
 
 __all__ = ["GUARD", "NominalRun", "run_nominal"]
+
+#: The most rows of step records a kernel keeps for its next loop (a longer loop's go with it).
+KEEP_ROWS = 4096
 
 #: A stage cost beyond this (or NaN) ends the deferred part of a loop (see the module docstring).
 GUARD = 1e150
@@ -49,33 +53,55 @@ GUARD = 1e150
 _EPS = float(np.finfo(float).eps)
 
 
+class LoopRow(NamedTuple):
+    """What a table of many loops keeps of one (:func:`~chmpc.simulation.simulate_many`).
+
+    The same numbers as the loop's :class:`~chmpc.control.stepper.StepRecords` (``states``,
+    ``inputs``, ``stage_costs``, ``value0``) and the sums of its iterations and solve times,
+    without the per-step objects.
+    """
+
+    states: np.ndarray
+    inputs: np.ndarray
+    stage_costs: np.ndarray
+    value0: float | None
+    iterations: int
+    solve_seconds: float
+
+
 class NominalRun(NamedTuple):
     """One nominal closed loop: its records, ``T`` applied steps, and how it ended.
 
     ``code`` is 0 unless a solve failed (then at step ``T``, a code of
     :data:`~chmpc.control.status.STATUS_OF_CODE` or :data:`~chmpc.control.stepper.DIVERGED`);
-    ``state`` is the state of the failed solve (``None`` without one).
+    ``state`` is the state of the failed solve (``None`` without one).  ``records`` is a
+    :class:`LoopRow` when :func:`run_nominal` was asked for ``row=True``.
     """
 
-    records: StepRecords
+    records: StepRecords | LoopRow
     T: int
     converged: bool
     code: int
     state: np.ndarray | None
 
 
-def run_nominal(kern, x0: np.ndarray, capacity: int, tol: float) -> NominalRun:
+def run_nominal(
+    kern: SolveKernel, x0: np.ndarray, capacity: int, tol: float, row: bool = False
+) -> NominalRun:
     """Run the nominal closed loop of ``kern`` from ``x0`` (see the module docstring).
 
     Parameters
     ----------
     kern : SolveKernel
+        A controller's kernel (:meth:`~chmpc.linear.controller.ConstraintHorizonMPC.closed_loop_stepper`).
     x0 : ndarray (n,)
         The checked start.
     capacity : int
         ``max_steps``.
     tol : float
         Convergence tolerance on the stage cost.
+    row : bool
+        Return a :class:`LoopRow` instead of the :class:`StepRecords`.
 
     Returns
     -------
@@ -90,11 +116,11 @@ def run_nominal(kern, x0: np.ndarray, capacity: int, tol: float) -> NominalRun:
             k_bad, bad_code = loop.first_failed_check(end)
             if k_bad is not None:
                 loop.cut_back(k_bad, bad_code)
-                return loop.result(k_bad, False, bad_code)
+                return loop.result(k_bad, False, bad_code, row)
         if code is None:  # the guard stopped the deferred run: go on, checked per step
             k0, check_each = end, True
             continue
-        return loop.result(end, converged, code)
+        return loop.result(end, converged, code, row)
 
 
 class _Loop:
@@ -110,8 +136,9 @@ class _Loop:
         kern.x[:] = x0
         self.ref_flat = None if kern.plain else kern._loop_params(capacity)
         np.dot(kern._K1, W[:np_], out=buf[n + vl :])
-        self.wrec = np.empty((capacity, W.shape[0]))  # W of every step, after its solve
-        self.codes = np.zeros(capacity, dtype=np.int8)
+        # W of every step after its solve: the kernel's rows, kept across loops (a fresh array
+        # of a loop's capacity costs an mmap and its page faults each loop)
+        self.wrec = kern._loop_rows
         self.stage: list = []
         self.times: list = []
         self.iters: list = []
@@ -140,42 +167,57 @@ class _Loop:
         ref_flat, block = self.ref_flat, kern.layout.block
         moves = not kern.plain
         fval_kind = kern.backend.reports_fval
-        wrec, codes = self.wrec, self.codes
+        wrec = self.wrec
         add_stage, add_time = self.stage.append, self.times.append
         add_iter, add_fval = self.iters.append, self.fvals.append
         guard = GUARD
-        for k in range(k0, self.capacity):
-            t0 = perf()
-            code, fval, it, _ = run()
-            add_time(perf() - t0)
-            add_iter(it)
-            if code == 0 and check_each:
-                code = check()
-            elif code and diverged():
-                code = DIVERGED
-            if code:
+        first, cap = k0, self.capacity
+        while True:
+            stop = min(cap, wrec.shape[0])
+            for k in range(first, stop):
+                t0 = perf()
+                code, fval, it, _ = run()
+                add_time(perf() - t0)
+                add_iter(it)
+                if code == 0 and check_each:
+                    code = check()
+                elif code and diverged():
+                    code = DIVERGED
+                if code:
+                    if fval_kind:
+                        add_fval(0.0)
+                    kern.backend.reset()  # no warm start from a failed solve
+                    return k, False, code
                 if fval_kind:
-                    add_fval(0.0)
-                codes[k] = code
-                kern.backend.reset()  # no warm start from a failed solve
-                return k, False, code
-            if fval_kind:
-                add_fval(fval)
-            dot(SA, w1, out=sa_out)
-            lk = v.dot(Lv)
-            wrec[k] = W
-            add_stage(lk)
-            x[:] = xp
-            if moves:
-                if nup:
-                    up[:] = u
-                if ref_flat is not None:
-                    rho[:] = ref_flat[(k + 1) * block : (k + 1) * block + nr]
-            if lk <= tol:
-                return k + 1, True, 0
-            if not lk <= guard and not check_each:
-                return k + 1, False, None
-        return self.capacity, False, 0
+                    add_fval(fval)
+                dot(SA, w1, out=sa_out)
+                lk = v.dot(Lv)
+                wrec[k] = W
+                add_stage(lk)
+                x[:] = xp
+                if moves:
+                    if nup:
+                        up[:] = u
+                    if ref_flat is not None:
+                        rho[:] = ref_flat[(k + 1) * block : (k + 1) * block + nr]
+                if lk <= tol:
+                    return k + 1, True, 0
+                if not lk <= guard and not check_each:
+                    return k + 1, False, None
+            if stop >= cap:
+                return cap, False, 0
+            wrec = self._grow(stop)
+            first = stop
+
+    def _grow(self, rows: int) -> np.ndarray:
+        """Twice the rows, the first ``rows`` copied; kept by the kernel up to :data:`KEEP_ROWS`."""
+        old = self.wrec
+        new = np.empty((2 * old.shape[0], old.shape[1]))
+        new[:rows] = old[:rows]
+        if new.shape[0] <= KEEP_ROWS:
+            self.kern._loop_rows = new
+        self.wrec = new
+        return new
 
     # ------------------------------------------------------------------ the deferred check
     def first_failed_check(self, end: int) -> tuple[int | None, int]:
@@ -183,21 +225,11 @@ class _Loop:
         if not end:
             return None, 0
         kern = self.kern
-        nr, np_, n, r = kern._n_rho, kern._n_p, kern.n_x, kern._r
+        nr, np_ = kern._n_rho, kern._n_p
         rows = self.wrec[:end]
         Wc = rows[:, nr:]  # the check's vector [1; x; u_prev; z] of each step
         with np.errstate(over="ignore", invalid="ignore"):
-            w_inf = np.abs(Wc).max(axis=1)
-            sure = w_inf < np.inf  # a NaN or an infinity: the per-step check decides
-            # the divergence rows +-x_i - bound: two nonzero terms, one rounding in any order
-            sure &= np.abs(Wc[:, 1 : 1 + n]).max(axis=1) - kern._bound <= CHECK_TOL
-            if r:
-                # |a'w computed in any order - a'w| <= gamma_n |w|_inf |a|_1 (Higham, eq. 3.5)
-                m_terms = Wc.shape[1] + 2
-                gamma = m_terms * _EPS / (1.0 - m_terms * _EPS)
-                slack = (4.0 * gamma * kern._c1) * w_inf + 1e-300
-                sure &= (Wc @ kern._C.T).max(axis=1) + slack <= CHECK_TOL
-            sure &= _box_passes(kern, rows[:, np_:])
+            sure = _sure_passes(kern, Wc, rows[:, np_:])
         undecided = np.flatnonzero(~sure)
         if not undecided.size:
             return None, 0
@@ -219,30 +251,100 @@ class _Loop:
         if k:  # the buffer of the last applied step: x(k), its stage terms, the data at x(k)
             np.dot(kern._SA, self.wrec[k - 1, : np_ + m], out=buf[: n + vl + kern._data.size])
         W[:] = self.wrec[k]
-        self.codes[k + 1 :] = 0
-        self.codes[k] = code
         del self.stage[k:], self.times[k + 1 :], self.iters[k + 1 :], self.fvals[k:]
         if kern.backend.reports_fval:
             self.fvals.append(0.0)
         kern.backend.reset()
 
-    def result(self, T: int, converged: bool, code: int) -> NominalRun:
+    def result(self, T: int, converged: bool, code: int, row: bool = False) -> NominalRun:
         kern = self.kern
+        state = kern.x.copy() if code else None
+        if row and kern.plain and kern.backend.reports_fval:
+            return NominalRun(self._row(T), T, converged, code, state)
         np_, nu, nv = kern._n_p, kern.qp.n_inputs, kern.n_var
         wrec = self.wrec
         rec = wrec[:, 1 : 1 + kern.n_x + kern.n_u] if kern.plain else wrec[:, : np_ + kern.n_u]
         sols = None if kern.backend.reports_fval else wrec[:, np_:]
         srec = wrec[:, np_ + nu :] if nv > nu else None
+        codes = np.zeros(T, dtype=np.int8)  # every applied step solved (no shifted steps)
         records = kern._records(
-            T, rec, self.stage, self.times, self.iters, self.codes, self.fvals, sols, srec
+            T, rec, self.stage, self.times, self.iters, codes, self.fvals, sols, srec
         )
-        return NominalRun(records, T, converged, code, kern.x.copy() if code else None)
+        if row:
+            records = LoopRow(
+                records.states,
+                records.inputs,
+                records.stage_costs,
+                records.value0,
+                sum(self.iters[:T]),
+                sum(self.times[:T]),
+            )
+        return NominalRun(records, T, converged, code, state)
+
+    def _row(self, T: int) -> LoopRow:
+        """The :class:`LoopRow` of a plain loop on a solver that reports its objective.
+
+        ``value0`` is the first entry of the values :meth:`SolveKernel._records` forms (the
+        same products: the value of one step is not formed on its own, which might round
+        differently).
+        """
+        kern = self.kern
+        n, m = kern.n_x, kern.n_u
+        if not T:  # infeasible at once (about half the starts of a map)
+            return LoopRow(kern.x[None, :].copy(), np.empty((0, m)), np.empty(0), None, 0, 0.0)
+        X = np.empty((T + 1, n))
+        X[:T] = self.wrec[:T, 1 : 1 + n]
+        X[T] = kern.x
+        # every applied step of this loop solved (no shifted steps)
+        value0 = float(_fval_values(T, np.ones(T, dtype=bool), self.fvals, X[:T], kern.qp.Y)[0])
+        return LoopRow(
+            X,
+            self.wrec[:T, 1 + n : 1 + n + m].copy(),
+            np.array(self.stage[:T], dtype=float),
+            value0,
+            sum(self.iters[:T]),
+            sum(self.times[:T]),
+        )
+
+
+def _sure_passes(kern, Wc: np.ndarray, Z: np.ndarray) -> np.ndarray:
+    """Per step (row of ``Wc``, its solution ``Z``): the per-step check passes for certain.
+
+    ``False`` leaves the decision to the per-step check.  The common case (every step passes
+    with room to spare) costs one product and a few reductions over whole arrays; only when
+    one of them fails are the rows looked at one by one.
+    """
+    n, r, T = kern.n_x, kern._r, Wc.shape[0]
+    w_all = float(np.abs(Wc).max())
+    if not w_all < np.inf:  # a NaN or an infinity somewhere: per step
+        w_inf = np.abs(Wc).max(axis=1)
+        sure = w_inf < np.inf
+        if sure.any():  # the finite steps on their own (the others are left to the check)
+            sure &= _sure_passes(kern, np.where(sure[:, None], Wc, 0.0), Z)
+        return sure
+    sure = np.ones(T, dtype=bool)
+    # the divergence rows +-x_i - bound: two nonzero terms, one rounding in any order
+    X = np.abs(Wc[:, 1 : 1 + n])
+    if not float(X.max()) - kern._bound <= CHECK_TOL:
+        sure &= X.max(axis=1) - kern._bound <= CHECK_TOL
+    if r:
+        # |a'w computed in any order - a'w| <= gamma_n |w|_inf |a|_1 (Higham, eq. 3.5); first
+        # with the largest |w|_inf of all steps, then with each step's own
+        m_terms = Wc.shape[1] + 2
+        per_w = 4.0 * m_terms * _EPS / (1.0 - m_terms * _EPS) * kern._c1
+        R = Wc @ kern._C.T
+        if not float(R.max()) + (per_w * w_all + 1e-300) <= CHECK_TOL:
+            slack = per_w * np.abs(Wc).max(axis=1) + 1e-300
+            sure &= R.max(axis=1) + slack <= CHECK_TOL
+    return sure & _box_passes(kern, Z)
 
 
 def _box_passes(kern, Z: np.ndarray) -> np.ndarray:
     """Per row of solutions ``Z``: the per-step check's box test passes (exact comparisons)."""
     has_box, uniform, hi, lo = kern._box
     if has_box and uniform:
+        if float(Z.max()) <= hi and float(Z.min()) >= lo:  # NaN fails both
+            return np.ones(Z.shape[0], dtype=bool)
         return (Z <= hi).all(axis=1) & (Z >= lo).all(axis=1)
     if has_box:
         return ((Z - hi) <= 0.0).all(axis=1) & ((lo - Z) <= 0.0).all(axis=1)

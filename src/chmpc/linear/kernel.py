@@ -47,7 +47,6 @@ from chmpc.control.stepper import DIVERGED, LoopSteps, StepRecords, divergence_b
 from chmpc.linear.backends.base import _CondensedBackend
 from chmpc.linear.check import CHECK_TOL
 from chmpc.linear.condensed import CondensedQP
-from chmpc.linear.deferred import NominalRun, run_nominal
 
 __all__ = ["SolveKernel"]
 
@@ -142,6 +141,7 @@ class SolveKernel:
         CL[r + n :, 1 : 1 + n] = -np.eye(n)
         self._CL = CL
         self._c1 = float(np.abs(self._C).sum(axis=1).max(initial=0.0))  # largest row 1-norm
+        self._loop_rows = np.empty((64, W.shape[0]))  # chmpc.linear.deferred's step rows
         self._res = np.zeros(r)
         self._res_loop = np.zeros(r + 2 * n)
         self._box = (chk.has_box, chk.uniform, chk.hi, chk.lo)
@@ -581,14 +581,6 @@ class SolveKernel:
 
         return applied, move
 
-    def run_nominal(self, x0: np.ndarray, capacity: int, tol: float) -> NominalRun:
-        """The nominal closed loop from ``x0`` with its checks deferred (no shifted plans).
-
-        The same records, ``T`` and ending as a loop of :meth:`start`'s steps with the policy
-        ``"stop"``, to the bit (:mod:`chmpc.linear.deferred`).
-        """
-        return run_nominal(self, x0, capacity, tol)
-
     # ------------------------------------------------------------------ loops with parameters
     def _loop_params(self, capacity: int) -> np.ndarray | None:
         """Set ``u(-1)`` and the reference slot for a loop; the trajectory's rows, flat."""
@@ -645,7 +637,7 @@ class SolveKernel:
             )
             value0 = float(values[0]) if T and ok[0] else None
         else:
-            sols = sols[:T].copy()
+            sols, P = sols[:T].copy(), P.copy()  # read when the values are: not the loop's buffer
             Kf = self._K1[self.backend.f_slice]
 
             def values() -> np.ndarray:

@@ -23,15 +23,19 @@ import numpy as np
 
 from chmpc.control.status import SolveStatus
 from chmpc.errors import ConfigurationError
+from chmpc.linear.deferred import LoopRow
 from chmpc.simulation.closed_loop import (
     DEFAULT_TOL,
     InfeasiblePolicy,
+    NominalLoop,
     as_policy,
     check_controller,
     check_limits,
+    defers_checks,
     loop_status,
     loop_stepper,
     nominal_loop,
+    nominal_run,
     simulate,
 )
 from chmpc.simulation.result import SAFETY_TOL, ClosedLoopResult
@@ -212,7 +216,19 @@ def simulate_many(
         if callable(reset):
             reset()
         stepper = loop_stepper(controller)  # as simulate: u(-1), reference and clock from 0
-        loops.append(nominal_loop(controller, stepper, x, max_steps, tol, policy))
+        if defers_checks(stepper, policy):
+            loops.append(nominal_run(controller, stepper, x, max_steps, tol, policy, row=True))
+        else:
+            rec, T, conv, failure = nominal_loop(controller, stepper, x, max_steps, tol, policy)
+            row = LoopRow(
+                rec.states,
+                rec.inputs,
+                rec.stage_costs,
+                rec.value0 if T and rec.statuses[0] is SolveStatus.OPTIMAL else None,
+                int(rec.iterations.sum()),
+                float(rec.solve_times.sum()),
+            )
+            loops.append(NominalLoop(row, T, conv, failure))
     return _table(controller, X0, loops, tol, trajectories)
 
 
@@ -228,25 +244,25 @@ def _starts(controller, x0s) -> np.ndarray:
     return np.array([controller.system.check_state(x, f"x0s[{i}]") for i, x in enumerate(X)])
 
 
-def _table(controller, X0, loops, tol, trajectories) -> ClosedLoopBatch:
-    """The batch of nominal loops ``(records, T, converged, failure)`` from the lean loop."""
-    K = len(loops)
-    T = np.array([lp[1] for lp in loops], dtype=np.int64)
-    conv = np.array([lp[2] for lp in loops], dtype=bool)
-    fail = np.array([-1 if lp[3] is None else int(lp[3]["step"]) for lp in loops], dtype=np.int64)
-    status = np.array([loop_status(c, lp[3]) for c, lp in zip(conv, loops, strict=True)])
-    recs = [lp[0] for lp in loops]
-    V0 = np.full(K, np.nan)
-    for i, r in enumerate(recs):
-        if T[i] and r.value0 is not None and r.statuses[0] is SolveStatus.OPTIMAL:
-            V0[i] = r.value0
+def _table(controller, X0, loops: list[NominalLoop], tol, trajectories) -> ClosedLoopBatch:
+    """The batch of nominal loops (each with a :class:`LoopRow` as its records)."""
+    T = np.array([lp.T for lp in loops], dtype=np.int64)
+    conv = np.array([lp.converged for lp in loops], dtype=bool)
+    fail = np.array(
+        [-1 if lp.failure is None else int(lp.failure["step"]) for lp in loops], np.int64
+    )
+    status = np.array([loop_status(lp.converged, lp.failure) for lp in loops])
+    rows = [lp.records for lp in loops]
+    V0 = np.array([np.nan if r.value0 is None else r.value0 for r in rows], dtype=float)
     with np.errstate(over="ignore", invalid="ignore"):  # a diverged loop has huge states
-        J = np.array([float(np.sum(r.stage_costs)) for r in recs])
-        X = np.concatenate([r.states for r in recs])
+        J = np.array(
+            [float(np.sum(r.stage_costs)) if t else 0.0 for r, t in zip(rows, T, strict=True)]
+        )
+        X = np.concatenate([r.states for r in rows])
         hmin, viol = _safety_stats(controller.constraints, X, T + 1)
     safe = _safe(hmin, viol, T, status)
-    iters = np.array([int(r.iterations.sum()) for r in recs], dtype=np.int64)
-    secs = np.array([float(r.solve_times.sum()) for r in recs])
+    iters = np.array([r.iterations for r in rows], dtype=np.int64)
+    secs = np.array([r.solve_seconds for r in rows], dtype=float)
     out = ClosedLoopBatch(
         X0, status, conv, safe, J, T, V0, hmin, viol, fail, T + (fail >= 0), iters, secs,
         controller=controller.name, solver=getattr(controller, "solver", ""),
@@ -254,8 +270,8 @@ def _table(controller, X0, loops, tol, trajectories) -> ClosedLoopBatch:
     )  # fmt: skip
     if trajectories:
         out.states = X
-        out.inputs = np.concatenate([r.inputs for r in recs])
-        out.stage_costs = np.concatenate([r.stage_costs for r in recs])
+        out.inputs = np.concatenate([r.inputs for r in rows])
+        out.stage_costs = np.concatenate([r.stage_costs for r in rows])
     return out
 
 

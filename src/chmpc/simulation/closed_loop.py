@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import enum
 import os
+from typing import NamedTuple
 
 import numpy as np
 
@@ -12,6 +13,8 @@ from chmpc.control.protocol import Controller
 from chmpc.control.status import STATUS_OF_CODE, SolveStatus
 from chmpc.control.stepper import DIVERGED, StepRecords
 from chmpc.errors import ConfigurationError, InfeasibleError
+from chmpc.linear.deferred import LoopRow, run_nominal
+from chmpc.linear.kernel import SolveKernel
 from chmpc.model.disturbance import as_noise
 from chmpc.simulation.features import feature_fields
 from chmpc.simulation.result import ClosedLoopResult, deferred_values
@@ -180,17 +183,12 @@ def nominal_loop(
 ) -> tuple[StepRecords, int, bool, dict | None]:
     """One nominal closed loop on ``stepper``: ``(records, T, converged, failure)``.
 
-    A stepper with ``run_nominal`` (the lean kernel: checks deferred to the loop's end, see
-    :mod:`chmpc.linear.deferred`) runs the loop itself unless the policy shifts plans.
+    On the lean kernel the checks are deferred to the loop's end (:mod:`chmpc.linear.deferred`)
+    unless the policy shifts plans.
     """
-    run = getattr(stepper, "run_nominal", None)
-    if run is not None and policy is not InfeasiblePolicy.SHIFTED and DEFERRED_CHECKS:
-        with np.errstate(over="ignore", invalid="ignore"):
-            out = run(x, max_steps, tol)
-        failure = None
-        if out.code:
-            failure = _failure(controller, policy, out.T, out.code, out.state, {})
-        return out.records, out.T, out.converged, failure
+    if defers_checks(stepper, policy):
+        out = nominal_run(controller, stepper, x, max_steps, tol, policy)
+        return out.records, out.T, out.converged, out.failure
     steps = stepper.start(x, max_steps, policy is InfeasiblePolicy.SHIFTED)
     solve, advance, shift = steps.solve, steps.advance, steps.shift
     shifted_policy = policy is InfeasiblePolicy.SHIFTED
@@ -207,6 +205,38 @@ def nominal_loop(
                 break
         rec = steps.finish(T)
     return rec, T, converged, failure
+
+
+def defers_checks(stepper, policy: InfeasiblePolicy) -> bool:
+    """Whether the nominal loop on ``stepper`` runs with its checks deferred (the same results)."""
+    return (
+        DEFERRED_CHECKS and policy is not InfeasiblePolicy.SHIFTED and type(stepper) is SolveKernel
+    )
+
+
+class NominalLoop(NamedTuple):
+    """One nominal loop with deferred checks: ``records`` (or a :class:`LoopRow`) and the end."""
+
+    records: StepRecords | LoopRow
+    T: int
+    converged: bool
+    failure: dict | None
+
+
+def nominal_run(
+    controller, stepper, x: np.ndarray, max_steps: int, tol: float, policy, row: bool = False
+) -> NominalLoop:
+    """The loop of :func:`nominal_loop` on a kernel that :func:`defers_checks`.
+
+    ``row``: keep a :class:`~chmpc.linear.deferred.LoopRow` instead of the step records (what
+    :func:`~chmpc.simulation.simulate_many` reads).
+    """
+    with np.errstate(over="ignore", invalid="ignore"):  # a diverging loop stops with a status
+        out = run_nominal(stepper, x, max_steps, tol, row)
+    failure = None
+    if out.code:
+        failure = _failure(controller, policy, out.T, out.code, out.state, {})
+    return NominalLoop(out.records, out.T, out.converged, failure)
 
 
 def loop_status(converged: bool, failure: dict | None) -> str:
