@@ -312,21 +312,22 @@ def _sure_passes(kern, Wc: np.ndarray, Z: np.ndarray) -> np.ndarray:
 
     ``False`` leaves the decision to the per-step check.  The common case (every step passes
     with room to spare) costs one product and a few reductions over whole arrays; only when
-    one of them fails are the rows looked at one by one.
+    a test on those fails are the rows looked at one by one.
     """
     n, r, T = kern.n_x, kern._r, Wc.shape[0]
-    w_all = float(np.abs(Wc).max())
+    A = np.abs(Wc)
+    w_all = float(A.max())
     if not w_all < np.inf:  # a NaN or an infinity somewhere: per step
-        w_inf = np.abs(Wc).max(axis=1)
+        w_inf = A.max(axis=1)
         sure = w_inf < np.inf
         if sure.any():  # the finite steps on their own (the others are left to the check)
             sure &= _sure_passes(kern, np.where(sure[:, None], Wc, 0.0), Z)
         return sure
     sure = np.ones(T, dtype=bool)
-    # the divergence rows +-x_i - bound: two nonzero terms, one rounding in any order
-    X = np.abs(Wc[:, 1 : 1 + n])
-    if not float(X.max()) - kern._bound <= CHECK_TOL:
-        sure &= X.max(axis=1) - kern._bound <= CHECK_TOL
+    # the divergence rows +-x_i - bound: two nonzero terms, one rounding in any order, so their
+    # largest is fl(|x|_inf - bound), at most fl(w_all - bound) (rounding is monotone)
+    if not w_all - kern._bound <= CHECK_TOL:
+        sure &= A[:, 1 : 1 + n].max(axis=1) - kern._bound <= CHECK_TOL
     if r:
         # |a'w computed in any order - a'w| <= gamma_n |w|_inf |a|_1 (Higham, eq. 3.5); first
         # with the largest |w|_inf of all steps, then with each step's own
@@ -334,18 +335,23 @@ def _sure_passes(kern, Wc: np.ndarray, Z: np.ndarray) -> np.ndarray:
         per_w = 4.0 * m_terms * _EPS / (1.0 - m_terms * _EPS) * kern._c1
         R = Wc @ kern._C.T
         if not float(R.max()) + (per_w * w_all + 1e-300) <= CHECK_TOL:
-            slack = per_w * np.abs(Wc).max(axis=1) + 1e-300
+            slack = per_w * A.max(axis=1) + 1e-300
             sure &= R.max(axis=1) + slack <= CHECK_TOL
-    return sure & _box_passes(kern, Z)
+    z0 = Wc.shape[1] - Z.shape[1]  # Z's columns in Wc
+    return sure & _box_passes(kern, Z, float(A[:, z0:].max()) if Z.size else 0.0)
 
 
-def _box_passes(kern, Z: np.ndarray) -> np.ndarray:
-    """Per row of solutions ``Z``: the per-step check's box test passes (exact comparisons)."""
+def _box_passes(kern, Z: np.ndarray, z_abs: float) -> np.ndarray:
+    """Per row of solutions ``Z``: the per-step check's box test passes (exact comparisons).
+
+    ``z_abs``: the largest ``|z|`` of all rows (finite): within ``[-z_abs, z_abs]`` inside
+    the box, every row passes.
+    """
     has_box, uniform, hi, lo = kern._box
-    if has_box and uniform:
-        if float(Z.max()) <= hi and float(Z.min()) >= lo:  # NaN fails both
-            return np.ones(Z.shape[0], dtype=bool)
+    if not has_box:
+        return np.ones(Z.shape[0], dtype=bool)  # finite: no NaN to fail on
+    if z_abs <= min(float(np.min(hi)), -float(np.max(lo))):
+        return np.ones(Z.shape[0], dtype=bool)
+    if uniform:
         return (Z <= hi).all(axis=1) & (Z >= lo).all(axis=1)
-    if has_box:
-        return ((Z - hi) <= 0.0).all(axis=1) & ((lo - Z) <= 0.0).all(axis=1)
-    return ~np.isnan(Z).any(axis=1)
+    return ((Z - hi) <= 0.0).all(axis=1) & ((lo - Z) <= 0.0).all(axis=1)
