@@ -155,7 +155,9 @@ class _Loop:
         kern = self.kern
         n, m, np_, vl = kern.n_x, kern.n_u, kern._n_p, kern._v_len
         W, buf, x = kern._W, kern._buf, kern.x
-        run, check, diverged = kern._run, kern._check_loop, kern._diverged
+        run, diverged = kern._run, kern._diverged
+        if check_each:
+            run = _checked(run, kern._check_loop)
         dot, perf = np.dot, time.perf_counter
         SA, w1, sa_out = kern._SA, W[: np_ + m], buf[: n + vl + kern._data.size]
         if kern.plain:
@@ -166,11 +168,10 @@ class _Loop:
         up, nup, rho, nr = kern.u_prev, kern._n_up, kern.rho, kern._n_rho
         ref_flat, block = self.ref_flat, kern.layout.block
         moves = not kern.plain
-        fval_kind = kern.backend.reports_fval
         wrec = self.wrec
         add_stage, add_time = self.stage.append, self.times.append
         add_iter, add_fval = self.iters.append, self.fvals.append
-        guard = GUARD
+        guard = np.inf if check_each else GUARD  # checked per step: only a NaN stops a pass
         first, cap = k0, self.capacity
         while True:
             stop = min(cap, wrec.shape[0])
@@ -179,17 +180,14 @@ class _Loop:
                 code, fval, it, _ = run()
                 add_time(perf() - t0)
                 add_iter(it)
-                if code == 0 and check_each:
-                    code = check()
-                elif code and diverged():
-                    code = DIVERGED
                 if code:
-                    if fval_kind:
-                        add_fval(0.0)
+                    # a failed check at a state beyond the bound is DIVERGED too (its rows)
+                    if diverged():
+                        code = DIVERGED
+                    add_fval(0.0)
                     kern.backend.reset()  # no warm start from a failed solve
                     return k, False, code
-                if fval_kind:
-                    add_fval(fval)
+                add_fval(fval)  # None where the solver reports no value (not read then)
                 dot(SA, w1, out=sa_out)
                 lk = v.dot(Lv)
                 wrec[k] = W
@@ -202,7 +200,7 @@ class _Loop:
                         rho[:] = ref_flat[(k + 1) * block : (k + 1) * block + nr]
                 if lk <= tol:
                     return k + 1, True, 0
-                if not lk <= guard and not check_each:
+                if not lk <= guard:  # the caller checks, then goes on from k + 1
                     return k + 1, False, None
             if stop >= cap:
                 return cap, False, 0
@@ -252,8 +250,7 @@ class _Loop:
             np.dot(kern._SA, self.wrec[k - 1, : np_ + m], out=buf[: n + vl + kern._data.size])
         W[:] = self.wrec[k]
         del self.stage[k:], self.times[k + 1 :], self.iters[k + 1 :], self.fvals[k:]
-        if kern.backend.reports_fval:
-            self.fvals.append(0.0)
+        self.fvals.append(0.0)
         kern.backend.reset()
 
     def result(self, T: int, converged: bool, code: int, row: bool = False) -> NominalRun:
@@ -305,6 +302,18 @@ class _Loop:
             sum(self.iters[:T]),
             sum(self.times[:T]),
         )
+
+
+def _checked(run, check):
+    """``run`` followed by the per-step check of its solution (the loop's ``solve`` of before)."""
+
+    def run_checked():
+        code, fval, it, text = run()
+        if code == 0:
+            code = check()
+        return code, fval, it, text
+
+    return run_checked
 
 
 def _sure_passes(kern, Wc: np.ndarray, Z: np.ndarray) -> np.ndarray:
