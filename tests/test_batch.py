@@ -53,11 +53,11 @@ def _assert_equal(batch, loops, atol=0.0):
         np.testing.assert_allclose(batch.states_of(i), r.states, rtol=0, atol=atol)
         np.testing.assert_allclose(batch.inputs_of(i), r.inputs, rtol=0, atol=atol)
         np.testing.assert_allclose(batch.stage_costs_of(i), r.stage_costs, rtol=0, atol=atol)
-        np.testing.assert_allclose(batch.J[i], r.J, rtol=1e-12, atol=atol)
+        np.testing.assert_allclose(batch.J[i], r.J, rtol=0, atol=atol)
         if r.open_loop_value is None:
             assert np.isnan(batch.V_N0[i])
         else:
-            np.testing.assert_allclose(batch.V_N0[i], r.open_loop_value, rtol=1e-12, atol=atol)
+            np.testing.assert_allclose(batch.V_N0[i], r.open_loop_value, rtol=0, atol=atol)
         for got, want in (
             (batch.min_barrier[i], r.min_barrier),
             (batch.max_state_violation[i], r.max_state_violation),
@@ -334,8 +334,8 @@ def test_deferred_check_of_diverging_and_runaway_loops(monkeypatch, solver):
     segments = []
     real = deferred._Loop.steps
 
-    def spy(self, k0, tol, check_each):
-        out = real(self, k0, tol, check_each)
+    def spy(self, k0, tol, check_each, solved=False):
+        out = real(self, k0, tol, check_each, solved)
         segments.append((k0, check_each, out))
         return out
 
@@ -345,14 +345,14 @@ def test_deferred_check_of_diverging_and_runaway_loops(monkeypatch, solver):
         segments.clear()
         a, b = _pair(monkeypatch, ctrl, x0, steps)
         _assert_identical(a, b)
-        ran_on = segments[0][2][0]  # steps of the deferred run
         if x0[0] == 1.0:
+            ran_on = segments[0][2][0]  # steps of the deferred run
             assert b[0].status == "diverged" and b[0].T == 57 < ran_on
         elif solver == "qpmad":
             assert b[0].status == "diverged"
             assert [s[:2] for s in segments] == [(0, False), (1, True)]  # guard, then per step
         else:
-            assert b[0].status == "infeasible" and b[0].T == 0
+            assert b[0].status == "infeasible" and b[0].T == 0 and not segments
 
 
 def test_deferred_check_with_slacks_rates_and_random_problems(monkeypatch, paper_problem):
@@ -466,6 +466,7 @@ def test_a_sure_pass_of_the_deferred_check_is_a_pass_of_the_check_per_step(seed)
     moved = np.array(moved)
     with np.errstate(over="ignore", invalid="ignore"):
         sure = deferred._sure_passes(kern, moved, moved[:, 1 + n :])
+    sure = np.ones(len(moved), dtype=bool) if sure is None else sure  # None: all sure
     W = kern._W
     exact = []
     for v in moved:

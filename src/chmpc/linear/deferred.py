@@ -40,7 +40,7 @@ import numpy as np
 
 from chmpc.control.stepper import DIVERGED, StepRecords, divergence_bound
 from chmpc.linear.check import CHECK_TOL
-from chmpc.linear.kernel import SolveKernel, _fval_values
+from chmpc.linear.kernel import SolveKernel
 
 __all__ = ["GUARD", "NominalRun", "run_nominal"]
 
@@ -109,9 +109,13 @@ def run_nominal(
         What :meth:`SolveKernel.start`'s loop with its check per step gives, to the bit.
     """
     loop = _Loop(kern, x0, capacity)
-    k0, check_each = 0, False
+    code = loop.first_solve()
+    if code:  # infeasible at once (about half the starts of a map): nothing more to set up
+        return loop.result(0, False, code, row)
+    k0, check_each, solved = 0, False, True
     while True:
-        end, converged, code = loop.steps(k0, tol, check_each)
+        end, converged, code = loop.steps(k0, tol, check_each, solved)
+        solved = False
         if not check_each:
             k_bad, bad_code = loop.first_failed_check(end)
             if k_bad is not None:
@@ -146,11 +150,29 @@ class _Loop:
         self.capacity = capacity
 
     # ------------------------------------------------------------------ the steps
-    def steps(self, k0: int, tol: float, check_each: bool) -> tuple[int, bool, int | None]:
+    def first_solve(self) -> int:
+        """The solve at ``x(0)`` (step 0 of :meth:`steps`, on its own); its code."""
+        kern = self.kern
+        t0 = time.perf_counter()
+        code, fval, it, _ = kern._run()
+        self.times.append(time.perf_counter() - t0)
+        self.iters.append(it)
+        if code:
+            if kern._diverged():
+                code = DIVERGED
+            fval = 0.0
+            kern.backend.reset()  # no warm start from a failed solve
+        self.fvals.append(fval)
+        return code
+
+    def steps(
+        self, k0: int, tol: float, check_each: bool, solved: bool = False
+    ) -> tuple[int, bool, int | None]:
         """Steps from ``k0``: ``(end, converged, code)``.
 
-        ``end`` is the number of applied steps; ``code`` is 0 (converged or ``max_steps``), the
-        failure code of the solve at step ``end``, or ``None`` when the guard stopped the run.
+        ``solved``: step ``k0``'s solve is done (:meth:`first_solve`).  ``end`` is the number
+        of applied steps; ``code`` is 0 (converged or ``max_steps``), the failure code of the
+        solve at step ``end``, or ``None`` when the guard stopped the run.
         """
         kern = self.kern
         n, m, np_, vl = kern.n_x, kern.n_u, kern._n_p, kern._v_len
@@ -176,18 +198,21 @@ class _Loop:
         while True:
             stop = min(cap, wrec.shape[0])
             for k in range(first, stop):
-                t0 = perf()
-                code, fval, it, _ = run()
-                add_time(perf() - t0)
-                add_iter(it)
-                if code:
-                    # a failed check at a state beyond the bound is DIVERGED too (its rows)
-                    if diverged():
-                        code = DIVERGED
-                    add_fval(0.0)
-                    kern.backend.reset()  # no warm start from a failed solve
-                    return k, False, code
-                add_fval(fval)  # None where the solver reports no value (not read then)
+                if solved:
+                    solved = False
+                else:
+                    t0 = perf()
+                    code, fval, it, _ = run()
+                    add_time(perf() - t0)
+                    add_iter(it)
+                    if code:
+                        # a failed check at a state beyond the bound is DIVERGED too (its rows)
+                        if diverged():
+                            code = DIVERGED
+                        add_fval(0.0)
+                        kern.backend.reset()  # no warm start from a failed solve
+                        return k, False, code
+                    add_fval(fval)  # None where the solver reports no value (not read then)
                 dot(SA, w1, out=sa_out)
                 lk = v.dot(Lv)
                 wrec[k] = W
@@ -228,6 +253,8 @@ class _Loop:
         Wc = rows[:, nr:]  # the check's vector [1; x; u_prev; z] of each step
         with np.errstate(over="ignore", invalid="ignore"):
             sure = _sure_passes(kern, Wc, rows[:, np_:])
+        if sure is None:  # every step
+            return None, 0
         undecided = np.flatnonzero(~sure)
         if not undecided.size:
             return None, 0
@@ -292,8 +319,11 @@ class _Loop:
         X = np.empty((T + 1, n))
         X[:T] = self.wrec[:T, 1 : 1 + n]
         X[T] = kern.x
-        # every applied step of this loop solved (no shifted steps)
-        value0 = float(_fval_values(T, np.ones(T, dtype=bool), self.fvals, X[:T], kern.qp.Y)[0])
+        # entry 0 of _fval_values (every applied step solved: its branch without masks), whose
+        # sum is per entry; the products over all T rows as there (one row alone might round
+        # differently)
+        Xs = X[:T]
+        value0 = float(self.fvals[0]) + float(np.einsum("ij,ij->i", Xs @ kern.qp.Y, Xs)[0])
         return LoopRow(
             X,
             self.wrec[:T, 1 + n : 1 + n + m].copy(),
@@ -316,27 +346,29 @@ def _checked(run, check):
     return run_checked
 
 
-def _sure_passes(kern, Wc: np.ndarray, Z: np.ndarray) -> np.ndarray:
+def _sure_passes(kern, Wc: np.ndarray, Z: np.ndarray) -> np.ndarray | None:
     """Per step (row of ``Wc``, its solution ``Z``): the per-step check passes for certain.
 
-    ``False`` leaves the decision to the per-step check.  The common case (every step passes
-    with room to spare) costs one product and a few reductions over whole arrays; only when
-    a test on those fails are the rows looked at one by one.
+    ``False`` leaves the decision to the per-step check; ``None``: every step passes.  The
+    common case (every step passes with room to spare) costs one product and three reductions
+    over whole arrays; only when a test on those fails are the rows looked at one by one.
     """
-    n, r, T = kern.n_x, kern._r, Wc.shape[0]
+    n, r = kern.n_x, kern._r
     A = np.abs(Wc)
     w_all = float(A.max())
     if not w_all < np.inf:  # a NaN or an infinity somewhere: per step
-        w_inf = A.max(axis=1)
-        sure = w_inf < np.inf
+        sure = A.max(axis=1) < np.inf
         if sure.any():  # the finite steps on their own (the others are left to the check)
-            sure &= _sure_passes(kern, np.where(sure[:, None], Wc, 0.0), Z)
+            finite = _sure_passes(kern, np.where(sure[:, None], Wc, 0.0), Z)
+            if finite is not None:
+                sure &= finite
         return sure
-    sure = np.ones(T, dtype=bool)
     # the divergence rows +-x_i - bound: two nonzero terms, one rounding in any order, so their
     # largest is fl(|x|_inf - bound), at most fl(w_all - bound) (rounding is monotone)
+    div = None
     if not w_all - kern._bound <= CHECK_TOL:
-        sure &= A[:, 1 : 1 + n].max(axis=1) - kern._bound <= CHECK_TOL
+        div = A[:, 1 : 1 + n].max(axis=1) - kern._bound <= CHECK_TOL
+    rows = None
     if r:
         # |a'w computed in any order - a'w| <= gamma_n |w|_inf |a|_1 (Higham, eq. 3.5); first
         # with the largest |w|_inf of all steps, then with each step's own
@@ -344,23 +376,21 @@ def _sure_passes(kern, Wc: np.ndarray, Z: np.ndarray) -> np.ndarray:
         per_w = 4.0 * m_terms * _EPS / (1.0 - m_terms * _EPS) * kern._c1
         R = Wc @ kern._C.T
         if not float(R.max()) + (per_w * w_all + 1e-300) <= CHECK_TOL:
-            slack = per_w * A.max(axis=1) + 1e-300
-            sure &= R.max(axis=1) + slack <= CHECK_TOL
-    z0 = Wc.shape[1] - Z.shape[1]  # Z's columns in Wc
-    return sure & _box_passes(kern, Z, float(A[:, z0:].max()) if Z.size else 0.0)
-
-
-def _box_passes(kern, Z: np.ndarray, z_abs: float) -> np.ndarray:
-    """Per row of solutions ``Z``: the per-step check's box test passes (exact comparisons).
-
-    ``z_abs``: the largest ``|z|`` of all rows (finite): within ``[-z_abs, z_abs]`` inside
-    the box, every row passes.
-    """
+            rows = R.max(axis=1) + (per_w * A.max(axis=1) + 1e-300) <= CHECK_TOL
+    box = None
     has_box, uniform, hi, lo = kern._box
-    if not has_box:
-        return np.ones(Z.shape[0], dtype=bool)  # finite: no NaN to fail on
-    if z_abs <= min(float(np.min(hi)), -float(np.max(lo))):
-        return np.ones(Z.shape[0], dtype=bool)
-    if uniform:
-        return (Z <= hi).all(axis=1) & (Z >= lo).all(axis=1)
-    return ((Z - hi) <= 0.0).all(axis=1) & ((lo - Z) <= 0.0).all(axis=1)
+    inner = kern._box_inner  # |z| within it: inside the box
+    if has_box and not w_all <= inner:
+        z0 = Wc.shape[1] - Z.shape[1]  # Z's columns in Wc
+        if not (Z.size == 0 or float(A[:, z0:].max()) <= inner):
+            if uniform:
+                box = (Z <= hi).all(axis=1) & (Z >= lo).all(axis=1)
+            else:
+                box = ((Z - hi) <= 0.0).all(axis=1) & ((lo - Z) <= 0.0).all(axis=1)
+    parts = [p for p in (div, rows, box) if p is not None]
+    if not parts:
+        return None
+    sure = parts[0]
+    for p in parts[1:]:
+        sure = sure & p
+    return sure

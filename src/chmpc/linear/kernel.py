@@ -145,6 +145,8 @@ class SolveKernel:
         self._res = np.zeros(r)
         self._res_loop = np.zeros(r + 2 * n)
         self._box = (chk.has_box, chk.uniform, chk.hi, chk.lo)
+        # within |z| <= this every entry is inside the box's thresholds (the deferred check)
+        self._box_inner = min(float(np.min(chk.hi)), -float(np.max(chk.lo)))
         self._box_tmp = np.zeros(nv)
         self._bound = np.inf  # the divergence bound of the running loop (set by start)
         self._run = backend.bind(self._data, self.U)

@@ -212,12 +212,14 @@ def simulate_many(
             seeds, reset,
         )  # fmt: skip
     loops = []
+    cold = False  # the last loop failed on the kernel: it reset the solver, nothing ran since
     for x in X0:
-        if callable(reset):
+        if callable(reset) and not cold:
             reset()
         stepper = loop_stepper(controller)  # as simulate: u(-1), reference and clock from 0
         if defers_checks(stepper, policy):
             loops.append(nominal_run(controller, stepper, x, max_steps, tol, policy, row=True))
+            cold = loops[-1].failure is not None
         else:
             rec, T, conv, failure = nominal_loop(controller, stepper, x, max_steps, tol, policy)
             row = LoopRow(
