@@ -18,7 +18,9 @@ solver call, one product and two reductions for the solution check
 call, the check (its product also tests the state against the loop's divergence bound), and
 one product ``[x+; L v; data(x+)] = SA @ [1; x; u]`` that advances the nominal model, gives
 the stage cost ``v'(L v)`` and the next step's data; one row of records is copied.  Values,
-statuses and the typed result are formed once per loop (:meth:`LoopSteps.finish`).
+statuses and the typed result are formed once per loop (:meth:`LoopSteps.finish`).  A
+nominal loop that shifts no plans runs instead on :mod:`chmpc.linear.deferred`, which checks
+all its steps at the loop's end (the same results).
 
 With input rates or a reference the parameter vector is longer (issue 11): the kernel
 keeps ``W = [rho | 1 | x | u_prev | z]`` (``z = [U; s]``, the slacks of soft groups after

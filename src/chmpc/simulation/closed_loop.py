@@ -81,8 +81,9 @@ def simulate(
     stage cost fall to ``tol``: such loops usually run ``max_steps`` steps.
 
     A :class:`~chmpc.linear.controller.ConstraintHorizonMPC` runs on its lean path (one
-    product, the solver call and the solution check per step, records in preallocated
-    arrays, see :mod:`chmpc.linear.kernel`); every other controller through its ``solve``.
+    product and the solver call per step, records in preallocated arrays, see
+    :mod:`chmpc.linear.kernel`; the solution checks of a nominal loop at its end, see
+    :mod:`chmpc.linear.deferred`); every other controller through its ``solve``.
 
     Parameters
     ----------
