@@ -178,8 +178,13 @@ class _Loop:
         n, m, np_, vl = kern.n_x, kern.n_u, kern._n_p, kern._v_len
         W, buf, x = kern._W, kern._buf, kern.x
         run, diverged = kern._run, kern._diverged
+        parts = kern._run_parts  # the bound call inline (DAQP): one Python call less a step
         if check_each:
-            run = _checked(run, kern._check_loop)
+            run, parts = _checked(run, kern._check_loop), None
+        inline = parts is not None
+        if inline:
+            upd, args, slv, other = parts
+        z = kern.U
         dot, perf = np.dot, time.perf_counter
         SA, w1, sa_out = kern._SA, W[: np_ + m], buf[: n + vl + kern._data.size]
         if kern.plain:
@@ -201,9 +206,21 @@ class _Loop:
                 if solved:
                     solved = False
                 else:
-                    t0 = perf()
-                    code, fval, it, _ = run()
-                    add_time(perf() - t0)
+                    if inline:
+                        t0 = perf()
+                        upd(*args)
+                        xs, fval, flag, info = slv()
+                        if flag == 1:
+                            z[:] = xs
+                            add_time(perf() - t0)
+                            code, it = 0, info["iterations"]
+                        else:
+                            code, fval, it, _ = other(xs, fval, flag, info)
+                            add_time(perf() - t0)
+                    else:
+                        t0 = perf()
+                        code, fval, it, _ = run()
+                        add_time(perf() - t0)
                     add_iter(it)
                     if code:
                         # a failed check at a state beyond the bound is DIVERGED too (its rows)

@@ -152,6 +152,7 @@ class SolveKernel:
         self._box_tmp = np.zeros(nv)
         self._bound = np.inf  # the divergence bound of the running loop (set by start)
         self._run = backend.bind(self._data, self.U)
+        self._run_parts = backend.bind_parts(self._data, self.U)  # the same call, inline
         self._check = self._make_check(self._C, self._res, loop=False)
         self._check_loop = self._make_check(self._CL, self._res_loop, loop=True)
         self.solve_at = self._make_solve_at()

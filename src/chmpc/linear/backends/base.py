@@ -170,6 +170,13 @@ class _CondensedBackend(Backend):
         (``Solution.raw_status``).
         """
 
+    def bind_parts(self, data: np.ndarray, z: np.ndarray):
+        """:meth:`bind`'s call in parts for a loop that makes it inline; ``None``: not offered.
+
+        See :meth:`chmpc.linear.backends.daqp.DAQPBackend.bind_parts`.
+        """
+        return None
+
     def solve(self, x0: np.ndarray, theta: np.ndarray | None = None) -> BackendResult:
         """Solve at the measured state ``x0`` (warm-started); the solution is checked.
 

@@ -97,14 +97,41 @@ class DAQPBackend(_CondensedBackend):
             return run_no_fval
         return self._bind_plain(data, z)
 
-    def _bind_plain(self, data, z):
-        """The bound solve, returning DAQP's objective value."""
+    def bind_parts(self, data, z):
+        """The bound call in parts, for a loop that makes the call inline (or ``None``).
+
+        ``(update, args, solve, other)``: ``update(*args)``, then
+        ``x, fval, flag, info = solve()``; with ``flag == 1`` the solution is ``x`` (the caller
+        copies it into ``z``) and the iterations ``info["iterations"]``; any other flag goes to
+        ``other(x, fval, flag, info)``, which returns ``(code, fval, iterations, text)`` as
+        :meth:`bind`'s call does (and copies a solution into ``z``).  ``None`` where the bound
+        call does more than this (rows independent of the inputs, values formed from the
+        solution).
+        """
+        if self._zero_rows.size or not self.reports_fval:
+            return None
+        return self._parts(data, z)
+
+    def _parts(self, data, z):
         f_view, bu_view = data[self._m :], data[: self._m]
-        upd, slv = self._model.update, self._model.solve
         code_of = _CODE.get
+
+        def other(x, fval, flag, info):
+            flag = int(flag)
+            code = code_of(flag, 3)
+            if code == 0:
+                z[:] = x
+                return 0, float(fval), info["iterations"], f"daqp exitflag {flag}"
+            return code, None, int(info.get("iterations", 0)), f"daqp exitflag {flag}"
 
         # update(H, f, A, bupper): without rows pass only f (update indexes bupper[0])
         args = (None, f_view, None, bu_view) if self._m else (None, f_view)
+        return self._model.update, args, self._model.solve, other
+
+    def _bind_plain(self, data, z):
+        """The bound solve, returning DAQP's objective value."""
+        upd, args, slv, other = self._parts(data, z)
+        bu_view = data[: self._m]
 
         def run():
             upd(*args)
@@ -112,12 +139,7 @@ class DAQPBackend(_CondensedBackend):
             if flag == 1:  # the common case first
                 z[:] = x
                 return 0, fval, info["iterations"], "daqp exitflag 1"
-            flag = int(flag)
-            code = code_of(flag, 3)
-            if code == 0:
-                z[:] = x
-                return 0, float(fval), info["iterations"], f"daqp exitflag {flag}"
-            return code, None, int(info.get("iterations", 0)), f"daqp exitflag {flag}"
+            return other(x, fval, flag, info)
 
         if not self._zero_rows.size:
             return run
