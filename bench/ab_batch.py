@@ -10,7 +10,10 @@ Each round runs ``bench/bench_batch.py`` (this tree's script: the same starts, t
 loop) once with ``PYTHONPATH`` at ``--base`` and once at this tree's ``src``, in an order that
 alternates from round to round; each run reports its own ratio ``simulate_many / bare loop``
 (throughput, medians of its repeats).  Reported per tree and case: the median of the rounds'
-ratios, their smallest and largest, and the median ``simulate_many`` throughput.  The load
+ratios, their smallest and largest, and the median ``simulate_many`` throughput; then, from
+``bench_batch.py --split``, the same for the starts infeasible at once and the rest apart
+(ratios of the smallest times of the turns, and chmpc's time beyond the bare loop per
+start: where the remaining gap is).  The load
 average is read before and after.  ``--write-doc`` writes the table into ``bench/README.md``
 between the markers ``<!-- ab_batch:start -->`` and ``<!-- ab_batch:end -->``.
 """
@@ -37,7 +40,7 @@ def _run(src: Path, K: int, repeats: int) -> dict:
         out = Path(tmp) / "batch.json"
         env = dict(os.environ, PYTHONPATH=str(src))
         cmd = [sys.executable, str(HERE / "bench_batch.py"), "--K", str(K)]
-        cmd += ["--repeats", str(repeats), "--json", str(out)]
+        cmd += ["--repeats", str(repeats), "--json", str(out), "--split"]
         subprocess.run(cmd, env=env, check=True, stdout=subprocess.DEVNULL)
         return json.loads(out.read_text(encoding="utf-8"))
 
@@ -57,6 +60,22 @@ def _table(runs: dict[str, list[dict]], labels: dict[str, str]) -> list[str]:
                 f"| N = {N}, M = {M} | {labels[tree]} | {speed:.0f} solves/s | {med(ratios):.3f}x"
                 f" | {min(ratios):.3f}x | {max(ratios):.3f}x |"
             )
+    lines += [
+        "",
+        "| case | tree | part | starts | ratio (smallest times): median of rounds"
+        " | chmpc beyond the bare loop, per start | the bare loop, per start |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for i, (N, M) in enumerate(cases):
+        for tree in ("base", "this"):
+            for part in runs[tree][0]["cases"][i].get("split", {}):
+                ps = [r["cases"][i]["split"][part] for r in runs[tree]]
+                lines.append(
+                    f"| N = {N}, M = {M} | {labels[tree]} | {part} | {ps[0]['starts']}"
+                    f" | {med(p['ratio'] for p in ps):.3f}x"
+                    f" | {med(p['extra_us_per_start'] for p in ps):.1f} µs"
+                    f" | {med(p['bare_us_per_start'] for p in ps):.1f} µs |"
+                )
     return lines
 
 

@@ -4,6 +4,7 @@ Reproduce (from the repository root)::
 
     python bench/bench_batch.py                      # paper, N = 20 / M = 5 and N = 13 / M = 3
     python bench/bench_batch.py --K 400 --repeats 9 --json batch.json
+    python bench/bench_batch.py --split              # also the starts infeasible at once apart
 
 The starts are a seeded grid of positions around the ``paper`` scenario's x0 (its velocity),
 some of them infeasible at once.  Timed, in turns within each repeat (the order alternates, one
@@ -53,10 +54,10 @@ def starts(sc, K: int, seed: int = 0) -> np.ndarray:
     return X
 
 
-def case(sc, N: int, M: int, K: int):
+def case(sc, N: int, M: int, K: int, X0: np.ndarray | None = None):
     """The timed callables of one (N, M): chmpc's batch, the simulate loop, the two floors."""
     ctrl = sc.controller(N, M, "daqp")
-    X0 = starts(sc, K)
+    X0 = starts(sc, K) if X0 is None else X0
     ref = chmpc.simulate_many(ctrl, X0, sc.max_steps, sc.tol)
     be = ctrl._backend
     model, m, sense0 = _bare_model(be)
@@ -124,11 +125,44 @@ def measure(fns: dict, repeats: int) -> list[dict]:
     return runs
 
 
+def split(sc, N: int, M: int, ref, X0: np.ndarray, repeats: int) -> dict:
+    """``simulate_many`` against the bare loop on the starts infeasible at once and the rest.
+
+    Per part: the ratio of the smallest times of ``repeats`` turns and chmpc's time beyond the
+    bare loop's per start.
+    """
+    out = {}
+    at_once = ref.status == "infeasible"
+    at_once &= ref.T == 0
+    for name, sel in (("infeasible at once", at_once), ("the rest", ~at_once)):
+        if not sel.any():
+            continue
+        _, n, fns = case(sc, N, M, int(sel.sum()), X0[sel])
+        fns = {k: fns[k] for k in ("simulate_many", "bare formed")}
+        runs = measure(fns, repeats)
+        best = {k: min(o[k] for o in runs) for k in fns}
+        out[name] = {
+            "starts": int(sel.sum()),
+            "solves": n,
+            "ratio": best["bare formed"] / best["simulate_many"],
+            "extra_us_per_start": (best["simulate_many"] - best["bare formed"])
+            / int(sel.sum())
+            * 1e6,
+            "bare_us_per_start": best["bare formed"] / int(sel.sum()) * 1e6,
+        }
+    return out
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--K", type=int, default=200, help="starts (default 200)")
     ap.add_argument("--repeats", type=int, default=7, help="repeats (default 7)")
     ap.add_argument("--json", metavar="FILE", help="write every number to FILE")
+    ap.add_argument(
+        "--split",
+        action="store_true",
+        help="also time the starts infeasible at once and the rest apart (smallest of turns)",
+    )
     args = ap.parse_args(argv)
     sc = load_scenario("paper")
     load0 = os.getloadavg()
@@ -172,6 +206,15 @@ def main(argv=None) -> int:
                 "statuses": {str(k): int(v) for k, v in counts.items()},
             }
         )
+        if args.split:
+            parts = split(sc, N, M, ref, starts(sc, args.K), args.repeats)
+            doc["cases"][-1]["split"] = parts
+            for name, p in parts.items():
+                print(
+                    f"  {name}: {p['starts']} starts, {p['solves']} solves, ratio {p['ratio']:.3f}x"
+                    f" (smallest times), chmpc {p['extra_us_per_start']:.1f} us a start beyond"
+                    f" the bare loop's {p['bare_us_per_start']:.1f} us"
+                )
     load1 = os.getloadavg()
     print("\nload average after " + " ".join(f"{v:.2f}" for v in load1))
     doc["load"] = [load0, load1]
