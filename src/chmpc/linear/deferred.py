@@ -16,7 +16,8 @@ and then checks all steps at once:
   sums in;
 * the loop's divergence rows ``+-x_i - bound`` have two nonzero terms: one rounding in any
   order, so ``|x|_inf - bound`` is exactly the largest of them;
-* the input box compared entry by entry (exact, as per step);
+* the input box compared entry by entry (exact, as per step; at once for all steps when the
+  largest ``|z|`` lies inside the box);
 * every other step, in order, goes through the per-step check itself on its recorded ``W``
   (:meth:`SolveKernel._make_check`), so that the decision is that check's, bit for bit.
 
@@ -250,9 +251,9 @@ class _Loop:
             first = stop
 
     def _grow(self, rows: int) -> np.ndarray:
-        """Twice the rows, the first ``rows`` copied; kept by the kernel up to :data:`KEEP_ROWS`."""
+        """Twice the rows (at most the capacity), the first ``rows`` copied; kept up to KEEP_ROWS."""
         old = self.wrec
-        new = np.empty((2 * old.shape[0], old.shape[1]))
+        new = np.empty((min(2 * old.shape[0], self.capacity), old.shape[1]))
         new[:rows] = old[:rows]
         if new.shape[0] <= KEEP_ROWS:
             self.kern._loop_rows = new
