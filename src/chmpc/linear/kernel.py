@@ -18,7 +18,9 @@ solver call, one product and two reductions for the solution check
 call, the check (its product also tests the state against the loop's divergence bound), and
 one product ``[x+; L v; data(x+)] = SA @ [1; x; u]`` that advances the nominal model, gives
 the stage cost ``v'(L v)`` and the next step's data; one row of records is copied.  Values,
-statuses and the typed result are formed once per loop (:meth:`LoopSteps.finish`).
+statuses and the typed result are formed once per loop (:meth:`LoopSteps.finish`).  A
+nominal loop that shifts no plans runs instead on :mod:`chmpc.linear.deferred`, which checks
+all its steps at the loop's end (the same results).
 
 With input rates or a reference the parameter vector is longer (issue 11): the kernel
 keeps ``W = [rho | 1 | x | u_prev | z]`` (``z = [U; s]``, the slacks of soft groups after
@@ -140,12 +142,17 @@ class SolveKernel:
         CL[r : r + n, 1 : 1 + n] = np.eye(n)
         CL[r + n :, 1 : 1 + n] = -np.eye(n)
         self._CL = CL
+        self._c1 = float(np.abs(self._C).sum(axis=1).max(initial=0.0))  # largest row 1-norm
+        self._loop_rows = np.empty((64, W.shape[0]))  # chmpc.linear.deferred's step rows
         self._res = np.zeros(r)
         self._res_loop = np.zeros(r + 2 * n)
         self._box = (chk.has_box, chk.uniform, chk.hi, chk.lo)
+        # within |z| <= this every entry is inside the box's thresholds (the deferred check)
+        self._box_inner = min(float(np.min(chk.hi)), -float(np.max(chk.lo)))
         self._box_tmp = np.zeros(nv)
         self._bound = np.inf  # the divergence bound of the running loop (set by start)
         self._run = backend.bind(self._data, self.U)
+        self._run_parts = backend.bind_parts(self._data, self.U)  # the same call, inline
         self._check = self._make_check(self._C, self._res, loop=False)
         self._check_loop = self._make_check(self._CL, self._res_loop, loop=True)
         self.solve_at = self._make_solve_at()
@@ -666,7 +673,7 @@ class SolveKernel:
             )
             value0 = float(values[0]) if T and ok[0] else None
         else:
-            sols = sols[:T].copy()
+            sols, P = sols[:T].copy(), P.copy()  # read when the values are: not the loop's buffer
             Kf = self._K1[self.backend.f_slice]
 
             def values() -> np.ndarray:

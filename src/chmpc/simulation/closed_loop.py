@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import enum
 import os
+from typing import NamedTuple
 
 import numpy as np
 
@@ -12,6 +13,8 @@ from chmpc.control.protocol import Controller
 from chmpc.control.status import STATUS_OF_CODE, SolveStatus
 from chmpc.control.stepper import DIVERGED, StepRecords
 from chmpc.errors import ConfigurationError, InfeasibleError
+from chmpc.linear.deferred import LoopRow, run_nominal
+from chmpc.linear.kernel import SolveKernel
 from chmpc.model.disturbance import as_noise
 from chmpc.simulation.features import feature_fields
 from chmpc.simulation.result import ClosedLoopResult, deferred_values
@@ -21,6 +24,11 @@ from chmpc.simulation.uncertain import as_plant, is_random, loop_seed, run_uncer
 __all__ = ["DEFAULT_TOL", "InfeasiblePolicy", "simulate"]
 
 DEFAULT_TOL = 1e-9
+
+#: Whether nominal loops on a lean kernel check their solutions at the loop's end
+#: (:mod:`chmpc.linear.deferred`; the same results) rather than step by step.  Tests switch it
+#: off to compare the two.
+DEFERRED_CHECKS = True
 
 
 class InfeasiblePolicy(enum.StrEnum):
@@ -73,8 +81,9 @@ def simulate(
     stage cost fall to ``tol``: such loops usually run ``max_steps`` steps.
 
     A :class:`~chmpc.linear.controller.ConstraintHorizonMPC` runs on its lean path (one
-    product, the solver call and the solution check per step, records in preallocated
-    arrays, see :mod:`chmpc.linear.kernel`); every other controller through its ``solve``.
+    product and the solver call per step, records in preallocated arrays, see
+    :mod:`chmpc.linear.kernel`; the solution checks of a nominal loop at its end, see
+    :mod:`chmpc.linear.deferred`); every other controller through its ``solve``.
 
     Parameters
     ----------
@@ -173,7 +182,14 @@ def loop_stepper(controller):
 def nominal_loop(
     controller, stepper, x: np.ndarray, max_steps: int, tol: float, policy: InfeasiblePolicy
 ) -> tuple[StepRecords, int, bool, dict | None]:
-    """One nominal closed loop on ``stepper``: ``(records, T, converged, failure)``."""
+    """One nominal closed loop on ``stepper``: ``(records, T, converged, failure)``.
+
+    On the lean kernel the checks are deferred to the loop's end (:mod:`chmpc.linear.deferred`)
+    unless the policy shifts plans.
+    """
+    if defers_checks(stepper, policy):
+        out = nominal_run(controller, stepper, x, max_steps, tol, policy)
+        return out.records, out.T, out.converged, out.failure
     steps = stepper.start(x, max_steps, policy is InfeasiblePolicy.SHIFTED)
     solve, advance, shift = steps.solve, steps.advance, steps.shift
     shifted_policy = policy is InfeasiblePolicy.SHIFTED
@@ -190,6 +206,38 @@ def nominal_loop(
                 break
         rec = steps.finish(T)
     return rec, T, converged, failure
+
+
+def defers_checks(stepper, policy: InfeasiblePolicy) -> bool:
+    """Whether the nominal loop on ``stepper`` runs with its checks deferred (the same results)."""
+    return (
+        DEFERRED_CHECKS and policy is not InfeasiblePolicy.SHIFTED and type(stepper) is SolveKernel
+    )
+
+
+class NominalLoop(NamedTuple):
+    """One nominal loop with deferred checks: ``records`` (or a :class:`LoopRow`) and the end."""
+
+    records: StepRecords | LoopRow
+    T: int
+    converged: bool
+    failure: dict | None
+
+
+def nominal_run(
+    controller, stepper, x: np.ndarray, max_steps: int, tol: float, policy, row: bool = False
+) -> NominalLoop:
+    """The loop of :func:`nominal_loop` on a kernel that :func:`defers_checks`.
+
+    ``row``: keep a :class:`~chmpc.linear.deferred.LoopRow` instead of the step records (what
+    :func:`~chmpc.simulation.simulate_many` reads).
+    """
+    with np.errstate(over="ignore", invalid="ignore"):  # a diverging loop stops with a status
+        out = run_nominal(stepper, x, max_steps, tol, row)
+    failure = None
+    if out.code:
+        failure = _failure(controller, policy, out.T, out.code, out.state, {})
+    return NominalLoop(out.records, out.T, out.converged, failure)
 
 
 def loop_status(converged: bool, failure: dict | None) -> str:
