@@ -28,6 +28,7 @@ from chmpc import (
     ConstraintHorizonMPC,
     Constraints,
     InputBox,
+    LinearSystem,
     QuadraticCost,
     double_integrator,
 )
@@ -53,6 +54,30 @@ def _di(N: int, M: int):
     )
 
 
+def _random(nx: int, seed: int):
+    """A seeded random ``nx``-state, 1-input problem for the scale table.
+
+    Spectral radius 0.9-1.05, ``Q = I + 0.5 G'G``, ``R = 1``, inputs in [-1, 1] and one affine
+    CBF ``c'x + 1 >= 0`` with a random unit ``c``.
+    """
+
+    def make(N: int, M: int):
+        rng = np.random.default_rng(9000 + 10 * nx + seed)
+        A = rng.normal(size=(nx, nx))
+        A *= rng.uniform(0.9, 1.05) / max(abs(np.linalg.eigvals(A)))
+        B = rng.normal(size=(nx, 1))
+        G = rng.normal(size=(nx, nx))
+        c = rng.normal(size=nx)
+        cons = Constraints(
+            inputs=InputBox([-1.0], [1.0]),
+            barriers=[AffineCBF(c=c / np.linalg.norm(c), d=1.0, gamma=0.5, name="h")],
+        )
+        cost = QuadraticCost(Q=np.eye(nx) + 0.5 * G.T @ G, R=[1.0])
+        return ConstraintHorizonMPC(LinearSystem(A, B, dt=1.0), cost, cons, N=N, M=M)
+
+    return make
+
+
 CASES = [
     (
         "double integrator 1-D",
@@ -75,6 +100,17 @@ CASES = [
         [(8, 4), (10, 5)],
         ("explicit",),
     ),
+    *[
+        (
+            f"random {nx}-state (seed {seed})",
+            _random(nx, seed),
+            0.4,
+            [(6, 2)],
+            ("explicit", "simplices"),
+        )
+        for nx in (2, 3, 4)
+        for seed in (0, 1)
+    ],
 ]
 
 

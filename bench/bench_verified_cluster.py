@@ -71,9 +71,9 @@ def dask_startup() -> float:
     return time.perf_counter() - t
 
 
-def run_case(N: int, M: int, budget: int, rtol: float) -> dict:
+def run_case(N: int, M: int, budget: int, rtol: float, route: str) -> dict:
     """One case: serial, 2 processes, Dask 2 workers, and the projection."""
-    kw = dict(rtol=rtol, max_simplices=budget)
+    kw = dict(rtol=rtol, max_simplices=budget, route=route)
     t = time.perf_counter()
     serial = verify_set(_di(N, M), BOX, **kw)
     t_serial = time.perf_counter() - t
@@ -89,21 +89,23 @@ def run_case(N: int, M: int, budget: int, rtol: float) -> dict:
             raise SystemExit(f"N={N}: alpha differs between runs: {serial.alpha} {other.alpha}")
     start = dask_startup()
     return dict(
-        N=N, M=M, Mp=serial.M_eff, alpha=serial.alpha, rows=rows, serial=t_serial, pool=t_pool, dask=t_dask,
+        N=N, M=M, route=route, Mp=serial.M_eff, alpha=serial.alpha, rows=rows, serial=t_serial, pool=t_pool, dask=t_dask,
         start=start, projected={w: makespan(rows, w) + start for w in WORKERS},
         limit=max(rows) + start,
     )  # fmt: skip
 
 
 def table(cases: list[dict]) -> list[str]:
-    head = "| N | M | M' | rows | alpha | serial (s) | 2 processes (s) | Dask, 2 workers (s) |"
+    head = (
+        "| route | N | M | M' | rows | alpha | serial (s) | 2 processes (s) | Dask, 2 workers (s) |"
+    )
     head += "".join(f" W = {w} (projected) |" for w in WORKERS[1:])
     head += " W >= rows (projected) | slowest row / all rows |"
-    out = [head, "|" + "---|" * (10 + len(WORKERS) - 1)]
+    out = [head, "|" + "---|" * (11 + len(WORKERS) - 1)]
     for c in cases:
         s = c["serial"]
         cells = [
-            str(c["N"]), str(c["M"]), str(c["Mp"]), str(len(c["rows"])), f"{c['alpha']:.4g}", f"{s:.1f}",
+            c["route"], str(c["N"]), str(c["M"]), str(c["Mp"]), str(len(c["rows"])), f"{c['alpha']:.4g}", f"{s:.1f}",
             f"{c['pool']:.1f} ({s / c['pool']:.2f}x)", f"{c['dask']:.1f} ({s / c['dask']:.2f}x)",
         ]  # fmt: skip
         cells += [f"{c['projected'][w]:.1f} ({s / c['projected'][w]:.2f}x)" for w in WORKERS[1:]]
@@ -116,16 +118,18 @@ def table(cases: list[dict]) -> list[str]:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--N", type=int, nargs="+", default=[8, 15, 30])
+    ap.add_argument("--routes", nargs="+", default=["explicit", "simplices"])
     ap.add_argument("--budget", type=int, default=3000)
     ap.add_argument("--rtol", type=float, default=0.01)
     ap.add_argument("--write-doc", action="store_true")
     args = ap.parse_args()
     load0 = os.getloadavg()[0]
     cases = []
-    for N in args.N:
-        M = {8: 3, 15: 5, 30: 10}.get(N, max(1, N // 3))
-        cases.append(run_case(N, M, args.budget, args.rtol))
-        print(f"N={N}: done", file=sys.stderr)
+    for route in args.routes:
+        for N in args.N:
+            M = {8: 3, 15: 5, 30: 10}.get(N, max(1, N // 3))
+            cases.append(run_case(N, M, args.budget, args.rtol, route))
+            print(f"{route} N={N}: done", file=sys.stderr)
     lines = table(cases)
     load1 = os.getloadavg()[0]
     intro = (
