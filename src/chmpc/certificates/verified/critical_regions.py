@@ -29,6 +29,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.optimize import linprog
 
+from chmpc.certificates.verified.polytopes import chebyshev_center, unique_points
+
 __all__ = [
     "VOLUME_RTOL",
     "CriticalRegion",
@@ -112,35 +114,18 @@ def polytope_geometry(A: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, float, 
     """
     from scipy.spatial import ConvexHull, HalfspaceIntersection, QhullError
 
-    d = A.shape[1]
-    norms = np.linalg.norm(A, axis=1)
-    res = linprog(
-        np.r_[np.zeros(d), -1.0],
-        A_ub=np.hstack([A, norms[:, None]]),
-        b_ub=b,
-        bounds=[(None, None)] * d + [(0, None)],
-        method="highs",
-    )
+    ball = chebyshev_center(A, b)
     scale = 1.0 + float(np.abs(b).max(initial=0.0))
-    if res.status != 0 or res.x[-1] <= 1e-10 * scale:
+    if ball is None or ball[1] <= 1e-10 * scale:
         return None
-    center = res.x[:d]
+    center = ball[0]
     try:
         hs = HalfspaceIntersection(np.hstack([A, -b[:, None]]), center)
-        V = _unique(hs.intersections)
+        V = unique_points(hs.intersections)
         vol = float(ConvexHull(V).volume)
     except (QhullError, ValueError):
         return None
     return V, vol, center
-
-
-def _unique(V: np.ndarray) -> np.ndarray:
-    span = 1.0 + float(np.abs(V).max(initial=0.0))
-    keep: list[np.ndarray] = []
-    for v in V:
-        if not any(np.abs(v - w).max() <= 1e-12 * span for w in keep):
-            keep.append(v)
-    return np.array(keep)
 
 
 def region_of(

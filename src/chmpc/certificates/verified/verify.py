@@ -30,6 +30,7 @@ from chmpc.certificates.near_origin import UnconstrainedTails
 from chmpc.certificates.per_inequality import per_row_alpha
 from chmpc.certificates.scope import theorem1_horizons
 from chmpc.certificates.theorem1 import alpha_from_beta
+from chmpc.certificates.verified.polytopes import chebyshev_center, unique_points
 from chmpc.certificates.verified.result import VerifiedSetCertificate
 from chmpc.certificates.verified.rows import ROUTES, RowTask, Values, bound_rows
 from chmpc.certificates.verified.tails import SOLVE_RTOL
@@ -58,14 +59,8 @@ def polytope_vertices(A, b) -> np.ndarray:
     if A.ndim != 2 or b.shape != (A.shape[0],):
         raise ConfigurationError(f"A, b: expected shapes (k, n) and (k,), got {A.shape}, {b.shape}")
     d = A.shape[1]
-    norms = np.linalg.norm(A, axis=1)
-    res = linprog(
-        np.r_[np.zeros(d), -1.0],
-        A_ub=np.hstack([A, norms[:, None]]),
-        b_ub=b,
-        bounds=[(None, None)] * d + [(0, None)],
-    )
-    if res.status != 0 or res.x[-1] <= 1e-12:
+    ball = chebyshev_center(A, b)
+    if ball is None or ball[1] <= 1e-12:
         raise ConfigurationError("the polytope is empty, unbounded or has an empty interior")
     for i in range(d):
         for s in (1.0, -1.0):
@@ -73,13 +68,8 @@ def polytope_vertices(A, b) -> np.ndarray:
             c[i] = s
             if linprog(c, A_ub=A, b_ub=b, bounds=[(None, None)] * d).status == 3:
                 raise ConfigurationError(f"the polytope is unbounded in x{i + 1}")
-    hs = HalfspaceIntersection(np.hstack([A, -b[:, None]]), res.x[:d])
-    V = hs.intersections
-    keep = []
-    for v in V:  # Qhull repeats a vertex where more than d facets meet
-        if not any(np.allclose(v, w, rtol=1e-9, atol=1e-12) for w in keep):
-            keep.append(v)
-    return np.array(keep)
+    hs = HalfspaceIntersection(np.hstack([A, -b[:, None]]), ball[0])
+    return unique_points(hs.intersections, 1e-9)
 
 
 def _controller(problem) -> ConstraintHorizonMPC:
