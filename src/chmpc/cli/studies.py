@@ -56,6 +56,14 @@ def add_parsers(subparsers: Any) -> None:
     subparsers : argparse._SubParsersAction
         From ``parser.add_subparsers(...)``.
     """
+    _add_sweep(subparsers)
+    _add_results(subparsers)
+    _add_certify_set(subparsers)
+    _add_map(subparsers)
+
+
+def _add_sweep(subparsers: Any) -> None:
+    """``chmpc sweep SPEC``."""
     s = subparsers.add_parser(
         "sweep",
         help="run a sweep spec (TOML) into a resumable SQLite store",
@@ -70,6 +78,9 @@ def add_parsers(subparsers: Any) -> None:
     exec_args(s, "the results store (default: SPEC's file name with .db, in the current folder)")
     s.set_defaults(handler=_cmd_sweep)
 
+
+def _add_results(subparsers: Any) -> None:
+    """``chmpc results DB``."""
     r = subparsers.add_parser(
         "results",
         help="summarise or export a sweep's results store",
@@ -89,6 +100,9 @@ def add_parsers(subparsers: Any) -> None:
     )
     r.set_defaults(handler=_cmd_results)
 
+
+def _add_certify_set(subparsers: Any) -> None:
+    """``chmpc certify-set SCENARIO`` (sampled estimate, or ``--verified``)."""
     c = subparsers.add_parser(
         "certify-set",
         help="Theorem 1's beta over K samples of the safe set (figure of beta against K)",
@@ -192,6 +206,9 @@ def add_parsers(subparsers: Any) -> None:
     exec_args(c, "keep the per-sample results in this store (and resume from it)")
     c.set_defaults(handler=_cmd_certify_set)
 
+
+def _add_map(subparsers: Any) -> None:
+    """``chmpc map SCENARIO``."""
     m = subparsers.add_parser(
         "map",
         help="feasibility, cost and safety-margin maps over a grid of initial positions",
