@@ -176,8 +176,7 @@ class _Loop:
         solve at step ``end``, or ``None`` when the guard stopped the run.
         """
         kern = self.kern
-        n, m, np_, vl = kern.n_x, kern.n_u, kern._n_p, kern._v_len
-        W, buf, x = kern._W, kern._buf, kern.x
+        W, x = kern._W, kern.x
         run, diverged = kern._run, kern._diverged
         parts = kern._run_parts  # the bound call inline (DAQP): one Python call less a step
         if check_each:
@@ -187,12 +186,7 @@ class _Loop:
             upd, args, slv, other = parts
         z = kern.U
         dot, perf = np.dot, time.perf_counter
-        SA, w1, sa_out = kern._SA, W[: np_ + m], buf[: n + vl + kern._data.size]
-        if kern.plain:
-            v, Lv = W[1 : 1 + n + m], buf[n : 2 * n + m]
-        else:
-            v, Lv = w1, buf[n : n + vl]
-        xp, u = buf[:n], W[np_ : np_ + m]
+        SA, w1, sa_out, v, Lv, xp, u = kern._step_views()
         up, nup, rho, nr = kern.u_prev, kern._n_up, kern.rho, kern._n_rho
         ref_flat, block = self.ref_flat, kern.layout.block
         moves = not kern.plain

@@ -474,6 +474,22 @@ class SolveKernel:
         return codes, values, Z, iters, times
 
     # ------------------------------------------------------------------ closed loops
+    def _step_views(self):
+        """The views a loop step reads and writes, shared by both closed-loop paths.
+
+        ``SA`` with its input ``w1`` and output ``sa_out``, the check's vector ``v`` and its
+        output ``Lv``, the next state ``xp`` and the applied input ``u``: views of the
+        kernel's buffers ``_W`` and ``_buf``.
+        """
+        n, m, np_, vl = self.n_x, self.n_u, self._n_p, self._v_len
+        W, buf = self._W, self._buf
+        w1, sa_out = W[: np_ + m], buf[: n + vl + self._data.size]
+        if self.plain:
+            v, Lv = W[1 : 1 + n + m], buf[n : 2 * n + m]
+        else:
+            v, Lv = w1, buf[n : n + vl]
+        return self._SA, w1, sa_out, v, Lv, buf[:n], W[np_ : np_ + m]
+
     def start(self, x0: np.ndarray, capacity: int, keep_plan: bool) -> LoopSteps:
         """Start a closed loop of the nominal model at ``x0`` (see :mod:`chmpc.control.stepper`).
 
@@ -490,12 +506,7 @@ class SolveKernel:
         ref_flat = None if self.plain else self._loop_params(capacity)
         np.dot(self._K1, W[:np_], out=buf[n + vl :])
         run, check, dot, perf = self._run, self._check_loop, np.dot, time.perf_counter
-        SA, w1, sa_out = self._SA, W[: np_ + m], buf[: n + vl + self._data.size]
-        if self.plain:
-            v, Lv = W[1 : 1 + n + m], buf[n : 2 * n + m]
-        else:
-            v, Lv = w1, buf[n : n + vl]
-        xp, u = buf[:n], W[np_ : np_ + m]
+        SA, w1, sa_out, v, Lv, xp, u = self._step_views()
         fval_kind = self.backend.reports_fval
         rec = np.empty((capacity, v.shape[0]))
         codes = np.zeros(capacity, dtype=np.int8)
