@@ -364,8 +364,8 @@ def sweep_frame(rep: SweepReport) -> pandas.DataFrame:
     pd = require_pandas("SweepReport.to_pandas")
     if rep.db != ":memory:":
         with ResultStore.open_existing(rep.db) as store:
-            header, rows = store.table()
-    elif rep.results or not rep.points_total:
+            return store_frame(store)
+    if rep.results or not rep.points_total:
         header, rows = results_table(rep.results, rep.state_names)
     else:
         raise ConfigurationError(
