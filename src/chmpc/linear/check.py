@@ -74,6 +74,7 @@ class CondensedCheck:
         s = _row_scale(qp.G, qp.Ep)
         self.C = np.hstack([-qp.Ep, qp.G]) / s[:, None]
         self._nq = qp.layout.n_x + qp.layout.n_up  # the entries of q in the magnitude
+        self._cache: dict[int, tuple] = {}  # _parts by the width of q
         self.has_box = qp.lb is not None
         if qp.lb is None:
             self.uniform, self.hi, self.lo = True, np.inf, -np.inf
@@ -121,21 +122,27 @@ class CondensedCheck:
     def codes(self, X: np.ndarray, Z: np.ndarray) -> np.ndarray:
         """Check many solutions at once: rows ``Z[k]`` at parameters ``X[k]`` (``q`` of each).
 
-        Returns the status codes per row: 0 passes, 3 a NaN (numerical error), 4 a violation.
+        Returns the status codes per row: 0 passes, 3 a NaN or inf (numerical error), 4 a
+        violation.  The rows' extremes serve the magnitude, the box and the NaN test at once
+        (``max`` and ``min`` propagate NaN).
         """
         K = X.shape[0]
-        fin = np.isfinite(Z).all(axis=1)
+        zmax, zmin = (Z.max(axis=1), Z.min(axis=1)) if Z.shape[1] else (np.zeros(K),) * 2
         with np.errstate(invalid="ignore"):
-            bad = np.zeros(K, dtype=bool)
+            fin = np.isfinite(zmax) & np.isfinite(zmin)
             if self.C.shape[0]:
-                n = X.shape[1]
-                R = Z @ self.C[:, 1 + n :].T + X @ self.C[:, 1 : 1 + n].T + self.C[:, 0]
-                Xm = np.abs(X[:, : self._nq])
-                mag = np.maximum(1.0, np.maximum(Xm.max(axis=1), np.abs(Z).max(axis=1)))
-                bad |= ~(R.max(axis=1) <= CHECK_TOL * mag)
+                Cz, Cx, c0 = self._parts(X.shape[1])
+                R = Z @ Cz
+                R += X @ Cx
+                R += c0
+                xm = np.abs(X[:, : self._nq]).max(axis=1, initial=0.0)
+                mag = np.maximum(1.0, np.maximum(xm, np.maximum(zmax, -zmin)))
+                bad = ~(R.max(axis=1) <= CHECK_TOL * mag)
+            else:
+                bad = np.zeros(K, dtype=bool)
             if self.has_box:
                 if self.uniform:  # every entry within [lo, hi]: the extremes are (NaN fails both)
-                    off = ~((Z.max(axis=1) <= self.hi) & (Z.min(axis=1) >= self.lo))
+                    off = ~((zmax <= self.hi) & (zmin >= self.lo))
                 else:
                     off = ~((Z <= self.hi).all(axis=1) & (Z >= self.lo).all(axis=1))
                 for k in np.flatnonzero(off & fin):  # the allowance
@@ -144,6 +151,19 @@ class CondensedCheck:
         codes = bad.astype(np.int8) * np.int8(4)
         codes[~fin] = 3
         return codes
+
+    def _parts(self, n: int):
+        """``C``'s blocks over ``z`` and ``q`` (transposed, contiguous) and its constant column."""
+        parts = self._cache.get(n)
+        if parts is None:
+            C = self.C
+            parts = (
+                np.ascontiguousarray(C[:, 1 + n :].T),
+                np.ascontiguousarray(C[:, 1 : 1 + n].T),
+                C[:, 0].copy(),
+            )
+            self._cache[n] = parts
+        return parts
 
 
 class SparseCheck:

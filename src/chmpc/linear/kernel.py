@@ -153,6 +153,7 @@ class SolveKernel:
         self._bound = np.inf  # the divergence bound of the running loop (set by start)
         self._run = backend.bind(self._data, self.U)
         self._run_parts = backend.bind_parts(self._data, self.U)  # the same call, inline
+        self._run_rows = backend.bind_rows()  # the same call over the rows of a batch
         self._check = self._make_check(self._C, self._res, loop=False)
         self._check_loop = self._make_check(self._CL, self._res_loop, loop=True)
         self.solve_at = self._make_solve_at()
@@ -387,15 +388,17 @@ class SolveKernel:
         return float(0.5 * z @ (self.qp.H @ z) + self._data[self.backend.f_slice].dot(z)) + xYx
 
     # ------------------------------------------------------------------ many states
-    def solve_many(self, X: np.ndarray, U_prev: np.ndarray | None = None):
+    def solve_many(self, X: np.ndarray, U_prev: np.ndarray | None = None, timed: bool = True):
         """Solve at the rows of ``X`` (checked states), in order: warm starts follow it.
 
-        The data of all states come from one product; per state the loop copies one data
-        row and calls the solver; the solutions are checked, and the values and first inputs
-        formed, for all states at once.  Returns ``(codes, values, Z, iterations, times)``.
-        With input rates or a reference every state has the ``u(-1)`` and reference last set
-        by :meth:`set_params`, or with input rates row ``k`` of ``U_prev`` (checked, (K, m)):
-        then state by state as :meth:`solve_at` (:meth:`_solve_rows`).
+        The data of all states come from one product; per state the loop hands one data row
+        to the solver (the backend's ``bind_rows``, else a copy into the bound call's buffer);
+        the solutions are checked, and the values and first inputs formed, for all states at
+        once.  Returns ``(codes, values, Z, iterations, times)``; ``times`` (each solver call's
+        wall time) is NaN where ``timed`` is false.  With input rates or a reference every
+        state has the ``u(-1)`` and reference last set by :meth:`set_params`, or with input
+        rates row ``k`` of ``U_prev`` (checked, (K, m)): then state by state as
+        :meth:`solve_at` (:meth:`_solve_rows`).
         """
         if U_prev is not None and self._n_up:
             return self._solve_rows(X, U_prev)
@@ -413,6 +416,32 @@ class SolveKernel:
             Qc[:, self._perm[sel] - 1] = P[:, sel]
         D = P @ self._K1.T  # rows [data; Y x]
         Dd = np.ascontiguousarray(D[:, :d])
+        if self._run_rows is not None:
+            codes, fvals, Z, iters, times = self._run_rows(Dd, timed)
+        else:
+            codes, fvals, Z, iters, times = self._copy_rows(Dd)
+        if times is None:
+            times = np.full(K, np.nan)
+        ok = codes == 0
+        if ok.all():
+            codes = self.backend.check.codes(Qc, Z)
+        elif ok.any():
+            codes[ok] = self.backend.check.codes(Qc[ok], Z[ok])
+        xYx = np.einsum("ij,ij->i", X if self.plain else P, D[:, d:])
+        if self.backend.reports_fval:
+            values = fvals + xYx
+        else:
+            f = Dd[:, self.backend.f_slice]
+            values = np.einsum("ij,ij->i", 0.5 * (Z @ self.qp.H) + f, Z) + xYx
+        if codes.any():
+            ok = codes == 0
+            values[~ok] = np.nan
+            Z[~ok] = np.nan
+        return codes, values, Z, iters, times
+
+    def _copy_rows(self, Dd: np.ndarray):
+        """The batch loop of a backend without ``bind_rows``: each row copied into ``data``."""
+        K = Dd.shape[0]
         Z = np.zeros((K, self.n_var))
         codes = np.zeros(K, dtype=np.int8)
         fvals, iters, times = [], [], []
@@ -430,20 +459,7 @@ class SolveKernel:
             else:
                 Z[k] = z
                 add_fval(0.0 if fval is None else fval)
-        fvals, iters, times = np.array(fvals), np.array(iters, dtype=int), np.array(times)
-        ok = codes == 0
-        if ok.any():
-            codes[ok] = self.backend.check.codes(Qc[ok], Z[ok])
-        ok = codes == 0
-        xYx = np.einsum("ij,ij->i", X if self.plain else P, D[:, d:])
-        if self.backend.reports_fval:
-            values = fvals + xYx
-        else:
-            f = Dd[:, self.backend.f_slice]
-            values = np.einsum("ij,ij->i", 0.5 * (Z @ self.qp.H) + f, Z) + xYx
-        values[~ok] = np.nan
-        Z[~ok] = np.nan
-        return codes, values, Z, iters, times
+        return codes, np.array(fvals), Z, np.array(iters, dtype=int), np.array(times)
 
     def _solve_rows(self, X: np.ndarray, U_prev: np.ndarray):
         """:meth:`solve_many` with ``u(-1) = U_prev[k]`` at state ``k``, state by state.

@@ -170,6 +170,19 @@ class _CondensedBackend(Backend):
         (``Solution.raw_status``).
         """
 
+    def bind_rows(self):
+        """A loop that solves at every row of a data matrix, or ``None`` (not offered).
+
+        ``loop(D, timed=True) -> (codes, fvals, Z, iterations, times)``: row ``k`` of ``D``
+        (one data vector per row, in the layout of :attr:`data_map`) is solved with the warm
+        start of row ``k - 1``; ``Z[k]`` is its solution and ``fvals[k]`` the solver's
+        objective value (both zero where the solve failed); ``times`` is the wall time of each
+        solver call, ``None`` when ``timed`` is false.  The numbers are those of :meth:`bind`'s
+        call over the same data, row by row; where this is ``None`` the kernel copies each row
+        into the bound call's buffer instead.
+        """
+        return None
+
     def bind_parts(self, data: np.ndarray, z: np.ndarray):
         """:meth:`bind`'s call in parts for a loop that makes it inline; ``None``: not offered.
 

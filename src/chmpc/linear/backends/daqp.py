@@ -6,6 +6,8 @@ and the previous working set is the warm start.
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 from chmpc.errors import ConfigurationError
@@ -111,6 +113,56 @@ class DAQPBackend(_CondensedBackend):
         if self._zero_rows.size or not self.reports_fval:
             return None
         return self._parts(data, z)
+
+    def bind_rows(self):
+        """The batch loop over rows of data (see :meth:`_CondensedBackend.bind_rows`), or ``None``.
+
+        Each row's ``bupper`` and ``f`` are handed to DAQP's ``update`` as views of the row
+        (DAQP copies them into its own representation), so no row is copied first; the
+        solutions are collected and stacked once.  ``None`` where :meth:`bind_parts` is.
+        """
+        if self._zero_rows.size or not self.reports_fval:
+            return None
+        upd, slv, m = self._model.update, self._model.solve, self._m
+        code_of, n_var = _CODE.get, self.qp.n_var
+
+        def loop(D: np.ndarray, timed: bool = True):
+            """Solve at each row of ``D``: ``(codes, fvals, Z, iterations, times or None)``."""
+            F = D[:, m:]
+            BU = D[:, :m] if m else [None] * D.shape[0]  # without rows: no bupper
+            out: list = []
+            add = out.append
+            if timed:
+                times: list | None = []
+                add_time, perf = times.append, time.perf_counter
+                for f, bu in zip(F, BU, strict=True):
+                    t0 = perf()
+                    upd(None, f, None, bu)
+                    add(slv())
+                    add_time(perf() - t0)
+            else:
+                times = None
+                for f, bu in zip(F, BU, strict=True):
+                    upd(None, f, None, bu)
+                    add(slv())
+            K = len(out)
+            if not K:
+                z0 = np.zeros((0, n_var))
+                return np.zeros(0, np.int8), np.zeros(0), z0, np.zeros(0, int), np.zeros(0)
+            xs, fv, flags, infos = zip(*out, strict=True)
+            Z, fvals = np.array(xs), np.array(fv, dtype=float)
+            iters = np.array([info.get("iterations", 0) for info in infos], dtype=int)
+            codes = np.zeros(K, dtype=np.int8)
+            flags = np.array(flags)
+            odd = np.flatnonzero(flags != 1)
+            for k in odd.tolist():
+                codes[k] = code_of(int(flags[k]), 3)
+            if odd.size:
+                bad = codes != 0
+                Z[bad], fvals[bad] = 0.0, 0.0
+            return codes, fvals, Z, iters, None if times is None else np.array(times)
+
+        return loop
 
     def _parts(self, data, z):
         f_view, bu_view = data[self._m :], data[: self._m]
