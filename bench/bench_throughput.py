@@ -146,10 +146,10 @@ def analyze_case():
     backends: dict[int, DAQPBackend] = {}
     orig_many, orig_at = SolveKernel.solve_many, SolveKernel._make_solve_at
 
-    def many(self, X, U_prev=None):  # paper-certificate: plain states, no u(-1)
+    def many(self, X, U_prev=None, **kw):  # paper-certificate: plain states, no u(-1)
         backends[id(self)] = self.backend
         seq.setdefault(id(self), []).extend(np.hstack([np.ones((len(X), 1)), X]))
-        return orig_many(self, X) if U_prev is None else orig_many(self, X, U_prev)
+        return orig_many(self, X, U_prev, **kw)
 
     def make_at(self):
         inner = orig_at(self)

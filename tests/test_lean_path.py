@@ -370,6 +370,46 @@ def test_box_check_allows_round_off_at_huge_states_only(solver):
     assert sol.ok and np.all(np.abs(sol.inputs) <= 0.01 + a)
 
 
+@pytest.mark.parametrize("seed", range(12))
+def test_batch_check_equals_the_exact_check_row_by_row(seed):
+    """``codes`` (one product over every residual, the exact check only where it fails) gives
+    each row the code of the one-row check: 0 where ``violation <= CHECK_TOL``, 3 for NaN/inf, 4
+    else, on solutions at, inside and beyond the box and the rows, at states of order one and
+    huge (the magnitude-relative tolerance and the box's allowance)."""
+    rng = np.random.default_rng(seed)
+    prob, x0 = random_constrained_problem(seed)
+    qp = CondensedQP(prob)
+    check = CondensedCheck(qp)
+    sol = ConstraintHorizonMPC.from_problem(prob).solve(x0)
+    K, nv = 60, qp.n_var
+    X = rng.normal(size=(K, prob.n_x)) * np.where(rng.random((K, 1)) < 0.2, 1e6, 1.0)
+    Z = np.empty((K, nv))
+    for k in range(K):
+        z = np.linalg.solve(qp.H, -qp.Fp @ np.r_[1.0, X[k]])  # often beyond a bound
+        kind = k % 6
+        if kind == 1:  # at a bound
+            z = np.clip(z, qp.lb, qp.ub)
+        elif kind == 2:  # just beyond the box's threshold, or just inside it
+            j = int(rng.integers(nv))
+            z = np.clip(z, qp.lb, qp.ub)
+            z[j] = qp.ub[j] + rng.choice([0.5, 2.0]) * CHECK_TOL * max(1.0, abs(qp.ub[j]))
+        elif kind == 3:
+            z[int(rng.integers(nv))] = rng.choice([np.nan, np.inf, -np.inf])
+        elif kind == 4:
+            z = np.zeros(nv)
+        elif kind == 5 and sol.ok:  # an optimal solution: passes
+            X[k], z = x0, sol.inputs.ravel()
+        elif kind == 5:  # the origin, inside every constraint: passes
+            X[k], z = 0.0, np.zeros(nv)
+        Z[k] = z
+    got = check.codes(X, Z)
+    for k in range(K):
+        v = check.violation(X[k], Z[k])
+        want = 3 if not np.isfinite(Z[k]).all() else (0 if v <= CHECK_TOL else 4)
+        assert got[k] == want, (k, v)
+    assert {0, 3, 4} <= set(got.tolist())  # every outcome is exercised
+
+
 # ---------------------------------------------------------------------------------------------
 # closed loops: divergence, arguments, nothing measured (issue 13)
 # ---------------------------------------------------------------------------------------------

@@ -149,11 +149,17 @@ def _numerators_7a(ev, zs, ws, values, steps, M_max: int, failures: list) -> tup
             batch = tail.solve_many(zj, u_prev=ws[:, Mp - 2])
         elif rates:  # state by state
             batch = _solve_each(tail, zj, ws[:, Mp - 2])
+        elif isinstance(tail, ConstraintHorizonMPC):  # no clock per solve: only values count
+            batch = tail.solve_many(zj, timed=False)
         else:
             batch = tail.solve_many(zj)
         solves += len(zj)
-        bad = ~np.isfinite(batch.value)
-        nums[:, Mp - 1] = np.where(bad, np.inf, batch.value)
+        v = batch.value
+        if np.isfinite(v).all():
+            nums[:, Mp - 1] = v
+            continue
+        bad = ~np.isfinite(v)
+        nums[:, Mp - 1] = np.where(bad, np.inf, v)
         for i in np.flatnonzero(bad):
             failures.append(
                 {"step": int(steps[i]), "what": f"V_{Nt + 1}(z_{Mp - 1}) ({batch.status[i]})"}

@@ -123,34 +123,52 @@ class CondensedCheck:
         """Check many solutions at once: rows ``Z[k]`` at parameters ``X[k]`` (``q`` of each).
 
         Returns the status codes per row: 0 passes, 3 a NaN or inf (numerical error), 4 a
-        violation.  The rows' extremes serve the magnitude, the box and the NaN test at once
-        (``max`` and ``min`` propagate NaN).
+        violation.
         """
-        K = X.shape[0]
-        zmax, zmin = (Z.max(axis=1), Z.min(axis=1)) if Z.shape[1] else (np.zeros(K),) * 2
+        Rq = None
+        if self.C.shape[0]:
+            Cz, Cx, c0 = self._parts(X.shape[1])
+            Rq = X @ Cx
+            Rq += c0
+        return self.codes_from(Rq, X, Z)
+
+    def codes_from(self, Rq: np.ndarray | None, X: np.ndarray, Z: np.ndarray) -> np.ndarray:
+        """:meth:`codes` with the residuals' part in ``q`` given: ``Rq[k] = C @ [1; X[k]; 0]``.
+
+        A caller that forms ``Rq`` with other products of the parameters (the kernel's batch)
+        saves a product.  A row passes at once when its general rows' residuals are within
+        ``CHECK_TOL`` and its entries within the box's thresholds (the magnitude-relative
+        tolerance and the box's round-off allowance only widen both); any other row, NaN
+        included (``max`` and ``min`` propagate it), gets the exact :meth:`violation` (NaN or
+        inf: 3; beyond: 4).
+        """
+        K = Z.shape[0]
         with np.errstate(invalid="ignore"):
-            fin = np.isfinite(zmax) & np.isfinite(zmin)
             if self.C.shape[0]:
-                Cz, Cx, c0 = self._parts(X.shape[1])
-                R = Z @ Cz
-                R += X @ Cx
-                R += c0
-                xm = np.abs(X[:, : self._nq]).max(axis=1, initial=0.0)
-                mag = np.maximum(1.0, np.maximum(xm, np.maximum(zmax, -zmin)))
-                bad = ~(R.max(axis=1) <= CHECK_TOL * mag)
+                R = Z @ self._parts(X.shape[1])[0]
+                R += Rq
+                ok = R.max(axis=1) <= CHECK_TOL  # NaN fails
             else:
-                bad = np.zeros(K, dtype=bool)
-            if self.has_box:
-                if self.uniform:  # every entry within [lo, hi]: the extremes are (NaN fails both)
-                    off = ~((zmax <= self.hi) & (zmin >= self.lo))
+                ok = np.isfinite(Z).all(axis=1) if Z.shape[1] else np.ones(K, dtype=bool)
+            if self.has_box and Z.shape[1]:
+                if self.uniform:
+                    ok &= Z.max(axis=1) <= self.hi
+                    ok &= Z.min(axis=1) >= self.lo
                 else:
-                    off = ~((Z <= self.hi).all(axis=1) & (Z >= self.lo).all(axis=1))
-                for k in np.flatnonzero(off & fin):  # the allowance
-                    off[k] = not self.violation(X[k], Z[k]) <= CHECK_TOL
-                bad |= off
-        codes = bad.astype(np.int8) * np.int8(4)
-        codes[~fin] = 3
+                    ok &= (Z <= self.hi).all(axis=1)
+                    ok &= (Z >= self.lo).all(axis=1)
+        codes = np.zeros(K, dtype=np.int8)
+        if not ok.all():
+            for k in np.flatnonzero(~ok).tolist():
+                if not np.isfinite(Z[k]).all():
+                    codes[k] = 3
+                elif not self.violation(X[k], Z[k]) <= CHECK_TOL:
+                    codes[k] = 4
         return codes
+
+    def q_rows(self, n: int) -> np.ndarray:
+        """``C``'s columns over ``[1; q]`` (``q`` of width ``n``): ``Rq = [1; q] @ q_rows.T``."""
+        return self.C[:, : 1 + n]
 
     def _parts(self, n: int):
         """``C``'s blocks over ``z`` and ``q`` (transposed, contiguous) and its constant column."""

@@ -35,14 +35,22 @@ def _check_states(system: LinearSystem, states) -> np.ndarray:
         raise ConfigurationError(
             f"states: expected an array of shape (K, {system.n_x}), got {np.shape(states)}"
         )
-    X = np.ascontiguousarray(X, dtype=float)
-    if not np.isfinite(X).all():
-        raise ConfigurationError("states: contains NaN or inf")
-    if X.size and float(np.abs(X).max()) > MAX_STATE_MAGNITUDE:
+    X = np.ascontiguousarray(X)
+    # one reduction decides both: the largest magnitude is NaN or inf where an entry is
+    if X.size and not float(np.abs(X).max()) <= MAX_STATE_MAGNITUDE:
+        if not np.isfinite(X).all():
+            raise ConfigurationError("states: contains NaN or inf")
         raise ConfigurationError(
             f"states: an entry is beyond {MAX_STATE_MAGNITUDE:g} in magnitude (rescale the model)"
         )
     return X
+
+
+def _statuses(codes: np.ndarray) -> tuple:
+    """The statuses of a batch's codes (all optimal without a look-up per state)."""
+    if not codes.any():
+        return (SolveStatus.OPTIMAL,) * codes.shape[0]
+    return tuple(map(STATUS_OF_CODE.__getitem__, codes.tolist()))
 
 
 class _MPCSolution(Solution):
@@ -465,7 +473,9 @@ class ConstraintHorizonMPC(MPCControllerBase):
             res.status, None, None, None, None, res.iterations, elapsed, self.solver, res.raw_status
         )
 
-    def solve_many(self, states, *, u_prev=None, k: int | None = None) -> SolveBatch:
+    def solve_many(
+        self, states, *, u_prev=None, k: int | None = None, timed: bool = True
+    ) -> SolveBatch:
         """Solve at each row of ``states`` (K, n) in order; warm starts follow that order.
 
         On the lean path (DAQP, qpmad) the data of all states come from one product and the
@@ -473,6 +483,8 @@ class ConstraintHorizonMPC(MPCControllerBase):
         state by state.  Every state is solved with the same ``u_prev`` and ``k`` (defaults:
         the memory, see :meth:`solve`), and the memory is left as it is.  With input rates
         ``u_prev`` may also be an array (K, m): row ``i`` is ``u(-1)`` of state ``i``.
+        ``timed=False`` leaves out the clock around each solver call (``solve_time`` is then
+        NaN on the lean path without input rates): for callers that only use the values.
 
         Returns
         -------
@@ -491,7 +503,7 @@ class ConstraintHorizonMPC(MPCControllerBase):
             if self.problem.time_varying:
                 self._kernel.set_params(None, self._rho(k))
             codes, values, Z, iters, times = self._kernel.solve_many(X, rows)
-            status = tuple(STATUS_OF_CODE[c] for c in codes.tolist())
+            status = _statuses(codes)
             return SolveBatch(status, values, Z[:, : self.problem.n_u].copy(), iters, times)
         if self._params:
             up, k = self._resolve(u_prev, k)
@@ -503,8 +515,8 @@ class ConstraintHorizonMPC(MPCControllerBase):
             return super().solve_many(X)
         if self._kernel is None:  # pragma: no cover - handled above
             return super().solve_many(X)
-        codes, values, Z, iters, times = self._kernel.solve_many(X)
-        status = tuple(STATUS_OF_CODE[c] for c in codes.tolist())
+        codes, values, Z, iters, times = self._kernel.solve_many(X, timed=timed)
+        status = _statuses(codes)
         return SolveBatch(status, values, Z[:, : self.problem.n_u].copy(), iters, times)
 
     def plan_many(self, states, *, u_prev=None) -> PlanBatch:
@@ -528,10 +540,10 @@ class ConstraintHorizonMPC(MPCControllerBase):
         if self._kernel is None:
             return super().plan_many(X) if rows is None else _plans(self, X, rows)
         if rows is None:
-            codes, values, Z, _, _ = self._kernel.solve_many(X)
+            codes, values, Z, _, _ = self._kernel.solve_many(X, timed=False)
         else:
             codes, values, Z, _, _ = self._kernel.solve_many(X, rows)
-        status = tuple(STATUS_OF_CODE[c] for c in codes.tolist())
+        status = _statuses(codes)
         N, m = self.problem.N, self.problem.n_u
         U = Z[:, : N * m]
         if rows is None:

@@ -143,6 +143,10 @@ class SolveKernel:
         CL[r + n :, 1 : 1 + n] = -np.eye(n)
         self._CL = CL
         self._c1 = float(np.abs(self._C).sum(axis=1).max(initial=0.0))  # largest row 1-norm
+        # a batch's product [data; Y x; Cq p]: the check's residuals in the parameters too
+        Cp = np.zeros((r, np_))
+        Cp[:, nr:] = self._C[:, : np_ - nr]
+        self._K1x = np.ascontiguousarray(np.vstack([K1, Cp]).T)
         self._loop_rows = np.empty((64, W.shape[0]))  # chmpc.linear.deferred's step rows
         self._res = np.zeros(r)
         self._res_loop = np.zeros(r + 2 * n)
@@ -414,8 +418,9 @@ class SolveKernel:
             Qc = np.empty((K, self.layout.size - 1))  # q = theta[1:] of each state
             sel = self._perm > 0  # theta column 0 is the constant 1; -1: the extra block
             Qc[:, self._perm[sel] - 1] = P[:, sel]
-        D = P @ self._K1.T  # rows [data; Y x]
-        Dd = np.ascontiguousarray(D[:, :d])
+        D = P @ self._K1x  # rows [data; Y x; the check's residuals in the parameters]
+        e = self._K1.shape[0]
+        Dd, Rq = D[:, :d], D[:, e:]  # a row's slices are contiguous: no copy for the solver
         if self._run_rows is not None:
             codes, fvals, Z, iters, times = self._run_rows(Dd, timed)
         else:
@@ -423,11 +428,12 @@ class SolveKernel:
         if times is None:
             times = np.full(K, np.nan)
         ok = codes == 0
+        chk = self.backend.check
         if ok.all():
-            codes = self.backend.check.codes(Qc, Z)
+            codes = chk.codes_from(Rq if self._r else None, Qc, Z)
         elif ok.any():
-            codes[ok] = self.backend.check.codes(Qc[ok], Z[ok])
-        xYx = np.einsum("ij,ij->i", X if self.plain else P, D[:, d:])
+            codes[ok] = chk.codes_from(Rq[ok] if self._r else None, Qc[ok], Z[ok])
+        xYx = np.einsum("ij,ij->i", X if self.plain else P, D[:, d:e])
         if self.backend.reports_fval:
             values = fvals + xYx
         else:

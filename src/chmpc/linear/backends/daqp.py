@@ -150,14 +150,14 @@ class DAQPBackend(_CondensedBackend):
                 z0 = np.zeros((0, n_var))
                 return np.zeros(0, np.int8), np.zeros(0), z0, np.zeros(0, int), np.zeros(0)
             xs, fv, flags, infos = zip(*out, strict=True)
-            Z, fvals = np.array(xs), np.array(fv, dtype=float)
-            iters = np.array([info.get("iterations", 0) for info in infos], dtype=int)
+            Z = np.concatenate(xs).reshape(K, n_var)  # faster than np.array of the rows
+            fvals = np.fromiter(fv, float, K)
+            iters = np.fromiter((info.get("iterations", 0) for info in infos), int, K)
             codes = np.zeros(K, dtype=np.int8)
-            flags = np.array(flags)
-            odd = np.flatnonzero(flags != 1)
-            for k in odd.tolist():
-                codes[k] = code_of(int(flags[k]), 3)
-            if odd.size:
+            if flags.count(1) != K:  # exit flags other than 1: their codes, no solution
+                for k, flag in enumerate(flags):
+                    if flag != 1:
+                        codes[k] = code_of(int(flag), 3)
                 bad = codes != 0
                 Z[bad], fvals[bad] = 0.0, 0.0
             return codes, fvals, Z, iters, None if times is None else np.array(times)
