@@ -99,7 +99,13 @@ def test_a_kept_controller_gives_the_reference(reference, name, N, M):
     ctrl = sc.controller(N, M)
     loop = simulate(ctrl, sc.x0, sc.max_steps, sc.tol)
     analyze(ctrl, loop, samples="trajectory" if name == "paper-certificate" else "proof")
-    assert ctrl.__dict__.get("_tail_cache")  # kept
+    from chmpc.certificates.value_functions import kept_controllers
+
+    assert any(isinstance(k, int) for k in kept_controllers(ctrl))  # kept
     again = maker.fingerprint(analyze(ctrl, loop))
     diffs = _diffs(again, reference[f"{name} {N} {M} proof"])
+    assert not diffs, diffs[:5]
+    # a fresh controller of the same problem: the kept tails of the first (issue 22, item 2)
+    fresh = maker.fingerprint(analyze(sc.controller(N, M), loop))
+    diffs = _diffs(fresh, reference[f"{name} {N} {M} proof"])
     assert not diffs, diffs[:5]

@@ -9,7 +9,9 @@
 * :mod:`~chmpc.certificates.a_posteriori`, :mod:`~chmpc.certificates.bracket` -- the
   a-posteriori alpha and the bracket on the infinite-horizon optimum;
 * :mod:`~chmpc.certificates.analysis` -- :func:`analyze` (every certificate of a loop) and
-  :func:`analyze_states`; :mod:`~chmpc.certificates.sets` -- the estimate over a set.
+  :func:`analyze_states`; :mod:`~chmpc.certificates.sets` -- the estimate over a set;
+* :mod:`~chmpc.certificates.kept` -- tail controllers kept between calls, shared by equal
+  controllers (:func:`set_tail_cache` turns it off).
 
 See ``docs/theory.md`` for what each certificate assumes, guarantees and checks.
 """
@@ -25,6 +27,7 @@ from chmpc.certificates.analysis import (
 from chmpc.certificates.beta import DENOMINATOR_TOL
 from chmpc.certificates.bracket import OptimalityBracket, fully_constrained, optimality_bracket
 from chmpc.certificates.horizons import AdmissibleHorizons, admissible_horizons
+from chmpc.certificates.kept import clear_tail_cache, set_tail_cache, tail_cache_info
 from chmpc.certificates.sets import SetCertificate, set_estimate
 from chmpc.certificates.theorem1 import (
     alpha_from_beta,
@@ -53,10 +56,13 @@ __all__ = [
     "analyze",
     "analyze_states",
     "beta_threshold",
+    "clear_tail_cache",
     "fully_constrained",
     "optimality_bracket",
     "predicted_states",
     "set_estimate",
+    "set_tail_cache",
     "stability_constraint_horizon",
+    "tail_cache_info",
     "value_functions",
 ]

@@ -17,12 +17,14 @@ state by state costs what :meth:`~ValueFunctionEvaluator.evaluate_many` costs.
 from __future__ import annotations
 
 import math
+import weakref
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
 from chmpc._validation import as_float_array
+from chmpc.certificates.kept import kept_set
 from chmpc.control.status import SolveStatus
 from chmpc.errors import ConfigurationError
 from chmpc.linear.controller import ConstraintHorizonMPC
@@ -232,19 +234,25 @@ class ValueFunctionEvaluator:
     def tail(self, n: int):
         """The controller of the ``n``-step tail problem (built once, on first use).
 
-        Tail controllers are kept on the controller itself (``_tail_cache``), so that another
-        evaluator of the same controller (the next certificate of a sweep, say) does not build
-        them again; each evaluator resets a kept one on first use, so that its solves start
-        cold, exactly as with a freshly built controller.
+        Tail controllers are kept in the controller's kept set (:mod:`chmpc.certificates.kept`:
+        shared by every equal controller of this thread, or kept on the controller itself), so
+        that another evaluator (the next certificate of a sweep, of a fresh controller of the
+        same problem) does not build them again.  This evaluator resets a kept one on first
+        use, so that its solves start cold, exactly as with a freshly built controller, and
+        holds it while it lives: an evaluator that asks for a tail another live evaluator holds
+        builds its own (not kept), so that neither moves the other's warm starts.
         """
         tail = self._tails.get(n)
         if tail is None:
             cache = kept_controllers(self.controller)
             tail = cache.get(n) if cache is not None else None
-            if tail is None:
+            if tail is not None and not _take(tail, self):  # in use by a live evaluator
+                tail = self.controller.tail_controller(n)
+            elif tail is None:
                 tail = self.controller.tail_controller(n)
                 if cache is not None:
                     cache[n] = tail
+                    _take(tail, self)
             elif hasattr(tail, "reset"):
                 tail.reset()
             self._tails[n] = tail
@@ -397,11 +405,24 @@ def value_functions(problem: MPCProblem | ConstraintHorizonMPC, x, ns=None) -> V
 
 
 def kept_controllers(controller) -> dict | None:
-    """The dict of kept tail controllers of ``controller`` (``None`` where none can be kept)."""
-    cache = getattr(controller, "_tail_cache", None)
-    if cache is None:
-        try:
-            cache = controller.__dict__.setdefault("_tail_cache", {})
-        except AttributeError:  # no instance dict (slots): build tails anew each time
-            return None
-    return cache
+    """The kept set of ``controller`` (:func:`chmpc.certificates.kept.kept_set`).
+
+    A dict of what the certificates keep between calls (tail controllers by horizon, the
+    Riccati maps, the bracket's problem), shared by every controller of equal content in this
+    thread; ``None`` where nothing can be kept.
+    """
+    return kept_set(controller)
+
+
+def _take(tail, evaluator) -> bool:
+    """Let ``evaluator`` hold the kept ``tail``; False while another live evaluator holds it."""
+    try:
+        d = tail.__dict__
+    except AttributeError:  # no instance dict: cannot be marked, so never shared
+        return False
+    ref = d.get("_held_by")
+    holder = None if ref is None else ref()
+    if holder is not None and holder is not evaluator:
+        return False
+    d["_held_by"] = weakref.ref(evaluator)
+    return True

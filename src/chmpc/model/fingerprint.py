@@ -1,0 +1,110 @@
+"""Content fingerprints of model data: equal digests for equal data, whatever the objects.
+
+:func:`content_key` hashes what defines a problem (every array by dtype, shape and bytes, every
+scalar by its type and exact value, every dataclass by its class and all its fields, in order)
+so that two problems built separately from the same numbers have the same key, and a change of
+any datum (one entry of one array, a horizon, an option) gives another key.  It is what lets a
+cache share work between equal problems (:mod:`chmpc.certificates.kept`).  Anything it cannot
+read as plain data (a function, an arbitrary object) makes the key ``None``: such data are never
+shared.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import hashlib
+import struct
+
+import numpy as np
+
+__all__ = ["content_key"]
+
+_MAX_DEPTH = 64
+
+
+class _Opaque(Exception):
+    """Raised inside the walk for data that cannot be fingerprinted."""
+
+
+def _tag(obj) -> bytes:
+    t = type(obj)
+    return f"{t.__module__}.{t.__qualname__}".encode()
+
+
+def _feed(h, obj, depth: int) -> None:
+    if depth > _MAX_DEPTH:
+        raise _Opaque
+    if obj is None:
+        h.update(b"N;")
+        return
+    t = type(obj)
+    if t is bool or isinstance(obj, np.bool_):
+        h.update(b"b1;" if obj else b"b0;")
+    elif isinstance(obj, int | np.integer):
+        h.update(b"i" + _tag(obj) + b":" + str(int(obj)).encode() + b";")
+    elif isinstance(obj, float | np.floating):
+        h.update(b"f" + _tag(obj) + b":" + struct.pack("<d", float(obj)))
+    elif isinstance(obj, complex | np.complexfloating):
+        h.update(b"c" + _tag(obj) + b":" + struct.pack("<dd", obj.real, obj.imag))
+    elif isinstance(obj, str):
+        data = obj.encode("utf-8", "surrogatepass")
+        h.update(b"s" + str(len(data)).encode() + b":" + data)
+    elif isinstance(obj, bytes):
+        h.update(b"y" + str(len(obj)).encode() + b":" + obj)
+    elif isinstance(obj, np.ndarray):
+        if obj.dtype.hasobject:
+            raise _Opaque
+        h.update(b"a" + obj.dtype.str.encode() + repr(obj.shape).encode() + b":")
+        h.update(np.ascontiguousarray(obj).tobytes())
+    elif isinstance(obj, enum.Enum):
+        h.update(b"e" + _tag(obj) + b":" + obj.name.encode() + b";")
+    elif isinstance(obj, tuple | list):
+        h.update(b"(" + _tag(obj) + str(len(obj)).encode() + b":")
+        for item in obj:
+            _feed(h, item, depth + 1)
+        h.update(b")")
+    elif isinstance(obj, dict):
+        keys = list(obj)
+        if not all(type(k) is str for k in keys):
+            raise _Opaque
+        h.update(b"{" + _tag(obj) + str(len(keys)).encode() + b":")
+        for k in sorted(keys):
+            _feed(h, k, depth + 1)
+            _feed(h, obj[k], depth + 1)
+        h.update(b"}")
+    elif dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        h.update(b"d" + _tag(obj) + b":")
+        for f in dataclasses.fields(obj):
+            h.update(f.name.encode() + b"=")
+            _feed(h, getattr(obj, f.name), depth + 1)
+        h.update(b";")
+    else:  # a function, an object of unknown make-up: not plain data
+        raise _Opaque
+
+
+def content_key(*parts) -> bytes | None:
+    """A digest of the content of ``parts``, or ``None`` if some part is not plain data.
+
+    Parameters
+    ----------
+    *parts
+        Arrays (any non-object dtype), scalars, strings, enums, tuples / lists / dicts with
+        string keys of these, and dataclass instances whose fields are these (e.g. an
+        :class:`~chmpc.model.problem.MPCProblem`, with its system, cost and constraints).
+
+    Returns
+    -------
+    bytes or None
+        A 32-byte BLAKE2b digest: equal for equal content (arrays equal in dtype, shape and
+        every byte, scalars of the same type and value, the same classes), different for any
+        difference (up to hash collisions).  ``None`` when a part holds anything else (a
+        function, an object array, an object that is not a dataclass).
+    """
+    h = hashlib.blake2b(digest_size=32)
+    try:
+        for part in parts:
+            _feed(h, part, 0)
+    except _Opaque:
+        return None
+    return h.digest()
