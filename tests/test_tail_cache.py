@@ -24,7 +24,10 @@ from hypothesis import strategies as st
 from chmpc import ConstraintHorizonMPC
 from chmpc.certificates.analysis import analyze
 from chmpc.certificates.kept import (
+    DEFAULT_BYTES,
+    DEFAULT_SIZE,
     clear_tail_cache,
+    estimated_bytes,
     kept_set,
     set_tail_cache,
     tail_cache_info,
@@ -45,10 +48,10 @@ _spec.loader.exec_module(maker)
 @pytest.fixture(autouse=True)
 def _fresh_cache():
     """Each test starts with an empty cache, on, at the default bound, and leaves it so."""
-    set_tail_cache(True, 32)
+    set_tail_cache(True, DEFAULT_SIZE, DEFAULT_BYTES)
     clear_tail_cache()
     yield
-    set_tail_cache(True, 32)
+    set_tail_cache(True, DEFAULT_SIZE, DEFAULT_BYTES)
     clear_tail_cache()
 
 
@@ -277,11 +280,29 @@ def test_the_bound_drops_the_least_recently_used():
     assert kept_controllers(ctrls[1]) is not kept[1]  # dropped, a new one
 
 
+def test_the_byte_bound_drops_the_least_recently_used():
+    probs = [random_constrained_problem(s)[0] for s in (1, 2, 3)]
+    tails = [_tail_of(p, p.N) for p in probs[:2]]
+    info = tail_cache_info()
+    assert info.entries == 2 and info.nbytes > 0  # the first set measured when the second came
+    # looked up, the second set is the most recent
+    one = estimated_bytes(kept_controllers(ConstraintHorizonMPC.from_problem(probs[1], "daqp")))
+    qp = tails[1].qp
+    assert one >= qp.H.nbytes + qp.G.nbytes  # at least the tail's Hessian and rows
+    set_tail_cache(max_bytes=one)  # room for the second set, plus the newest
+    _tail_of(probs[2], 1)
+    assert tail_cache_info().entries == 2
+    assert _tail_of(probs[1], probs[1].N) is tails[1]  # kept
+    assert _tail_of(probs[0], probs[0].N) is not tails[0]  # dropped
+
+
 def test_bad_settings_name_the_problem(monkeypatch):
     with pytest.raises(ConfigurationError, match="size"):
         set_tail_cache(size=0)
     with pytest.raises(ConfigurationError, match="enabled"):
         set_tail_cache("yes")
+    with pytest.raises(ConfigurationError, match="max_bytes"):
+        set_tail_cache(max_bytes=-1)
     from chmpc.certificates import kept
 
     monkeypatch.setenv("CHMPC_TAIL_CACHE_SIZE", "many")

@@ -14,7 +14,8 @@ constrained problem are kept in a *kept set*, a dict per controller content:
   Controllers of other classes (subclasses included, whose extra state the key would not see)
   and problems that are not plain data keep their set on the controller object, as before;
 * every thread has its own kept sets (a study's threads never share a solver), at most
-  :data:`DEFAULT_SIZE` of them, the least recently used dropped first;
+  :data:`DEFAULT_SIZE` of them holding at most :data:`DEFAULT_BYTES` (estimated, see
+  :func:`estimated_bytes`), the least recently used dropped first;
 * the evaluator that uses a kept tail resets it first (a cold start, as a new controller's) and
   holds it while it lives: another evaluator that asks for that tail meanwhile builds its own
   (:meth:`chmpc.certificates.ValueFunctionEvaluator.tail`), so results never depend on what
@@ -22,7 +23,7 @@ constrained problem are kept in a *kept set*, a dict per controller content:
 
 Turn it off with ``set_tail_cache(False)`` or the environment variable
 ``CHMPC_TAIL_CACHE=0`` (then each controller keeps its own tails, the behaviour before);
-``CHMPC_TAIL_CACHE_SIZE`` sets the bound.
+``CHMPC_TAIL_CACHE_SIZE`` and ``CHMPC_TAIL_CACHE_BYTES`` set the bounds.
 """
 
 from __future__ import annotations
@@ -39,18 +40,28 @@ from chmpc.linear.controller import ConstraintHorizonMPC
 from chmpc.model.fingerprint import content_key
 
 __all__ = [
+    "DEFAULT_BYTES",
     "DEFAULT_SIZE",
+    "KeptSet",
     "TailCacheInfo",
     "clear_tail_cache",
+    "estimated_bytes",
     "kept_set",
     "set_tail_cache",
     "tail_cache_info",
 ]
 
-#: Kept sets per thread by default (one per distinct controller content).  At N = 20 a set of
-#: ``paper-certificate`` (12 tails, the Riccati maps, the bracket's controller) holds about
-#: 0.5 MB (``bench/README.md``); its size grows like ``N^3`` (the tails' Hessians).
+#: Kept sets per thread by default (one per distinct controller content).  A set of
+#: ``paper-certificate`` (the tails, the Riccati maps, the bracket's controller) adds about
+#: 2 MB to the process at N = 20 and 19 MB at N = 100 (``bench/README.md``).
 DEFAULT_SIZE = 32
+
+#: Estimated bytes of the kept sets of one thread, by default (:func:`estimated_bytes`).
+DEFAULT_BYTES = 256 * 2**20
+
+#: :func:`estimated_bytes` counts the NumPy arrays a kept set reaches, times this: the solvers'
+#: own copies and the Python objects (measured: the process grows by 1.5-1.7x the arrays).
+_OVERHEAD = 1.5
 
 
 def _env_enabled() -> bool:
@@ -62,22 +73,76 @@ def _env_enabled() -> bool:
     )
 
 
-def _env_size() -> int:
-    raw = os.environ.get("CHMPC_TAIL_CACHE_SIZE", "")
+def _env_int(name: str, default: int) -> int:
+    raw = os.environ.get(name, "")
     try:
-        size = int(raw) if raw.strip() else DEFAULT_SIZE
+        value = int(raw) if raw.strip() else default
     except ValueError:
-        raise ConfigurationError(
-            f"CHMPC_TAIL_CACHE_SIZE: expected a whole number, got {raw!r}"
-        ) from None
-    if size < 1:
-        raise ConfigurationError(f"CHMPC_TAIL_CACHE_SIZE: must be >= 1, got {size}")
-    return size
+        raise ConfigurationError(f"{name}: expected a whole number, got {raw!r}") from None
+    if value < 1:
+        raise ConfigurationError(f"{name}: must be >= 1, got {value}")
+    return value
+
+
+def _env_size() -> int:
+    return _env_int("CHMPC_TAIL_CACHE_SIZE", DEFAULT_SIZE)
+
+
+def _env_bytes() -> int:
+    return _env_int("CHMPC_TAIL_CACHE_BYTES", DEFAULT_BYTES)
+
+
+class KeptSet(dict):
+    """A kept set: a dict that knows when its estimated size must be measured again."""
+
+    __slots__ = ("nbytes",)
+
+    def __init__(self):
+        super().__init__()
+        self.nbytes: int | None = None
+
+    def __setitem__(self, key, value) -> None:
+        super().__setitem__(key, value)
+        self.nbytes = None
+
+
+def _array_bytes(obj, seen: set, depth: int) -> int:
+    if depth > 16 or id(obj) in seen:
+        return 0
+    seen.add(id(obj))
+    if isinstance(obj, np.ndarray):
+        base = obj
+        while isinstance(base.base, np.ndarray):
+            base = base.base
+        if base is not obj:
+            if id(base) in seen:
+                return 0
+            seen.add(id(base))
+        return base.nbytes
+    if isinstance(obj, dict):
+        return sum(_array_bytes(v, seen, depth + 1) for v in obj.values())
+    if isinstance(obj, list | tuple):
+        return sum(_array_bytes(v, seen, depth + 1) for v in obj)
+    d = getattr(obj, "__dict__", None)
+    if isinstance(d, dict) and not isinstance(obj, type):
+        return _array_bytes(d, seen, depth + 1)
+    return 0
+
+
+def estimated_bytes(kept: dict) -> int:
+    """The memory a kept set holds, estimated: its NumPy arrays (each counted once) times 1.5.
+
+    The factor stands for the solvers' own copies of the QP data and the Python objects
+    (measured on ``paper-certificate`` at N = 20, 50 and 100: the process grew by 1.5-1.7
+    times the arrays' bytes).
+    """
+    return int(_OVERHEAD * _array_bytes(kept, set(), 0))
 
 
 class _State:
     enabled: bool | None = None  # None: read the environment on first use
     size: int | None = None
+    max_bytes: int | None = None
     local = threading.local()
 
 
@@ -90,15 +155,21 @@ class TailCacheInfo:
     enabled : bool
     size : int
         The bound (kept sets per thread).
+    max_bytes : int
+        The bound on their estimated bytes (:func:`estimated_bytes`).
     entries : int
         Kept sets held by this thread now.
+    nbytes : int
+        Their estimated bytes, as last measured (when a new set was made).
     hits, misses : int
         Look-ups of this thread that found a kept set / made a new one.
     """
 
     enabled: bool
     size: int
+    max_bytes: int
     entries: int
+    nbytes: int
     hits: int
     misses: int
 
@@ -115,6 +186,12 @@ def _size() -> int:
     return _State.size
 
 
+def _max_bytes() -> int:
+    if _State.max_bytes is None:
+        _State.max_bytes = _env_bytes()
+    return _State.max_bytes
+
+
 def _sets() -> OrderedDict:
     loc = _State.local
     sets = getattr(loc, "sets", None)
@@ -124,8 +201,10 @@ def _sets() -> OrderedDict:
     return sets
 
 
-def set_tail_cache(enabled: bool | None = None, size: int | None = None) -> None:
-    """Turn the shared kept sets on or off, or change their bound (all threads).
+def set_tail_cache(
+    enabled: bool | None = None, size: int | None = None, max_bytes: int | None = None
+) -> None:
+    """Turn the shared kept sets on or off, or change their bounds (all threads).
 
     Parameters
     ----------
@@ -133,8 +212,12 @@ def set_tail_cache(enabled: bool | None = None, size: int | None = None) -> None
         ``False``: every controller keeps its own tails (nothing shared between controllers);
         the kept sets of this thread are dropped.  ``None`` leaves it as it is.
     size : int, optional
-        Kept sets per thread (>= 1); the least recently used beyond it are dropped at the next
-        look-up.
+        Kept sets per thread (>= 1); the least recently used beyond it are dropped when the
+        next new set is made.
+    max_bytes : int, optional
+        Estimated bytes of the kept sets per thread (>= 1, :func:`estimated_bytes`); the least
+        recently used are dropped, when a new set is made, until the others fit (the newest
+        is always kept).
     """
     if enabled is not None:
         if not isinstance(enabled, bool | np.bool_):
@@ -146,6 +229,14 @@ def set_tail_cache(enabled: bool | None = None, size: int | None = None) -> None
         if isinstance(size, bool) or not isinstance(size, int | np.integer) or size < 1:
             raise ConfigurationError(f"size: expected a whole number >= 1, got {size!r}")
         _State.size = int(size)
+    if max_bytes is not None:
+        if (
+            isinstance(max_bytes, bool)
+            or not isinstance(max_bytes, int | np.integer)
+            or max_bytes < 1
+        ):
+            raise ConfigurationError(f"max_bytes: expected a whole number >= 1, got {max_bytes!r}")
+        _State.max_bytes = int(max_bytes)
 
 
 def clear_tail_cache() -> None:
@@ -157,7 +248,8 @@ def tail_cache_info() -> TailCacheInfo:
     """The bound, the entries and the hit counts of this thread's kept sets."""
     sets = _sets()
     loc = _State.local
-    return TailCacheInfo(_enabled(), _size(), len(sets), loc.hits, loc.misses)
+    nbytes = sum(k.nbytes or 0 for k in sets.values())
+    return TailCacheInfo(_enabled(), _size(), _max_bytes(), len(sets), nbytes, loc.hits, loc.misses)
 
 
 def _controller_key(controller) -> bytes | None:
@@ -180,6 +272,18 @@ def _controller_key(controller) -> bytes | None:
     return key
 
 
+def _make_room(sets: OrderedDict) -> None:
+    """Drop the least recently used kept sets until one more fits both bounds."""
+    for kept in sets.values():
+        if kept.nbytes is None:
+            kept.nbytes = estimated_bytes(kept)
+    size, budget = _size(), _max_bytes()
+    total = sum(k.nbytes for k in sets.values())
+    while sets and (len(sets) >= size or total > budget):
+        _, old = sets.popitem(last=False)
+        total -= old.nbytes
+
+
 def kept_set(controller) -> dict | None:
     """The kept set of ``controller``: a dict shared by equal controllers of this thread.
 
@@ -195,10 +299,8 @@ def kept_set(controller) -> dict | None:
             kept = sets.get(key)
             if kept is None:
                 loc.misses += 1
-                kept = sets[key] = {}
-                size = _size()
-                while len(sets) > size:
-                    sets.popitem(last=False)
+                _make_room(sets)
+                kept = sets[key] = KeptSet()
             else:
                 loc.hits += 1
                 sets.move_to_end(key)
