@@ -16,8 +16,11 @@ Two measurements (issue 12), each against its floor, the bare solver call:
 * ``analyze``: ``chmpc.certificates.analyze`` on ``paper-certificate`` (N = 20, M = 10, its
   closed loop from the scenario's start): wall time, QP solves per closed-loop step and time
   per solve.  Its floor replays the very solves ``analyze`` made (each tail problem's data
-  vectors, recorded in order) on bare ``daqp.Model`` objects.  Target: time per solve within
-  1.5x of the bare call.
+  vectors, recorded in order) on bare ``daqp.Model`` objects.  Three cases: a fresh controller
+  of a problem not analysed before in the process (the kept sets cleared: every tail QP is
+  built), a fresh controller of a problem analysed before (its tails from the kept set,
+  :mod:`chmpc.certificates.kept`) and the same controller analysed again.  Target: time per
+  solve within 2x of the bare call (issue 22, item 2).
 
 Repeats alternate the measurement and its floor; reported are medians over repeats (ratios
 formed within each repeat), with the load average before and after.
@@ -38,6 +41,7 @@ import numpy as np
 
 import chmpc
 from chmpc.certificates.analysis import analyze
+from chmpc.certificates.kept import clear_tail_cache
 from chmpc.linear.backends.base import _BIG
 from chmpc.linear.backends.daqp import DAQPBackend
 from chmpc.linear.kernel import SolveKernel
@@ -176,7 +180,14 @@ def analyze_case():
         replay.append((be, fs, bus))
     made = sum(len(f) for _, f, _ in replay)
 
-    def run_chmpc():
+    def run_chmpc():  # a fresh controller of a problem not analysed before: every tail built
+        clear_tail_cache()
+        c = sc.controller(20, 10, "daqp")
+        t0 = time.perf_counter()
+        out = analyze(c, cl)
+        return time.perf_counter() - t0, out.solves
+
+    def run_cached():  # a fresh controller of a problem analysed before: the kept set's tails
         c = sc.controller(20, 10, "daqp")
         t0 = time.perf_counter()
         out = analyze(c, cl)
@@ -193,7 +204,7 @@ def analyze_case():
     def run_bare():
         return _replay([(_bare_model(be)[0], None, fs, bus) for be, fs, bus in replay])
 
-    return cl, cert, made, run_chmpc, run_bare, run_kept
+    return cl, cert, made, run_chmpc, run_bare, run_kept, run_cached
 
 
 # --------------------------------------------------------------------------- main
@@ -209,14 +220,14 @@ def main(argv=None) -> int:
         + " ".join(f"{v:.2f}" for v in load0)
     )
     plan, bare_solves, sweep_chmpc, sweep_bare = sweep_case()
-    cl, cert, made, an_chmpc, an_bare, an_kept = analyze_case()
+    cl, cert, made, an_chmpc, an_bare, an_kept, an_cached = analyze_case()
     sweep_runs, an_runs = [], []
     for r in range(args.repeats + 1):  # the first round warms up and is discarded
         pair = [("chmpc", sweep_chmpc), ("bare", sweep_bare)]
         out = {}
         for name, fn in pair if r % 2 else pair[::-1]:
             out[name] = fn()
-        apair = [("chmpc", an_chmpc), ("bare", an_bare), ("kept", an_kept)]
+        apair = [("chmpc", an_chmpc), ("bare", an_bare), ("kept", an_kept), ("cached", an_cached)]
         aout = {}
         for name, fn in apair if r % 2 else apair[::-1]:
             aout[name] = fn()
@@ -250,6 +261,8 @@ def main(argv=None) -> int:
     a_ratio = med((o["chmpc"][0] / cert.solves) / (o["bare"] / made) for o in an_runs)
     k_wall = med(o["kept"][0] for o in an_runs)
     k_ratio = med((o["kept"][0] / cert.solves) / (o["bare"] / made) for o in an_runs)
+    c_wall = med(o["cached"][0] for o in an_runs)
+    c_ratio = med((o["cached"][0] / cert.solves) / (o["bare"] / made) for o in an_runs)
     an = {
         "T": cl.T,
         "solves": cert.solves,
@@ -265,6 +278,10 @@ def main(argv=None) -> int:
         "kept_us_per_solve": 1e6 * k_wall / cert.solves,
         "kept_ratio": k_ratio,
         "kept_met": k_ratio <= ANALYZE_TARGET,
+        "cached_wall_s": c_wall,
+        "cached_us_per_solve": 1e6 * c_wall / cert.solves,
+        "cached_ratio": c_ratio,
+        "cached_met": c_ratio <= ANALYZE_TARGET,
     }
     load1 = os.getloadavg()
     print(
@@ -280,13 +297,16 @@ def main(argv=None) -> int:
     print(
         f"\nanalyze on paper-certificate (N = 20, M = 10), closed loop of T = {cl.T} steps:\n"
         f"  {cert.solves} QP solves ({an['solves_per_step']:.1f} per closed-loop step;"
-        f" {made} made, read-ahead included), {1e3 * a_wall:.1f} ms,"
-        f" {an['us_per_solve']:.2f} us per solve\n"
+        f" {made} made, read-ahead included)\n"
         f"  bare DAQP replay of the same solves: {1e3 * a_bare:.1f} ms,"
         f" {an['bare_us_per_solve']:.2f} us per solve\n"
-        f"  ratio (time per solve): {a_ratio:.2f}x; target <= {ANALYZE_TARGET}x:"
-        f" {'MET' if an['met'] else 'MISSED'}\n"
-        f"  with a controller analysed before (its tail controllers kept, as in a sweep task):"
+        f"  fresh controller, first analysis of this problem in the process (kept sets"
+        f" cleared, every tail built): {1e3 * a_wall:.1f} ms, {an['us_per_solve']:.2f} us per"
+        f" solve, {a_ratio:.2f}x; target <= {ANALYZE_TARGET}x: {'MET' if an['met'] else 'MISSED'}\n"
+        f"  fresh controller of a problem analysed before (the kept set's tails, reset):"
+        f" {1e3 * c_wall:.1f} ms, {an['cached_us_per_solve']:.2f} us per solve, {c_ratio:.2f}x;"
+        f" target <= {ANALYZE_TARGET}x: {'MET' if an['cached_met'] else 'MISSED'}\n"
+        f"  the same controller analysed before (as in a sweep task):"
         f" {1e3 * k_wall:.1f} ms, {an['kept_us_per_solve']:.2f} us per solve, {k_ratio:.2f}x;"
         f" target <= {ANALYZE_TARGET}x: {'MET' if an['kept_met'] else 'MISSED'}"
     )

@@ -54,8 +54,13 @@ def render(solve: dict, thr: dict) -> str:
     ]
     sw, an = thr["sweep"], thr["analyze"]
     kept = ""
+    if "cached_wall_s" in an:  # a fresh controller of a problem analysed before (kept sets)
+        kept += (
+            f"; a fresh controller of a problem analysed before (its tails from the kept set)"
+            f" {1e3 * an['cached_wall_s']:.1f} ms, {an['cached_ratio']:.1f}x"
+        )
     if "kept_wall_s" in an:  # a controller analysed before: its tail controllers are kept
-        kept = (
+        kept += (
             f"; with a controller analysed before (its tail controllers kept, as in a sweep"
             f" task) {1e3 * an['kept_wall_s']:.1f} ms, {an['kept_us_per_solve']:.1f} µs per solve,"
             f" {an['kept_ratio']:.1f}x"
@@ -113,9 +118,10 @@ Many solves (`python bench/bench_throughput.py --repeats 5`, load average {tload
   loop over the same states makes {sw["bare_solves_per_s"]:.0f}/s: {sw["ratio"]:.2f}x (target
   1.5x, **{"met" if sw["met"] else "not met"}**).
 * `analyze` on `paper-certificate` (N = 20, M = 10): {an["solves"]} QP solves,
-  {an["solves_per_step"]:.1f} per closed-loop step, {1e3 * an["wall_s"]:.1f} ms:
+  {an["solves_per_step"]:.1f} per closed-loop step, {1e3 * an["wall_s"]:.1f} ms with a fresh
+  controller of a problem not analysed before:
   {an["us_per_solve"]:.1f} µs per solve against {an["bare_us_per_solve"]:.1f} µs for a bare
-  replay of the same solves, {an["ratio"]:.1f}x (target 1.5x, **{"met" if an["met"] else "not met"}**:
+  replay of the same solves, {an["ratio"]:.1f}x (target 2x, **{"met" if an["met"] else "not met"}**:
   most of its time is not in solves, see `bench/README.md`){kept}.
 
 {feat}`solver="qpmad"` is the faster backend per call (its bare call is {qd} of DAQP's at N = {ns});

@@ -51,16 +51,16 @@ __all__ = [
     "tail_cache_info",
 ]
 
-#: Kept sets per thread by default (one per distinct controller content).  A set of
-#: ``paper-certificate`` (the tails, the Riccati maps, the bracket's controller) adds about
-#: 2 MB to the process at N = 20 and 19 MB at N = 100 (``bench/README.md``).
+#: Kept sets per thread by default (one per distinct controller content).  What one set of
+#: ``paper-certificate`` (the tails, the Riccati maps, the bracket's controller) adds to the
+#: process at N = 20, 50, 100: ``python bench/bench_tail_cache.py`` (``bench/README.md``).
 DEFAULT_SIZE = 32
 
 #: Estimated bytes of the kept sets of one thread, by default (:func:`estimated_bytes`).
 DEFAULT_BYTES = 256 * 2**20
 
 #: :func:`estimated_bytes` counts the NumPy arrays a kept set reaches, times this: the solvers'
-#: own copies and the Python objects (measured: the process grows by 1.5-1.7x the arrays).
+#: own copies and the Python objects.
 _OVERHEAD = 1.5
 
 
@@ -133,8 +133,8 @@ def estimated_bytes(kept: dict) -> int:
     """The memory a kept set holds, estimated: its NumPy arrays (each counted once) times 1.5.
 
     The factor stands for the solvers' own copies of the QP data and the Python objects
-    (measured on ``paper-certificate`` at N = 20, 50 and 100: the process grew by 1.5-1.7
-    times the arrays' bytes).
+    (``python bench/bench_tail_cache.py`` compares the estimate with the growth of the
+    process per kept set).
     """
     return int(_OVERHEAD * _array_bytes(kept, set(), 0))
 
