@@ -37,6 +37,7 @@ from chmpc.errors import ConfigurationError
 from chmpc.model.fingerprint import content_key
 from chmpc.scenarios.loader import load_scenario
 from chmpc.simulation.closed_loop import simulate
+from chmpc.studies.worker import SweepController
 
 _spec = importlib.util.spec_from_file_location(
     "make_analyze_reference", Path(__file__).parent / "data" / "make_analyze_reference.py"
@@ -212,9 +213,20 @@ def test_a_subclass_keeps_its_own(certificate_case):
     class Mine(ConstraintHorizonMPC):
         pass
 
-    a = Mine.from_problem(sc.controller(20, 10).problem, "daqp")
-    b = Mine.from_problem(sc.controller(20, 10).problem, "daqp")
+    class Plain(ConstraintHorizonMPC):
+        _tails_by_content = True  # no state of its own: it says so
+
+    class Inherits(Plain):  # the claim is not inherited
+        pass
+
+    prob = sc.controller(20, 10).problem
+    a, b = Mine.from_problem(prob, "daqp"), Mine.from_problem(prob, "daqp")
     assert kept_set(a) is not kept_set(b)
+    c, d = Inherits.from_problem(prob, "daqp"), Inherits.from_problem(prob, "daqp")
+    assert kept_set(c) is not kept_set(d)
+    shared = kept_set(ConstraintHorizonMPC.from_problem(prob, "daqp"))
+    assert kept_set(Plain.from_problem(prob, "daqp")) is shared
+    assert kept_set(SweepController.from_problem(prob, "daqp")) is shared
 
 
 def test_a_live_evaluator_keeps_its_tail(certificate_case):

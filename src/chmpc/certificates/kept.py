@@ -11,8 +11,10 @@ constrained problem are kept in a *kept set*, a dict per controller content:
   the groups' horizons; arrays by dtype, shape and bytes), the solver, its options and
   ``u(-1)``.  A fresh controller of a problem certified before in the same thread finds the
   tails built then; a controller that differs in any datum gets a kept set of its own.
-  Controllers of other classes (subclasses included, whose extra state the key would not see)
-  and problems that are not plain data keep their set on the controller object, as before;
+  Controllers of other classes (subclasses included, whose extra state the key would not see,
+  unless their class body sets ``_tails_by_content = True``: a subclass that adds no state,
+  like the sweep worker's) and problems that are not plain data keep their set on the
+  controller object, as before;
 * every thread has its own kept sets (a study's threads never share a solver), at most
   :data:`DEFAULT_SIZE` of them holding at most :data:`DEFAULT_BYTES` (estimated, see
   :func:`estimated_bytes`), the least recently used dropped first;
@@ -284,6 +286,17 @@ def _make_room(sets: OrderedDict) -> None:
         total -= old.nbytes
 
 
+def _shares_by_content(cls: type) -> bool:
+    """Whether controllers of ``cls`` may share kept sets by content.
+
+    ``ConstraintHorizonMPC`` itself, and a subclass whose own class body says so
+    (``_tails_by_content = True``; a subclass does not inherit the claim).
+    """
+    return cls is ConstraintHorizonMPC or (
+        issubclass(cls, ConstraintHorizonMPC) and cls.__dict__.get("_tails_by_content") is True
+    )
+
+
 def kept_set(controller) -> dict | None:
     """The kept set of ``controller``: a dict shared by equal controllers of this thread.
 
@@ -291,7 +304,7 @@ def kept_set(controller) -> dict | None:
     that cannot be shared by content (see the module docstring), or all of them while the
     cache is off, get a dict on the controller itself.
     """
-    if type(controller) is ConstraintHorizonMPC and _enabled():
+    if _shares_by_content(type(controller)) and _enabled():
         key = _controller_key(controller)
         if key is not None:
             sets = _sets()

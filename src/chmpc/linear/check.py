@@ -28,6 +28,8 @@ included.
 from __future__ import annotations
 
 import numpy as np
+import scipy.linalg as sla
+from scipy.linalg import lapack
 
 from chmpc.linear.condensed import CondensedQP
 from chmpc.linear.sparse import SparseQP
@@ -52,6 +54,32 @@ def _row_scale(*blocks: np.ndarray) -> np.ndarray:
         if b.size:
             s = np.maximum(s, b.max(axis=1))
     return s
+
+
+#: :func:`_solve_hessian` uses the Cholesky factor where LAPACK's estimate of ``1 / cond(H)``
+#: is at least this; a Hessian closer to singular goes to least squares.
+_RCOND_MIN = 1e-10
+
+
+def _solve_hessian(H: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """``H^{-1} B`` for the condensed Hessian (symmetric): by Cholesky, else least squares.
+
+    ``H`` is positive definite whenever the input weight is: its Cholesky solve costs a fifth
+    of the SVD-based least squares at ``N m = 40``.  A Hessian that is singular (slacks with
+    only an l1 price) or ill-conditioned (estimated ``cond(H) > 1e10``) keeps the minimum-norm
+    least-squares solution.
+    """
+    if H.shape[0]:
+        try:
+            factor = sla.cho_factor(H, lower=True, check_finite=False)
+        except np.linalg.LinAlgError:
+            factor = None
+        if factor is not None:
+            anorm = float(np.abs(H).sum(axis=0).max())
+            rcond, info = lapack.dpocon(factor[0], anorm, uplo="L")
+            if info == 0 and rcond >= _RCOND_MIN:
+                return sla.cho_solve(factor, B, check_finite=False)
+    return np.linalg.lstsq(H, B, rcond=None)[0]
 
 
 class CondensedCheck:
@@ -81,7 +109,7 @@ class CondensedCheck:
             return
         self._ub, self._lb = qp.ub, qp.lb
         # z_free = Zfree @ theta, the minimiser without constraints (for the round-off allowance)
-        self._Zfree = -np.linalg.lstsq(qp.H, qp.Fp, rcond=None)[0]
+        self._Zfree = -_solve_hessian(qp.H, qp.Fp)
         self._s_ub = np.where(np.isfinite(qp.ub), np.maximum(1.0, np.abs(qp.ub)), 1.0)
         self._s_lb = np.where(np.isfinite(qp.lb), np.maximum(1.0, np.abs(qp.lb)), 1.0)
         hi, lo = qp.ub + CHECK_TOL * self._s_ub, qp.lb - CHECK_TOL * self._s_lb

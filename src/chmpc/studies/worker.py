@@ -40,8 +40,11 @@ class SweepController(ConstraintHorizonMPC):
     Its tail controllers are kept on it by the certificates' evaluator and reset on every
     certificate (:meth:`chmpc.certificates.ValueFunctionEvaluator.tail`), so every certificate
     starts from cold solvers, exactly as with freshly built controllers, while the QPs are
-    built once per task.
+    built once per task.  It adds no state to ``ConstraintHorizonMPC``, so its certificates
+    share kept tails with every controller of equal content (:mod:`chmpc.certificates.kept`).
     """
+
+    _tails_by_content = True
 
 
 #: Controllers kept per worker process, across tasks: (scenario digest, controller key) ->
