@@ -265,12 +265,17 @@ def _controller_key(controller) -> bytes | None:
         and memo[0] is problem
         and memo[1] == solver
         and memo[2] == options
-        and np.array_equal(memo[3], up)
-        and memo[3].dtype == up.dtype
+        and memo[3] == (up.dtype.str, up.shape, up.tobytes())
     ):
         return memo[4]
     key = content_key("ConstraintHorizonMPC", problem, solver, options, up)
-    d["_content_key"] = (problem, solver, dict(options), np.array(up), key)
+    d["_content_key"] = (
+        problem,
+        solver,
+        dict(options),
+        (up.dtype.str, up.shape, up.tobytes()),
+        key,
+    )
     return key
 
 
