@@ -47,6 +47,7 @@ READ_AHEAD = 1024
 _FIRST_READ = 16
 
 _OPT = SolveStatus.OPTIMAL
+_UNSET = object()
 
 
 def stage_cost_of(problem):
@@ -211,6 +212,7 @@ class ValueFunctionEvaluator:
         solver_options: dict | None = None,
     ):
         self._tails: dict[int, Any] = {}
+        self._kept: Any = _UNSET  # the controller's kept set, on first use of a tail
         # read-ahead of evaluate(): the array, its rows [start, start + len(rows)) as lists
         # (to see whether the caller changed them), and per n the values of those rows
         self._ahead: tuple[Any, int, list, dict] | None = None
@@ -244,7 +246,9 @@ class ValueFunctionEvaluator:
         """
         tail = self._tails.get(n)
         if tail is None:
-            cache = kept_controllers(self.controller)
+            if self._kept is _UNSET:  # looked up once per evaluator
+                self._kept = kept_controllers(self.controller)
+            cache = self._kept
             tail = cache.get(n) if cache is not None else None
             if tail is not None and not _take(tail, self):  # in use by a live evaluator
                 tail = self.controller.tail_controller(n)
