@@ -2,7 +2,7 @@
 
 Reproduce (from the repository root)::
 
-    python bench/bench_tail_cache.py                 # N in 20, 50, 100 (about a minute on 2 cores)
+    python bench/bench_tail_cache.py                 # N in 20, 50, 100 (about two minutes on 2 cores)
     python bench/bench_tail_cache.py --write-doc     # also rewrite its block in bench/README.md
 
 For each N (``paper-certificate``, M = 10, its closed loop from the scenario's start), in a
@@ -11,7 +11,8 @@ each has a kept set of its own) are analysed once each with a fresh controller; 
 the growth of the process (resident set, ``/proc/self/statm``) per kept set, the estimate the
 cache bounds itself by (:func:`chmpc.certificates.kept.estimated_bytes`), and the median time
 of ``analyze`` with a fresh controller: first analysis of its problem (every tail built) and
-again for the same problem (the kept set's tails), in turns.
+again for the same problem (the kept set's tails), in turns.  Every N runs twice: with the
+BLAS threads as the environment sets them, and with ``OPENBLAS_NUM_THREADS=1``.
 """
 
 from __future__ import annotations
@@ -110,24 +111,22 @@ def main(argv=None) -> int:
         return 0
     load0 = os.getloadavg()
     rows = []
-    for N in args.N:
-        K = args.K or max(4, 800 // N)
-        out = subprocess.run(
-            [
-                sys.executable,
-                __file__,
-                "--one",
-                str(N),
-                "--K",
-                str(K),
-                "--repeats",
-                str(args.repeats),
-            ],
-            check=True,
-            capture_output=True,
-            text=True,
-        )
-        rows.append(json.loads(out.stdout.strip().splitlines()[-1]))
+    default = os.environ.get("OPENBLAS_NUM_THREADS", "default")
+    for threads in (default, "1"):
+        env = dict(os.environ)
+        if threads == "1":  # OpenBLAS's threads on a loaded machine: see the README
+            env["OPENBLAS_NUM_THREADS"] = env["OMP_NUM_THREADS"] = "1"
+        for N in args.N:
+            K = args.K or max(4, 800 // N)
+            cmd = [sys.executable, __file__, "--one", str(N), "--K", str(K)]
+            out = subprocess.run(
+                [*cmd, "--repeats", str(args.repeats)],
+                check=True,
+                capture_output=True,
+                text=True,
+                env=env,
+            )
+            rows.append({**json.loads(out.stdout.strip().splitlines()[-1]), "threads": threads})
     load1 = os.getloadavg()
     cmd = "python bench/bench_tail_cache.py " + " ".join(
         (["--N", *map(str, args.N)] if args.N != [20, 50, 100] else [])
@@ -138,13 +137,14 @@ def main(argv=None) -> int:
         f" {' '.join(f'{v:.2f}' for v in load0)} before,"
         f" {' '.join(f'{v:.2f}' for v in load1)} after):",
         "",
-        "| N | kept sets | process growth per set | estimate per set | `analyze`, fresh"
-        " controller, first analysis | the same, problem analysed before | ratio |",
-        "|---|---|---|---|---|---|---|",
+        "| `OPENBLAS_NUM_THREADS` | N | kept sets | process growth per set | estimate per set |"
+        " `analyze`, fresh controller, first analysis | the same, problem analysed before |"
+        " ratio |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         lines.append(
-            f"| {r['N']} | {r['K']} | {r['rss_per_set'] / 1e6:.2f} MB |"
+            f"| {r['threads']} | {r['N']} | {r['K']} | {r['rss_per_set'] / 1e6:.2f} MB |"
             f" {r['estimate_per_set'] / 1e6:.2f} MB | {1e3 * r['first_s']:.1f} ms |"
             f" {1e3 * r['cached_s']:.1f} ms | {r['first_s'] / r['cached_s']:.1f}x |"
         )
