@@ -165,6 +165,11 @@ def test_fingerprint_refuses_what_is_not_plain_data():
     assert content_key(1) != content_key(1.0)  # type
     assert content_key((1, 2)) != content_key([1, 2])
     assert content_key(0.0) != content_key(-0.0)
+
+    class Sub(np.ndarray):
+        pass
+
+    assert content_key(np.eye(2)) != content_key(np.eye(2).view(Sub))  # an array subclass
     assert content_key(lambda x: x) is None
     assert content_key(np.array([object()])) is None
     assert content_key({"a": 1}) == content_key({"a": 1})

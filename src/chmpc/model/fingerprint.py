@@ -55,7 +55,7 @@ def _feed(h, obj, depth: int) -> None:
     elif isinstance(obj, np.ndarray):
         if obj.dtype.hasobject:
             raise _Opaque
-        h.update(b"a" + obj.dtype.str.encode() + repr(obj.shape).encode() + b":")
+        h.update(b"a" + _tag(obj) + obj.dtype.str.encode() + repr(obj.shape).encode() + b":")
         h.update(np.ascontiguousarray(obj).tobytes())
     elif isinstance(obj, enum.Enum):
         h.update(b"e" + _tag(obj) + b":" + obj.name.encode() + b";")
