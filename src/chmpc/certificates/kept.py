@@ -1,0 +1,332 @@
+"""What the certificates keep between calls: tail controllers shared by equal problems.
+
+A certificate of a linear controller solves the tail problems ``V_1 .. V_N``; building their
+condensed QPs and solvers (about 1.2-1.7 ms each at ``N = 20``) is most of an ``analyze`` call
+on a fresh controller.  The tails, the Riccati maps near the origin and the bracket's fully
+constrained problem are kept in a *kept set*, a dict per controller content:
+
+* the key is :func:`~chmpc.model.fingerprint.content_key` of everything a
+  :class:`~chmpc.linear.controller.ConstraintHorizonMPC` builds its tails from: its problem
+  (system, cost, constraints, terminal ingredients, outputs, reference and target, ``N``, ``M``,
+  the groups' horizons; arrays by dtype, shape and bytes), the solver, its options and
+  ``u(-1)``.  A fresh controller of a problem certified before in the same thread finds the
+  tails built then; a controller that differs in any datum gets a kept set of its own.
+  Controllers of other classes (subclasses included, whose extra state the key would not see,
+  unless their class body sets ``_tails_by_content = True``: a subclass that adds no state,
+  like the sweep worker's) and problems that are not plain data keep their set on the
+  controller object, as before;
+* every thread has its own kept sets (a study's threads never share a solver), at most
+  :data:`DEFAULT_SIZE` of them holding at most :data:`DEFAULT_BYTES` (estimated, see
+  :func:`estimated_bytes`), the least recently used dropped first;
+* the evaluator that uses a kept tail resets it first (a cold start, as a new controller's) and
+  holds it while it lives: another evaluator that asks for that tail meanwhile builds its own
+  (:meth:`chmpc.certificates.ValueFunctionEvaluator.tail`), so results never depend on what
+  was kept.
+
+Turn it off with ``set_tail_cache(False)`` or the environment variable
+``CHMPC_TAIL_CACHE=0`` (then each controller keeps its own tails, the behaviour before);
+``CHMPC_TAIL_CACHE_SIZE`` and ``CHMPC_TAIL_CACHE_BYTES`` set the bounds.
+"""
+
+from __future__ import annotations
+
+import os
+import threading
+from collections import OrderedDict
+from dataclasses import dataclass
+
+import numpy as np
+
+from chmpc.errors import ConfigurationError
+from chmpc.linear.controller import ConstraintHorizonMPC
+from chmpc.model.fingerprint import content_key
+
+__all__ = [
+    "DEFAULT_BYTES",
+    "DEFAULT_SIZE",
+    "KeptSet",
+    "TailCacheInfo",
+    "clear_tail_cache",
+    "estimated_bytes",
+    "kept_set",
+    "set_tail_cache",
+    "tail_cache_info",
+]
+
+#: Kept sets per thread by default (one per distinct controller content).  What one set of
+#: ``paper-certificate`` (the tails, the Riccati maps, the bracket's controller) adds to the
+#: process at N = 20, 50, 100: ``python bench/bench_tail_cache.py`` (``bench/README.md``).
+DEFAULT_SIZE = 32
+
+#: Estimated bytes of the kept sets of one thread, by default (:func:`estimated_bytes`).
+DEFAULT_BYTES = 256 * 2**20
+
+#: :func:`estimated_bytes` counts the NumPy arrays a kept set reaches, times this: the solvers'
+#: own copies and the Python objects.
+_OVERHEAD = 1.5
+
+
+def _env_enabled() -> bool:
+    return os.environ.get("CHMPC_TAIL_CACHE", "1").strip().lower() not in (
+        "0",
+        "false",
+        "no",
+        "off",
+    )
+
+
+def _env_int(name: str, default: int) -> int:
+    raw = os.environ.get(name, "")
+    try:
+        value = int(raw) if raw.strip() else default
+    except ValueError:
+        raise ConfigurationError(f"{name}: expected a whole number, got {raw!r}") from None
+    if value < 1:
+        raise ConfigurationError(f"{name}: must be >= 1, got {value}")
+    return value
+
+
+def _env_size() -> int:
+    return _env_int("CHMPC_TAIL_CACHE_SIZE", DEFAULT_SIZE)
+
+
+def _env_bytes() -> int:
+    return _env_int("CHMPC_TAIL_CACHE_BYTES", DEFAULT_BYTES)
+
+
+class KeptSet(dict):
+    """A kept set: a dict that knows when its estimated size must be measured again."""
+
+    __slots__ = ("nbytes",)
+
+    def __init__(self):
+        super().__init__()
+        self.nbytes: int | None = None
+
+    def __setitem__(self, key, value) -> None:
+        super().__setitem__(key, value)
+        self.nbytes = None
+
+
+def _array_bytes(obj, seen: set, depth: int) -> int:
+    if depth > 16 or id(obj) in seen:
+        return 0
+    seen.add(id(obj))
+    if isinstance(obj, np.ndarray):
+        base = obj
+        while isinstance(base.base, np.ndarray):
+            base = base.base
+        if base is not obj:
+            if id(base) in seen:
+                return 0
+            seen.add(id(base))
+        return base.nbytes
+    if isinstance(obj, dict):
+        return sum(_array_bytes(v, seen, depth + 1) for v in obj.values())
+    if isinstance(obj, list | tuple):
+        return sum(_array_bytes(v, seen, depth + 1) for v in obj)
+    d = getattr(obj, "__dict__", None)
+    if isinstance(d, dict) and not isinstance(obj, type):
+        return _array_bytes(d, seen, depth + 1)
+    return 0
+
+
+def estimated_bytes(kept: dict) -> int:
+    """The memory a kept set holds, estimated: its NumPy arrays (each counted once) times 1.5.
+
+    The factor stands for the solvers' own copies of the QP data and the Python objects
+    (``python bench/bench_tail_cache.py`` compares the estimate with the growth of the
+    process per kept set).
+    """
+    return int(_OVERHEAD * _array_bytes(kept, set(), 0))
+
+
+class _State:
+    enabled: bool | None = None  # None: read the environment on first use
+    size: int | None = None
+    max_bytes: int | None = None
+    local = threading.local()
+
+
+@dataclass(frozen=True)
+class TailCacheInfo:
+    """The state of this thread's kept sets.
+
+    Attributes
+    ----------
+    enabled : bool
+    size : int
+        The bound (kept sets per thread).
+    max_bytes : int
+        The bound on their estimated bytes (:func:`estimated_bytes`).
+    entries : int
+        Kept sets held by this thread now.
+    nbytes : int
+        Their estimated bytes, as last measured (when a new set was made).
+    hits, misses : int
+        Look-ups of this thread that found a kept set / made a new one.
+    """
+
+    enabled: bool
+    size: int
+    max_bytes: int
+    entries: int
+    nbytes: int
+    hits: int
+    misses: int
+
+
+def _enabled() -> bool:
+    if _State.enabled is None:
+        _State.enabled = _env_enabled()
+    return _State.enabled
+
+
+def _size() -> int:
+    if _State.size is None:
+        _State.size = _env_size()
+    return _State.size
+
+
+def _max_bytes() -> int:
+    if _State.max_bytes is None:
+        _State.max_bytes = _env_bytes()
+    return _State.max_bytes
+
+
+def _sets() -> OrderedDict:
+    loc = _State.local
+    sets = getattr(loc, "sets", None)
+    if sets is None:
+        sets = loc.sets = OrderedDict()
+        loc.hits = loc.misses = 0
+    return sets
+
+
+def set_tail_cache(
+    enabled: bool | None = None, size: int | None = None, max_bytes: int | None = None
+) -> None:
+    """Turn the shared kept sets on or off, or change their bounds (all threads).
+
+    Parameters
+    ----------
+    enabled : bool, optional
+        ``False``: every controller keeps its own tails (nothing shared between controllers);
+        the kept sets of this thread are dropped.  ``None`` leaves it as it is.
+    size : int, optional
+        Kept sets per thread (>= 1); the least recently used beyond it are dropped when the
+        next new set is made.
+    max_bytes : int, optional
+        Estimated bytes of the kept sets per thread (>= 1, :func:`estimated_bytes`); the least
+        recently used are dropped, when a new set is made, until the others fit (the newest
+        is always kept).
+    """
+    if enabled is not None:
+        if not isinstance(enabled, bool | np.bool_):
+            raise ConfigurationError(f"enabled: expected True or False, got {enabled!r}")
+        _State.enabled = bool(enabled)
+        if not enabled:
+            clear_tail_cache()
+    if size is not None:
+        if isinstance(size, bool) or not isinstance(size, int | np.integer) or size < 1:
+            raise ConfigurationError(f"size: expected a whole number >= 1, got {size!r}")
+        _State.size = int(size)
+    if max_bytes is not None:
+        if (
+            isinstance(max_bytes, bool)
+            or not isinstance(max_bytes, int | np.integer)
+            or max_bytes < 1
+        ):
+            raise ConfigurationError(f"max_bytes: expected a whole number >= 1, got {max_bytes!r}")
+        _State.max_bytes = int(max_bytes)
+
+
+def clear_tail_cache() -> None:
+    """Drop this thread's kept sets (controllers keep working; their tails are built anew)."""
+    _sets().clear()
+
+
+def tail_cache_info() -> TailCacheInfo:
+    """The bound, the entries and the hit counts of this thread's kept sets."""
+    sets = _sets()
+    loc = _State.local
+    nbytes = sum(k.nbytes or 0 for k in sets.values())
+    return TailCacheInfo(_enabled(), _size(), _max_bytes(), len(sets), nbytes, loc.hits, loc.misses)
+
+
+def _controller_key(controller) -> bytes | None:
+    """The content key of a ``ConstraintHorizonMPC`` (memoized on it while its data are the same)."""
+    d = controller.__dict__
+    memo = d.get("_content_key")
+    problem, solver, options = controller.problem, controller.solver, controller.solver_options
+    up = controller.u_prev0
+    if (
+        memo is not None
+        and memo[0] is problem
+        and memo[1] == solver
+        and memo[2] == options
+        and memo[3] == (up.dtype.str, up.shape, up.tobytes())
+    ):
+        return memo[4]
+    key = content_key("ConstraintHorizonMPC", problem, solver, options, up)
+    d["_content_key"] = (
+        problem,
+        solver,
+        dict(options),
+        (up.dtype.str, up.shape, up.tobytes()),
+        key,
+    )
+    return key
+
+
+def _make_room(sets: OrderedDict) -> None:
+    """Drop the least recently used kept sets until one more fits both bounds."""
+    for kept in sets.values():
+        if kept.nbytes is None:
+            kept.nbytes = estimated_bytes(kept)
+    size, budget = _size(), _max_bytes()
+    total = sum(k.nbytes for k in sets.values())
+    while sets and (len(sets) >= size or total > budget):
+        _, old = sets.popitem(last=False)
+        total -= old.nbytes
+
+
+def _shares_by_content(cls: type) -> bool:
+    """Whether controllers of ``cls`` may share kept sets by content.
+
+    ``ConstraintHorizonMPC`` itself, and a subclass whose own class body says so
+    (``_tails_by_content = True``; a subclass does not inherit the claim).
+    """
+    return cls is ConstraintHorizonMPC or (
+        issubclass(cls, ConstraintHorizonMPC) and cls.__dict__.get("_tails_by_content") is True
+    )
+
+
+def kept_set(controller) -> dict | None:
+    """The kept set of ``controller``: a dict shared by equal controllers of this thread.
+
+    ``None`` when nothing can be kept (a controller without an instance dict).  Controllers
+    that cannot be shared by content (see the module docstring), or all of them while the
+    cache is off, get a dict on the controller itself.
+    """
+    if _shares_by_content(type(controller)) and _enabled():
+        key = _controller_key(controller)
+        if key is not None:
+            sets = _sets()
+            loc = _State.local
+            kept = sets.get(key)
+            if kept is None:
+                loc.misses += 1
+                _make_room(sets)
+                kept = sets[key] = KeptSet()
+            else:
+                loc.hits += 1
+                sets.move_to_end(key)
+            return kept
+    own = getattr(controller, "_tail_cache", None)
+    if own is None:
+        try:
+            own = controller.__dict__.setdefault("_tail_cache", {})
+        except AttributeError:  # no instance dict (slots): build tails anew each time
+            return None
+    return own
