@@ -30,7 +30,7 @@ import numpy as np
 
 from chmpc.certificates.beta import FAILED, RatioEvaluator
 from chmpc.certificates.value_functions import ValueFunctionEvaluator, stage_cost_of
-from chmpc.control.status import SolveStatus
+from chmpc.control.status import STATUS_OF_CODE, SolveStatus
 from chmpc.linear.controller import ConstraintHorizonMPC
 
 __all__ = ["ProofSetData", "evaluate_proof_set"]
@@ -149,12 +149,17 @@ def _numerators_7a(ev, zs, ws, values, steps, M_max: int, failures: list) -> tup
             batch = tail.solve_many(zj, u_prev=ws[:, Mp - 2])
         elif rates:  # state by state
             batch = _solve_each(tail, zj, ws[:, Mp - 2])
-        elif isinstance(tail, ConstraintHorizonMPC):  # no clock per solve: only values count
-            batch = tail.solve_many(zj, timed=False)
+        elif isinstance(tail, ConstraintHorizonMPC) and (
+            lean := tail._values_of_checked(zj)  # predicted states: valid by construction
+        ):
+            codes, v = lean
+            status = [STATUS_OF_CODE[c] for c in codes.tolist()] if codes.any() else None
+            batch = None
         else:
             batch = tail.solve_many(zj)
+        if batch is not None:
+            v, status = batch.value, batch.status
         solves += len(zj)
-        v = batch.value
         if np.isfinite(v).all():
             nums[:, Mp - 1] = v
             continue
@@ -162,7 +167,7 @@ def _numerators_7a(ev, zs, ws, values, steps, M_max: int, failures: list) -> tup
         nums[:, Mp - 1] = np.where(bad, np.inf, v)
         for i in np.flatnonzero(bad):
             failures.append(
-                {"step": int(steps[i]), "what": f"V_{Nt + 1}(z_{Mp - 1}) ({batch.status[i]})"}
+                {"step": int(steps[i]), "what": f"V_{Nt + 1}(z_{Mp - 1}) ({status[i]})"}
             )
     return nums, solves
 

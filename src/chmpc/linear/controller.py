@@ -519,6 +519,19 @@ class ConstraintHorizonMPC(MPCControllerBase):
         status = _statuses(codes)
         return SolveBatch(status, values, Z[:, : self.problem.n_u].copy(), iters, times)
 
+    def _values_of_checked(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+        """``(codes, V_N)`` at the rows of ``X`` on the lean path, or ``None`` (not offered).
+
+        For callers whose states are valid by construction (the certificates' predicted
+        states): no check of ``X``, no statuses or inputs formed, no clock per solve; the
+        numbers are those of :meth:`solve_many`.  ``None`` without the lean path or where the
+        memory (``u(-1)``, the clock) enters the problem.
+        """
+        if self._kernel is None or self._params:
+            return None
+        codes, values, _, _, _ = self._kernel.solve_many(np.ascontiguousarray(X), timed=False)
+        return codes, values
+
     def plan_many(self, states, *, u_prev=None) -> PlanBatch:
         """The optimal plan at each row of ``states`` (K, n), in order (see :meth:`solve_many`).
 
