@@ -27,7 +27,7 @@ from chmpc.certificates.certificate import Certificate
 from chmpc.certificates.loop_checks import OWN_LOOP_RTOL, check_loop, check_own_loop
 from chmpc.certificates.nominal import not_nominal_reason
 from chmpc.certificates.per_inequality import assemble as per_inequality_of
-from chmpc.certificates.per_inequality import proof_step_alphas
+from chmpc.certificates.per_inequality import proof_step_alpha_matrix
 from chmpc.certificates.proof_set import evaluate_proof_set
 from chmpc.certificates.sample_sets import evaluate_sample_set, predicted_states
 from chmpc.certificates.scope import certificate_scope, theorem1_horizons
@@ -137,15 +137,16 @@ def analyze(
     ratios = RatioEvaluator(ev, tol_abs)
     cands: list[Candidate] = []
     extra: dict[str, Any] = {}
-    V_N_final, tags, step_alphas = None, [], None
+    V_N_final, tags, step_alphas, step_minima = None, [], None, None
     if adm.applicable and T:
         if samples == "proof":
             data = evaluate_proof_set(ev, closed_loop, adm.M_max, ratios)
             solves += data.solves
             V_N_final = data.V_N_final
             cands = proof_candidates(data, adm.values, controller.N)
-            steps = proof_step_alphas(data.loop_7b, data.pred_7b, data.pred_7a, adm.values)
+            steps = proof_step_alpha_matrix(data.loop_7b, data.pred_7b, data.pred_7a, adm.values)
             step_alphas = dict(zip(adm.values, steps, strict=True))
+            step_minima = dict(zip(adm.values, steps.min(axis=1).tolist(), strict=True))
             extra["beta_argmax_set"] = "proof"
         else:
             res = evaluate_sample_set(controller, closed_loop, ev, ratios, adm.values, samples)
@@ -169,7 +170,7 @@ def analyze(
             extra["bracket"] = optimality_bracket(ev, closed_loop)
             solves += extra["bracket"].solves
     cert = assemble_certificate(
-        ev, adm, cands, samples, tol_abs, solves, J, V0, M_eff, step_alphas, **extra
+        ev, adm, cands, samples, tol_abs, solves, J, V0, M_eff, step_alphas, step_minima, **extra
     )
     if samples == "predicted" and cert.beta_matrix.shape[1] > T:
         cert = _split_predicted(cert, T, extra["predicted_states"], tags)

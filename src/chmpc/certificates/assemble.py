@@ -35,6 +35,7 @@ def assemble_certificate(
     V0: float | None,
     force_M: int | None = None,
     step_alphas: dict | None = None,
+    step_minima: dict | None = None,
     **extra: Any,
 ) -> Certificate:
     """The certificate of the best candidate (or of ``M' = force_M``) with ``extra`` fields.
@@ -57,6 +58,8 @@ def assemble_certificate(
     force_M : int, optional
     step_alphas : dict, optional
         ``{M': per-step alphas}`` of the per-inequality form where the caller has them.
+    step_minima : dict, optional
+        ``{M': min of its per-step alphas}`` (NaN where one is NaN), with ``step_alphas``.
     **extra
         Further :class:`Certificate` fields (``a_posteriori``, ``bracket``,
         ``per_inequality``, ``extras``, ...).
@@ -98,6 +101,7 @@ def assemble_certificate(
             V0=V0,
             refused=refused,
             step_alphas=step_alphas,
+            step_minima=step_minima,
         )
     candidates = [
         {
@@ -172,7 +176,9 @@ def _best_fields(best: Candidate | None) -> dict[str, Any]:
         at = best.describe(*best.argmax)
         at["value"] = finite_or_none(best.beta)
         out["beta_at"] = at
-    if matrix.shape[1]:
+    if matrix.shape[1] and best.row_tops is not None:  # the same maxima, found before
+        out["beta_rows_max"] = [None if t is None else float(t) for t in best.row_tops]
+    elif matrix.shape[1]:
         usable = ~np.isnan(matrix)
         top = np.where(usable, matrix, -np.inf).max(axis=1)
         out["beta_rows_max"] = [

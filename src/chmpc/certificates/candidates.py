@@ -12,6 +12,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import InitVar, dataclass
+from functools import lru_cache
 from typing import Any
 
 import numpy as np
@@ -25,7 +26,7 @@ from chmpc.certificates.beta import (
     ValueTable,
 )
 from chmpc.certificates.proof_set import ProofSetData
-from chmpc.certificates.theorem1 import alpha_from_beta
+from chmpc.certificates.theorem1 import alpha_of
 
 __all__ = ["Candidate", "excluded_entries", "proof_candidates", "table_candidates", "table_entries"]
 
@@ -90,8 +91,8 @@ class Candidate:
         if idx is not None:
             self.beta = float(m[idx])
             self.argmax = (int(idx[0]), int(idx[1]))
-            if math.isfinite(self.beta):
-                self.alpha = alpha_from_beta(self.beta, self.M)
+            if math.isfinite(self.beta):  # an entry found here: a float, not NaN
+                self.alpha = alpha_of(self.beta, int(self.M))
             else:
                 self.alpha = -math.inf
 
@@ -127,28 +128,50 @@ def proof_candidates(data: ProofSetData, Ms: Sequence[int], N: int) -> list[Cand
     """One :class:`Candidate` per ``M'`` in ``Ms`` from the proof set's entries.
 
     Rows of ``M'``: (7b) with ``n = N`` at ``x(k)``, (7b) at ``z_0 .. z_{M'-2}``, (7a) at
-    ``z_{M'-1}``; one column per closed-loop step.
+    ``z_{M'-1}``; one column per closed-loop step.  The row statistics of every row are
+    formed once and each candidate's from them (:func:`_proof_stats`).
     """
-    # rows 0 .. M_max-1: (7b) at x(k), then at z_0 .. z_{M_max-2}; the (7a) row of each M'
-    b_vals = np.vstack([data.loop_7b[None, :], data.pred_7b.T])
-    b_how = np.vstack([data.how_loop[None, :], data.how_7b.T])
-    a_vals, a_how = data.pred_7a.T, data.how_7a.T
-    out = []
     if data.T == 0:
+        out = []
         for Mp in Ms:
             mat, how = np.full((Mp + 1, 0), np.nan), np.full((Mp + 1, 0), SOLVER, dtype=np.int8)
             out.append(Candidate(Mp, mat, how, _proof_labels(Mp, N), _proof_describe(Mp, N)))
         return out
-    b_stats, a_stats = _row_stats(b_vals, b_how), _row_stats(a_vals, a_how)
-    for Mp in Ms:
-        mat = np.concatenate([b_vals[:Mp], a_vals[Mp - 1 : Mp]])
-        how = np.concatenate([b_how[:Mp], a_how[Mp - 1 : Mp]])
-        rows = [s for s in b_stats[:Mp]] + [a_stats[Mp - 1]]
-        stats = _stats_of(rows)
-        out.append(
-            Candidate(Mp, mat, how, _proof_labels(Mp, N), _proof_describe(Mp, N), stats=stats)
-        )
+    # rows 0 .. M_max-1: (7b) at x(k), then at z_0 .. z_{M_max-2}; row M_max + M' - 1: (7a) of M'
+    vals = np.vstack([data.loop_7b[None, :], data.pred_7b.T, data.pred_7a.T])
+    codes = np.vstack([data.how_loop[None, :], data.how_7b.T, data.how_7a.T])
+    M_max = data.M_max
+    stats = _row_stats(vals, codes)
+    out = []
+    for Mp, st in zip(Ms, _proof_stats(stats[:M_max], stats[M_max:], Ms), strict=True):
+        a = M_max + Mp - 1
+        mat = np.concatenate([vals[:Mp], vals[a : a + 1]])
+        how = np.concatenate([codes[:Mp], codes[a : a + 1]])
+        cand = Candidate(Mp, mat, how, _proof_labels(Mp, N), _proof_describe(Mp, N), stats=st)
+        cand.row_tops = [s[2] for s in stats[:Mp]] + [stats[a][2]]
+        out.append(cand)
     return out
+
+
+def _proof_stats(b_stats: list[tuple], a_stats: list[tuple], Ms: Sequence[int]) -> list[tuple]:
+    """:func:`_stats_of` of the rows ``b_stats[:M'] + [a_stats[M' - 1]]`` of each ``M'`` in ``Ms``.
+
+    One pass down the (7b) rows: their counts and first largest entry so far, to which each
+    ``M'`` adds its (7a) row (the last row of its matrix: it wins only by a larger entry).
+    """
+    by_M = {}
+    unc = fail = 0
+    best = None  # (top, row, column) over the (7b) rows so far
+    for r, (u, f, top, col) in enumerate(b_stats[: max(Ms)]):
+        unc, fail = unc + u, fail + f
+        if top is not None and (best is None or top > best[0]):
+            best = (top, r, col)
+        au, af, atop, acol = a_stats[r]
+        last = best
+        if atop is not None and (last is None or atop > last[0]):
+            last = (atop, r + 1, acol)
+        by_M[r + 1] = (unc + au, fail + af, None if last is None else (last[1], last[2]))
+    return [by_M[Mp] for Mp in Ms]
 
 
 def _row_stats(vals: np.ndarray, how: np.ndarray) -> list[tuple]:
@@ -178,6 +201,7 @@ def _stats_of(rows: list[tuple]) -> tuple:
     )
 
 
+@lru_cache(maxsize=512)
 def _proof_labels(Mp: int, N: int) -> tuple[str, ...]:
     return (
         (f"7b n={N} at x(k)",)
@@ -186,6 +210,7 @@ def _proof_labels(Mp: int, N: int) -> tuple[str, ...]:
     )
 
 
+@lru_cache(maxsize=512)
 def _proof_describe(Mp: int, N: int) -> Callable[[int, int], dict]:
     def describe(row: int, k: int) -> dict:
         if row == 0:

@@ -50,6 +50,7 @@ __all__ = [
     "per_step_alpha",
     "per_row_alpha",
     "proof_step_alphas",
+    "proof_step_alpha_matrix",
     "chain_factor",
 ]
 
@@ -115,26 +116,34 @@ def proof_step_alphas(loop_7b: np.ndarray, pred_7b: np.ndarray, pred_7a: np.ndar
     list of ndarray (T,)
         One per ``M'``.
     """
+    return list(proof_step_alpha_matrix(loop_7b, pred_7b, pred_7a, Ms))
+
+
+def proof_step_alpha_matrix(loop_7b, pred_7b, pred_7a, Ms) -> np.ndarray:
+    """:func:`proof_step_alphas` as one array ``(len(Ms), T)``: row ``i`` is ``M' = Ms[i]``.
+
+    Its row minima (``alpha.min(axis=1)``, NaN where a row has a NaN) are the per-step
+    form's ``alpha`` of each ``M'`` (:func:`assemble`'s ``step_minima``).
+    """
     top = np.maximum(np.asarray(loop_7b, dtype=float), 0.0)
     T, J = pred_7b.shape
     b = np.maximum(pred_7b, 0.0)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        f = np.where(np.isinf(b), 1.0, b / (1.0 + b))
-    chain = np.ones((T, J + 1))
-    np.cumprod(f, axis=1, out=chain[:, 1:])  # chain[:, j]: the product over the first j levels
-    nan_run = np.zeros((T, J + 1), dtype=bool)
-    np.logical_or.accumulate(np.isnan(pred_7b), axis=1, out=nan_run[:, 1:])
-    nan_run |= np.isnan(loop_7b)[:, None]
     cols = np.asarray(Ms, dtype=int) - 1
     top_ = top[:, None]
     a = np.maximum(pred_7a[:, cols], 0.0)
-    with np.errstate(invalid="ignore"):
+    chain = np.ones((T, J + 1))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        f = np.where(np.isinf(b), 1.0, b / (1.0 + b))
+        np.cumprod(f, axis=1, out=chain[:, 1:])  # chain[:, j]: the product over the first j levels
         prod = top_ * a * chain[:, cols]
+    nan_run = np.zeros((T, J + 1), dtype=bool)
+    np.logical_or.accumulate(np.isnan(pred_7b), axis=1, out=nan_run[:, 1:])
+    nan_run |= np.isnan(loop_7b)[:, None]
     prod = np.where((top_ == 0) | (a == 0), 0.0, prod)
     margin = VALUE_RTOL * (1.0 + top_)
     alpha = np.where(np.isfinite(prod) & np.isfinite(margin), 1.0 - prod - margin, -np.inf)
     alpha[nan_run[:, cols] | np.isnan(pred_7a[:, cols])] = np.nan
-    return list(np.ascontiguousarray(alpha.T))
+    return np.ascontiguousarray(alpha.T)
 
 
 def per_row_alpha(matrix: np.ndarray) -> float:
@@ -255,6 +264,7 @@ def assemble(
     V0: float | None,
     refused: str = "",
     step_alphas: dict | None = None,
+    step_minima: dict | None = None,
 ) -> PerInequality:
     """The per-inequality certificate from the paper-form candidates (``Candidate`` objects).
 
@@ -262,7 +272,8 @@ def assemble(
     uncovered or failed entry is not claimed, as in the paper's form.  ``refused``: a reason
     that voids every candidate (the paper's form does not apply for it either).
     ``step_alphas``: ``{M': per_step_alpha(matrix)}`` where the caller has them
-    (:func:`proof_step_alphas`).
+    (:func:`proof_step_alphas`), and ``step_minima``: ``{M': their minimum}`` (NaN where one
+    is NaN: the rows' minima of :func:`proof_step_alpha_matrix`).
     """
     scored = []
     for c in cands:
@@ -270,7 +281,10 @@ def assemble(
             continue
         if form == "per step":
             steps = per_step_alpha(c.matrix) if step_alphas is None else step_alphas[c.M]
-            a = math.nan if np.isnan(steps).any() else float(steps.min())
+            if step_minima is not None:
+                a = step_minima[c.M]
+            else:
+                a = math.nan if np.isnan(steps).any() else float(steps.min())
         elif getattr(c, "row_tops", None) is not None:
             steps, a = np.zeros(0), _row_alpha_of(c.row_tops)
         else:
@@ -289,7 +303,7 @@ def assemble(
             None, None, None, False, reason, form, is_certificate, candidates=candidates
         )
     c, a, steps, _ = max(good, key=lambda s: (s[1], s[0].M))
-    argmin = int(np.nanargmin(steps)) if steps.size else None
+    argmin = int(np.argmin(steps)) if steps.size else None  # a is not NaN: no NaN in steps
     if not a > 0:
         return PerInequality(
             a, c.M, None, False, f"alpha = {a:.4g} <= 0 for every admissible M' (best M' = {c.M})",

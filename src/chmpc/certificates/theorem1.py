@@ -8,7 +8,7 @@ from scipy.optimize import brentq
 
 from chmpc._validation import as_int, as_scalar
 
-__all__ = ["alpha_from_beta", "beta_threshold", "stability_constraint_horizon"]
+__all__ = ["alpha_from_beta", "alpha_of", "beta_threshold", "stability_constraint_horizon"]
 
 
 def alpha_from_beta(beta: float, M: int) -> float:
@@ -27,8 +27,14 @@ def alpha_from_beta(beta: float, M: int) -> float:
     float
         Computed in logarithms, so it does not overflow for large ``M``.
     """
-    beta = as_scalar("beta", beta)
-    M = as_int("M", M, 1)
+    return alpha_of(as_scalar("beta", beta), as_int("M", M, 1))
+
+
+def alpha_of(beta: float, M: int) -> float:
+    """:func:`alpha_from_beta` of a float ``beta`` (not NaN) and an int ``M >= 1``, unchecked.
+
+    For callers whose beta is an entry they found themselves (a candidate's largest entry).
+    """
     if beta <= 0.0:
         return 1.0
     log_ratio = (M + 1) * math.log(beta) - (M - 1) * math.log1p(beta)
