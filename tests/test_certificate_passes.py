@@ -17,14 +17,17 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from chmpc.certificates.beta import HOW, RatioEvaluator
-from chmpc.certificates.candidates import Candidate, _row_stats, _stats_of
+from chmpc.certificates.candidates import Candidate, _proof_stats, _row_stats, _stats_of
+from chmpc.certificates.near_origin import UnconstrainedTails
 from chmpc.certificates.per_inequality import (
     _row_alpha_of,
     per_row_alpha,
     per_step_alpha,
+    proof_step_alpha_matrix,
     proof_step_alphas,
 )
-from chmpc.certificates.value_functions import ValueFunctionEvaluator
+from chmpc.certificates.rowwise import row_abs_max, row_any
+from chmpc.certificates.value_functions import ValueFunctionEvaluator, stage_cost_of
 from chmpc.linear.controller import ConstraintHorizonMPC
 from chmpc.scenarios.loader import load_scenario
 
@@ -65,6 +68,48 @@ def test_feasible_where_is_feasible_many_per_horizon(case):
     consts = {n: tails._sure_constant(ev.tail(n)) for n in range(1, N + 1)}
     sure = [np.abs(x).max() * consts[n] <= 0.5 for x, n in zip(X, ns, strict=True) if n]
     assert 0 < sum(sure) < len(sure)
+    # the shortcut alone, row by row, and handed back to feasible_where: the same decisions
+    got_sure = tails.sure_where(ev.tail, ns, X)
+    want_sure = [n == 0 or np.abs(x).max() * consts[n] <= 0.5 for x, n in zip(X, ns, strict=True)]
+    np.testing.assert_array_equal(got_sure, want_sure)
+    np.testing.assert_array_equal(tails.feasible_where(ev.tail, ns, X, got_sure), want)
+    # rows of two passes decided in one call: each row as in its own pass
+    both = tails.sure_where(ev.tail, np.concatenate([ns, ns[::-1]]), np.vstack([X, X[::-1]]))
+    np.testing.assert_array_equal(both, np.concatenate([got_sure, got_sure[::-1]]))
+
+
+def test_sure_constants_follow_the_tail_controllers():
+    """Kept constants are per tail controller: another controller's tails get their own."""
+    sc = load_scenario("paper-certificate")
+    ev_a = ValueFunctionEvaluator(sc.controller(12, 6, "daqp"))
+    ev_b = ValueFunctionEvaluator(sc.controller(12, 3, "daqp"))  # other groups per tail
+    prob = ev_a.problem
+    rng = np.random.default_rng(11)
+    X = _states(rng, prob.n_x, 300)
+    ns = rng.integers(0, prob.N + 1, size=300)
+    shared = UnconstrainedTails(prob, stage_cost_of(prob))
+    got_a = shared.sure_where(ev_a.tail, ns, X)
+    got_b = shared.sure_where(ev_b.tail, ns, X)
+    fresh_b = UnconstrainedTails(prob, stage_cost_of(prob)).sure_where(ev_b.tail, ns, X)
+    np.testing.assert_array_equal(got_b, fresh_b)
+    np.testing.assert_array_equal(shared.sure_where(ev_a.tail, ns, X), got_a)
+    consts_a = [shared._sure_constant(ev_a.tail(n)) for n in range(1, prob.N + 1)]
+    consts_b = [shared._sure_constant(ev_b.tail(n)) for n in range(1, prob.N + 1)]
+    assert consts_a != consts_b  # so the test can tell the two apart
+
+
+@settings(max_examples=80, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), K=st.integers(0, 40), n=st.integers(1, 9))
+def test_row_reductions_are_numpys(seed, K, n):
+    rng = np.random.default_rng(seed)
+    A = rng.choice([-np.inf, -2.0, -0.0, 0.0, 1e-300, 3.0, np.inf, np.nan], size=(K, n))
+    A *= rng.uniform(0.5, 1.5, size=(K, n))
+    got, want = row_abs_max(A), np.abs(A).max(axis=1)
+    assert got.shape == want.shape
+    np.testing.assert_array_equal(got, want)  # NaN where NaN, and the signs of zeros
+    assert (np.signbit(got) == np.signbit(want)).all()
+    np.testing.assert_array_equal(row_any(A), A.any(axis=1))
+    np.testing.assert_array_equal(row_any(A > 0), (A > 0).any(axis=1))
 
 
 @pytest.mark.parametrize("case", ["paper-certificate", "5"])
@@ -116,9 +161,14 @@ def test_proof_step_alphas_are_per_step_alpha(seed, T, M_max):
     loop, p7b, p7a = entries(T), entries((T, M_max - 1)), entries((T, M_max))
     Ms = tuple(range(1, M_max + 1))
     got = proof_step_alphas(loop, p7b, p7a, Ms)
-    for Mp, g in zip(Ms, got, strict=True):
+    minima = proof_step_alpha_matrix(loop, p7b, p7a, Ms).min(axis=1)
+    for Mp, g, low in zip(Ms, got, minima, strict=True):
         m = np.vstack([loop[None], p7b[:, : Mp - 1].T, p7a[:, Mp - 1][None]])
-        np.testing.assert_array_equal(g, per_step_alpha(m))
+        steps = per_step_alpha(m)
+        np.testing.assert_array_equal(g, steps)
+        # the row minimum is the per-step form's alpha: NaN where a step is NaN
+        want = math.nan if np.isnan(steps).any() else float(steps.min())
+        assert low == want or (math.isnan(low) and math.isnan(want))
 
 
 @settings(max_examples=80, deadline=None)
@@ -138,3 +188,24 @@ def test_row_statistics_are_the_matrix_forms(seed, rows, S):
     want = per_row_alpha(m)
     got = _row_alpha_of([s[2] for s in stats])
     assert got == want or (math.isnan(got) and math.isnan(want))
+
+
+@settings(max_examples=80, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), M_max=st.integers(1, 8), T=st.integers(1, 6))
+def test_proof_stats_are_the_stats_of_each_candidate(seed, M_max, T):
+    """The running pass of proof_candidates gives _stats_of of each M' rows (ties included)."""
+    rng = np.random.default_rng(seed)
+    m = rng.choice([-0.2, 0.0, 0.5, 1.0, 3.0, np.inf], size=(2 * M_max, T))
+    m[rng.random(m.shape) < 0.25] = np.nan
+    how = rng.integers(0, len(HOW), size=m.shape).astype(np.int8)
+    stats = _row_stats(m, how)
+    Ms = tuple(sorted(rng.choice(np.arange(1, M_max + 1), size=rng.integers(1, M_max + 1),
+                                 replace=False).tolist()))  # fmt: skip
+    got = _proof_stats(stats[:M_max], stats[M_max:], Ms)
+    for Mp, g in zip(Ms, got, strict=True):
+        rows = stats[:Mp] + [stats[M_max + Mp - 1]]
+        assert g == _stats_of(rows)
+        mat = np.vstack([m[:Mp], m[M_max + Mp - 1][None]])
+        whole = Candidate(Mp, mat, np.vstack([how[:Mp], how[M_max + Mp - 1][None]]), (),
+                          lambda r, c: {})  # fmt: skip
+        assert (whole.uncovered, whole.failed, whole.argmax) == g

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from chmpc.certificates.near_origin import UnconstrainedTails
+from chmpc.certificates.rowwise import row_any
 from chmpc.certificates.value_functions import (
     ValueFunctionEvaluator,
     kept_controllers,
@@ -207,16 +208,17 @@ class RatioEvaluator:
         """
         num = np.asarray(num, dtype=float)
         den = np.asarray(den, dtype=float)
-        ns = np.broadcast_to(np.asarray(n), num.shape)
+        ns = n if getattr(n, "shape", None) == num.shape else np.broadcast_to(n, num.shape)
         vals = np.full(num.shape, np.nan)
-        codes = np.zeros(num.shape, dtype=np.int8)
+        codes = np.zeros(num.shape, dtype=np.int8)  # SOLVER
         fin = np.isfinite(num) & np.isfinite(den)
         big = fin & (den >= self.tol_abs) & (den > 0)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            vals[big] = num[big] / den[big] - 1.0
-        vals[~fin] = math.inf
-        codes[~fin] = FAILED
-        small = np.flatnonzero(fin & ~big)
+        np.divide(num, den, out=vals, where=big)  # num / den - 1 where big, NaN elsewhere
+        np.subtract(vals, 1.0, out=vals, where=big)
+        failed = ~fin
+        vals[failed] = math.inf
+        codes[failed] = FAILED
+        small = np.flatnonzero(fin ^ big)  # big is a part of fin
         if not small.size:
             return vals, codes
         if self.tails is None or one_by_one:
@@ -234,17 +236,20 @@ class RatioEvaluator:
         """:meth:`ratio` of entries below the tolerance at the rows ``Xs`` (both conditions)."""
         vals = np.full(Xs.shape[0], np.nan)
         codes = np.full(Xs.shape[0], UNCOVERED, dtype=np.int8)
-        zero = ~(Xs - self.tails.x_s).any(axis=1)
+        zero = ~row_any(Xs - self.tails.x_s)
         vals[zero], codes[zero] = 0.0, TRIVIAL
         rest = np.flatnonzero(~zero)
         if not rest.size:
             return vals, codes
         Xr, nr, ar = Xs[rest], ns[rest], is_7a[rest]
-        # (7b) needs the n-step tail's optimum unconstrained at x, (7a) the n- and (n+1)-step's
-        tail = self.ev.tail
-        feas = self.tails.feasible_where(tail, nr, Xr)
-        if ar.any():
-            feas[ar] &= self.tails.feasible_where(tail, nr[ar] + 1, Xr[ar])
+        # (7b) needs the n-step tail's optimum unconstrained at x, (7a) the n- and (n+1)-step's:
+        # the shortcut decides the rows of both passes at once, the exact test stays per pass
+        tail, K = self.ev.tail, rest.size
+        X7a = Xr[ar]
+        sure = self.tails.sure_where(tail, np.concatenate([nr, nr[ar] + 1]), np.vstack([Xr, X7a]))
+        feas = self.tails.feasible_where(tail, nr, Xr, sure[:K])
+        if X7a.shape[0]:
+            feas[ar] &= self.tails.feasible_where(tail, nr[ar] + 1, X7a, sure[K:])
         if feas.any():
             vals[rest[feas]] = self.tails.ratios_where(ar[feas], nr[feas], Xr[feas]) - 1.0
             codes[rest[feas]] = CLOSED_FORM

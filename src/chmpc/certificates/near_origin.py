@@ -22,6 +22,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.linalg as sla
 
+from chmpc.certificates.rowwise import row_abs_max
 from chmpc.linear.condensed import CondensedQP
 
 __all__ = ["UnconstrainedTails"]
@@ -54,6 +55,8 @@ class UnconstrainedTails:
         self.x_s = np.zeros(Q.shape[0]) if xs is None else np.asarray(xs, dtype=float)
         self._maps: dict[int, tuple] = {}
         self._sure: dict[int, tuple] = {}
+        self._sure_vec = np.zeros(problem.N + 1)  # _sure_constants: per horizon, and of whom
+        self._sure_owner: list = [None] * (problem.N + 1)
         self._stack: np.ndarray | None = None
         self._stage: dict[int, np.ndarray] = {}
         self.P = [P]
@@ -89,7 +92,8 @@ class UnconstrainedTails:
 
     def _directions(self, X: np.ndarray) -> np.ndarray:
         E = X - self.x_s
-        return E / np.linalg.norm(E, axis=1, keepdims=True)
+        # np.linalg.norm(E, axis=1, keepdims=True), its own steps for real E, without its checks
+        return E / np.sqrt(np.add.reduce(E * E, axis=1, keepdims=True))
 
     def ratio_7b(self, x: np.ndarray, n: int) -> float:
         """``V_n(x) / l(x, mu_n(x))`` of the unconstrained tail at ``x`` (``inf`` if l = 0 < V)."""
@@ -170,28 +174,51 @@ class UnconstrainedTails:
         self._sure[id(controller)] = (controller, c)
         return c
 
-    def feasible_where(self, tail_of, ns: np.ndarray, X: np.ndarray) -> np.ndarray:
-        """:meth:`feasible_many` of each row ``X[k]`` with the ``ns[k]``-step tail, in one pass.
+    def sure_where(self, tail_of, ns: np.ndarray, X: np.ndarray) -> np.ndarray:
+        """Rows that :meth:`feasible_where` decides without a product: ``ns[k] = 0``, or near 0.
 
-        ``tail_of(n)`` gives the tail controller of ``n`` (``n = 0``: feasible).  Rows near
-        the origin are decided by :meth:`_sure_constant` (one product for all horizons); the
-        others by :meth:`feasible_many`, one pass per horizon among them.
+        ``|x|_inf c_n <= 1/2`` with the constant of :meth:`_sure_constant` of each row's
+        horizon (kept per horizon and tail controller, so a kept controller's constants are
+        not looked up again).  Each row is decided alone: the rows of several passes may be
+        decided in one call.
         """
         ns = np.asarray(ns)
         ok = ns == 0
-        if not X.shape[0]:
+        if not X.shape[0] or ok.all():
             return ok
-        hs = np.unique(ns[~ok]).tolist()
-        if not hs:
-            return ok
-        consts = np.zeros(max(hs) + 1)
-        for h in hs:
-            consts[h] = self._sure_constant(tail_of(h))
-        xinf = np.abs(X).max(axis=1)
+        present = np.zeros(max(len(self.P), int(ns.max()) + 1), dtype=bool)
+        present[ns] = True
+        present[0] = False
+        consts = self._sure_constants(tail_of, np.flatnonzero(present).tolist())
+        xinf = row_abs_max(X)
         with np.errstate(invalid="ignore"):
-            sure = ~ok & (xinf * consts[ns] <= 0.5)
-        ok |= sure
-        rest = np.flatnonzero(~ok & (ns > 0))
+            ok |= xinf * consts[ns] <= 0.5
+        return ok
+
+    def _sure_constants(self, tail_of, hs: list[int]) -> np.ndarray:
+        """:meth:`_sure_constant` of ``tail_of(h)`` at index ``h`` for ``h`` in ``hs`` (others: stale)."""
+        vec, owners = self._sure_vec, self._sure_owner
+        if len(vec) <= hs[-1]:
+            vec = self._sure_vec = np.concatenate([vec, np.zeros(hs[-1] + 1 - len(vec))])
+            owners += [None] * (len(vec) - len(owners))
+        for h in hs:
+            tail = tail_of(h)
+            if owners[h] is not tail:
+                vec[h], owners[h] = self._sure_constant(tail), tail
+        return vec
+
+    def feasible_where(
+        self, tail_of, ns: np.ndarray, X: np.ndarray, sure: np.ndarray | None = None
+    ) -> np.ndarray:
+        """:meth:`feasible_many` of each row ``X[k]`` with the ``ns[k]``-step tail, in one pass.
+
+        ``tail_of(n)`` gives the tail controller of ``n`` (``n = 0``: feasible).  Rows near
+        the origin are decided by :meth:`sure_where` (``sure``: its result where the caller
+        has it); the others by :meth:`feasible_many`, one pass per horizon among them.
+        """
+        ns = np.asarray(ns)
+        ok = self.sure_where(tail_of, ns, X) if sure is None else sure.copy()
+        rest = np.flatnonzero(~ok)
         if rest.size:
             for h in np.unique(ns[rest]).tolist():
                 idx = rest[ns[rest] == h]
@@ -293,9 +320,8 @@ def _quotient(num: float, den: float) -> float:
 
 def _quotients(num: np.ndarray, den: np.ndarray) -> np.ndarray:
     """:func:`_quotient` of each pair, in one pass."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        q = num / den
-    return np.where(den > 0, q, np.where(num <= 0, 1.0, np.inf))
+    q = np.where(num <= 0, 1.0, np.inf)
+    return np.divide(num, den, out=q, where=den > 0)
 
 
 def _gen_eig_max(A: np.ndarray, B: np.ndarray) -> float:
