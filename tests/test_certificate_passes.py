@@ -26,7 +26,8 @@ from chmpc.certificates.per_inequality import (
     proof_step_alpha_matrix,
     proof_step_alphas,
 )
-from chmpc.certificates.rowwise import row_abs_max, row_any
+from chmpc.certificates.proof_set import _stage_costs
+from chmpc.certificates.rowwise import COLUMN_FORM_ROWS, quad_forms, row_abs_max, row_any
 from chmpc.certificates.value_functions import ValueFunctionEvaluator, stage_cost_of
 from chmpc.linear.controller import ConstraintHorizonMPC
 from chmpc.scenarios.loader import load_scenario
@@ -209,3 +210,30 @@ def test_proof_stats_are_the_stats_of_each_candidate(seed, M_max, T):
         whole = Candidate(Mp, mat, np.vstack([how[:Mp], how[M_max + Mp - 1][None]]), (),
                           lambda r, c: {})  # fmt: skip
         assert (whole.uncovered, whole.failed, whole.argmax) == g
+
+
+@settings(max_examples=80, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), n=st.integers(1, 5), m=st.integers(1, 4), many=st.booleans())
+def test_quad_forms_are_einsums(seed, n, m, many):
+    """Both forms of quad_forms (per row and term by term) give np.einsum's numbers."""
+    rng = np.random.default_rng(seed)
+    K = COLUMN_FORM_ROWS * n * m + int(rng.integers(0, 50)) if many else int(rng.integers(0, 40))
+    A = rng.normal(size=(K, n)) * 10.0 ** rng.uniform(-9, 9, size=(K, 1))
+    A[rng.random(A.shape) < 0.1] = rng.choice([0.0, -0.0])
+    B = rng.normal(size=(K, m)) * 10.0 ** rng.uniform(-3, 3, size=(K, 1))
+    W = rng.normal(size=(n, m))
+    got, want = quad_forms(A, W, B), np.einsum("ki,ij,kj->k", A, W, B)
+    np.testing.assert_array_equal(got, want)
+    assert (np.signbit(got) == np.signbit(want)).all()
+
+
+@pytest.mark.parametrize("scenario", ["paper", "paper-certificate"])
+def test_prediction_stage_costs_are_the_costs(scenario):
+    """The proof set's stage costs along predictions are the cost's stage_many, to the bit."""
+    cost = load_scenario(scenario).controller(20, 5, "daqp").problem.cost
+    rng = np.random.default_rng(5)
+    for K in (3, 40, 400):
+        Z = rng.normal(size=(K, 19, cost.Q.shape[0])) * 10.0 ** rng.uniform(-8, 1, size=(K, 1, 1))
+        W = rng.normal(size=(K, 19, cost.R.shape[0]))
+        want = cost.stage_many(Z.reshape(-1, Z.shape[2]), W.reshape(-1, W.shape[2]))
+        np.testing.assert_array_equal(_stage_costs(cost, Z, W), want.reshape(K, 19))

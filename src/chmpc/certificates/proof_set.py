@@ -24,16 +24,21 @@ the rate term against ``w_{j-1}``; the solves take ``u_prev`` state by state.
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import NamedTuple
 
 import numpy as np
 
 from chmpc.certificates.beta import FAILED, RatioEvaluator
+from chmpc.certificates.rowwise import quad_forms
 from chmpc.certificates.value_functions import ValueFunctionEvaluator, stage_cost_of
 from chmpc.control.status import SolveStatus
 from chmpc.linear.controller import ConstraintHorizonMPC
+from chmpc.model.cost import QuadraticCost
 
 __all__ = ["ProofSetData", "evaluate_proof_set"]
+
+_OPTIMAL = SolveStatus.OPTIMAL
 
 
 @dataclass
@@ -81,6 +86,9 @@ def _stage_costs(cost, Z: np.ndarray, W: np.ndarray, Wprev: np.ndarray | None = 
         flat = [Z.reshape(-1, Z.shape[-1]), W.reshape(-1, W.shape[-1])]
         if Wprev is not None:
             flat.append(Wprev.reshape(-1, Wprev.shape[-1]))
+        if type(cost) is QuadraticCost:  # its stage_many, x'Qx + u'Ru, in the column form
+            X, U = flat
+            return (quad_forms(X, cost.Q, X) + quad_forms(U, cost.R, U)).reshape(shape)
         return cost.stage_many(*flat).reshape(shape)
     out = np.empty(Z.shape[:-1])
     for idx in np.ndindex(*Z.shape[:-1]):
@@ -189,101 +197,132 @@ def evaluate_proof_set(
     ProofSetData
     """
     prob = ev.problem
-    N, n_x, cost = prob.N, prob.n_x, stage_cost_of(prob)
+    N, n_x = prob.N, prob.n_x
     T = closed_loop.T
     X = np.asarray(closed_loop.states, dtype=float)
-    failures: list[dict] = []
-    solves = 0
-    # V_N(x(T)): the last successor's value (7a with M' = 1 at the last step, a posteriori)
-    rates = bool(getattr(prob, "has_rates", False))
     U = np.asarray(closed_loop.inputs, dtype=float)
-    V_N_final = np.inf
-    if T:
-        sol = ev.tail(N).solve(X[T], **({"u_prev": U[T - 1]} if rates else {}))
-        solves += 1
-        if sol.ok:
-            V_N_final = float(sol.value)
-        else:
-            failures.append({"step": T, "what": f"V_N(x({T})) ({sol.status})"})
+    rates = bool(getattr(prob, "has_rates", False))
+    failures: list[dict] = []
+    # V_N(x(T)): the last successor's value (7a with M' = 1 at the last step, a posteriori)
+    V_N_final = _final_value(ev, X, U, T, rates, failures)
     values = np.append(np.asarray(closed_loop.values, dtype=float)[:T], V_N_final)
-    # the (N-1)-step predictions from x(1) .. x(T)
-    if not T:
-        plans = None
-    elif rates and not isinstance(ev.tail(N - 1), ConstraintHorizonMPC):
-        plans = _plans_from(ev.tail(N - 1), X[1 : T + 1], U[:T], N, n_x, prob.n_u)
-    elif rates:  # one u(-1) per state: u(k) before x(k+1)
-        plans = ev.tail(N - 1).plan_many(X[1 : T + 1], u_prev=U[:T])
-    else:
-        plans = ev.tail(N - 1).plan_many(X[1 : T + 1])
-    solves += T
-    ok = np.array([s is SolveStatus.OPTIMAL for s in plans.status], dtype=bool) if T else []
-    for k in np.flatnonzero(~np.asarray(ok, dtype=bool)):
-        failures.append({"step": int(k), "what": f"V_{N - 1}(x({k + 1})) ({plans.status[k]})"})
-    # every entry in one ratio pass: (7b) with n = N at x(k), then those along the predictions
-    entries = [(False, np.full(T, N), X[:T], values[:T], closed_loop.stage_costs[:T])]
+    plans = _predictions(ev, X, U, T, rates)  # the (N-1)-step predictions from x(1) .. x(T)
+    solves = (1 + T) if T else 0
+    ok = np.array([s is _OPTIMAL for s in plans.status], dtype=bool) if T else np.zeros(0, bool)
+    for k in np.flatnonzero(~ok).tolist():
+        failures.append({"step": k, "what": f"V_{N - 1}(x({k + 1})) ({plans.status[k]})"})
+    K = int(np.count_nonzero(ok))
     Z = np.full((T, M_max, n_x), np.nan)
-    K = int(np.count_nonzero(ok)) if T else 0
+    ent = _Entries(T, K, N, M_max, n_x)
+    ent.put_loop(X[:T], values[:T], np.asarray(closed_loop.stage_costs, dtype=float)[:T])
     if K:
         zs, ws = plans.states[ok, :N], plans.inputs[ok]  # z_0 .. z_{N-1}, w_0 .. w_{N-2}
         # with rates, w_{j-1} of each predicted state (w_{-1} = u(k), the input before z_0)
         wprev = np.concatenate([U[:T][ok][:, None, :], ws[:, :-1]], axis=1) if rates else None
-        stage = _stage_costs(cost, zs[:, : N - 1], ws, wprev)  # (K, N-1)
-        tail = (
-            np.cumsum(stage[:, ::-1], axis=1)[:, ::-1]
-            + _terminal_costs(cost, zs[:, N - 1])[:, None]
-        )  # V_{N-1-j}(z_j)
+        stage, tail = _prediction_costs(stage_cost_of(prob), zs, ws, wprev)
         Z[ok] = zs[:, :M_max]
-        J = M_max - 1
-        # (7b) with n = N-1-j at z_j
-        entries.append(
-            (
-                False,
-                np.tile(N - 1 - np.arange(J), K),
-                zs[:, :J].reshape(K * J, n_x),
-                tail[:, :J].reshape(-1),
-                stage[:, :J].reshape(-1),
-            )
-        )
         nums, n_solves = _numerators_7a(ev, zs, ws, values, np.flatnonzero(ok), M_max, failures)
         solves += n_solves
-        # (7a) with Ñ' = N - M' at z_{M'-1}
-        entries.append(
-            (
-                True,
-                np.tile(N - np.arange(1, M_max + 1), K),
-                zs[:, :M_max].reshape(K * M_max, n_x),
-                nums.reshape(-1),
-                tail[:, :M_max].reshape(-1),
-            )
-        )
-    sizes = [e[1].size for e in entries]
-    v, h = ratios.ratio_codes(
-        np.repeat([e[0] for e in entries], sizes),
-        np.concatenate([e[1] for e in entries]),
-        np.concatenate([e[2] for e in entries]),
-        np.concatenate([np.asarray(e[3], dtype=float) for e in entries]),
-        np.concatenate([np.asarray(e[4], dtype=float) for e in entries]),
+        ent.put_predictions(zs, stage, tail, nums)
+    v, h = ratios.ratio_codes(*ent.arrays())
+    return ProofSetData(
+        T, M_max, *_unpacked(v, h, ok, T, K, M_max), Z, float(V_N_final), solves, failures
     )
-    loop_7b, how_loop = v[:T], h[:T]
-    pred_7b = np.full((T, max(M_max - 1, 0)), np.inf)
-    pred_7a = np.full((T, M_max), np.inf)
+
+
+def _final_value(ev, X: np.ndarray, U: np.ndarray, T: int, rates: bool, failures: list) -> float:
+    """``V_N(x(T))`` (with rates at ``(x(T), u(T-1))``); ``inf`` and a failure where it fails."""
+    if not T:
+        return np.inf
+    sol = ev.tail(ev.problem.N).solve(X[T], **({"u_prev": U[T - 1]} if rates else {}))
+    if sol.ok:
+        return float(sol.value)
+    failures.append({"step": T, "what": f"V_N(x({T})) ({sol.status})"})
+    return np.inf
+
+
+def _predictions(ev, X: np.ndarray, U: np.ndarray, T: int, rates: bool):
+    """The ``(N-1)``-step plans from ``x(1) .. x(T)`` (with rates from ``(x(k+1), u(k))``)."""
+    if not T:
+        return None
+    N, tail = ev.problem.N, ev.tail(ev.problem.N - 1)
+    if rates and not isinstance(tail, ConstraintHorizonMPC):
+        return _plans_from(tail, X[1 : T + 1], U[:T], N, ev.problem.n_x, ev.problem.n_u)
+    if rates:  # one u(-1) per state: u(k) before x(k+1)
+        return tail.plan_many(X[1 : T + 1], u_prev=U[:T])
+    return tail.plan_many(X[1 : T + 1])
+
+
+def _prediction_costs(cost, zs, ws, wprev) -> tuple[np.ndarray, np.ndarray]:
+    """Stage costs ``l(z_j, w_j)`` (K, N-1) and ``V_{N-1-j}(z_j)`` (K, N) along the plans."""
+    N = zs.shape[1]
+    stage = _stage_costs(cost, zs[:, : N - 1], ws, wprev)
+    tail = np.cumsum(stage[:, ::-1], axis=1)[:, ::-1] + _terminal_costs(cost, zs[:, N - 1])[:, None]
+    return stage, tail
+
+
+@lru_cache(maxsize=256)
+def _layout(T: int, K: int, N: int, M_max: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(is_7a, n)`` of the entries in :class:`_Entries`' order (read-only, kept per shape)."""
+    J = M_max - 1
+    ns = np.concatenate(
+        [np.full(T, N), np.tile(N - 1 - np.arange(J), K), np.tile(N - np.arange(1, M_max + 1), K)]
+    )
+    is_7a = np.zeros(ns.size, dtype=bool)
+    is_7a[T + K * J :] = True
+    for a in (ns, is_7a):
+        a.setflags(write=False)
+    return is_7a, ns
+
+
+class _Entries:
+    """Every entry of the proof set, written in place in the order of one ratio pass.
+
+    (7b) with ``n = N`` at ``x(k)`` (``T``); (7b) with ``n = N-1-j`` at ``z_j``, ``j < M_max - 1``
+    (``K (M_max - 1)``, step by step); (7a) with ``Ñ' = N - M'`` at ``z_{M'-1}`` (``K M_max``).
+    Without predictions (``K = 0``) only the first.
+    """
+
+    def __init__(self, T: int, K: int, N: int, M_max: int, n_x: int):
+        self.T, self.K, self.M, self.J = T, K, M_max, M_max - 1
+        self.layout = (T, K, N, M_max) if K else (T, 0, N, M_max)
+        S = T + K * (2 * M_max - 1)
+        self.X, self.num, self.den = np.empty((S, n_x)), np.empty(S), np.empty(S)
+
+    def put_loop(self, X, values, stage) -> None:
+        T = self.T
+        self.X[:T], self.num[:T], self.den[:T] = X, values, stage
+
+    def put_predictions(self, zs, stage, tail, nums) -> None:
+        T, K, J, M = self.T, self.K, self.J, self.M
+        b, a = slice(T, T + K * J), slice(T + K * J, T + K * (J + M))
+        n_x = self.X.shape[1]
+        self.X[b].reshape(K, J, n_x)[:] = zs[:, :J]
+        self.X[a].reshape(K, M, n_x)[:] = zs[:, :M]
+        self.num[b].reshape(K, J)[:], self.den[b].reshape(K, J)[:] = tail[:, :J], stage[:, :J]
+        self.num[a].reshape(K, M)[:], self.den[a].reshape(K, M)[:] = nums, tail[:, :M]
+
+    def arrays(self) -> tuple:
+        """The arguments of :meth:`RatioEvaluator.ratio_codes`."""
+        return (*_layout(*self.layout), self.X, self.num, self.den)
+
+
+def _unpacked(v, h, ok, T: int, K: int, M_max: int) -> tuple:
+    """``loop_7b, pred_7b, pred_7a, how_loop, how_7b, how_7a`` from one pass's values and codes.
+
+    Steps whose prediction failed get ``inf`` and :data:`FAILED` in the prediction's entries.
+    """
+    J = M_max - 1
+    i, j = T, T + K * J
+    if K == T:  # every prediction solved: the rows as they come
+        return (
+            v[:T], v[i:j].reshape(T, J), v[j:].reshape(T, M_max),
+            h[:T], h[i:j].reshape(T, J), h[j:].reshape(T, M_max),
+        )  # fmt: skip
+    pred_7b, pred_7a = np.full((T, J), np.inf), np.full((T, M_max), np.inf)
     how_7b = np.full(pred_7b.shape, FAILED, dtype=np.int8)
     how_7a = np.full(pred_7a.shape, FAILED, dtype=np.int8)
     if K:
-        i, j = T, T + sizes[1]
-        pred_7b[ok], how_7b[ok] = v[i:j].reshape(K, M_max - 1), h[i:j].reshape(K, M_max - 1)
+        pred_7b[ok], how_7b[ok] = v[i:j].reshape(K, J), h[i:j].reshape(K, J)
         pred_7a[ok], how_7a[ok] = v[j:].reshape(K, M_max), h[j:].reshape(K, M_max)
-    return ProofSetData(
-        T,
-        M_max,
-        np.asarray(loop_7b, dtype=float),
-        pred_7b,
-        pred_7a,
-        how_loop,
-        how_7b,
-        how_7a,
-        Z,
-        float(V_N_final),
-        solves,
-        failures,
-    )
+    return v[:T], pred_7b, pred_7a, h[:T], how_7b, how_7a

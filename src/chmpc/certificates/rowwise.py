@@ -4,14 +4,15 @@ NumPy reduces ``A.max(axis=1)`` of an array ``(K, n)`` with one inner loop per r
 about 50 ns a row when ``n`` is a few states: more than the whole pass for the few hundred rows
 of a certificate.  Reducing the transposed copy along its first axis runs ``n - 1`` elementwise
 passes over ``K`` entries instead.  Only reductions whose result does not depend on the order of
-the operations are formed so (maximum, logical or); sums are not (their round-off would).
+the operations are formed so (maximum, logical or); the quadratic forms of :func:`quad_forms`
+add their terms in the order `np.einsum` adds them.
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["row_abs_max", "row_any"]
+__all__ = ["COLUMN_FORM_ROWS", "quad_forms", "row_abs_max", "row_any"]
 
 
 def row_abs_max(A: np.ndarray) -> np.ndarray:
@@ -25,3 +26,29 @@ def row_abs_max(A: np.ndarray) -> np.ndarray:
 def row_any(A: np.ndarray) -> np.ndarray:
     """``A.any(axis=1)`` of a 2-D array (``False`` for rows of no column)."""
     return np.ascontiguousarray(A.T).any(axis=0)
+
+
+#: :func:`quad_forms` forms the sum term by term (3 elementwise passes a term) when the rows are
+#: at least this many times the terms; below, ``np.einsum``'s per-row loop is the cheaper one.
+COLUMN_FORM_ROWS = 64
+
+
+def quad_forms(A: np.ndarray, W: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """``np.einsum("ki,ij,kj->k", A, W, B)``: ``a_k' W b_k`` for the rows of ``A`` and ``B``.
+
+    With many rows and few terms the sum is formed as ``np.einsum`` forms it (the terms
+    ``(a_i W_ij) b_j`` added from 0 in the order ``i``, then ``j``) but one term at a time over
+    all rows: the same numbers (``tests/test_certificate_passes.py`` holds them to the bit).
+    """
+    K, n = A.shape
+    m = B.shape[1]
+    if K < COLUMN_FORM_ROWS * n * m:
+        return np.einsum("ki,ij,kj->k", A, W, B)
+    AT, BT = np.ascontiguousarray(A.T), np.ascontiguousarray(B.T)
+    out, term = np.zeros(K), np.empty(K)
+    for i in range(n):
+        for j in range(m):
+            np.multiply(AT[i], W[i, j], out=term)
+            term *= BT[j]
+            out += term
+    return out
