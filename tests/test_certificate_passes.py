@@ -237,3 +237,20 @@ def test_prediction_stage_costs_are_the_costs(scenario):
         W = rng.normal(size=(K, 19, cost.R.shape[0]))
         want = cost.stage_many(Z.reshape(-1, Z.shape[2]), W.reshape(-1, W.shape[2]))
         np.testing.assert_array_equal(_stage_costs(cost, Z, W), want.reshape(K, 19))
+
+
+@pytest.mark.parametrize("name,N,M", [("paper-certificate", 12, 6), ("tracking", 10, 4)])
+def test_kept_controller_analyses_other_loops_as_a_fresh_one(name, N, M):
+    """What is kept per controller (tails, constants, horizons, scope) follows each loop."""
+    from chmpc.certificates.analysis import analyze
+    from chmpc.simulation.closed_loop import simulate
+
+    sc = load_scenario(name)
+    kept = sc.controller(N, M, "daqp")
+    x0 = np.asarray(sc.x0, dtype=float)
+    loops = [simulate(kept, x, sc.max_steps, sc.tol) for x in (x0, 0.5 * x0, x0)]
+    got = [analyze(kept, loop).to_dict() for loop in loops]
+    fresh = [analyze(sc.controller(N, M, "daqp"), loop).to_dict() for loop in loops[:2]]
+    assert got[0] == fresh[0] and got[1] == fresh[1] and got[2] == got[0]
+    assert got[0] != got[1]  # two loops the test can tell apart
+    assert kept.__dict__["_tail_cache"]["certificate scope"] is not None

@@ -90,7 +90,8 @@ def a_posteriori_bound(closed_loop, V_N_final: float) -> APosterioriBound:
     APosterioriBound
     """
     T, J, V0 = closed_loop.T, closed_loop.J, closed_loop.open_loop_value
-    values = np.append(np.asarray(closed_loop.values, dtype=float)[:T], V_N_final)
+    values = np.empty(T + 1)
+    values[:T], values[T] = np.asarray(closed_loop.values, dtype=float)[:T], V_N_final
     stage = np.asarray(closed_loop.stage_costs, dtype=float)[:T]
     ratio = np.full(T, np.nan)
 
@@ -109,13 +110,14 @@ def a_posteriori_bound(closed_loop, V_N_final: float) -> APosterioriBound:
         )
     dV = values[:-1] - values[1:]
     pos = stage > 0
-    ratio[pos] = dV[pos] / stage[pos]
-    bad_zero = np.flatnonzero(~pos & (dV < -1e-12 * (1.0 + np.abs(values[:-1]))))
-    if bad_zero.size:
-        return fail(f"V_N increases at step {int(bad_zero[0])} where l(x, u) = 0")
-    if not pos.any():
-        return fail("every stage cost is zero")
-    k = int(np.nanargmin(ratio))
+    np.divide(dV, stage, out=ratio, where=pos)  # NaN exactly where l = 0 (dV is finite)
+    if not pos.all():
+        bad_zero = np.flatnonzero(~pos & (dV < -1e-12 * (1.0 + np.abs(values[:-1]))))
+        if bad_zero.size:
+            return fail(f"V_N increases at step {int(bad_zero[0])} where l(x, u) = 0")
+        if not pos.any():
+            return fail("every stage cost is zero")
+    k = int(np.argmin(np.where(pos, ratio, np.inf)))  # np.nanargmin(ratio), its own steps
     alpha = float(ratio[k])
     if alpha <= 0:
         return APosterioriBound(

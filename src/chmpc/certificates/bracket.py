@@ -143,18 +143,17 @@ def optimality_bracket(ev: ValueFunctionEvaluator, closed_loop) -> OptimalityBra
     prob = ev.problem
     cache = kept_controllers(ev.controller)
     kept = None if cache is None else cache.get("fully constrained")
-    if kept is None:  # the problem and its controller, built once per kept controller
+    if kept is None:  # the problem, its groups' names and its controller, built once
         full = fully_constrained(prob)
-        kept = (full, None)
-    full, ctrl = kept
-    groups = tuple(g.name for g in full.constraints.state_groups)
+        kept = (full, tuple(g.name for g in full.constraints.state_groups), None)
+    full, groups, ctrl = kept
     J = closed_loop.J if closed_loop.T else None
     if (why := not_nominal_reason(closed_loop)) is not None:
         return OptimalityBracket(None, J, None, False, why, prob.N, groups, solves=0)
     if ctrl is None:
         ctrl = ValueFunctionEvaluator(full, ev.solver or None, ev.solver_options).controller
         if cache is not None:
-            cache["fully constrained"] = (full, ctrl)
+            cache["fully constrained"] = (full, groups, ctrl)
     elif hasattr(ctrl, "reset"):
         ctrl.reset()
     if getattr(prob, "has_rates", False):  # V_inf from (x(0), u(-1)): the loop's first u_prev
@@ -205,8 +204,9 @@ def optimality_bracket(ev: ValueFunctionEvaluator, closed_loop) -> OptimalityBra
 
 def _unenforced_reason(prob, closed_loop) -> str | None:
     """Why the loop is not a feasible sequence of ``V_inf`` (a shifted step, a violated group)."""
-    shifted = np.flatnonzero(np.asarray(closed_loop.shifted, dtype=bool))
-    if shifted.size:
+    shifted = np.asarray(closed_loop.shifted, dtype=bool)
+    if shifted.any():
+        shifted = np.flatnonzero(shifted)
         steps = ", ".join(str(int(k)) for k in shifted[:5]) + (", ..." if shifted.size > 5 else "")
         return (
             f"step(s) {steps} applied a shifted input (not computed at that state), so the loop"

@@ -142,14 +142,27 @@ def proof_candidates(data: ProofSetData, Ms: Sequence[int], N: int) -> list[Cand
     codes = np.vstack([data.how_loop[None, :], data.how_7b.T, data.how_7a.T])
     M_max = data.M_max
     stats = _row_stats(vals, codes)
+    mats, hows = _stacked_matrices(vals, M_max, Ms), _stacked_matrices(codes, M_max, Ms)
     out = []
-    for Mp, st in zip(Ms, _proof_stats(stats[:M_max], stats[M_max:], Ms), strict=True):
-        a = M_max + Mp - 1
-        mat = np.concatenate([vals[:Mp], vals[a : a + 1]])
-        how = np.concatenate([codes[:Mp], codes[a : a + 1]])
+    cand_stats = _proof_stats(stats[:M_max], stats[M_max:], Ms)
+    for i, (Mp, st) in enumerate(zip(Ms, cand_stats, strict=True)):
+        mat, how = mats[i, : Mp + 1], hows[i, : Mp + 1]
         cand = Candidate(Mp, mat, how, _proof_labels(Mp, N), _proof_describe(Mp, N), stats=st)
-        cand.row_tops = [s[2] for s in stats[:Mp]] + [stats[a][2]]
+        cand.row_tops = [s[2] for s in stats[:Mp]] + [stats[M_max + Mp - 1][2]]
         out.append(cand)
+    return out
+
+
+def _stacked_matrices(rows: np.ndarray, M_max: int, Ms: Sequence[int]) -> np.ndarray:
+    """Every ``M'``'s matrix from the rows of :func:`proof_candidates`, in one array.
+
+    ``out[i, :M' + 1]`` (``M' = Ms[i]``, a contiguous block) is the (7b) rows ``0 .. M'-1``
+    followed by the (7a) row of ``M'``; the rows after it are not used.
+    """
+    out = np.empty((len(Ms), M_max + 1, rows.shape[1]), dtype=rows.dtype)
+    out[:, :M_max] = rows[None, :M_max]
+    M = np.asarray(Ms)
+    out[np.arange(len(Ms)), M] = rows[M_max + M - 1]
     return out
 
 

@@ -405,3 +405,18 @@ def kept_controllers(controller) -> dict | None:
         except AttributeError:  # no instance dict (slots): build tails anew each time
             return None
     return cache
+
+
+def kept_value(controller, key, build):
+    """``build()`` kept on ``controller`` under ``key`` (see :func:`kept_controllers`).
+
+    For what depends on the controller's problem alone (its admissible horizons, the scope of
+    its certificates); where nothing can be kept, ``build()`` each time.
+    """
+    cache = kept_controllers(controller)
+    if cache is None:
+        return build()
+    out = cache.get(key)
+    if out is None:
+        out = cache[key] = build()
+    return out
