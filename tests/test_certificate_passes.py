@@ -170,6 +170,11 @@ def test_proof_step_alphas_are_per_step_alpha(seed, T, M_max):
         # the row minimum is the per-step form's alpha: NaN where a step is NaN
         want = math.nan if np.isnan(steps).any() else float(steps.min())
         assert low == want or (math.isnan(low) and math.isnan(want))
+    # admissible horizons with gaps (the gathered columns) give the same rows
+    some = Ms[::2]
+    np.testing.assert_array_equal(
+        proof_step_alpha_matrix(loop, p7b, p7a, some), np.array(got)[[m - 1 for m in some]]
+    )
 
 
 @settings(max_examples=80, deadline=None)

@@ -234,23 +234,32 @@ class RatioEvaluator:
         self, is_7a: np.ndarray, ns: np.ndarray, Xs: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`ratio` of entries below the tolerance at the rows ``Xs`` (both conditions)."""
-        vals = np.full(Xs.shape[0], np.nan)
-        codes = np.full(Xs.shape[0], UNCOVERED, dtype=np.int8)
         zero = ~row_any(Xs - self.tails.x_s)
-        vals[zero], codes[zero] = 0.0, TRIVIAL
-        rest = np.flatnonzero(~zero)
-        if not rest.size:
+        if zero.any():  # the target itself: trivial; the closed form for the others
+            vals = np.full(Xs.shape[0], np.nan)
+            codes = np.full(Xs.shape[0], UNCOVERED, dtype=np.int8)
+            vals[zero], codes[zero] = 0.0, TRIVIAL
+            rest = np.flatnonzero(~zero)
+            if rest.size:
+                vals[rest], codes[rest] = self._closed_forms(is_7a[rest], ns[rest], Xs[rest])
             return vals, codes
-        Xr, nr, ar = Xs[rest], ns[rest], is_7a[rest]
+        return self._closed_forms(is_7a, ns, Xs)
+
+    def _closed_forms(self, ar: np.ndarray, nr: np.ndarray, Xr: np.ndarray) -> tuple:
+        """The closed form at rows ``Xr`` (none the target) where it is exact, else uncovered."""
         # (7b) needs the n-step tail's optimum unconstrained at x, (7a) the n- and (n+1)-step's:
         # the shortcut decides the rows of both passes at once, the exact test stays per pass
-        tail, K = self.ev.tail, rest.size
+        tail, K = self.ev.tail, Xr.shape[0]
         X7a = Xr[ar]
         sure = self.tails.sure_where(tail, np.concatenate([nr, nr[ar] + 1]), np.vstack([Xr, X7a]))
         feas = self.tails.feasible_where(tail, nr, Xr, sure[:K])
         if X7a.shape[0]:
             feas[ar] &= self.tails.feasible_where(tail, nr[ar] + 1, X7a, sure[K:])
+        if feas.all():
+            return self.tails.ratios_where(ar, nr, Xr) - 1.0, np.full(K, CLOSED_FORM, np.int8)
+        vals = np.full(K, np.nan)
+        codes = np.full(K, UNCOVERED, dtype=np.int8)
         if feas.any():
-            vals[rest[feas]] = self.tails.ratios_where(ar[feas], nr[feas], Xr[feas]) - 1.0
-            codes[rest[feas]] = CLOSED_FORM
+            vals[feas] = self.tails.ratios_where(ar[feas], nr[feas], Xr[feas]) - 1.0
+            codes[feas] = CLOSED_FORM
         return vals, codes

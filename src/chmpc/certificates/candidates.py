@@ -191,11 +191,11 @@ def _row_stats(vals: np.ndarray, how: np.ndarray) -> list[tuple]:
     """Per row: ``(uncovered, failed, largest usable entry or None, its first column)``."""
     nan = np.isnan(vals)
     usable = np.where(nan, -np.inf, vals)
-    arg = np.argmax(usable, axis=1).tolist()
-    top = usable[np.arange(vals.shape[0]), arg].tolist()
-    has = (~nan).any(axis=1).tolist()
-    unc = np.count_nonzero(how == UNCOVERED, axis=1).tolist()
-    fail = np.count_nonzero(how == FAILED, axis=1).tolist()
+    arg = usable.argmax(axis=1).tolist()
+    top = usable.max(axis=1).tolist()  # the entry at arg: a maximum is exact
+    has = (~nan.all(axis=1)).tolist()
+    unc = (how == UNCOVERED).sum(axis=1).tolist()
+    fail = (how == FAILED).sum(axis=1).tolist()
     return [
         (u, f, t if h else None, a) for u, f, t, h, a in zip(unc, fail, top, has, arg, strict=True)
     ]

@@ -128,9 +128,12 @@ def proof_step_alpha_matrix(loop_7b, pred_7b, pred_7a, Ms) -> np.ndarray:
     top = np.maximum(np.asarray(loop_7b, dtype=float), 0.0)
     T, J = pred_7b.shape
     b = np.maximum(pred_7b, 0.0)
-    cols = np.asarray(Ms, dtype=int) - 1
+    Ms = tuple(Ms)
+    # the columns of the M' (a slice, a view, where they are 1 .. M'_max as usual)
+    cols = slice(0, len(Ms)) if Ms == tuple(range(1, len(Ms) + 1)) else np.asarray(Ms) - 1
     top_ = top[:, None]
-    a = np.maximum(pred_7a[:, cols], 0.0)
+    p7a = pred_7a[:, cols]
+    a = np.maximum(p7a, 0.0)
     chain = np.ones((T, J + 1))
     with np.errstate(invalid="ignore", divide="ignore"):
         f = np.where(np.isinf(b), 1.0, b / (1.0 + b))
@@ -142,7 +145,7 @@ def proof_step_alpha_matrix(loop_7b, pred_7b, pred_7a, Ms) -> np.ndarray:
     prod = np.where((top_ == 0) | (a == 0), 0.0, prod)
     margin = VALUE_RTOL * (1.0 + top_)
     alpha = np.where(np.isfinite(prod) & np.isfinite(margin), 1.0 - prod - margin, -np.inf)
-    alpha[nan_run[:, cols] | np.isnan(pred_7a[:, cols])] = np.nan
+    alpha[nan_run[:, cols] | np.isnan(p7a)] = np.nan
     return np.ascontiguousarray(alpha.T)
 
 
