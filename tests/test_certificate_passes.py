@@ -227,21 +227,32 @@ def test_quad_forms_are_einsums(seed, n, m, many):
     A[rng.random(A.shape) < 0.1] = rng.choice([0.0, -0.0])
     B = rng.normal(size=(K, m)) * 10.0 ** rng.uniform(-3, 3, size=(K, 1))
     W = rng.normal(size=(n, m))
+    W[rng.random(W.shape) < 0.4] = 0.0  # the zero weights the column form leaves out
+    if K and rng.random() < 0.2:  # a non-finite entry: einsum's NaN of inf * 0 stays
+        A[rng.integers(0, K), 0] = rng.choice([np.inf, np.nan])
     got, want = quad_forms(A, W, B), np.einsum("ki,ij,kj->k", A, W, B)
     np.testing.assert_array_equal(got, want)
     assert (np.signbit(got) == np.signbit(want)).all()
 
 
-@pytest.mark.parametrize("scenario", ["paper", "paper-certificate"])
+@pytest.mark.parametrize("scenario", ["paper", "paper-certificate", "tracking", "paper-terminal"])
 def test_prediction_stage_costs_are_the_costs(scenario):
     """The proof set's stage costs along predictions are the cost's stage_many, to the bit."""
-    cost = load_scenario(scenario).controller(20, 5, "daqp").problem.cost
+    prob = load_scenario(scenario).controller(20, 5, "daqp").problem
+    cost = stage_cost_of(prob)
     rng = np.random.default_rng(5)
+    n, m = cost.Q.shape[0], cost.R.shape[0]
     for K in (3, 40, 400):
-        Z = rng.normal(size=(K, 19, cost.Q.shape[0])) * 10.0 ** rng.uniform(-8, 1, size=(K, 1, 1))
-        W = rng.normal(size=(K, 19, cost.R.shape[0]))
-        want = cost.stage_many(Z.reshape(-1, Z.shape[2]), W.reshape(-1, W.shape[2]))
-        np.testing.assert_array_equal(_stage_costs(cost, Z, W), want.reshape(K, 19))
+        Z = rng.normal(size=(K, 19, n)) * 10.0 ** rng.uniform(-8, 1, size=(K, 1, 1))
+        W, Wp = rng.normal(size=(K, 19, m)), rng.normal(size=(K, 19, m))
+        flat = [Z.reshape(-1, n), W.reshape(-1, m)]
+        rates = getattr(cost, "S", None) is not None
+        if rates:
+            flat.append(Wp.reshape(-1, m))
+        want = cost.stage_many(*flat).reshape(K, 19)
+        got = _stage_costs(cost, Z, W, Wp if rates else None)
+        np.testing.assert_array_equal(got, want)
+        assert (np.signbit(got) == np.signbit(want)).all()
 
 
 @pytest.mark.parametrize("name,N,M", [("paper-certificate", 12, 6), ("tracking", 10, 4)])
@@ -259,3 +270,17 @@ def test_kept_controller_analyses_other_loops_as_a_fresh_one(name, N, M):
     assert got[0] == fresh[0] and got[1] == fresh[1] and got[2] == got[0]
     assert got[0] != got[1]  # two loops the test can tell apart
     assert kept.__dict__["_tail_cache"]["certificate scope"] is not None
+
+
+def test_prediction_stage_costs_with_every_term():
+    """A stage cost with a cross weight, a rate weight and a target: stage_many's numbers."""
+    from chmpc.model.cost import StageCost
+
+    rng = np.random.default_rng(9)
+    n, m, K = 3, 2, 300
+    Q, R = np.diag(rng.uniform(0.5, 2.0, n)), np.eye(m) + 0.1
+    cost = StageCost(Q, R, rng.normal(size=(n, m)) * 0.1, np.diag([2.0, 0.5]), None,
+                     rng.normal(size=n), rng.normal(size=m))  # fmt: skip
+    Z, W, Wp = rng.normal(size=(K, 4, n)), rng.normal(size=(K, 4, m)), rng.normal(size=(K, 4, m))
+    want = cost.stage_many(Z.reshape(-1, n), W.reshape(-1, m), Wp.reshape(-1, m)).reshape(K, 4)
+    np.testing.assert_array_equal(_stage_costs(cost, Z, W, Wp), want)

@@ -34,7 +34,7 @@ from chmpc.certificates.rowwise import quad_forms
 from chmpc.certificates.value_functions import ValueFunctionEvaluator, stage_cost_of
 from chmpc.control.status import SolveStatus
 from chmpc.linear.controller import ConstraintHorizonMPC
-from chmpc.model.cost import QuadraticCost
+from chmpc.model.cost import QuadraticCost, StageCost
 
 __all__ = ["ProofSetData", "evaluate_proof_set"]
 
@@ -86,13 +86,29 @@ def _stage_costs(cost, Z: np.ndarray, W: np.ndarray, Wprev: np.ndarray | None = 
         flat = [Z.reshape(-1, Z.shape[-1]), W.reshape(-1, W.shape[-1])]
         if Wprev is not None:
             flat.append(Wprev.reshape(-1, Wprev.shape[-1]))
-        if type(cost) is QuadraticCost:  # its stage_many, x'Qx + u'Ru, in the column form
-            X, U = flat
-            return (quad_forms(X, cost.Q, X) + quad_forms(U, cost.R, U)).reshape(shape)
-        return cost.stage_many(*flat).reshape(shape)
+        return _stage_many(cost, *flat).reshape(shape)
     out = np.empty(Z.shape[:-1])
     for idx in np.ndindex(*Z.shape[:-1]):
         out[idx] = cost.stage(Z[idx], W[idx])
+    return out
+
+
+def _stage_many(cost, X: np.ndarray, U: np.ndarray, U_prev: np.ndarray | None = None):
+    """``cost.stage_many(X, U, U_prev)``, its formula with the forms of :func:`quad_forms`.
+
+    For :class:`QuadraticCost` and :class:`StageCost` (the same numbers: the tests hold both
+    against their ``stage_many`` to the bit); any other cost through its own method.
+    """
+    kind = type(cost)
+    if kind is QuadraticCost:
+        return quad_forms(X, cost.Q, X) + quad_forms(U, cost.R, U)
+    if kind is not StageCost or (cost.S is not None and U_prev is None):
+        return cost.stage_many(X, U, U_prev) if U_prev is not None else cost.stage_many(X, U)
+    E, Wd = X - cost.x_s, U - cost.u_s
+    out = quad_forms(E, cost.Q, E) + 2.0 * quad_forms(E, cost.N, Wd) + quad_forms(Wd, cost.R, Wd)
+    if cost.S is not None:
+        dU = U - U_prev
+        out = out + quad_forms(dU, cost.S, dU)
     return out
 
 

@@ -36,19 +36,23 @@ COLUMN_FORM_ROWS = 64
 def quad_forms(A: np.ndarray, W: np.ndarray, B: np.ndarray) -> np.ndarray:
     """``np.einsum("ki,ij,kj->k", A, W, B)``: ``a_k' W b_k`` for the rows of ``A`` and ``B``.
 
-    With many rows and few terms the sum is formed as ``np.einsum`` forms it (the terms
-    ``(a_i W_ij) b_j`` added from 0 in the order ``i``, then ``j``) but one term at a time over
-    all rows: the same numbers (``tests/test_certificate_passes.py`` holds them to the bit).
+    With many rows and few nonzero weights the sum is formed as ``np.einsum`` forms it (the
+    terms ``(a_i W_ij) b_j`` added to 0 in the order ``i``, then ``j``), one term at a time
+    over all rows, and without the terms of a zero weight: for finite ``A`` and ``B`` those
+    are zeros, and adding a zero to the sum leaves it as it is (in round-to-nearest the sum,
+    started at +0, is never -0).  The same numbers: ``tests/test_certificate_passes.py``
+    holds both forms against ``np.einsum`` to the bit.
     """
-    K, n = A.shape
-    m = B.shape[1]
-    if K < COLUMN_FORM_ROWS * n * m:
+    K = A.shape[0]
+    rows, cols = np.nonzero(W)
+    if K < COLUMN_FORM_ROWS * max(rows.size, 1) or not (
+        np.isfinite(A).all() and np.isfinite(B).all()
+    ):
         return np.einsum("ki,ij,kj->k", A, W, B)
     AT, BT = np.ascontiguousarray(A.T), np.ascontiguousarray(B.T)
     out, term = np.zeros(K), np.empty(K)
-    for i in range(n):
-        for j in range(m):
-            np.multiply(AT[i], W[i, j], out=term)
-            term *= BT[j]
-            out += term
+    for i, j in zip(rows.tolist(), cols.tolist(), strict=True):
+        np.multiply(AT[i], W[i, j], out=term)
+        term *= BT[j]
+        out += term
     return out
