@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from chmpc.certificates.near_origin import UnconstrainedTails
-from chmpc.certificates.rowwise import row_any
+from chmpc.certificates.rowwise import row_abs_max, row_any
 from chmpc.certificates.value_functions import (
     ValueFunctionEvaluator,
     kept_controllers,
@@ -250,11 +250,13 @@ class RatioEvaluator:
         # (7b) needs the n-step tail's optimum unconstrained at x, (7a) the n- and (n+1)-step's:
         # the shortcut decides the rows of both passes at once, the exact test stays per pass
         tail, K = self.ev.tail, Xr.shape[0]
-        X7a = Xr[ar]
-        sure = self.tails.sure_where(tail, np.concatenate([nr, nr[ar] + 1]), np.vstack([Xr, X7a]))
+        n7a, xinf = nr[ar] + 1, row_abs_max(Xr)
+        sure = self.tails.sure_where(
+            tail, np.concatenate([nr, n7a]), None, np.concatenate([xinf, xinf[ar]])
+        )
         feas = self.tails.feasible_where(tail, nr, Xr, sure[:K])
-        if X7a.shape[0]:
-            feas[ar] &= self.tails.feasible_where(tail, nr[ar] + 1, X7a, sure[K:])
+        if n7a.size:
+            feas[ar] &= self.tails.feasible_where(tail, n7a, Xr[ar], sure[K:])
         if feas.all():
             return self.tails.ratios_where(ar, nr, Xr) - 1.0, np.full(K, CLOSED_FORM, np.int8)
         vals = np.full(K, np.nan)

@@ -174,23 +174,26 @@ class UnconstrainedTails:
         self._sure[id(controller)] = (controller, c)
         return c
 
-    def sure_where(self, tail_of, ns: np.ndarray, X: np.ndarray) -> np.ndarray:
+    def sure_where(
+        self, tail_of, ns: np.ndarray, X: np.ndarray | None, xinf: np.ndarray | None = None
+    ) -> np.ndarray:
         """Rows that :meth:`feasible_where` decides without a product: ``ns[k] = 0``, or near 0.
 
         ``|x|_inf c_n <= 1/2`` with the constant of :meth:`_sure_constant` of each row's
         horizon (kept per horizon and tail controller, so a kept controller's constants are
         not looked up again).  Each row is decided alone: the rows of several passes may be
-        decided in one call.
+        decided in one call.  ``xinf``: the rows' ``|x|_inf`` where the caller has them (then
+        ``X`` is not read).
         """
         ns = np.asarray(ns)
         ok = ns == 0
-        if not X.shape[0] or ok.all():
+        if not ns.shape[0] or ok.all():
             return ok
         present = np.zeros(max(len(self.P), int(ns.max()) + 1), dtype=bool)
         present[ns] = True
         present[0] = False
         consts = self._sure_constants(tail_of, np.flatnonzero(present).tolist())
-        xinf = row_abs_max(X)
+        xinf = row_abs_max(X) if xinf is None else xinf
         with np.errstate(invalid="ignore"):
             ok |= xinf * consts[ns] <= 0.5
         return ok

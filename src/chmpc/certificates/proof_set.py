@@ -228,7 +228,7 @@ def evaluate_proof_set(
     for k in np.flatnonzero(~ok).tolist():
         failures.append({"step": k, "what": f"V_{N - 1}(x({k + 1})) ({plans.status[k]})"})
     K = int(np.count_nonzero(ok))
-    Z = np.full((T, M_max, n_x), np.nan)
+    Z = np.full((T, M_max, n_x), np.nan) if K < T else None
     ent = _Entries(T, K, N, M_max, n_x)
     ent.put_loop(X[:T], values[:T], np.asarray(closed_loop.stage_costs, dtype=float)[:T])
     if K:
@@ -236,10 +236,15 @@ def evaluate_proof_set(
         # with rates, w_{j-1} of each predicted state (w_{-1} = u(k), the input before z_0)
         wprev = np.concatenate([U[:T][ok][:, None, :], ws[:, :-1]], axis=1) if rates else None
         stage, tail = _prediction_costs(stage_cost_of(prob), zs, ws, wprev)
-        Z[ok] = zs[:, :M_max]
+        if Z is None:  # every prediction solved (zs is this pass's own copy)
+            Z = zs[:, :M_max]
+        else:
+            Z[ok] = zs[:, :M_max]
         nums, n_solves = _numerators_7a(ev, zs, ws, values, np.flatnonzero(ok), M_max, failures)
         solves += n_solves
         ent.put_predictions(zs, stage, tail, nums)
+    if Z is None:  # T = 0
+        Z = np.full((T, M_max, n_x), np.nan)
     v, h = ratios.ratio_codes(*ent.arrays())
     return ProofSetData(
         T, M_max, *_unpacked(v, h, ok, T, K, M_max), Z, float(V_N_final), solves, failures
