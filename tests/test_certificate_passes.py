@@ -284,3 +284,34 @@ def test_prediction_stage_costs_with_every_term():
     Z, W, Wp = rng.normal(size=(K, 4, n)), rng.normal(size=(K, 4, m)), rng.normal(size=(K, 4, m))
     want = cost.stage_many(Z.reshape(-1, n), W.reshape(-1, m), Wp.reshape(-1, m)).reshape(K, 4)
     np.testing.assert_array_equal(_stage_costs(cost, Z, W, Wp), want)
+
+
+@pytest.mark.parametrize("kind", ["rates", "no closed form"])
+def test_ratio_codes_without_closed_forms_is_ratio_entry_by_entry(kind):
+    """With input rates (augmented) or no closed form: the entries ratio() gives, to the bit."""
+    if kind == "rates":
+        ev = ValueFunctionEvaluator(load_scenario("tracking").controller(10, 4, "daqp"))
+    else:
+        ev = _evaluator("paper-certificate")
+    ratios = RatioEvaluator(ev, 1e-6)
+    if kind == "no closed form":
+        ratios.tails = None  # what a nonlinear or non-condensed controller has
+    assert ratios.augmented == (kind == "rates")
+    rng = np.random.default_rng(4)
+    K, N = 200, ev.problem.N
+    X = _states(rng, ev.problem.n_x, K)
+    X[:6] = 0.0
+    is_7a = rng.random(K) < 0.5
+    ns = rng.integers(1, N, size=K)
+    den = 10.0 ** rng.uniform(-14, 1, size=K)
+    num = den * rng.uniform(0.5, 3.0, size=K)
+    num[9] = np.inf
+    vals, codes = ratios.ratio_codes(is_7a, ns, X, num, den)
+    seen = set()
+    for i in range(K):
+        v, how = ratios.ratio("7a" if is_7a[i] else "7b", int(ns[i]), X[i], num[i], den[i])
+        assert HOW[codes[i]] == how, i
+        assert vals[i] == v or (math.isnan(v) and math.isnan(vals[i])), i
+        seen.add(how)
+    want = {"solver", "uncovered", "failed"} | ({"trivial"} if kind != "rates" else set())
+    assert seen == want

@@ -221,13 +221,20 @@ class RatioEvaluator:
         small = np.flatnonzero(fin ^ big)  # big is a part of fin
         if not small.size:
             return vals, codes
-        if self.tails is None or one_by_one:
+        if one_by_one:
             for i in small:
                 kind = "7a" if is_7a[i] else "7b"
                 vals[i], how = self.ratio(kind, int(ns[i]), X[i], float(num[i]), float(den[i]))
                 codes[i] = HOW.index(how)
             return vals, codes
-        vals[small], codes[small] = self._near_target(is_7a[small], ns[small], X[small])
+        if self.augmented:  # every one uncovered, as ratio() finds it
+            codes[small] = UNCOVERED
+        elif self.tails is None:  # the origin trivial, the others uncovered (as ratio())
+            zero = ~row_any(X[small])
+            codes[small] = np.where(zero, TRIVIAL, UNCOVERED)
+            vals[small[zero]] = 0.0
+        else:
+            vals[small], codes[small] = self._near_target(is_7a[small], ns[small], X[small])
         return vals, codes
 
     def _near_target(
