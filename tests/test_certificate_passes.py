@@ -226,6 +226,8 @@ def test_quad_forms_are_einsums(seed, n, m, many):
     A = rng.normal(size=(K, n)) * 10.0 ** rng.uniform(-9, 9, size=(K, 1))
     A[rng.random(A.shape) < 0.1] = rng.choice([0.0, -0.0])
     B = rng.normal(size=(K, m)) * 10.0 ** rng.uniform(-3, 3, size=(K, 1))
+    if n == m and rng.random() < 0.5:
+        B = A  # a form of one array (x'Qx), transposed once
     W = rng.normal(size=(n, m))
     W[rng.random(W.shape) < 0.4] = 0.0  # the zero weights the column form leaves out
     if K and rng.random() < 0.2:  # a non-finite entry: einsum's NaN of inf * 0 stays

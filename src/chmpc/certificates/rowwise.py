@@ -43,13 +43,14 @@ def quad_forms(A: np.ndarray, W: np.ndarray, B: np.ndarray) -> np.ndarray:
     started at +0, is never -0).  The same numbers: ``tests/test_certificate_passes.py``
     holds both forms against ``np.einsum`` to the bit.
     """
-    K = A.shape[0]
+    K, same = A.shape[0], B is A
     rows, cols = np.nonzero(W)
     if K < COLUMN_FORM_ROWS * max(rows.size, 1) or not (
-        np.isfinite(A).all() and np.isfinite(B).all()
+        np.isfinite(A).all() and (same or np.isfinite(B).all())
     ):
         return np.einsum("ki,ij,kj->k", A, W, B)
-    AT, BT = np.ascontiguousarray(A.T), np.ascontiguousarray(B.T)
+    AT = np.ascontiguousarray(A.T)
+    BT = AT if same else np.ascontiguousarray(B.T)
     out, term = np.zeros(K), np.empty(K)
     for i, j in zip(rows.tolist(), cols.tolist(), strict=True):
         np.multiply(AT[i], W[i, j], out=term)
