@@ -221,13 +221,14 @@ def evaluate_proof_set(
     failures: list[dict] = []
     # V_N(x(T)): the last successor's value (7a with M' = 1 at the last step, a posteriori)
     V_N_final = _final_value(ev, X, U, T, rates, failures)
-    values = np.append(np.asarray(closed_loop.values, dtype=float)[:T], V_N_final)
+    values = np.empty(T + 1)  # V_N(x(0)) .. V_N(x(T))
+    values[:T], values[T] = np.asarray(closed_loop.values, dtype=float)[:T], V_N_final
     plans = _predictions(ev, X, U, T, rates)  # the (N-1)-step predictions from x(1) .. x(T)
     solves = (1 + T) if T else 0
     ok = np.array([s is _OPTIMAL for s in plans.status], dtype=bool) if T else np.zeros(0, bool)
-    for k in np.flatnonzero(~ok).tolist():
-        failures.append({"step": k, "what": f"V_{N - 1}(x({k + 1})) ({plans.status[k]})"})
     K = int(np.count_nonzero(ok))
+    for k in np.flatnonzero(~ok).tolist() if K < T else ():
+        failures.append({"step": k, "what": f"V_{N - 1}(x({k + 1})) ({plans.status[k]})"})
     Z = np.full((T, M_max, n_x), np.nan) if K < T else None
     ent = _Entries(T, K, N, M_max, n_x)
     ent.put_loop(X[:T], values[:T], np.asarray(closed_loop.stage_costs, dtype=float)[:T])
