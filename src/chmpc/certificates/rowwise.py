@@ -1,11 +1,11 @@
 """Exact reductions along the rows of tall, narrow arrays (many states of a few coordinates).
 
-NumPy reduces ``A.max(axis=1)`` of an array ``(K, n)`` with one inner loop per row, which costs
-about 50 ns a row when ``n`` is a few states: more than the whole pass for the few hundred rows
-of a certificate.  Reducing the transposed copy along its first axis runs ``n - 1`` elementwise
-passes over ``K`` entries instead.  Only reductions whose result does not depend on the order of
+NumPy reduces ``A.max(axis=1)`` of an array ``(K, n)`` with one inner loop per row, whose set-up
+costs far more than the arithmetic when ``n`` is a few states.  Reducing the transposed copy
+along its first axis runs ``n - 1`` elementwise passes over ``K`` entries instead (timings:
+``bench/README.md``, issue 22, item 2).  Only reductions whose result does not depend on the order of
 the operations are formed so (maximum, logical or); the quadratic forms of :func:`quad_forms`
-add their terms in the order `np.einsum` adds them.
+add their terms in the order ``np.einsum`` adds them.
 """
 
 from __future__ import annotations
