@@ -317,3 +317,16 @@ def test_ratio_codes_without_closed_forms_is_ratio_entry_by_entry(kind):
         seen.add(how)
     want = {"solver", "uncovered", "failed"} | ({"trivial"} if kind != "rates" else set())
     assert seen == want
+
+
+@settings(max_examples=60, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), K=st.integers(1, 30))
+def test_directions_are_the_normalised_states(seed, K):
+    """The closed form's directions: E / np.linalg.norm(E, axis=1), to the bit."""
+    rng = np.random.default_rng(seed)
+    tails = RatioEvaluator(_evaluator("paper-certificate"), 1e-10).tails
+    X = rng.normal(size=(K, tails.Q.shape[0])) * 10.0 ** rng.uniform(-12, 3, size=(K, 1))
+    E = X - tails.x_s
+    np.testing.assert_array_equal(
+        tails._directions(X), E / np.linalg.norm(E, axis=1, keepdims=True)
+    )
