@@ -17,6 +17,7 @@ state by state costs what :meth:`~ValueFunctionEvaluator.evaluate_many` costs.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable, Hashable
 from dataclasses import dataclass
 from typing import Any
 
@@ -407,7 +408,7 @@ def kept_controllers(controller) -> dict | None:
     return cache
 
 
-def kept_value(controller, key, build):
+def kept_value(controller, key: Hashable, build: Callable[[], Any]) -> Any:
     """``build()`` kept on ``controller`` under ``key`` (see :func:`kept_controllers`).
 
     For what depends on the controller's problem alone (its admissible horizons, the scope of
