@@ -27,11 +27,11 @@ from chmpc.certificates.certificate import Certificate
 from chmpc.certificates.loop_checks import OWN_LOOP_RTOL, check_loop, check_own_loop
 from chmpc.certificates.nominal import not_nominal_reason
 from chmpc.certificates.per_inequality import assemble as per_inequality_of
-from chmpc.certificates.per_inequality import proof_step_alphas
+from chmpc.certificates.per_inequality import proof_step_alpha_matrix
 from chmpc.certificates.proof_set import evaluate_proof_set
 from chmpc.certificates.sample_sets import evaluate_sample_set, predicted_states
 from chmpc.certificates.scope import certificate_scope, theorem1_horizons
-from chmpc.certificates.value_functions import ValueFunctionEvaluator
+from chmpc.certificates.value_functions import ValueFunctionEvaluator, kept_value
 from chmpc.errors import ConfigurationError
 from chmpc.linear.controller import ConstraintHorizonMPC
 from chmpc.model.problem import MPCProblem
@@ -137,22 +137,23 @@ def analyze(
     ratios = RatioEvaluator(ev, tol_abs)
     cands: list[Candidate] = []
     extra: dict[str, Any] = {}
-    V_N_final, tags, step_alphas = None, [], None
+    V_N_final, tags, step_alphas, step_minima = None, [], None, None
     if adm.applicable and T:
         if samples == "proof":
             data = evaluate_proof_set(ev, closed_loop, adm.M_max, ratios)
             solves += data.solves
             V_N_final = data.V_N_final
             cands = proof_candidates(data, adm.values, controller.N)
-            steps = proof_step_alphas(data.loop_7b, data.pred_7b, data.pred_7a, adm.values)
+            steps = proof_step_alpha_matrix(data.loop_7b, data.pred_7b, data.pred_7a, adm.values)
             step_alphas = dict(zip(adm.values, steps, strict=True))
+            step_minima = dict(zip(adm.values, steps.min(axis=1).tolist(), strict=True))
             extra["beta_argmax_set"] = "proof"
         else:
             res = evaluate_sample_set(controller, closed_loop, ev, ratios, adm.values, samples)
             cands, tags = res.cands, res.tags
             solves += res.solves
             extra.update(res.extra)
-    scope = certificate_scope(prob)
+    scope = kept_value(ev.controller, "certificate scope", lambda: certificate_scope(prob))
     if T and (a_posteriori or samples != "proof") and not scope.a_posteriori:
         if V_N_final is None:
             V_N_final = _final_value(ev, closed_loop)
@@ -169,7 +170,7 @@ def analyze(
             extra["bracket"] = optimality_bracket(ev, closed_loop)
             solves += extra["bracket"].solves
     cert = assemble_certificate(
-        ev, adm, cands, samples, tol_abs, solves, J, V0, M_eff, step_alphas, **extra
+        ev, adm, cands, samples, tol_abs, solves, J, V0, M_eff, step_alphas, step_minima, **extra
     )
     if samples == "predicted" and cert.beta_matrix.shape[1] > T:
         cert = _split_predicted(cert, T, extra["predicted_states"], tags)
@@ -189,7 +190,10 @@ def _checked_call(controller, closed_loop, denominator_tol, samples, M_eff):
     ev = ValueFunctionEvaluator(controller)
     # no M' where a feature is outside the theorem's hypotheses; with input rates the proof set
     # is evaluated on (x, u(-1)), the other sample sets are not
-    adm = theorem1_horizons(ev.problem, augmented=samples == "proof")
+    aug = samples == "proof"
+    adm = kept_value(
+        ev.controller, ("theorem1 horizons", aug), lambda: theorem1_horizons(ev.problem, aug)
+    )
     if M_eff is not None and not_nominal_reason(closed_loop) is None:
         M_eff = as_int("M_eff", M_eff, 1)
         if M_eff not in adm.values:

@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from chmpc.certificates.near_origin import UnconstrainedTails
+from chmpc.certificates.rowwise import row_abs_max, row_any
 from chmpc.certificates.value_functions import (
     ValueFunctionEvaluator,
     kept_controllers,
@@ -207,45 +208,67 @@ class RatioEvaluator:
         """
         num = np.asarray(num, dtype=float)
         den = np.asarray(den, dtype=float)
-        ns = np.broadcast_to(np.asarray(n), num.shape)
+        ns = n if getattr(n, "shape", None) == num.shape else np.broadcast_to(n, num.shape)
         vals = np.full(num.shape, np.nan)
-        codes = np.zeros(num.shape, dtype=np.int8)
+        codes = np.zeros(num.shape, dtype=np.int8)  # SOLVER
         fin = np.isfinite(num) & np.isfinite(den)
         big = fin & (den >= self.tol_abs) & (den > 0)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            vals[big] = num[big] / den[big] - 1.0
-        vals[~fin] = math.inf
-        codes[~fin] = FAILED
-        small = np.flatnonzero(fin & ~big)
+        np.divide(num, den, out=vals, where=big)  # num / den - 1 where big, NaN elsewhere
+        np.subtract(vals, 1.0, out=vals, where=big)
+        failed = ~fin
+        vals[failed] = math.inf
+        codes[failed] = FAILED
+        small = np.flatnonzero(fin ^ big)  # big is a part of fin
         if not small.size:
             return vals, codes
-        if self.tails is None or one_by_one:
+        if one_by_one:
             for i in small:
                 kind = "7a" if is_7a[i] else "7b"
                 vals[i], how = self.ratio(kind, int(ns[i]), X[i], float(num[i]), float(den[i]))
                 codes[i] = HOW.index(how)
             return vals, codes
-        vals[small], codes[small] = self._near_target(is_7a[small], ns[small], X[small])
+        if self.augmented:  # every one uncovered, as ratio() finds it
+            codes[small] = UNCOVERED
+        elif self.tails is None:  # the origin trivial, the others uncovered (as ratio())
+            zero = ~row_any(X[small])
+            codes[small] = np.where(zero, TRIVIAL, UNCOVERED)
+            vals[small[zero]] = 0.0
+        else:
+            vals[small], codes[small] = self._near_target(is_7a[small], ns[small], X[small])
         return vals, codes
 
     def _near_target(
         self, is_7a: np.ndarray, ns: np.ndarray, Xs: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
         """:meth:`ratio` of entries below the tolerance at the rows ``Xs`` (both conditions)."""
-        vals = np.full(Xs.shape[0], np.nan)
-        codes = np.full(Xs.shape[0], UNCOVERED, dtype=np.int8)
-        zero = ~(Xs - self.tails.x_s).any(axis=1)
-        vals[zero], codes[zero] = 0.0, TRIVIAL
-        rest = np.flatnonzero(~zero)
-        if not rest.size:
+        zero = ~row_any(Xs - self.tails.x_s)
+        if zero.any():  # the target itself: trivial; the closed form for the others
+            vals = np.full(Xs.shape[0], np.nan)
+            codes = np.full(Xs.shape[0], UNCOVERED, dtype=np.int8)
+            vals[zero], codes[zero] = 0.0, TRIVIAL
+            rest = np.flatnonzero(~zero)
+            if rest.size:
+                vals[rest], codes[rest] = self._closed_forms(is_7a[rest], ns[rest], Xs[rest])
             return vals, codes
-        Xr, nr, ar = Xs[rest], ns[rest], is_7a[rest]
-        # (7b) needs the n-step tail's optimum unconstrained at x, (7a) the n- and (n+1)-step's
-        tail = self.ev.tail
-        feas = self.tails.feasible_where(tail, nr, Xr)
-        if ar.any():
-            feas[ar] &= self.tails.feasible_where(tail, nr[ar] + 1, Xr[ar])
+        return self._closed_forms(is_7a, ns, Xs)
+
+    def _closed_forms(self, ar: np.ndarray, nr: np.ndarray, Xr: np.ndarray) -> tuple:
+        """The closed form at rows ``Xr`` (none the target) where it is exact, else uncovered."""
+        # (7b) needs the n-step tail's optimum unconstrained at x, (7a) the n- and (n+1)-step's:
+        # the shortcut decides the rows of both passes at once, the exact test stays per pass
+        tail, K = self.ev.tail, Xr.shape[0]
+        n7a, xinf = nr[ar] + 1, row_abs_max(Xr)
+        sure = self.tails.sure_where(
+            tail, np.concatenate([nr, n7a]), None, np.concatenate([xinf, xinf[ar]])
+        )
+        feas = self.tails.feasible_where(tail, nr, Xr, sure[:K])
+        if n7a.size:
+            feas[ar] &= self.tails.feasible_where(tail, n7a, Xr[ar], sure[K:])
+        if feas.all():
+            return self.tails.ratios_where(ar, nr, Xr) - 1.0, np.full(K, CLOSED_FORM, np.int8)
+        vals = np.full(K, np.nan)
+        codes = np.full(K, UNCOVERED, dtype=np.int8)
         if feas.any():
-            vals[rest[feas]] = self.tails.ratios_where(ar[feas], nr[feas], Xr[feas]) - 1.0
-            codes[rest[feas]] = CLOSED_FORM
+            vals[feas] = self.tails.ratios_where(ar[feas], nr[feas], Xr[feas]) - 1.0
+            codes[feas] = CLOSED_FORM
         return vals, codes

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import math
 import weakref
+from collections.abc import Callable, Hashable
 from dataclasses import dataclass
 from typing import Any
 
@@ -430,3 +431,18 @@ def _take(tail, evaluator) -> bool:
         return False
     d["_held_by"] = weakref.ref(evaluator)
     return True
+
+
+def kept_value(controller, key: Hashable, build: Callable[[], Any]) -> Any:
+    """``build()`` kept on ``controller`` under ``key`` (see :func:`kept_controllers`).
+
+    For what depends on the controller's problem alone (its admissible horizons, the scope of
+    its certificates); where nothing can be kept, ``build()`` each time.
+    """
+    cache = kept_controllers(controller)
+    if cache is None:
+        return build()
+    out = cache.get(key)
+    if out is None:
+        out = cache[key] = build()
+    return out
