@@ -844,3 +844,26 @@ def test_an_interrupt_right_after_a_commit_counts_what_the_store_holds(tmp_path,
     with ResultStore.open_existing(db) as st:
         stored = st.count()
     assert stored == sum(calls) == 8 and ei.value.report.points_computed == stored
+
+
+def test_pool_workers_start_with_one_blas_thread(monkeypatch):
+    """The process pool's workers get one BLAS thread (unless the environment sets it), and
+    the parent's environment is left as it was."""
+    import os
+
+    from chmpc.studies.executors import BLAS_THREAD_VARIABLES, _ProcessExecutor
+
+    monkeypatch.delenv("OPENBLAS_NUM_THREADS", raising=False)
+    monkeypatch.delenv("OMP_NUM_THREADS", raising=False)
+    monkeypatch.setenv("MKL_NUM_THREADS", "3")  # set by the user: kept
+    before = {v: os.environ.get(v) for v in BLAS_THREAD_VARIABLES}
+    ex = _ProcessExecutor(1)
+    ex.start()
+    try:
+        seen = ex._pool.submit(os.getenv, "OPENBLAS_NUM_THREADS").result()
+        omp = ex._pool.submit(os.getenv, "OMP_NUM_THREADS").result()
+        mkl = ex._pool.submit(os.getenv, "MKL_NUM_THREADS").result()
+    finally:
+        ex.close()
+    assert (seen, omp, mkl) == ("1", "1", "3")
+    assert {v: os.environ.get(v) for v in BLAS_THREAD_VARIABLES} == before

@@ -39,6 +39,35 @@ def _sigint_ignored():
         signal.signal(signal.SIGINT, old)
 
 
+#: The thread counts of the BLAS / OpenMP libraries NumPy and SciPy may load.
+BLAS_THREAD_VARIABLES = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS")
+
+
+@contextlib.contextmanager
+def one_blas_thread():
+    """Processes spawned while the block runs start with one BLAS thread each.
+
+    The pool runs one worker per core and each worker's products are small (dense MPC QPs), so
+    a BLAS library's own threads only compete with the other workers for the cores: measured
+    on this project's 2-core machine under load, a 200 x 200 Cholesky took about 100 ms with
+    OpenBLAS's two threads against 0.16 ms with one (``bench/bench_tail_cache.py``); a
+    two-worker sweep (``bench/bench_sweep.py --quick --only pool``) took 3.8 s with one thread
+    per worker against 4.0 s with two on the quiet machine, and 3.7-3.9 s against 4.5-7.7 s
+    while other jobs ran.
+    A variable the environment already sets is left as it is (as Dask's workers do, whose
+    nanny sets the same variables to 1).  Spawned children copy the environment when they
+    start, so it is set only for the block and restored after it.
+    """
+    added = [v for v in BLAS_THREAD_VARIABLES if v not in os.environ]
+    for v in added:
+        os.environ[v] = "1"
+    try:
+        yield
+    finally:
+        for v in added:
+            os.environ.pop(v, None)
+
+
 def _worker_init(parent: int) -> None:
     """Process-pool worker set-up: leave Ctrl-C to the main process; exit if it dies."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
@@ -83,7 +112,7 @@ class _ProcessExecutor(_Executor):
         # Ctrl-C that reaches the whole process group while a worker is still importing does
         # not interrupt it there (with a traceback); the main process handles Ctrl-C.  (A
         # Ctrl-C within this short start is lost.)
-        with _sigint_ignored():
+        with _sigint_ignored(), one_blas_thread():
             self._pool = cf.ProcessPoolExecutor(
                 max_workers=self.workers,
                 mp_context=ctx,
