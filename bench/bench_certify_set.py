@@ -6,8 +6,8 @@ Reproduce (from the repository root)::
     python bench/bench_certify_set.py --K 200 --repeats 5 --json cs.json
 
 One recording run of ``certify_set(scenario, N, M, K, workers=1)`` logs every DAQP call it
-makes, in order, per backend (the solver's data vector of each solve, and each reset to a cold
-start).  Timed, in turns (one warm-up round discarded, garbage collector off):
+makes, in order, per backend (the solver's data vector of each solve, single or in a batch's
+loop, and each reset to a cold start).  Timed, in turns (one warm-up round discarded, garbage collector off):
 
 * ``certify_set``: the whole call (sampling, the sweep of one state certificate per sample in
   a fresh in-memory store, the estimate and the scenario's x0 loop);
@@ -46,6 +46,18 @@ def record(run):
     """Run ``run()`` logging the DAQP calls: ``[(backend, data or None for a reset)]``."""
     log: list = []
     orig_bind, orig_reset = DAQPBackend._bind_plain, DAQPBackend.reset
+    orig_rows = DAQPBackend.bind_rows
+
+    def rows(self):  # the batch loop: one logged solve per data row
+        inner = orig_rows(self)
+        if inner is None:
+            return None
+
+        def loop_logged(D, timed=True):
+            log.extend((self, d.copy()) for d in D)
+            return inner(D, timed)
+
+        return loop_logged
 
     def bind(self, data, z):
         inner = orig_bind(self, data, z)
@@ -60,11 +72,12 @@ def record(run):
         log.append((self, None))
         return orig_reset(self)
 
-    DAQPBackend._bind_plain, DAQPBackend.reset = bind, reset
+    DAQPBackend._bind_plain, DAQPBackend.reset, DAQPBackend.bind_rows = bind, reset, rows
     try:
         out = run()
     finally:
         DAQPBackend._bind_plain, DAQPBackend.reset = orig_bind, orig_reset
+        DAQPBackend.bind_rows = orig_rows
     return out, log
 
 
