@@ -246,6 +246,21 @@ def test_solve_many_equals_solve_state_by_state(paper_scenario, solver):
     assert _close(batch.u, [s.u for s in sols], tol)
 
 
+@pytest.mark.parametrize("solver", ["daqp", "qpmad"])
+def test_solve_many_untimed_gives_the_same_numbers(paper_scenario, solver):
+    """``timed=False`` leaves the clocks out (NaN times) and nothing else."""
+    states = paper_scenario.simulate(6, 3).states[:30]
+    a = ConstraintHorizonMPC.from_problem(paper_scenario.make_problem(6, 3), solver)
+    b = ConstraintHorizonMPC.from_problem(paper_scenario.make_problem(6, 3), solver)
+    timed, untimed = a.solve_many(states), b.solve_many(states, timed=False)
+    assert timed.status == untimed.status
+    np.testing.assert_array_equal(timed.value, untimed.value)
+    np.testing.assert_array_equal(timed.u, untimed.u)
+    np.testing.assert_array_equal(timed.iterations, untimed.iterations)
+    assert np.isfinite(timed.solve_time).all() and (timed.solve_time > 0).all()
+    assert np.isnan(untimed.solve_time).all()
+
+
 def test_solve_many_marks_failures_with_nan(paper_scenario):
     ctrl = paper_scenario.controller(6, 3, "daqp")
     far = np.array([[-0.8, 0.6, -0.45, 0.65], [5.0, -5.0, 3.0, -3.0]])  # the second: infeasible

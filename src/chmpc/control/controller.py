@@ -63,8 +63,12 @@ class MPCControllerBase:
             )
         return sol.u
 
-    def solve_many(self, states) -> SolveBatch:
+    def solve_many(self, states, *, timed: bool = True) -> SolveBatch:
         """Solve at each row of ``states`` (K, n) in order (warm starts follow that order).
+
+        ``timed`` is accepted for the signature every controller shares: one solve per state
+        here always records its time (the lean linear path leaves the clocks out with
+        ``timed=False``).
 
         Returns
         -------

@@ -70,7 +70,8 @@ class SolveBatch(NamedTuple):
         The first input at each state, NaN rows where the solve was not optimal.
     iterations : ndarray of int (K,)
     solve_time : ndarray (K,)
-        Wall time of each solver call in seconds.
+        Wall time of each solver call in seconds (NaN where ``solve_many(..., timed=False)``
+        left the clocks out).
     """
 
     status: tuple[SolveStatus, ...]

@@ -424,7 +424,7 @@ class SolveKernel:
         if self._run_rows is not None:
             codes, fvals, Z, iters, times = self._run_rows(Dd, timed)
         else:
-            codes, fvals, Z, iters, times = self._copy_rows(Dd)
+            codes, fvals, Z, iters, times = self._copy_rows(Dd, timed)
         if times is None:
             times = np.full(K, np.nan)
         ok = codes == 0
@@ -445,8 +445,12 @@ class SolveKernel:
             Z[~ok] = np.nan
         return codes, values, Z, iters, times
 
-    def _copy_rows(self, Dd: np.ndarray):
-        """The batch loop of a backend without ``bind_rows``: each row copied into ``data``."""
+    def _copy_rows(self, Dd: np.ndarray, timed: bool = True):
+        """The batch loop of a backend without ``bind_rows``: each row copied into ``data``.
+
+        ``times`` is ``None`` where ``timed`` is false (the clocks are cheap beside this loop's
+        copies; they are dropped, so that both loops answer alike).
+        """
         K = Dd.shape[0]
         Z = np.zeros((K, self.n_var))
         codes = np.zeros(K, dtype=np.int8)
@@ -465,7 +469,7 @@ class SolveKernel:
             else:
                 Z[k] = z
                 add_fval(0.0 if fval is None else fval)
-        return codes, np.array(fvals), Z, np.array(iters, dtype=int), np.array(times)
+        return codes, np.array(fvals), Z, np.array(iters, dtype=int), np.array(times) if timed else None
 
     def _solve_rows(self, X: np.ndarray, U_prev: np.ndarray):
         """:meth:`solve_many` with ``u(-1) = U_prev[k]`` at state ``k``, state by state.
