@@ -210,105 +210,120 @@ def bound_row(
     -------
     RowBound
     """
-    t0 = time.perf_counter()
-    ns = (n,) if kind == "7b" else (n, n + 1)
-    prog = programs[n]
-    solves0 = sum(p.solves for p in programs.values())
-    verts = _Vertices(values, ns, programs)
-    basis = _whitening(P, prog.n_x)
-    lo, hi = prog.box(level, basis)
-    cover = [np.linalg.solve(basis, S) for S in cover_box(lo, hi)]
-    if region is not None:
-        cover = _split_cover(cover, *region)
-    best = [-math.inf, None]
-    if eig_point is not None and math.isfinite(eig):
-        best[:] = [eig, np.asarray(eig_point, dtype=float)]
-    tiny = 1e-10 * level
-    failures = [0]
-    unbounded: list = [None]
-    probes: list = []  # maximisers of the simplices' programs: states worth sampling
-    inside = in_domain if in_domain is not None else (lambda x: True)
-    cap = level * (1 + SOLVE_RTOL) + prog.atol
+    search = _RowSearch(kind, n, level, programs, values, eig, eig_point, region, in_domain, P)
+    return search.run(rtol, max_simplices, batch)
 
-    def sample(idx: int) -> None:
+
+class _RowSearch:
+    """The state of one row's branch and bound (:func:`bound_row`), a method per step."""
+
+    def __init__(self, kind, n, level, programs, values, eig, eig_point, region, in_domain, P):
+        self.t0 = time.perf_counter()
+        self.kind, self.n, self.level, self.programs = kind, n, level, programs
+        self.ns = (n,) if kind == "7b" else (n, n + 1)
+        self.prog = prog = programs[n]
+        self.solves0 = sum(p.solves for p in programs.values())
+        self.verts = _Vertices(values, self.ns, programs)
+        basis = _whitening(P, prog.n_x)
+        lo, hi = prog.box(level, basis)
+        cover = [np.linalg.solve(basis, S) for S in cover_box(lo, hi)]
+        self.cover = _split_cover(cover, *region) if region is not None else cover
+        self.best: list = [-math.inf, None]
+        if eig_point is not None and math.isfinite(eig):
+            self.best[:] = [eig, np.asarray(eig_point, dtype=float)]
+        self.tiny = 1e-10 * level
+        self.failures = 0
+        self.unbounded = None  # a state of the domain where V_{n+1} is infeasible
+        self.probes: list = []  # maximisers of the simplices' programs: states worth sampling
+        self.inside = in_domain if in_domain is not None else (lambda x: True)
+        self.cap = level * (1 + SOLVE_RTOL) + prog.atol
+        self.eig_up = (eig + 1.0) * (1 + 1e-12) + 1e-12 - 1.0  # the eigenvalue's rounding, up
+        self.heap: list[tuple[float, int, np.ndarray]] = []
+        self.closed = -math.inf
+        self.count = 0
+        self.rtol = 1e-3
+
+    def sample(self, idx: int) -> None:
+        """The row's entry at vertex ``idx``: a lower bound of its supremum (kept if larger)."""
+        verts, n = self.verts, self.n
         Vn = verts.V[n][idx]
-        if not (np.isfinite(Vn) and Vn <= level) or not inside(verts.X[idx]):
+        if not (np.isfinite(Vn) and Vn <= self.level) or not self.inside(verts.X[idx]):
             return
-        if kind == "7b":
+        if self.kind == "7b":
             den, num = verts.stage[n][idx], Vn
         else:
             den, num = Vn, verts.V[n + 1][idx]
             if not np.isfinite(num):  # a state of the domain where V_{n+1} is infeasible
-                unbounded[0] = verts.X[idx]
+                self.unbounded = verts.X[idx]
                 return
-        if den > tiny and np.isfinite(num):
+        if den > self.tiny and np.isfinite(num):
             r = num / den - 1.0
-            if r > best[0]:
-                best[:] = [r, verts.X[idx]]
+            if r > self.best[0]:
+                self.best[:] = [r, verts.X[idx]]
 
-    eig_up = (eig + 1.0) * (1 + 1e-12) + 1e-12 - 1.0  # the eigenvalue's rounding, upwards
-
-    def bound(S: np.ndarray) -> tuple[float, bool]:
+    def bound(self, S: np.ndarray) -> tuple[float, bool]:
         """The bound over ``S`` and whether halving ``S`` can lower it (closed form: no)."""
+        verts = self.verts
         cols = verts.columns(S)
-        if all(verts.free[k][c] for k in ns for c in cols):
-            return eig_up, True
+        if all(verts.free[k][c] for k in self.ns for c in cols):
+            return self.eig_up, True
         try:
-            return _bound(S, cols), False
+            return self._bound(S, cols), False
         except ArithmeticError:  # a program the solver did not finish: no bound, halve it
-            failures[0] += 1
+            self.failures += 1
             return math.inf, False
 
-    def _bound(S: np.ndarray, cols: list[int]) -> float:
-        kkts = {k: [verts.kkt[k][c] for c in cols] for k in ns}
-        if all(same_region(kkts[k]) for k in ns):  # the explicit law on S: exact
+    def _bound(self, S: np.ndarray, cols: list[int]) -> float:
+        verts, n, programs, prog = self.verts, self.n, self.programs, self.prog
+        kkts = {k: [verts.kkt[k][c] for c in cols] for k in self.ns}
+        if all(same_region(kkts[k]) for k in self.ns):  # the explicit law on S: exact
             AV, Al = region_forms(programs[n], S, kkts[n])
-            num = region_forms(programs[n + 1], S, kkts[n + 1])[0] if kind == "7a" else AV
-            r = max_ratio_on_simplex(num, AV if kind == "7a" else Al)
+            num = region_forms(programs[n + 1], S, kkts[n + 1])[0] if self.kind == "7a" else AV
+            r = max_ratio_on_simplex(num, AV if self.kind == "7a" else Al)
             if math.isfinite(r):
                 return r * (1 + SOLVE_RTOL) + SOLVE_RTOL - 1.0
         Vn = np.array([verts.V[n][c] for c in cols])
-        if kind == "7b":
+        if self.kind == "7b":
             caps = Vn if np.isfinite(Vn).all() else None
             # V_n <= its vertex interpolation on S (convex), and <= c on the domain; never
             # clip the vertex values themselves: that interpolation would bound nothing
-            top = np.full(len(cols), cap) if caps is None else caps * (1 + SOLVE_RTOL) + prog.atol
-            r = prog.ratio_bound(S, top, "stage", caps, level, probe=probes, ceiling=cap)
+            top = (
+                np.full(len(cols), self.cap)
+                if caps is None
+                else caps * (1 + SOLVE_RTOL) + prog.atol
+            )
+            r = prog.ratio_bound(
+                S, top, "stage", caps, self.level, probe=self.probes, ceiling=self.cap
+            )
         else:
-            if prog.least_value(S) > cap:
+            if prog.least_value(S) > self.cap:
                 return -math.inf  # no state of S in the domain
             Vnum = np.array([verts.V[n + 1][c] for c in cols])
             if not np.isfinite(Vnum).all():  # S may hold states of D_n outside dom V_{n+1}
                 return math.inf
             top = Vnum * (1 + SOLVE_RTOL) + programs[n + 1].atol
-            r = prog.ratio_bound(S, top, "value", probe=probes)
+            r = prog.ratio_bound(S, top, "value", probe=self.probes)
         return r - 1.0 if math.isfinite(r) else r
 
-    verts.add([S[:, j] for S in cover for j in range(S.shape[1])])
-    for i in range(len(verts.X)):
-        sample(i)
-    heap: list[tuple[float, int, np.ndarray]] = []
-    closed = -math.inf
-    count = 0
+    def threshold(self) -> float:
+        """Bounds at most this are final: within ``rtol (1 + |best|)`` of the best entry."""
+        b = self.best[0] if math.isfinite(self.best[0]) else 0.0
+        return b + self.rtol * (1.0 + abs(b))
 
-    def threshold() -> float:
-        b = best[0] if math.isfinite(best[0]) else 0.0
-        return b + rtol * (1.0 + abs(b))
-
-    def place(S: np.ndarray, bu: tuple[float, bool]) -> None:
-        nonlocal closed, count
+    def place(self, S: np.ndarray, bu: tuple[float, bool]) -> None:
+        """Close ``S`` (its bound is final or below the threshold) or queue it for halving."""
         u, final = bu
-        count += 1
+        self.count += 1
         if u == -math.inf:
             return
-        if final or u <= threshold():
-            closed = max(closed, u)
+        if final or u <= self.threshold():
+            self.closed = max(self.closed, u)
         else:
-            heapq.heappush(heap, (-u, count, S))
+            heapq.heappush(self.heap, (-u, self.count, S))
 
-    for S in cover:
-        place(S, bound(S))
-    while unbounded[0] is None and heap and -heap[0][0] > threshold() and count < max_simplices:
+    def _halve(self, batch: int) -> None:
+        """Halve the ``batch`` simplices of largest bound; their midpoints solved in one batch."""
+        heap, verts = self.heap, self.verts
         todo = [heapq.heappop(heap)[2] for _ in range(min(batch, len(heap)))]
         halves, mids = [], []
         for S in todo:
@@ -316,41 +331,64 @@ def bound_row(
             halves += [a, b]
             mids.append(mid)
         before = len(verts.X)
-        verts.add(mids + probes)
-        probes.clear()
+        verts.add(mids + self.probes)
+        self.probes.clear()
         for i in range(before, len(verts.X)):
-            sample(i)
+            self.sample(i)
         for S in halves:
-            place(S, bound(S))
-    top = -heap[0][0] if heap else -math.inf
-    upper = max(closed, top) if unbounded[0] is None else math.inf
-    if upper == -math.inf:  # every simplex dropped: the domain has no state but the origin
-        upper = 0.0
-    notes = []
-    converged = upper <= threshold()
-    if unbounded[0] is not None:
-        notes.append(
-            f"V_{n + 1} is infeasible at x = {np.array2string(unbounded[0], precision=6)}, a state"
-            f" of the domain (V_{n} <= c there): the row is unbounded"
+            self.place(S, self.bound(S))
+
+    def run(self, rtol: float, max_simplices: int, batch: int) -> RowBound:
+        """The search until every open bound is within the threshold or the budget is spent."""
+        self.rtol = rtol
+        verts = self.verts
+        verts.add([S[:, j] for S in self.cover for j in range(S.shape[1])])
+        for i in range(len(verts.X)):
+            self.sample(i)
+        for S in self.cover:
+            self.place(S, self.bound(S))
+        heap = self.heap
+        while (
+            self.unbounded is None
+            and heap
+            and -heap[0][0] > self.threshold()
+            and self.count < max_simplices
+        ):
+            self._halve(batch)
+        return self._result(max_simplices)
+
+    def _result(self, max_simplices: int) -> RowBound:
+        heap, n, best = self.heap, self.n, self.best
+        top = -heap[0][0] if heap else -math.inf
+        upper = max(self.closed, top) if self.unbounded is None else math.inf
+        if upper == -math.inf:  # every simplex dropped: the domain has no state but the origin
+            upper = 0.0
+        notes = []
+        converged = upper <= self.threshold()
+        if self.unbounded is not None:
+            notes.append(
+                f"V_{n + 1} is infeasible at x = {np.array2string(self.unbounded, precision=6)},"
+                f" a state of the domain (V_{n} <= c there): the row is unbounded"
+            )
+        if self.failures:
+            notes.append(f"{self.failures} simplex programs failed in the solver (halved instead)")
+        if not converged:
+            notes.append(f"budget of {max_simplices} simplices spent with {len(heap)} open")
+        solves = sum(p.solves for p in self.programs.values()) - self.solves0
+        return RowBound(
+            self.kind,
+            n,
+            float(upper),
+            float(best[0]) if math.isfinite(best[0]) else math.nan,
+            best[1],
+            bool(converged),
+            self.count,
+            len(heap),
+            solves + len(self.verts.X) * len(self.ns),
+            time.perf_counter() - self.t0,
+            notes,
+            heap[0][2] if heap else None,
         )
-    if failures[0]:
-        notes.append(f"{failures[0]} simplex programs failed in the solver (halved instead)")
-    if not converged:
-        notes.append(f"budget of {max_simplices} simplices spent with {len(heap)} open")
-    return RowBound(
-        kind,
-        n,
-        float(upper),
-        float(best[0]) if math.isfinite(best[0]) else math.nan,
-        best[1],
-        bool(converged),
-        count,
-        len(heap),
-        sum(p.solves for p in programs.values()) - solves0 + len(verts.X) * len(ns),
-        time.perf_counter() - t0,
-        notes,
-        heap[0][2] if heap else None,
-    )
 
 
 def _split_cover(cover: list[np.ndarray], A: np.ndarray, b: np.ndarray) -> list[np.ndarray]:
