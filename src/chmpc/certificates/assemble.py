@@ -73,24 +73,7 @@ def assemble_certificate(
     if force_M is not None:
         best = next((c for c in cands if c.M == force_M), None)
     fields = _best_fields(best)
-    beta, alpha = fields["beta"], fields["alpha"]
-    hyp = {
-        "N >= 2": N >= 2,
-        "admissible M'": adm.applicable,
-        "values computed": best is not None and best.failed == 0,
-        "every needed entry checked": best is not None and best.uncovered == 0,
-        "beta found": beta is not None,
-        "alpha > 0": alpha is not None and alpha > 0,
-    }
-    applies = all(hyp.values())
-    reason = _reason(hyp, adm, best, beta, alpha)
-    bound = check = None
-    if applies and V0 is not None:
-        bound = V0 / alpha
-    elif applies:
-        reason = "no V_N(x(0)) (beta over states only: the bound from x is V_N(x) / alpha)"
-    if applies and J is not None and V0 is not None:
-        check = bool(alpha * J <= V0 + 1e-9 * (1.0 + abs(V0)))
+    hyp, applies, reason, bound, check = _verdict(N, adm, best, fields, J, V0)
     if "per_inequality" not in extra:
         refused = reason if (not hyp["N >= 2"] or not adm.applicable) else ""
         extra["per_inequality"] = per_inequality_of(
@@ -103,17 +86,7 @@ def assemble_certificate(
             step_alphas=step_alphas,
             step_minima=step_minima,
         )
-    candidates = [
-        {
-            "M": c.M,
-            "N_tilde": N - c.M,
-            "beta": c.beta,
-            "alpha": c.alpha,
-            "uncovered": c.uncovered,
-            "failed": c.failed,
-        }
-        for c in cands
-    ]
+    candidates = [_candidate_row(c, N) for c in cands]
     # the NLP path's certificates assume that IPOPT's local optima are global (summary marks them)
     extra["extras"] = {
         "nonlinear": not isinstance(ev.problem, MPCProblem),
@@ -140,6 +113,44 @@ def assemble_certificate(
         candidates=candidates,
         **extra,
     )
+
+
+def _verdict(N: int, adm, best: Candidate | None, fields: dict, J, V0):
+    """Theorem 1's hypotheses, whether it applies, why not, the bound and ``alpha J <= V_N``.
+
+    Returns ``(hypotheses, applies, reason, bound, check)``.
+    """
+    beta, alpha = fields["beta"], fields["alpha"]
+    hyp = {
+        "N >= 2": N >= 2,
+        "admissible M'": adm.applicable,
+        "values computed": best is not None and best.failed == 0,
+        "every needed entry checked": best is not None and best.uncovered == 0,
+        "beta found": beta is not None,
+        "alpha > 0": alpha is not None and alpha > 0,
+    }
+    applies = all(hyp.values())
+    reason = _reason(hyp, adm, best, beta, alpha)
+    bound = check = None
+    if applies and V0 is not None:
+        bound = V0 / alpha
+    elif applies:
+        reason = "no V_N(x(0)) (beta over states only: the bound from x is V_N(x) / alpha)"
+    if applies and J is not None and V0 is not None:
+        check = bool(alpha * J <= V0 + 1e-9 * (1.0 + abs(V0)))
+    return hyp, applies, reason, bound, check
+
+
+def _candidate_row(c: Candidate, N: int) -> dict[str, Any]:
+    """One row of :attr:`Certificate.candidates`."""
+    return {
+        "M": c.M,
+        "N_tilde": N - c.M,
+        "beta": c.beta,
+        "alpha": c.alpha,
+        "uncovered": c.uncovered,
+        "failed": c.failed,
+    }
 
 
 def _best_fields(best: Candidate | None) -> dict[str, Any]:
