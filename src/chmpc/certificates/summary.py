@@ -82,77 +82,102 @@ def certificate_table(cert: Any, nonlinear: bool = False) -> str:
     str
         The table, one line per certificate, with the notes under it.
     """
-    kind = "certificate" if cert.is_certificate else "estimate"
-    Mp = "-" if cert.M_eff is None else f"M' = {cert.M_eff}, Ñ' = {cert.N_tilde}"
-    rows = []
-    sharp = cert.per_inequality
-    if sharp is not None:
-        form = "per step" if sharp.form == "per step" else "per row of the matrix"
-        where = f"; smallest alpha_k at step {sharp.argmin}" if sharp.argmin is not None else ""
-        rows.append(
-            (
-                f"Theorem 1, one bound per inequality ({cert.samples} set, {kind})",
-                fmt(sharp.alpha, ".6g"),
-                fmt(sharp.bound, ".6g"),
-                _status(sharp.applies, sharp.is_certificate, sharp.alpha_J_le_VN, nonlinear),
-                f"({sharp.reason})"
-                if not sharp.applies
-                else f"constants {form}; M' = {sharp.M_eff}{where}",
-            )
+    rows = [
+        r
+        for r in (
+            _sharp_row(cert, nonlinear),
+            _theorem_row(cert, nonlinear),
+            _post_row(cert.a_posteriori, nonlinear),
+            _bracket_row(cert.bracket, nonlinear),
         )
-    thm_detail = (
+        if r is not None
+    ]
+    w = max(len(r[0]) for r in rows)
+    lines = _headline(cert, nonlinear)
+    lines.append(f"  {'':{w}s}  {'alpha':>9s}  {'bound on J':>11s}  {'status':15s}  detail")
+    lines += [f"  {a:{w}s}  {b:>9s}  {c:>11s}  {d:15s}  {e}" for a, b, c, d, e in rows]
+    return "\n".join(lines + _notes(cert, nonlinear)) + "\n"
+
+
+def _kind(cert: Any) -> str:
+    return "certificate" if cert.is_certificate else "estimate"
+
+
+def _sharp_row(cert: Any, nonlinear: bool) -> tuple | None:
+    """The row of Theorem 1 with one bound per inequality (``None`` without it)."""
+    sharp = cert.per_inequality
+    if sharp is None:
+        return None
+    form = "per step" if sharp.form == "per step" else "per row of the matrix"
+    where = f"; smallest alpha_k at step {sharp.argmin}" if sharp.argmin is not None else ""
+    return (
+        f"Theorem 1, one bound per inequality ({cert.samples} set, {_kind(cert)})",
+        fmt(sharp.alpha, ".6g"),
+        fmt(sharp.bound, ".6g"),
+        _status(sharp.applies, sharp.is_certificate, sharp.alpha_J_le_VN, nonlinear),
+        f"({sharp.reason})"
+        if not sharp.applies
+        else f"constants {form}; M' = {sharp.M_eff}{where}",
+    )
+
+
+def _theorem_row(cert: Any, nonlinear: bool) -> tuple:
+    """The row of Theorem 1 with the paper's one beta."""
+    Mp = "-" if cert.M_eff is None else f"M' = {cert.M_eff}, Ñ' = {cert.N_tilde}"
+    detail = (
         f"({cert.bound_reason})"
         if not cert.theorem_applies
         else f"beta = {fmt(cert.beta, '.6g')} at {_where(cert.beta_at)}; {Mp}"
     )
     if cert.theorem_applies and cert.alpha_J_le_VN is False:
-        thm_detail += "; alpha J > V_N(x0) on this loop: the estimate is wrong here"
-    rows.append(
-        (
-            f"Theorem 1, the paper's one beta ({cert.samples} set, {kind})",
-            fmt(cert.alpha, ".4g"),
-            fmt(cert.bound, ".6g"),
-            _status(cert.theorem_applies, cert.is_certificate, cert.alpha_J_le_VN, nonlinear),
-            thm_detail,
-        )
+        detail += "; alpha J > V_N(x0) on this loop: the estimate is wrong here"
+    return (
+        f"Theorem 1, the paper's one beta ({cert.samples} set, {_kind(cert)})",
+        fmt(cert.alpha, ".4g"),
+        fmt(cert.bound, ".6g"),
+        _status(cert.theorem_applies, cert.is_certificate, cert.alpha_J_le_VN, nonlinear),
+        detail,
     )
-    post = cert.a_posteriori
-    if post is not None:
-        rows.append(
-            (
-                "a posteriori alpha (certificate)",
-                fmt(post.alpha, ".6g"),
-                fmt(post.bound, ".6g"),
-                _status(post.applies, True, post.alpha_J_le_VN, nonlinear),
-                f"({post.reason})"
-                if not post.applies
-                else f"smallest decrease ratio at step {post.argmin}",
-            )
+
+
+def _post_row(post: Any, nonlinear: bool) -> tuple | None:
+    """The a-posteriori row (``None`` without it)."""
+    if post is None:
+        return None
+    return (
+        "a posteriori alpha (certificate)",
+        fmt(post.alpha, ".6g"),
+        fmt(post.bound, ".6g"),
+        _status(post.applies, True, post.alpha_J_le_VN, nonlinear),
+        f"({post.reason})" if not post.applies else f"smallest decrease ratio at step {post.argmin}",
+    )
+
+
+def _bracket_row(brk: Any, nonlinear: bool) -> tuple | None:
+    """The row of the bracket on the infinite-horizon optimum (``None`` without it)."""
+    if brk is None:
+        return None
+    if brk.applies:
+        detail = (
+            f"J / V_N^full(x0) = {fmt(brk.ratio, '.8g')} with V_N^full(x0) ="
+            f" {fmt(brk.V_full, '.6g')} <= V_inf(x0)"
         )
-    brk = cert.bracket
-    if brk is not None:
-        if brk.applies:
-            detail = (
-                f"J / V_N^full(x0) = {fmt(brk.ratio, '.8g')} with V_N^full(x0) ="
-                f" {fmt(brk.V_full, '.6g')} <= V_inf(x0)"
-            )
-            if brk.clipped is not None:
-                detail += f" (computed {brk.clipped:.10g} < 1 from the tail of J: shown as 1)"
-        else:
-            detail = f"({brk.reason})"
-        rows.append(
-            (
-                "bracket on the infinite-horizon optimum (certificate)",
-                "-",
-                "-",
-                _status(brk.applies, True, None, nonlinear),
-                detail,
-            )
-        )
-    w = max(len(r[0]) for r in rows)
-    lines = _headline(cert, nonlinear)
-    lines.append(f"  {'':{w}s}  {'alpha':>9s}  {'bound on J':>11s}  {'status':15s}  detail")
-    lines += [f"  {a:{w}s}  {b:>9s}  {c:>11s}  {d:15s}  {e}" for a, b, c, d, e in rows]
+        if brk.clipped is not None:
+            detail += f" (computed {brk.clipped:.10g} < 1 from the tail of J: shown as 1)"
+    else:
+        detail = f"({brk.reason})"
+    return (
+        "bracket on the infinite-horizon optimum (certificate)",
+        "-",
+        "-",
+        _status(brk.applies, True, None, nonlinear),
+        detail,
+    )
+
+
+def _notes(cert: Any, nonlinear: bool) -> list[str]:
+    """The lines under the table: the NLP caveat, the admissible M', excluded entries, beta."""
+    lines = []
     if nonlinear:
         lines.append(
             "  * NLP path: these certificates assume that the local optima IPOPT found are"
@@ -170,9 +195,10 @@ def certificate_table(cert: Any, nonlinear: bool = False) -> str:
         )
     if cert.beta_trajectory is not None and cert.samples != "trajectory":
         lines.append(
-            f"  beta over the closed-loop states only (the paper's estimate): {fmt(cert.beta_trajectory, '.6g')}"
+            "  beta over the closed-loop states only (the paper's estimate):"
+            f" {fmt(cert.beta_trajectory, '.6g')}"
         )
-    return "\n".join(lines) + "\n"
+    return lines
 
 
 def _where(at: dict | None) -> str:
