@@ -73,7 +73,6 @@ class SolveKernel:
     def __init__(self, qp: CondensedQP, backend: _CondensedBackend):
         prob = qp.problem
         n, m, nv = prob.n_x, prob.n_u, qp.n_var
-        A, B = prob.system.A, prob.system.B
         self.qp, self.backend = qp, backend
         self.n_x, self.n_u, self.n_var = n, m, nv
         lay = qp.layout
@@ -81,8 +80,8 @@ class SolveKernel:
         self.layout = lay
         # rho slot: a trajectory keeps one block more (the next step's last one)
         self._n_rho = nr = lay.n_rho + (lay.block if lay.rho_blocks > 1 else 0)
-        self._n_up = nup = lay.n_up
-        np_ = nr + 1 + n + nup  # the parameter vector in W order: [rho; 1; x; u_prev]
+        self._n_up = lay.n_up
+        np_ = nr + 1 + n + lay.n_up  # the parameter vector in W order: [rho; 1; x; u_prev]
         self._n_p = np_
         dmap = backend.data_map
         d = dmap.shape[0]
@@ -105,11 +104,40 @@ class SolveKernel:
         K1[:d] = self._columns(dmap)
         K1[d:] = Yrows
         self._K1 = np.ascontiguousarray(K1)
-        # [x+; L v; data(x+)] = SA @ [1; x; u]  (generally @ [rho; 1; x; u_prev; u])
+        self._v_len = v_len
+        self._SA = self._step_matrix(K1[:d])
+        chk = backend.check
+        self._check_rows(chk, K1)
+        self._loop_rows = np.empty((64, W.shape[0]))  # chmpc.linear.deferred's step rows
+        self._res = np.zeros(self._r)
+        self._res_loop = np.zeros(self._r + 2 * n)
+        self._box = (chk.has_box, chk.uniform, chk.hi, chk.lo)
+        # within |z| <= this every entry is inside the box's thresholds (the deferred check)
+        self._box_inner = min(float(np.min(chk.hi)), -float(np.max(chk.lo)))
+        self._box_tmp = np.zeros(nv)
+        self._bound = np.inf  # the divergence bound of the running loop (set by start)
+        self._run = backend.bind(self._data, self.U)
+        self._run_parts = backend.bind_parts(self._data, self.U)  # the same call, inline
+        self._run_rows = backend.bind_rows()  # the same call over the rows of a batch
+        self._check = self._make_check(self._C, self._res, loop=False)
+        self._check_loop = self._make_check(self._CL, self._res_loop, loop=True)
+        self.solve_at = self._make_solve_at()
+        # what a closed loop starts from (set by the controller before each loop)
+        self.loop_u_prev: np.ndarray | None = None
+        self.loop_reference = None  # callable(start, count) -> (count, p) rows of r
+
+    def _step_matrix(self, Kd: np.ndarray) -> np.ndarray:
+        """``SA`` with ``[x+; L v; data(x+)] = SA @ [1; x; u]`` (generally ``[rho; 1; x; u_prev; u]``).
+
+        ``Kd``: the data rows of ``K1`` (the data map over the W-order parameter vector).
+        """
+        prob, lay = self.qp.problem, self.layout
+        n, m, nr, np_, v_len = self.n_x, self.n_u, self._n_rho, self._n_p, self._v_len
+        nup, d = self._n_up, Kd.shape[0]
+        A, B = prob.system.A, prob.system.B
         SA = np.zeros((n + v_len + d, np_ + m))
         xs, us = slice(nr + 1, nr + 1 + n), slice(np_, np_ + m)
         SA[:n, xs], SA[:n, us] = A, B
-        Kd = K1[:d]
         if self.plain:
             Q, R, Nc = prob.weights  # the cost's Q, R themselves without output weights
             SA[n : 2 * n, xs], SA[2 * n : 2 * n + m, us] = Q, R
@@ -127,14 +155,20 @@ class SolveKernel:
             SA[out, :nr] = Kd[:, :nr]
         elif nr:  # a trajectory: block j + 1 of this step's slot is block j of the next
             SA[out, lay.block : nr] = Kd[:, : nr - lay.block]
-        self._SA = SA
-        self._v_len = v_len
-        # the check: scaled general rows, then 2n divergence rows (coefficients set per loop)
-        chk = backend.check
+        return SA
+
+    def _check_rows(self, chk, K1: np.ndarray) -> None:
+        """The check's matrices, from the backend's check ``chk``.
+
+        The scaled general rows ``_C`` over ``[1; x; u_prev; z]``, with ``2n`` divergence rows
+        ``_CL`` (their bound set per loop), and the batch's product ``_K1x`` = ``[K1; C_q]``
+        transposed (the residuals' part in the parameters).
+        """
+        n, nr, np_ = self.n_x, self._n_rho, self._n_p
         r = chk.C.shape[0]
         self._r = r
         self._C = np.ascontiguousarray(self._check_columns(chk.C))
-        self._Wc = W if nr == 0 else W[nr:]  # [1; x; u_prev; z]
+        self._Wc = self._W if nr == 0 else self._W[nr:]  # [1; x; u_prev; z]
         nc = self._Wc.shape[0]
         # divergence rows x_i - bound <= 0 and -x_i - bound <= 0 (the bound is set per loop)
         CL = np.zeros((r + 2 * n, nc))
@@ -143,27 +177,9 @@ class SolveKernel:
         CL[r + n :, 1 : 1 + n] = -np.eye(n)
         self._CL = CL
         self._c1 = float(np.abs(self._C).sum(axis=1).max(initial=0.0))  # largest row 1-norm
-        # a batch's product [data; Y x; Cq p]: the check's residuals in the parameters too
         Cp = np.zeros((r, np_))
         Cp[:, nr:] = self._C[:, : np_ - nr]
         self._K1x = np.ascontiguousarray(np.vstack([K1, Cp]).T)
-        self._loop_rows = np.empty((64, W.shape[0]))  # chmpc.linear.deferred's step rows
-        self._res = np.zeros(r)
-        self._res_loop = np.zeros(r + 2 * n)
-        self._box = (chk.has_box, chk.uniform, chk.hi, chk.lo)
-        # within |z| <= this every entry is inside the box's thresholds (the deferred check)
-        self._box_inner = min(float(np.min(chk.hi)), -float(np.max(chk.lo)))
-        self._box_tmp = np.zeros(nv)
-        self._bound = np.inf  # the divergence bound of the running loop (set by start)
-        self._run = backend.bind(self._data, self.U)
-        self._run_parts = backend.bind_parts(self._data, self.U)  # the same call, inline
-        self._run_rows = backend.bind_rows()  # the same call over the rows of a batch
-        self._check = self._make_check(self._C, self._res, loop=False)
-        self._check_loop = self._make_check(self._CL, self._res_loop, loop=True)
-        self.solve_at = self._make_solve_at()
-        # what a closed loop starts from (set by the controller before each loop)
-        self.loop_u_prev: np.ndarray | None = None
-        self.loop_reference = None  # callable(start, count) -> (count, p) rows of r
 
     # ------------------------------------------------------------------ parameter layout
     def _theta_columns(self) -> np.ndarray:
