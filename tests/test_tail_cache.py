@@ -26,11 +26,14 @@ from chmpc.certificates.analysis import analyze
 from chmpc.certificates.kept import (
     DEFAULT_BYTES,
     DEFAULT_SIZE,
+    DEFAULT_TAIL_BYTES,
+    DEFAULT_TAILS,
     clear_tail_cache,
     estimated_bytes,
     kept_set,
     set_tail_cache,
     tail_cache_info,
+    tail_slot,
 )
 from chmpc.certificates.value_functions import ValueFunctionEvaluator, kept_controllers
 from chmpc.errors import ConfigurationError
@@ -49,10 +52,10 @@ _spec.loader.exec_module(maker)
 @pytest.fixture(autouse=True)
 def _fresh_cache():
     """Each test starts with an empty cache, on, at the default bound, and leaves it so."""
-    set_tail_cache(True, DEFAULT_SIZE, DEFAULT_BYTES)
+    set_tail_cache(True, DEFAULT_SIZE, DEFAULT_BYTES, DEFAULT_TAILS, DEFAULT_TAIL_BYTES)
     clear_tail_cache()
     yield
-    set_tail_cache(True, DEFAULT_SIZE, DEFAULT_BYTES)
+    set_tail_cache(True, DEFAULT_SIZE, DEFAULT_BYTES, DEFAULT_TAILS, DEFAULT_TAIL_BYTES)
     clear_tail_cache()
 
 
@@ -137,9 +140,11 @@ def test_one_entry_moved_by_one_ulp_is_another_tail(seed, which, pick, up):
 @settings(max_examples=20, deadline=None)
 @given(seed=st.integers(0, 30), field=st.sampled_from(["N", "M", "solver", "options", "d"]))
 def test_any_other_datum_is_another_tail(seed, field):
+    """Another datum of the controller: another N-step tail (the tails by content see it too)."""
     clear_tail_cache()
     prob, _ = random_constrained_problem(seed)
-    first = _tail_of(prob, 1)
+    n = prob.N  # of (N + 1, M) the N-step tail has other horizons; of (N, M') it is (N, M')
+    first = _tail_of(prob, n)
     solver, options, other = "daqp", None, prob
     if field == "N":
         other = dataclasses.replace(prob, N=prob.N + 1)
@@ -155,7 +160,7 @@ def test_any_other_datum_is_another_tail(seed, field):
         other = dataclasses.replace(
             prob, constraints=dataclasses.replace(prob.constraints, barriers=bars)
         )
-    assert _tail_of(other, 1, solver, options) is not first
+    assert _tail_of(other, n, solver, options) is not first
 
 
 def test_fingerprint_refuses_what_is_not_plain_data():
@@ -306,7 +311,9 @@ def test_the_byte_bound_drops_the_least_recently_used():
     one = estimated_bytes(kept_controllers(ConstraintHorizonMPC.from_problem(probs[1], "daqp")))
     qp = tails[1].qp
     assert one >= qp.H.nbytes + qp.G.nbytes  # at least the tail's Hessian and rows
-    set_tail_cache(max_bytes=one)  # room for the second set, plus the newest
+    # room for the second set, plus the newest; one tail by content (the newest): a dropped
+    # kept set's tails are not found there either
+    set_tail_cache(max_bytes=one, tails=1)
     _tail_of(probs[2], 1)
     assert tail_cache_info().entries == 2
     assert _tail_of(probs[1], probs[1].N) is tails[1]  # kept
@@ -329,3 +336,202 @@ def test_bad_settings_name_the_problem(monkeypatch):
     assert not kept._env_enabled()
     monkeypatch.setenv("CHMPC_TAIL_CACHE", "1")
     assert kept._env_enabled()
+
+
+# ------------------------------------------------------------------------------------------
+# tails shared across parents: by the content of the tail problem (issue 22, item 2)
+# ------------------------------------------------------------------------------------------
+
+
+def _tail_horizon(N: int, M: int, n: int) -> int:
+    """The constraint horizon of the n-step tail of (N, M) (conventions note), from the theory."""
+    return max(0, M - (N - n))
+
+
+def _values(tail, X) -> bytes:
+    """The values, inputs and statuses of ``tail`` solving the rows of X from a cold start."""
+    tail.reset()
+    batch = tail.solve_many(X)
+    return batch.value.tobytes() + batch.u.tobytes() + repr(batch.status).encode()
+
+
+@pytest.mark.parametrize(("a", "b", "n"), [((20, 3), (19, 2), 15), ((20, 1), (20, 2), 5)])
+def test_equal_tails_of_other_parents_are_shared(certificate_case, a, b, n):
+    sc, loop, _ = certificate_case
+    assert _tail_horizon(*a, n) == _tail_horizon(*b, n)
+    first = ValueFunctionEvaluator(sc.controller(*a)).tail(n)
+    hits = tail_cache_info().tail_hits
+    ctrl = sc.controller(*b)
+    shared = ValueFunctionEvaluator(ctrl).tail(n)
+    assert shared is first and tail_cache_info().tail_hits == hits + 1
+    X = loop.states[: loop.T]
+    set_tail_cache(False)
+    assert _values(shared, X) == _values(ctrl.tail_controller(n), X)  # what b would build
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 30),
+    NA=st.integers(2, 8),
+    NB=st.integers(2, 8),
+    fa=st.floats(0, 1),
+    fb=st.floats(0, 1),
+    fn=st.floats(0, 1),
+)
+def test_a_tail_is_shared_exactly_when_the_tail_problems_agree(seed, NA, NB, fa, fb, fn):
+    clear_tail_cache()
+    prob, x0 = random_constrained_problem(seed)
+    MA, MB = round(fa * NA), round(fb * NB)
+    n = 1 + round(fn * (min(NA, NB) - 1))
+    A = dataclasses.replace(prob, N=NA, M=MA)
+    B = dataclasses.replace(prob, N=NB, M=MB)
+    ta, tb = _tail_of(A, n), _tail_of(B, n)
+    same = _tail_horizon(NA, MA, n) == _tail_horizon(NB, MB, n)
+    if ta is tb:  # sound: only the same tail problem
+        assert same and (n < min(NA, NB) or (NA == NB and MA == MB))
+    if same and n < min(NA, NB) or (NA == NB and MA == MB):
+        assert ta is tb  # and shared wherever it is the same (a parent's own problem, n = N,
+        # keeps its groups' horizons unresolved, so n = N of one parent only is not looked for)
+    X = np.vstack([x0, 0.5 * x0, -0.25 * x0])
+    built = ConstraintHorizonMPC.from_problem(B.tail(n), "daqp")  # b's tail built anew
+    assert _values(tb, X) == _values(built, X)
+
+
+@settings(max_examples=30, deadline=None)
+@given(
+    seed=st.integers(0, 30),
+    which=st.integers(0, len(ARRAYS) - 1),
+    pick=st.integers(0, 50),
+    up=st.booleans(),
+)
+def test_a_tail_one_ulp_away_in_another_parent_is_not_shared(seed, which, pick, up):
+    clear_tail_cache()
+    prob, _ = random_constrained_problem(seed)
+    path, diagonal = ARRAYS[which]
+    N, M, n = prob.N, prob.M, prob.N - 1  # (N + 1, M + 1) has the same n-step tail
+    longer = dataclasses.replace(prob, N=N + 1, M=M + 1)
+    first = _tail_of(prob, n)
+    assert _tail_of(_copy(longer), n) is first
+    moved = _tail_of(_perturbed(longer, path, diagonal, pick, up), n)
+    assert moved is not first
+    assert content_key(moved.problem) != content_key(first.problem)
+
+
+def test_a_tail_held_by_a_live_evaluator_of_another_parent_is_not_taken(certificate_case):
+    sc, loop, _ = certificate_case
+    X = loop.states[: loop.T]
+    set_tail_cache(False)  # the values of tails built anew
+    ref = ValueFunctionEvaluator(sc.controller(20, 3))
+    ref_first, ref_rest = (ref.evaluate_many(Y, (15,)).V for Y in (X[:5], X[5:]))
+    set_tail_cache(True)
+    ev1 = ValueFunctionEvaluator(sc.controller(20, 3))
+    ev2 = ValueFunctionEvaluator(sc.controller(19, 2))  # the same 15-step tail
+    t1 = ev1.tail(15)
+    first = ev1.evaluate_many(X[:5], (15,)).V
+    hits = tail_cache_info().tail_hits
+    t2 = ev2.tail(15)
+    assert tail_cache_info().tail_hits == hits + 1  # found, but held by ev1
+    assert t2 is not t1
+    ev2.evaluate_many(X[::-1], (15,))  # solves of ev2 in between
+    rest = ev1.evaluate_many(X[5:], (15,)).V
+    assert first.tobytes() == ref_first.tobytes()
+    assert rest.tobytes() == ref_rest.tobytes()
+    del ev1
+    # (19, 2) keeps its own in its kept set; a third parent finds t1, free now
+    assert ValueFunctionEvaluator(sc.controller(18, 1)).tail(15) is t1
+
+
+def test_a_grid_of_certificates_is_that_of_tails_built_anew(certificate_case):
+    """Certificates of (N, M) over a grid with shared tails equal those with the cache off."""
+    sc = certificate_case[0]
+    grid = [(N, M) for N in (10, 12) for M in range(1, N)]
+    loops = {g: simulate(sc.controller(*g), sc.x0, sc.max_steps, sc.tol) for g in grid}
+    set_tail_cache(False)
+    off = {g: analyze(sc.controller(*g), loops[g]) for g in grid}
+    set_tail_cache(True, size=1)  # one kept set: every parent's tails come by content
+    for g in grid:  # every shared tail warmed on other loops first
+        analyze(sc.controller(*g), simulate(sc.controller(*g), 0.6 * sc.x0, 200, sc.tol))
+    before = tail_cache_info()
+    for g in grid:
+        on = analyze(sc.controller(*g), loops[g])
+        assert on.to_dict() == off[g].to_dict(), g
+        assert _doc(on) == _doc(off[g]), g
+    after = tail_cache_info()
+    assert after.tail_misses == before.tail_misses  # every tail was a kept one, reset
+    assert after.tail_hits >= before.tail_hits + 5 * len(grid)
+
+
+def test_tails_by_content_keep_their_bounds(certificate_case):
+    sc = certificate_case[0]
+    set_tail_cache(tails=3)
+    misses = tail_cache_info().tail_misses
+    for n in range(1, 8):
+        _tail_of(sc.controller(12, 6).problem, n)
+    info = tail_cache_info()
+    assert info.tails == 3 and info.tail_entries == 3 and info.tail_misses == misses + 7
+    last = _tail_of(sc.controller(12, 6).problem, 7)  # the kept set has them all
+    clear_tail_cache()
+    set_tail_cache(tails=DEFAULT_TAILS, tail_bytes=1)  # room for the newest only
+    for n in (5, 6, 7):
+        _tail_of(sc.controller(12, 6).problem, n)
+    info = tail_cache_info()
+    assert info.tail_entries == 1 and info.tail_bytes == 1
+    set_tail_cache(size=1)
+    _tail_of(sc.controller(11, 5).problem, 1)  # the (12, 6) kept set is dropped
+    assert _tail_of(sc.controller(13, 7).problem, 7) is not last  # the same content, rebuilt
+    assert _tail_of(sc.controller(13, 7).problem, 7) is not None
+
+
+def test_tails_by_content_follow_the_switch_and_the_class(certificate_case):
+    sc = certificate_case[0]
+    set_tail_cache(False)
+    assert tail_slot(sc.controller(20, 3), 15) is None
+    a = ValueFunctionEvaluator(sc.controller(20, 3)).tail(15)
+    assert ValueFunctionEvaluator(sc.controller(19, 2)).tail(15) is not a
+    assert tail_cache_info().tail_entries == 0
+    set_tail_cache(True)
+
+    class Mine(ConstraintHorizonMPC):
+        pass
+
+    class Own(ConstraintHorizonMPC):
+        _tails_by_content = True
+
+        def tail_controller(self, n):  # builds its tails its own way: not shared by content
+            return super().tail_controller(n)
+
+    prob = sc.controller(20, 3).problem
+    assert tail_slot(Mine.from_problem(prob, "daqp"), 15) is None
+    assert tail_slot(Own.from_problem(prob, "daqp"), 15) is None
+    assert tail_slot(SweepController.from_problem(prob, "daqp"), 15) is not None
+    t = ValueFunctionEvaluator(ConstraintHorizonMPC.from_problem(prob, "daqp")).tail(15)
+    other = sc.controller(19, 2).problem
+    assert ValueFunctionEvaluator(SweepController.from_problem(other, "daqp")).tail(15) is t
+
+
+def test_bad_tail_bounds_name_the_problem(monkeypatch):
+    with pytest.raises(ConfigurationError, match="tails"):
+        set_tail_cache(tails=0)
+    with pytest.raises(ConfigurationError, match="tail_bytes"):
+        set_tail_cache(tail_bytes=2.5)
+    from chmpc.certificates import kept
+
+    monkeypatch.setenv("CHMPC_TAIL_CACHE_TAILS", "-3")
+    with pytest.raises(ConfigurationError, match="CHMPC_TAIL_CACHE_TAILS"):
+        kept._env_tails()
+    monkeypatch.setenv("CHMPC_TAIL_CACHE_TAIL_BYTES", "lots")
+    with pytest.raises(ConfigurationError, match="CHMPC_TAIL_CACHE_TAIL_BYTES"):
+        kept._env_tail_bytes()
+
+
+def test_a_tail_of_another_parent_starts_cold(certificate_case):
+    """Taken by content, a tail is reset: its first solve takes a new solver's iterations."""
+    sc, loop, _ = certificate_case
+    x = loop.states[0]
+    set_tail_cache(size=1)  # (19, 2) must not find the tail in a kept set of its own
+    warm = ValueFunctionEvaluator(sc.controller(20, 3)).tail(15)
+    first = warm.solve(x).iterations
+    assert warm.solve(x).iterations < first  # warm from x itself: the test can tell
+    again = ValueFunctionEvaluator(sc.controller(19, 2)).tail(15)
+    assert again is warm
+    assert again.solve(x).iterations == first

@@ -23,9 +23,24 @@ constrained problem are kept in a *kept set*, a dict per controller content:
   (:meth:`chmpc.certificates.ValueFunctionEvaluator.tail`), so results never depend on what
   was kept.
 
+Tails are also shared across *different* controllers: ``problem.tail(n)`` of ``(N, M)`` is the
+horizon-``n`` problem with state constraints on ``max(0, M - (N - n))`` steps, so the tails of
+every ``(N, M)`` with the same ``N - M`` (and every ``M <= N - n``) are the same problem.  On a
+miss in its kept set, :meth:`~chmpc.certificates.ValueFunctionEvaluator.tail` asks
+:func:`tail_slot` for the tail by the *tail problem's* content (the key of the tail problem,
+the solver, its options and ``u(-1)``), in a second LRU per thread of at most
+:data:`DEFAULT_TAILS` tail controllers and :data:`DEFAULT_TAIL_BYTES` estimated bytes, and
+keeps a tail it builds there too (:meth:`TailSlot.keep`).  The same rules hold: only
+plain-data problems of controllers that share by content and build their tails as
+``ConstraintHorizonMPC.tail_controller`` does, only tails of the exact class; a reused tail is
+reset and held by its evaluator, a held one is never handed to another live evaluator.  A
+tail can be in a kept set and in this LRU at once (the same object): the memory both hold is
+at most the sum of their bounds.
+
 Turn it off with ``set_tail_cache(False)`` or the environment variable
 ``CHMPC_TAIL_CACHE=0`` (then each controller keeps its own tails, the behaviour before);
-``CHMPC_TAIL_CACHE_SIZE`` and ``CHMPC_TAIL_CACHE_BYTES`` set the bounds.
+``CHMPC_TAIL_CACHE_SIZE`` and ``CHMPC_TAIL_CACHE_BYTES`` set the bounds of the kept sets,
+``CHMPC_TAIL_CACHE_TAILS`` and ``CHMPC_TAIL_CACHE_TAIL_BYTES`` those of the tails by content.
 """
 
 from __future__ import annotations
@@ -44,13 +59,17 @@ from chmpc.model.fingerprint import content_key
 __all__ = [
     "DEFAULT_BYTES",
     "DEFAULT_SIZE",
+    "DEFAULT_TAILS",
+    "DEFAULT_TAIL_BYTES",
     "KeptSet",
     "TailCacheInfo",
+    "TailSlot",
     "clear_tail_cache",
     "estimated_bytes",
     "kept_set",
     "set_tail_cache",
     "tail_cache_info",
+    "tail_slot",
 ]
 
 #: Kept sets per thread by default (one per distinct controller content).  What one set of
@@ -60,6 +79,13 @@ DEFAULT_SIZE = 32
 
 #: Estimated bytes of the kept sets of one thread, by default (:func:`estimated_bytes`).
 DEFAULT_BYTES = 256 * 2**20
+
+#: Tail controllers per thread kept by the content of their tail problem, by default (the
+#: reproduction's Fig. 2, N = 20, M = 1 .. 19, uses about 200 distinct tails).
+DEFAULT_TAILS = 512
+
+#: Estimated bytes of those tail controllers of one thread, by default.
+DEFAULT_TAIL_BYTES = 256 * 2**20
 
 #: :func:`estimated_bytes` counts the NumPy arrays a kept set reaches, times this: the solvers'
 #: own copies and the Python objects.
@@ -84,6 +110,14 @@ def _env_int(name: str, default: int) -> int:
     if value < 1:
         raise ConfigurationError(f"{name}: must be >= 1, got {value}")
     return value
+
+
+def _env_tails() -> int:
+    return _env_int("CHMPC_TAIL_CACHE_TAILS", DEFAULT_TAILS)
+
+
+def _env_tail_bytes() -> int:
+    return _env_int("CHMPC_TAIL_CACHE_TAIL_BYTES", DEFAULT_TAIL_BYTES)
 
 
 def _env_size() -> int:
@@ -145,6 +179,8 @@ class _State:
     enabled: bool | None = None  # None: read the environment on first use
     size: int | None = None
     max_bytes: int | None = None
+    tails: int | None = None
+    tail_bytes: int | None = None
     local = threading.local()
 
 
@@ -165,6 +201,13 @@ class TailCacheInfo:
         Their estimated bytes, as last measured (when a new set was made).
     hits, misses : int
         Look-ups of this thread that found a kept set / made a new one.
+    tails, tail_bytes : int
+        The bounds of the tails kept by the content of their tail problem (count, estimated
+        bytes).
+    tail_entries, tail_nbytes : int
+        Those tails held by this thread now, and their estimated bytes as last measured.
+    tail_hits, tail_misses : int
+        Look-ups by tail content (on a miss in a kept set) that found a tail / found none.
     """
 
     enabled: bool
@@ -174,6 +217,12 @@ class TailCacheInfo:
     nbytes: int
     hits: int
     misses: int
+    tails: int = DEFAULT_TAILS
+    tail_bytes: int = DEFAULT_TAIL_BYTES
+    tail_entries: int = 0
+    tail_nbytes: int = 0
+    tail_hits: int = 0
+    tail_misses: int = 0
 
 
 def _enabled() -> bool:
@@ -194,6 +243,18 @@ def _max_bytes() -> int:
     return _State.max_bytes
 
 
+def _tails_bound() -> int:
+    if _State.tails is None:
+        _State.tails = _env_tails()
+    return _State.tails
+
+
+def _tail_bytes_bound() -> int:
+    if _State.tail_bytes is None:
+        _State.tail_bytes = _env_tail_bytes()
+    return _State.tail_bytes
+
+
 def _sets() -> OrderedDict:
     loc = _State.local
     sets = getattr(loc, "sets", None)
@@ -203,8 +264,28 @@ def _sets() -> OrderedDict:
     return sets
 
 
+def _tails() -> OrderedDict:
+    """The tails by content of this thread: key -> [tail controller, estimated bytes or None]."""
+    loc = _State.local
+    tails = getattr(loc, "tails", None)
+    if tails is None:
+        tails = loc.tails = OrderedDict()
+        loc.tail_hits = loc.tail_misses = 0
+    return tails
+
+
+def _whole(name: str, value) -> int:
+    if isinstance(value, bool) or not isinstance(value, int | np.integer) or value < 1:
+        raise ConfigurationError(f"{name}: expected a whole number >= 1, got {value!r}")
+    return int(value)
+
+
 def set_tail_cache(
-    enabled: bool | None = None, size: int | None = None, max_bytes: int | None = None
+    enabled: bool | None = None,
+    size: int | None = None,
+    max_bytes: int | None = None,
+    tails: int | None = None,
+    tail_bytes: int | None = None,
 ) -> None:
     """Turn the shared kept sets on or off, or change their bounds (all threads).
 
@@ -220,6 +301,11 @@ def set_tail_cache(
         Estimated bytes of the kept sets per thread (>= 1, :func:`estimated_bytes`); the least
         recently used are dropped, when a new set is made, until the others fit (the newest
         is always kept).
+    tails : int, optional
+        Tail controllers per thread kept by the content of their tail problem (>= 1); the
+        least recently used beyond it are dropped when the next new tail is kept.
+    tail_bytes : int, optional
+        Their estimated bytes per thread (>= 1), enforced in the same way.
     """
     if enabled is not None:
         if not isinstance(enabled, bool | np.bool_):
@@ -228,30 +314,42 @@ def set_tail_cache(
         if not enabled:
             clear_tail_cache()
     if size is not None:
-        if isinstance(size, bool) or not isinstance(size, int | np.integer) or size < 1:
-            raise ConfigurationError(f"size: expected a whole number >= 1, got {size!r}")
-        _State.size = int(size)
+        _State.size = _whole("size", size)
     if max_bytes is not None:
-        if (
-            isinstance(max_bytes, bool)
-            or not isinstance(max_bytes, int | np.integer)
-            or max_bytes < 1
-        ):
-            raise ConfigurationError(f"max_bytes: expected a whole number >= 1, got {max_bytes!r}")
-        _State.max_bytes = int(max_bytes)
+        _State.max_bytes = _whole("max_bytes", max_bytes)
+    if tails is not None:
+        _State.tails = _whole("tails", tails)
+    if tail_bytes is not None:
+        _State.tail_bytes = _whole("tail_bytes", tail_bytes)
 
 
 def clear_tail_cache() -> None:
-    """Drop this thread's kept sets (controllers keep working; their tails are built anew)."""
+    """Drop this thread's kept sets and tails (controllers keep working; tails are built anew)."""
     _sets().clear()
+    _tails().clear()
 
 
 def tail_cache_info() -> TailCacheInfo:
-    """The bound, the entries and the hit counts of this thread's kept sets."""
-    sets = _sets()
+    """The bounds, the entries and the hit counts of this thread's kept sets and tails."""
+    sets, tails = _sets(), _tails()
     loc = _State.local
     nbytes = sum(k.nbytes or 0 for k in sets.values())
-    return TailCacheInfo(_enabled(), _size(), _max_bytes(), len(sets), nbytes, loc.hits, loc.misses)
+    tail_nbytes = sum(e[1] or 0 for e in tails.values())
+    return TailCacheInfo(
+        _enabled(),
+        _size(),
+        _max_bytes(),
+        len(sets),
+        nbytes,
+        loc.hits,
+        loc.misses,
+        _tails_bound(),
+        _tail_bytes_bound(),
+        len(tails),
+        tail_nbytes,
+        loc.tail_hits,
+        loc.tail_misses,
+    )
 
 
 def _controller_key(controller) -> bytes | None:
@@ -330,3 +428,89 @@ def kept_set(controller) -> dict | None:
         except AttributeError:  # no instance dict (slots): build tails anew each time
             return None
     return own
+
+
+class TailSlot:
+    """The place of one tail controller among this thread's tails by content (:func:`tail_slot`).
+
+    Attributes
+    ----------
+    key : bytes
+        The content key of the tail problem, the solver, its options and ``u(-1)``.
+    problem : MPCProblem
+        The tail problem (``controller.problem.tail(n)``).
+    tail : ConstraintHorizonMPC or None
+        The kept tail controller of that content, ``None`` if none is kept.  It may be held by
+        a live evaluator: the caller checks.
+    """
+
+    __slots__ = ("_controller", "key", "problem", "tail")
+
+    def __init__(self, controller, key: bytes, problem, tail):
+        self._controller = controller
+        self.key, self.problem, self.tail = key, problem, tail
+
+    def build(self) -> ConstraintHorizonMPC:
+        """A new tail controller: ``controller.tail_controller(n)``, from the tail problem built."""
+        c = self._controller
+        if self.problem is c.problem:  # n = N: the controller's own QP is shared
+            return c.tail_controller(c.problem.N)
+        return ConstraintHorizonMPC.from_problem(
+            self.problem, c.solver, c.solver_options, c.u_prev0
+        )
+
+    def keep(self, tail) -> None:
+        """Keep ``tail`` (built by :meth:`build`) under this slot's key, within the bounds."""
+        if type(tail) is not ConstraintHorizonMPC or not _enabled():
+            return
+        tails = _tails()
+        _make_tail_room(tails)
+        tails[self.key] = [tail, None]
+
+
+def _builds_plain_tails(controller) -> bool:
+    """Whether ``controller``'s tails are ``ConstraintHorizonMPC.from_problem`` of its tails."""
+    cls = type(controller)
+    return (
+        _shares_by_content(cls)
+        and getattr(cls, "tail_controller", None) is ConstraintHorizonMPC.tail_controller
+    )
+
+
+def tail_slot(controller, n: int) -> TailSlot | None:
+    """The ``n``-step tail of ``controller`` among this thread's tails kept by content.
+
+    ``None`` where tails are not shared by content: the cache is off, the controller is not a
+    ``ConstraintHorizonMPC`` that shares by content (or builds its tails its own way), or its
+    tail problem is not plain data.  Otherwise a :class:`TailSlot` with the kept tail, if any
+    (a hit makes it the most recently used).
+    """
+    if not _enabled() or not _builds_plain_tails(controller):
+        return None
+    problem = controller.problem.tail(n)
+    up = controller.u_prev0
+    key = content_key(
+        "ConstraintHorizonMPC.tail", problem, controller.solver, controller.solver_options, up
+    )
+    if key is None:
+        return None
+    tails, loc = _tails(), _State.local
+    entry = tails.get(key)
+    if entry is None:
+        loc.tail_misses += 1
+        return TailSlot(controller, key, problem, None)
+    loc.tail_hits += 1
+    tails.move_to_end(key)
+    return TailSlot(controller, key, problem, entry[0])
+
+
+def _make_tail_room(tails: OrderedDict) -> None:
+    """Drop the least recently used tails until one more fits both bounds."""
+    for entry in tails.values():
+        if entry[1] is None:
+            entry[1] = estimated_bytes({0: entry[0]})
+    size, budget = _tails_bound(), _tail_bytes_bound()
+    total = sum(e[1] for e in tails.values())
+    while tails and (len(tails) >= size or total > budget):
+        _, old = tails.popitem(last=False)
+        total -= old[1]

@@ -25,7 +25,7 @@ from typing import Any
 import numpy as np
 
 from chmpc._validation import as_float_array
-from chmpc.certificates.kept import kept_set
+from chmpc.certificates.kept import kept_set, tail_slot
 from chmpc.control.status import SolveStatus
 from chmpc.errors import ConfigurationError
 from chmpc.linear.controller import ConstraintHorizonMPC
@@ -240,27 +240,45 @@ class ValueFunctionEvaluator:
         Tail controllers are kept in the controller's kept set (:mod:`chmpc.certificates.kept`:
         shared by every equal controller of this thread, or kept on the controller itself), so
         that another evaluator (the next certificate of a sweep, of a fresh controller of the
-        same problem) does not build them again.  This evaluator resets a kept one on first
+        same problem) does not build them again.  On a miss there, a tail of equal *tail
+        problem* kept for another controller (``(20, 3)`` and ``(19, 2)`` have the same
+        15-step tail) is taken (:func:`~chmpc.certificates.kept.tail_slot`), and a tail built
+        here is kept for such controllers too.  This evaluator resets a kept one on first
         use, so that its solves start cold, exactly as with a freshly built controller, and
         holds it while it lives: an evaluator that asks for a tail another live evaluator holds
-        builds its own (not kept), so that neither moves the other's warm starts.
+        builds its own, so that neither moves the other's warm starts.
         """
         tail = self._tails.get(n)
         if tail is None:
-            if self._kept is _UNSET:  # looked up once per evaluator
-                self._kept = kept_controllers(self.controller)
-            cache = self._kept
-            tail = cache.get(n) if cache is not None else None
-            if tail is not None and not _take(tail, self):  # in use by a live evaluator
-                tail = self.controller.tail_controller(n)
-            elif tail is None:
-                tail = self.controller.tail_controller(n)
-                if cache is not None:
-                    cache[n] = tail
-                    _take(tail, self)
-            elif hasattr(tail, "reset"):
-                tail.reset()
-            self._tails[n] = tail
+            tail = self._tails[n] = self._kept_tail(n)
+        return tail
+
+    def _kept_tail(self, n: int):
+        """The tail ``n`` from the kept set, from the tails by content, or built (then kept)."""
+        if self._kept is _UNSET:  # looked up once per evaluator
+            self._kept = kept_controllers(self.controller)
+        cache = self._kept
+        if cache is None:
+            return self.controller.tail_controller(n)
+        tail = cache.get(n)
+        if tail is not None:
+            if not _take(tail, self):  # in use by a live evaluator: our own, not kept
+                return self.controller.tail_controller(n)
+            _reset(tail)
+            return tail
+        slot = tail_slot(self.controller, n)
+        if slot is not None and slot.tail is not None and _take(slot.tail, self):
+            tail = slot.tail  # the same tail problem, kept for another controller
+            _reset(tail)
+        elif slot is not None:  # none kept, or held by a live evaluator: build one
+            tail = slot.build()
+            if slot.tail is None:
+                slot.keep(tail)
+            _take(tail, self)
+        else:
+            tail = self.controller.tail_controller(n)
+            _take(tail, self)
+        cache[n] = tail
         return tail
 
     def _ns(self, ns) -> tuple[int, ...]:
@@ -417,6 +435,13 @@ def kept_controllers(controller) -> dict | None:
     thread; ``None`` where nothing can be kept.
     """
     return kept_set(controller)
+
+
+def _reset(tail) -> None:
+    """Give a kept tail the cold start of a new controller."""
+    reset = getattr(tail, "reset", None)
+    if reset is not None:
+        reset()
 
 
 def _take(tail, evaluator) -> bool:
