@@ -469,17 +469,18 @@ def test_tails_by_content_keep_their_bounds(certificate_case):
         _tail_of(sc.controller(12, 6).problem, n)
     info = tail_cache_info()
     assert info.tails == 3 and info.tail_entries == 3 and info.tail_misses == misses + 7
-    last = _tail_of(sc.controller(12, 6).problem, 7)  # the kept set has them all
     clear_tail_cache()
-    set_tail_cache(tails=DEFAULT_TAILS, tail_bytes=1)  # room for the newest only
-    for n in (5, 6, 7):
-        _tail_of(sc.controller(12, 6).problem, n)
+    set_tail_cache(tails=DEFAULT_TAILS, tail_bytes=1, size=1)  # room for the newest only
+    first = _tail_of(sc.controller(12, 6).problem, 5)
+    # a tail counts once its kept set is measured: when the next kept set is made
+    for N in (13, 14, 15):
+        _tail_of(sc.controller(N, N - 6).problem, 1)
     info = tail_cache_info()
-    assert info.tail_entries == 1 and info.tail_bytes == 1
-    set_tail_cache(size=1)
-    _tail_of(sc.controller(11, 5).problem, 1)  # the (12, 6) kept set is dropped
-    assert _tail_of(sc.controller(13, 7).problem, 7) is not last  # the same content, rebuilt
-    assert _tail_of(sc.controller(13, 7).problem, 7) is not None
+    assert info.tail_bytes == 1 and info.tail_entries <= 2  # the newest, not yet measured
+    assert _tail_of(sc.controller(13, 7).problem, 5) is not first  # the same content, rebuilt
+    set_tail_cache(tail_bytes=DEFAULT_TAIL_BYTES)
+    again = _tail_of(sc.controller(14, 8).problem, 5)
+    assert _tail_of(sc.controller(15, 9).problem, 5) is again  # found again under the bound
 
 
 def test_tails_by_content_follow_the_switch_and_the_class(certificate_case):

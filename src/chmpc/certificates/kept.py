@@ -142,27 +142,61 @@ class KeptSet(dict):
         self.nbytes = None
 
 
-def _array_bytes(obj, seen: set, depth: int) -> int:
+def _tail_bytes(tail) -> int | None:
+    """The estimated bytes of a tail controller once a kept set holding it was measured."""
+    arrays = tail.__dict__.get("_estimated_arrays")
+    return None if arrays is None else int(_OVERHEAD * sum(nbytes for _, nbytes in arrays))
+
+
+def _walk_arrays(obj, seen: set, depth: int, out: list) -> None:
+    """Append ``(array, nbytes)`` of every base array ``obj`` reaches that ``seen`` does not hold.
+
+    A ``ConstraintHorizonMPC`` is walked once: the arrays found through it then are kept on it
+    (``_estimated_arrays``, holding the arrays so that no other takes one's id), and a later
+    walk counts those it has not seen; the tails by content take their estimates from there.
+    """
     if depth > 16 or id(obj) in seen:
-        return 0
+        return
     seen.add(id(obj))
+    if type(obj) is ConstraintHorizonMPC:
+        d = obj.__dict__
+        arrays = d.get("_estimated_arrays")
+        if arrays is None:
+            start = len(out)
+            _walk_arrays(d, seen, depth + 1, out)
+            d["_estimated_arrays"] = out[start:]
+        else:
+            for a, nbytes in arrays:
+                if id(a) not in seen:
+                    seen.add(id(a))
+                    out.append((a, nbytes))
+        return
     if isinstance(obj, np.ndarray):
         base = obj
         while isinstance(base.base, np.ndarray):
             base = base.base
         if base is not obj:
             if id(base) in seen:
-                return 0
+                return
             seen.add(id(base))
-        return base.nbytes
+        out.append((base, base.nbytes))
+        return
     if isinstance(obj, dict):
-        return sum(_array_bytes(v, seen, depth + 1) for v in obj.values())
-    if isinstance(obj, list | tuple):
-        return sum(_array_bytes(v, seen, depth + 1) for v in obj)
-    d = getattr(obj, "__dict__", None)
-    if isinstance(d, dict) and not isinstance(obj, type):
-        return _array_bytes(d, seen, depth + 1)
-    return 0
+        for v in obj.values():
+            _walk_arrays(v, seen, depth + 1, out)
+    elif isinstance(obj, list | tuple):
+        for v in obj:
+            _walk_arrays(v, seen, depth + 1, out)
+    else:
+        d = getattr(obj, "__dict__", None)
+        if isinstance(d, dict) and not isinstance(obj, type):
+            _walk_arrays(d, seen, depth + 1, out)
+
+
+def _array_bytes(obj, seen: set, depth: int) -> int:
+    out: list[tuple[np.ndarray, int]] = []
+    _walk_arrays(obj, seen, depth, out)
+    return sum(nbytes for _, nbytes in out)
 
 
 def estimated_bytes(kept: dict) -> int:
@@ -264,14 +298,76 @@ def _sets() -> OrderedDict:
     return sets
 
 
-def _tails() -> OrderedDict:
-    """The tails by content of this thread: key -> [tail controller, estimated bytes or None]."""
+class _TailStore:
+    """The tails by content of one thread.
+
+    ``entries``: key -> ``[tail, estimated bytes or None, signature]``, least recently used
+    first.  The key is the tail's content key, or ``("pending", id(tail))`` while no other
+    tail of its *signature* (horizon, constraint horizons, dimensions, solver: what equal
+    tail problems must share) was asked for: the content key (tens of microseconds) is formed
+    only where a tail could be shared, so that a grid whose tails are all different (Fig. 2's
+    N = 20, M = 1 .. 19) does not pay for it.  ``pending``: signature -> pending keys;
+    ``keyed``: signature -> number of entries under a content key.
+    """
+
+    __slots__ = ("entries", "hits", "keyed", "misses", "pending")
+
+    def __init__(self):
+        self.entries: OrderedDict = OrderedDict()
+        self.pending: dict[tuple, list] = {}
+        self.keyed: dict[tuple, int] = {}
+        self.hits = self.misses = 0
+
+    def clear(self) -> None:
+        self.entries.clear()
+        self.pending.clear()
+        self.keyed.clear()
+
+    def add(self, key, tail, sig: tuple) -> None:
+        self.entries[key] = [tail, None, sig]
+        if isinstance(key, tuple):
+            self.pending.setdefault(sig, []).append(key)
+        else:
+            self.keyed[sig] = self.keyed.get(sig, 0) + 1
+
+    def drop_oldest(self) -> list:
+        key, entry = self.entries.popitem(last=False)
+        sig = entry[2]
+        if isinstance(key, tuple):
+            keys = self.pending[sig]
+            keys.remove(key)
+            if not keys:
+                del self.pending[sig]
+        else:
+            self.keyed[sig] -= 1
+            if not self.keyed[sig]:
+                del self.keyed[sig]
+        return entry
+
+    def resolve(self, sig: tuple) -> None:
+        """Give the pending tails of ``sig`` their content keys (another of ``sig`` is asked for)."""
+        for key in self.pending.pop(sig, ()):
+            entry = self.entries.pop(key)
+            tail = entry[0]
+            full = content_key(
+                "ConstraintHorizonMPC.tail",
+                tail.problem,
+                tail.solver,
+                tail.solver_options,
+                tail.u_prev0,
+            )
+            if full is not None and full not in self.entries:
+                self.entries[full] = entry
+                self.keyed[sig] = self.keyed.get(sig, 0) + 1
+
+
+def _tails() -> _TailStore:
+    """The tails by content of this thread."""
     loc = _State.local
-    tails = getattr(loc, "tails", None)
-    if tails is None:
-        tails = loc.tails = OrderedDict()
-        loc.tail_hits = loc.tail_misses = 0
-    return tails
+    store = getattr(loc, "tails", None)
+    if store is None:
+        store = loc.tails = _TailStore()
+    return store
 
 
 def _whole(name: str, value) -> int:
@@ -334,7 +430,7 @@ def tail_cache_info() -> TailCacheInfo:
     sets, tails = _sets(), _tails()
     loc = _State.local
     nbytes = sum(k.nbytes or 0 for k in sets.values())
-    tail_nbytes = sum(e[1] or 0 for e in tails.values())
+    tail_nbytes = sum(e[1] or 0 for e in tails.entries.values())
     return TailCacheInfo(
         _enabled(),
         _size(),
@@ -345,10 +441,10 @@ def tail_cache_info() -> TailCacheInfo:
         loc.misses,
         _tails_bound(),
         _tail_bytes_bound(),
-        len(tails),
+        len(tails.entries),
         tail_nbytes,
-        loc.tail_hits,
-        loc.tail_misses,
+        tails.hits,
+        tails.misses,
     )
 
 
@@ -366,13 +462,15 @@ def _controller_key(controller) -> bytes | None:
         and memo[3] == (up.dtype.str, up.shape, up.tobytes())
     ):
         return memo[4]
-    key = content_key("ConstraintHorizonMPC", problem, solver, options, up)
+    nodes: dict = {}  # the digests of the problem's parts, for the keys of its tails
+    key = content_key("ConstraintHorizonMPC", problem, solver, options, up, memo=nodes)
     d["_content_key"] = (
         problem,
         solver,
         dict(options),
         (up.dtype.str, up.shape, up.tobytes()),
         key,
+        nodes,
     )
     return key
 
@@ -435,37 +533,35 @@ class TailSlot:
 
     Attributes
     ----------
-    key : bytes
-        The content key of the tail problem, the solver, its options and ``u(-1)``.
-    problem : MPCProblem
-        The tail problem (``controller.problem.tail(n)``).
+    key : bytes or None
+        The content key of the tail problem, the solver, its options and ``u(-1)``; ``None``
+        where no kept tail has the tail's signature (then none can have its content, and the
+        key is formed later, if ever another tail of that signature is asked for).
     tail : ConstraintHorizonMPC or None
         The kept tail controller of that content, ``None`` if none is kept.  It may be held by
         a live evaluator: the caller checks.
     """
 
-    __slots__ = ("_controller", "key", "problem", "tail")
+    __slots__ = ("_controller", "_n", "_problem", "_sig", "key", "tail")
 
-    def __init__(self, controller, key: bytes, problem, tail):
-        self._controller = controller
-        self.key, self.problem, self.tail = key, problem, tail
+    def __init__(self, controller, n: int, sig: tuple, key, problem, tail):
+        self._controller, self._n, self._sig = controller, n, sig
+        self.key, self._problem, self.tail = key, problem, tail
 
     def build(self) -> ConstraintHorizonMPC:
-        """A new tail controller: ``controller.tail_controller(n)``, from the tail problem built."""
-        c = self._controller
-        if self.problem is c.problem:  # n = N: the controller's own QP is shared
-            return c.tail_controller(c.problem.N)
-        return ConstraintHorizonMPC.from_problem(
-            self.problem, c.solver, c.solver_options, c.u_prev0
-        )
+        """A new tail controller: ``controller.tail_controller(n)`` (the tail problem reused)."""
+        c, problem = self._controller, self._problem
+        if problem is None or problem is c.problem:  # n = N: the controller's QP is shared
+            return c.tail_controller(self._n)
+        return ConstraintHorizonMPC.from_problem(problem, c.solver, c.solver_options, c.u_prev0)
 
     def keep(self, tail) -> None:
         """Keep ``tail`` (built by :meth:`build`) under this slot's key, within the bounds."""
         if type(tail) is not ConstraintHorizonMPC or not _enabled():
             return
-        tails = _tails()
-        _make_tail_room(tails)
-        tails[self.key] = [tail, None]
+        store = _tails()
+        _make_tail_room(store)
+        store.add(("pending", id(tail)) if self.key is None else self.key, tail, self._sig)
 
 
 def _builds_plain_tails(controller) -> bool:
@@ -477,40 +573,72 @@ def _builds_plain_tails(controller) -> bool:
     )
 
 
+def _signature(controller, n: int) -> tuple:
+    """What the ``n``-step tail problem of ``controller`` shares with every equal tail problem.
+
+    Its horizon ``n``, its constraint horizon and each group's (``max(0, M_g - (N - n))``),
+    the dimensions and the solver: functions of the tail's content alone.
+    """
+    p = controller.problem
+    shift = p.N - n
+    hs = tuple(max(0, h - shift) for h in p.horizons)
+    return (n, max(0, p.M - shift), hs, p.n_x, p.n_u, controller.solver)
+
+
 def tail_slot(controller, n: int) -> TailSlot | None:
     """The ``n``-step tail of ``controller`` among this thread's tails kept by content.
 
     ``None`` where tails are not shared by content: the cache is off, the controller is not a
     ``ConstraintHorizonMPC`` that shares by content (or builds its tails its own way), or its
-    tail problem is not plain data.  Otherwise a :class:`TailSlot` with the kept tail, if any
-    (a hit makes it the most recently used).
+    problem is not plain data.  Otherwise a :class:`TailSlot` with the kept tail, if any (a
+    hit makes it the most recently used).
     """
     if not _enabled() or not _builds_plain_tails(controller):
         return None
+    if _controller_key(controller) is None:  # the parent is not plain data: nor is its tail
+        return None
+    store = _tails()
+    sig = _signature(controller, n)
+    if sig not in store.pending and sig not in store.keyed:  # no kept tail can be equal
+        store.misses += 1
+        return TailSlot(controller, n, sig, None, None, None)
+    store.resolve(sig)
+    # the parts the tail shares with the parent (its system, cost, the groups' arrays) are
+    # not hashed again; a copy of the memo, so that it does not grow with the tails
+    nodes = dict(controller.__dict__["_content_key"][5])
     problem = controller.problem.tail(n)
-    up = controller.u_prev0
     key = content_key(
-        "ConstraintHorizonMPC.tail", problem, controller.solver, controller.solver_options, up
+        "ConstraintHorizonMPC.tail",
+        problem,
+        controller.solver,
+        controller.solver_options,
+        controller.u_prev0,
+        memo=nodes,
     )
     if key is None:
         return None
-    tails, loc = _tails(), _State.local
-    entry = tails.get(key)
+    entry = store.entries.get(key)
     if entry is None:
-        loc.tail_misses += 1
-        return TailSlot(controller, key, problem, None)
-    loc.tail_hits += 1
-    tails.move_to_end(key)
-    return TailSlot(controller, key, problem, entry[0])
+        store.misses += 1
+        return TailSlot(controller, n, sig, key, problem, None)
+    store.hits += 1
+    store.entries.move_to_end(key)
+    return TailSlot(controller, n, sig, key, problem, entry[0])
 
 
-def _make_tail_room(tails: OrderedDict) -> None:
-    """Drop the least recently used tails until one more fits both bounds."""
-    for entry in tails.values():
+def _make_tail_room(store: _TailStore) -> None:
+    """Drop the least recently used tails until one more fits both bounds.
+
+    A tail counts its estimated bytes from the time a kept set holding it was measured (when
+    the next kept set was made, :func:`_make_room`): the walk that measures the kept set
+    measures its tails, so that no tail is walked twice.  Until then it counts 0, as the
+    newest kept set does.
+    """
+    total = 0
+    for entry in store.entries.values():
         if entry[1] is None:
-            entry[1] = estimated_bytes({0: entry[0]})
+            entry[1] = _tail_bytes(entry[0])
+        total += entry[1] or 0
     size, budget = _tails_bound(), _tail_bytes_bound()
-    total = sum(e[1] for e in tails.values())
-    while tails and (len(tails) >= size or total > budget):
-        _, old = tails.popitem(last=False)
-        total -= old[1]
+    while store.entries and (len(store.entries) >= size or total > budget):
+        total -= store.drop_oldest()[1] or 0

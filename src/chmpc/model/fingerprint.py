@@ -27,19 +27,61 @@ class _Opaque(Exception):
     """Raised inside the walk for data that cannot be fingerprinted."""
 
 
+_TAGS: dict[type, bytes] = {}
+_FIELDS: dict[type, tuple[tuple[str, bytes], ...]] = {}
+
+
 def _tag(obj) -> bytes:
     t = type(obj)
-    return f"{t.__module__}.{t.__qualname__}".encode()
+    tag = _TAGS.get(t)
+    if tag is None:
+        tag = _TAGS[t] = f"{t.__module__}.{t.__qualname__}".encode()
+    return tag
 
 
-def _feed(h, obj, depth: int) -> None:
+def _fields(obj) -> tuple[tuple[str, bytes], ...]:
+    """``(name, b"name=")`` of a dataclass's fields, in order (per class, found once)."""
+    t = type(obj)
+    names = _FIELDS.get(t)
+    if names is None:
+        names = _FIELDS[t] = tuple(
+            (f.name, f.name.encode() + b"=") for f in dataclasses.fields(obj)
+        )
+    return names
+
+
+def _dataclass_digest(obj, depth: int, memo: dict | None) -> bytes:
+    """The digest of a dataclass instance: its class and every field, in order."""
+    if memo is not None:
+        hit = memo.get(id(obj))
+        if hit is not None and hit[0] is obj:
+            return hit[1]
+    sub = hashlib.blake2b(digest_size=32)
+    sub.update(b"d" + _tag(obj) + b":")
+    for name, label in _fields(obj):
+        sub.update(label)
+        _feed(sub, getattr(obj, name), depth + 1, memo)
+    out = sub.digest()
+    if memo is not None:
+        memo[id(obj)] = (obj, out)
+    return out
+
+
+def _feed(h, obj, depth: int, memo: dict | None = None) -> None:
     if depth > _MAX_DEPTH:
         raise _Opaque
     if obj is None:
         h.update(b"N;")
         return
     t = type(obj)
-    if t is bool or isinstance(obj, np.bool_):
+    if t is float:  # the common exact types first (the same bytes as the general cases)
+        h.update(b"f" + _tag(obj) + b":" + struct.pack("<d", obj))
+    elif t is int:
+        h.update(b"i" + _tag(obj) + b":" + str(obj).encode() + b";")
+    elif t is str:
+        data = obj.encode("utf-8", "surrogatepass")
+        h.update(b"s" + str(len(data)).encode() + b":" + data)
+    elif t is bool or isinstance(obj, np.bool_):
         h.update(b"b1;" if obj else b"b0;")
     elif isinstance(obj, int | np.integer):
         h.update(b"i" + _tag(obj) + b":" + str(int(obj)).encode() + b";")
@@ -62,7 +104,7 @@ def _feed(h, obj, depth: int) -> None:
     elif isinstance(obj, tuple | list):
         h.update(b"(" + _tag(obj) + str(len(obj)).encode() + b":")
         for item in obj:
-            _feed(h, item, depth + 1)
+            _feed(h, item, depth + 1, memo)
         h.update(b")")
     elif isinstance(obj, dict):
         keys = list(obj)
@@ -70,20 +112,16 @@ def _feed(h, obj, depth: int) -> None:
             raise _Opaque
         h.update(b"{" + _tag(obj) + str(len(keys)).encode() + b":")
         for k in sorted(keys):
-            _feed(h, k, depth + 1)
-            _feed(h, obj[k], depth + 1)
+            _feed(h, k, depth + 1, memo)
+            _feed(h, obj[k], depth + 1, memo)
         h.update(b"}")
     elif dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        h.update(b"d" + _tag(obj) + b":")
-        for f in dataclasses.fields(obj):
-            h.update(f.name.encode() + b"=")
-            _feed(h, getattr(obj, f.name), depth + 1)
-        h.update(b";")
+        h.update(b"D" + _dataclass_digest(obj, depth, memo))
     else:  # a function, an object of unknown make-up: not plain data
         raise _Opaque
 
 
-def content_key(*parts) -> bytes | None:
+def content_key(*parts, memo: dict | None = None) -> bytes | None:
     """A digest of the content of ``parts``, or ``None`` if some part is not plain data.
 
     Parameters
@@ -92,6 +130,13 @@ def content_key(*parts) -> bytes | None:
         Arrays (any non-object dtype), scalars, strings, enums, tuples / lists / dicts with
         string keys of these, and dataclass instances whose fields are these (e.g. an
         :class:`~chmpc.model.problem.MPCProblem`, with its system, cost and constraints).
+    memo : dict, optional
+        Digests of dataclass instances by object, filled and read here: a dataclass instance
+        met again (the *same object*, e.g. the system a tail problem shares with its parent)
+        is not walked again.  A dataclass is hashed by its digest either way, so the key does
+        not depend on the memo; the memo holds the objects, and takes each to hold the content
+        it had when it was hashed (the model's objects are frozen; their arrays must not be
+        changed in place while a memo holds them, as for any cache keyed by this function).
 
     Returns
     -------
@@ -104,7 +149,7 @@ def content_key(*parts) -> bytes | None:
     h = hashlib.blake2b(digest_size=32)
     try:
         for part in parts:
-            _feed(h, part, 0)
+            _feed(h, part, 0, memo)
     except _Opaque:
         return None
     return h.digest()
