@@ -8,7 +8,7 @@ Reproduce with::
 
 Each round starts one fresh process per tree (this tree's ``src`` and ``--base``), alternating
 which goes first.  The process simulates the closed loops of ``paper-certificate`` for
-``N = 20``, ``M = 1 .. 19`` (not timed), then times ``analyze`` of each loop with a fresh
+``N = 20``, ``M = 1 .. 19`` (not timed; ``--scenario`` another one), then times ``analyze`` of each loop with a fresh
 controller (``sc.controller(N, M)``, the proof's sample set with the a-posteriori alpha and the
 bracket, as ``_fig2`` calls it), in order of ``M``: the first analysis of each problem in the
 process, so the tails are built (or, with tails shared across parents, found).  ``--N`` with
@@ -35,7 +35,7 @@ CHILD = r"""
 import hashlib, json, time
 from chmpc.certificates.analysis import analyze
 from chmpc.scenarios.loader import load_scenario
-sc = load_scenario("paper-certificate")
+sc = load_scenario(SCENARIO)
 grid = [(N, M) for N in NS for M in range(1, N)]
 loops = {g: sc.simulate(*g, on_infeasible="stop") for g in grid}
 times, digest = [], hashlib.sha256()
@@ -49,9 +49,9 @@ print(json.dumps({"times": times, "digest": digest.hexdigest()}))
 """
 
 
-def _run(src: str, Ns: list[int]) -> dict:
+def _run(src: str, Ns: list[int], scenario: str) -> dict:
     env = dict(os.environ, PYTHONPATH=src, MPLBACKEND="Agg")
-    code = f"NS = {sorted(Ns)!r}\n" + CHILD
+    code = f"NS = {sorted(Ns)!r}\nSCENARIO = {scenario!r}\n" + CHILD
     out = subprocess.run(
         [sys.executable, "-c", code], env=env, check=True, capture_output=True, text=True
     )
@@ -63,13 +63,14 @@ def main() -> None:
     ap.add_argument("--base", required=True, help="the other tree's src folder")
     ap.add_argument("--rounds", type=int, default=7)
     ap.add_argument("--N", type=int, nargs="+", default=[20], help="horizons (default 20)")
+    ap.add_argument("--scenario", default="paper-certificate")
     args = ap.parse_args()
     trees = {"this": str(HERE), "base": args.base}
     totals: dict[str, list[float]] = {"this": [], "base": []}
     ratios, digests = [], set()
     for r in range(args.rounds):
         order = ["this", "base"] if r % 2 == 0 else ["base", "this"]
-        got = {name: _run(trees[name], args.N) for name in order}
+        got = {name: _run(trees[name], args.N, args.scenario) for name in order}
         for name, res in got.items():
             totals[name].append(sum(res["times"]))
             digests.add(res["digest"])
@@ -77,7 +78,8 @@ def main() -> None:
     load = " ".join(f"{v:.2f}" for v in os.getloadavg())
     calls = sum(N - 1 for N in args.N)
     print(
-        f"analyze over N in {sorted(args.N)}, M = 1..N-1 ({calls} calls, fresh controllers),"
+        f"analyze on {args.scenario} over N in {sorted(args.N)}, M = 1..N-1 ({calls} calls,"
+        " fresh controllers),"
         f" {args.rounds} rounds"
     )
     for name in ("this", "base"):

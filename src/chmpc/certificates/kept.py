@@ -24,8 +24,9 @@ constrained problem are kept in a *kept set*, a dict per controller content:
   was kept.
 
 Tails are also shared across *different* controllers: ``problem.tail(n)`` of ``(N, M)`` is the
-horizon-``n`` problem with state constraints on ``max(0, M - (N - n))`` steps, so the tails of
-every ``(N, M)`` with the same ``N - M`` (and every ``M <= N - n``) are the same problem.  On a
+horizon-``n`` problem with state constraints on ``max(0, M - (N - n))`` steps, so the ``n``-step
+tails of every ``(N, M)`` with the same ``N - M`` (and of every ``M <= N - n``) are the same
+problem.  On a
 miss in its kept set, :meth:`~chmpc.certificates.ValueFunctionEvaluator.tail` asks
 :func:`tail_slot` for the tail by the *tail problem's* content (the key of the tail problem,
 the solver, its options and ``u(-1)``), in a second LRU per thread of at most
@@ -35,7 +36,10 @@ plain-data problems of controllers that share by content and build their tails a
 ``ConstraintHorizonMPC.tail_controller`` does, only tails of the exact class; a reused tail is
 reset and held by its evaluator, a held one is never handed to another live evaluator.  A
 tail can be in a kept set and in this LRU at once (the same object): the memory both hold is
-at most the sum of their bounds.
+at most the sum of their bounds.  Two costs are kept off the tails that no other controller
+asks for: the content key is formed only once a kept tail has the same *signature* (horizon,
+constraint horizons, dimensions, solver; ``_TailStore``), and a tail's estimated bytes
+count from the time a kept set holding it is measured (one walk for both).
 
 Turn it off with ``set_tail_cache(False)`` or the environment variable
 ``CHMPC_TAIL_CACHE=0`` (then each controller keeps its own tails, the behaviour before);
@@ -81,7 +85,7 @@ DEFAULT_SIZE = 32
 DEFAULT_BYTES = 256 * 2**20
 
 #: Tail controllers per thread kept by the content of their tail problem, by default (the
-#: reproduction's Fig. 2, N = 20, M = 1 .. 19, uses about 200 distinct tails).
+#: certificates of the reproduction's Fig. 2, N = 20, M = 1 .. 19, use 209 distinct tails).
 DEFAULT_TAILS = 512
 
 #: Estimated bytes of those tail controllers of one thread, by default.
@@ -310,28 +314,49 @@ class _TailStore:
     ``keyed``: signature -> number of entries under a content key.
     """
 
-    __slots__ = ("entries", "hits", "keyed", "misses", "pending")
+    __slots__ = ("entries", "hits", "keyed", "misses", "nbytes", "pending", "unmeasured")
 
     def __init__(self):
         self.entries: OrderedDict = OrderedDict()
         self.pending: dict[tuple, list] = {}
         self.keyed: dict[tuple, int] = {}
+        self.unmeasured: list[list] = []  # entries whose tails were not measured yet
+        self.nbytes = 0  # the estimated bytes of the measured entries
         self.hits = self.misses = 0
 
     def clear(self) -> None:
         self.entries.clear()
         self.pending.clear()
         self.keyed.clear()
+        self.unmeasured.clear()
+        self.nbytes = 0
 
     def add(self, key, tail, sig: tuple) -> None:
-        self.entries[key] = [tail, None, sig]
+        entry = self.entries[key] = [tail, None, sig]
+        self.unmeasured.append(entry)
         if isinstance(key, tuple):
             self.pending.setdefault(sig, []).append(key)
         else:
             self.keyed[sig] = self.keyed.get(sig, 0) + 1
 
-    def drop_oldest(self) -> list:
+    def measure(self) -> None:
+        """Count the tails measured since (by the walk of a kept set holding them)."""
+        left = []
+        for entry in self.unmeasured:
+            if entry[1] is None:
+                entry[1] = _tail_bytes(entry[0])
+                if entry[1] is None:
+                    left.append(entry)
+                    continue
+                self.nbytes += entry[1]
+        self.unmeasured = left
+
+    def drop_oldest(self) -> None:
         key, entry = self.entries.popitem(last=False)
+        if entry[1] is None:
+            entry[1] = 0  # not counted: no longer to be measured
+        else:
+            self.nbytes -= entry[1]
         sig = entry[2]
         if isinstance(key, tuple):
             keys = self.pending[sig]
@@ -342,7 +367,6 @@ class _TailStore:
             self.keyed[sig] -= 1
             if not self.keyed[sig]:
                 del self.keyed[sig]
-        return entry
 
     def resolve(self, sig: tuple) -> None:
         """Give the pending tails of ``sig`` their content keys (another of ``sig`` is asked for)."""
@@ -359,6 +383,10 @@ class _TailStore:
             if full is not None and full not in self.entries:
                 self.entries[full] = entry
                 self.keyed[sig] = self.keyed.get(sig, 0) + 1
+            elif entry[1] is None:  # dropped: not to be measured
+                entry[1] = 0
+            else:
+                self.nbytes -= entry[1]
 
 
 def _tails() -> _TailStore:
@@ -430,7 +458,7 @@ def tail_cache_info() -> TailCacheInfo:
     sets, tails = _sets(), _tails()
     loc = _State.local
     nbytes = sum(k.nbytes or 0 for k in sets.values())
-    tail_nbytes = sum(e[1] or 0 for e in tails.entries.values())
+    tail_nbytes = tails.nbytes
     return TailCacheInfo(
         _enabled(),
         _size(),
@@ -634,11 +662,7 @@ def _make_tail_room(store: _TailStore) -> None:
     measures its tails, so that no tail is walked twice.  Until then it counts 0, as the
     newest kept set does.
     """
-    total = 0
-    for entry in store.entries.values():
-        if entry[1] is None:
-            entry[1] = _tail_bytes(entry[0])
-        total += entry[1] or 0
+    store.measure()
     size, budget = _tails_bound(), _tail_bytes_bound()
-    while store.entries and (len(store.entries) >= size or total > budget):
-        total -= store.drop_oldest()[1] or 0
+    while store.entries and (len(store.entries) >= size or store.nbytes > budget):
+        store.drop_oldest()
