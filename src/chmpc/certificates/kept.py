@@ -84,9 +84,13 @@ DEFAULT_SIZE = 32
 #: Estimated bytes of the kept sets of one thread, by default (:func:`estimated_bytes`).
 DEFAULT_BYTES = 256 * 2**20
 
-#: Tail controllers per thread kept by the content of their tail problem, by default (the
-#: certificates of the reproduction's Fig. 2, N = 20, M = 1 .. 19, use 209 distinct tails).
-DEFAULT_TAILS = 512
+#: Tail controllers per thread kept by the content of their tail problem, by default.  The
+#: certificates of one Fig. 2 grid (N = 20, M = 1 .. 19) use 209 distinct tails; a sweep over
+#: N = 16 .. 20 finds its shared tails with 256 (0.69x the time of analyze without them) but
+#: not with 128 (1.0x), and every kept tail is memory the garbage collector walks (the full
+#: reproduction, which shares none, took 4.5% longer with 512, 1.7% with 128, one run each;
+#: ``bench/README.md``).
+DEFAULT_TAILS = 256
 
 #: Estimated bytes of those tail controllers of one thread, by default.
 DEFAULT_TAIL_BYTES = 256 * 2**20
