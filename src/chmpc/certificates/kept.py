@@ -87,9 +87,9 @@ DEFAULT_BYTES = 256 * 2**20
 #: Tail controllers per thread kept by the content of their tail problem, by default.  The
 #: certificates of one Fig. 2 grid (N = 20, M = 1 .. 19) use 209 distinct tails; a sweep over
 #: N = 16 .. 20 finds its shared tails with 256 (0.69x the time of analyze without them) but
-#: not with 128 (1.0x), and every kept tail is memory the garbage collector walks (the full
-#: reproduction, which shares none, took 4.5% longer with 512, 1.7% with 128, one run each;
-#: ``bench/README.md``).
+#: not with 128 (1.0x); the full reproduction, which shares none, took 4.5% longer with 512
+#: and 1.7% with 128 (one run each, ``bench/README.md``; the tails kept alive are the likely
+#: cost, e.g. the garbage collector's walks, not measured).
 DEFAULT_TAILS = 256
 
 #: Estimated bytes of those tail controllers of one thread, by default.
