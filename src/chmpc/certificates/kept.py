@@ -267,34 +267,27 @@ class TailCacheInfo:
     tail_misses: int = 0
 
 
+def _setting(name: str):
+    """``_State.<name>``, read from the environment on first use (``set_tail_cache`` sets it)."""
+    value = getattr(_State, name)
+    if value is None:
+        value = _FROM_ENV[name]()
+        setattr(_State, name, value)
+    return value
+
+
+#: Where each setting comes from when ``set_tail_cache`` has not set it.
+_FROM_ENV = {
+    "enabled": _env_enabled,
+    "size": _env_size,
+    "max_bytes": _env_bytes,
+    "tails": _env_tails,
+    "tail_bytes": _env_tail_bytes,
+}
+
+
 def _enabled() -> bool:
-    if _State.enabled is None:
-        _State.enabled = _env_enabled()
-    return _State.enabled
-
-
-def _size() -> int:
-    if _State.size is None:
-        _State.size = _env_size()
-    return _State.size
-
-
-def _max_bytes() -> int:
-    if _State.max_bytes is None:
-        _State.max_bytes = _env_bytes()
-    return _State.max_bytes
-
-
-def _tails_bound() -> int:
-    if _State.tails is None:
-        _State.tails = _env_tails()
-    return _State.tails
-
-
-def _tail_bytes_bound() -> int:
-    if _State.tail_bytes is None:
-        _State.tail_bytes = _env_tail_bytes()
-    return _State.tail_bytes
+    return _setting("enabled")
 
 
 def _sets() -> OrderedDict:
@@ -465,14 +458,14 @@ def tail_cache_info() -> TailCacheInfo:
     tail_nbytes = tails.nbytes
     return TailCacheInfo(
         _enabled(),
-        _size(),
-        _max_bytes(),
+        _setting("size"),
+        _setting("max_bytes"),
         len(sets),
         nbytes,
         loc.hits,
         loc.misses,
-        _tails_bound(),
-        _tail_bytes_bound(),
+        _setting("tails"),
+        _setting("tail_bytes"),
         len(tails.entries),
         tail_nbytes,
         tails.hits,
@@ -512,7 +505,7 @@ def _make_room(sets: OrderedDict) -> None:
     for kept in sets.values():
         if kept.nbytes is None:
             kept.nbytes = estimated_bytes(kept)
-    size, budget = _size(), _max_bytes()
+    size, budget = _setting("size"), _setting("max_bytes")
     total = sum(k.nbytes for k in sets.values())
     while sets and (len(sets) >= size or total > budget):
         _, old = sets.popitem(last=False)
@@ -667,6 +660,6 @@ def _make_tail_room(store: _TailStore) -> None:
     newest kept set does.
     """
     store.measure()
-    size, budget = _tails_bound(), _tail_bytes_bound()
+    size, budget = _setting("tails"), _setting("tail_bytes")
     while store.entries and (len(store.entries) >= size or store.nbytes > budget):
         store.drop_oldest()
