@@ -194,10 +194,6 @@ class CondensedCheck:
                     codes[k] = 4
         return codes
 
-    def q_rows(self, n: int) -> np.ndarray:
-        """``C``'s columns over ``[1; q]`` (``q`` of width ``n``): ``Rq = [1; q] @ q_rows.T``."""
-        return self.C[:, : 1 + n]
-
     def _parts(self, n: int):
         """``C``'s blocks over ``z`` and ``q`` (transposed, contiguous) and its constant column."""
         parts = self._cache.get(n)

@@ -110,9 +110,16 @@ class DAQPBackend(_CondensedBackend):
         call does more than this (rows independent of the inputs, values formed from the
         solution).
         """
-        if self._zero_rows.size or not self.reports_fval:
-            return None
-        return self._parts(data, z)
+        return self._parts(data, z) if self._inline else None
+
+    @property
+    def _inline(self) -> bool:
+        """Whether the bound call is only DAQP's update and solve.
+
+        No rows independent of the inputs to test first, and DAQP's objective value used as
+        it is.
+        """
+        return not self._zero_rows.size and self.reports_fval
 
     def bind_rows(self):
         """The batch loop over rows of data (see :meth:`_CondensedBackend.bind_rows`), or ``None``.
@@ -121,7 +128,7 @@ class DAQPBackend(_CondensedBackend):
         (DAQP copies them into its own representation), so no row is copied first; the
         solutions are collected and stacked once.  ``None`` where :meth:`bind_parts` is.
         """
-        if self._zero_rows.size or not self.reports_fval:
+        if not self._inline:
             return None
         upd, slv, m = self._model.update, self._model.solve, self._m
         code_of, n_var = _CODE.get, self.qp.n_var
