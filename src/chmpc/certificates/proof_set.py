@@ -25,7 +25,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from functools import lru_cache
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -152,6 +152,23 @@ def _terminal_costs(cost, Z: np.ndarray) -> np.ndarray:
     return np.array([cost.terminal(z) for z in Z])
 
 
+def _tail_values(tail, Z: np.ndarray, W: np.ndarray | None) -> tuple[np.ndarray, Any]:
+    """``V`` of ``tail`` at the rows of ``Z`` (with rates at ``u(-1) = W``) and the statuses.
+
+    The statuses are indexed by row (``None`` where every solve was optimal on the lean
+    path).  Predicted states are valid by construction: the lean path takes them unchecked.
+    """
+    lean = isinstance(tail, ConstraintHorizonMPC)
+    if W is not None:  # V_{Ñ'+1}(z_{M'-1}, w_{M'-2}): in one batch, or state by state
+        batch = tail.solve_many(Z, u_prev=W) if lean else _solve_each(tail, Z, W)
+        return batch.value, batch.status
+    if lean and (out := tail._values_of_checked(Z)) is not None:
+        codes, v = out
+        return v, [STATUS_OF_CODE[c] for c in codes.tolist()] if codes.any() else None
+    batch = tail.solve_many(Z)
+    return batch.value, batch.status
+
+
 def _numerators_7a(ev, zs, ws, values, steps, M_max: int, failures: list) -> tuple[np.ndarray, int]:
     """``V_{Ñ'+1}(z_{M'-1})`` for every ``M' <= M_max`` (columns), one pass per ``M'``.
 
@@ -168,21 +185,7 @@ def _numerators_7a(ev, zs, ws, values, steps, M_max: int, failures: list) -> tup
         if Mp == 1:
             nums[:, 0] = values[steps + 1]
             continue
-        tail = ev.tail(Nt + 1)
-        if rates and isinstance(tail, ConstraintHorizonMPC):  # V_{Ñ'+1}(z_{M'-1}, w_{M'-2})
-            batch = tail.solve_many(zj, u_prev=ws[:, Mp - 2])
-        elif rates:  # state by state
-            batch = _solve_each(tail, zj, ws[:, Mp - 2])
-        elif isinstance(tail, ConstraintHorizonMPC) and (
-            lean := tail._values_of_checked(zj)  # predicted states: valid by construction
-        ):
-            codes, v = lean
-            status = [STATUS_OF_CODE[c] for c in codes.tolist()] if codes.any() else None
-            batch = None
-        else:
-            batch = tail.solve_many(zj)
-        if batch is not None:
-            v, status = batch.value, batch.status
+        v, status = _tail_values(ev.tail(Nt + 1), zj, ws[:, Mp - 2] if rates else None)
         solves += len(zj)
         if np.isfinite(v).all():
             nums[:, Mp - 1] = v
