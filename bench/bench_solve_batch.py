@@ -77,7 +77,7 @@ def main(argv=None) -> int:
     def kernel():
         be.reset()
         t0 = perf()
-        kern.solve_many(X, timed=False)
+        kern.lean_many(X)
         return perf() - t0
 
     def public():

@@ -148,12 +148,15 @@ def analyze_case():
     # record the data vectors of every solve analyze makes, per tail problem, in order
     seq: dict[int, list] = {}
     backends: dict[int, DAQPBackend] = {}
-    orig_many, orig_at = SolveKernel.solve_many, SolveKernel._make_solve_at
+    # the batches: lean_many (solve_many's path without rates too), or solve_many where a tree
+    # has no lean_many
+    name = "lean_many" if hasattr(SolveKernel, "lean_many") else "solve_many"
+    orig_many, orig_at = getattr(SolveKernel, name), SolveKernel._make_solve_at
 
-    def many(self, X, U_prev=None, **kw):  # paper-certificate: plain states, no u(-1)
+    def many(self, X, *a, **kw):  # paper-certificate: plain states, no u(-1)
         backends[id(self)] = self.backend
         seq.setdefault(id(self), []).extend(np.hstack([np.ones((len(X), 1)), X]))
-        return orig_many(self, X, U_prev, **kw)
+        return orig_many(self, X, *a, **kw)
 
     def make_at(self):
         inner = orig_at(self)
@@ -165,11 +168,13 @@ def analyze_case():
 
         return at
 
-    SolveKernel.solve_many, SolveKernel._make_solve_at = many, make_at
+    setattr(SolveKernel, name, many)
+    SolveKernel._make_solve_at = make_at
     try:
         cert = analyze(sc.controller(20, 10, "daqp"), cl)
     finally:
-        SolveKernel.solve_many, SolveKernel._make_solve_at = orig_many, orig_at
+        setattr(SolveKernel, name, orig_many)
+        SolveKernel._make_solve_at = orig_at
     replay = []
     for kid, rows in seq.items():
         be = backends[kid]

@@ -425,6 +425,71 @@ def test_batch_check_equals_the_exact_check_row_by_row(seed):
     assert {0, 3, 4} <= set(got.tolist())  # every outcome is exercised
 
 
+@pytest.mark.parametrize("seed", range(6))
+def test_batch_check_finds_nan_and_inf_without_a_box(seed):
+    """Without an input box a NaN or an infinite entry still fails the one-product test, even
+    where the product skips zero coefficients (as some BLAS do, so that ``0 * nan`` never
+    appears): the guard rows ``+-sum(z) - inf`` have a coefficient on every entry.  Each entry
+    NaN, +inf and -inf in turn: with the zero-skipping product the largest row is NaN or
+    positive; a clean row passes; the batch's codes are those of the one-row check."""
+    prob, x0 = random_constrained_problem(seed, with_box=False)
+    qp = CondensedQP(prob)
+    check = CondensedCheck(qp)
+    assert not check.has_box
+    nv, F = qp.n_var, check.F
+    nt = F.shape[1] - nv
+
+    def skipping_product(w):  # F @ w, leaving out every zero coefficient
+        out = np.empty(F.shape[0])
+        for i, row in enumerate(F):
+            nz = np.flatnonzero(row)
+            out[i] = np.sum(row[nz] * w[nz])
+        return out
+
+    sol = ConstraintHorizonMPC.from_problem(prob).solve(x0)
+    if not sol.ok:  # without the box x0 may be infeasible; the origin is inside every row
+        x0 = np.zeros_like(x0)
+        sol = ConstraintHorizonMPC.from_problem(prob).solve(x0)
+    theta = np.r_[1.0, x0]
+    assert nt == theta.size
+    assert sol.ok and qp.n_var == sol.inputs.size
+    z_opt = np.asarray(sol.inputs, dtype=float).ravel()
+    with np.errstate(invalid="ignore"):
+        assert skipping_product(np.r_[theta, z_opt]).max() <= 0.0  # the optimum passes
+        for j in range(nv):
+            for bad in (np.nan, np.inf, -np.inf):
+                z = z_opt.copy()
+                z[j] = bad
+                top = skipping_product(np.r_[theta, z]).max()
+                assert not top <= 0.0, (j, bad, top)
+    X = np.tile(x0, (3 * nv + 1, 1))
+    Z = np.tile(z_opt, (3 * nv + 1, 1))
+    for j in range(nv):
+        Z[3 * j, j], Z[3 * j + 1, j], Z[3 * j + 2, j] = np.nan, np.inf, -np.inf
+    got = check.codes(X, Z)
+    assert got[:-1].tolist() == [3] * (3 * nv)
+    assert got[-1] == 0
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_lean_batch_equals_solve_many(seed):
+    """``lean_many`` (the certificates' batch: codes ``None`` where all pass) gives the values,
+    solutions and codes of ``solve_many``, bit for bit, from the same warm start."""
+    prob, x0 = random_constrained_problem(seed)
+    a, b = (ConstraintHorizonMPC.from_problem(prob) for _ in range(2))
+    rng = np.random.default_rng(seed)
+    X = np.vstack([x0 * s for s in rng.uniform(0.2, 3.0, size=12)])
+    codes, values, Z, _, _ = a._kernel.solve_many(X, timed=False)
+    lean, lv, lz, it, tm = b._kernel.lean_many(X)
+    assert it is None and tm is None
+    if lean is None:
+        assert not codes.any()
+    else:
+        assert lean.tolist() == codes.tolist()
+    np.testing.assert_array_equal(lv, values)
+    np.testing.assert_array_equal(lz, Z)
+
+
 # ---------------------------------------------------------------------------------------------
 # closed loops: divergence, arguments, nothing measured (issue 13)
 # ---------------------------------------------------------------------------------------------

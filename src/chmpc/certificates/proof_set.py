@@ -152,19 +152,20 @@ def _terminal_costs(cost, Z: np.ndarray) -> np.ndarray:
     return np.array([cost.terminal(z) for z in Z])
 
 
-def _tail_values(tail, Z: np.ndarray, W: np.ndarray | None) -> tuple[np.ndarray, Any]:
+def _tail_values(tail, Z: np.ndarray, W: np.ndarray | None, P=None) -> tuple[np.ndarray, Any]:
     """``V`` of ``tail`` at the rows of ``Z`` (with rates at ``u(-1) = W``) and the statuses.
 
     The statuses are indexed by row (``None`` where every solve was optimal on the lean
-    path).  Predicted states are valid by construction: the lean path takes them unchecked.
+    path).  Predicted states are valid by construction: the lean path takes them unchecked
+    (``P``: their rows ``[1; z]``; NumPy's invalid-value warnings silenced by the caller).
     """
     lean = isinstance(tail, ConstraintHorizonMPC)
     if W is not None:  # V_{Ñ'+1}(z_{M'-1}, w_{M'-2}): in one batch, or state by state
         batch = tail.solve_many(Z, u_prev=W) if lean else _solve_each(tail, Z, W)
         return batch.value, batch.status
-    if lean and (out := tail._values_of_checked(Z)) is not None:
+    if lean and (out := tail._values_of_checked(Z, P, quiet=False)) is not None:
         codes, v = out
-        return v, [STATUS_OF_CODE[c] for c in codes.tolist()] if codes.any() else None
+        return v, None if codes is None else [STATUS_OF_CODE[c] for c in codes.tolist()]
     batch = tail.solve_many(Z)
     return batch.value, batch.status
 
@@ -174,28 +175,40 @@ def _numerators_7a(ev, zs, ws, values, steps, M_max: int, failures: list) -> tup
 
     ``M' = 1`` is ``V_N(x(k+1))`` from the loop; the others are solved in the loop's order (so
     that the warm starts stay useful), with rates state by state.  Failed solves are ``inf``
-    and recorded in ``failures``.  Returns the numerators and the solves spent.
+    and recorded in ``failures``.  Returns the numerators and the solves spent.  Without rates
+    the states of every pass, and their rows ``[1; z]``, are laid out once (contiguous per
+    pass).
     """
     N = ev.problem.N
     rates = bool(getattr(ev.problem, "has_rates", False))
-    nums = np.empty((zs.shape[0], M_max))
+    K = zs.shape[0]
+    nums = np.empty((K, M_max))
+    nums[:, 0] = values[steps + 1]
+    if M_max < 2:
+        return nums, 0
+    P = Zj = None
+    if not rates:  # Zj[j] = z_{j+1} of every step and P[j] = [1; z_{j+1}], each contiguous
+        Zj = np.ascontiguousarray(zs[:, 1:M_max].transpose(1, 0, 2))
+        P = np.empty((M_max - 1, K, 1 + zs.shape[2]))
+        P[:, :, 0] = 1.0
+        P[:, :, 1:] = Zj
     solves = 0
-    for Mp in range(1, M_max + 1):
-        Nt, zj = N - Mp, zs[:, Mp - 1]
-        if Mp == 1:
-            nums[:, 0] = values[steps + 1]
-            continue
-        v, status = _tail_values(ev.tail(Nt + 1), zj, ws[:, Mp - 2] if rates else None)
-        solves += len(zj)
-        if np.isfinite(v).all():
-            nums[:, Mp - 1] = v
-            continue
-        bad = ~np.isfinite(v)
-        nums[:, Mp - 1] = np.where(bad, np.inf, v)
-        for i in np.flatnonzero(bad):
-            failures.append(
-                {"step": int(steps[i]), "what": f"V_{Nt + 1}(z_{Mp - 1}) ({status[i]})"}
-            )
+    with np.errstate(invalid="ignore"):
+        for Mp in range(2, M_max + 1):
+            Nt = N - Mp
+            if rates:
+                v, status = _tail_values(ev.tail(Nt + 1), zs[:, Mp - 1], ws[:, Mp - 2])
+            else:
+                v, status = _tail_values(ev.tail(Nt + 1), Zj[Mp - 2], None, P[Mp - 2])
+            solves += K
+            if np.isfinite(v).all():
+                nums[:, Mp - 1] = v
+                continue
+            bad = ~np.isfinite(v)
+            nums[:, Mp - 1] = np.where(bad, np.inf, v)
+            for i in np.flatnonzero(bad):
+                why = "not finite" if status is None else status[i]
+                failures.append({"step": int(steps[i]), "what": f"V_{Nt + 1}(z_{Mp - 1}) ({why})"})
     return nums, solves
 
 

@@ -27,6 +27,8 @@ included.
 
 from __future__ import annotations
 
+import contextlib
+
 import numpy as np
 import scipy.linalg as sla
 from scipy.linalg import lapack
@@ -42,6 +44,7 @@ CHECK_TOL = 1e-6
 #: Round-off allowance of the input-box check, in units of ``eps * |z_free|_inf``.
 ROUNDOFF = 1000.0
 _EPS = float(np.finfo(float).eps)
+_NO_CONTEXT = contextlib.nullcontext()
 
 
 def _row_scale(*blocks: np.ndarray) -> np.ndarray:
@@ -102,7 +105,9 @@ class CondensedCheck:
         s = _row_scale(qp.G, qp.Ep)
         self.C = np.hstack([-qp.Ep, qp.G]) / s[:, None]
         self._nq = qp.layout.n_x + qp.layout.n_up  # the entries of q in the magnitude
+        self._nv = qp.n_var
         self._cache: dict[int, tuple] = {}  # _parts by the width of q
+        self._F: np.ndarray | None = None
         self.has_box = qp.lb is not None
         if qp.lb is None:
             self.uniform, self.hi, self.lo = True, np.inf, -np.inf
@@ -115,6 +120,38 @@ class CondensedCheck:
         hi, lo = qp.ub + CHECK_TOL * self._s_ub, qp.lb - CHECK_TOL * self._s_lb
         self.uniform = bool((hi == hi[0]).all() and (lo == lo[0]).all())
         self.hi, self.lo = (float(hi[0]), float(lo[0])) if self.uniform else (hi, lo)
+
+    @property
+    def F(self) -> np.ndarray:
+        """The fast test's rows over ``[1; q; z]``: a solution passes at once where ``F @ [1; q; z] <= 0``.
+
+        The general rows with ``CHECK_TOL`` taken from their constant, ``z_j - hi_j`` and
+        ``lo_j - z_j`` for each bounded side of the box (exact in floating point: the sign of
+        a difference is), and two guards, ``+-sum(z) - inf``: ``-inf`` at a finite ``z`` and NaN
+        where any entry is NaN or infinite (a product may skip the zero coefficients a NaN meets
+        elsewhere).  One product and one row maximum decide what :meth:`codes_from` lets pass.
+        """
+        if self._F is None:
+            nt = self.C.shape[1] - self._nv
+            gen = self.C.copy()
+            gen[:, 0] -= CHECK_TOL
+            rows = [gen]
+            if self.has_box:
+                hi = np.broadcast_to(self.hi, (self._nv,))
+                lo = np.broadcast_to(self.lo, (self._nv,))
+                for side, bound in ((1.0, hi), (-1.0, lo)):
+                    j = np.flatnonzero(np.isfinite(bound))
+                    B = np.zeros((j.size, nt + self._nv))
+                    B[:, 0] = -side * bound[j]
+                    B[np.arange(j.size), nt + j] = side
+                    rows.append(B)
+            if self._nv:
+                G = np.zeros((2, nt + self._nv))
+                G[:, 0] = -np.inf
+                G[0, nt:], G[1, nt:] = 1.0, -1.0
+                rows.append(G)
+            self._F = np.vstack(rows)
+        return self._F
 
     def violation(self, x0: np.ndarray, U: np.ndarray) -> float:
         """The largest scaled residual (``<= CHECK_TOL`` passes; NaN when ``U`` has a NaN).
@@ -153,56 +190,52 @@ class CondensedCheck:
         Returns the status codes per row: 0 passes, 3 a NaN or inf (numerical error), 4 a
         violation.
         """
-        Rq = None
-        if self.C.shape[0]:
-            Cz, Cx, c0 = self._parts(X.shape[1])
-            Rq = X @ Cx
-            Rq += c0
-        return self.codes_from(Rq, X, Z)
+        Fz, Fq, f0 = self._parts(X.shape[1])
+        Rq = X @ Fq
+        Rq += f0
+        out = self.codes_from(Rq, X, Z)
+        return np.zeros(Z.shape[0], dtype=np.int8) if out is None else out
 
-    def codes_from(self, Rq: np.ndarray | None, X: np.ndarray, Z: np.ndarray) -> np.ndarray:
-        """:meth:`codes` with the residuals' part in ``q`` given: ``Rq[k] = C @ [1; X[k]; 0]``.
+    def codes_from(
+        self, Rq: np.ndarray, X: np.ndarray, Z: np.ndarray, quiet: bool = True
+    ) -> np.ndarray | None:
+        """:meth:`codes` with the fast test's part in ``q`` given: ``Rq[k] = F @ [1; X[k]; 0]``.
 
         A caller that forms ``Rq`` with other products of the parameters (the kernel's batch)
-        saves a product.  A row passes at once when its general rows' residuals are within
-        ``CHECK_TOL`` and its entries within the box's thresholds (the magnitude-relative
-        tolerance and the box's round-off allowance only widen both); any other row, NaN
-        included (``max`` and ``min`` propagate it), gets the exact :meth:`violation` (NaN or
-        inf: 3; beyond: 4).
+        saves a product.  A row passes at once where ``F @ [1; q; z] <= 0`` (:attr:`F`: its
+        general rows within ``CHECK_TOL``, its entries within the box's thresholds; the
+        magnitude-relative tolerance and the box's round-off allowance only widen both); any
+        other row, NaN or inf included (the guards make them NaN), gets the exact
+        :meth:`violation` (NaN or inf: 3; beyond: 4).  ``None`` where every row passes.
+        ``quiet=False``: the caller has silenced NumPy's invalid-value warnings (an infinite
+        entry makes ``inf - inf``) for a pass of many batches.
         """
-        K = Z.shape[0]
-        with np.errstate(invalid="ignore"):
-            if self.C.shape[0]:
-                R = Z @ self._parts(X.shape[1])[0]
-                R += Rq
-                ok = R.max(axis=1) <= CHECK_TOL  # NaN fails
-            else:
-                ok = np.isfinite(Z).all(axis=1) if Z.shape[1] else np.ones(K, dtype=bool)
-            if self.has_box and Z.shape[1]:
-                if self.uniform:
-                    ok &= Z.max(axis=1) <= self.hi
-                    ok &= Z.min(axis=1) >= self.lo
-                else:
-                    ok &= (Z <= self.hi).all(axis=1)
-                    ok &= (Z >= self.lo).all(axis=1)
-        codes = np.zeros(K, dtype=np.int8)
-        if not ok.all():
-            for k in np.flatnonzero(~ok).tolist():
-                if not np.isfinite(Z[k]).all():
-                    codes[k] = 3
-                elif not self.violation(X[k], Z[k]) <= CHECK_TOL:
-                    codes[k] = 4
-        return codes
+        Fz = self._parts(X.shape[1])[0]
+        if not Fz.shape[1] or not Z.shape[0]:  # no decision variable and no row, or no row
+            return None
+        with np.errstate(invalid="ignore") if quiet else _NO_CONTEXT:
+            R = Z @ Fz
+            R += Rq
+            if R.max() <= 0.0:  # every row passes (NaN fails)
+                return None
+            bad = np.flatnonzero(~(R.max(axis=1) <= 0.0)).tolist()
+        codes = np.zeros(Z.shape[0], dtype=np.int8)
+        for k in bad:
+            if not np.isfinite(Z[k]).all():
+                codes[k] = 3
+            elif not self.violation(X[k], Z[k]) <= CHECK_TOL:
+                codes[k] = 4
+        return codes if codes.any() else None
 
     def _parts(self, n: int):
-        """``C``'s blocks over ``z`` and ``q`` (transposed, contiguous) and its constant column."""
+        """:attr:`F`'s blocks over ``z`` and ``q`` (transposed, contiguous) and its constant column."""
         parts = self._cache.get(n)
         if parts is None:
-            C = self.C
+            F = self.F
             parts = (
-                np.ascontiguousarray(C[:, 1 + n :].T),
-                np.ascontiguousarray(C[:, 1 : 1 + n].T),
-                C[:, 0].copy(),
+                np.ascontiguousarray(F[:, 1 + n :].T),
+                np.ascontiguousarray(F[:, 1 : 1 + n].T),
+                F[:, 0].copy(),
             )
             self._cache[n] = parts
         return parts

@@ -519,17 +519,21 @@ class ConstraintHorizonMPC(MPCControllerBase):
         status = _statuses(codes)
         return SolveBatch(status, values, Z[:, : self.problem.n_u].copy(), iters, times)
 
-    def _values_of_checked(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray] | None:
+    def _values_of_checked(
+        self, X: np.ndarray, P: np.ndarray | None = None, quiet: bool = True
+    ) -> tuple[np.ndarray | None, np.ndarray] | None:
         """``(codes, V_N)`` at the rows of ``X`` on the lean path, or ``None`` (not offered).
 
         For callers whose states are valid by construction (the certificates' predicted
-        states): no check of ``X``, no statuses or inputs formed, no clock per solve; the
-        numbers are those of :meth:`solve_many`.  ``None`` without the lean path or where the
-        memory (``u(-1)``, the clock) enters the problem.
+        states): no check of ``X``, no statuses or inputs formed, no clock or iteration count
+        per solve; the numbers are those of :meth:`solve_many`, the codes ``None`` where every
+        solve passed.  ``None`` without the lean path or where the memory (``u(-1)``, the
+        clock) enters the problem.  ``P`` and ``quiet``: see :meth:`SolveKernel.lean_many`.
         """
         if self._kernel is None or self._params:
             return None
-        codes, values, _, _, _ = self._kernel.solve_many(np.ascontiguousarray(X), timed=False)
+        X = np.ascontiguousarray(X)
+        codes, values, _, _, _ = self._kernel.lean_many(X, P=P, quiet=quiet)
         return codes, values
 
     def plan_many(self, states, *, u_prev=None) -> PlanBatch:
@@ -553,7 +557,9 @@ class ConstraintHorizonMPC(MPCControllerBase):
         if self._kernel is None:
             return super().plan_many(X) if rows is None else _plans(self, X, rows)
         if rows is None:
-            codes, values, Z, _, _ = self._kernel.solve_many(X, timed=False)
+            codes, values, Z, _, _ = self._kernel.lean_many(X)
+            if codes is None:
+                codes = np.zeros(X.shape[0], dtype=np.int8)
         else:
             codes, values, Z, _, _ = self._kernel.solve_many(X, rows)
         status = _statuses(codes)

@@ -161,8 +161,8 @@ class SolveKernel:
         """The check's matrices, from the backend's check ``chk``.
 
         The scaled general rows ``_C`` over ``[1; x; u_prev; z]``, with ``2n`` divergence rows
-        ``_CL`` (their bound set per loop), and the batch's product ``_K1x`` = ``[K1; C_q]``
-        transposed (the residuals' part in the parameters).
+        ``_CL`` (their bound set per loop), and the batch's product ``_K1x`` = ``[K1; F_q]``
+        transposed (the fast test's part in the parameters, :attr:`CondensedCheck.F`).
         """
         n, nr, np_ = self.n_x, self._n_rho, self._n_p
         r = chk.C.shape[0]
@@ -177,9 +177,11 @@ class SolveKernel:
         CL[r + n :, 1 : 1 + n] = -np.eye(n)
         self._CL = CL
         self._c1 = float(np.abs(self._C).sum(axis=1).max(initial=0.0))  # largest row 1-norm
-        Cp = np.zeros((r, np_))
-        Cp[:, nr:] = self._C[:, : np_ - nr]
-        self._K1x = np.ascontiguousarray(np.vstack([K1, Cp]).T)
+        # the fast test's rows (chk.F) over the parameters, in W order
+        Fc = self._check_columns(chk.F)
+        Fp = np.zeros((Fc.shape[0], np_))
+        Fp[:, nr:] = Fc[:, : np_ - nr]
+        self._K1x = np.ascontiguousarray(np.vstack([K1, Fp]).T)
 
     # ------------------------------------------------------------------ parameter layout
     def _theta_columns(self) -> np.ndarray:
@@ -422,10 +424,38 @@ class SolveKernel:
         """
         if U_prev is not None and self._n_up:
             return self._solve_rows(X, U_prev)
+        codes, values, Z, iters, times = self.lean_many(X, timed, True)
+        K = X.shape[0]
+        return (
+            np.zeros(K, dtype=np.int8) if codes is None else codes,
+            values,
+            Z,
+            iters,
+            np.full(K, np.nan) if times is None else times,
+        )
+
+    def lean_many(
+        self,
+        X: np.ndarray,
+        timed: bool = False,
+        counts: bool = False,
+        P: np.ndarray | None = None,
+        quiet: bool = True,
+    ):
+        """:meth:`solve_many` without rates' rows, with what a certificate does not read left out.
+
+        ``(codes or None, values, Z, iterations or None, times or None)``: ``codes`` is
+        ``None`` where every solve passed (optimal and checked), ``iterations`` where
+        ``counts`` is false and ``times`` where ``timed`` is; the numbers are those of
+        :meth:`solve_many`.  ``P``: the rows ``[1; x]`` of ``X`` where the caller has them
+        (a plain kernel: ``theta = [1; x]``); ``quiet=False``: the caller has silenced NumPy's
+        invalid-value warnings (see :meth:`CondensedCheck.codes_from`).
+        """
         K, n, d = X.shape[0], self.n_x, self._data.size
         if self.plain:
-            P = np.empty((K, 1 + n))
-            P[:, 0], P[:, 1:] = 1.0, X
+            if P is None:
+                P = np.empty((K, 1 + n))
+                P[:, 0], P[:, 1:] = 1.0, X
             Qc = X
         else:
             nr = self._n_rho
@@ -434,31 +464,33 @@ class SolveKernel:
             Qc = np.empty((K, self.layout.size - 1))  # q = theta[1:] of each state
             sel = self._perm > 0  # theta column 0 is the constant 1; -1: the extra block
             Qc[:, self._perm[sel] - 1] = P[:, sel]
-        D = P @ self._K1x  # rows [data; Y x; the check's residuals in the parameters]
+        D = P @ self._K1x  # rows [data; Y x; the fast test's part in the parameters]
         e = self._K1.shape[0]
         Dd, Rq = D[:, :d], D[:, e:]  # a row's slices are contiguous: no copy for the solver
         if self._run_rows is not None:
-            codes, fvals, Z, iters, times = self._run_rows(Dd, timed)
+            codes, fvals, Z, iters, times = self._run_rows(Dd, timed, counts)
         else:
             codes, fvals, Z, iters, times = self._copy_rows(Dd, timed)
-        if times is None:
-            times = np.full(K, np.nan)
-        ok = codes == 0
+            codes = codes if codes.any() else None
         chk = self.backend.check
-        if ok.all():
-            codes = chk.codes_from(Rq if self._r else None, Qc, Z)
-        elif ok.any():
-            codes[ok] = chk.codes_from(Rq[ok] if self._r else None, Qc[ok], Z[ok])
+        if codes is None:
+            codes = chk.codes_from(Rq, Qc, Z, quiet)
+        else:
+            ok = codes == 0
+            if ok.any():
+                part = chk.codes_from(Rq[ok], Qc[ok], Z[ok], quiet)
+                if part is not None:
+                    codes[ok] = part
         xYx = np.einsum("ij,ij->i", X if self.plain else P, D[:, d:e])
         if self.backend.reports_fval:
             values = fvals + xYx
         else:
             f = Dd[:, self.backend.f_slice]
             values = np.einsum("ij,ij->i", 0.5 * (Z @ self.qp.H) + f, Z) + xYx
-        if codes.any():
-            ok = codes == 0
-            values[~ok] = np.nan
-            Z[~ok] = np.nan
+        if codes is not None:
+            bad = codes != 0
+            values[bad] = np.nan
+            Z[bad] = np.nan
         return codes, values, Z, iters, times
 
     def _copy_rows(self, Dd: np.ndarray, timed: bool = True):
@@ -485,7 +517,13 @@ class SolveKernel:
             else:
                 Z[k] = z
                 add_fval(0.0 if fval is None else fval)
-        return codes, np.array(fvals), Z, np.array(iters, dtype=int), np.array(times) if timed else None
+        return (
+            codes,
+            np.array(fvals),
+            Z,
+            np.array(iters, dtype=int),
+            np.array(times) if timed else None,
+        )
 
     def _solve_rows(self, X: np.ndarray, U_prev: np.ndarray):
         """:meth:`solve_many` with ``u(-1) = U_prev[k]`` at state ``k``, state by state.

@@ -173,11 +173,13 @@ class _CondensedBackend(Backend):
     def bind_rows(self):
         """A loop that solves at every row of a data matrix, or ``None`` (not offered).
 
-        ``loop(D, timed=True) -> (codes, fvals, Z, iterations, times)``: row ``k`` of ``D``
-        (one data vector per row, in the layout of :attr:`data_map`) is solved with the warm
-        start of row ``k - 1``; ``Z[k]`` is its solution and ``fvals[k]`` the solver's
+        ``loop(D, timed=True, counts=True) -> (codes, fvals, Z, iterations, times)``: row ``k``
+        of ``D`` (one data vector per row, in the layout of :attr:`data_map`) is solved with the
+        warm start of row ``k - 1``; ``Z[k]`` is its solution and ``fvals[k]`` the solver's
         objective value (both zero where the solve failed); ``times`` is the wall time of each
-        solver call, ``None`` when ``timed`` is false.  The numbers are those of :meth:`bind`'s
+        solver call, ``None`` when ``timed`` is false, ``iterations`` ``None`` when ``counts``
+        is false, and ``codes`` (the solver's status codes) ``None`` where every solve
+        succeeded.  The numbers are those of :meth:`bind`'s
         call over the same data, row by row; where this is ``None`` the kernel copies each row
         into the bound call's buffer instead.
         """

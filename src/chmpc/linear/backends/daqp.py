@@ -133,8 +133,8 @@ class DAQPBackend(_CondensedBackend):
         upd, slv, m = self._model.update, self._model.solve, self._m
         code_of, n_var = _CODE.get, self.qp.n_var
 
-        def loop(D: np.ndarray, timed: bool = True):
-            """Solve at each row of ``D``: ``(codes, fvals, Z, iterations, times or None)``."""
+        def loop(D: np.ndarray, timed: bool = True, counts: bool = True):
+            """Solve at each row of ``D``: ``(codes or None, fvals, Z, iterations or None, times or None)``."""
             F = D[:, m:]
             BU = D[:, :m] if m else [None] * D.shape[0]  # without rows: no bupper
             out: list = []
@@ -155,13 +155,19 @@ class DAQPBackend(_CondensedBackend):
             K = len(out)
             if not K:
                 z0 = np.zeros((0, n_var))
-                return np.zeros(0, np.int8), np.zeros(0), z0, np.zeros(0, int), np.zeros(0)
+                it0 = np.zeros(0, int) if counts else None
+                return None, np.zeros(0), z0, it0, np.zeros(0) if timed else None
             xs, fv, flags, infos = zip(*out, strict=True)
             Z = np.concatenate(xs).reshape(K, n_var)  # faster than np.array of the rows
             fvals = np.fromiter(fv, float, K)
-            iters = np.fromiter((info.get("iterations", 0) for info in infos), int, K)
-            codes = np.zeros(K, dtype=np.int8)
+            iters = (
+                np.fromiter((info.get("iterations", 0) for info in infos), int, K)
+                if counts
+                else None
+            )
+            codes = None
             if flags.count(1) != K:  # exit flags other than 1: their codes, no solution
+                codes = np.zeros(K, dtype=np.int8)
                 for k, flag in enumerate(flags):
                     if flag != 1:
                         codes[k] = code_of(int(flag), 3)
