@@ -123,28 +123,19 @@ class CondensedCheck:
 
     @property
     def F(self) -> np.ndarray:
-        """The fast test's rows over ``[1; q; z]``: a solution passes at once where ``F @ [1; q; z] <= 0``.
+        """The fast test's rows over ``[1; q; z]``: with the box's thresholds, what passes at once.
 
-        The general rows with ``CHECK_TOL`` taken from their constant, ``z_j - hi_j`` and
-        ``lo_j - z_j`` for each bounded side of the box (exact in floating point: the sign of
-        a difference is), and two guards, ``+-sum(z) - inf``: ``-inf`` at a finite ``z`` and NaN
-        where any entry is NaN or infinite (a product may skip the zero coefficients a NaN meets
-        elsewhere).  One product and one row maximum decide what :meth:`codes_from` lets pass.
+        The general rows with ``CHECK_TOL`` taken from their constant, and two guards,
+        ``+-sum(z) - inf``: ``-inf`` at a finite ``z`` and NaN or ``+inf`` where any entry is
+        NaN or infinite (a product may skip the zero coefficients a NaN meets elsewhere).  A
+        solution passes at once where ``F @ [1; q; z] <= 0`` and its entries are within
+        :attr:`hi` and :attr:`lo` (:meth:`codes_from`).
         """
         if self._F is None:
             nt = self.C.shape[1] - self._nv
             gen = self.C.copy()
             gen[:, 0] -= CHECK_TOL
             rows = [gen]
-            if self.has_box:
-                hi = np.broadcast_to(self.hi, (self._nv,))
-                lo = np.broadcast_to(self.lo, (self._nv,))
-                for side, bound in ((1.0, hi), (-1.0, lo)):
-                    j = np.flatnonzero(np.isfinite(bound))
-                    B = np.zeros((j.size, nt + self._nv))
-                    B[:, 0] = -side * bound[j]
-                    B[np.arange(j.size), nt + j] = side
-                    rows.append(B)
             if self._nv:
                 G = np.zeros((2, nt + self._nv))
                 G[:, 0] = -np.inf
@@ -203,10 +194,11 @@ class CondensedCheck:
 
         A caller that forms ``Rq`` with other products of the parameters (the kernel's batch)
         saves a product.  A row passes at once where ``F @ [1; q; z] <= 0`` (:attr:`F`: its
-        general rows within ``CHECK_TOL``, its entries within the box's thresholds; the
-        magnitude-relative tolerance and the box's round-off allowance only widen both); any
-        other row, NaN or inf included (the guards make them NaN), gets the exact
-        :meth:`violation` (NaN or inf: 3; beyond: 4).  ``None`` where every row passes.
+        general rows within ``CHECK_TOL``) and its entries are within the box's thresholds
+        (the magnitude-relative tolerance and the box's round-off allowance only widen both),
+        decided first for all rows at once by whole-array reductions; any other row, NaN or
+        inf included, gets the exact :meth:`violation` (NaN or inf: 3; beyond: 4).  ``None``
+        where every row passes.
         ``quiet=False``: the caller has silenced NumPy's invalid-value warnings (an infinite
         entry makes ``inf - inf``) for a pass of many batches.
         """
@@ -216,9 +208,15 @@ class CondensedCheck:
         with np.errstate(invalid="ignore") if quiet else _NO_CONTEXT:
             R = Z @ Fz
             R += Rq
-            if R.max() <= 0.0:  # every row passes (NaN fails)
+            if R.max() <= 0.0 and self._box_holds(Z):  # every row passes (NaN fails)
                 return None
-            bad = np.flatnonzero(~(R.max(axis=1) <= 0.0)).tolist()
+            ok = R.max(axis=1) <= 0.0
+            if self.has_box:
+                if self.uniform:
+                    ok &= (Z.max(axis=1) <= self.hi) & (Z.min(axis=1) >= self.lo)
+                else:
+                    ok &= ((Z <= self.hi) & (Z >= self.lo)).all(axis=1)
+            bad = np.flatnonzero(~ok).tolist()
         codes = np.zeros(Z.shape[0], dtype=np.int8)
         for k in bad:
             if not np.isfinite(Z[k]).all():
@@ -226,6 +224,14 @@ class CondensedCheck:
             elif not self.violation(X[k], Z[k]) <= CHECK_TOL:
                 codes[k] = 4
         return codes if codes.any() else None
+
+    def _box_holds(self, Z: np.ndarray) -> bool:
+        """Whether every entry of ``Z`` is within the box's thresholds (NaN: not)."""
+        if not self.has_box:
+            return True
+        if self.uniform:
+            return bool(Z.max() <= self.hi and Z.min() >= self.lo)
+        return bool((Z <= self.hi).all() and (Z >= self.lo).all())
 
     def _parts(self, n: int):
         """:attr:`F`'s blocks over ``z`` and ``q`` (transposed, contiguous) and its constant column."""
