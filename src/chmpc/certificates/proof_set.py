@@ -252,15 +252,20 @@ def evaluate_proof_set(
     values[:T], values[T] = np.asarray(closed_loop.values, dtype=float)[:T], V_N_final
     plans = _predictions(ev, X, U, T, rates)  # the (N-1)-step predictions from x(1) .. x(T)
     solves = (1 + T) if T else 0
-    ok = np.array([s is _OPTIMAL for s in plans.status], dtype=bool) if T else np.zeros(0, bool)
-    K = int(np.count_nonzero(ok))
+    ok, K = _optimal_plans(plans, T)
     for k in np.flatnonzero(~ok).tolist() if K < T else ():
         failures.append({"step": k, "what": f"V_{N - 1}(x({k + 1})) ({plans.status[k]})"})
     Z = np.full((T, M_max, n_x), np.nan) if K < T else None
     ent = _Entries(T, K, N, M_max, n_x)
     ent.put_loop(X[:T], values[:T], np.asarray(closed_loop.stage_costs, dtype=float)[:T])
     if K:
-        zs, ws = plans.states[ok, :N], plans.inputs[ok]  # z_0 .. z_{N-1}, w_0 .. w_{N-2}
+        # z_0 .. z_{N-1}, w_0 .. w_{N-2} (copies where some plan failed, else views of this
+        # pass's own arrays)
+        zs, ws = (
+            (plans.states[:, :N], plans.inputs)
+            if K == T
+            else (plans.states[ok, :N], plans.inputs[ok])
+        )
         # with rates, w_{j-1} of each predicted state (w_{-1} = u(k), the input before z_0)
         wprev = np.concatenate([U[:T][ok][:, None, :], ws[:, :-1]], axis=1) if rates else None
         stage, tail = _prediction_costs(stage_cost_of(prob), zs, ws, wprev)
@@ -268,7 +273,8 @@ def evaluate_proof_set(
             Z = zs[:, :M_max]
         else:
             Z[ok] = zs[:, :M_max]
-        nums, n_solves = _numerators_7a(ev, zs, ws, values, np.flatnonzero(ok), M_max, failures)
+        steps = np.arange(T) if K == T else np.flatnonzero(ok)
+        nums, n_solves = _numerators_7a(ev, zs, ws, values, steps, M_max, failures)
         solves += n_solves
         ent.put_predictions(zs, stage, tail, nums)
     if Z is None:  # T = 0
@@ -277,6 +283,16 @@ def evaluate_proof_set(
     return ProofSetData(
         T, M_max, *_unpacked(v, h, ok, T, K, M_max), Z, float(V_N_final), solves, failures
     )
+
+
+def _optimal_plans(plans, T: int) -> tuple[np.ndarray, int]:
+    """Which plans are optimal (a boolean per step) and how many (``status`` ``None``: all)."""
+    if not T:
+        return np.zeros(0, bool), 0
+    if plans.status is None:
+        return np.ones(T, bool), T
+    ok = np.array([s is _OPTIMAL for s in plans.status], dtype=bool)
+    return ok, int(np.count_nonzero(ok))
 
 
 def _final_value(ev, X: np.ndarray, U: np.ndarray, T: int, rates: bool, failures: list) -> float:
@@ -299,6 +315,10 @@ def _predictions(ev, X: np.ndarray, U: np.ndarray, T: int, rates: bool):
         return _plans_from(tail, X[1 : T + 1], U[:T], N, ev.problem.n_x, ev.problem.n_u)
     if rates:  # one u(-1) per state: u(k) before x(k+1)
         return tail.plan_many(X[1 : T + 1], u_prev=U[:T])
+    if isinstance(tail, ConstraintHorizonMPC) and (out := tail._plans_of_checked(X[1 : T + 1])):
+        codes, value, inputs, states = out  # status None: every plan optimal
+        status = None if codes is None else tuple(STATUS_OF_CODE[c] for c in codes.tolist())
+        return _Batch(status, value, inputs, states)
     return tail.plan_many(X[1 : T + 1])
 
 

@@ -536,6 +536,22 @@ class ConstraintHorizonMPC(MPCControllerBase):
         codes, values, _, _, _ = self._kernel.lean_many(X, P=P, quiet=quiet)
         return codes, values
 
+    def _plans_of_checked(self, X: np.ndarray):
+        """``(codes, V_N, inputs (K, N, m), states (K, N+1, n))`` on the lean path, or ``None``.
+
+        :meth:`plan_many` for callers whose states are valid by construction (the loop's own
+        states): no check of ``X``, no statuses formed (``codes`` ``None`` where every solve
+        passed); the numbers are those of :meth:`plan_many`.  ``None`` where
+        :meth:`_values_of_checked` is.
+        """
+        if self._kernel is None or self._params:
+            return None
+        X = np.ascontiguousarray(X)
+        codes, values, Z, _, _ = self._kernel.lean_many(X)
+        N, m = self.problem.N, self.problem.n_u
+        U = Z[:, : N * m]
+        return codes, values, U.reshape(-1, N, m), self.qp.predict_many(X, U)
+
     def plan_many(self, states, *, u_prev=None) -> PlanBatch:
         """The optimal plan at each row of ``states`` (K, n), in order (see :meth:`solve_many`).
 
