@@ -3,7 +3,7 @@
 Reproduce (from the repository root)::
 
     python bench/bench_throughput.py                  # 5 repeats (about a minute on 2 cores)
-    python bench/bench_throughput.py --repeats 3 --json out.json
+    python bench/bench_throughput.py --repeats 3 --turns 20 --json out.json
 
 Two measurements (issue 12), each against its floor, the bare solver call:
 
@@ -23,7 +23,10 @@ Two measurements (issue 12), each against its floor, the bare solver call:
   solve within 2x of the bare call (issue 22, item 2).
 
 Repeats alternate the measurement and its floor; reported are medians over repeats (ratios
-formed within each repeat), with the load average before and after.
+formed within each repeat), with the load average before and after.  The analyze cases run
+``--turns`` times per repeat (default 8, alternating with the floor; every turn's ratio
+counts), and like the floor's replay each ``analyze`` call is timed with the garbage
+collector off (its pauses land on whichever call allocates when a threshold is crossed).
 """
 
 from __future__ import annotations
@@ -78,6 +81,19 @@ def _bare_model(backend: DAQPBackend):
     settings.update(backend.options)
     model.settings = settings
     return model, m, np.zeros(m, dtype=np.int32)
+
+
+def _no_gc(fn):
+    """``fn`` run with the garbage collector off, as :func:`_replay` runs the floor."""
+
+    def run():
+        gc.disable()
+        try:
+            return fn()
+        finally:
+            gc.enable()
+
+    return run
 
 
 def _replay(runs) -> float:
@@ -209,7 +225,7 @@ def analyze_case():
     def run_bare():
         return _replay([(_bare_model(be)[0], None, fs, bus) for be, fs, bus in replay])
 
-    return cl, cert, made, run_chmpc, run_bare, run_kept, run_cached
+    return cl, cert, made, _no_gc(run_chmpc), run_bare, _no_gc(run_kept), _no_gc(run_cached)
 
 
 # --------------------------------------------------------------------------- main
@@ -217,10 +233,12 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--repeats", type=int, default=5, help="repeats (default 5)")
     ap.add_argument("--json", metavar="FILE", help="write every number to FILE")
+    ap.add_argument("--turns", type=int, default=8, help="analyze turns per repeat (default 8)")
     args = ap.parse_args(argv)
     load0 = os.getloadavg()
     print(
-        f"chmpc throughput benchmark; python bench/bench_throughput.py --repeats {args.repeats}\n"
+        f"chmpc throughput benchmark; python bench/bench_throughput.py --repeats {args.repeats}"
+        f" --turns {args.turns}\n"
         f"  chmpc {chmpc.__version__}, {os.cpu_count()} cores, load average "
         + " ".join(f"{v:.2f}" for v in load0)
     )
@@ -233,12 +251,15 @@ def main(argv=None) -> int:
         for name, fn in pair if r % 2 else pair[::-1]:
             out[name] = fn()
         apair = [("chmpc", an_chmpc), ("bare", an_bare), ("kept", an_kept), ("cached", an_cached)]
-        aout = {}
-        for name, fn in apair if r % 2 else apair[::-1]:
-            aout[name] = fn()
+        turns = []
+        for t in range(args.turns):
+            aout = {}
+            for name, fn in apair if (r + t) % 2 else apair[::-1]:
+                aout[name] = fn()
+            turns.append(aout)
         if r:
             sweep_runs.append(out)
-            an_runs.append(aout)
+            an_runs.extend(turns)
 
     med = statistics.median
     wall = med(o["chmpc"][0] for o in sweep_runs)
@@ -328,6 +349,7 @@ def main(argv=None) -> int:
             "load_before": load0,
             "load_after": load1,
             "repeats": args.repeats,
+            "turns": args.turns,
         }
         Path(args.json).write_text(json.dumps(doc, indent=2) + "\n")
     return 0
