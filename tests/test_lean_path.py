@@ -471,6 +471,44 @@ def test_batch_check_finds_nan_and_inf_without_a_box(seed):
     assert got[-1] == 0
 
 
+@pytest.mark.parametrize("seed", range(4))
+def test_kept_row_buffers_change_no_number_and_alias_nothing(seed, monkeypatch):
+    """A small batch's data product goes into a kept buffer whose row views the loop reads
+    (:mod:`chmpc.linear.row_buffers`): the numbers are those of the batch that makes its views
+    as it goes, bit for bit; what a batch returns is not overwritten by the next batch of the
+    same layout; a thread keeps at most ``MAX_BUFFERS`` layouts."""
+    from chmpc.linear import kernel as kernel_mod
+    from chmpc.linear import row_buffers
+
+    prob, x0 = random_constrained_problem(seed)
+    rng = np.random.default_rng(seed)
+    X = np.vstack([x0 * s for s in rng.uniform(0.2, 2.0, size=20)])
+    Y = np.vstack([x0 * s for s in rng.uniform(0.2, 2.0, size=20)])
+    kept = ConstraintHorizonMPC.from_problem(prob)._kernel
+    first = kept.lean_many(X)
+    saved = [None if a is None else a.copy() for a in first[:3]]
+    kept.lean_many(Y)  # the same layout: the buffer is overwritten
+    for a, b in zip(first[:3], saved, strict=True):
+        if a is None:
+            assert b is None
+        else:
+            np.testing.assert_array_equal(a, b)
+    monkeypatch.setattr(kernel_mod, "MAX_ROWS", 0)  # every batch makes its own views
+    plain = ConstraintHorizonMPC.from_problem(prob)._kernel.lean_many(X)
+    for a, b in zip(first[:3], plain[:3], strict=True):
+        if a is None:
+            assert b is None
+        else:
+            np.testing.assert_array_equal(a, b)
+    for w in range(row_buffers.MAX_BUFFERS + 5):
+        row_buffers.row_buffer(3 + w, 1, 2)
+    assert len(row_buffers._KEPT.by_layout) == row_buffers.MAX_BUFFERS
+    buf = row_buffers.row_buffer(7, 2, 5)
+    buf.data[0] = np.arange(7.0)
+    assert buf.bupper_rows[0].tolist() == [0.0, 1.0]
+    assert buf.f_rows[0].tolist() == [2.0, 3.0, 4.0]
+
+
 @pytest.mark.parametrize("seed", range(6))
 def test_lean_batch_equals_solve_many(seed):
     """``lean_many`` (the certificates' batch: codes ``None`` where all pass) gives the values,

@@ -49,6 +49,7 @@ from chmpc.control.stepper import DIVERGED, LoopSteps, StepRecords, divergence_b
 from chmpc.linear.backends.base import _CondensedBackend
 from chmpc.linear.check import CHECK_TOL
 from chmpc.linear.condensed import CondensedQP
+from chmpc.linear.row_buffers import MAX_ROWS, row_buffer
 
 __all__ = ["SolveKernel"]
 
@@ -464,11 +465,20 @@ class SolveKernel:
             Qc = np.empty((K, self.layout.size - 1))  # q = theta[1:] of each state
             sel = self._perm > 0  # theta column 0 is the constant 1; -1: the extra block
             Qc[:, self._perm[sel] - 1] = P[:, sel]
-        D = P @ self._K1x  # rows [data; Y x; the fast test's part in the parameters]
+        # rows [data; Y x; the fast test's part in the parameters]: a small batch into the
+        # kept buffer of its layout, whose rows' views the solver's loop reads
+        views = None
+        if self._run_rows is not None and K <= MAX_ROWS:
+            m = self.backend._m
+            buf = row_buffer(self._K1x.shape[1], m, d)
+            D = np.matmul(P, self._K1x, out=buf.data[:K])
+            views = (buf.f_rows[:K], buf.bupper_rows[:K])
+        else:
+            D = P @ self._K1x
         e = self._K1.shape[0]
         Dd, Rq = D[:, :d], D[:, e:]  # a row's slices are contiguous: no copy for the solver
         if self._run_rows is not None:
-            codes, fvals, Z, iters, times = self._run_rows(Dd, timed, counts)
+            codes, fvals, Z, iters, times = self._run_rows(Dd, timed, counts, views)
         else:
             codes, fvals, Z, iters, times = self._copy_rows(Dd, timed)
             codes = codes if codes.any() else None

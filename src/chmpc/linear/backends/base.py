@@ -173,7 +173,8 @@ class _CondensedBackend(Backend):
     def bind_rows(self):
         """A loop that solves at every row of a data matrix, or ``None`` (not offered).
 
-        ``loop(D, timed=True, counts=True) -> (codes, fvals, Z, iterations, times)``: row ``k``
+        ``loop(D, timed=True, counts=True, views=None) -> (codes, fvals, Z, iterations, times)``
+        (``views``: the rows' ``f`` and ``bupper`` views where the caller made them): row ``k``
         of ``D`` (one data vector per row, in the layout of :attr:`data_map`) is solved with the
         warm start of row ``k - 1``; ``Z[k]`` is its solution and ``fvals[k]`` the solver's
         objective value (both zero where the solve failed); ``times`` is the wall time of each

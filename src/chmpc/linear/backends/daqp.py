@@ -133,10 +133,17 @@ class DAQPBackend(_CondensedBackend):
         upd, slv, m = self._model.update, self._model.solve, self._m
         code_of, n_var = _CODE.get, self.qp.n_var
 
-        def loop(D: np.ndarray, timed: bool = True, counts: bool = True):
-            """Solve at each row of ``D``: ``(codes or None, fvals, Z, iterations or None, times or None)``."""
-            F = D[:, m:]
-            BU = D[:, :m] if m else [None] * D.shape[0]  # without rows: no bupper
+        def loop(D: np.ndarray, timed: bool = True, counts: bool = True, views=None):
+            """Solve at each row of ``D``: ``(codes or None, fvals, Z, iterations or None, times or None)``.
+
+            ``views``: ``(f rows, bupper rows)`` of ``D`` made before (a kept buffer's,
+            :mod:`chmpc.linear.row_buffers`), else they are made here.
+            """
+            if views is not None:
+                F, BU = views
+            else:
+                F = D[:, m:]
+                BU = D[:, :m] if m else [None] * D.shape[0]  # without rows: no bupper
             out: list = []
             add = out.append
             if timed:
