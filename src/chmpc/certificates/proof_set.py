@@ -192,7 +192,7 @@ def _numerators_7a(ev, zs, ws, values, steps, M_max: int, failures: list) -> tup
         P = np.empty((M_max - 1, K, 1 + zs.shape[2]))
         P[:, :, 0] = 1.0
         P[:, :, 1:] = Zj
-    solves = 0
+    statuses = {}
     with np.errstate(invalid="ignore"):
         for Mp in range(2, M_max + 1):
             Nt = N - Mp
@@ -200,16 +200,20 @@ def _numerators_7a(ev, zs, ws, values, steps, M_max: int, failures: list) -> tup
                 v, status = _tail_values(ev.tail(Nt + 1), zs[:, Mp - 1], ws[:, Mp - 2])
             else:
                 v, status = _tail_values(ev.tail(Nt + 1), Zj[Mp - 2], None, P[Mp - 2])
-            solves += K
-            if np.isfinite(v).all():
-                nums[:, Mp - 1] = v
-                continue
-            bad = ~np.isfinite(v)
-            nums[:, Mp - 1] = np.where(bad, np.inf, v)
+            nums[:, Mp - 1] = v
+            if status is not None:
+                statuses[Mp] = status
+    if not np.isfinite(nums[:, 1:]).all():  # failed solves (NaN values): inf, and recorded
+        for Mp in range(2, M_max + 1):
+            bad = ~np.isfinite(nums[:, Mp - 1])
+            nums[bad, Mp - 1] = np.inf
+            status = statuses.get(Mp)
             for i in np.flatnonzero(bad):
                 why = "not finite" if status is None else status[i]
-                failures.append({"step": int(steps[i]), "what": f"V_{Nt + 1}(z_{Mp - 1}) ({why})"})
-    return nums, solves
+                failures.append(
+                    {"step": int(steps[i]), "what": f"V_{N - Mp + 1}(z_{Mp - 1}) ({why})"}
+                )
+    return nums, K * (M_max - 1)
 
 
 def evaluate_proof_set(
