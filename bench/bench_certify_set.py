@@ -53,9 +53,9 @@ def record(run):
         if inner is None:
             return None
 
-        def loop_logged(D, timed=True):
+        def loop_logged(D, *args):  # (timed, counts, views) as the tree's loop takes them
             log.extend((self, d.copy()) for d in D)
-            return inner(D, timed)
+            return inner(D, *args)
 
         return loop_logged
 
