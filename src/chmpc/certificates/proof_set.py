@@ -176,8 +176,7 @@ def _numerators_7a(ev, zs, ws, values, steps, M_max: int, failures: list) -> tup
     ``M' = 1`` is ``V_N(x(k+1))`` from the loop; the others are solved in the loop's order (so
     that the warm starts stay useful), with rates state by state.  Failed solves are ``inf``
     and recorded in ``failures``.  Returns the numerators and the solves spent.  Without rates
-    the states of every pass, and their rows ``[1; z]``, are laid out once (contiguous per
-    pass).
+    the passes run in :func:`_numerators_plain`.
     """
     N = ev.problem.N
     rates = bool(getattr(ev.problem, "has_rates", False))
@@ -186,23 +185,16 @@ def _numerators_7a(ev, zs, ws, values, steps, M_max: int, failures: list) -> tup
     nums[:, 0] = values[steps + 1]
     if M_max < 2:
         return nums, 0
-    P = Zj = None
-    if not rates:  # Zj[j] = z_{j+1} of every step and P[j] = [1; z_{j+1}], each contiguous
-        Zj = np.ascontiguousarray(zs[:, 1:M_max].transpose(1, 0, 2))
-        P = np.empty((M_max - 1, K, 1 + zs.shape[2]))
-        P[:, :, 0] = 1.0
-        P[:, :, 1:] = Zj
-    statuses = {}
+    statuses: dict[int, Any] = {}
     with np.errstate(invalid="ignore"):
-        for Mp in range(2, M_max + 1):
-            Nt = N - Mp
-            if rates:
-                v, status = _tail_values(ev.tail(Nt + 1), zs[:, Mp - 1], ws[:, Mp - 2])
-            else:
-                v, status = _tail_values(ev.tail(Nt + 1), Zj[Mp - 2], None, P[Mp - 2])
-            nums[:, Mp - 1] = v
-            if status is not None:
-                statuses[Mp] = status
+        if rates:
+            for Mp in range(2, M_max + 1):
+                v, status = _tail_values(ev.tail(N - Mp + 1), zs[:, Mp - 1], ws[:, Mp - 2])
+                nums[:, Mp - 1] = v
+                if status is not None:
+                    statuses[Mp] = status
+        else:
+            _numerators_plain(ev, zs, nums, statuses)
     if not np.isfinite(nums[:, 1:]).all():  # failed solves (NaN values): inf, and recorded
         for Mp in range(2, M_max + 1):
             bad = ~np.isfinite(nums[:, Mp - 1])
@@ -214,6 +206,43 @@ def _numerators_7a(ev, zs, ws, values, steps, M_max: int, failures: list) -> tup
                     {"step": int(steps[i]), "what": f"V_{N - Mp + 1}(z_{Mp - 1}) ({why})"}
                 )
     return nums, K * (M_max - 1)
+
+
+def _numerators_plain(ev, zs: np.ndarray, nums: np.ndarray, statuses: dict) -> None:
+    """:func:`_numerators_7a`'s passes ``M' >= 2`` without rates, into ``nums`` (in place).
+
+    The states of every pass, ``Zj[M' - 2] = z_{M'-1}``, and their rows ``[1; z]`` are laid
+    out once (contiguous per pass).  A lean tail leaves ``V = fval + z'Y z`` to this pass
+    (:meth:`~chmpc.linear.controller.ConstraintHorizonMPC._fvals_of_checked`): the quadratic
+    terms of all those passes are formed in one pass at the end, the numbers of forming them
+    batch by batch.  Statuses of passes with a failed solve go to ``statuses`` by ``M'``.
+    """
+    N = ev.problem.N
+    K, M_max, n = zs.shape[0], nums.shape[1], zs.shape[2]
+    Zj = np.ascontiguousarray(zs[:, 1:M_max].transpose(1, 0, 2))
+    P = np.empty((M_max - 1, K, 1 + n))
+    P[:, :, 0] = 1.0
+    P[:, :, 1:] = Zj
+    YX = np.empty((M_max - 1, K, n))
+    split = []  # the passes whose values wait for z'Y z
+    for Mp in range(2, M_max + 1):
+        tail, j = ev.tail(N - Mp + 1), Mp - 2
+        out = None
+        if isinstance(tail, ConstraintHorizonMPC):
+            out = tail._fvals_of_checked(Zj[j], P[j], YX[j])
+        if out is not None:
+            codes, nums[:, Mp - 1] = out
+            split.append(j)
+            status = None if codes is None else [STATUS_OF_CODE[c] for c in codes.tolist()]
+        else:
+            nums[:, Mp - 1], status = _tail_values(tail, Zj[j], None, P[j])
+        if status is not None:
+            statuses[Mp] = status
+    if len(split) == M_max - 1:  # every pass: one pass over all of them
+        nums[:, 1:] += np.einsum("tki,tki->tk", Zj, YX).T
+    else:
+        for j in split:
+            nums[:, j + 1] += np.einsum("ki,ki->k", Zj[j], YX[j])
 
 
 def evaluate_proof_set(

@@ -536,6 +536,23 @@ class ConstraintHorizonMPC(MPCControllerBase):
         codes, values, _, _, _ = self._kernel.lean_many(X, P=P, quiet=quiet)
         return codes, values
 
+    def _fvals_of_checked(
+        self, X: np.ndarray, P: np.ndarray, yx_out: np.ndarray
+    ) -> tuple[np.ndarray | None, np.ndarray] | None:
+        """``(codes, fvals)`` at the rows of ``X`` (rows ``P = [1; x]``), ``Y x`` into ``yx_out``.
+
+        :meth:`_values_of_checked` with ``V_N = fvals + x'Y x`` left to the caller, which adds
+        the quadratic term of many batches in one pass (:meth:`SolveKernel.lean_many`,
+        ``yx_out``); NumPy's invalid-value warnings silenced by the caller.  ``None`` where
+        that is not offered (no lean path, memory in the problem, or a kernel that does not
+        split its values).
+        """
+        kern = self._kernel
+        if kern is None or self._params or not kern.splits_values:
+            return None
+        codes, fvals, _, _, _ = kern.lean_many(X, P=P, quiet=False, yx_out=yx_out)
+        return codes, fvals
+
     def _plans_of_checked(self, X: np.ndarray):
         """``(codes, V_N, inputs (K, N, m), states (K, N+1, n))`` on the lean path, or ``None``.
 

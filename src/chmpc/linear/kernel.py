@@ -435,6 +435,14 @@ class SolveKernel:
             np.full(K, np.nan) if times is None else times,
         )
 
+    @property
+    def splits_values(self) -> bool:
+        """Whether :meth:`lean_many` can leave ``x'Y x`` to its caller (``yx_out``).
+
+        A plain kernel (``theta = [1; x]``) whose solver reports its objective value.
+        """
+        return self.plain and self.backend.reports_fval
+
     def lean_many(
         self,
         X: np.ndarray,
@@ -442,6 +450,7 @@ class SolveKernel:
         counts: bool = False,
         P: np.ndarray | None = None,
         quiet: bool = True,
+        yx_out: np.ndarray | None = None,
     ):
         """:meth:`solve_many` without rates' rows, with what a certificate does not read left out.
 
@@ -450,7 +459,11 @@ class SolveKernel:
         ``counts`` is false and ``times`` where ``timed`` is; the numbers are those of
         :meth:`solve_many`.  ``P``: the rows ``[1; x]`` of ``X`` where the caller has them
         (a plain kernel: ``theta = [1; x]``); ``quiet=False``: the caller has silenced NumPy's
-        invalid-value warnings (see :meth:`CondensedCheck.codes_from`).
+        invalid-value warnings (see :meth:`CondensedCheck.codes_from`).  ``yx_out`` (K, n), where
+        :attr:`splits_values`: ``Y x`` of each row is written there and the values returned
+        are the solver's objective values alone (NaN where a solve failed), for a caller that
+        adds ``x'Y x`` of many batches in one pass: ``values + einsum("ki,ki->k", X, yx_out)``
+        are this method's values, bit for bit.
         """
         K, n, d = X.shape[0], self.n_x, self._data.size
         if self.plain:
@@ -491,11 +504,14 @@ class SolveKernel:
                 part = chk.codes_from(Rq[ok], Qc[ok], Z[ok], quiet)
                 if part is not None:
                     codes[ok] = part
-        xYx = np.einsum("ij,ij->i", X if self.plain else P, D[:, d:e])
-        if self.backend.reports_fval:
-            values = fvals + xYx
+        if yx_out is not None and self.splits_values:
+            yx_out[:] = D[:, d:e]
+            values = fvals
+        elif self.backend.reports_fval:
+            values = fvals + np.einsum("ij,ij->i", X if self.plain else P, D[:, d:e])
         else:
             f = Dd[:, self.backend.f_slice]
+            xYx = np.einsum("ij,ij->i", X if self.plain else P, D[:, d:e])
             values = np.einsum("ij,ij->i", 0.5 * (Z @ self.qp.H) + f, Z) + xYx
         if codes is not None:
             bad = codes != 0
