@@ -31,7 +31,7 @@ from chmpc.certificates.per_inequality import proof_step_alpha_matrix
 from chmpc.certificates.proof_set import evaluate_proof_set
 from chmpc.certificates.sample_sets import evaluate_sample_set, predicted_states
 from chmpc.certificates.scope import certificate_scope, theorem1_horizons
-from chmpc.certificates.value_functions import ValueFunctionEvaluator, kept_value
+from chmpc.certificates.value_functions import ValueFunctionEvaluator
 from chmpc.errors import ConfigurationError
 from chmpc.linear.controller import ConstraintHorizonMPC
 from chmpc.model.problem import MPCProblem
@@ -153,7 +153,7 @@ def analyze(
             cands, tags = res.cands, res.tags
             solves += res.solves
             extra.update(res.extra)
-    scope = kept_value(ev.controller, "certificate scope", lambda: certificate_scope(prob))
+    scope = ev.kept_value("certificate scope", lambda: certificate_scope(prob))
     if T and (a_posteriori or samples != "proof") and not scope.a_posteriori:
         if V_N_final is None:
             V_N_final = _final_value(ev, closed_loop)
@@ -191,9 +191,7 @@ def _checked_call(controller, closed_loop, denominator_tol, samples, M_eff):
     # no M' where a feature is outside the theorem's hypotheses; with input rates the proof set
     # is evaluated on (x, u(-1)), the other sample sets are not
     aug = samples == "proof"
-    adm = kept_value(
-        ev.controller, ("theorem1 horizons", aug), lambda: theorem1_horizons(ev.problem, aug)
-    )
+    adm = ev.kept_value(("theorem1 horizons", aug), lambda: theorem1_horizons(ev.problem, aug))
     if M_eff is not None and not_nominal_reason(closed_loop) is None:
         M_eff = as_int("M_eff", M_eff, 1)
         if M_eff not in adm.values:

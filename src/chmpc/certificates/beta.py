@@ -35,7 +35,6 @@ from chmpc.certificates.near_origin import UnconstrainedTails
 from chmpc.certificates.rowwise import row_abs_max, row_any
 from chmpc.certificates.value_functions import (
     ValueFunctionEvaluator,
-    kept_controllers,
     stage_cost_of,
 )
 
@@ -153,7 +152,7 @@ class RatioEvaluator:
         linear = hasattr(ev.controller, "qp") and hasattr(prob.system, "A") and not self.augmented
         self.tails = None
         if linear:  # kept on the controller: the Riccati recursion and maps are built once
-            cache = kept_controllers(ev.controller)
+            cache = ev.kept()
             self.tails = None if cache is None else cache.get("unconstrained tails")
             if self.tails is None:
                 self.tails = UnconstrainedTails(prob, stage_cost_of(prob))

@@ -38,7 +38,7 @@ import numpy as np
 
 from chmpc._validation import finite_or_none
 from chmpc.certificates.nominal import not_nominal_reason
-from chmpc.certificates.value_functions import ValueFunctionEvaluator, kept_controllers
+from chmpc.certificates.value_functions import ValueFunctionEvaluator
 from chmpc.simulation.features import realised_violation
 
 __all__ = ["GROUP_TOL", "OptimalityBracket", "optimality_bracket", "fully_constrained"]
@@ -141,7 +141,7 @@ def optimality_bracket(ev: ValueFunctionEvaluator, closed_loop) -> OptimalityBra
     OptimalityBracket
     """
     prob = ev.problem
-    cache = kept_controllers(ev.controller)
+    cache = ev.kept()
     kept = None if cache is None else cache.get("fully constrained")
     if kept is None:  # the problem, its groups' names and its controller, built once
         full = fully_constrained(prob)

@@ -253,11 +253,29 @@ class ValueFunctionEvaluator:
             tail = self._tails[n] = self._kept_tail(n)
         return tail
 
+    def kept(self) -> Any:
+        """The controller's kept set (:func:`kept_controllers`), looked up once per evaluator."""
+        if self._kept is _UNSET:
+            self._kept = kept_controllers(self.controller)
+        return self._kept
+
+    def kept_value(self, key: Hashable, build: Callable[[], Any]) -> Any:
+        """``build()`` kept in the controller's set (:meth:`kept`) under ``key``.
+
+        For what depends on the controller's problem alone (its admissible horizons, the scope
+        of its certificates); where nothing can be kept, ``build()`` each time.
+        """
+        cache = self.kept()
+        if cache is None:
+            return build()
+        out = cache.get(key)
+        if out is None:
+            out = cache[key] = build()
+        return out
+
     def _kept_tail(self, n: int):
         """The tail ``n`` from the kept set, from the tails by content, or built (then kept)."""
-        if self._kept is _UNSET:  # looked up once per evaluator
-            self._kept = kept_controllers(self.controller)
-        cache = self._kept
+        cache = self.kept()
         if cache is None:
             return self.controller.tail_controller(n)
         tail = cache.get(n)
@@ -456,18 +474,3 @@ def _take(tail, evaluator) -> bool:
         return False
     d["_held_by"] = weakref.ref(evaluator)
     return True
-
-
-def kept_value(controller, key: Hashable, build: Callable[[], Any]) -> Any:
-    """``build()`` kept on ``controller`` under ``key`` (see :func:`kept_controllers`).
-
-    For what depends on the controller's problem alone (its admissible horizons, the scope of
-    its certificates); where nothing can be kept, ``build()`` each time.
-    """
-    cache = kept_controllers(controller)
-    if cache is None:
-        return build()
-    out = cache.get(key)
-    if out is None:
-        out = cache[key] = build()
-    return out
