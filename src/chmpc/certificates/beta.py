@@ -162,7 +162,7 @@ class RatioEvaluator:
     def _feasible(self, x: np.ndarray, n: int) -> bool:
         if n == 0:
             return True
-        return self.tails.optimum_is_feasible(self.ev.tail(n), x)
+        return self.tails.optimum_is_feasible(self.ev.tail_readonly(n), x)
 
     def ratio(self, kind: str, n: int, x: np.ndarray, num: float, den: float) -> tuple[float, str]:
         """``(num / den - 1, how)`` for condition ``kind`` ("7a": n is Ñ; "7b": n is n) at ``x``.
@@ -255,7 +255,7 @@ class RatioEvaluator:
         """The closed form at rows ``Xr`` (none the target) where it is exact, else uncovered."""
         # (7b) needs the n-step tail's optimum unconstrained at x, (7a) the n- and (n+1)-step's:
         # the shortcut decides the rows of both passes at once, the exact test stays per pass
-        tail, K = self.ev.tail, Xr.shape[0]
+        tail, K = self.ev.tail_readonly, Xr.shape[0]  # their QPs are read, not solved
         n7a, xinf = nr[ar] + 1, row_abs_max(Xr)
         sure = self.tails.sure_where(
             tail, np.concatenate([nr, n7a]), None, np.concatenate([xinf, xinf[ar]])

@@ -253,6 +253,23 @@ class ValueFunctionEvaluator:
             tail = self._tails[n] = self._kept_tail(n)
         return tail
 
+    def tail_readonly(self, n: int):
+        """The tail ``n`` to read its problem and QP from, not to solve with.
+
+        The evaluator's own tail where it has one, else the kept set's where no other live
+        evaluator holds it, taken without holding it and without the reset that precedes its
+        solves (:meth:`tail` does both when it is solved with); else :meth:`tail`.
+        """
+        tail = self._tails.get(n)
+        if tail is not None:
+            return tail
+        cache = self.kept()
+        if cache is not None:
+            tail = cache.get(n)
+            if tail is not None and _free_for(tail, self):
+                return tail
+        return self.tail(n)
+
     def kept(self) -> Any:
         """The controller's kept set (:func:`kept_controllers`), looked up once per evaluator."""
         if self._kept is _UNSET:
@@ -460,6 +477,13 @@ def _reset(tail) -> None:
     reset = getattr(tail, "reset", None)
     if reset is not None:
         reset()
+
+
+def _free_for(tail, evaluator) -> bool:
+    """Whether no live evaluator but ``evaluator`` holds the kept ``tail`` (see :func:`_take`)."""
+    ref = getattr(tail, "__dict__", {}).get("_held_by")
+    holder = None if ref is None else ref()
+    return holder is None or holder is evaluator
 
 
 def _take(tail, evaluator) -> bool:
