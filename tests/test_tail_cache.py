@@ -181,6 +181,71 @@ def test_fingerprint_refuses_what_is_not_plain_data():
     assert content_key({1: 1}) is None
 
 
+def test_fingerprint_keeps_digests_only_of_content_that_cannot_change():
+    """A frozen model object of read-only arrays has its digest kept while it lives (a new
+    problem of the same parts hashes only what is new); the key is that of hashing afresh; an
+    object whose content can change (a writeable array or a read-only view of one, a list, a
+    non-frozen dataclass inside) is hashed each time, so that changing it in place changes its
+    key; a copy is another object, hashed anew; an entry leaves with its object."""
+    import copy
+    import gc
+
+    from chmpc.model import fingerprint as fp
+
+    def kept(obj):
+        return fp._kept_digest(obj) is not None
+
+    prob, _ = random_constrained_problem(3)
+    key = content_key(prob)
+    assert kept(prob) and kept(prob.system) and not prob.system.A.flags.writeable
+    again = dataclasses.replace(prob, N=prob.N)  # a new problem of the same parts
+    assert not kept(again)
+    assert content_key(again) == key
+    twin = copy.deepcopy(prob)  # other objects: hashed afresh, the same key
+    assert not kept(twin.system)
+    assert content_key(twin) == key
+
+    @dataclasses.dataclass(frozen=True, eq=False)
+    class Holder:
+        a: np.ndarray
+        items: tuple = ()
+
+    w = Holder(np.zeros(3))  # a writeable array: not kept, and a change is seen
+    k0 = content_key(w)
+    assert not kept(w)
+    w.a[0] = 1.0
+    assert content_key(w) != k0
+    ro = np.zeros(3)
+    ro.setflags(write=False)
+    view = np.zeros(3)[:]  # a read-only view of a writeable base: it can change
+    view.setflags(write=False)
+    for holder, keeps in ((Holder(ro), True), (Holder(view), False), (Holder(ro, ([1],)), False)):
+        content_key(holder)
+        assert kept(holder) is keeps
+
+    @dataclasses.dataclass(eq=False)
+    class Loose:
+        a: float
+
+    outer = Holder(ro, (Loose(1.0),))
+    k1 = content_key(outer)
+    assert not kept(outer)
+    outer.items[0].a = 2.0
+    assert content_key(outer) != k1
+    held = Holder(ro)
+    content_key(held)
+    deep = copy.deepcopy(held)  # its array is a writeable copy: a change is seen
+    deep.a[1] = 5.0
+    assert content_key(deep) != content_key(held)
+    hid = id(held)
+    assert hid in fp._KEPT
+    del held
+    gc.collect()
+    entry = fp._KEPT.get(hid)
+    assert entry is None or entry[0]() is not None  # gone, or another live object's
+    assert all(ref() is not None for ref, _ in fp._KEPT.values())
+
+
 @pytest.fixture(scope="module")
 def certificate_case():
     sc = load_scenario("paper-certificate")

@@ -15,6 +15,7 @@ import dataclasses
 import enum
 import hashlib
 import struct
+import weakref
 
 import numpy as np
 
@@ -50,24 +51,79 @@ def _fields(obj) -> tuple[tuple[str, bytes], ...]:
     return names
 
 
-def _dataclass_digest(obj, depth: int, memo: dict | None) -> bytes:
-    """The digest of a dataclass instance: its class and every field, in order."""
+#: The digests of frozen dataclass instances of immutable content, by ``id``, with a weak
+#: reference that tells the instance itself from a later object of the same ``id`` (an entry
+#: leaves with its instance).  Copies are other instances: they are hashed anew.
+_KEPT: dict[int, tuple[weakref.ref, bytes]] = {}
+
+
+def _keep(obj, digest: bytes) -> None:
+    key = id(obj)
+    try:
+        ref = weakref.ref(obj, lambda _r, key=key: _forget(key, _r))
+    except TypeError:  # no weak references (slots): not kept
+        return
+    _KEPT[key] = (ref, digest)
+
+
+def _forget(key: int, ref) -> None:
+    entry = _KEPT.get(key)
+    if entry is not None and entry[0] is ref:
+        del _KEPT[key]
+
+
+def _kept_digest(obj) -> bytes | None:
+    entry = _KEPT.get(id(obj))
+    if entry is not None and entry[0]() is obj:
+        return entry[1]
+    return None
+
+
+def _frozen_array(a: np.ndarray) -> bool:
+    """Whether no one can change ``a`` in place: it and every array it views are read-only."""
+    while isinstance(a, np.ndarray):
+        if a.flags.writeable:
+            return False
+        a = a.base
+    return a is None or isinstance(a, bytes)
+
+
+def _dataclass_digest(obj, depth: int, memo: dict | None, ro: list | None = None) -> bytes:
+    """The digest of a dataclass instance: its class and every field, in order.
+
+    A frozen instance whose content cannot change (read-only arrays, frozen dataclasses,
+    tuples and scalars all the way down: the model's objects) has its digest kept while it
+    lives (:data:`_KEPT`), so that a new problem built from the same system, cost and
+    constraints hashes only what is new.  ``ro``: the caller's flag, cleared where this instance's content can change.
+    """
+    kept = _kept_digest(obj)
+    if kept is not None:
+        return kept
     if memo is not None:
         hit = memo.get(id(obj))
         if hit is not None and hit[0] is obj:
+            if ro is not None and not hit[2]:
+                ro[0] = False
             return hit[1]
+    params = getattr(type(obj), "__dataclass_params__", None)
+    mine = [bool(params is not None and params.frozen)]
     sub = hashlib.blake2b(digest_size=32)
     sub.update(b"d" + _tag(obj) + b":")
     for name, label in _fields(obj):
         sub.update(label)
-        _feed(sub, getattr(obj, name), depth + 1, memo)
+        _feed(sub, getattr(obj, name), depth + 1, memo, mine)
     out = sub.digest()
+    if mine[0]:
+        _keep(obj, out)
+    if ro is not None and not mine[0]:
+        ro[0] = False
     if memo is not None:
-        memo[id(obj)] = (obj, out)
+        memo[id(obj)] = (obj, out, mine[0])
     return out
 
 
-def _feed(h, obj, depth: int, memo: dict | None = None) -> None:
+def _feed(h, obj, depth: int, memo: dict | None = None, ro: list | None = None) -> None:
+    """Feed ``obj`` to ``h``; ``ro`` (a one-item list) is cleared where it can change in place."""
     if depth > _MAX_DEPTH:
         raise _Opaque
     if obj is None:
@@ -97,26 +153,32 @@ def _feed(h, obj, depth: int, memo: dict | None = None) -> None:
     elif isinstance(obj, np.ndarray):
         if obj.dtype.hasobject:
             raise _Opaque
+        if ro is not None and ro[0] and not _frozen_array(obj):
+            ro[0] = False
         h.update(b"a" + _tag(obj) + obj.dtype.str.encode() + repr(obj.shape).encode() + b":")
         h.update(np.ascontiguousarray(obj).tobytes())
     elif isinstance(obj, enum.Enum):
         h.update(b"e" + _tag(obj) + b":" + obj.name.encode() + b";")
     elif isinstance(obj, tuple | list):
+        if ro is not None and type(obj) is not tuple:  # a list (or a subclass) can change
+            ro[0] = False
         h.update(b"(" + _tag(obj) + str(len(obj)).encode() + b":")
         for item in obj:
-            _feed(h, item, depth + 1, memo)
+            _feed(h, item, depth + 1, memo, ro)
         h.update(b")")
     elif isinstance(obj, dict):
         keys = list(obj)
         if not all(type(k) is str for k in keys):
             raise _Opaque
+        if ro is not None:
+            ro[0] = False
         h.update(b"{" + _tag(obj) + str(len(keys)).encode() + b":")
         for k in sorted(keys):
-            _feed(h, k, depth + 1, memo)
-            _feed(h, obj[k], depth + 1, memo)
+            _feed(h, k, depth + 1, memo, ro)
+            _feed(h, obj[k], depth + 1, memo, ro)
         h.update(b"}")
     elif dataclasses.is_dataclass(obj) and not isinstance(obj, type):
-        h.update(b"D" + _dataclass_digest(obj, depth, memo))
+        h.update(b"D" + _dataclass_digest(obj, depth, memo, ro))
     else:  # a function, an object of unknown make-up: not plain data
         raise _Opaque
 
