@@ -12,7 +12,7 @@ in one session)::
 loop from the scenario's start; the garbage collector off.  Each phase is timed by wrapping the
 function ``analyze`` calls (those a tree does not have are left out): the proof set
 (``evaluate_proof_set``) with, inside it, the (7a) solve batches (``_numerators_7a``), the
-``(N-1)``-step plans (``plan_many``) and single solves (``ConstraintHorizonMPC.solve``: the
+``(N-1)``-step plans (``_plans_of_checked``, or ``plan_many`` in a tree without it) and single solves (``ConstraintHorizonMPC.solve``: the
 proof set's ``V_N(x(T))``, the own-loop check and the bracket); then the candidates, the
 per-step alphas, the assembly, the bracket, the a-posteriori bound and the checks (and, inside
 the proof set, its ratio pass, ``RatioEvaluator.ratio_codes``).  Reported:
@@ -41,7 +41,9 @@ PHASES = [
     "assemble_certificate", "optimality_bracket", "a_posteriori_bound", "check_own_loop",
     "_checked_call", "certificate_scope",
 ]  # fmt: skip
-SOLVES = {"7a batches": (ps, "_numerators_7a"), "plans": (ConstraintHorizonMPC, "plan_many"),
+# the plans: the lean path where the tree has it (_plans_of_checked), else plan_many
+_PLANS = "_plans_of_checked" if hasattr(ConstraintHorizonMPC, "_plans_of_checked") else "plan_many"
+SOLVES = {"7a batches": (ps, "_numerators_7a"), "plans": (ConstraintHorizonMPC, _PLANS),
           "single solves": (ConstraintHorizonMPC, "solve")}  # fmt: skip
 INSIDE = {"ratio pass": (RatioEvaluator, "ratio_codes")}
 """Parts of the proof set's own work (timed, not subtracted)."""

@@ -54,16 +54,21 @@ def render(solve: dict, thr: dict) -> str:
     ]
     sw, an = thr["sweep"], thr["analyze"]
     kept = ""
+
+    def verdict(key: str) -> str:
+        return f"target 2x **{'met' if an.get(key) else 'not met'}**"
+
     if "cached_wall_s" in an:  # a fresh controller of a problem analysed before (kept sets)
         kept += (
             f"; a fresh controller of a problem analysed before (its tails from the kept set)"
-            f" {1e3 * an['cached_wall_s']:.1f} ms, {an['cached_ratio']:.1f}x"
+            f" {1e3 * an['cached_wall_s']:.1f} ms, {an['cached_ratio']:.2f}x"
+            f" ({verdict('cached_met')})"
         )
     if "kept_wall_s" in an:  # a controller analysed before: its tail controllers are kept
         kept += (
             f"; with a controller analysed before (its tail controllers kept, as in a sweep"
             f" task) {1e3 * an['kept_wall_s']:.1f} ms, {an['kept_us_per_solve']:.1f} µs per solve,"
-            f" {an['kept_ratio']:.1f}x"
+            f" {an['kept_ratio']:.2f}x ({verdict('kept_met')})"
         )
     own = ", ".join(
         f"{h['methods']['sim_daqp']['median_us'] - h['methods']['bare_loop_daqp']['median_us']:.1f}"
@@ -78,6 +83,7 @@ def render(solve: dict, thr: dict) -> str:
     feat = _features(solve)
     load = " ".join(f"{v:.2f}" for v in env.get("load_average", []))
     tload = " ".join(f"{v:.2f}" for v in thr["load_before"])
+    turns = f" --turns {thr['turns']}" if "turns" in thr else ""
     return f"""{HEADING}
 
 The controller builds its QP once.  Every solve forms the solver's data (linear term and
@@ -111,7 +117,7 @@ advance product and stage cost, the records, and the loop's set-up and result sp
 steps), is {own} µs at N = {ns}; where the bare call takes only a few µs that is what keeps
 the ratio above 1.3x (the profile, before and after, is in `bench/README.md`).
 
-Many solves (`python bench/bench_throughput.py --repeats 5`, load average {tload} at the start):
+Many solves (`python bench/bench_throughput.py --repeats {thr.get("repeats", 5)}{turns}`, load average {tload} at the start):
 
 * sweep `examples/sweep_paper.toml`, serial: {sw["loops"]} closed loops, {sw["solves"]} QP
   solves in {sw["wall_s"]:.2f} s, {sw["solves_per_s"]:.0f} solves/s end to end; a bare DAQP

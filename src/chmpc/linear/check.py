@@ -21,8 +21,10 @@ formulation the backend solved, at a fixed tolerance, and reports a violation as
 The dense backends check ``G z <= Ep theta`` (``G U <= w + E x0`` without rates and reference)
 and the bounds of the condensed QP (the input box, and ``s >= 0`` for slacks) with one
 product and two reductions (on the lean path that product is shared with the step's other
-work, see :mod:`chmpc.linear.kernel`); OSQP checks every row of the sparse QP, dynamics
-included.
+work, see :mod:`chmpc.linear.kernel`); a batch of solutions (:meth:`CondensedCheck.codes_from`)
+with one product over all of them (its part in the parameters formed with the batch's data),
+whole-array reductions, and the exact one-row check only where the fast test fails.  OSQP
+checks every row of the sparse QP, dynamics included.
 """
 
 from __future__ import annotations
