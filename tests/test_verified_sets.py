@@ -12,7 +12,7 @@ import os
 
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 
 from chmpc import (
@@ -456,8 +456,40 @@ def _random_forms(seed, k, singular=False):
     return A, B
 
 
+def test_max_ratio_takes_no_false_pairs_of_a_singular_denominator():
+    """A denominator form singular up to round-off (a form of x alone on a simplex in k-1
+    dimensions) lets eigh(A, B) run and return pairs whose Rayleigh quotient is not their
+    eigenvalue; those are refused and the pencil B v = s A v decides (seed 293: eigh(A, B)
+    claimed 0.727 at a point of ratio 0.015; the supremum is 0.2478, at a vertex)."""
+    import scipy.linalg as sla
+
+    from chmpc.certificates.verified.regions import _RAYLEIGH_RTOL, _consistent, max_ratio_and_point
+
+    A, B = _random_forms(293, 4, True)
+    w, vec = sla.eigh(A, B)  # runs, with B's smallest eigenvalue at round-off
+    assert not _consistent(A, B, w, vec, _RAYLEIGH_RTOL, 1e-12)
+    r, lam = max_ratio_and_point(A, B)
+    vertices = np.diag(A) / np.diag(B)
+    assert r == pytest.approx(vertices.max(), rel=1e-12)
+    assert float(lam @ A @ lam / (lam @ B @ lam)) == pytest.approx(r, rel=1e-12)
+    L = np.random.default_rng(0).dirichlet(np.full(4, 0.3), size=20000)
+    assert (np.einsum("ij,jk,ik->i", L, A, L) / np.einsum("ij,jk,ik->i", L, B, L)).max() <= r
+
+
+def test_max_ratio_is_infinite_where_the_denominator_vanishes_on_the_simplex():
+    """A denominator of x alone over a simplex that holds the origin vanishes there while the
+    numerator does not: the supremum is infinite (the null vector of B has one sign)."""
+    from chmpc.certificates.verified.regions import max_ratio_and_point
+
+    V = np.array([[1.0, -1.0, 0.5], [0.5, 0.5, -1.0]])  # vertices around the origin
+    B = V.T @ V
+    r, lam = max_ratio_and_point(B + 0.1 * np.eye(3), B)
+    assert math.isinf(r) and lam is None
+
+
 @settings(max_examples=60, deadline=None)
 @given(st.integers(0, 10_000), st.integers(2, 5), st.booleans())
+@example(293, 4, True)  # B singular up to round-off: eigh(A, B) ran and gave false pairs
 def test_max_ratio_on_a_simplex_is_exact(seed, k, singular):
     from chmpc.certificates.verified.regions import max_ratio_and_point
 

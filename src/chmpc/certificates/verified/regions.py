@@ -148,21 +148,113 @@ def _one_sign(v: np.ndarray) -> bool:
     return bool((v > tol).all() or (v < -tol).all())
 
 
+#: A stationary pair ``(r, v)`` of a pencil is taken where its Rayleigh quotient agrees with
+#: ``r`` to this (relative): with a denominator form that is singular but for round-off (a
+#: form of ``x`` alone), ``eigh(A, B)`` runs without error and may return pairs that are not
+#: stationary points at all, whose ``r`` lies above or below the supremum.
+_RAYLEIGH_RTOL = 1e-8
+
+#: The largest condition number of the denominator form of a pencil that is trusted.
+_COND_MAX = 1e10
+
+_EPS = float(np.finfo(float).eps)
+
+
 def _face_stationary(Af: np.ndarray, Bf: np.ndarray) -> list[tuple[float, np.ndarray]]:
-    """The ratio's stationary points with entries of one sign on a face: ``(r, lambda)``."""
+    """The ratio's stationary points with entries of one sign on a face: ``(r, lambda)``.
+
+    From the pencil ``A v = r B v`` where every pair it gives is a true one to
+    :data:`_RAYLEIGH_RTOL` (the numbers of a definite, well-conditioned ``B``).  Else from the
+    pencil over the better-conditioned of the two forms (condition number at most
+    :data:`_COND_MAX`), its pairs checked to its round-off: ``A v = r B v``, or ``B v = s A v``
+    with ``r = 1 / s``, where an ``s`` within round-off of zero is a null vector of ``B``:
+    one of one sign (``B`` vanishes on the face) or a null space of dimension two or more
+    gives ``inf``.  ``inf`` where neither form is well enough conditioned, or the pairs are
+    not true ones.
+    """
     try:
         w, vec = sla.eigh(Af, Bf)
     except np.linalg.LinAlgError:  # B not positive definite on this face
         pass
     else:
-        return [(float(w[j]), vec[:, j]) for j in range(len(w)) if _one_sign(vec[:, j])]
+        if _consistent(Af, Bf, w, vec, _RAYLEIGH_RTOL, 1e-12):
+            return [(float(w[j]), vec[:, j]) for j in range(len(w)) if _one_sign(vec[:, j])]
+    cond_a, cond_b = _condition(Af), _condition(Bf)
+    if min(cond_a, cond_b) > _COND_MAX:
+        return [(math.inf, Bf[0])]
+    if cond_b <= cond_a:
+        return _pairs_over_b(Af, Bf, cond_b)
+    return _pairs_over_a(Af, Bf, cond_a)
+
+
+def _condition(M: np.ndarray) -> float:
+    """The condition number of a symmetric form, ``inf`` where it is not positive definite."""
+    ev = np.linalg.eigvalsh(M)
+    return float(ev[-1] / ev[0]) if ev[0] > 0 else math.inf
+
+
+def _round_off(cond: float) -> float:
+    """The relative round-off of a pencil over a denominator of condition number ``cond``."""
+    return max(_RAYLEIGH_RTOL, 1e3 * _EPS * cond)
+
+
+def _consistent(
+    N: np.ndarray,
+    D: np.ndarray,
+    r: np.ndarray,
+    vec: np.ndarray,
+    rtol: float,
+    atol: float,
+    bounded: bool = False,
+) -> bool:
+    """Whether each column ``v`` of ``vec`` has ``v'N v = r v'D v``.
+
+    To ``rtol`` relative, beside an absolute allowance of round-off (a pair with ``r = 0`` has
+    ``v'N v`` of that size): ``atol max|N| v'D v``, or with ``bounded`` (the caller has
+    bounded the denominator's condition number, so ``|v|^2`` is too)
+    ``atol (max|N| + |r| max|D|) |v|^2``.
+    """
+    q = np.einsum("ij,ik,kj->j", vec, N, vec)
+    p = np.einsum("ij,ik,kj->j", vec, D, vec)
+    rp = r * p
+    if bounded:
+        size = np.abs(N).max() + np.abs(r) * np.abs(D).max()
+        allow = atol * size * np.einsum("ij,ij->j", vec, vec)
+    else:
+        allow = atol * np.abs(N).max() * np.abs(p)
+    tol = rtol * np.maximum(np.abs(q), np.abs(rp)) + allow
+    return bool(np.all(np.abs(q - rp) <= tol))
+
+
+def _pairs_over_b(Af: np.ndarray, Bf: np.ndarray, cond: float) -> list[tuple[float, np.ndarray]]:
+    """The pairs of ``A v = r B v`` (``B`` of condition number ``cond``), checked to its round-off."""
+    rtol = _round_off(cond)
+    try:
+        w, vec = sla.eigh(Af, Bf)
+    except np.linalg.LinAlgError:
+        return [(math.inf, Bf[0])]
+    if not _consistent(Af, Bf, w, vec, rtol, 1e3 * _EPS, bounded=True):
+        return [(math.inf, Bf[0])]
+    return [(float(w[j]), vec[:, j]) for j in range(len(w)) if _one_sign(vec[:, j])]
+
+
+def _pairs_over_a(Af: np.ndarray, Bf: np.ndarray, cond: float) -> list[tuple[float, np.ndarray]]:
+    """The pairs of ``B v = s A v`` (``A`` of condition number ``cond``) as ``(1 / s, v)``."""
+    unbounded = [(math.inf, Bf[0])]
     try:
         s, vec = sla.eigh(Bf, Af)
-    except np.linalg.LinAlgError:  # neither form definite: no bound
-        return [(math.inf, Bf[0])]
-    null = np.abs(s) <= 1e-12 * max(np.abs(s).max(), 1e-300)
+    except np.linalg.LinAlgError:
+        return unbounded
+    # s is found to about eps cond(A) of the largest: below that it is a null direction of B
+    noise = _round_off(cond)
+    null = np.abs(s) <= noise * max(np.abs(s).max(), 1e-300)
     if null.sum() > 1 or any(_one_sign(vec[:, j]) for j in np.nonzero(null)[0]):
-        return [(math.inf, Bf[0])]
+        return unbounded
+    keep = np.flatnonzero(~null)
+    if keep.size and not _consistent(
+        Bf, Af, s[keep], vec[:, keep], noise, 1e3 * _EPS, bounded=True
+    ):
+        return unbounded
     return [
         (1.0 / float(s[j]), vec[:, j])
         for j in range(len(s))
