@@ -13,8 +13,18 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 from helpers import random_system as _random_system  # noqa: E402
+from hypothesis import settings  # noqa: E402
 
 from chmpc.scenarios.loader import load_scenario  # noqa: E402
+
+# Hypothesis draws the same examples on every run, so that a run's result depends on the code
+# alone (CI must not fail on a draw no one can reproduce); CHMPC_HYPOTHESIS_EXPLORE=1 draws
+# fresh ones (and prints how to reproduce a failure): run it before a change lands.
+settings.register_profile("reproducible", derandomize=True, print_blob=True)
+settings.register_profile("explore", derandomize=False, print_blob=True)
+settings.load_profile(
+    "explore" if os.environ.get("CHMPC_HYPOTHESIS_EXPLORE") == "1" else "reproducible"
+)
 
 
 @pytest.fixture(scope="session")
