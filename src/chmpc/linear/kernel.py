@@ -465,29 +465,9 @@ class SolveKernel:
         adds ``x'Y x`` of many batches in one pass: ``values + einsum("ki,ki->k", X, yx_out)``
         are this method's values, bit for bit.
         """
-        K, n, d = X.shape[0], self.n_x, self._data.size
-        if self.plain:
-            if P is None:
-                P = np.empty((K, 1 + n))
-                P[:, 0], P[:, 1:] = 1.0, X
-            Qc = X
-        else:
-            nr = self._n_rho
-            P = np.tile(self._W[: self._n_p], (K, 1))
-            P[:, nr + 1 : nr + 1 + n] = X
-            Qc = np.empty((K, self.layout.size - 1))  # q = theta[1:] of each state
-            sel = self._perm > 0  # theta column 0 is the constant 1; -1: the extra block
-            Qc[:, self._perm[sel] - 1] = P[:, sel]
-        # rows [data; Y x; the fast test's part in the parameters]: a small batch into the
-        # kept buffer of its layout, whose rows' views the solver's loop reads
-        views = None
-        if self._run_rows is not None and K <= MAX_ROWS:
-            m = self.backend._m
-            buf = row_buffer(self._K1x.shape[1], m, d)
-            D = np.matmul(P, self._K1x, out=buf.data[:K])
-            views = (buf.f_rows[:K], buf.bupper_rows[:K])
-        else:
-            D = P @ self._K1x
+        d = self._data.size
+        P, Qc = self._param_rows(X, P)
+        D, views = self._data_rows(P)
         e = self._K1.shape[0]
         Dd, Rq = D[:, :d], D[:, e:]  # a row's slices are contiguous: no copy for the solver
         if self._run_rows is not None:
@@ -495,15 +475,7 @@ class SolveKernel:
         else:
             codes, fvals, Z, iters, times = self._copy_rows(Dd, timed)
             codes = codes if codes.any() else None
-        chk = self.backend.check
-        if codes is None:
-            codes = chk.codes_from(Rq, Qc, Z, quiet)
-        else:
-            ok = codes == 0
-            if ok.any():
-                part = chk.codes_from(Rq[ok], Qc[ok], Z[ok], quiet)
-                if part is not None:
-                    codes[ok] = part
+        codes = self._checked_codes(codes, Rq, Qc, Z, quiet)
         if yx_out is not None and self.splits_values:
             yx_out[:] = D[:, d:e]
             values = fvals
@@ -518,6 +490,51 @@ class SolveKernel:
             values[bad] = np.nan
             Z[bad] = np.nan
         return codes, values, Z, iters, times
+
+    def _param_rows(self, X: np.ndarray, P: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+        """The parameter rows ``P`` (W order) of the states ``X`` and the check's ``q`` rows.
+
+        ``P`` given: the caller's rows ``[1; x]`` (a plain kernel).
+        """
+        K, n = X.shape[0], self.n_x
+        if self.plain:
+            if P is None:
+                P = np.empty((K, 1 + n))
+                P[:, 0], P[:, 1:] = 1.0, X
+            return P, X
+        nr = self._n_rho
+        P = np.tile(self._W[: self._n_p], (K, 1))
+        P[:, nr + 1 : nr + 1 + n] = X
+        Qc = np.empty((K, self.layout.size - 1))  # q = theta[1:] of each state
+        sel = self._perm > 0  # theta column 0 is the constant 1; -1: the extra block
+        Qc[:, self._perm[sel] - 1] = P[:, sel]
+        return P, Qc
+
+    def _data_rows(self, P: np.ndarray) -> tuple[np.ndarray, tuple | None]:
+        """Rows ``[data; Y x; the fast test's part in the parameters]`` of ``P``, and their views.
+
+        A small batch goes into the kept buffer of its layout
+        (:mod:`chmpc.linear.row_buffers`), whose rows' ``f`` and ``bupper`` views the solver's
+        loop reads; ``None`` views otherwise.
+        """
+        K = P.shape[0]
+        if self._run_rows is not None and K <= MAX_ROWS:
+            buf = row_buffer(self._K1x.shape[1], self.backend._m, self._data.size)
+            D = np.matmul(P, self._K1x, out=buf.data[:K])
+            return D, (buf.f_rows[:K], buf.bupper_rows[:K])
+        return P @ self._K1x, None
+
+    def _checked_codes(self, codes, Rq, Qc, Z, quiet: bool):
+        """The solver's codes with the solution check's where the solver succeeded (or ``None``)."""
+        chk = self.backend.check
+        if codes is None:
+            return chk.codes_from(Rq, Qc, Z, quiet)
+        ok = codes == 0
+        if ok.any():
+            part = chk.codes_from(Rq[ok], Qc[ok], Z[ok], quiet)
+            if part is not None:
+                codes[ok] = part
+        return codes
 
     def _copy_rows(self, Dd: np.ndarray, timed: bool = True):
         """The batch loop of a backend without ``bind_rows``: each row copied into ``data``.
