@@ -173,18 +173,23 @@ def _face_stationary(Af: np.ndarray, Bf: np.ndarray) -> list[tuple[float, np.nda
     not true ones.
     """
     try:
-        w, vec = sla.eigh(Af, Bf)
+        pencil = sla.eigh(Af, Bf)
     except np.linalg.LinAlgError:  # B not positive definite on this face
-        pass
+        pencil = None
     else:
-        if _consistent(Af, Bf, w, vec, _RAYLEIGH_RTOL, 1e-12):
-            return [(float(w[j]), vec[:, j]) for j in range(len(w)) if _one_sign(vec[:, j])]
+        if _consistent(Af, Bf, *pencil, _RAYLEIGH_RTOL, 1e-12):
+            return _one_signed(*pencil)
     cond_a, cond_b = _condition(Af), _condition(Bf)
     if min(cond_a, cond_b) > _COND_MAX:
         return [(math.inf, Bf[0])]
     if cond_b <= cond_a:
-        return _pairs_over_b(Af, Bf, cond_b)
+        return _pairs_over_b(Af, Bf, cond_b, pencil)
     return _pairs_over_a(Af, Bf, cond_a)
+
+
+def _one_signed(w: np.ndarray, vec: np.ndarray) -> list[tuple[float, np.ndarray]]:
+    """The pairs ``(w_j, v_j)`` whose vector has entries of one sign."""
+    return [(float(w[j]), vec[:, j]) for j in range(len(w)) if _one_sign(vec[:, j])]
 
 
 def _condition(M: np.ndarray) -> float:
@@ -226,16 +231,18 @@ def _consistent(
     return bool(np.all(np.abs(q - rp) <= tol))
 
 
-def _pairs_over_b(Af: np.ndarray, Bf: np.ndarray, cond: float) -> list[tuple[float, np.ndarray]]:
-    """The pairs of ``A v = r B v`` (``B`` of condition number ``cond``), checked to its round-off."""
-    rtol = _round_off(cond)
-    try:
-        w, vec = sla.eigh(Af, Bf)
-    except np.linalg.LinAlgError:
+def _pairs_over_b(
+    Af: np.ndarray, Bf: np.ndarray, cond: float, pencil: tuple | None
+) -> list[tuple[float, np.ndarray]]:
+    """The pairs of ``A v = r B v`` (``B`` of condition number ``cond``), checked to its round-off.
+
+    ``pencil``: ``eigh(A, B)`` as :func:`_face_stationary` computed it (``None``: it failed).
+    """
+    if pencil is None or not _consistent(
+        Af, Bf, *pencil, _round_off(cond), 1e3 * _EPS, bounded=True
+    ):
         return [(math.inf, Bf[0])]
-    if not _consistent(Af, Bf, w, vec, rtol, 1e3 * _EPS, bounded=True):
-        return [(math.inf, Bf[0])]
-    return [(float(w[j]), vec[:, j]) for j in range(len(w)) if _one_sign(vec[:, j])]
+    return _one_signed(*pencil)
 
 
 def _pairs_over_a(Af: np.ndarray, Bf: np.ndarray, cond: float) -> list[tuple[float, np.ndarray]]:
