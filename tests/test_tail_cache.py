@@ -115,13 +115,17 @@ def _perturbed(problem, path, diagonal, pick: int, up: bool):
     return rebuild(problem, list(path))
 
 
+#: One entry of one of the problem's arrays (``ARRAYS``), moved by one ulp up or down.
+_ONE_ENTRY_MOVED = {
+    "seed": st.integers(0, 30),
+    "which": st.integers(0, len(ARRAYS) - 1),
+    "pick": st.integers(0, 50),
+    "up": st.booleans(),
+}
+
+
 @settings(max_examples=40, deadline=None)
-@given(
-    seed=st.integers(0, 30),
-    which=st.integers(0, len(ARRAYS) - 1),
-    pick=st.integers(0, 50),
-    up=st.booleans(),
-)
+@given(**_ONE_ENTRY_MOVED)
 def test_one_entry_moved_by_one_ulp_is_another_tail(seed, which, pick, up):
     clear_tail_cache()
     prob, _ = random_constrained_problem(seed)
@@ -463,12 +467,7 @@ def test_a_tail_is_shared_exactly_when_the_tail_problems_agree(seed, NA, NB, fa,
 
 
 @settings(max_examples=30, deadline=None)
-@given(
-    seed=st.integers(0, 30),
-    which=st.integers(0, len(ARRAYS) - 1),
-    pick=st.integers(0, 50),
-    up=st.booleans(),
-)
+@given(**_ONE_ENTRY_MOVED)
 def test_a_tail_one_ulp_away_in_another_parent_is_not_shared(seed, which, pick, up):
     clear_tail_cache()
     prob, _ = random_constrained_problem(seed)

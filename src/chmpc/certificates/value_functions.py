@@ -492,9 +492,7 @@ def _take(tail, evaluator) -> bool:
         d = tail.__dict__
     except AttributeError:  # no instance dict: cannot be marked, so never shared
         return False
-    ref = d.get("_held_by")
-    holder = None if ref is None else ref()
-    if holder is not None and holder is not evaluator:
+    if not _free_for(tail, evaluator):
         return False
     d["_held_by"] = weakref.ref(evaluator)
     return True
