@@ -48,6 +48,11 @@ from chmpc.certificates.kept import clear_tail_cache
 from chmpc.linear.backends.base import _BIG
 from chmpc.linear.backends.daqp import DAQPBackend
 from chmpc.linear.kernel import SolveKernel
+
+try:  # the proof set's passes as one group (not in older trees, see ab_trees.py)
+    from chmpc.linear.lean_group import LeanGroup
+except ImportError:
+    LeanGroup = None
 from chmpc.scenarios.loader import load_scenario
 from chmpc.simulation.closed_loop import simulate
 from chmpc.studies.plan import plan_sweep
@@ -184,13 +189,26 @@ def analyze_case():
 
         return at
 
+    # the proof set's passes as one group (a tree with LeanGroup): each kernel's rows P[j]
+    group_run = getattr(LeanGroup, "run", None) if LeanGroup is not None else None
+
+    def run_group(self, P, *a, **kw):
+        for kern, rows in zip(self.kernels, P, strict=True):
+            backends[id(kern)] = kern.backend
+            seq.setdefault(id(kern), []).extend(rows)
+        return group_run(self, P, *a, **kw)
+
     setattr(SolveKernel, name, many)
     SolveKernel._make_solve_at = make_at
+    if group_run is not None:
+        LeanGroup.run = run_group
     try:
         cert = analyze(sc.controller(20, 10, "daqp"), cl)
     finally:
         setattr(SolveKernel, name, orig_many)
         SolveKernel._make_solve_at = orig_at
+        if group_run is not None:
+            LeanGroup.run = group_run
     replay = []
     for kid, rows in seq.items():
         be = backends[kid]

@@ -34,6 +34,8 @@ from chmpc.certificates.rowwise import quad_forms
 from chmpc.certificates.value_functions import ValueFunctionEvaluator, stage_cost_of
 from chmpc.control.status import STATUS_OF_CODE, SolveStatus
 from chmpc.linear.controller import ConstraintHorizonMPC
+from chmpc.linear.lean_group import LeanGroup
+from chmpc.linear.row_buffers import MAX_ROWS
 from chmpc.model.cost import QuadraticCost, StageCost
 
 __all__ = ["ProofSetData", "evaluate_proof_set"]
@@ -224,6 +226,15 @@ def _numerators_plain(ev, zs: np.ndarray, nums: np.ndarray, statuses: dict) -> N
     P[:, :, 0] = 1.0
     P[:, :, 1:] = Zj
     YX = np.empty((M_max - 1, K, n))
+    group = _lean_group(ev, K, M_max)
+    if group is not None:  # every pass lean: one solution check for all of them
+        fv = np.empty((M_max - 1, K))
+        for j, codes in enumerate(group.run(P, Zj, YX, fv)):
+            if codes is not None:
+                statuses[j + 2] = [STATUS_OF_CODE[c] for c in codes.tolist()]
+        nums[:, 1:] = fv.T
+        nums[:, 1:] += np.einsum("tki,tki->tk", Zj, YX).T
+        return
     split = []  # the passes whose values wait for z'Y z
     for Mp in range(2, M_max + 1):
         tail, j = ev.tail(N - Mp + 1), Mp - 2
@@ -243,6 +254,31 @@ def _numerators_plain(ev, zs: np.ndarray, nums: np.ndarray, statuses: dict) -> N
     else:
         for j in split:
             nums[:, j + 1] += np.einsum("ki,ki->k", Zj[j], YX[j])
+
+
+def _lean_group(ev, K: int, M_max: int) -> LeanGroup | None:
+    """The passes' tails as one :class:`~chmpc.linear.lean_group.LeanGroup`, or ``None``.
+
+    ``None`` where a pass has more than :data:`~chmpc.linear.row_buffers.MAX_ROWS` rows or a
+    tail no lean batch that splits its values.  The group is kept in the controller's kept
+    set with the tails it was built for; an evaluator whose tails are others (its own, while
+    another evaluator holds the kept ones) gets a group of its own.
+    """
+    if K > MAX_ROWS or M_max < 2:
+        return None
+    N = ev.problem.N
+    kernels = []
+    for Mp in range(2, M_max + 1):
+        tail = ev.tail(N - Mp + 1)
+        if not isinstance(tail, ConstraintHorizonMPC) or tail._params:
+            return None
+        kernels.append(tail._kernel)
+    group = ev.kept_value(("lean group", N, M_max), lambda: LeanGroup.of(kernels) or False)
+    if group is False:
+        return None
+    if any(a is not b for a, b in zip(group.kernels, kernels, strict=True)):
+        group = LeanGroup.of(kernels)
+    return group
 
 
 def evaluate_proof_set(
