@@ -19,6 +19,7 @@ property*: the first ``K`` samples of ``sample(K2, seed)`` for ``K2 >= K`` are
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -391,26 +392,37 @@ class SafeSet:
         return S.reshape(K, self.dim)
 
     def _hit_and_run(self, K: int, rng: np.random.Generator, burn_in: int, thin: int) -> np.ndarray:
+        """The chain from :attr:`center`: a direction and a point on its chord per step.
+
+        Per step ``d ~ N(0, I)`` normalised, then ``u ~ U(0, 1)`` for the point
+        ``x + (tmin + u (tmax - tmin)) d`` (kept only where it satisfies every row, so that
+        rounding at a vertex cannot leave the set).  ``A x`` of the current point is the
+        product that accepted it (the same numbers as forming it again).
+        """
         A, b = self._A, self._b
         x = self.center.copy()
+        Ax = A @ x
         out = np.empty((K, self.dim))
         total = burn_in + K * thin
         kept = 0
-        for step in range(1, total + 1):
-            d = rng.standard_normal(self.dim)
-            d /= np.linalg.norm(d)
-            Ad = A @ d
-            slack = np.maximum(b - A @ x, 0.0)
-            pos, neg = Ad > 1e-15, Ad < -1e-15
-            tmax = np.min(slack[pos] / Ad[pos]) if pos.any() else np.inf
-            tmin = np.max(slack[neg] / Ad[neg]) if neg.any() else -np.inf
-            u = rng.random()
-            x_new = x + (tmin + u * (tmax - tmin)) * d
-            if np.all(A @ x_new <= b):  # rounding at a vertex: stay put (keeps the chain inside)
-                x = x_new
-            if step > burn_in and (step - burn_in) % thin == 0:
-                out[kept] = x
-                kept += 1
+        normal, uniform, dim, sqrt = rng.standard_normal, rng.random, self.dim, math.sqrt
+        inf, maximum = np.inf, np.maximum
+        with np.errstate(divide="ignore", invalid="ignore"):  # rows parallel to d: not read
+            for step in range(1, total + 1):
+                d = normal(dim)
+                d /= sqrt(d.dot(d))  # numpy.linalg.norm's own formula for a vector
+                Ad = A @ d
+                r = maximum(b - Ax, 0.0)
+                r /= Ad
+                tmax = r.min(where=Ad > 1e-15, initial=inf)
+                tmin = r.max(where=Ad < -1e-15, initial=-inf)
+                x_new = x + (tmin + uniform() * (tmax - tmin)) * d
+                Ax_new = A @ x_new
+                if (Ax_new <= b).all():  # rounding at a vertex: stay put (keeps the chain inside)
+                    x, Ax = x_new, Ax_new
+                if step > burn_in and (step - burn_in) % thin == 0:
+                    out[kept] = x
+                    kept += 1
         return out
 
 
