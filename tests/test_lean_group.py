@@ -172,3 +172,34 @@ def test_group_is_refused_where_padding_would_cost_more_than_it_saves():
         ctrl = sc.controller(N, M, "daqp")
         kernels = [ctrl.tail_controller(N - Mp + 1)._kernel for Mp in range(2, M + 1)]
         assert (LeanGroup.of(kernels) is not None) is grouped
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_value_tables_equal_each_tails_solve_many(seed, monkeypatch):
+    """``evaluate`` and ``evaluate_many`` over several tails run them as one group: the values,
+    first inputs, stage costs and statuses of each tail's own ``solve_many``, bit for bit
+    (failed solves included: far states)."""
+    prob, x0 = random_constrained_problem(seed)
+    rng = np.random.default_rng(seed)
+    X = x0 * rng.uniform(0.1, 5.0, size=(7, 1))
+    ns = tuple(range(prob.N + 1))
+
+    def tables():
+        ev = ValueFunctionEvaluator(ConstraintHorizonMPC.from_problem(prob, "daqp"))
+        return ev.evaluate_many(X, ns), [ev.evaluate(x, ns) for x in X[:3]]
+
+    grouped = tables()
+    with monkeypatch.context() as mp:
+        mp.setattr(ValueFunctionEvaluator, "lean_group", lambda *a: None)
+        plain = tables()
+    a, b = grouped[0], plain[0]
+    for f in ("V", "mu", "stage"):
+        np.testing.assert_array_equal(getattr(a, f), getattr(b, f))
+    assert a.status == b.status and a.solves == b.solves
+    for va, vb in zip(grouped[1], plain[1], strict=True):
+        assert va.status == vb.status
+        for n in ns:
+            np.testing.assert_array_equal([va.V[n], va.stage[n]], [vb.V[n], vb.stage[n]])
+            np.testing.assert_array_equal(
+                np.asarray(va.mu[n], dtype=float), np.asarray(vb.mu[n], dtype=float)
+            )

@@ -35,7 +35,6 @@ from chmpc.certificates.value_functions import ValueFunctionEvaluator, stage_cos
 from chmpc.control.status import STATUS_OF_CODE, SolveStatus
 from chmpc.linear.controller import ConstraintHorizonMPC
 from chmpc.linear.lean_group import LeanGroup
-from chmpc.linear.row_buffers import MAX_ROWS
 from chmpc.model.cost import QuadraticCost, StageCost
 
 __all__ = ["ProofSetData", "evaluate_proof_set"]
@@ -257,28 +256,11 @@ def _numerators_plain(ev, zs: np.ndarray, nums: np.ndarray, statuses: dict) -> N
 
 
 def _lean_group(ev, K: int, M_max: int) -> LeanGroup | None:
-    """The passes' tails as one :class:`~chmpc.linear.lean_group.LeanGroup`, or ``None``.
-
-    ``None`` where a pass has more than :data:`~chmpc.linear.row_buffers.MAX_ROWS` rows or a
-    tail no lean batch that splits its values.  The group is kept in the controller's kept
-    set with the tails it was built for; an evaluator whose tails are others (its own, while
-    another evaluator holds the kept ones) gets a group of its own.
-    """
-    if K > MAX_ROWS or M_max < 2:
+    """The passes' tails ``N - 1 .. N - M_max + 1`` as one group (:meth:`~ValueFunctionEvaluator.lean_group`)."""
+    if M_max < 2:
         return None
     N = ev.problem.N
-    kernels = []
-    for Mp in range(2, M_max + 1):
-        tail = ev.tail(N - Mp + 1)
-        if not isinstance(tail, ConstraintHorizonMPC) or tail._params:
-            return None
-        kernels.append(tail._kernel)
-    group = ev.kept_value(("lean group", N, M_max), lambda: LeanGroup.of(kernels) or False)
-    if group is False:
-        return None
-    if any(a is not b for a, b in zip(group.kernels, kernels, strict=True)):
-        group = LeanGroup.of(kernels)
-    return group
+    return ev.lean_group(tuple(N - Mp + 1 for Mp in range(2, M_max + 1)), K)
 
 
 def evaluate_proof_set(

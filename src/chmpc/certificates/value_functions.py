@@ -26,9 +26,11 @@ import numpy as np
 
 from chmpc._validation import as_float_array
 from chmpc.certificates.kept import kept_set, tail_slot
-from chmpc.control.status import SolveStatus
+from chmpc.control.status import STATUS_OF_CODE, SolveStatus
 from chmpc.errors import ConfigurationError
 from chmpc.linear.controller import ConstraintHorizonMPC
+from chmpc.linear.lean_group import LeanGroup
+from chmpc.linear.row_buffers import MAX_ROWS
 from chmpc.model.cost import QuadraticCost, StageCost
 from chmpc.model.problem import MPCProblem
 from chmpc.model.systems import MAX_STATE_MAGNITUDE
@@ -276,6 +278,30 @@ class ValueFunctionEvaluator:
             self._kept = kept_controllers(self.controller)
         return self._kept
 
+    def lean_group(self, ns: tuple[int, ...], K: int) -> LeanGroup | None:
+        """The tails ``ns`` (each ``n >= 1``) as one :class:`~chmpc.linear.lean_group.LeanGroup`.
+
+        For batches of ``K`` rows, one per tail: ``None`` where ``K`` exceeds
+        :data:`~chmpc.linear.row_buffers.MAX_ROWS` or a tail has no lean batch that splits its
+        values (:meth:`LeanGroup.of`).  The group is kept in the controller's kept set with the
+        tails it was built for; an evaluator whose tails are others (its own, while another
+        evaluator holds the kept ones) gets a group of its own.
+        """
+        if K > MAX_ROWS or not ns:
+            return None
+        kernels = []
+        for n in ns:
+            tail = self.tail(n)
+            if not isinstance(tail, ConstraintHorizonMPC) or tail._params:
+                return None
+            kernels.append(tail._kernel)
+        group = self.kept_value(("lean group", ns), lambda: LeanGroup.of(kernels) or False)
+        if group is False:
+            return None
+        if any(a is not b for a, b in zip(group.kernels, kernels, strict=True)):
+            group = LeanGroup.of(kernels)
+        return group
+
     def kept_value(self, key: Hashable, build: Callable[[], Any]) -> Any:
         """``build()`` kept in the controller's set (:meth:`kept`) under ``key``.
 
@@ -391,6 +417,28 @@ class ValueFunctionEvaluator:
             raise ConfigurationError(f"states: an entry is beyond {MAX_STATE_MAGNITUDE:g}")
         return self._table(np.ascontiguousarray(X), self._ns(ns))
 
+    def _grouped(self, X: np.ndarray, ns: tuple[int, ...]) -> dict | None:
+        """``{n: (statuses, V_n, mu_n)}`` at the rows of ``X`` from one :meth:`lean_group` run.
+
+        The numbers of each tail's ``solve_many`` (its lean batch, bit for bit); ``None``
+        where the tails are not one group (fewer than two, or :meth:`lean_group` declines).
+        """
+        if len(ns) < 2 or len(set(ns)) != len(ns):
+            return None
+        K = X.shape[0]
+        group = self.lean_group(ns, K)
+        if group is None:
+            return None
+        J, n_x = len(ns), X.shape[1]
+        P = np.empty((J, K, 1 + n_x))
+        P[:, :, 0], P[:, :, 1:] = 1.0, X
+        Xs = np.broadcast_to(X, (J, K, n_x))
+        YX, fv, U0 = np.empty((J, K, n_x)), np.empty((J, K)), np.empty((J, K, self.problem.n_u))
+        with np.errstate(invalid="ignore"):
+            codes = group.run(P, Xs, YX, fv, U0)
+            fv += np.einsum("tki,tki->tk", Xs, YX)
+        return {n: (_statuses_of(codes[j], K), fv[j], U0[j]) for j, n in enumerate(ns)}
+
     def _table(self, X: np.ndarray, ns: tuple[int, ...]) -> ValueFunctionBatch:
         _check_evaluable(self.problem)
         K, m = X.shape[0], self.problem.n_u
@@ -402,6 +450,7 @@ class ValueFunctionEvaluator:
         quadratic = isinstance(cost, QuadraticCost)
         xQx = np.einsum("ij,ij->i", X @ cost.Q, X) if quadratic else None
         solves = 0
+        grouped = self._grouped(X, tuple(n for n in ns if n))
         for i, n in enumerate(ns):
             if n == 0:  # no step left: only a terminal weight (none by default, as in the paper)
                 V[i] = [cost.terminal(x) for x in X]
@@ -410,7 +459,9 @@ class ValueFunctionEvaluator:
                 continue
             tail = self.tail(n)
             solve_many = getattr(tail, "solve_many", None)
-            if solve_many is not None:
+            if grouped is not None:  # the tails' batches as one group: solve_many's numbers
+                st, V[i], mu[i] = grouped[n]
+            elif solve_many is not None:
                 batch = solve_many(X)
                 st, V[i], mu[i] = batch.status, batch.value, batch.u
             else:  # any controller with solve(x) -> Solution
@@ -434,6 +485,12 @@ class ValueFunctionEvaluator:
                 ok = [s is SolveStatus.OPTIMAL for s in st]
                 stage[i] = [cost.stage(X[k], mu[i, k]) if ok[k] else np.nan for k in range(K)]
         return ValueFunctionBatch(X, ns, V, mu, stage, tuple(status), solves)
+
+
+def _statuses_of(codes, K: int) -> tuple:
+    if codes is None:
+        return (_OPT,) * K
+    return tuple(STATUS_OF_CODE[c] for c in codes.tolist())
 
 
 def value_functions(problem: MPCProblem | ConstraintHorizonMPC, x, ns=None) -> ValueFunctions:

@@ -64,9 +64,24 @@ class LeanGroup:
             self._box = (checks[0].hi, checks[0].lo)
             hi, lo = self._box
             fill = min(max(0.0, lo), hi)
-        self._Zs = np.full((J, MAX_ROWS, nv), fill)
-        self._Rq = np.zeros((J, MAX_ROWS, r))  # padded entries stay 0: they pass
-        self._R = np.empty((J, MAX_ROWS, r))
+        self._fill = fill
+        self._rows = 0  # the buffers' rows, grown to the largest batch run so far
+        self._buffers(1)
+
+    def _buffers(self, K: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The stacked solutions, check parts in ``q`` and residuals for ``K`` rows per batch.
+
+        Padded entries keep their values (solutions: a value inside the box; parts in ``q``:
+        0), so that they pass the fast test.
+        """
+        if K > self._rows:
+            J, nv, r = self._Fs.shape
+            rows = min(MAX_ROWS, max(K, 2 * self._rows))
+            self._Zs = np.full((J, rows, nv), self._fill)
+            self._Rq = np.zeros((J, rows, r))
+            self._R = np.empty((J, rows, r))
+            self._rows = rows
+        return self._Zs[:, :K], self._Rq[:, :K], self._R[:, :K]
 
     @classmethod
     def of(cls, kernels: Sequence) -> LeanGroup | None:
@@ -87,14 +102,22 @@ class LeanGroup:
             return None  # the padded product would cost more than the calls it saves
         return cls(kernels)
 
-    def run(self, P: np.ndarray, X: np.ndarray, YX: np.ndarray, fvals: np.ndarray) -> list:
+    def run(
+        self,
+        P: np.ndarray,
+        X: np.ndarray,
+        YX: np.ndarray,
+        fvals: np.ndarray,
+        U0: np.ndarray | None = None,
+    ) -> list:
         """Solve batch ``j`` with kernel ``j`` at the rows ``P[j] = [1; X[j]]``; check all at once.
 
         ``P`` (J, K, 1 + n), ``X`` (J, K, n) with ``K <= MAX_ROWS``; ``Y x`` of each row goes to
         ``YX`` (J, K, n) and the solver's objective values to ``fvals`` (J, K) (NaN where a solve
         failed or its solution failed the check), as
         :meth:`~chmpc.linear.kernel.SolveKernel.lean_many` with ``yx_out`` gives them, bit for
-        bit.  Returns the codes of each batch (``None`` where all of it passed).  NumPy's
+        bit; ``U0`` (J, K, m), where given, gets each solution's first input (NaN where it
+        failed).  Returns the codes of each batch (``None`` where all of it passed).  NumPy's
         invalid-value warnings silenced by the caller.
         """
         J, K = P.shape[0], P.shape[1]
@@ -103,7 +126,7 @@ class LeanGroup:
                 f"LeanGroup.run: one batch per kernel ({len(self.kernels)}) of at most"
                 f" {MAX_ROWS} rows, got {J} of {K}"
             )
-        Zs, Rq = self._Zs[:, :K], self._Rq[:, :K]
+        Zs, Rq, R = self._buffers(K)
         solver_codes: list = []
         for j, kern in enumerate(self.kernels):
             d, e = kern._data.size, kern._K1.shape[0]
@@ -114,10 +137,12 @@ class LeanGroup:
             )
             solver_codes.append(codes)
             Zs[j, :, : self._nv[j]] = Z
+            if U0 is not None:
+                U0[j] = Z[:, : U0.shape[2]]
             Rq[j, :, : self._r[j]] = D[:, e:]
             YX[j] = D[:, d:e]
         if all(c is None for c in solver_codes):  # every solve optimal: the stacked fast test
-            R = np.matmul(Zs, self._Fs, out=self._R[:, :K])
+            np.matmul(Zs, self._Fs, out=R)
             R += Rq
             if R.max() <= 0.0 and self._box_holds(Zs):
                 return solver_codes  # every solution within the check
@@ -127,7 +152,10 @@ class LeanGroup:
             Rqj = Rq[j, :, : self._r[j]]
             codes = kern._checked_codes(solver_codes[j], Rqj, X[j], Z, False)
             if codes is not None:
-                fvals[j, codes != 0] = np.nan
+                bad = codes != 0
+                fvals[j, bad] = np.nan
+                if U0 is not None:
+                    U0[j, bad] = np.nan
             out.append(codes)
         return out
 
