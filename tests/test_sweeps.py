@@ -474,6 +474,43 @@ def test_samples_satisfy_the_constraints_and_are_reproducible(method):
     assert len(np.unique(X[:, 0])) == 400
 
 
+def _hit_and_run_reference(ss, K: int, seed: int, burn_in: int, thin: int) -> np.ndarray:
+    """The hit-and-run chain written plainly (the sampler's code before its second pass)."""
+    rng = np.random.default_rng(seed)
+    A, b = ss._A, ss._b
+    x = ss.center.copy()
+    out = np.empty((K, ss.dim))
+    kept = 0
+    for step in range(1, burn_in + K * thin + 1):
+        d = rng.standard_normal(ss.dim)
+        d /= np.linalg.norm(d)
+        Ad = A @ d
+        slack = np.maximum(b - A @ x, 0.0)
+        pos, neg = Ad > 1e-15, Ad < -1e-15
+        tmax = np.min(slack[pos] / Ad[pos]) if pos.any() else np.inf
+        tmin = np.max(slack[neg] / Ad[neg]) if neg.any() else -np.inf
+        x_new = x + (tmin + rng.random() * (tmax - tmin)) * d
+        if np.all(A @ x_new <= b):
+            x = x_new
+        if step > burn_in and (step - burn_in) % thin == 0:
+            out[kept] = x
+            kept += 1
+    return ss.full(out)
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_hit_and_run_draws_the_chain_of_its_plain_formulation(seed):
+    """The sampler's chain is the plain formulation's, bit for bit (stored sweeps and
+    certify_set results depend on the samples of a seed)."""
+    sc = load_scenario(["paper", "paper-certificate", "tracking"][seed % 3])
+    coords = None if seed < 3 else [0, 1]
+    ss = SafeSet.from_scenario(sc, coords, lower=-1.5 - seed / 4, upper=1.5 + seed / 3)
+    rng = np.random.default_rng(seed)
+    K, burn_in, thin = int(rng.integers(1, 60)), int(rng.integers(0, 80)), int(rng.integers(1, 9))
+    got = ss.sample(K, seed=seed, burn_in=burn_in, thin=thin)
+    assert got.tobytes() == _hit_and_run_reference(ss, K, seed, burn_in, thin).tobytes()
+
+
 def test_samples_on_chosen_coordinates_with_the_others_fixed():
     sc = load_scenario("paper")
     ss = SafeSet.from_scenario(
