@@ -1,20 +1,24 @@
-"""Lean batches of several plain kernels, one after the other, with one solution check for all.
+"""Lean batches of several plain kernels: one data product and one solution check for all.
 
 A certificate's proof set solves the same states' successors with one tail controller per
 horizon (:func:`chmpc.certificates.proof_set._numerators_plain`): nine batches of 33 rows on
-``paper-certificate``.  Each batch alone (:meth:`~chmpc.linear.kernel.SolveKernel.lean_many`)
-pays its own solution check, whose product and reductions cost about as much as a tenth of its
-solves.  A :class:`LeanGroup` runs the batches of its kernels with the same data products and
-the same solver calls, and checks every solution of all of them with one stacked product
-``Zs @ Fs`` (the checks' fast-test blocks padded with zeros to one shape,
-:attr:`~chmpc.linear.check.CondensedCheck.F`) and whole-array reductions; only where that fast
-test fails does a batch get its own exact check
+``paper-certificate``; a value table solves one state with every tail
+(:meth:`chmpc.certificates.value_functions.ValueFunctionEvaluator.evaluate`).  Each batch alone
+(:meth:`~chmpc.linear.kernel.SolveKernel.lean_many`) pays its own data product and its own
+solution check, whose product and reductions cost about as much as a tenth of its solves.  A
+:class:`LeanGroup` forms the data of every batch with one stacked product (the kernels' data
+maps padded with zeros to one width: the same numbers, each a dot product of the same
+length), hands each row to its kernel's solver loop as before, and checks every solution of
+all batches with one stacked product ``Zs @ Fs`` (the checks' fast-test blocks,
+:attr:`~chmpc.linear.check.CondensedCheck.F`, padded with zeros to one shape) and
+whole-array reductions; only where that fast test fails does a batch get its own exact check
 (:meth:`~chmpc.linear.kernel.SolveKernel._checked_codes`), so that a failed row's code is the
 one the batch alone would give.
 
-The group is built once for a tuple of kernels (kept by the caller, see
-:meth:`chmpc.certificates.value_functions.ValueFunctionEvaluator.kept_value`); it holds the
-stacked blocks and its buffers.  Like a kernel, it serves one call at a time.
+The group is built once for a tuple of kernels and kept by the caller
+(:meth:`chmpc.certificates.value_functions.ValueFunctionEvaluator.lean_group`); it holds the
+stacked blocks and its buffers, grown to the largest batch it ran.  Like a kernel, it serves
+one call at a time.
 """
 
 from __future__ import annotations
@@ -23,7 +27,7 @@ from collections.abc import Sequence
 
 import numpy as np
 
-from chmpc.linear.row_buffers import MAX_ROWS, row_buffer
+from chmpc.linear.row_buffers import MAX_ROWS
 
 __all__ = ["WASTE_PER_BATCH", "LeanGroup"]
 
@@ -65,30 +69,49 @@ class LeanGroup:
             hi, lo = self._box
             fill = min(max(0.0, lo), hi)
         self._fill = fill
+        # the data products of all batches in one: row j of batch k is
+        # [data_j (d_j) | 0 .. | Y x (n) at Wd | the check's part in q (r_j) at Wd + n | 0 ..]
+        self._d = [k._data.size for k in self.kernels]
+        self._m = [k.backend._m for k in self.kernels]
+        self._Wd = Wd = max(self._d)
+        self._K1s = np.zeros((J, 1 + n, Wd + n + r))
+        for j, k in enumerate(self.kernels):
+            d, e = self._d[j], k._K1.shape[0]
+            self._K1s[j, :, :d] = k._K1x[:, :d]
+            self._K1s[j, :, Wd : Wd + n] = k._K1x[:, d:e]
+            self._K1s[j, :, Wd + n : Wd + n + self._r[j]] = k._K1x[:, e:]
         self._rows = 0  # the buffers' rows, grown to the largest batch run so far
         self._buffers(1)
 
-    def _buffers(self, K: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """The stacked solutions, check parts in ``q`` and residuals for ``K`` rows per batch.
+    def _buffers(self, K: int) -> tuple[np.ndarray, np.ndarray]:
+        """The stacked solutions and residuals for ``K`` rows per batch (grown where needed).
 
-        Padded entries keep their values (solutions: a value inside the box; parts in ``q``:
-        0), so that they pass the fast test.
+        The data buffer and the views of its rows' ``f`` and ``bupper`` (the solver's loop
+        reads them) are made with them.  Padded entries of the solutions keep a value inside
+        the box, so that they pass the fast test.
         """
         if K > self._rows:
             J, nv, r = self._Fs.shape
             rows = min(MAX_ROWS, max(K, 2 * self._rows))
             self._Zs = np.full((J, rows, nv), self._fill)
-            self._Rq = np.zeros((J, rows, r))
             self._R = np.empty((J, rows, r))
+            self._D = np.empty((J, rows, self._K1s.shape[2]))
+            self._views = [  # the solver's f and bupper of each row, made once
+                (
+                    list(self._D[j, :, m : self._d[j]]),
+                    list(self._D[j, :, :m]) if m else [None] * rows,
+                )
+                for j, m in enumerate(self._m)
+            ]
             self._rows = rows
-        return self._Zs[:, :K], self._Rq[:, :K], self._R[:, :K]
+        return self._Zs[:, :K], self._R[:, :K]
 
     @classmethod
     def of(cls, kernels: Sequence) -> LeanGroup | None:
         """A group of ``kernels``, or ``None`` where one has no lean batch that splits its values.
 
         Every kernel must be plain (``theta = [1; x]``) over the same state, with a solver
-        loop over kept row buffers (:meth:`~chmpc.linear.backends.daqp.DAQPBackend.bind_rows`).
+        loop over rows of data (:meth:`~chmpc.linear.backends.daqp.DAQPBackend.bind_rows`).
         """
         if not kernels or any(k is None or not k.splits_values for k in kernels):
             return None
@@ -126,21 +149,19 @@ class LeanGroup:
                 f"LeanGroup.run: one batch per kernel ({len(self.kernels)}) of at most"
                 f" {MAX_ROWS} rows, got {J} of {K}"
             )
-        Zs, Rq, R = self._buffers(K)
+        Zs, R = self._buffers(K)
         solver_codes: list = []
+        n, Wd = X.shape[2], self._Wd
+        D = np.matmul(P, self._K1s, out=self._D[:, :K])  # every batch's data product at once
         for j, kern in enumerate(self.kernels):
-            d, e = kern._data.size, kern._K1.shape[0]
-            buf = row_buffer(kern._K1x.shape[1], kern.backend._m, d)
-            D = np.matmul(P[j], kern._K1x, out=buf.data[:K])
-            codes, fvals[j], Z, _, _ = kern._run_rows(
-                D[:, :d], False, False, (buf.f_rows[:K], buf.bupper_rows[:K])
-            )
+            F, BU = self._views[j]
+            codes, fvals[j], Z, _, _ = kern._run_rows(None, False, False, (F[:K], BU[:K]))
             solver_codes.append(codes)
             Zs[j, :, : self._nv[j]] = Z
             if U0 is not None:
                 U0[j] = Z[:, : U0.shape[2]]
-            Rq[j, :, : self._r[j]] = D[:, e:]
-            YX[j] = D[:, d:e]
+        YX[:] = D[:, :, Wd : Wd + n]
+        Rq = D[:, :, Wd + n :]  # padded columns: 0 (finite states)
         if all(c is None for c in solver_codes):  # every solve optimal: the stacked fast test
             np.matmul(Zs, self._Fs, out=R)
             R += Rq
