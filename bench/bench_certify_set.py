@@ -54,7 +54,15 @@ def record(run):
             return None
 
         def loop_logged(D, *args):  # (timed, counts, views) as the tree's loop takes them
-            log.extend((self, d.copy()) for d in D)
+            if D is None:  # a LeanGroup's batch: the rows' views (f rows, bupper rows) alone
+                F, BU = args[2]
+                rows = [
+                    f.copy() if bu is None else np.concatenate([bu, f])
+                    for f, bu in zip(F, BU, strict=True)
+                ]
+            else:
+                rows = [d.copy() for d in D]
+            log.extend((self, d) for d in rows)
             return inner(D, *args)
 
         return loop_logged

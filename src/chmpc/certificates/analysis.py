@@ -294,7 +294,7 @@ def analyze_states(
     if not np.isfinite(X).all():
         raise ConfigurationError("states: contains NaN or inf")
     tol = as_scalar("denominator_tol", denominator_tol)
-    adm = theorem1_horizons(prob)
+    adm = ev.kept_value(("theorem1 horizons", False), lambda: theorem1_horizons(prob))
     N = prob.N
     if not adm.applicable:
         return assemble_certificate(ev, adm, [], "states", 0.0, 0, None, None)

@@ -309,6 +309,7 @@ def table_candidates(
     return out
 
 
+@lru_cache(maxsize=1024)
 def _table_labels(Mp: int, N: int) -> tuple[str, ...]:
     Nt = N - Mp
     return (f"7a: V_{Nt + 1}/V_{Nt} - 1",) + tuple(
