@@ -16,7 +16,9 @@ Two measurements (issue 12), each against its floor, the bare solver call:
 * ``analyze``: ``chmpc.certificates.analyze`` on ``paper-certificate`` (N = 20, M = 10, its
   closed loop from the scenario's start): wall time, QP solves per closed-loop step and time
   per solve.  Its floor replays the very solves ``analyze`` made (each tail problem's data
-  vectors, recorded in order) on bare ``daqp.Model`` objects.  Three cases: a fresh controller
+  vectors, recorded in order from its batches, its group of passes
+  (:class:`~chmpc.linear.lean_group.LeanGroup`) and its single solves) on bare ``daqp.Model``
+  objects.  Three cases: a fresh controller
   of a problem not analysed before in the process (the kept sets cleared: every tail QP is
   built), a fresh controller of a problem analysed before (its tails from the kept set,
   :mod:`chmpc.certificates.kept`) and the same controller analysed again.  Target: time per
