@@ -308,13 +308,19 @@ def test_a_subclass_keeps_its_own(certificate_case):
     assert kept_set(SweepController.from_problem(prob, "daqp")) is shared
 
 
+def _built_anew(controller, X, n: int) -> tuple:
+    """``V_n`` over ``X[:5]`` and then ``X[5:]`` from tails built anew (the cache off meanwhile)."""
+    set_tail_cache(False)
+    ref = ValueFunctionEvaluator(controller)
+    out = tuple(ref.evaluate_many(Y, (n,)).V for Y in (X[:5], X[5:]))
+    set_tail_cache(True)
+    return out
+
+
 def test_a_live_evaluator_keeps_its_tail(certificate_case):
     sc, loop, _ = certificate_case
     X = loop.states[: loop.T]
-    set_tail_cache(False)  # the values of tails built anew
-    ref = ValueFunctionEvaluator(sc.controller(20, 10))
-    ref_first, ref_rest = (ref.evaluate_many(Y, (12,)).V for Y in (X[:5], X[5:]))
-    set_tail_cache(True)
+    ref_first, ref_rest = _built_anew(sc.controller(20, 10), X, 12)
     ev1 = ValueFunctionEvaluator(sc.controller(20, 10))
     ev2 = ValueFunctionEvaluator(sc.controller(20, 10))
     t1 = ev1.tail(12)
@@ -484,10 +490,7 @@ def test_a_tail_one_ulp_away_in_another_parent_is_not_shared(seed, which, pick, 
 def test_a_tail_held_by_a_live_evaluator_of_another_parent_is_not_taken(certificate_case):
     sc, loop, _ = certificate_case
     X = loop.states[: loop.T]
-    set_tail_cache(False)  # the values of tails built anew
-    ref = ValueFunctionEvaluator(sc.controller(20, 3))
-    ref_first, ref_rest = (ref.evaluate_many(Y, (15,)).V for Y in (X[:5], X[5:]))
-    set_tail_cache(True)
+    ref_first, ref_rest = _built_anew(sc.controller(20, 3), X, 15)
     ev1 = ValueFunctionEvaluator(sc.controller(20, 3))
     ev2 = ValueFunctionEvaluator(sc.controller(19, 2))  # the same 15-step tail
     t1 = ev1.tail(15)
